@@ -1,0 +1,1 @@
+"""Wire contracts (no I/O). Bottom layer: imports neither gcs nor sim."""

@@ -1,0 +1,1 @@
+"""Simulated rovers. Must never import gcs."""
