@@ -1,0 +1,412 @@
+"""Vectorised Mamdani fuzzy inference, exact against scikit-fuzzy.
+
+Method (the same as scikit-fuzzy 0.5.0's ``ControlSystemSimulation``):
+
+* every variable lives on [-1, 1] with T triangular terms whose peaks are
+  evenly spaced (the first and last terms are half-triangles);
+* inputs outside [-1, 1] are clipped; NaN or infinite inputs raise
+  :class:`NonFiniteInputError` naming the input;
+* AND = min, rule activation = min (clipping), aggregation = max;
+* centroid defuzzification of the aggregated set *as scikit-fuzzy builds it*:
+  the output universe is sampled at ``universe_points`` evenly spaced points,
+  the points where each term crosses its cut level are added, and the
+  piecewise-linear curve through those points is integrated exactly.
+
+The centroid is computed without sorting or per-rover loops. On the grid the
+aggregated curve only involves the two terms whose supports cover a grid
+point, and grid area / first moment are dot products with fixed trapezoid
+weights. Each interval between two neighbouring peaks receives exactly two
+extra points (the right cut-crossing of the left term and the left
+cut-crossing of the right term); inserting a point p between neighbours a < b
+changes the trapezoid integrals by closed-form amounts, applied in order.
+
+All evaluation takes arrays of shape (N,) and returns arrays of shape (N,).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from itertools import product
+from pathlib import Path
+
+import numpy as np
+
+
+class RuleFileError(ValueError):
+    """A rules file is malformed; the message names the file and the problem."""
+
+
+class NonFiniteInputError(ValueError):
+    """An input to the fuzzy engine was NaN or infinite."""
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    terms: tuple[str, ...]
+
+    @property
+    def peaks(self) -> np.ndarray:
+        return np.linspace(-1.0, 1.0, len(self.terms))
+
+    @property
+    def half_width(self) -> float:
+        return 2.0 / (len(self.terms) - 1)
+
+    def index(self, label: str) -> int:
+        try:
+            return self.terms.index(label)
+        except ValueError:
+            raise KeyError(label) from None
+
+
+@dataclass(frozen=True)
+class RuleBase:
+    """A Mamdani rule base: inputs, outputs, and one rule per input combination.
+
+    ``antecedents[r, i]`` is the term index of input i in rule r, and
+    ``consequents[r, o]`` the term index of output o.
+    """
+
+    inputs: tuple[Variable, ...]
+    outputs: tuple[Variable, ...]
+    antecedents: np.ndarray
+    consequents: np.ndarray
+    universe_points: int
+    source: str = "<memory>"
+    notes: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.inputs)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.outputs)
+
+    def rule_labels(self) -> list[tuple[tuple[str, ...], tuple[str, ...]]]:
+        """Rules as ((input labels...), (output labels...))."""
+        out = []
+        for a, c in zip(self.antecedents, self.consequents):
+            out.append(
+                (
+                    tuple(v.terms[i] for v, i in zip(self.inputs, a)),
+                    tuple(v.terms[i] for v, i in zip(self.outputs, c)),
+                )
+            )
+        return out
+
+
+_ALLOWED_TOP = {"universe", "inputs", "outputs", "rules", "completed"}
+
+
+def load_rulebase(path: str | Path) -> RuleBase:
+    """Load a rules file (TOML). Errors name the file and the offending key/row."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise RuleFileError(f"{path}: rules file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RuleFileError(f"{path}: not valid TOML: {e}") from None
+    return rulebase_from_dict(data, source=str(path))
+
+
+def rulebase_from_dict(data: dict, source: str = "<memory>") -> RuleBase:
+    def err(msg: str) -> RuleFileError:
+        return RuleFileError(f"{source}: {msg}")
+
+    unknown = set(data) - _ALLOWED_TOP
+    if unknown:
+        raise err(f"unknown key {sorted(unknown)[0]!r} (allowed: {sorted(_ALLOWED_TOP)})")
+    for key in ("universe", "inputs", "outputs", "rules"):
+        if key not in data:
+            raise err(f"missing section [{key}]")
+    uni = data["universe"]
+    bad = set(uni) - {"points"}
+    if bad:
+        raise err(f"unknown key 'universe.{sorted(bad)[0]}'")
+    points = uni.get("points")
+    if not isinstance(points, int) or points < 3:
+        raise err("universe.points must be an integer >= 3")
+
+    def variables(section: str) -> tuple[Variable, ...]:
+        vs = []
+        for name, terms in data[section].items():
+            if not (isinstance(terms, list) and len(terms) >= 2 and all(isinstance(t, str) for t in terms)):
+                raise err(f"{section}.{name} must be a list of at least two term labels")
+            if len(set(terms)) != len(terms):
+                raise err(f"{section}.{name} has duplicate term labels")
+            if (points - 1) % (len(terms) - 1):
+                raise err(
+                    f"universe.points - 1 = {points - 1} is not a multiple of "
+                    f"{len(terms) - 1}, so the peaks of {section}.{name} are not on the grid"
+                )
+            vs.append(Variable(name, tuple(terms)))
+        if not vs:
+            raise err(f"[{section}] is empty")
+        return tuple(vs)
+
+    inputs = variables("inputs")
+    outputs = variables("outputs")
+    rules = data["rules"]
+    bad = set(rules) - {"columns", "rows"}
+    if bad:
+        raise err(f"unknown key 'rules.{sorted(bad)[0]}'")
+    columns = rules.get("columns")
+    rows = rules.get("rows")
+    names = {v.name: v for v in inputs + outputs}
+    if not isinstance(columns, list) or sorted(columns) != sorted(names):
+        raise err(f"rules.columns must list every variable once: {sorted(names)}")
+    if not isinstance(rows, list) or not rows:
+        raise err("rules.rows must be a non-empty list of strings")
+    in_pos = [columns.index(v.name) for v in inputs]
+    out_pos = [columns.index(v.name) for v in outputs]
+    seen: dict[tuple[int, ...], tuple[int, ...]] = {}
+    for n, row in enumerate(rows, 1):
+        if not isinstance(row, str):
+            raise err(f"rules.rows[{n}] is not a string")
+        cells = row.split()
+        if len(cells) != len(columns):
+            raise err(f"rules.rows[{n}] {row!r} has {len(cells)} labels, expected {len(columns)}")
+        try:
+            ante = tuple(inputs[i].index(cells[p]) for i, p in enumerate(in_pos))
+            cons = tuple(outputs[i].index(cells[p]) for i, p in enumerate(out_pos))
+        except KeyError as e:
+            raise err(f"rules.rows[{n}] {row!r}: unknown term {e.args[0]!r}") from None
+        if ante in seen and seen[ante] != cons:
+            raise err(f"rules.rows[{n}] {row!r} contradicts an earlier rule with the same inputs")
+        seen[ante] = cons
+    missing = [c for c in product(*(range(len(v.terms)) for v in inputs)) if c not in seen]
+    if missing:
+        lab = " ".join(inputs[i].terms[t] for i, t in enumerate(missing[0]))
+        raise err(f"rule base incomplete: {len(missing)} input combinations have no rule, e.g. {lab}")
+    keys = sorted(seen)
+    return RuleBase(
+        inputs=inputs,
+        outputs=outputs,
+        antecedents=np.array(keys, dtype=np.intp),
+        consequents=np.array([seen[k] for k in keys], dtype=np.intp),
+        universe_points=points,
+        source=source,
+        notes=dict(data.get("completed", {})),
+    )
+
+
+def memberships(x: np.ndarray, n_terms: int) -> np.ndarray:
+    """Degrees of membership of x (N,) in n_terms evenly spaced triangles: (N, T).
+
+    x must already be clipped to [-1, 1]. Rows sum to one.
+    """
+    peaks = np.linspace(-1.0, 1.0, n_terms)
+    h = 2.0 / (n_terms - 1)
+    return np.clip(1.0 - np.abs(x[:, None] - peaks[None, :]) / h, 0.0, 1.0)
+
+
+def _seg_area(a, b, fa, fb):
+    return 0.5 * (b - a) * (fa + fb)
+
+
+def _seg_moment(a, b, fa, fb):
+    return (b - a) * (a * (2.0 * fa + fb) + b * (fa + 2.0 * fb)) / 6.0
+
+
+class _OutputDefuzzifier:
+    """Exact scikit-fuzzy-style centroid for one output variable (vectorised)."""
+
+    def __init__(self, var: Variable, points: int):
+        k = len(var.terms)
+        self.k = k
+        self.h = var.half_width
+        self.peaks = var.peaks
+        grid = np.linspace(-1.0, 1.0, points)
+        self.grid = grid
+        self.dx = grid[1] - grid[0]
+        # For each grid point, the left one of the two terms covering it.
+        per = (points - 1) // (k - 1)
+        lo = np.minimum(np.arange(points) // per, k - 2)
+        self.lo = lo
+        self.t_lo = np.clip(1.0 - np.abs(grid - self.peaks[lo]) / self.h, 0.0, 1.0)
+        self.t_hi = np.clip(1.0 - np.abs(grid - self.peaks[lo + 1]) / self.h, 0.0, 1.0)
+        # Trapezoid weights: area = f @ w_area, moment = f @ w_mom.
+        w = np.full(points, self.dx)
+        w[0] = w[-1] = 0.5 * self.dx
+        self.w_area = w
+        # moment of segment = dx/6 * (a(2fa+fb) + b(fa+2fb)); collect per point.
+        wm = np.zeros(points)
+        a, b = grid[:-1], grid[1:]
+        wm[:-1] += self.dx / 6.0 * (2.0 * a + b)
+        wm[1:] += self.dx / 6.0 * (a + 2.0 * b)
+        self.w_mom = wm
+
+    def _f_at(self, x, cuts, j):
+        """Aggregated membership at points x (N, m) lying in peak interval j (m,)."""
+        cl = np.take_along_axis(cuts, np.broadcast_to(j, x.shape), axis=1)
+        ch = np.take_along_axis(cuts, np.broadcast_to(j + 1, x.shape), axis=1)
+        tl = np.clip(1.0 - np.abs(x - self.peaks[j]) / self.h, 0.0, 1.0)
+        th = np.clip(1.0 - np.abs(x - self.peaks[j + 1]) / self.h, 0.0, 1.0)
+        return np.maximum(np.minimum(cl, tl), np.minimum(ch, th))
+
+    def centroid(self, cuts: np.ndarray) -> np.ndarray:
+        """cuts: (N, K) activation level of each output term. Returns (N,)."""
+        # Aggregated curve on the grid: only the two covering terms matter.
+        f_grid = np.maximum(
+            np.minimum(cuts[:, self.lo], self.t_lo), np.minimum(cuts[:, self.lo + 1], self.t_hi)
+        )
+        area = f_grid @ self.w_area
+        mom = f_grid @ self.w_mom
+        # Extra points in peak interval j: right crossing of term j, left crossing of j+1.
+        c_l = cuts[:, :-1]
+        c_r = cuts[:, 1:]
+        pj = self.peaks[:-1]
+        r = pj + (1.0 - c_l) * self.h  # crossing of term j (falling edge)
+        l = pj + c_r * self.h  # crossing of term j+1 (rising edge) = p_{j+1} - (1-c)h
+        p1 = np.minimum(r, l)
+        p2 = np.maximum(r, l)
+        jj = np.arange(self.k - 1)
+        f1 = self._f_at(p1, cuts, jj)
+        f2 = self._f_at(p2, cuts, jj)
+        g = self.grid
+        n_seg = len(g) - 1
+        i1 = np.clip(np.floor((p1 + 1.0) / self.dx).astype(np.intp), 0, n_seg - 1)
+        i2 = np.clip(np.floor((p2 + 1.0) / self.dx).astype(np.intp), 0, n_seg - 1)
+        a1, b1 = g[i1], g[i1 + 1]
+        fa1 = np.take_along_axis(f_grid, i1, axis=1)
+        fb1 = np.take_along_axis(f_grid, i1 + 1, axis=1)
+        # Insert p1 into its grid segment.
+        d_area = _seg_area(a1, p1, fa1, f1) + _seg_area(p1, b1, f1, fb1) - _seg_area(a1, b1, fa1, fb1)
+        d_mom = _seg_moment(a1, p1, fa1, f1) + _seg_moment(p1, b1, f1, fb1) - _seg_moment(a1, b1, fa1, fb1)
+        # Insert p2: its left neighbour is p1 if both fell in the same grid segment.
+        same = i1 == i2
+        a2 = np.where(same, p1, g[i2])
+        fa2 = np.where(same, f1, np.take_along_axis(f_grid, i2, axis=1))
+        b2 = g[i2 + 1]
+        fb2 = np.take_along_axis(f_grid, i2 + 1, axis=1)
+        d_area += _seg_area(a2, p2, fa2, f2) + _seg_area(p2, b2, f2, fb2) - _seg_area(a2, b2, fa2, fb2)
+        d_mom += _seg_moment(a2, p2, fa2, f2) + _seg_moment(p2, b2, f2, fb2) - _seg_moment(a2, b2, fa2, fb2)
+        area = area + d_area.sum(axis=1)
+        mom = mom + d_mom.sum(axis=1)
+        return mom / np.fmax(area, np.finfo(float).eps)
+
+
+class MamdaniEngine:
+    """Evaluate a :class:`RuleBase` for N rovers at once.
+
+    ``engine(angle_error=a, change_of_error=b)`` or ``engine.evaluate({...})``
+    returns ``{output_name: (N,) array}``.
+    """
+
+    def __init__(self, rulebase: RuleBase):
+        self.rulebase = rulebase
+        self._n_terms = [len(v.terms) for v in rulebase.inputs]
+        self._defuzz = [_OutputDefuzzifier(v, rulebase.universe_points) for v in rulebase.outputs]
+        # Group rules by consequent term for each output (max aggregation).
+        self._groups = []
+        for o, var in enumerate(rulebase.outputs):
+            self._groups.append(
+                [np.flatnonzero(rulebase.consequents[:, o] == k) for k in range(len(var.terms))]
+            )
+
+    def __call__(self, **inputs) -> dict[str, np.ndarray]:
+        return self.evaluate(inputs)
+
+    def cuts(self, inputs: dict) -> list[np.ndarray]:
+        """Activation level of every output term: list over outputs of (N, K)."""
+        rb = self.rulebase
+        missing = [n for n in rb.input_names if n not in inputs]
+        extra = [n for n in inputs if n not in rb.input_names]
+        if missing or extra:
+            raise KeyError(
+                f"{rb.source}: inputs {rb.input_names} expected; missing {missing}, unexpected {extra}"
+            )
+        firing = None
+        for i, var in enumerate(rb.inputs):
+            x = np.atleast_1d(np.asarray(inputs[var.name], dtype=float))
+            if not np.all(np.isfinite(x)):
+                bad = int(np.flatnonzero(~np.isfinite(x))[0])
+                raise NonFiniteInputError(
+                    f"fuzzy input {var.name!r} is not finite ({x[bad]!r} at index {bad})"
+                )
+            mu = memberships(np.clip(x, -1.0, 1.0), self._n_terms[i])
+            m = mu[:, rb.antecedents[:, i]]
+            firing = m if firing is None else np.minimum(firing, m)
+        out = []
+        for groups in self._groups:
+            n = firing.shape[0]
+            c = np.zeros((n, len(groups)))
+            for k, idx in enumerate(groups):
+                if idx.size:
+                    c[:, k] = firing[:, idx].max(axis=1)
+            out.append(c)
+        return out
+
+    def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
+        cuts = self.cuts(inputs)
+        return {
+            var.name: d.centroid(c) for var, d, c in zip(self.rulebase.outputs, self._defuzz, cuts)
+        }
+
+
+class SurfaceTable:
+    """Precomputed control surface with (bi/tri)linear interpolation: the fast path.
+
+    Built by sampling the exact engine on a regular grid of ``points`` per
+    input axis over [-1, 1]. Its maximum error against the exact engine is
+    measured by :meth:`max_error` (see bench/fuzzy_engine.py for the number).
+    """
+
+    def __init__(self, engine: MamdaniEngine, points: int = 361):
+        self.engine = engine
+        rb = engine.rulebase
+        self.names = rb.input_names
+        self.points = points
+        axes = [np.linspace(-1.0, 1.0, points)] * len(self.names)
+        mesh = np.meshgrid(*axes, indexing="ij")
+        flat = {n: m.ravel() for n, m in zip(self.names, mesh)}
+        total = points ** len(self.names)
+        res = {k: np.empty(total) for k in rb.output_names}
+        for s in range(0, total, 8192):  # chunks keep the working set in cache
+            part = engine.evaluate({n: v[s : s + 8192] for n, v in flat.items()})
+            for k, v in part.items():
+                res[k][s : s + 8192] = v
+        shape = (points,) * len(self.names)
+        self.tables = {k: v.reshape(shape) for k, v in res.items()}
+        self._step = 2.0 / (points - 1)
+        # Flattened tables for fast gather.
+        self._flat = {k: v.ravel() for k, v in self.tables.items()}
+        self._strides = np.array([points ** (len(self.names) - 1 - i) for i in range(len(self.names))])
+
+    def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
+        idx = []
+        frac = []
+        for n in self.names:
+            x = np.asarray(inputs[n], dtype=float)
+            if not np.all(np.isfinite(x)):
+                raise NonFiniteInputError(f"fuzzy input {n!r} is not finite")
+            u = (np.clip(x, -1.0, 1.0) + 1.0) / self._step
+            i = np.minimum(u.astype(np.intp), self.points - 2)
+            idx.append(i)
+            frac.append(u - i)
+        base = sum(i * s for i, s in zip(idx, self._strides))
+        out = {}
+        d = len(self.names)
+        for k, flat in self._flat.items():
+            acc = 0.0
+            for corner in range(1 << d):
+                off = 0
+                w = 1.0
+                for axis in range(d):
+                    bit = (corner >> axis) & 1
+                    off = off + bit * self._strides[axis]
+                    w = w * (frac[axis] if bit else 1.0 - frac[axis])
+                acc = acc + w * flat[base + off]
+            out[k] = acc
+        return out
+
+    def max_error(self, n_samples: int = 200_000, rng: np.random.Generator | None = None) -> float:
+        rng = rng or np.random.default_rng(0)
+        pts = {n: rng.uniform(-1.0, 1.0, n_samples) for n in self.names}
+        exact = self.engine.evaluate(pts)
+        approx = self.evaluate(pts)
+        return float(max(np.max(np.abs(exact[k] - approx[k])) for k in exact))

@@ -1,0 +1,167 @@
+"""The fuzzy engine against scikit-fuzzy (the reference oracle), and its input checks."""
+
+from itertools import product
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.control.fuzzy import (
+    MamdaniEngine,
+    NonFiniteInputError,
+    RuleFileError,
+    SurfaceTable,
+    load_rulebase,
+    memberships,
+    rulebase_from_dict,
+)
+from gcs.control.skfuzzy_ref import evaluate_reference, make_simulation
+
+RULES = Path(__file__).resolve().parents[1] / "gcs" / "control" / "rules"
+CONTROLLERS = ["leader", "follower"]
+
+
+def _oracle_points(rb, n_random, rng):
+    """Random points (some outside [-1, 1]), every combination of membership
+    peaks, and points exactly on the universe bounds and beyond."""
+    names = rb.input_names
+    pts = {k: list(rng.uniform(-1.5, 1.5, n_random)) for k in names}
+    peak_sets = [np.linspace(-1, 1, len(v.terms)) for v in rb.inputs]
+    for combo in product(*peak_sets):
+        for k, x in zip(names, combo):
+            pts[k].append(x)
+    for combo in product([-7.0, -1.0, 1.0, 3.5], repeat=len(names)):
+        for k, x in zip(names, combo):
+            pts[k].append(x)
+    return {k: np.array(v) for k, v in pts.items()}
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_engine_equals_scikit_fuzzy_on_1000_points(name):
+    rb = load_rulebase(RULES / f"{name}.toml")
+    pts = _oracle_points(rb, 1000, np.random.default_rng(42))
+    assert len(next(iter(pts.values()))) >= 1000
+    sim = make_simulation(rb)
+    for k in rb.input_names:
+        sim.input[k] = pts[k]  # scikit-fuzzy clips to the universe itself
+    sim.compute()
+    got = MamdaniEngine(rb).evaluate(pts)
+    for out in rb.output_names:
+        np.testing.assert_allclose(got[out], sim.output[out], rtol=0, atol=1e-9)
+        # the outputs actually vary (a constant engine would not pass)
+        assert np.ptp(got[out]) > 0.3
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_engine_equals_scikit_fuzzy_point_by_point(name):
+    """One compute() per point, the way scikit-fuzzy's documentation uses it."""
+    rb = load_rulebase(RULES / f"{name}.toml")
+    rng = np.random.default_rng(7)
+    pts = {k: rng.uniform(-1.2, 1.2, 40) for k in rb.input_names}
+    ref = evaluate_reference(rb, pts)
+    got = MamdaniEngine(rb).evaluate(pts)
+    for out in rb.output_names:
+        np.testing.assert_allclose(got[out], ref[out], rtol=0, atol=1e-9)
+
+
+def test_plain_discrete_centroid_would_not_pass():
+    """Guard that the oracle test is sharp: a plain discrete centroid on the
+    same universe differs from scikit-fuzzy by far more than 1e-9."""
+    rb = load_rulebase(RULES / "leader.toml")
+    eng = MamdaniEngine(rb)
+    rng = np.random.default_rng(3)
+    pts = {k: rng.uniform(-1, 1, 200) for k in rb.input_names}
+    exact = eng.evaluate(pts)["actuator_angle"]
+    cuts = eng.cuts(pts)[0]
+    grid = np.linspace(-1, 1, rb.universe_points)
+    tri = memberships(grid, 7)  # (M, K)
+    agg = np.max(np.minimum(cuts[:, None, :], tri[None, :, :]), axis=2)
+    plain = (agg * grid).sum(axis=1) / agg.sum(axis=1)
+    assert np.max(np.abs(plain - exact)) > 1e-4
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_raises_and_names_it(name, bad):
+    rb = load_rulebase(RULES / f"{name}.toml")
+    eng = MamdaniEngine(rb)
+    target = rb.input_names[-1]
+    pts = {k: np.zeros(5) for k in rb.input_names}
+    pts[target][3] = bad
+    with pytest.raises(NonFiniteInputError, match=target):
+        eng.evaluate(pts)
+
+
+def test_inputs_outside_universe_are_clipped():
+    rb = load_rulebase(RULES / "leader.toml")
+    eng = MamdaniEngine(rb)
+    a = eng.evaluate({"angle_error": np.array([5.0, -9.0]), "change_of_error": np.array([0.0, 0.0])})
+    b = eng.evaluate({"angle_error": np.array([1.0, -1.0]), "change_of_error": np.array([0.0, 0.0])})
+    np.testing.assert_array_equal(a["actuator_angle"], b["actuator_angle"])
+
+
+def test_leader_table_is_odd_symmetric_and_zero_at_origin():
+    rb = load_rulebase(RULES / "leader.toml")
+    eng = MamdaniEngine(rb)
+    rng = np.random.default_rng(0)
+    e, de = rng.uniform(-1, 1, 500), rng.uniform(-1, 1, 500)
+    pos = eng.evaluate({"angle_error": e, "change_of_error": de})["actuator_angle"]
+    neg = eng.evaluate({"angle_error": -e, "change_of_error": -de})["actuator_angle"]
+    np.testing.assert_allclose(pos, -neg, atol=1e-12)
+    z = eng.evaluate({"angle_error": np.zeros(1), "change_of_error": np.zeros(1)})
+    assert abs(z["actuator_angle"][0]) < 1e-12
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_surface_table_close_to_exact(name):
+    rb = load_rulebase(RULES / f"{name}.toml")
+    eng = MamdaniEngine(rb)
+    # leader: 361 x 361 (bilinear); follower: 61^3 (trilinear, kept small for test time;
+    # bench/fuzzy_engine.py measures the error at the default resolutions)
+    table = SurfaceTable(eng, points=361 if len(rb.inputs) == 2 else 61)
+    err = table.max_error(n_samples=20000, rng=np.random.default_rng(5))
+    assert err < (5e-3 if len(rb.inputs) == 2 else 2.5e-2)
+    # and exact on its own grid nodes
+    g = np.linspace(-1, 1, table.points)[::7]
+    mesh = np.meshgrid(*([g] * len(rb.inputs)), indexing="ij")
+    pts = {k: m.ravel() for k, m in zip(rb.input_names, mesh)}
+    ex, ap = eng.evaluate(pts), table.evaluate(pts)
+    for k in ex:
+        np.testing.assert_allclose(ap[k], ex[k], atol=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(2, 9), st.lists(st.floats(-1, 1, allow_nan=False), min_size=1, max_size=50))
+def test_memberships_sum_to_one(n_terms, xs):
+    mu = memberships(np.array(xs), n_terms)
+    np.testing.assert_allclose(mu.sum(axis=1), 1.0, atol=1e-12)
+    assert np.all(mu >= 0) and np.all(mu <= 1)
+    # at most two neighbouring terms are active
+    assert np.all((mu > 0).sum(axis=1) <= 2)
+
+
+def _base(**over):
+    d = {
+        "universe": {"points": 21},
+        "inputs": {"a": ["N", "Z", "P"]},
+        "outputs": {"u": ["N", "Z", "P"]},
+        "rules": {"columns": ["a", "u"], "rows": ["N P", "Z Z", "P N"]},
+    }
+    d.update(over)
+    return d
+
+
+def test_rules_file_errors_name_the_problem():
+    rulebase_from_dict(_base())
+    with pytest.raises(RuleFileError, match="unknown key 'extra'"):
+        rulebase_from_dict(_base(extra=1), source="x.toml")
+    with pytest.raises(RuleFileError, match="incomplete"):
+        rulebase_from_dict(_base(rules={"columns": ["a", "u"], "rows": ["N P", "Z Z"]}))
+    with pytest.raises(RuleFileError, match="contradicts"):
+        rulebase_from_dict(_base(rules={"columns": ["a", "u"], "rows": ["N P", "Z Z", "P N", "P Z"]}))
+    with pytest.raises(RuleFileError, match="unknown term 'Q'"):
+        rulebase_from_dict(_base(rules={"columns": ["a", "u"], "rows": ["N P", "Z Z", "Q N"]}))
+    with pytest.raises(RuleFileError, match="not a multiple"):
+        rulebase_from_dict(_base(universe={"points": 20}))
