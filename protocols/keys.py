@@ -1,0 +1,151 @@
+"""The Zenoh key space. Every key string of the project is built here.
+
+    fleet/<fleet>/rover/<sysid>/mavlink/up     rover -> GCS: raw MAVLink 2 frames,
+                                               one or more whole frames per sample
+    fleet/<fleet>/rover/<sysid>/mavlink/down   GCS -> rover: same framing
+    fleet/<fleet>/rover/<sysid>/alive          liveliness token: the rover is present
+    fleet/<fleet>/status                       fleet status, JSON, schema "fleet-status/1"
+    fleet/<fleet>/map                          reserved for the map (payload defined
+                                               by the mapping side)
+
+``<fleet>`` is 1-64 characters of ``[A-Za-z0-9_-]`` (no ``/``, ``*``, ``$``,
+``?``, ``#`` or spaces, so it can never widen a key expression); ``<sysid>`` is
+a decimal MAVLink system id 1..255 without leading zeros. Samples on the
+``mavlink`` keys always contain whole frames, so receivers use a datagram-mode
+codec (``MavCodec(datagrams=True)``), one per key.
+
+Fleet status payload (``fleet-status/1``), UTF-8 JSON object::
+
+    {"schema": "fleet-status/1", "fleet": str, "time_s": float,
+     "rovers": [{"sysid": int, ...}, ...], ...}
+
+Producers may add fields; consumers must ignore fields they do not know and
+reject a payload whose "schema" they do not know (``check_status_schema``).
+A breaking change gets a new schema string ("fleet-status/2").
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from protocols.profile import SYSID_MAX, SYSID_MIN
+
+ROOT = "fleet"
+STATUS_SCHEMA = "fleet-status/1"
+
+_FLEET_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_SYSID_RE = re.compile(r"[1-9][0-9]{0,2}")
+
+
+def validate_fleet(fleet: str) -> str:
+    """Return ``fleet`` if it is a valid fleet name, else raise ValueError."""
+    if not isinstance(fleet, str) or not _FLEET_RE.fullmatch(fleet):
+        raise ValueError(f"invalid fleet name {fleet!r}: use 1-64 characters from A-Z a-z 0-9 _ -")
+    return fleet
+
+
+def validate_sysid(sysid: int) -> int:
+    """Return ``sysid`` if it is a valid vehicle system id (1..255), else raise ValueError."""
+    if isinstance(sysid, bool) or not isinstance(sysid, int) or not SYSID_MIN <= sysid <= SYSID_MAX:
+        raise ValueError(f"invalid sysid {sysid!r}: must be an integer in {SYSID_MIN}..{SYSID_MAX}")
+    return sysid
+
+
+def parse_sysid(text: str) -> int:
+    """Parse a sysid from text (a key chunk, a CLI argument)."""
+    if not isinstance(text, str) or not _SYSID_RE.fullmatch(text):
+        raise ValueError(f"invalid sysid {text!r}: must be an integer in {SYSID_MIN}..{SYSID_MAX}")
+    return validate_sysid(int(text))
+
+
+def _rover(fleet: str, sysid: int) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/rover/{validate_sysid(sysid)}"
+
+
+def mavlink_up(fleet: str, sysid: int) -> str:
+    """Key on which rover ``sysid`` publishes its MAVLink frames."""
+    return _rover(fleet, sysid) + "/mavlink/up"
+
+
+def mavlink_down(fleet: str, sysid: int) -> str:
+    """Key on which the GCS publishes MAVLink frames for rover ``sysid``."""
+    return _rover(fleet, sysid) + "/mavlink/down"
+
+
+def alive(fleet: str, sysid: int) -> str:
+    """Liveliness token key of rover ``sysid``."""
+    return _rover(fleet, sysid) + "/alive"
+
+
+def status(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/status"
+
+
+def map_key(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/map"
+
+
+# Key expressions for subscribers (wildcards over rovers of one fleet).
+
+
+def all_mavlink_up(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/rover/*/mavlink/up"
+
+
+def all_mavlink_down(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/rover/*/mavlink/down"
+
+
+def all_alive(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/rover/*/alive"
+
+
+@dataclass(frozen=True)
+class RoverKey:
+    """A parsed rover key: which fleet, which rover, which channel."""
+
+    fleet: str
+    sysid: int
+    channel: str  # "mavlink/up", "mavlink/down" or "alive"
+
+
+_CHANNELS = ("mavlink/up", "mavlink/down", "alive")
+
+
+def parse_rover_key(key: str) -> RoverKey:
+    """Inverse of mavlink_up / mavlink_down / alive. Raises ValueError naming
+    the key when it is not one of ours."""
+    parts = str(key).split("/")
+    if len(parts) < 5 or parts[0] != ROOT or parts[2] != "rover":
+        raise ValueError(f"not a rover key: {key!r}")
+    channel = "/".join(parts[4:])
+    if channel not in _CHANNELS:
+        raise ValueError(f"unknown rover channel {channel!r} in key {key!r}")
+    try:
+        return RoverKey(validate_fleet(parts[1]), parse_sysid(parts[3]), channel)
+    except ValueError as exc:
+        raise ValueError(f"bad rover key {key!r}: {exc}") from None
+
+
+def encode_status(payload: dict[str, Any]) -> bytes:
+    """Serialise a fleet status dict; adds/overrides ``"schema"``."""
+    body = dict(payload)
+    body["schema"] = STATUS_SCHEMA
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def check_status_schema(payload: bytes | str) -> dict[str, Any]:
+    """Parse a fleet status payload; raise ValueError if it is not JSON or not
+    schema ``fleet-status/1``."""
+    try:
+        obj = json.loads(payload)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"fleet status is not JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise ValueError("fleet status must be a JSON object")
+    if obj.get("schema") != STATUS_SCHEMA:
+        raise ValueError(f"unknown fleet status schema {obj.get('schema')!r}, expected {STATUS_SCHEMA!r}")
+    return obj
