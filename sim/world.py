@@ -37,6 +37,7 @@ TOML section (``[world]`` of a scenario file; pass the parsed table to
     lane = [[0, 100], [200, 100]]      # optional keep-out segment (a lane) ...
     lane_half_width = 0.0              # ... of this half width (0 = no lane)
     border_clearance = 2.0             # rocks/mines keep this far from borders
+    mines_in_lane = false              # true: mines may lie in the lane (rocks never do)
 
 Unknown keys raise :class:`WorldConfigError` naming the key and its table.
 """
@@ -238,6 +239,7 @@ class RandomWorldSpec:
     lane: tuple[tuple[float, float], tuple[float, float]] | None = None
     lane_half_width: float = 0.0
     border_clearance: float = 2.0
+    mines_in_lane: bool = False
     seed: int | None = None
 
     def __post_init__(self) -> None:
@@ -343,13 +345,13 @@ def world_from_toml(section: Mapping, *, source: str = "<world>", rng: np.random
 # --------------------------------------------------------------------------- random worlds
 
 
-def _keepout_distance(spec: RandomWorldSpec, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Distance from points to the start circle and lane keep-outs (inf if none)."""
+def _keepout_distance(spec: RandomWorldSpec, x: np.ndarray, y: np.ndarray, lane: bool = True) -> np.ndarray:
+    """Distance from points to the start circle and (if ``lane``) lane keep-outs (inf if none)."""
     d = np.full(np.shape(x), np.inf)
     if spec.start_center is not None:
         sx, sy = spec.start_center
         d = np.minimum(d, np.hypot(x - sx, y - sy) - spec.start_radius)
-    if spec.lane is not None and spec.lane_half_width > 0:
+    if lane and spec.lane is not None and spec.lane_half_width > 0:
         (x0, y0), (x1, y1) = spec.lane
         seg = np.array([[x0, y0, x1, y1]], dtype=float)
         d = np.minimum(d, _segment_distance(np.ravel(x), np.ravel(y), seg)[:, 0].reshape(np.shape(x))
@@ -376,7 +378,8 @@ def random_world(spec: RandomWorldSpec, rng: np.random.Generator) -> World:
     circle, clear of the lane and ``border_clearance`` from the borders (rocks
     may overlap each other).  Exactly ``mine_count`` mines are placed (rejection
     sampling; raises WorldConfigError if the area is too crowded to place them)
-    at least ``mine_rock_clearance`` from rocks and clear of the keep-outs.
+    at least ``mine_rock_clearance`` from rocks and clear of the keep-outs (of the
+    start circle only, when ``mines_in_lane``).
     """
     s = spec.size
     n_rocks = int(rng.poisson(spec.rock_density_per_km2 * s * s / 1e6))
@@ -407,7 +410,7 @@ def random_world(spec: RandomWorldSpec, rng: np.random.Generator) -> World:
         m = spec.border_clearance
         cand = rng.uniform(m, s - m, (max(4 * (need - len(mines)), 16), 2))
         ok = signed_distance(rocks, cand[:, 0], cand[:, 1]) >= spec.mine_rock_clearance
-        ok &= _keepout_distance(spec, cand[:, 0], cand[:, 1]) >= spec.start_clearance
+        ok &= _keepout_distance(spec, cand[:, 0], cand[:, 1], lane=not spec.mines_in_lane) >= spec.start_clearance
         mines = np.vstack([mines, cand[ok]])
     if len(mines) < need:
         raise WorldConfigError(f"random world: could not place {need} mines (area too constrained)")

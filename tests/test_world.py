@@ -111,6 +111,15 @@ def test_random_world_is_seeded_and_respects_clearances():
     assert np.all(np.abs(mines[:, 1] - 150) >= 6 + 5)
 
 
+def test_mines_in_lane_option():
+    base = dict(size=200, rock_density_per_km2=300, mine_count=200, lane=((0, 100), (200, 100)), lane_half_width=10)
+    a = random_world(RandomWorldSpec(**base), np.random.default_rng(1))
+    b = random_world(RandomWorldSpec(**base, mines_in_lane=True), np.random.default_rng(1))
+    assert not np.any(np.abs(a.mines[:, 1] - 100) < 10)
+    assert np.any(np.abs(b.mines[:, 1] - 100) < 10)
+    assert np.all(signed_distance(b, np.linspace(0, 200, 401), np.full(401, 100.0)) > 0)
+
+
 def test_random_world_polygons_include_concave():
     spec = RandomWorldSpec(size=500, rock_density_per_km2=400, polygon_fraction=1.0, concave_fraction=1.0,
                            mine_count=0)
