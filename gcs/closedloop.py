@@ -1,0 +1,76 @@
+"""In-process closed loop: formation controllers + the vectorised unicycle simulator.
+
+This harness is where the controller (gcs.control) meets the plant model
+(sim.kinematics); the two packages never import each other. Time advances by
+a fixed step; poses are arrays of shape (B, R) — B independent formations
+(B > 1 when the GA evaluates a whole population at once).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.scenario import Scenario
+from sim.kinematics import VehicleLimits, limit_command, unicycle_step
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    t: np.ndarray  # (T,)
+    x: np.ndarray  # (T, B, R)
+    y: np.ndarray
+    th: np.ndarray
+    v: np.ndarray  # commanded speed applied over [t, t+dt)
+    w: np.ndarray
+    ref_x: np.ndarray  # (T, B)
+    ref_y: np.ndarray
+    names: tuple[str, ...]
+
+
+def vehicle_limits(sc: Scenario) -> VehicleLimits:
+    a = sc.actuator
+    return VehicleLimits(min_speed=a.min_speed, max_speed=a.max_speed, max_turn_rate=a.max_turn_rate,
+                         max_accel=a.max_accel)
+
+
+def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
+        record: bool = True) -> Trajectory:
+    """Simulate ``controller`` on scenario ``sc``.
+
+    start: optional (x, y, th) arrays of shape (B, R) (default: the scenario's
+    start poses for every formation). Returns the full trajectory.
+    """
+    dt = sc.dt_s
+    n = int(round((duration_s or sc.duration_s) / dt))
+    if start is None:
+        x0, y0, th0 = sc.start_poses()
+        x = np.tile(x0, (batch, 1))
+        y = np.tile(y0, (batch, 1))
+        th = np.tile(th0, (batch, 1))
+    else:
+        x, y, th = (np.array(a, dtype=float) for a in start)
+        batch = x.shape[0]
+    r = x.shape[1]
+    lim = vehicle_limits(sc)
+    state = controller.initial_state(batch)
+    v_prev = np.zeros((batch, r))
+    s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
+    T = n + 1 if record else 1
+    out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
+    refs = np.empty((T, 2, batch))
+    for k in range(n + 1):
+        t = k * dt
+        s_ref = s0 + sc.v_d * t
+        rx, ry = sc.path.point(s_ref)
+        v, w, state = controller.step(t, x, y, th, rx, ry, v_prev, state, dt, sc.path.curvature(s_ref))
+        v, w = limit_command(v, w, v_prev, lim, dt)
+        i = k if record else 0
+        out["x"][i], out["y"][i], out["th"][i], out["v"][i], out["w"][i] = x, y, th, v, w
+        refs[i, 0], refs[i, 1] = rx, ry
+        if k < n:
+            x, y, th = unicycle_step(x, y, th, v, w, dt)
+            v_prev = v
+    return Trajectory(np.arange(T) * dt, out["x"], out["y"], out["th"], out["v"], out["w"], refs[:, 0], refs[:, 1],
+                      tuple(sc.names))

@@ -1,0 +1,151 @@
+"""Fuzzy follower controller, paper eq. 7-9 (pure, vectorised over rovers).
+
+Position errors in the leader's body frame X1Y1 (eq. 8):
+
+    Ex2 =  (x2 - x1) cos th1 + (y2 - y1) sin th1 - Dx
+    Ey2 = -(x2 - x1) sin th1 + (y2 - y1) cos th1 - Dy
+
+Heading error theta_e2 = wrap(theta_ref - theta_2), where theta_ref is the
+direction in which the slot moves: theta_1 + atan2(omega_1*Dx, v_1 - omega_1*Dy).
+In straight motion (omega_1 = 0) this is the paper's theta_1 - theta_2.
+
+Feed-forward (documented, allowed by the issue): the slot's own speed and the
+leader's turn rate,
+
+    v_ff = hypot(v_1 - omega_1*Dy, omega_1*Dx),   omega_ff = omega_1,
+
+computed from the leader's commanded (v_1, omega_1) of the same tick. The
+fuzzy part (Table II, eq. 9) corrects the errors:
+
+    in_x = K_Ex*Ex2 + K_dEx*dEx2,  in_y = K_Ey*Ey2 + K_dEy*dEy2,  in_th = K_e*theta_e2
+    u(in) = (F(in) - F(-in)) / 2        (odd part of the Table II surface, see below)
+    delta_2 = K_delta*u_delta + K_ddelta*du_delta
+    v_2     = v_ff + v_d*(K_v*u_v + K_dv*du_v)
+    omega_2 = omega_ff + v_2*tan(delta_2)/wheelbase   (gcs.control.actuator)
+
+Why the odd part: the printed Table II fires "delta2 = N, v2 = B" at zero
+error (Ex2 = Ey2 = theta_e2 = Z), and its N and Z blocks are identical, so the
+raw surface F has a bias and is flat on one side of every input: a follower on
+that side gets no restoring action at all (it drifts or circles). The odd part
+keeps every printed rule in play, is exactly 0 at zero error, and has the sign
+of F's variation on both sides (F(+e) - F(-e)). The raw engine F is the one
+checked against scikit-fuzzy; this module only decides how its outputs are used.
+
+Rejoin supervisor (optional, :class:`RejoinParams`): Table II was written for
+a follower roughly aligned with the leader and near its slot. Far away, or
+pointing more than ~70 degrees off, some printed rules cancel (e.g. behind,
+left of the slot and pointing left gives delta2 = Z), and the follower can
+drive away for good. Beyond ``radius_out`` or ``heading_out`` the follower
+therefore steers along the line of sight to its slot (plus the feed-forward),
+and hands back to the fuzzy law inside ``radius_in`` / ``heading_in``
+(hysteresis). Formation metrics are taken over the second half of a run,
+where the fuzzy law is in charge; the share of time spent rejoining is
+reported by the closed-loop harness.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .angles import to_body, wrap_angle
+from .fuzzy import MamdaniEngine
+
+
+@dataclass(frozen=True)
+class FollowerState:
+    prev_ex: np.ndarray
+    prev_ey: np.ndarray
+    prev_u_delta: np.ndarray
+    prev_u_v: np.ndarray
+    started: np.ndarray
+    rejoining: np.ndarray
+
+    @classmethod
+    def initial(cls, shape) -> "FollowerState":
+        z = np.zeros(shape)
+        return cls(z, z, z, z, np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool))
+
+
+def formation_errors(x1, y1, th1, x2, y2, dx, dy):
+    """Eq. 8: (Ex2, Ey2) of followers (x2, y2) w.r.t. their slots (dx, dy)."""
+    bx, by = to_body(np.asarray(x2) - x1, np.asarray(y2) - y1, th1)
+    return bx - dx, by - dy
+
+
+def feed_forward(v1, omega1, dx, dy):
+    """Slot speed and direction offset for a slot (dx, dy) of a leader moving at (v1, omega1)."""
+    vx = v1 - omega1 * dy
+    vy = omega1 * dx
+    return np.hypot(vx, vy), np.arctan2(vy, vx)
+
+
+def follower_step(
+    leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, engine: MamdaniEngine, v_d, evaluate=None,
+    rejoin: "RejoinParams | None" = None,
+):
+    """leader_pose = (x1, y1, th1), leader_cmd = (v1, omega1) broadcastable to the
+    followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy).
+    Returns (v_2, delta_2, omega_ff, new_state)."""
+    x1, y1, th1 = leader_pose
+    v1, w1 = leader_cmd
+    x2, y2, th2 = pose
+    dx, dy = offsets
+    ex, ey = formation_errors(x1, y1, th1, x2, y2, dx, dy)
+    v_ff, dth = feed_forward(v1, w1, dx, dy)
+    th_ref = th1 + dth
+    the = wrap_angle(th_ref - th2)
+    dex = np.where(state.started, ex - state.prev_ex, 0.0)
+    dey = np.where(state.started, ey - state.prev_ey, 0.0)
+    shape = ex.shape
+    inp = {
+        "Ex2": (gains.K_Ex * ex + gains.K_dEx * dex).ravel(),
+        "Ey2": (gains.K_Ey * ey + gains.K_dEy * dey).ravel(),
+        "theta_e2": (gains.K_e * the).ravel(),
+    }
+    ev = evaluate or engine.evaluate
+    both = ev({k: np.concatenate([v, -v]) for k, v in inp.items()})
+    n = inp["Ex2"].size
+    u_d = (0.5 * (both["delta2"][:n] - both["delta2"][n:])).reshape(shape)
+    u_v = (0.5 * (both["v2"][:n] - both["v2"][n:])).reshape(shape)
+    du_d = np.where(state.started, u_d - state.prev_u_delta, 0.0)
+    du_v = np.where(state.started, u_v - state.prev_u_v, 0.0)
+    delta = gains.K_delta * u_d + gains.K_ddelta * du_d
+    v2 = v_ff + v_d * (gains.K_v * u_v + gains.K_dv * du_v)
+    w_out = np.broadcast_to(w1, shape).astype(float)
+    rejoining = np.zeros(shape, dtype=bool)
+    if rejoin is not None:
+        # Rejoin supervisor (hysteresis): far from the slot or badly misaligned,
+        # steer along the line of sight to the slot; near it, the fuzzy law.
+        c, sn = np.cos(th1), np.sin(th1)
+        wx, wy = -(ex * c - ey * sn), -(ex * sn + ey * c)  # world vector follower -> slot
+        d = np.hypot(wx, wy)
+        pull = v_d * np.minimum(d / rejoin.radius_in, 1.0) / np.maximum(d, 1e-9)
+        los = np.arctan2(v_ff * np.sin(th_ref) + pull * wy, v_ff * np.cos(th_ref) + pull * wx)
+        herr = wrap_angle(los - th2)
+        enter = (d > rejoin.radius_out) | (np.abs(the) > rejoin.heading_out_rad)
+        leave = (d < rejoin.radius_in) & (np.abs(the) < rejoin.heading_in_rad)
+        rejoining = np.where(state.rejoining, ~leave, enter)
+        v_rj = np.hypot(v_ff * np.cos(th_ref) + pull * wx, v_ff * np.sin(th_ref) + pull * wy) * np.maximum(
+            np.cos(herr), 0.1)
+        v2 = np.where(rejoining, v_rj, v2)
+        delta = np.where(rejoining, 0.0, delta)
+        w_out = np.where(rejoining, w_out + rejoin.heading_gain * herr, w_out)
+    new = FollowerState(ex, ey, u_d, u_v, np.ones(shape, dtype=bool), rejoining)
+    return v2, delta, w_out, new
+
+
+@dataclass(frozen=True)
+class RejoinParams:
+    """Rejoin supervisor of the follower (not part of the paper; see module doc).
+
+    A follower farther than radius_out from its slot, or with |theta_e2| above
+    heading_out, rejoins along the line of sight; it hands back to the fuzzy law
+    once within radius_in and heading_in. Units: world units, radians, 1/s."""
+
+    radius_out: float = 150.0
+    radius_in: float = 100.0
+    heading_out_rad: float = 1.2
+    heading_in_rad: float = 0.6
+    heading_gain: float = 0.5
