@@ -264,12 +264,27 @@ class OccupancyMap:
         first = np.cumsum(ns) - ns
         t = (np.arange(total) - first[beam] + 0.5) * step
         t = np.minimum(t, L[beam])
-        px = x[ki][beam] + t * np.cos(ang[beam])
-        py = y[ki][beam] + t * np.sin(ang[beam])
-        row, col, inside = g.cell_of(px, py)
-        # one pass per (beam, cell): dedupe samples of the same beam in the same cell
-        key = np.unique(beam[inside].astype(np.int64) * (g.n * g.n) + (row * g.n + col)[inside])
-        cells, counts = np.unique(key % (g.n * g.n), return_counts=True)
+        px = x[ki][beam] + t * np.cos(ang)[beam]
+        py = y[ki][beam] + t * np.sin(ang)[beam]
+        c = g.cell_size_m
+        col = np.floor((px - g.origin_x_m) / c).astype(np.int64)
+        row = np.floor((py - g.origin_y_m) / c).astype(np.int64)
+        inside = (col >= 0) & (col < g.n) & (row >= 0) & (row < g.n)
+        # one pass per (beam, cell): a straight beam visits each (convex) cell in one run of
+        # consecutive samples, so keep a sample only where the cell or the beam changes
+        flat = np.where(inside, row * g.n + col, -1)
+        keep = np.ones(total, dtype=bool)
+        keep[1:] = (flat[1:] != flat[:-1]) | (beam[1:] != beam[:-1])
+        keep &= inside
+        cells = flat[keep]
+        if cells.size == 0:
+            return
+        if cells.size * 8 > g.n * g.n:
+            counts = np.bincount(cells, minlength=g.n * g.n)
+            cells = np.flatnonzero(counts)
+            counts = counts[cells]
+        else:
+            cells, counts = np.unique(cells, return_counts=True)
         fp = self.free_passes.ravel()
         fp[cells] = np.minimum(fp[cells].astype(np.int64) + counts, np.iinfo(np.uint16).max).astype(np.uint16)
 
