@@ -269,3 +269,10 @@ def test_every_mine_passed_within_range_is_in_T():
         real = np.zeros(m.mine.shape, bool)
         real[row, col] = True
         assert np.all(real[mr, mc])
+
+
+def test_empty_batches_are_no_ops():
+    m = fresh()
+    assert len(m.update_fan([], [], [], np.zeros((0, 5)), np.zeros(5), 20.0)) == 0
+    assert len(m.update_detector([], [], [], [], [], [], 1.0)) == 0
+    assert m.seq == 0 and not m.rejected

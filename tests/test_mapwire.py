@@ -177,3 +177,29 @@ def test_document_example_bytes():
     d = mw.encode_delta(9, (3, 5), [2], [4], [5])
     assert d[:-4].hex() == "464d41500102000003000000" "05000000" "0900000000000000" "01000000" "02000000" \
                            "04000000" "05"
+
+
+@settings(max_examples=150, deadline=None)
+@given(which=st.sampled_from(["snap", "delta"]), pos=st.integers(0, 10**6), bit=st.integers(0, 7))
+def test_any_single_bit_flip_is_a_mapwire_error(which, pos, bit):
+    b = bytearray(SNAP if which == "snap" else DELTA)
+    b[pos % len(b)] ^= 1 << bit
+    with pytest.raises(mw.MapWireError):
+        mw.decode(bytes(b))
+
+
+@settings(max_examples=100, deadline=None)
+@given(which=st.sampled_from(["snap", "delta"]), n=st.integers(0, 200))
+def test_every_truncation_is_a_mapwire_error(which, n):
+    b = SNAP if which == "snap" else DELTA
+    with pytest.raises(mw.MapWireError):
+        mw.decode(b[: n % len(b)])
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_never_crash_the_decoder(data):
+    try:
+        mw.decode(data)
+    except mw.MapWireError:
+        pass

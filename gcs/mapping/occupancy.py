@@ -184,6 +184,8 @@ class OccupancyMap:
         Counters count beams. Returns the changed cells.
         """
         r = np.asarray(ranges_m, dtype=float)
+        if r.size == 0:
+            return CellChanges.empty()
         if r.ndim == 1:
             r = r[None, :]
         if r.ndim != 2:
