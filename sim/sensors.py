@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from sim.world import World, signed_distance
 
@@ -33,6 +34,7 @@ __all__ = [
     "MineDetector",
     "MineDetections",
     "cast_rays",
+    "cast_fans",
     "fan_scan",
     "detect_mines",
     "nearest_mine_reports",
@@ -144,6 +146,72 @@ def cast_rays(world: World, ox, oy, angle_world, max_range_m, *, include_border:
     return np.minimum(best, rmax)
 
 
+def _ray_circle_t(ox, oy, dx, dy, cx, cy, cr):
+    """First hit t >= 0 of rays against circles (broadcasting); inf where missed, 0 if inside."""
+    fx, fy = ox - cx, oy - cy
+    b = fx * dx + fy * dy
+    cc = fx * fx + fy * fy - cr * cr
+    disc = b * b - cc
+    with np.errstate(invalid="ignore"):
+        t = -b - np.sqrt(disc)
+    t = np.where(cc <= 0, 0.0, t)
+    return np.where((disc >= 0) & (t >= 0), t, np.inf)
+
+
+def _ray_segment_t(ox, oy, dx, dy, x0, y0, x1, y1):
+    """First hit t >= 0 of rays against segments (broadcasting); inf where missed."""
+    ex, ey = x1 - x0, y1 - y0
+    denom = dx * ey - dy * ex
+    qx, qy = x0 - ox, y0 - oy
+    ok = np.abs(denom) > 1e-15
+    dn = np.where(ok, denom, 1.0)
+    t = (qx * ey - qy * ex) / dn
+    u = (qx * dy - qy * dx) / dn
+    return np.where(ok & (t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
+
+
+def cast_fans(world: World, x, y, angles_world, max_range_m: float, *, include_border: bool = True) -> np.ndarray:
+    """First-hit distances for N fans at once, culling rocks out of reach with a KD-tree.
+
+    x, y: (N,); angles_world: (N, B); returns (N, B), ``max_range_m`` where nothing
+    is hit, 0 for a rover inside a rock. Same result as :func:`cast_rays`, but the
+    cost grows with the rocks within reach of each rover rather than all rocks.
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    y = np.asarray(y, dtype=float).ravel()
+    a = np.asarray(angles_world, dtype=float)
+    N, B = a.shape
+    dx, dy = np.cos(a), np.sin(a)
+    best = np.full((N, B), float(max_range_m))
+    pts = np.stack([x, y], axis=1)
+    if len(world.circles):
+        c = world.circles
+        tree = cKDTree(c[:, :2])
+        lists = tree.query_ball_point(pts, max_range_m + float(c[:, 2].max()))
+        ri = np.repeat(np.arange(N), [len(v) for v in lists])
+        if ri.size:
+            cj = np.concatenate([np.asarray(v, dtype=np.intp) for v in lists])
+            t = _ray_circle_t(x[ri, None], y[ri, None], dx[ri], dy[ri], c[cj, 0, None], c[cj, 1, None],
+                              c[cj, 2, None])
+            np.minimum.at(best, ri, t)
+    e = world.edges
+    if len(e):
+        mid = 0.5 * (e[:, :2] + e[:, 2:])
+        half = 0.5 * np.hypot(e[:, 2] - e[:, 0], e[:, 3] - e[:, 1])
+        lists = cKDTree(mid).query_ball_point(pts, max_range_m + float(half.max()))
+        ri = np.repeat(np.arange(N), [len(v) for v in lists])
+        if ri.size:
+            ej = np.concatenate([np.asarray(v, dtype=np.intp) for v in lists])
+            t = _ray_segment_t(x[ri, None], y[ri, None], dx[ri], dy[ri], *(e[ej, k, None] for k in range(4)))
+            np.minimum.at(best, ri, t)
+    if include_border:
+        for b in _border_edges(world.size):
+            best = np.minimum(best, _ray_segment_t(x[:, None], y[:, None], dx, dy, *b))
+    if len(world.polygons):
+        best[signed_distance(world, x, y) <= 0] = 0.0
+    return np.minimum(best, max_range_m)
+
+
 def fan_scan(world: World, fan: DistanceFan, x, y, theta, rng: np.random.Generator | None = None,
              *, include_border: bool = True) -> np.ndarray:
     """One scan of every rover's fan. x, y, theta: (N,). Returns ranges (N, B) metres.
@@ -158,8 +226,7 @@ def fan_scan(world: World, fan: DistanceFan, x, y, theta, rng: np.random.Generat
         raise ValueError(f"fan_scan: x {x.shape}, y {y.shape}, theta {theta.shape} must match")
     N, B = x.size, fan.beam_count
     a = theta[:, None] + fan.beam_angles_rad[None, :]
-    r = cast_rays(world, np.repeat(x, B), np.repeat(y, B), a.ravel(), fan.max_range_m,
-                  include_border=include_border).reshape(N, B)
+    r = cast_fans(world, x, y, a, fan.max_range_m, include_border=include_border).reshape(N, B)
     noisy = fan.noise_std_m > 0 or fan.outlier_prob > 0
     if noisy:
         if rng is None:

@@ -110,3 +110,16 @@ def test_nearest_report_picks_nearest():
     d = detect_mines(w, MineDetector(2.0), [20.0], [20.0], [0.0])
     detected, f, r = nearest_mine_reports(d, 1)
     assert detected[0] == 1 and f[0] == pytest.approx(0.5)
+
+
+def test_culled_fans_equal_brute_force_rays():
+    from sim.sensors import cast_fans
+    from sim.world import RandomWorldSpec, random_world
+    rng = np.random.default_rng(8)
+    w = random_world(RandomWorldSpec(size=150, rock_density_per_km2=3000, mine_count=0), rng)
+    x, y = rng.uniform(0, 150, 200), rng.uniform(0, 150, 200)
+    a = rng.uniform(-np.pi, np.pi, (200, 9))
+    fast = cast_fans(w, x, y, a, 12.0)
+    slow = cast_rays(w, np.repeat(x, 9), np.repeat(y, 9), a.ravel(), 12.0).reshape(200, 9)
+    assert_allclose(fast, slow, atol=1e-9)
+    assert (fast < 12.0).mean() > 0.2
