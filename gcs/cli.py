@@ -1,0 +1,56 @@
+"""The `gcs` command line. Each command lives in a module with a `register(subparsers)`.
+
+User mistakes (bad arguments, bad config or scenario files) print one line
+and exit with code 2; they never show a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+COMMANDS = (
+    "gcs.commands.simulate",
+    "gcs.commands.demo",
+)
+
+
+class UsageError(Exception):
+    """A user mistake detected after argument parsing (exit code 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gcs", description="fleet-gcs: MAVLink ground control for rover fleets")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
+    sub = p.add_subparsers(dest="command", required=True)
+    for mod in COMMANDS:
+        importlib.import_module(mod).register(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    from gcs.control.fuzzy import NonFiniteInputError, RuleFileError
+    from gcs.control.gains import GainsError
+    from gcs.scenario import ScenarioError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except (ScenarioError, GainsError, RuleFileError, UsageError) as e:
+        print(f"gcs {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except NonFiniteInputError as e:
+        print(f"gcs {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"gcs {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,89 @@
+"""`gcs simulate`: headless in-process run of a scenario, metrics.json and figures."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger("gcs.simulate")
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper.toml"
+
+
+def register(sub):
+    p = sub.add_parser("simulate", help="run a scenario in-process (no network) and write metrics + figures")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML file")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--controller", choices=("fuzzy", "baseline", "both"), default="both")
+    p.add_argument("--gains", type=Path, default=None, help="gains TOML (default: Table III, 50 generations)")
+    p.add_argument("--surface", action="store_true", help="use the precomputed surface tables (fast path)")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=run_command)
+
+
+def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_path: Path | None = None,
+             surface: bool = False, figures: bool = True) -> dict:
+    from gcs.closedloop import run
+    from gcs.control.formation import BaselineFormationController, FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS, load_gains
+    from gcs.metrics import summarize
+    from gcs.scenario import load_scenario
+
+    sc = load_scenario(scenario_path)
+    gains = load_gains(gains_path) if gains_path else DEFAULT_GAINS
+    out.mkdir(parents=True, exist_ok=True)
+    results, trajs = {}, {}
+    if controller in ("fuzzy", "both"):
+        c = FuzzyFormationController(sc.formation(), gains, surface=surface)
+        trajs["fuzzy"] = run(sc, c)
+        results["fuzzy"] = summarize(trajs["fuzzy"], sc)
+        results["fuzzy"]["gains"] = str(gains_path) if gains_path else "Table III, 50 generations (default)"
+    if controller in ("baseline", "both"):
+        trajs["baseline"] = run(sc, BaselineFormationController(sc.formation()))
+        results["baseline"] = summarize(trajs["baseline"], sc)
+    main = "fuzzy" if "fuzzy" in results else "baseline"
+    metrics = dict(results[main])
+    metrics["controller"] = main
+    metrics["scenario"] = str(scenario_path)
+    if main == "fuzzy" and "baseline" in results:
+        metrics["baseline"] = results["baseline"]
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if figures:
+        from gcs import figures as fig
+        from gcs.control.fuzzy import load_rulebase
+        from gcs.control.formation import RULES_DIR
+
+        tr = trajs[main]
+        extra = None
+        if "baseline" in trajs and main == "fuzzy":
+            bt = trajs["baseline"]
+            extra = {"baseline leader": (bt.x[:, 0, 0], bt.y[:, 0, 0], "k:")}
+        fig.trajectories(tr, sc, out / "trajectories.png", f"Tracking paths, {main} controller ({sc.name})",
+                         extra=extra)
+        fig.velocities(tr, out / "velocities.png", f"Forward velocities, {main} controller ({sc.name})", v_d=sc.v_d)
+        fig.control_surfaces(load_rulebase(RULES_DIR / "leader.toml"), load_rulebase(RULES_DIR / "follower.toml"), out)
+    return metrics
+
+
+def run_command(args) -> int:
+    m = simulate(args.scenario, args.out, args.controller, args.gains, args.surface, not args.no_figures)
+    _print_summary(m, args.out)
+    return 0
+
+
+def _print_summary(m: dict, out: Path):
+    def line(tag, r):
+        fol = ", ".join(f"{k} RMS {v['formation_rms']:.2f} ({v['formation_rms_pct_of_slot']:.2f} % of slot)"
+                        for k, v in r["followers"].items())
+        st = r["leader"]["settling_time_s"]
+        print(f"  {tag:8s} leader settles in {st if st is not None else 'never'} s, "
+              f"IAE {r['leader']['cross_track_iae']:.0f}; {fol}")
+
+    print(f"scenario {m['scenario']}")
+    line(m["controller"], m)
+    if "baseline" in m:
+        line("baseline", m["baseline"])
+    print(f"wrote {out / 'metrics.json'}")
+    for f in sorted(out.glob("*.png")):
+        print(f"wrote {f}")
