@@ -378,29 +378,34 @@ class SurfaceTable:
         self._strides = np.array([points ** (len(self.names) - 1 - i) for i in range(len(self.names))])
 
     def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
+        # Speed: the corner weights and gather indices are built once per call
+        # and shared by all outputs (the same products, in the same order, as
+        # prod over axes of frac / 1 - frac; results are bit-identical).
         idx = []
         frac = []
         for n in self.names:
             x = np.asarray(inputs[n], dtype=float)
-            if not np.all(np.isfinite(x)):
+            if not np.isfinite(x).all():
                 raise NonFiniteInputError(f"fuzzy input {n!r} is not finite")
-            u = (np.clip(x, -1.0, 1.0) + 1.0) / self._step
+            u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
             i = np.minimum(u.astype(np.intp), self.points - 2)
             idx.append(i)
             frac.append(u - i)
-        base = sum(i * s for i, s in zip(idx, self._strides))
+        base = 0
+        for i, s in zip(idx, self._strides):
+            base = base + i * s
+        # corners[c] = (weight, offset); bit a of c selects frac[a] (else 1 - frac[a]).
+        corners = [(1.0, 0)]
+        for axis in range(len(self.names)):
+            lo, hi = 1.0 - frac[axis], frac[axis]
+            s = int(self._strides[axis])
+            corners = [(w * lo, o) for w, o in corners] + [(w * hi, o + s) for w, o in corners]
+        gather = [base + o for _, o in corners]
         out = {}
-        d = len(self.names)
         for k, flat in self._flat.items():
             acc = 0.0
-            for corner in range(1 << d):
-                off = 0
-                w = 1.0
-                for axis in range(d):
-                    bit = (corner >> axis) & 1
-                    off = off + bit * self._strides[axis]
-                    w = w * (frac[axis] if bit else 1.0 - frac[axis])
-                acc = acc + w * flat[base + off]
+            for (w, _), g in zip(corners, gather):
+                acc = acc + w * flat[g]
             out[k] = acc
         return out
 
