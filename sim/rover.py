@@ -1,0 +1,465 @@
+"""The simulated rover process: ``python -m sim.rover``.
+
+Runs N rovers (one ``RoverFleet``) at a fixed real-time rate and connects them
+to the outside world:
+
+- over Zenoh (default): per rover, a subscriber on
+  ``fleet/<F>/rover/<sysid>/mavlink/down``, a publisher (congestion control
+  BLOCK) on ``.../mavlink/up`` and a liveliness token ``.../alive``. Multicast
+  scouting is off; endpoints are explicit (``--zenoh-connect`` /
+  ``--zenoh-listen``);
+- optionally over plain UDP (``--mavlink udpout:HOST:PORT`` or
+  ``udpin:HOST:PORT``), one socket for all rovers, so any MAVLink ground station
+  (MAVProxy, QGroundControl, MAVSDK) can talk to them.
+
+This is the only sim module that touches sockets, sessions, signals and the
+clock. Zenoh callbacks and the UDP reader run on their own threads and only put
+``(via, bytes)`` into a queue; the main thread owns the endpoint and its
+parsers. The loop is deadline-based (tick k is due at t0 + k / rate; a late
+tick never shifts the later ones) and waits on the queue, so commands are
+handled as they arrive, not at the next tick. SIGINT/SIGTERM end it cleanly.
+
+Sim time is ``now_s = t0 + time_factor * (time.monotonic() - t0)``; with
+``--time-factor 1`` it *is* ``time.monotonic()``, which the latency receipts
+(``--receipts FILE``) rely on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import queue
+import signal
+import socket
+import sys
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from protocols import keys
+from protocols.frames import WorldFrame
+from sim.kinematics import VehicleLimits
+from sim.rover_endpoint import Faults, RoverFleet, parse_starts
+
+log = logging.getLogger("sim.rover")
+
+EXIT_OK = 0
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+
+
+# ------------------------------------------------------------------ config
+
+
+@dataclass(frozen=True)
+class UdpEndpoint:
+    """``udpout:HOST:PORT`` (send to a GCS listening there; replies come back
+    to our ephemeral port) or ``udpin:HOST:PORT`` (bind there; answer whoever
+    sent last)."""
+
+    mode: str
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, text: str) -> UdpEndpoint:
+        mode, sep, rest = text.partition(":")
+        host, sep2, port_s = rest.rpartition(":")
+        if mode not in ("udpout", "udpin") or not sep or not sep2 or not host:
+            raise ValueError(f"--mavlink {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+        try:
+            port = int(port_s)
+        except ValueError:
+            raise ValueError(f"--mavlink {text!r}: port {port_s!r} is not a number") from None
+        if not 0 < port < 65536 and not (mode == "udpin" and port == 0):
+            raise ValueError(f"--mavlink {text!r}: port {port} out of range")
+        return cls(mode, host, port)
+
+
+@dataclass(frozen=True)
+class RoverConfig:
+    fleet: str
+    sysids: tuple[int, ...]
+    starts: tuple[tuple[float, float, float], ...]
+    zenoh_mode: str | None  # None = no Zenoh
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_open_timeout_s: float = 10.0
+    mavlink: UdpEndpoint | None = None
+    rate_hz: float = 50.0
+    time_factor: float = 1.0
+    duration_s: float | None = None
+    frame: WorldFrame = field(default_factory=WorldFrame)
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
+    faults: Faults = field(default_factory=Faults)
+    seed: int = 0
+    receipts: Path | None = None
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sim.rover",
+        description="Simulated ArduPilot-like rovers speaking MAVLink over Zenoh (default) and/or UDP.",
+    )
+    p.add_argument("--fleet", required=True, help="fleet name (Zenoh key space fleet/<fleet>/...)")
+    who = p.add_argument_group("which rovers (give --sysid ... or --count)")
+    who.add_argument("--sysid", type=int, action="append", default=[], help="a rover's MAVLink system id; repeat")
+    who.add_argument("--count", type=int, help="number of rovers with consecutive sysids")
+    who.add_argument("--first-sysid", type=int, default=1, help="first sysid with --count (default 1)")
+    p.add_argument("--start", action="append", default=[], metavar="X,Y,THETA_DEG",
+                   help="start pose in world units and degrees CCW from +x (east); one per rover, in sysid order. "
+                        "Default: a row along +x, --spacing apart, facing east")
+    p.add_argument("--spacing", type=float, default=5.0, help="spacing of the default start row (world units)")
+    z = p.add_argument_group("Zenoh (multicast scouting is always off)")
+    z.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="e.g. tcp/127.0.0.1:7447; repeat. Default when no --zenoh-* option: tcp/127.0.0.1:7447")
+    z.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448")
+    z.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
+    z.add_argument("--zenoh-open-timeout-s", type=float, default=10.0, help="keep retrying zenoh.open() this long")
+    z.add_argument("--no-zenoh", action="store_true", help="UDP only")
+    p.add_argument("--mavlink", metavar="udpout:HOST:PORT|udpin:HOST:PORT",
+                   help="also speak MAVLink over UDP (one socket for all rovers)")
+    t = p.add_argument_group("time")
+    t.add_argument("--rate-hz", type=float, default=50.0, help="physics/telemetry tick rate in wall time")
+    t.add_argument("--time-factor", type=float, default=1.0, help="sim seconds per wall second")
+    t.add_argument("--duration-s", type=float, help="stop after this many wall seconds (default: run until signalled)")
+    w = p.add_argument_group("world <-> MAVLink mapping")
+    w.add_argument("--metres-per-unit", type=float, default=1.0)
+    w.add_argument("--home-lat", type=float, default=0.0, help="latitude of world (0, 0), degrees")
+    w.add_argument("--home-lon", type=float, default=0.0, help="longitude of world (0, 0), degrees")
+    w.add_argument("--home-alt", type=float, default=0.0, help="altitude, metres")
+    v = p.add_argument_group("vehicle limits (world units)")
+    d = VehicleLimits()
+    v.add_argument("--max-speed", type=float, default=d.max_speed)
+    v.add_argument("--min-speed", type=float, default=d.min_speed, help="negative allows reversing")
+    v.add_argument("--max-turn-rate", type=float, default=d.max_turn_rate, help="rad/s")
+    v.add_argument("--max-accel", type=float, default=d.max_accel)
+    f = p.add_argument_group("faults (for tests)")
+    f.add_argument("--fault-rx-loss", type=float, default=0.0, help="probability to drop an incoming datagram")
+    f.add_argument("--fault-tx-loss", type=float, default=0.0, help="probability to drop an outgoing frame")
+    f.add_argument("--fault-delay-ms", type=float, default=0.0, help="added one-way delay, both directions")
+    f.add_argument("--fault-tx-bad-bytes", type=float, default=0.0, help="probability to send junk instead of a frame")
+    f.add_argument("--fault-rx-bad-bytes", type=float, default=0.0, help="probability to corrupt an incoming datagram")
+    f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+    p.add_argument("--receipts", type=Path, help="append setpoint receipts (sysid,stamp_ms,rx_s) to this CSV file")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[RoverConfig, str]:
+    """Parse and validate the command line; exits with code 2 and a message on
+    bad arguments. Returns the config and the log level."""
+    parser = _build_parser()
+    a = parser.parse_args(argv)
+    try:
+        cfg = _config_from(a)
+    except ValueError as exc:
+        parser.error(str(exc))  # exit 2, no traceback
+    return cfg, a.log_level
+
+
+def _positive(name: str, v: float) -> float:
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a positive number, got {v}")
+    return v
+
+
+def _config_from(a: argparse.Namespace) -> RoverConfig:
+    fleet = keys.validate_fleet(a.fleet)
+    if a.sysid and a.count is not None:
+        raise ValueError("give either --sysid (repeatable) or --count, not both")
+    if a.count is not None:
+        if a.count < 1:
+            raise ValueError(f"--count must be >= 1, got {a.count}")
+        sysids = tuple(range(a.first_sysid, a.first_sysid + a.count))
+    elif a.sysid:
+        sysids = tuple(a.sysid)
+    else:
+        raise ValueError("no rovers: give --sysid N (repeatable) or --count N")
+    for s in sysids:
+        keys.validate_sysid(s)
+    if len(set(sysids)) != len(sysids):
+        raise ValueError(f"duplicate --sysid values: {sorted(s for s in set(sysids) if sysids.count(s) > 1)}")
+    if a.start:
+        starts = parse_starts(a.start)
+        if len(starts) != len(sysids):
+            raise ValueError(f"{len(starts)} --start poses for {len(sysids)} rovers: give one per rover or none")
+    else:
+        starts = [(i * a.spacing, 0.0, 0.0) for i in range(len(sysids))]
+    if a.no_zenoh and (a.zenoh_connect or a.zenoh_listen):
+        raise ValueError("--no-zenoh contradicts --zenoh-connect/--zenoh-listen")
+    if a.no_zenoh and not a.mavlink:
+        raise ValueError("--no-zenoh without --mavlink leaves the rovers unreachable")
+    connect, listen = tuple(a.zenoh_connect), tuple(a.zenoh_listen)
+    if not a.no_zenoh and not connect and not listen:
+        connect = ("tcp/127.0.0.1:7447",)
+    for ep in connect + listen:
+        proto, sep, addr = ep.partition("/")
+        if not sep or not proto or not addr:
+            raise ValueError(f"Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+    if a.zenoh_mode == "client" and not connect:
+        raise ValueError("--zenoh-mode client needs --zenoh-connect (a router to connect to)")
+    if a.duration_s is not None:
+        _positive("--duration-s", a.duration_s)
+    limits = VehicleLimits(min_speed=a.min_speed, max_speed=a.max_speed, max_turn_rate=a.max_turn_rate,
+                           max_accel=a.max_accel)
+    faults = Faults(rx_loss=a.fault_rx_loss, tx_loss=a.fault_tx_loss, delay_s=a.fault_delay_ms / 1000.0,
+                    tx_bad_bytes=a.fault_tx_bad_bytes, rx_bad_bytes=a.fault_rx_bad_bytes)
+    return RoverConfig(
+        fleet=fleet,
+        sysids=sysids,
+        starts=tuple(starts),
+        zenoh_mode=None if a.no_zenoh else a.zenoh_mode,
+        zenoh_connect=connect,
+        zenoh_listen=listen,
+        zenoh_open_timeout_s=_positive("--zenoh-open-timeout-s", a.zenoh_open_timeout_s),
+        mavlink=UdpEndpoint.parse(a.mavlink) if a.mavlink else None,
+        rate_hz=_positive("--rate-hz", a.rate_hz),
+        time_factor=_positive("--time-factor", a.time_factor),
+        duration_s=a.duration_s,
+        frame=WorldFrame(home_lat_deg=a.home_lat, home_lon_deg=a.home_lon, home_alt_m=a.home_alt,
+                         metres_per_unit=a.metres_per_unit),
+        limits=limits,
+        faults=faults,
+        seed=a.seed,
+        receipts=a.receipts,
+    )
+
+
+# -------------------------------------------------------------- transports
+
+
+class LinkError(Exception):
+    """A transport could not be set up (reported, exit code 1)."""
+
+
+def zenoh_config(mode: str, connect: tuple[str, ...], listen: tuple[str, ...]):
+    """A zenoh.Config with multicast scouting and shared memory off."""
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return c
+
+
+class ZenohLink:
+    """Per-rover subscriber, BLOCK publisher and liveliness token."""
+
+    def __init__(self, cfg: RoverConfig, inbox: queue.Queue, stop: threading.Event) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        deadline = time.monotonic() + cfg.zenoh_open_timeout_s
+        while True:
+            try:
+                self.session = zenoh.open(zenoh_config(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen))
+                break
+            except zenoh.ZError as exc:  # client mode: no router answered yet
+                if time.monotonic() >= deadline or stop.is_set():
+                    raise LinkError(f"could not open a Zenoh session ({cfg.zenoh_mode}, connect="
+                                       f"{list(cfg.zenoh_connect)}, listen={list(cfg.zenoh_listen)}): {exc}") from None
+                time.sleep(0.2)
+        self._pubs = {}
+        self._decls = []
+        try:
+            for sysid in cfg.sysids:
+                self._pubs[sysid] = self.session.declare_publisher(
+                    keys.mavlink_up(cfg.fleet, sysid), congestion_control=zenoh.CongestionControl.BLOCK)
+
+                def on_sample(sample, _sysid=sysid):
+                    inbox.put((_sysid, sample.payload.to_bytes(), time.monotonic()))
+
+                self._decls.append(self.session.declare_subscriber(keys.mavlink_down(cfg.fleet, sysid), on_sample))
+                self._decls.append(self.session.liveliness().declare_token(keys.alive(cfg.fleet, sysid)))
+        except BaseException:
+            self.close()
+            raise
+
+    def send(self, sysid: int, payload: bytes) -> None:
+        self._pubs[sysid].put(payload)
+
+    def close(self) -> None:
+        for d in self._decls + list(self._pubs.values()):
+            try:
+                d.undeclare()
+            except Exception:  # already gone with the session; nothing to do
+                pass
+        self._decls, self._pubs = [], {}
+        self.session.close()
+
+
+class UdpLink:
+    """One UDP socket for all rovers; a reader thread feeds the inbox."""
+
+    def __init__(self, ep: UdpEndpoint, inbox: queue.Queue, stop: threading.Event) -> None:
+        self.ep = ep
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(0.2)
+        if ep.mode == "udpin":
+            self.sock.bind((ep.host, ep.port))
+            self.peer = None
+        else:
+            self.sock.bind(("0.0.0.0", 0))
+            self.peer = (socket.gethostbyname(ep.host), ep.port)
+        self._stop = stop
+        self._inbox = inbox
+        self._thread = threading.Thread(target=self._read, name="udp-reader", daemon=True)
+        self._thread.start()
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            except OSError:
+                return  # socket closed
+            if self.ep.mode == "udpin":
+                self.peer = addr
+            self._inbox.put((None, data, time.monotonic()))
+
+    def send(self, payload: bytes) -> None:
+        if self.peer is None:
+            return  # udpin: nobody has talked to us yet
+        try:
+            self.sock.sendto(payload, self.peer)
+        except OSError as exc:  # e.g. ECONNREFUSED from an earlier datagram: the GCS is not up yet
+            log.debug("udp send failed: %s", exc)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.sock.close()
+        self._thread.join(timeout=2.0)
+
+
+# -------------------------------------------------------------------- run
+
+
+def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
+    stop = stop or threading.Event()
+    inbox: queue.Queue = queue.Queue()
+    t0 = time.monotonic()
+
+    def sim_now(wall: float) -> float:
+        return t0 + cfg.time_factor * (wall - t0)
+
+    fleet = RoverFleet(
+        cfg.sysids, cfg.starts, now_s=sim_now(t0), frame=cfg.frame, limits=cfg.limits, faults=cfg.faults,
+        rng=np.random.default_rng(cfg.seed),
+    )
+    zlink = udp = None
+    receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None
+    try:
+        if cfg.zenoh_mode is not None:
+            zlink = ZenohLink(cfg, inbox, stop)
+        if cfg.mavlink is not None:
+            udp = UdpLink(cfg.mavlink, inbox, stop)
+        log.info("%d rover(s) sysid %s fleet %r up: zenoh %s connect=%s listen=%s; udp %s%s; %.0f Hz x%.2f",
+                 len(cfg.sysids), _ids(cfg.sysids), cfg.fleet, cfg.zenoh_mode or "off", list(cfg.zenoh_connect),
+                 list(cfg.zenoh_listen), f"{cfg.mavlink.mode}:{cfg.mavlink.host}:{cfg.mavlink.port}" if udp else "off",
+                 f" (local port {udp.local_port})" if udp else "", cfg.rate_hz, cfg.time_factor)
+
+        def send(out) -> None:
+            if not out:
+                return
+            batches: dict[int, list[bytes]] = defaultdict(list)
+            for sysid, frame in out:
+                batches[sysid].append(frame)
+            for sysid, frames in batches.items():
+                payload = b"".join(frames)
+                if zlink is not None:
+                    zlink.send(sysid, payload)
+                if udp is not None:
+                    udp.send(payload)
+
+        period = 1.0 / cfg.rate_hz
+        k = 0
+        overruns = 0
+        end = None if cfg.duration_s is None else t0 + cfg.duration_s
+        next_flush = t0 + 1.0
+        while not stop.is_set():
+            due = t0 + k * period
+            now = time.monotonic()
+            if end is not None and now >= end:
+                break
+            if now < due:
+                try:
+                    via, data, rx = inbox.get(timeout=min(due - now, 0.1))
+                except queue.Empty:
+                    continue
+                send(fleet.receive(data, sim_now(rx), via=via))
+                continue
+            send(fleet.tick(sim_now(now)))
+            # next deadline on the grid; skip missed ticks instead of bursting
+            late = int((now - due) / period)
+            if late:
+                overruns += late
+            k += 1 + late
+            if receipts_file is not None and now >= next_flush:
+                _write_receipts(receipts_file, fleet)
+                next_flush = now + 1.0
+        log.info("stopping: %d tick(s) skipped as late; link counters %s", overruns, fleet.link_counters())
+        return EXIT_OK
+    finally:
+        if receipts_file is not None:
+            _write_receipts(receipts_file, fleet)
+            receipts_file.close()
+        if udp is not None:
+            udp.close()
+        if zlink is not None:
+            zlink.close()
+
+
+def _write_receipts(f, fleet: RoverFleet) -> None:
+    r = fleet.drain_receipts()
+    for sysid, stamp, rx in r:
+        f.write(f"{int(sysid)},{int(stamp)},{rx:.6f}\n")
+    f.flush()
+
+
+def _ids(sysids) -> str:
+    s = list(sysids)
+    if len(s) > 6 and s == list(range(s[0], s[0] + len(s))):
+        return f"{s[0]}..{s[-1]}"
+    return ",".join(map(str, s))
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg, level = parse_args(argv)
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        return run(cfg, stop)
+    except LinkError as exc:
+        log.error("%s", exc)
+        return EXIT_RUNTIME
+    except OSError as exc:  # e.g. --mavlink udpin port already in use
+        log.error("I/O error: %s", exc)
+        return EXIT_RUNTIME
+
+
+if __name__ == "__main__":
+    sys.exit(main())
