@@ -94,7 +94,11 @@ class MapParams:
 @dataclass(frozen=True, eq=False)
 class CellChanges:
     """Cells changed by one update: rows, cols (K,) intp; values (K,) uint8 BIT_* flags
-    (the cell's full new value: rock | mine << 1 | swept << 2). Unique, row-major sorted."""
+    (the cell's full new value: rock | mine << 1 | swept << 2). Unique, row-major sorted.
+
+    A non-empty CellChanges means the map's ``seq`` went up by exactly one:
+    ``encode_delta(m.seq, m.grid.shape, ch.rows, ch.cols, ch.values)`` right after
+    the update call is the matching MAPWIRE delta."""
 
     rows: np.ndarray
     cols: np.ndarray
@@ -110,7 +114,12 @@ class CellChanges:
 
     @staticmethod
     def merge(parts) -> "CellChanges":
-        """Union of several changes against the same map, values taken from the last."""
+        """Union of several changes against the same map, values taken from the last.
+
+        For display/diffing only: every non-empty update bumps ``OccupancyMap.seq``
+        by one, so on the wire publish one MAPWIRE delta per non-empty CellChanges
+        (with the map's seq right after that update), not a merged one.
+        """
         parts = [p for p in parts if len(p)]
         if not parts:
             return CellChanges.empty()
