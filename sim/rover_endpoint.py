@@ -48,6 +48,7 @@ import numpy as np
 from protocols import profile as P
 from protocols.codec import CommandLong, MavCodec, PositionTargetLocalNed, SetMode
 from protocols.frames import WorldFrame
+from protocols.keys import validate_sysid
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
 from sim.rover_modes import MODE_INPUTS, Action, Input, transition
 
@@ -137,7 +138,7 @@ class RoverFleet:
         intervals_s: dict[int, float] | None = None,
         max_receipts: int = 1_000_000,
     ) -> None:
-        sysids = [int(s) for s in sysids]
+        sysids = [validate_sysid(s) for s in sysids]  # MAVLink: 1..255 per network
         if not sysids:
             raise ValueError("at least one sysid is needed")
         if len(set(sysids)) != len(sysids):
