@@ -165,3 +165,15 @@ def test_rules_file_errors_name_the_problem():
         rulebase_from_dict(_base(rules={"columns": ["a", "u"], "rows": ["N P", "Z Z", "Q N"]}))
     with pytest.raises(RuleFileError, match="not a multiple"):
         rulebase_from_dict(_base(universe={"points": 20}))
+
+
+def test_chunked_evaluation_equals_single_pass():
+    rb = load_rulebase(RULES / "follower.toml")
+    eng = MamdaniEngine(rb)
+    rng = np.random.default_rng(11)
+    pts = {k: rng.uniform(-1.2, 1.2, 1000) for k in rb.input_names}
+    whole = eng.evaluate(pts)
+    eng.chunk = 64
+    parts = eng.evaluate(pts)
+    for k in whole:
+        np.testing.assert_array_equal(whole[k], parts[k])

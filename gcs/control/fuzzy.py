@@ -341,7 +341,22 @@ class MamdaniEngine:
             out.append(c)
         return out
 
+    #: Rovers per chunk: large batches are split so the working set stays in cache.
+    chunk = 2048
+
     def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
+        n = max((np.size(v) for v in inputs.values()), default=0)
+        if n > self.chunk:
+            arrays = {k: np.broadcast_to(np.asarray(v, dtype=float), (n,)) for k, v in inputs.items()}
+            out = {v.name: np.empty(n) for v in self.rulebase.outputs}
+            for s in range(0, n, self.chunk):
+                part = self._evaluate({k: v[s : s + self.chunk] for k, v in arrays.items()})
+                for k, v in part.items():
+                    out[k][s : s + self.chunk] = v
+            return out
+        return self._evaluate(inputs)
+
+    def _evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
         cuts = self.cuts(inputs)
         return {
             var.name: d.centroid(c) for var, d, c in zip(self.rulebase.outputs, self._defuzz, cuts)
