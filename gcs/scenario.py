@@ -17,7 +17,6 @@ the CLI turns that into a one-line message and exit code 2.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 from gcs.control.actuator import ActuatorModel
 from gcs.control.formation import Formation
 from gcs.control.path import ArcPath, LinePath
+from gcs.control.tomlfile import read_toml
 
 
 class ScenarioError(ValueError):
@@ -120,12 +120,7 @@ def _vec(v, n, key, source):
 
 def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: scenario file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, ScenarioError, "scenario file")
     return scenario_from_dict(data, str(path))
 
 

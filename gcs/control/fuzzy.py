@@ -25,12 +25,13 @@ All evaluation takes arrays of shape (N,) and returns arrays of shape (N,).
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from itertools import product
 from pathlib import Path
 
 import numpy as np
+
+from .tomlfile import read_toml
 
 
 class RuleFileError(ValueError):
@@ -104,12 +105,7 @@ _ALLOWED_TOP = {"universe", "inputs", "outputs", "rules", "completed"}
 def load_rulebase(path: str | Path) -> RuleBase:
     """Load a rules file (TOML). Errors name the file and the offending key/row."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RuleFileError(f"{path}: rules file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise RuleFileError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, RuleFileError, "rules file")
     return rulebase_from_dict(data, source=str(path))
 
 

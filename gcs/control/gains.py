@@ -21,11 +21,12 @@ Follower (gcs/control/follower.py), eq. 7-9:
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
+
+from .tomlfile import read_toml
 
 GAIN_NAMES = ("K_e", "K_de", "K_Ex", "K_dEx", "K_Ey", "K_dEy", "K_v", "K_dv", "K_delta", "K_ddelta")
 
@@ -110,12 +111,7 @@ def validate(values: dict, source: str = "<gains>") -> Gains:
 
 def load_gains(path: str | Path) -> Gains:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise GainsError(f"{path}: gains file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise GainsError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, GainsError, "gains file")
     extra = set(data) - {"gains", "meta"}
     if extra:
         raise GainsError(f"{path}: unknown key {sorted(extra)[0]!r} (expected [gains] and optional [meta])")
