@@ -28,6 +28,10 @@ counter            what was dropped
                    setpoints, latitudes outside +-90 deg, ...
 ``ignored``        a valid frame of a type outside the profile (counted per
                    type in :attr:`MavCodec.ignored_types`)
+``invalid_beams``  single OBSTACLE_DISTANCE readings (not frames) that are
+                   impossible (below min_distance, above max_distance + 1 and
+                   not UINT16_MAX); they are decoded as NaN (unknown), the rest
+                   of the frame is kept. Not part of ``dropped``.
 =================  ============================================================
 
 After a bad CRC the parser rescans the rejected bytes from the second byte on,
@@ -50,6 +54,8 @@ from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict, dataclass
 from typing import Union
 
+import numpy as np
+
 from protocols import profile as P
 from protocols.mavlink import fleet_v20 as _d
 
@@ -67,6 +73,9 @@ __all__ = [
     "SetMode",
     "PositionTargetLocalNed",
     "MineDetectorScan",
+    "ObstacleDistance",
+    "OBSTACLE_DISTANCE_LEN",
+    "OBSTACLE_DISTANCE_UNKNOWN_CM",
     "Event",
     "EVENT_TYPES",
 ]
@@ -263,6 +272,52 @@ class MineDetectorScan:
     right_m: float
 
 
+#: Length of OBSTACLE_DISTANCE.distances and its "unknown / not used" value.
+OBSTACLE_DISTANCE_LEN = 72
+OBSTACLE_DISTANCE_UNKNOWN_CM = 65535
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ObstacleDistance:
+    """OBSTACLE_DISTANCE (330), decoded the way ArduPilot's AP_Proximity_MAV reads it.
+
+    ``ranges_m`` (n,) float64, read-only: metres; ``nan`` = unknown / not used
+    (UINT16_MAX, or an impossible reading, counted in ``invalid_beams``);
+    ``inf`` = no obstacle within ``max_distance_m`` (the wire's max_distance + 1).
+    ``n = min(round(360 / |increment|), 72)``: the slots ArduPilot reads.
+
+    ``beam_angles_rad`` (n,) float64, read-only: each slot's direction in the
+    sensor's ``frame``, in the **world convention: counter-clockwise positive,
+    0 = forward**, wrapped to (-pi, pi]. The wire's angles are clockwise
+    positive (slot j at ``angle_offset + j * increment`` degrees, as ArduPilot
+    computes ``mid_angle``), so ``beam_angles_rad[j] = -radians(angle_offset_deg
+    + j * increment_deg)``. For ``frame`` MAV_FRAME_BODY_FRD (12) that is the
+    body frame of :mod:`sim.sensors` and ``OccupancyMap.update_fan``: a world
+    bearing is ``theta + beam_angles_rad[j]``. ``increment_deg`` is the one
+    used (increment_f when non-zero, else the uint8 increment)."""
+
+    sysid: int
+    compid: int
+    time_usec: int
+    sensor_type: int
+    frame: int
+    min_distance_m: float
+    max_distance_m: float
+    increment_deg: float
+    angle_offset_deg: float
+    ranges_m: np.ndarray
+    beam_angles_rad: np.ndarray
+
+    @property
+    def is_body_frame(self) -> bool:
+        return self.frame == _d.MAV_FRAME_BODY_FRD
+
+    @property
+    def known(self) -> np.ndarray:
+        """(n,) bool: slots that carry a reading (a return or 'nothing in range')."""
+        return ~np.isnan(self.ranges_m)
+
+
 Event = Union[
     Heartbeat,
     GlobalPosition,
@@ -275,6 +330,7 @@ Event = Union[
     SetMode,
     PositionTargetLocalNed,
     MineDetectorScan,
+    ObstacleDistance,
 ]
 EVENT_TYPES = Event.__args__  # type: ignore[attr-defined]
 
@@ -293,6 +349,7 @@ class CodecCounters:
     other_target: int = 0
     invalid_value: int = 0
     ignored: int = 0
+    invalid_beams: int = 0
 
     @property
     def dropped(self) -> int:
@@ -401,6 +458,37 @@ def _mine_scan(m, s, c):
     return MineDetectorScan(s, c, m.time_boot_ms, m.detector_radius_m, bool(m.detected), m.forward_m, m.right_m)
 
 
+def _obstacle_distance(m, s, c, counter: Counter):
+    inc = m.increment_f if m.increment_f != 0 else float(m.increment)
+    _finite(inc, m.angle_offset)
+    # ArduPilot drops a frame with no increment; |increment| > 360 has no meaning;
+    # max_distance 65534/65535 leaves no room for "max + 1 = nothing".
+    if inc == 0 or abs(inc) > 360.0 or abs(m.angle_offset) > 360.0:
+        raise _Invalid
+    if m.max_distance == 0 or m.max_distance >= OBSTACLE_DISTANCE_UNKNOWN_CM - 1 or m.min_distance > m.max_distance:
+        raise _Invalid
+    n = min(int(360.0 / abs(inc) + 0.5), OBSTACLE_DISTANCE_LEN)
+    cm = np.asarray(m.distances[:n], dtype=np.int64)
+    unknown = cm == OBSTACLE_DISTANCE_UNKNOWN_CM
+    nothing = cm == m.max_distance + 1
+    bad = ~unknown & ~nothing & ((cm < m.min_distance) | (cm > m.max_distance))
+    if bad.any():
+        counter["invalid_beams"] += int(bad.sum())
+    r = cm * 0.01
+    r[nothing] = np.inf
+    r[unknown | bad] = np.nan
+    cw = math.radians(m.angle_offset) + np.arange(n) * math.radians(inc)
+    ang = -cw
+    ang = np.mod(ang + np.pi, 2 * np.pi) - np.pi
+    ang[ang <= -np.pi] += 2 * np.pi
+    r.flags.writeable = False
+    ang.flags.writeable = False
+    return ObstacleDistance(
+        s, c, m.time_usec, m.sensor_type, m.frame, m.min_distance * 0.01, m.max_distance * 0.01, float(inc),
+        float(m.angle_offset), r, ang,
+    )
+
+
 #: Explicit dispatch table: message id -> converter. Every other valid message
 #: of the dialect is counted as ``ignored``.
 _DECODERS: dict[int, Callable] = {
@@ -415,7 +503,10 @@ _DECODERS: dict[int, Callable] = {
     _d.MAVLINK_MSG_ID_SET_MODE: _set_mode,
     _d.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _position_target,
     _d.MAVLINK_MSG_ID_MINE_DETECTOR_SCAN: _mine_scan,
+    _d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: _obstacle_distance,
 }
+#: Decoders that also count per-item problems (take the codec's counter).
+_COUNTING_DECODERS = frozenset({_d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE})
 
 
 def _check_id(name: str, value: int) -> int:
@@ -565,7 +656,10 @@ class MavCodec:
             return
         header = msg.get_header()
         try:
-            event = decoder(msg, header.srcSystem, header.srcComponent)
+            if mid in _COUNTING_DECODERS:
+                event = decoder(msg, header.srcSystem, header.srcComponent, n)
+            else:
+                event = decoder(msg, header.srcSystem, header.srcComponent)
         except _Invalid:
             n["invalid_value"] += 1
             return
@@ -783,6 +877,82 @@ class MavCodec:
                 int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, detector_radius_m, 1 if detected else 0, forward_m, right_m
             )
         )
+
+    def obstacle_distance(
+        self,
+        *,
+        time_usec: int,
+        ranges_m: Sequence[float],
+        angle_offset_deg: float,
+        increment_deg: float,
+        min_distance_m: float,
+        max_distance_m: float,
+        sensor_type: int = _d.MAV_DISTANCE_SENSOR_LASER,
+        frame: int = _d.MAV_FRAME_BODY_FRD,
+    ) -> bytes:
+        """OBSTACLE_DISTANCE (330) from up to 72 readings in metres, slot 0 at
+        ``angle_offset_deg`` and each next slot ``increment_deg`` further
+        **clockwise** (wire convention; ``DistanceFan.obstacle_distance_layout()``
+        gives both for a fan). A reading is rounded to cm; ``nan`` -> UINT16_MAX
+        (unknown), ``inf`` or above ``max_distance_m`` -> max_distance + 1
+        (nothing). Unused slots are UINT16_MAX. ``increment_f`` carries the
+        increment; the legacy uint8 ``increment`` gets it rounded (0 when it
+        does not fit in 1..255). Raises ValueError for readings below
+        ``min_distance_m`` or more readings than ArduPilot reads
+        (``round(360 / |increment|)``)."""
+        _check_finite(angle_offset_deg=angle_offset_deg, increment_deg=increment_deg,
+                      min_distance_m=min_distance_m, max_distance_m=max_distance_m)
+        if increment_deg == 0 or abs(increment_deg) > 360.0:
+            raise ValueError(f"increment_deg must be non-zero and within +-360, got {increment_deg!r}")
+        if abs(angle_offset_deg) > 360.0:
+            raise ValueError(f"angle_offset_deg must be within +-360, got {angle_offset_deg!r}")
+        min_cm, max_cm = int(round(min_distance_m * 100)), int(round(max_distance_m * 100))
+        if not 0 <= min_cm <= max_cm or not 0 < max_cm < OBSTACLE_DISTANCE_UNKNOWN_CM - 1:
+            raise ValueError(f"need 0 <= min_distance_m <= max_distance_m, max in (0, 655.33] m; "
+                             f"got {min_distance_m!r}, {max_distance_m!r}")
+        r = np.asarray(ranges_m, dtype=float).ravel()
+        slots = min(int(360.0 / abs(increment_deg) + 0.5), OBSTACLE_DISTANCE_LEN)
+        if r.size > slots:
+            raise ValueError(f"{r.size} readings, but increment {increment_deg} deg gives only {slots} slots")
+        unknown = np.isnan(r)
+        with np.errstate(invalid="ignore"):
+            cm = np.where(unknown | np.isinf(r), 0.0, np.round(r * 100.0))
+            nothing = np.isposinf(r) | (cm > max_cm)
+            below = ~unknown & ~nothing & (cm < min_cm)
+        if below.any():
+            raise ValueError(f"readings below min_distance_m {min_distance_m}: {r[below].tolist()}")
+        out = np.full(OBSTACLE_DISTANCE_LEN, OBSTACLE_DISTANCE_UNKNOWN_CM, dtype=np.int64)
+        vals = np.where(nothing, max_cm + 1, cm).astype(np.int64)
+        vals[unknown] = OBSTACLE_DISTANCE_UNKNOWN_CM
+        out[: r.size] = vals
+        inc_u8 = int(round(increment_deg)) if 1 <= round(increment_deg) <= 255 else 0
+        return self._pack(
+            _d.MAVLink_obstacle_distance_message(
+                int(time_usec) % (1 << 64), int(sensor_type), out.tolist(), inc_u8, min_cm, max_cm,
+                float(increment_deg), float(angle_offset_deg), int(frame),
+            )
+        )
+
+    def obstacle_distance_raw(self, **fields) -> bytes:
+        """OBSTACLE_DISTANCE with any field values, unchecked (tests, fault injection)."""
+        defaults = dict(time_usec=0, sensor_type=_d.MAV_DISTANCE_SENSOR_LASER,
+                        distances=[OBSTACLE_DISTANCE_UNKNOWN_CM] * OBSTACLE_DISTANCE_LEN, increment=0,
+                        min_distance=0, max_distance=2000, increment_f=5.0, angle_offset=0.0,
+                        frame=_d.MAV_FRAME_BODY_FRD)
+        unknown = set(fields) - set(defaults)
+        if unknown:
+            raise ValueError(f"unknown OBSTACLE_DISTANCE fields: {sorted(unknown)}")
+        defaults.update(fields)
+        return self._pack(_d.MAVLink_obstacle_distance_message(**defaults))
+
+    def mine_detector_scan_raw(self, **fields) -> bytes:
+        """MINE_DETECTOR_SCAN with any field values, unchecked (tests, fault injection)."""
+        defaults = dict(time_boot_ms=0, detector_radius_m=1.5, detected=0, forward_m=math.nan, right_m=math.nan)
+        unknown = set(fields) - set(defaults)
+        if unknown:
+            raise ValueError(f"unknown MINE_DETECTOR_SCAN fields: {sorted(unknown)}")
+        defaults.update(fields)
+        return self._pack(_d.MAVLink_mine_detector_scan_message(**defaults))
 
 
 def _i16(x: float) -> int:
