@@ -1,0 +1,115 @@
+"""Per-rover bring-up and supervision on the GCS side, as ONE table (h2 style).
+
+    discover by HEARTBEAT -> SET_MESSAGE_INTERVAL for telemetry -> arm -> GUIDED
+    -> ACTIVE (setpoints flow); retried on timeout; LOST after the heartbeat
+    timeout; REFUSED while the rover's sysid is heard on two links; STOPPED
+    after shutdown (HOLD sent).
+
+``transition(phase, input) -> (action, next_phase)`` looks the pair up in
+``TABLE``. The table is complete (every pair is listed; the test checks every
+pair); should a pair ever be missing, the rover goes to ``SAFE`` = PAUSED (no
+setpoints: ArduPilot stops it 3 s later) with action STOP_COMMANDING.
+
+Heartbeats are classified by the caller: HEARTBEAT_GUIDED (armed and in
+GUIDED) or HEARTBEAT_OTHER. An operator who switches a rover out of GUIDED
+(or disarms it) pauses it; switching it back to GUIDED, armed, resumes it.
+The GCS never fights the operator.
+"""
+
+from __future__ import annotations
+
+import enum
+from itertools import product
+
+
+class Phase(enum.Enum):
+    WAIT_HEARTBEAT = "waiting for heartbeat"
+    REQUEST_STREAMS = "requesting telemetry streams"
+    ARMING = "arming"
+    SET_GUIDED = "switching to GUIDED"
+    ACTIVE = "active"
+    PAUSED = "paused (not armed in GUIDED)"
+    LOST = "lost"
+    REFUSED = "refused (duplicate sysid)"
+    STOPPED = "stopped"
+
+
+class Input(enum.Enum):
+    HEARTBEAT_GUIDED = "heartbeat: armed, GUIDED"
+    HEARTBEAT_OTHER = "heartbeat: not armed in GUIDED"
+    STREAMS_DONE = "all SET_MESSAGE_INTERVAL answered"
+    ARM_ACCEPTED = "arm accepted"
+    GUIDED_ACCEPTED = "GUIDED accepted"
+    REJECTED = "command rejected"
+    TIMEOUT = "retry timer expired"
+    LINK_LOST = "no heartbeat within the lost timeout"
+    DUPLICATE = "sysid heard on two links"
+    DUPLICATE_CLEARED = "sysid heard on one link again"
+    STOP = "shutdown"
+
+
+class Action(enum.Enum):
+    NONE = "none"
+    REQUEST_STREAMS = "send SET_MESSAGE_INTERVAL for every telemetry stream"
+    ARM = "send arm"
+    SET_GUIDED = "send DO_SET_MODE GUIDED"
+    START_COMMANDING = "start sending setpoints"
+    STOP_COMMANDING = "stop sending setpoints"
+    REPORT_LOST = "report lost, stop sending setpoints"
+    REFUSE = "report duplicate, refuse to command"
+    HOLD = "send DO_SET_MODE HOLD"
+
+
+#: Phases in which the GCS has a request outstanding (the retry timer runs).
+RETRYING = {Phase.REQUEST_STREAMS: Action.REQUEST_STREAMS, Phase.ARMING: Action.ARM,
+            Phase.SET_GUIDED: Action.SET_GUIDED}
+#: Phases in which the heartbeat timeout is supervised.
+SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED, Phase.ACTIVE, Phase.PAUSED})
+
+SAFE = Phase.PAUSED
+
+
+def _build() -> dict[tuple[Phase, Input], tuple[Action, Phase]]:
+    t: dict[tuple[Phase, Input], tuple[Action, Phase]] = {}
+    # Default: nothing happens.
+    for ph, inp in product(Phase, Input):
+        t[ph, inp] = (Action.NONE, ph)
+    # Discovery (first time, or after a loss: the rover may have rebooted).
+    for ph in (Phase.WAIT_HEARTBEAT, Phase.LOST):
+        t[ph, Input.HEARTBEAT_GUIDED] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
+        t[ph, Input.HEARTBEAT_OTHER] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
+    # Bring-up steps, each retried on timeout; a rejection waits for the retry.
+    t[Phase.REQUEST_STREAMS, Input.STREAMS_DONE] = (Action.ARM, Phase.ARMING)
+    t[Phase.ARMING, Input.ARM_ACCEPTED] = (Action.SET_GUIDED, Phase.SET_GUIDED)
+    t[Phase.SET_GUIDED, Input.GUIDED_ACCEPTED] = (Action.START_COMMANDING, Phase.ACTIVE)
+    for ph, act in RETRYING.items():
+        t[ph, Input.TIMEOUT] = (act, ph)
+    # Operator takes over / hands back.
+    t[Phase.ACTIVE, Input.HEARTBEAT_OTHER] = (Action.STOP_COMMANDING, Phase.PAUSED)
+    t[Phase.PAUSED, Input.HEARTBEAT_GUIDED] = (Action.START_COMMANDING, Phase.ACTIVE)
+    # Link loss.
+    for ph in SUPERVISED:
+        t[ph, Input.LINK_LOST] = (Action.REPORT_LOST, Phase.LOST)
+    # Duplicate sysid: refuse from anywhere but STOPPED; only clearing leaves it.
+    for ph in Phase:
+        if ph not in (Phase.REFUSED, Phase.STOPPED):
+            t[ph, Input.DUPLICATE] = (Action.REFUSE, Phase.REFUSED)
+    t[Phase.REFUSED, Input.DUPLICATE_CLEARED] = (Action.NONE, Phase.WAIT_HEARTBEAT)
+    # Shutdown: HOLD wherever we may have armed or steered it; never to a refused one.
+    for ph in Phase:
+        if ph is Phase.STOPPED:
+            continue
+        act = Action.NONE if ph in (Phase.WAIT_HEARTBEAT, Phase.REFUSED) else Action.HOLD
+        t[ph, Input.STOP] = (act, Phase.STOPPED)
+    return t
+
+
+TABLE: dict[tuple[Phase, Input], tuple[Action, Phase]] = _build()
+
+
+def transition(phase: Phase, inp: Input) -> tuple[Action, Phase]:
+    """The one place where a rover's phase changes."""
+    try:
+        return TABLE[phase, inp]
+    except KeyError:
+        return Action.STOP_COMMANDING, SAFE

@@ -1,0 +1,453 @@
+"""The fleet core: per-rover state from telemetry, link supervision, bring-up,
+and one ``tick(now_s)`` for the whole fleet. Pure: no sockets, no clock, no
+files; time is always a parameter, MAVLink bytes never appear here (the I/O
+shell encodes what ``tick`` and ``on_event`` ask for).
+
+One rover per slot; slot 0 is the formation leader, slot order is the
+scenario's robot order. State is arrays of shape (R,); events are applied one
+by one (they arrive one by one); supervision and control are vectorised.
+
+Data flow::
+
+    events (protocols.codec) -> on_event(slot, ev, now_s) -> [Send]
+    tick(now_s): supervisor (lost / duplicate / retry timers) -> [Send]
+                 -> formation controller on predicted poses -> limits
+                 -> setpoints (forward_m_s, yaw_rate_rad_s NED) for ACTIVE rovers
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocols import profile as P
+from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, LocalPosition, StatusText, SysStatus
+from protocols.frames import WorldFrame, yaw_ned_to_theta
+
+from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
+
+log = logging.getLogger("gcs.fleet")
+
+PHASES: tuple[Phase, ...] = tuple(Phase)
+_CODE = {ph: i for i, ph in enumerate(PHASES)}
+_RETRYING_CODES = np.array([_CODE[p] for p in RETRYING])
+_SUPERVISED_CODES = np.array([_CODE[p] for p in SUPERVISED])
+ACTIVE = _CODE[Phase.ACTIVE]
+REFUSED = _CODE[Phase.REFUSED]
+
+
+@dataclass(frozen=True)
+class RoverSlot:
+    """One rover of the fleet: its role name, expected sysid and link (for messages)."""
+
+    name: str
+    sysid: int
+    link: str
+
+
+@dataclass(frozen=True)
+class FleetParams:
+    lost_timeout_s: float = P.DEFAULT_LINK_LOST_TIMEOUT_S
+    retry_s: float = 1.0
+    telemetry_intervals_s: dict = field(default_factory=lambda: dict(P.GCS_REQUESTED_INTERVALS_S))
+    #: dead-reckon each pose from its telemetry time to the tick time (v, omega held)
+    predict: bool = True
+    max_prediction_s: float = 1.0
+    #: mission length (s of the fleet clock); None = until stopped
+    duration_s: float | None = None
+    nominal_dt_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("lost_timeout_s", "retry_s", "max_prediction_s", "nominal_dt_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"duration_s must be > 0, got {self.duration_s!r}")
+
+
+@dataclass(frozen=True)
+class Send:
+    """A bring-up/shutdown command the shell must encode and send to a slot."""
+
+    slot: int
+    action: Action
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    sends: tuple[Send, ...]
+    send_mask: np.ndarray  # (R,) bool: send a setpoint to these slots
+    forward_m_s: np.ndarray  # (R,)
+    yaw_rate_rad_s: np.ndarray  # (R,) NED, positive = right turn
+    done: bool  # the mission duration is over
+
+
+class Fleet:
+    """The whole fleet's state and its one tick.
+
+    ``path``, ``ref_lead``, ``v_d`` describe the reference point (as in
+    gcs.closedloop: s_ref = s0 + v_d * t, s0 = projection of the leader at
+    mission start + ref_lead); ``controller`` is a formation controller
+    (gcs.control.formation); ``limit(v, w, v_prev, dt)`` the actuator limits.
+    """
+
+    def __init__(self, slots, *, controller, path, ref_lead: float, v_d: float, limit, frame: WorldFrame,
+                 params: FleetParams = FleetParams()) -> None:
+        if not slots:
+            raise ValueError("a fleet needs at least one rover")
+        sysids = [s.sysid for s in slots]
+        if len(set(sysids)) != len(sysids):
+            raise ValueError(f"two slots expect the same sysid: {sysids}")
+        self.slots = tuple(slots)
+        self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
+        self.limit, self.frame, self.params = limit, frame, params
+        r = len(slots)
+        self.n = r
+        self._slot_of_sysid = {s.sysid: i for i, s in enumerate(slots)}
+        self.phase = np.full(r, _CODE[Phase.WAIT_HEARTBEAT], dtype=np.int16)
+        self.retry_due_s = np.full(r, math.inf)
+        self.attempts = np.zeros(r, dtype=np.int64)
+        self.streams_answered = np.zeros(r, dtype=np.int64)
+        self.last_heartbeat_s = np.full(r, -math.inf)
+        self.mode = np.full(r, -1, dtype=np.int64)
+        self.armed = np.zeros(r, dtype=bool)
+        # pose in world units, with the fleet-clock time it was received
+        self.have_pose = np.zeros(r, dtype=bool)
+        self.x, self.y, self.th = np.zeros(r), np.zeros(r), np.zeros(r)
+        self.v, self.omega = np.zeros(r), np.zeros(r)
+        self.pose_s = np.full(r, -math.inf)
+        self.have_attitude = np.zeros(r, dtype=bool)
+        self.local_ne = np.full((r, 2), math.nan)
+        self.last_cmd_v = np.zeros(r)
+        self.lost_since_s = np.full(r, math.nan)
+        self.last_text: list[str | None] = [None] * r
+        self.sys_status: list[dict | None] = [None] * r
+        # sysid -> {slot whose link heard it: last heartbeat time}
+        self._heard: dict[int, dict[int, float]] = {}
+        self._foreign_logged: set[tuple[int, int]] = set()
+        self.duplicates: dict[int, tuple[int, ...]] = {}  # sysid -> slots whose links carry it
+        self.counts = {"events": 0, "foreign_sysid": 0, "nonfinite_setpoints": 0, "rejected": 0, "ticks": 0}
+        # mission
+        self.mission_start_s: float | None = None
+        self._s0 = 0.0
+        self._ctl_state = controller.initial_state(1)
+        self._last_ctl_s: float | None = None
+        self.recording: list[tuple] = []
+        self.record = True
+        self._last_tick_s = -math.inf
+
+    # --------------------------------------------------------------- helpers
+
+    def phase_of(self, slot: int) -> Phase:
+        return PHASES[int(self.phase[slot])]
+
+    def _label(self, i: int) -> str:
+        s = self.slots[i]
+        return f"rover {s.name!r} (sysid {s.sysid}, {s.link})"
+
+    def _apply(self, i: int, inp: Input, now_s: float) -> list[Send]:
+        before = self.phase_of(i)
+        action, after = transition(before, inp)
+        self.phase[i] = _CODE[after]
+        if after is not before:
+            log.info("%s: %s -> %s (%s)", self._label(i), before.name, after.name, inp.value)
+        sends: list[Send] = []
+        if action in (Action.REQUEST_STREAMS, Action.ARM, Action.SET_GUIDED, Action.HOLD):
+            sends.append(Send(i, action))
+        if after in RETRYING:
+            if action is not Action.NONE:
+                self.retry_due_s[i] = now_s + self.params.retry_s
+                self.attempts[i] = self.attempts[i] + 1 if after is before else 1
+                if action is Action.REQUEST_STREAMS:
+                    self.streams_answered[i] = 0
+                if after is before:
+                    log.warning("%s: no answer while %s, retrying (attempt %d)", self._label(i), after.value,
+                                self.attempts[i])
+        else:
+            self.retry_due_s[i] = math.inf
+        if action is Action.REPORT_LOST:
+            self.lost_since_s[i] = now_s
+            log.warning("%s LOST: no HEARTBEAT for %.1f s", self._label(i), now_s - self.last_heartbeat_s[i])
+        elif before is Phase.LOST and after is not Phase.LOST:
+            log.warning("%s is back after %.1f s", self._label(i), now_s - self.lost_since_s[i])
+            self.lost_since_s[i] = math.nan
+        elif action is Action.REFUSE:
+            s = self.slots[i].sysid
+            others = [self.slots[j].link for j in self.duplicates.get(s, ()) if j != i]
+            log.error("%s REFUSED: a vehicle with sysid(s) %s is heard on more than one link (%s); not commanding "
+                      "it until only one link carries each sysid (check SYSID_THISMAV)", self._label(i),
+                      sorted(k for k, v in self.duplicates.items() if i in v), ", ".join(others) or "another link")
+        elif action is Action.STOP_COMMANDING:
+            log.warning("%s is no longer armed in GUIDED (mode %d, armed %s): setpoints paused", self._label(i),
+                        self.mode[i], bool(self.armed[i]))
+        return sends
+
+    # ---------------------------------------------------------------- events
+
+    def on_event(self, slot: int, ev, now_s: float) -> list[Send]:
+        """Apply one decoded event that arrived on ``slot``'s link."""
+        self.counts["events"] += 1
+        if isinstance(ev, Heartbeat):
+            if ev.mav_type == P.MAV_TYPE_GCS:
+                return []
+            self._heard.setdefault(ev.sysid, {})[slot] = now_s
+        if ev.sysid != self.slots[slot].sysid:
+            self.counts["foreign_sysid"] += 1
+            if (slot, ev.sysid) not in self._foreign_logged:
+                self._foreign_logged.add((slot, ev.sysid))
+                log.warning("link %s of rover %r carries sysid %d (expected %d): ignored", self.slots[slot].link,
+                            self.slots[slot].name, ev.sysid, self.slots[slot].sysid)
+            return []
+        i = slot
+        if isinstance(ev, Heartbeat):
+            self.last_heartbeat_s[i] = now_s
+            self.mode[i], self.armed[i] = ev.custom_mode, ev.armed
+            guided = ev.armed and ev.custom_mode == P.RoverMode.GUIDED
+            return self._apply(i, Input.HEARTBEAT_GUIDED if guided else Input.HEARTBEAT_OTHER, now_s)
+        if isinstance(ev, GlobalPosition):
+            heading = None if self.have_attitude[i] else ev.heading_rad
+            x, y, th = self.frame.global_to_world(ev.lat_deg, ev.lon_deg, 0.0 if heading is None else heading)
+            self.x[i], self.y[i] = x, y
+            if heading is not None:
+                self.th[i] = th
+            k = self.frame.metres_per_unit
+            speed = math.hypot(ev.vn_m_s, ev.ve_m_s) / k
+            # sign: reverse when the velocity points behind the heading
+            ve, vn = math.cos(self.th[i]), math.sin(self.th[i])
+            self.v[i] = -speed if ev.ve_m_s * ve + ev.vn_m_s * vn < 0 else speed
+            self.pose_s[i] = now_s
+            self.have_pose[i] = True
+            return []
+        if isinstance(ev, Attitude):
+            self.th[i] = yaw_ned_to_theta(ev.yaw_rad)
+            self.omega[i] = -ev.yaw_rate_rad_s
+            self.have_attitude[i] = True
+            return []
+        if isinstance(ev, LocalPosition):
+            self.local_ne[i] = (ev.north_m, ev.east_m)
+            return []
+        if isinstance(ev, CommandAck):
+            return self._on_ack(i, ev, now_s)
+        if isinstance(ev, StatusText):
+            self.last_text[i] = ev.text
+            log.info("%s says: %s", self._label(i), ev.text)
+            return []
+        if isinstance(ev, SysStatus):
+            self.sys_status[i] = {"voltage_v": ev.voltage_v, "battery_remaining_pct": ev.battery_remaining_pct,
+                                  "drop_rate_comm_pct": ev.drop_rate_comm_pct, "errors_comm": ev.errors_comm}
+            return []
+        return []
+
+    def _on_ack(self, i: int, ev: CommandAck, now_s: float) -> list[Send]:
+        ph = self.phase_of(i)
+        ok = ev.result == P.MavResult.ACCEPTED
+        if ev.result == P.MavResult.IN_PROGRESS:
+            return []
+        if ph is Phase.REQUEST_STREAMS and ev.command == P.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not ok:
+                log.warning("%s refused a SET_MESSAGE_INTERVAL (%s); using its default rates", self._label(i),
+                            _result_name(ev.result))
+            self.streams_answered[i] += 1
+            if self.streams_answered[i] >= len(self.params.telemetry_intervals_s):
+                return self._apply(i, Input.STREAMS_DONE, now_s)
+            return []
+        if ph is Phase.ARMING and ev.command == P.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._ack_input(i, ok, Input.ARM_ACCEPTED, "arm", ev, now_s)
+        if ph is Phase.SET_GUIDED and ev.command in (P.MAV_CMD_DO_SET_MODE, P.SET_MODE_ACK_COMMAND):
+            return self._ack_input(i, ok, Input.GUIDED_ACCEPTED, "GUIDED", ev, now_s)
+        return []
+
+    def _ack_input(self, i, ok, accepted: Input, what: str, ev: CommandAck, now_s: float) -> list[Send]:
+        if ok:
+            return self._apply(i, accepted, now_s)
+        self.counts["rejected"] += 1
+        log.warning("%s refused %s: %s (retrying every %.1f s; for ArduPilot see its pre-arm messages)",
+                    self._label(i), what, _result_name(ev.result), self.params.retry_s)
+        return self._apply(i, Input.REJECTED, now_s)
+
+    # ------------------------------------------------------------- supervisor
+
+    def supervise(self, now_s: float) -> list[Send]:
+        sends: list[Send] = []
+        # duplicate sysids: heard on more than one link within the lost timeout
+        dup_slots: set[int] = set()
+        self.duplicates = {}
+        for sysid, heard in self._heard.items():
+            live = tuple(sorted(s for s, t in heard.items() if now_s - t <= self.params.lost_timeout_s))
+            if len(live) > 1:
+                self.duplicates[sysid] = live
+                dup_slots.update(live)
+                own = self._slot_of_sysid.get(sysid)
+                if own is not None:
+                    dup_slots.add(own)
+                    if own not in live:
+                        self.duplicates[sysid] = tuple(sorted(live + (own,)))
+        refused = self.phase == REFUSED
+        for i in sorted(dup_slots):
+            if not refused[i] and self.phase_of(i) is not Phase.STOPPED:
+                sends += self._apply(i, Input.DUPLICATE, now_s)
+        for i in np.flatnonzero(refused):
+            if int(i) not in dup_slots:
+                sends += self._apply(int(i), Input.DUPLICATE_CLEARED, now_s)
+        # lost links
+        lost = np.isin(self.phase, _SUPERVISED_CODES) & (now_s - self.last_heartbeat_s > self.params.lost_timeout_s)
+        for i in np.flatnonzero(lost):
+            sends += self._apply(int(i), Input.LINK_LOST, now_s)
+        # retry timers
+        due = np.isin(self.phase, _RETRYING_CODES) & (now_s >= self.retry_due_s)
+        for i in np.flatnonzero(due):
+            sends += self._apply(int(i), Input.TIMEOUT, now_s)
+        return sends
+
+    # ------------------------------------------------------------------ tick
+
+    def predicted_poses(self, now_s: float):
+        """Poses dead-reckoned from their telemetry time to now_s (v, omega held)."""
+        if not self.params.predict:
+            return self.x.copy(), self.y.copy(), self.th.copy()
+        age = np.clip(np.where(self.have_pose, now_s - self.pose_s, 0.0), 0.0, self.params.max_prediction_s)
+        th1 = self.th + self.omega * age
+        small = np.abs(self.omega) < 1e-9
+        w = np.where(small, 1.0, self.omega)
+        dx = np.where(small, self.v * np.cos(self.th) * age, self.v / w * (np.sin(th1) - np.sin(self.th)))
+        dy = np.where(small, self.v * np.sin(self.th) * age, -self.v / w * (np.cos(th1) - np.cos(self.th)))
+        return self.x + dx, self.y + dy, np.arctan2(np.sin(th1), np.cos(th1))
+
+    @property
+    def mission_time_s(self):
+        return None if self.mission_start_s is None else self._last_tick_s - self.mission_start_s
+
+    def tick(self, now_s: float) -> TickOutput:
+        """Supervisor -> formation controller -> limits -> setpoints, for all rovers."""
+        self.counts["ticks"] += 1
+        self._last_tick_s = now_s
+        sends = self.supervise(now_s)
+        r = self.n
+        commandable = (self.phase == ACTIVE) & self.have_pose
+        x, y, th = self.predicted_poses(now_s)
+        v = np.zeros(r)
+        w = np.zeros(r)
+        done = False
+        if self.mission_start_s is None and commandable.all():
+            self.mission_start_s = now_s
+            self._s0 = float(self.path.project(x[0], y[0])) + self.ref_lead
+            self._last_ctl_s = None
+            log.info("all %d rovers active: mission starts (reference at s = %.1f)", r, self._s0)
+        if self.mission_start_s is not None:
+            t = now_s - self.mission_start_s
+            dur = self.params.duration_s
+            done = dur is not None and t >= dur
+            dt = self.params.nominal_dt_s if self._last_ctl_s is None else min(max(now_s - self._last_ctl_s, 1e-3), 1.0)
+            self._last_ctl_s = now_s
+            s_ref = np.array([self._s0 + self.v_d * t])
+            rx, ry = self.path.point(s_ref)
+            rx, ry = np.atleast_1d(rx).astype(float), np.atleast_1d(ry).astype(float)
+            v_prev = np.where(commandable, self.last_cmd_v, self.v)[None, :]
+            vc, wc, self._ctl_state = self.controller.step(
+                t, x[None, :], y[None, :], th[None, :], rx, ry, v_prev, self._ctl_state, dt,
+                np.atleast_1d(self.path.curvature(s_ref)).astype(float))
+            vc, wc = self.limit(vc, wc, v_prev, dt)
+            v, w = np.array(vc[0], dtype=float), np.array(wc[0], dtype=float)
+            if not commandable[0]:
+                v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
+                w[:] = 0.0
+            bad = ~(np.isfinite(v) & np.isfinite(w))
+            if bad.any():
+                self.counts["nonfinite_setpoints"] += int(bad.sum())
+                v[bad] = 0.0
+                w[bad] = 0.0
+            if self.record and not done:
+                self.recording.append((t, x.copy(), y.copy(), th.copy(), v.copy(), w.copy(), float(rx[0]),
+                                       float(ry[0])))
+        self.last_cmd_v = np.where(commandable, v, self.v)
+        fwd, yaw_rate = self.frame.command_to_mavlink(v, w)
+        fwd = np.clip(np.atleast_1d(fwd), -P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S)
+        yaw_rate = np.clip(np.atleast_1d(yaw_rate), -P.SETPOINT_MAX_YAW_RATE_RAD_S, P.SETPOINT_MAX_YAW_RATE_RAD_S)
+        return TickOutput(tuple(sends), commandable, fwd, yaw_rate, done)
+
+    def stop(self, now_s: float) -> list[Send]:
+        """Shutdown: HOLD to every rover we may have armed or steered."""
+        sends: list[Send] = []
+        for i in range(self.n):
+            sends += self._apply(i, Input.STOP, now_s)
+        return sends
+
+    # ---------------------------------------------------------------- status
+
+    def status(self, now_s: float, link_counters: dict[int, dict] | None = None, link_state=None) -> dict:
+        """Fleet status for ``protocols.keys.encode_status`` (schema fleet-status/1)."""
+        rovers = []
+        for i, s in enumerate(self.slots):
+            ph = self.phase_of(i)
+            hb_age = now_s - self.last_heartbeat_s[i]
+            rover = {
+                "sysid": s.sysid, "name": s.name, "slot": i, "url": s.link, "phase": ph.name,
+                "link": ("duplicate" if ph is Phase.REFUSED else "lost" if ph is Phase.LOST
+                         else "down" if not math.isfinite(hb_age) else "up"),
+                "heartbeat_age_s": round(float(hb_age), 3) if math.isfinite(hb_age) else None,
+                "mode": int(self.mode[i]) if self.mode[i] >= 0 else None,
+                "mode_name": _mode_name(int(self.mode[i])),
+                "armed": bool(self.armed[i]),
+                "pose": ({"x": round(float(self.x[i]), 3), "y": round(float(self.y[i]), 3),
+                          "theta_deg": round(math.degrees(float(self.th[i])), 2), "v": round(float(self.v[i]), 3),
+                          "age_s": round(float(now_s - self.pose_s[i]), 3)} if self.have_pose[i] else None),
+                "local_ned_m": (None if not np.isfinite(self.local_ne[i]).all()
+                                else [round(float(a), 3) for a in self.local_ne[i]]),
+                "last_statustext": self.last_text[i],
+                "sys_status": self.sys_status[i],
+            }
+            if link_counters is not None and i in link_counters:
+                rover["drops"] = link_counters[i]
+            if link_state is not None and i in link_state:
+                rover["transport"] = link_state[i]
+            rovers.append(rover)
+        mt = None if self.mission_start_s is None else now_s - self.mission_start_s
+        return {
+            "time_s": round(float(now_s), 3),
+            "mission": {"started": self.mission_start_s is not None,
+                        "t_s": None if mt is None else round(float(mt), 3), "duration_s": self.params.duration_s},
+            "rovers": rovers,
+            "duplicates": {str(k): [self.slots[j].link for j in v] for k, v in self.duplicates.items()},
+            "counts": dict(self.counts),
+        }
+
+    def trajectory_arrays(self):
+        """The recorded mission as arrays: t (T,), x, y, th, v, w (T, 1, R), ref_x, ref_y (T, 1)."""
+        if not self.recording:
+            raise ValueError("nothing recorded: the mission never started")
+        cols = list(zip(*self.recording))
+        t = np.array(cols[0])
+        arr = [np.array(c)[:, None, :] for c in cols[1:6]]
+        return (t, *arr, np.array(cols[6])[:, None], np.array(cols[7])[:, None])
+
+
+def _result_name(result: int) -> str:
+    try:
+        return P.MavResult(result).name
+    except ValueError:
+        return f"result {result}"
+
+
+def _mode_name(mode: int) -> str | None:
+    try:
+        return P.RoverMode(mode).name
+    except ValueError:
+        return None if mode < 0 else f"mode {mode}"
+
+
+def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetParams, gains=None,
+                        surface: bool = True) -> Fleet:
+    """A Fleet running the fuzzy formation controller of ``scenario`` (slots in
+    the scenario's robot order)."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS
+
+    if [s.name for s in slots] != list(scenario.names):
+        raise ValueError(f"rover roles {[s.name for s in slots]} must match the scenario's robots {scenario.names}")
+    ctl = FuzzyFormationController(scenario.formation(), gains or DEFAULT_GAINS, surface=surface)
+    return Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
+                 limit=scenario.actuator.limit, frame=frame, params=params)

@@ -1,0 +1,38 @@
+"""What the fleet core asks for, as MAVLink frames (pure: codecs are sans-I/O).
+
+The shell owns one ``MavCodec`` per link and the clock (for the latency stamp);
+these functions only turn ``Send`` actions and setpoint arrays into bytes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocols import profile as P
+from protocols.codec import MavCodec
+
+from .bringup import Action
+
+
+def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[int, float]) -> list[bytes]:
+    """Frames for one bring-up/shutdown action."""
+    if action is Action.REQUEST_STREAMS:
+        return [codec.set_message_interval(target_system=sysid, message_id=mid, interval_s=iv)
+                for mid, iv in intervals_s.items()]
+    if action is Action.ARM:
+        return [codec.arm(target_system=sysid, arm=True)]
+    if action is Action.SET_GUIDED:
+        return [codec.do_set_mode(target_system=sysid, mode=P.RoverMode.GUIDED)]
+    if action is Action.HOLD:
+        return [codec.do_set_mode(target_system=sysid, mode=P.RoverMode.HOLD)]
+    raise ValueError(f"action {action} has no frames")  # a bug on our side
+
+
+def encode_setpoints(codecs, sysids, out, stamp_ms: int) -> list[tuple[int, bytes]]:
+    """(slot, frame) for every slot in ``out.send_mask``."""
+    frames = []
+    fwd, yr = out.forward_m_s, out.yaw_rate_rad_s
+    for i in np.flatnonzero(out.send_mask).tolist():
+        frames.append((i, codecs[i].setpoint(target_system=sysids[i], forward_m_s=float(fwd[i]),
+                                              yaw_rate_rad_s=float(yr[i]), time_boot_ms=stamp_ms)))
+    return frames

@@ -1,0 +1,211 @@
+"""gcs.fleet: the bring-up table over every pair, and tick() against an
+in-memory simulated fleet (sans-I/O RoverFleet, no network, fake clock)."""
+
+from __future__ import annotations
+
+import math
+from itertools import product
+
+import numpy as np
+import pytest
+
+from gcs.fleet.bringup import RETRYING, SAFE, SUPERVISED, TABLE, Action, Input, Phase, transition
+from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
+from gcs.fleet.wire import encode_send, encode_setpoints
+from gcs.scenario import load_scenario
+from protocols import profile as P
+from protocols.codec import MavCodec
+from protocols.frames import WorldFrame
+from sim.kinematics import VehicleLimits
+from sim.rover_endpoint import RoverFleet
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# ------------------------------------------------------------ the table
+
+EXPECTED = {
+    (Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_OTHER): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_GUIDED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.LOST, Input.HEARTBEAT_OTHER): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.LOST, Input.HEARTBEAT_GUIDED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.REQUEST_STREAMS, Input.STREAMS_DONE): (Action.ARM, Phase.ARMING),
+    (Phase.ARMING, Input.ARM_ACCEPTED): (Action.SET_GUIDED, Phase.SET_GUIDED),
+    (Phase.SET_GUIDED, Input.GUIDED_ACCEPTED): (Action.START_COMMANDING, Phase.ACTIVE),
+    (Phase.REQUEST_STREAMS, Input.TIMEOUT): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.ARMING, Input.TIMEOUT): (Action.ARM, Phase.ARMING),
+    (Phase.SET_GUIDED, Input.TIMEOUT): (Action.SET_GUIDED, Phase.SET_GUIDED),
+    (Phase.ACTIVE, Input.HEARTBEAT_OTHER): (Action.STOP_COMMANDING, Phase.PAUSED),
+    (Phase.PAUSED, Input.HEARTBEAT_GUIDED): (Action.START_COMMANDING, Phase.ACTIVE),
+    (Phase.REFUSED, Input.DUPLICATE_CLEARED): (Action.NONE, Phase.WAIT_HEARTBEAT),
+}
+
+
+def expected(ph: Phase, inp: Input):
+    if (ph, inp) in EXPECTED:
+        return EXPECTED[ph, inp]
+    if inp is Input.LINK_LOST and ph in SUPERVISED:
+        return (Action.REPORT_LOST, Phase.LOST)
+    if inp is Input.DUPLICATE and ph not in (Phase.REFUSED, Phase.STOPPED):
+        return (Action.REFUSE, Phase.REFUSED)
+    if inp is Input.STOP and ph is not Phase.STOPPED:
+        return (Action.NONE if ph in (Phase.WAIT_HEARTBEAT, Phase.REFUSED) else Action.HOLD, Phase.STOPPED)
+    return (Action.NONE, ph)
+
+
+@pytest.mark.parametrize("ph, inp", list(product(Phase, Input)))
+def test_every_pair(ph, inp):
+    assert (ph, inp) in TABLE
+    assert transition(ph, inp) == expected(ph, inp)
+
+
+def test_table_has_only_known_pairs_and_missing_pairs_go_safe(monkeypatch):
+    assert set(TABLE) == set(product(Phase, Input))
+    monkeypatch.delitem(TABLE, (Phase.ACTIVE, Input.TIMEOUT))
+    assert transition(Phase.ACTIVE, Input.TIMEOUT) == (Action.STOP_COMMANDING, SAFE)
+    assert SAFE is Phase.PAUSED
+
+
+def test_stopped_and_refused_never_command():
+    for inp in Input:
+        act, nxt = transition(Phase.STOPPED, inp)
+        assert (act, nxt) == (Action.NONE, Phase.STOPPED)
+        act, _ = transition(Phase.REFUSED, inp)
+        assert act is Action.NONE
+    assert set(RETRYING) == {Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED}
+
+
+# -------------------------------------------------------- in-memory fleet
+
+SC = load_scenario(ROOT / "deploy/scenarios/paper.toml")
+FRAME = WorldFrame(home_lat_deg=47.0, home_lon_deg=8.0)
+
+
+class Pair:
+    """GCS Fleet + RoverFleet connected in memory, one datagram link per rover."""
+
+    def __init__(self, duration_s=None, lost_timeout_s=3.0, rover_sysids=(1, 2, 3), starts=None):
+        a = SC.actuator
+        lim = VehicleLimits(min_speed=a.min_speed, max_speed=a.max_speed, max_turn_rate=a.max_turn_rate,
+                            max_accel=a.max_accel)
+        x0, y0, th0 = SC.start_poses()
+        if starts is None:
+            starts = np.c_[x0, y0, th0]
+        self.t = 0.0
+        self.rovers = RoverFleet(list(rover_sysids), starts, now_s=0.0, frame=FRAME, limits=lim)
+        self.slots = [RoverSlot(n, s, f"mem://{s}") for n, s in zip(SC.names, (1, 2, 3))]
+        self.params = FleetParams(duration_s=duration_s, lost_timeout_s=lost_timeout_s)
+        self.fleet = fleet_from_scenario(SC, self.slots, frame=FRAME, params=self.params)
+        self.codecs = [MavCodec(system_id=255, component_id=190, datagrams=True) for _ in self.slots]
+        self.slot_of = {s.sysid: i for i, s in enumerate(self.slots)}
+        self.alive = set(rover_sysids)
+
+    def _to_rovers(self, slot, frames):
+        sysid = self.slots[slot].sysid
+        if frames and sysid in self.alive:
+            self._from_rovers(self.rovers.receive(b"".join(frames), self.t, via=sysid))
+
+    def _from_rovers(self, out):
+        for sysid, frame in out:
+            if sysid not in self.alive:
+                continue
+            i = self.slot_of[sysid]
+            for ev in self.codecs[i].feed(frame):
+                self._do(self.fleet.on_event(i, ev, self.t))
+
+    def _do(self, sends):
+        for s in sends:
+            self._to_rovers(s.slot, encode_send(self.codecs[s.slot], self.slots[s.slot].sysid, s.action,
+                                                self.params.telemetry_intervals_s))
+
+    def run(self, until_s, dt=0.1, sub=2):
+        out = None
+        while self.t < until_s - 1e-9:
+            for _ in range(sub):  # rover physics/telemetry at dt/sub
+                self.t = round(self.t + dt / sub, 9)
+                self._from_rovers(self.rovers.tick(self.t))
+            out = self.fleet.tick(self.t)
+            self._do(out.sends)
+            for i, frame in encode_setpoints(self.codecs, [s.sysid for s in self.slots], out, 0):
+                self._to_rovers(i, [frame])
+        return out
+
+
+def test_bring_up_and_formation_against_in_memory_rovers():
+    pair = Pair(duration_s=300.0)
+    pair.run(5.0)
+    assert [pair.fleet.phase_of(i) for i in range(3)] == [Phase.ACTIVE] * 3
+    for s in (1, 2, 3):
+        assert pair.rovers.state_of(s) == (P.RoverMode.GUIDED, True)
+    out = pair.run(310.0)
+    assert out.done
+    t, x, y, th, v, w, rx, ry = pair.fleet.trajectory_arrays()
+    assert t[-1] == pytest.approx(300.0, abs=0.2)
+    # the fleet's view (telemetry, dead-reckoned) matches the rovers' truth
+    for i, s in enumerate((1, 2, 3)):
+        px, py, _ = pair.rovers.pose(s)
+        assert math.hypot(px - pair.fleet.x[i], py - pair.fleet.y[i]) < 2.0
+    # the same formation RMS as the in-process closed loop (same controller, same plant)
+    from gcs.closedloop import Trajectory, run
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS
+    from gcs.metrics import summarize
+
+    ref = summarize(run(SC, FuzzyFormationController(SC.formation(), DEFAULT_GAINS, surface=True),
+                        duration_s=300.0), SC)
+    got = summarize(Trajectory(t, x, y, th, v, w, rx, ry, tuple(SC.names)), SC)
+    for name in ("right", "left"):
+        assert got["followers"][name]["formation_rms"] == pytest.approx(ref["followers"][name]["formation_rms"],
+                                                                        rel=0.05)
+
+
+def test_lost_rover_is_reported_and_others_keep_going():
+    pair = Pair()
+    pair.run(5.0)
+    pair.alive.discard(3)  # rover 3 falls silent
+    t_kill = pair.t
+    while pair.fleet.phase_of(2) is not Phase.LOST:
+        pair.run(pair.t + 0.1)
+        assert pair.t - t_kill < 3.0 + 1.0 + 0.2
+    assert pair.fleet.phase_of(0) is Phase.ACTIVE and pair.fleet.phase_of(1) is Phase.ACTIVE
+    st = pair.fleet.status(pair.t)
+    assert st["rovers"][2]["link"] == "lost" and st["rovers"][0]["link"] == "up"
+    out = pair.run(pair.t + 1.0)
+    assert out.send_mask.tolist() == [True, True, False]
+
+
+def test_duplicate_sysid_on_two_links_is_refused():
+    pair = Pair()
+    pair.run(5.0)
+    # a second vehicle with sysid 2 shows up on rover 3's link
+    imp = MavCodec(system_id=2, component_id=1)
+    for _ in range(3):
+        for ev in pair.codecs[2].feed(imp.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
+            pair.fleet.on_event(2, ev, pair.t)
+        out = pair.run(pair.t + 0.5)
+    assert pair.fleet.phase_of(1) is Phase.REFUSED and pair.fleet.phase_of(2) is Phase.REFUSED
+    assert out.send_mask.tolist() == [True, False, False]
+    assert pair.fleet.status(pair.t)["duplicates"] == {"2": ["mem://2", "mem://3"]}
+    pair.run(pair.t + 4.0)  # the impostor is gone for longer than the lost timeout
+    assert pair.fleet.phase_of(1) is Phase.ACTIVE
+
+
+def test_bring_up_retries_when_commands_are_lost():
+    pair = Pair()
+    pair.rovers.arming_checks_fail[:] = True
+    pair.run(4.0)
+    assert all(pair.fleet.phase_of(i) is Phase.ARMING for i in range(3))
+    assert pair.fleet.counts["rejected"] >= 3
+    pair.rovers.arming_checks_fail[:] = False
+    pair.run(7.0)
+    assert all(pair.fleet.phase_of(i) is Phase.ACTIVE for i in range(3))
+
+
+def test_shutdown_sends_hold():
+    pair = Pair()
+    pair.run(5.0)
+    pair._do(pair.fleet.stop(pair.t))
+    for s in (1, 2, 3):
+        assert pair.rovers.state_of(s)[0] is P.RoverMode.HOLD
+    assert all(pair.fleet.phase_of(i) is Phase.STOPPED for i in range(3))
