@@ -19,6 +19,12 @@ parsers. The loop is deadline-based (tick k is due at t0 + k / rate; a late
 tick never shifts the later ones) and waits on the queue, so commands are
 handled as they arrive, not at the next tick. SIGINT/SIGTERM end it cleanly.
 
+With ``--world FILE.toml`` (the ``[world]`` section of a scenario, format in
+``sim/world.py``) every rover also carries a distance fan, reported as
+OBSTACLE_DISTANCE, and the rovers in ``--detector-sysid`` (default: all) a mine
+detector, reported as MINE_DETECTOR_SCAN (``sim/rover_sensors.py``). Without
+``--world`` nothing changes.
+
 Sim time is ``now_s = t0 + time_factor * (time.monotonic() - t0)``; with
 ``--time-factor 1`` it *is* ``time.monotonic()``, which the latency receipts
 (``--receipts FILE``) rely on.
@@ -46,6 +52,9 @@ from protocols import keys
 from protocols.frames import WorldFrame
 from sim.kinematics import VehicleLimits
 from sim.rover_endpoint import Faults, RoverFleet, parse_starts
+from sim.rover_sensors import DEFAULT_SENSOR_INTERVAL_S, SensorRovers
+from sim.sensors import DistanceFan, MineDetector
+from sim.world import World, world_from_toml
 
 log = logging.getLogger("sim.rover")
 
@@ -100,6 +109,12 @@ class RoverConfig:
     faults: Faults = field(default_factory=Faults)
     seed: int = 0
     receipts: Path | None = None
+    world: World | None = None  # None: no sensors (behaviour as before --world existed)
+    fan: DistanceFan | None = None
+    detector: MineDetector | None = None
+    detector_sysids: tuple[int, ...] | None = None  # None = every rover
+    obstacle_interval_s: float = DEFAULT_SENSOR_INTERVAL_S
+    detector_interval_s: float = DEFAULT_SENSOR_INTERVAL_S
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -147,6 +162,23 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--fault-tx-bad-bytes", type=float, default=0.0, help="probability to send junk instead of a frame")
     f.add_argument("--fault-rx-bad-bytes", type=float, default=0.0, help="probability to corrupt an incoming datagram")
     f.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+    s = p.add_argument_group("sensors (only with --world)")
+    s.add_argument("--world", type=Path, metavar="FILE.toml",
+                   help="scenario/world TOML with a [world] section (sim/world.py); turns the sensors on")
+    fd = DistanceFan()
+    s.add_argument("--fan-fov-deg", type=float, default=float(np.rad2deg(fd.fov_rad)), help="distance fan field of view")
+    s.add_argument("--fan-beams", type=int, default=fd.beam_count, help="beams in the fan (<= 72)")
+    s.add_argument("--fan-range", type=float, default=fd.max_range_m, help="fan max range, world units")
+    s.add_argument("--fan-noise-std", type=float, default=0.0, help="Gaussian range noise, world units")
+    s.add_argument("--fan-outlier-prob", type=float, default=0.0, help="chance per beam of a spurious return")
+    s.add_argument("--no-fan", action="store_true", help="no distance fan (no OBSTACLE_DISTANCE)")
+    s.add_argument("--detector-radius", type=float, default=MineDetector().radius_m, help="mine detector radius, units")
+    s.add_argument("--detector-noise-std", type=float, default=0.0, help="detection position noise, world units")
+    s.add_argument("--detector-sysid", type=int, action="append", default=[],
+                   help="a rover that carries a mine detector; repeat (default: every rover)")
+    s.add_argument("--no-detector", action="store_true", help="no rover carries a mine detector")
+    s.add_argument("--obstacle-rate-hz", type=float, default=1.0 / DEFAULT_SENSOR_INTERVAL_S)
+    s.add_argument("--detector-rate-hz", type=float, default=1.0 / DEFAULT_SENSOR_INTERVAL_S)
     p.add_argument("--receipts", type=Path, help="append setpoint receipts (sysid,stamp_ms,rx_s) to this CSV file")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -211,7 +243,9 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
                            max_accel=a.max_accel)
     faults = Faults(rx_loss=a.fault_rx_loss, tx_loss=a.fault_tx_loss, delay_s=a.fault_delay_ms / 1000.0,
                     tx_bad_bytes=a.fault_tx_bad_bytes, rx_bad_bytes=a.fault_rx_bad_bytes)
+    sensors = _sensors_from(a, sysids)
     return RoverConfig(
+        **sensors,
         fleet=fleet,
         sysids=sysids,
         starts=tuple(starts),
@@ -230,6 +264,80 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         seed=a.seed,
         receipts=a.receipts,
     )
+
+
+_SENSOR_FLAGS = ("fan_fov_deg", "fan_beams", "fan_range", "fan_noise_std", "fan_outlier_prob", "no_fan",
+                 "detector_radius", "detector_noise_std", "detector_sysid", "no_detector", "obstacle_rate_hz",
+                 "detector_rate_hz")
+
+
+def load_world(path: Path) -> World:
+    """The [world] section of a TOML file (ValueError naming the file on any problem)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise ValueError(f"--world {path}: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"--world {path}: not valid TOML: {exc}") from None
+    section = doc.get("world")
+    if not isinstance(section, dict):
+        raise ValueError(f"--world {path}: no [world] table")
+    return world_from_toml(section, source=str(path))
+
+
+def _sensors_from(a: argparse.Namespace, sysids: tuple[int, ...]) -> dict:
+    if a.world is None:
+        defaults = _build_parser().parse_args(["--fleet", "x", "--count", "1"])
+        changed = [k for k in _SENSOR_FLAGS if getattr(a, k) != getattr(defaults, k)]
+        if changed:
+            raise ValueError(f"sensor options need --world: --{changed[0].replace('_', '-')}")
+        return {}
+    world = load_world(a.world)
+    fan = None
+    if not a.no_fan:
+        if not 1 <= a.fan_beams <= 72:
+            raise ValueError(f"--fan-beams must be 1..72 (OBSTACLE_DISTANCE has 72 slots), got {a.fan_beams}")
+        fan = DistanceFan(fov_rad=math.radians(_positive("--fan-fov-deg", a.fan_fov_deg)), beam_count=a.fan_beams,
+                          max_range_m=_positive("--fan-range", a.fan_range), noise_std_m=a.fan_noise_std,
+                          outlier_prob=a.fan_outlier_prob)
+        off, inc = fan.obstacle_distance_layout()
+        if fan.beam_count > 1 and a.fan_beams > int(360.0 / abs(inc) + 0.5):
+            raise ValueError("--fan-fov-deg / --fan-beams: beams too sparse for OBSTACLE_DISTANCE's slot rule")
+    detector = None
+    det_ids = None
+    if a.no_detector and a.detector_sysid:
+        raise ValueError("--no-detector contradicts --detector-sysid")
+    if not a.no_detector:
+        detector = MineDetector(radius_m=_positive("--detector-radius", a.detector_radius),
+                                position_noise_std_m=a.detector_noise_std)
+        if a.detector_sysid:
+            unknown = sorted(set(a.detector_sysid) - set(sysids))
+            if unknown:
+                raise ValueError(f"--detector-sysid {unknown[0]} is not one of the rovers {list(sysids)}")
+            det_ids = tuple(a.detector_sysid)
+    return dict(world=world, fan=fan, detector=detector, detector_sysids=det_ids,
+                obstacle_interval_s=1.0 / _positive("--obstacle-rate-hz", a.obstacle_rate_hz),
+                detector_interval_s=1.0 / _positive("--detector-rate-hz", a.detector_rate_hz))
+
+
+def build_endpoint(cfg: RoverConfig, now_s: float) -> tuple[RoverFleet, RoverFleet | SensorRovers]:
+    """The fleet, and what the loop drives: the fleet itself, or the fleet with
+    sensors when a world is configured."""
+    fleet = RoverFleet(
+        cfg.sysids, cfg.starts, now_s=now_s, frame=cfg.frame, limits=cfg.limits, faults=cfg.faults,
+        rng=np.random.default_rng(cfg.seed),
+    )
+    if cfg.world is None:
+        return fleet, fleet
+    sensors = SensorRovers(
+        fleet, cfg.world, fan=cfg.fan, detector=cfg.detector, detector_sysids=cfg.detector_sysids,
+        rng=np.random.default_rng([cfg.seed, 1]), obstacle_interval_s=cfg.obstacle_interval_s,
+        detector_interval_s=cfg.detector_interval_s,
+    )
+    return fleet, sensors
 
 
 # -------------------------------------------------------------- transports
@@ -359,10 +467,7 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
     def sim_now(wall: float) -> float:
         return t0 + cfg.time_factor * (wall - t0)
 
-    fleet = RoverFleet(
-        cfg.sysids, cfg.starts, now_s=sim_now(t0), frame=cfg.frame, limits=cfg.limits, faults=cfg.faults,
-        rng=np.random.default_rng(cfg.seed),
-    )
+    fleet, endpoint = build_endpoint(cfg, sim_now(t0))
     zlink = udp = None
     receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None
     try:
@@ -403,9 +508,9 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
                     via, data, rx = inbox.get(timeout=min(due - now, 0.1))
                 except queue.Empty:
                     continue
-                send(fleet.receive(data, sim_now(rx), via=via))
+                send(endpoint.receive(data, sim_now(rx), via=via))
                 continue
-            send(fleet.tick(sim_now(now)))
+            send(endpoint.tick(sim_now(now)))
             # next deadline on the grid; skip missed ticks instead of bursting
             late = int((now - due) / period)
             if late:
