@@ -1,0 +1,85 @@
+"""Compare gain files on the held-out cases (gcs.tuning.sets.heldout_cases).
+
+    python -m gcs.tuning.heldout --criterion itae deploy/gains/paper50.toml deploy/gains/fleet.toml \\
+        deploy/gains/tuned.toml [--json out.json]
+
+Every gain set runs every held-out case with the exact Mamdani engine
+(surface=False, the controller `gcs simulate` uses by default) over the
+scenario's full duration; all gain sets of one scenario share one batched
+run. Reported per gain set: the criterion J (the GA's definition, mean over
+the cases), the leader's cross-track part, and the formation RMS (distance of
+each follower to its slot over the second half of the run, mean over
+followers and cases, in units and in % of the slot distance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gcs.control.gains import GAIN_NAMES, Gains, load_gains
+from gcs.tuning.fitness import CaseSet, criteria_from_traj, simulate_cases
+
+
+def evaluate(gain_sets: dict[str, Gains], criterion: str, case_sets: list[CaseSet], surface: bool = False) -> dict:
+    names = list(gain_sets)
+    vec = np.stack([np.array([float(getattr(gain_sets[n], k)) for k in GAIN_NAMES]) for n in names])
+    per = {n: {"J": [], "leader": [], "formation_rms": [], "formation_rms_pct": []} for n in names}
+    cases_out = []
+    for cs in case_sets:
+        traj, sc, p = simulate_cases(cs, Gains.from_vector(vec), surface=surface)
+        m = criteria_from_traj(traj, sc, criterion)
+        f = sc.formation()
+        slot = np.hypot(f.offsets_x[1:], f.offsets_y[1:]).mean()
+        for s, case in enumerate(cs.cases):
+            cases_out.append(case.label)
+            for i, n in enumerate(names):
+                r = s * p + i
+                per[n]["J"].append(float(m["J"][r]))
+                per[n]["leader"].append(float(m["leader"][r]))
+                per[n]["formation_rms"].append(float(m["formation_rms"][r]))
+                per[n]["formation_rms_pct"].append(float(100 * m["formation_rms"][r] / slot))
+    summary = {n: {k: float(np.mean(v)) for k, v in d.items()} for n, d in per.items()}
+    return {"criterion": criterion, "cases": cases_out, "summary": summary, "per_case": per}
+
+
+def markdown(res: dict) -> str:
+    c = res["criterion"].upper()
+    lines = [f"| gains | J ({c}), mean | leader cross-track {c} | formation RMS [units] | formation RMS [% of slot] |",
+             "|---|---|---|---|---|"]
+    for n, s in res["summary"].items():
+        lines.append(f"| {n} | {s['J']:.4g} | {s['leader']:.4g} | {s['formation_rms']:.3g} | "
+                     f"{s['formation_rms_pct']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    from gcs.tuning.fitness import CRITERIA
+    from gcs.tuning.sets import heldout_cases
+
+    p = argparse.ArgumentParser(prog="python -m gcs.tuning.heldout", description=__doc__.split("\n\n")[0])
+    p.add_argument("gains", nargs="+", type=Path, help="gains TOML files")
+    p.add_argument("--criterion", choices=CRITERIA, default="itae")
+    p.add_argument("--json", type=Path, default=None, help="also write the full result as JSON")
+    args = p.parse_args(argv)
+    from gcs.control.gains import GainsError
+
+    try:
+        sets = {str(g): load_gains(g) for g in args.gains}
+    except GainsError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    res = evaluate(sets, args.criterion, heldout_cases())
+    print("held-out cases:", ", ".join(res["cases"]))
+    print(markdown(res))
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
