@@ -14,6 +14,7 @@ import sys
 COMMANDS = (
     "gcs.commands.simulate",
     "gcs.commands.demo",
+    "gcs.commands.explore",
 )
 
 

@@ -299,7 +299,8 @@ class ExploreLoop:
                  rng: np.random.Generator, *, starts=None, gains=DEFAULT_GAINS,
                  avoid: AvoidanceParams | None = None, map_params: MapParams | None = None,
                  aoi=None, occupancy: OccupancyMap | None = None, detour=None, record_every: int = 10,
-                 field_period_steps: int = 3, swept_period_steps: int = 20, sensor_faults=None) -> None:
+                 field_period_steps: int = 3, swept_period_steps: int = 20, sensor_faults=None,
+                 window_m: float = 160.0) -> None:
         self.sc, self.cfg, self.rng = sc, cfg, rng
         self.B, self.R = len(worlds), len(sc.robots)
         self.size = worlds[0].size
@@ -340,8 +341,13 @@ class ExploreLoop:
         self.dirty = np.ones(self.B, dtype=bool)
         self.swept_dirty = np.zeros(self.B, dtype=bool)
         self.last_build = np.full(self.B, -10 ** 9)
+        self.window_cells = int(math.ceil(window_m / cfg.cell_size_m))
+        self.win_c = np.zeros((self.B, 2))
         self.field_period = field_period_steps
         self.swept_period = swept_period_steps
+        z1 = np.zeros((1, 1), np.uint8)
+        self.border_fields = [build_field(z1, z1, z1, self.size, tuple(o), area_size_m=self.size)
+                              for o in self.origin]
         self._build_fields(force=True)
         # area of interest per tile, as a cell mask
         n = self.n_tile
@@ -406,10 +412,24 @@ class ExploreLoop:
         due |= self.swept_dirty & (self.k - self.last_build >= self.swept_period)
         if force:
             due[:] = True
+        if self.n_tile > self.window_cells:
+            # big maps: build the field over a window around the formation (EDT cost ~ window, not map)
+            cx = (self.x.mean(axis=1) - self.origin[:, 0]) / self.cfg.cell_size_m
+            cy = (self.y.mean(axis=1) - self.origin[:, 1]) / self.cfg.cell_size_m
+            far = np.hypot(cx - self.win_c[:, 0], cy - self.win_c[:, 1]) > self.window_cells / 4
+            due |= far
         for b in np.flatnonzero(due):
             rock, mine, swept = self.tile_layers(b)
-            self.fields[b] = build_field(rock, mine, swept, self.cfg.cell_size_m, tuple(self.origin[b]),
-                                         area_size_m=self.size)
+            org = tuple(self.origin[b])
+            if self.n_tile > self.window_cells:
+                w = self.window_cells
+                c0 = int(np.clip(cx[b] - w / 2, 0, self.n_tile - w))
+                r0 = int(np.clip(cy[b] - w / 2, 0, self.n_tile - w))
+                self.win_c[b] = (c0 + w / 2, r0 + w / 2)
+                sl = (slice(r0, r0 + w), slice(c0, c0 + w))
+                rock, mine, swept = rock[sl], mine[sl], swept[sl]
+                org = (org[0] + c0 * self.cfg.cell_size_m, org[1] + r0 * self.cfg.cell_size_m)
+            self.fields[b] = build_field(rock, mine, swept, self.cfg.cell_size_m, org, area_size_m=self.size)
             self.last_build[b] = self.k
         self.dirty &= ~due
         self.swept_dirty &= ~due
@@ -486,6 +506,9 @@ class ExploreLoop:
             comps = repulsion_components(self.fields[b], self.x[b], self.y[b], self.th[b], self.avoid,
                                          beam_ranges_m=ranges[b], beam_angles_rad=self.fan.beam_angles_rad,
                                          beam_max_range_m=self.fan.max_range_m)
+            if self.n_tile > self.window_cells:
+                comps["border"] = repulsion_components(self.border_fields[b], self.x[b], self.y[b], self.th[b],
+                                                       self.avoid)["border"]
             tot = sum(comps.values())
             n = np.hypot(tot[:, 0], tot[:, 1])
             capv = self.avoid.max_repulsion_m_s
@@ -615,7 +638,13 @@ class GADetour:
                 continue
             ahead = np.stack(path.point(s0 + np.arange(0.0, p.horizon_m, 0.5 * lp.cfg.cell_size_m)), axis=1)
             rock, mine, _ = lp.tile_layers(b)
-            dist = ObstacleDistance(rock, mine, lp.cfg.cell_size_m, (0.0, 0.0), p.mine_extra_m)
+            c = lp.cfg.cell_size_m
+            half = int(math.ceil((p.horizon_m + p.max_offset_m + 10.0) / c))
+            lc = int((lp.x[b, 0] - lp.origin[b, 0]) / c)
+            lr = int((lp.y[b, 0] - lp.origin[b, 1]) / c)
+            c0, r0 = max(0, lc - half), max(0, lr - half)
+            sl = (slice(r0, lr + half), slice(c0, lc + half))
+            dist = ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), p.mine_extra_m)
             if not blocked(dist, ahead, p.corridor_m):
                 continue
             start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])

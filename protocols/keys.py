@@ -149,3 +149,37 @@ def check_status_schema(payload: bytes | str) -> dict[str, Any]:
     if obj.get("schema") != STATUS_SCHEMA:
         raise ValueError(f"unknown fleet status schema {obj.get('schema')!r}, expected {STATUS_SCHEMA!r}")
     return obj
+
+
+# Rover positions for map watchers (defined by the mapping side).
+#
+#   fleet/<fleet>/map/rovers   UTF-8 JSON, schema "fleet-rovers/1":
+#     {"schema": "fleet-rovers/1", "time_s": float,
+#      "rovers": [{"name": str, "x_m": float, "y_m": float, "heading_rad": float}, ...]}
+#   x_m / y_m in the map's world frame (x east, y north, metres); heading CCW from +x.
+#   Published with congestion control DROP, a few times per second; consumers ignore
+#   unknown fields and reject an unknown schema.
+
+MAP_ROVERS_SCHEMA = "fleet-rovers/1"
+
+
+def map_rovers_key(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/map/rovers"
+
+
+def encode_map_rovers(time_s: float, rovers: list[dict[str, Any]]) -> bytes:
+    return json.dumps({"schema": MAP_ROVERS_SCHEMA, "time_s": float(time_s), "rovers": rovers},
+                      separators=(",", ":")).encode("utf-8")
+
+
+def decode_map_rovers(payload: bytes) -> dict[str, Any]:
+    try:
+        d = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"map rovers payload is not JSON: {e}") from None
+    if not isinstance(d, dict) or d.get("schema") != MAP_ROVERS_SCHEMA or not isinstance(d.get("rovers"), list):
+        raise ValueError(f"map rovers payload: unknown schema {d.get('schema') if isinstance(d, dict) else d!r}")
+    for r in d["rovers"]:
+        if not isinstance(r, dict) or not all(isinstance(r.get(k), (int, float)) for k in ("x_m", "y_m")):
+            raise ValueError("map rovers payload: each rover needs numeric x_m, y_m")
+    return d
