@@ -150,13 +150,16 @@ def run_command(args) -> int:
         "interrupted": int(res.interrupted),
     }
     out.write_text(dump_gains(gains, meta))
+    # The paper's three columns on the same training cases (one batched run).
+    paper = dict(zip((30, 50, 80), batch_objective(
+        cases, [TABLE_III[g].as_vector() for g in (30, 50, 80)], args.criterion, kernel=kernel).tolist()))
     fig_path = out.with_name(out.stem + "_convergence.png")
-    report.convergence_figure(res.history_J, fig_path, args.criterion, marks=compare)
+    report.convergence_figure(res.history_J, fig_path, args.criterion, marks=compare,
+                              reference=("paper Table III, 50 gen.", paper[50]))
     written = [out, fig_path]
     if compare:
         cols = {g: res.snapshots[g] for g in compare if g in res.snapshots}
-        paper = batch_objective(cases, [TABLE_III[g].as_vector() for g in (30, 50, 80)], args.criterion, kernel=kernel)
-        t = report.table(cols, args.criterion, dict(zip((30, 50, 80), paper.tolist())))
+        t = report.table(cols, args.criterion, paper)
         md, js = out.with_name(out.stem + "_table.md"), out.with_name(out.stem + "_table.json")
         report.write_table(t, md, js)
         written += [md, js]

@@ -194,11 +194,15 @@ def batch_objective(cases: CaseSet, solutions, criterion: str, surface: bool = T
     return j.mean(axis=0)
 
 
-def plain_objective(cases: CaseSet, gains: Gains, criterion: str, surface: bool = True) -> float:
-    """The same J, computed the plain way: one solution and one case per run."""
+def plain_objective(cases: CaseSet, gains: Gains, criterion: str, surface: bool = True, template=None) -> float:
+    """The same J, computed the plain way: one solution and one case per
+    gcs.closedloop.run (``template``: a FuzzyFormationController whose tables are reused)."""
     vals = []
     for c in cases.cases:
-        ctrl = FuzzyFormationController(c.scenario.formation(), gains, surface=surface)
+        if template is None:
+            ctrl = FuzzyFormationController(c.scenario.formation(), gains, surface=surface)
+        else:
+            ctrl = _with_gains(template, gains)
         traj = run(c.scenario, ctrl, start=tuple(a[None, :] for a in c.start), duration_s=cases.duration_s)
         vals.append(float(criteria_from_traj(traj, c.scenario, criterion)["J"][0]))
     return float(np.mean(vals))

@@ -10,7 +10,8 @@ from pathlib import Path
 from gcs.control.gains import GAIN_NAMES, TABLE_III, Gains
 
 
-def convergence_figure(history_J: list[float], path: Path, criterion: str, marks=(), title: str | None = None):
+def convergence_figure(history_J: list[float], path: Path, criterion: str, marks=(), title: str | None = None,
+                       reference: tuple[str, float] | None = None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,7 +19,9 @@ def convergence_figure(history_J: list[float], path: Path, criterion: str, marks
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     gens = list(range(len(history_J)))
-    ax.plot(gens, history_J, "-o", ms=3, lw=1.5, label="best J of the population")
+    ax.plot(gens, history_J, "-o", ms=3, lw=1.5, label="best J so far")
+    if reference is not None:
+        ax.axhline(reference[1], color="C3", ls=":", lw=1.2, label=f"{reference[0]}: J = {reference[1]:.4g}")
     for g in sorted(marks):
         if g < len(history_J):
             ax.axvline(g, color="0.6", ls="--", lw=0.8)

@@ -1,0 +1,164 @@
+"""GA tuning: batched fitness == plain per-solution path, reproducibility, gains files, CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.control.formation import FuzzyFormationController
+from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, TABLE_III, Gains, GainsError, dump_gains, load_gains
+from gcs.tuning.fitness import (
+    CRITERIA,
+    CaseSet,
+    batch_objective,
+    bounds_arrays,
+    case_set,
+    check_criterion,
+    plain_objective,
+)
+from gcs.tuning.ga import tune
+from gcs.tuning.kernel import FusedKernel
+from gcs.tuning.sets import load, training_cases
+
+ROOT = Path(__file__).resolve().parents[1]
+FLEET = load_gains(ROOT / "deploy" / "gains" / "fleet.toml")
+
+
+@pytest.fixture(scope="module")
+def cases() -> CaseSet:
+    # The training set's structure (paper + arc, file starts + seeded jitter) on a short horizon.
+    return training_cases(seed=1, horizon_s=15.0, n_jitter=1)
+
+
+@pytest.fixture(scope="module")
+def template(cases):
+    return FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True)
+
+
+@pytest.fixture(scope="module")
+def kernel(cases):
+    return FusedKernel(FuzzyFormationController(cases.cases[0].scenario.formation()))
+
+
+def test_training_set_mixes_the_line_and_the_arc(cases):
+    labels = [c.label for c in cases.cases]
+    assert labels == ["paper", "paper#1.0", "arc", "arc#1.0"]
+    assert {type(c.scenario.path).__name__ for c in cases.cases} == {"LinePath", "ArcPath"}
+
+
+@pytest.mark.parametrize("criterion", CRITERIA)
+def test_batched_fitness_equals_plain_per_solution_path(cases, template, kernel, criterion):
+    known = [TABLE_III[50], FLEET]
+    sol = np.stack([g.as_vector() for g in known])
+    plain = np.array([plain_objective(cases, g, criterion, template=template) for g in known])
+    # Same harness, all solutions x cases in one gcs.closedloop.run: equal to rounding.
+    generic = batch_objective(cases, sol, criterion, controller=template)
+    np.testing.assert_allclose(generic, plain, rtol=1e-12)
+    # The GA's fused kernel (precomputed references, odd table): equal to rounding.
+    fused = batch_objective(cases, sol, criterion, kernel=kernel)
+    np.testing.assert_allclose(fused, plain, rtol=1e-9)
+    assert plain[0] != plain[1]
+
+
+def test_fused_kernel_matches_with_random_gains_inside_the_bounds(cases, template, kernel):
+    lo, hi = bounds_arrays()
+    sol = np.random.default_rng(7).uniform(lo, hi, (5, len(GAIN_NAMES)))
+    np.testing.assert_allclose(batch_objective(cases, sol, "itae", kernel=kernel),
+                               batch_objective(cases, sol, "itae", controller=template), rtol=1e-9)
+
+
+def test_criteria_differ_and_unknown_criterion_is_refused(cases, kernel):
+    vals = {c: batch_objective(cases, [TABLE_III[50].as_vector()], c, kernel=kernel)[0] for c in CRITERIA}
+    assert len(set(np.round(list(vals.values()), 6))) == 4
+    with pytest.raises(ValueError, match="unknown criterion 'mse'"):
+        check_criterion("mse")
+
+
+def test_jittered_starts_are_seeded():
+    sc = load(["paper"])
+    a = case_set(sc, 5, 2, 10.0, include_file_starts=False)
+    b = case_set(sc, 5, 2, 10.0, include_file_starts=False)
+    c = case_set(sc, 6, 2, 10.0, include_file_starts=False)
+    for ca, cb in zip(a.cases, b.cases):
+        np.testing.assert_array_equal(np.stack(ca.start), np.stack(cb.start))
+    assert not np.array_equal(np.stack(a.cases[0].start), np.stack(c.cases[0].start))
+
+
+def _tiny(seed, kernel, **kw):
+    cs = training_cases(seed=seed, horizon_s=5.0, n_jitter=1)
+    return tune(cs, generations=3, population=4, criterion="itae", seed=seed, kernel=kernel, **kw)
+
+
+def test_same_seed_reproduces_the_same_best_gains(kernel):
+    a, b = _tiny(3, kernel), _tiny(3, kernel)
+    np.testing.assert_array_equal(a.best_gains.as_vector(), b.best_gains.as_vector())
+    assert a.history_J == b.history_J
+    c = _tiny(4, kernel)
+    assert not np.array_equal(a.best_gains.as_vector(), c.best_gains.as_vector())
+
+
+def test_ga_result_is_consistent_and_inside_the_bounds(kernel):
+    r = _tiny(3, kernel, snapshot_at=(1, 3))
+    assert r.generations_completed == 3 and len(r.history_J) == 4
+    assert all(x >= y for x, y in zip(r.history_J, r.history_J[1:]))  # best-so-far never gets worse
+    assert r.snapshots[3][1] == r.best_J and r.snapshots[1][1] >= r.best_J
+    lo, hi = bounds_arrays()
+    v = r.best_gains.as_vector()
+    assert np.all(v >= lo) and np.all(v <= hi)
+    cs = training_cases(seed=3, horizon_s=5.0, n_jitter=1)
+    assert batch_objective(cs, [v], "itae", kernel=kernel)[0] == pytest.approx(r.best_J, rel=1e-12)
+
+
+def test_stop_request_keeps_the_best_gains_so_far(kernel):
+    r = _tiny(3, kernel, should_stop=lambda: True)
+    assert r.interrupted and r.generations_completed == 1
+    assert np.isfinite(r.best_J)
+
+
+def test_tuned_gains_file_round_trips(tmp_path, kernel):
+    r = _tiny(3, kernel)
+    p = tmp_path / "tuned.toml"
+    p.write_text(dump_gains(r.best_gains, {"criterion": "itae", "seed": 3, "training_J": r.best_J}))
+    np.testing.assert_array_equal(load_gains(p).as_vector(), r.best_gains.as_vector())
+
+
+def _write(tmp_path, gains: dict):
+    p = tmp_path / "g.toml"
+    p.write_text("[gains]\n" + "".join(f"{k} = {v!r}\n" for k, v in gains.items()))
+    return p
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.pop("K_dv"), r"g\.toml: gain 'K_dv' is missing"),
+        (lambda d: d.__setitem__("K_Ex", -0.01), r"g\.toml: gain 'K_Ex' = -0\.01 is negative"),
+        (lambda d: d.__setitem__("K_v", 1e3), r"g\.toml: gain 'K_v' = 1000\.0 is outside its bounds \[0\.0, 10\.0\]"),
+    ],
+)
+def test_bad_gains_file_is_refused_naming_the_gain_and_file(tmp_path, change, message):
+    d = {k: float(getattr(TABLE_III[50], k)) for k in GAIN_NAMES}
+    change(d)
+    with pytest.raises(GainsError, match=message):
+        load_gains(_write(tmp_path, d))
+
+
+def test_bounds_hold_the_papers_table_iii():
+    for g in TABLE_III.values():
+        for k in GAIN_NAMES:
+            lo, hi = GAIN_BOUNDS[k]
+            assert lo <= getattr(g, k) <= hi
+
+
+def test_keyboard_interrupt_during_the_run_keeps_the_best_gains_so_far(kernel):
+    def ctrl_c(gen, best_j):
+        if gen == 2:
+            raise KeyboardInterrupt
+
+    r = _tiny(3, kernel, on_generation=ctrl_c)
+    full = _tiny(3, kernel)
+    assert r.interrupted and r.generations_completed == 2
+    assert r.history_J == full.history_J[:3]
