@@ -15,6 +15,7 @@ COMMANDS = (
     "gcs.commands.simulate",
     "gcs.commands.demo",
     "gcs.commands.explore",
+    "gcs.commands.mapwatch",
 )
 
 
