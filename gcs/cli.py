@@ -16,6 +16,7 @@ COMMANDS = (
     "gcs.commands.demo",
     "gcs.commands.explore",
     "gcs.commands.mapwatch",
+    "gcs.tuning.cli",
 )
 
 
