@@ -17,6 +17,7 @@ COMMANDS = (
     "gcs.commands.explore",
     "gcs.commands.mapwatch",
     "gcs.tuning.cli",
+    "gcs.commands.run", "gcs.commands.bridge",
 )
 
 

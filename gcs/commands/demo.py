@@ -1,23 +1,164 @@
-"""`gcs demo`: the main job on an embedded default (what `make demo` runs)."""
+"""`gcs demo`: the paper scenario over the wire, as separate OS processes (what `make demo` runs).
+
+    Zenoh router (python -m gcs.io.router)  <- clients: 3 simulated rovers (python -m sim.rover)
+                                                        the ground station (gcs run)
+
+Everything on loopback (multicast scouting off, explicit endpoints), with a
+time factor that rovers and GCS both obey, so the 800 s scenario takes ~40 s.
+Writes OUT/metrics.json and figures computed from the telemetry received, plus
+the in-process reference metrics (OUT/inprocess/metrics.json) for comparison.
+Ends by itself; every process it started is ended in `finally`.
+"""
 
 from __future__ import annotations
 
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import ExitStack
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = ROOT / "deploy/scenarios/paper.toml"
+GAINS = ROOT / "deploy/gains/fleet.toml"
+HOME = (47.397742, 8.545594)
 
 
 def register(sub):
-    p = sub.add_parser("demo", help="run the paper scenario end to end on the embedded default")
+    p = sub.add_parser("demo", help="run the paper scenario over the wire (router, 3 sim rovers, GCS as processes)")
     p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--time-factor", type=float, default=20.0, help="sim seconds per wall second (default 20)")
+    p.add_argument("--duration-s", type=float, help="mission length, sim seconds (default: the scenario's)")
     p.set_defaults(func=run_command)
 
 
-def run_command(args) -> int:
-    from gcs.commands.simulate import _print_summary, simulate
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
-    print("fleet-gcs demo: the paper's three-robot formation (deploy/scenarios/paper.toml), in-process,")
-    print("fuzzy controllers with deploy/gains/fleet.toml against the classical baseline")
-    m = simulate(ROOT / "deploy/scenarios/paper.toml", args.out, "both", ROOT / "deploy/gains/fleet.toml")
-    _print_summary(m, args.out)
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout_s)
+
+
+def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.Popen:
+    f = stack.enter_context(open(log_path, "w"))
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=f, **kw)
+    stack.callback(stop_process, proc)
+    return proc
+
+
+def fleet_config(fleet: str, port: int, sysids, names, factor: float, duration_s: float, out: Path) -> str:
+    rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "zenoh://{fleet}/{s}"\n' for n, s in zip(names, sysids))
+    return f"""# written by gcs demo
+[fleet]
+name = "{fleet}"
+scenario = "{SCENARIO}"
+gains = "{GAINS}"
+tick_rate_hz = 10.0
+time_factor = {factor}
+duration_s = {duration_s}
+lost_timeout_s = 3.0
+tlog = "{out / 'fleet.tlog'}"
+
+[frame]
+home_lat_deg = {HOME[0]}
+home_lon_deg = {HOME[1]}
+
+[zenoh]
+mode = "client"
+connect = ["tcp/127.0.0.1:{port}"]
+{rovers}"""
+
+
+def rover_command(fleet: str, port: int, sc, sysids, factor: float) -> list[str]:
+    a = sc.actuator
+    cmd = [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--zenoh-mode", "client",
+           "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--time-factor", str(factor),
+           "--rate-hz", str(round(10 * factor)), "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]),
+           "--max-speed", str(a.max_speed), f"--min-speed={a.min_speed}", "--max-turn-rate", str(a.max_turn_rate),
+           "--max-accel", str(a.max_accel), "--log-level", "WARNING"]
+    for s, r in zip(sysids, sc.robots):
+        x, y, th = r.start
+        cmd += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
+    return cmd
+
+
+def wait_ready(proc: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    line = proc.stdout.readline() if proc.stdout else ""
+    if "ready" not in line or time.monotonic() > deadline:
+        raise RuntimeError(f"Zenoh router did not start (exit code {proc.poll()})")
+
+
+def run_command(args) -> int:
+    from gcs.cli import UsageError
+    from gcs.commands.simulate import _print_summary
+    from gcs.scenario import load_scenario
+
+    if not args.time_factor > 0:
+        raise UsageError(f"--time-factor must be > 0, got {args.time_factor}")
+    sc = load_scenario(SCENARIO)
+    duration = args.duration_s or sc.duration_s
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    fleet, port, sysids = "demo", free_port(), [1, 2, 3]
+    cfg_path = out / "fleet.toml"
+    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve()))
+    print(f"fleet-gcs demo: {sc.name} scenario over the wire, {duration:.0f} s at x{args.time_factor:g} "
+          f"(~{duration / args.time_factor + 5:.0f} s): Zenoh router on tcp/127.0.0.1:{port}, rovers "
+          f"{sysids} in one sim process, ground station `gcs run --config {cfg_path}`")
+    t_wall = time.monotonic()
+    with ExitStack() as stack:
+        router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
+                               "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
+        wait_ready(router, 15.0)
+        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor), out / "rovers.log")
+        gcs = start(stack, [sys.executable, "-m", "gcs.cli", "run", "--config", str(cfg_path), "--out", str(out)],
+                    out / "gcs.log", stdout=subprocess.PIPE, text=True)
+        try:
+            stdout, _ = gcs.communicate(timeout=duration / args.time_factor + 120)
+        except subprocess.TimeoutExpired:
+            print("gcs demo: ground station did not finish in time; see", out / "gcs.log", file=sys.stderr)
+            return 1
+        if rovers.poll() is not None:
+            print(f"gcs demo: the rover process ended early (exit {rovers.returncode}); see {out / 'rovers.log'}",
+                  file=sys.stderr)
+    print(f"all processes ended ({time.monotonic() - t_wall:.1f} s wall)")
+    if gcs.returncode != 0 or not (out / "metrics.json").exists():
+        print(f"gcs demo: ground station failed (exit {gcs.returncode}); see {out / 'gcs.log'}", file=sys.stderr)
+        return 1
+    wire = json.loads((out / "metrics.json").read_text())
+    wire["scenario"] = str(SCENARIO)
+    _print_summary(wire, out)
+    ref = reference(sc, duration, out / "inprocess")
+    print("formation RMS, over the wire vs in-process (same controller and gains, surface tables):")
+    for name, r in ref["followers"].items():
+        w = wire["followers"][name]["formation_rms"]
+        print(f"  {name:6s} {w:8.3f} vs {r['formation_rms']:8.3f}  ({100 * (w / r['formation_rms'] - 1):+.1f} %)")
     return 0
+
+
+def reference(sc, duration: float, out: Path) -> dict:
+    """The in-process closed loop with the GCS's controller (surface tables), for comparison."""
+    from gcs.closedloop import run
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import load_gains
+    from gcs.metrics import summarize
+
+    m = summarize(run(sc, FuzzyFormationController(sc.formation(), load_gains(GAINS), surface=True),
+                      duration_s=duration), sc)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    return m

@@ -1,0 +1,123 @@
+"""`gcs run --config fleet.toml`: the ground-control service over the wire.
+
+Discovers each rover by HEARTBEAT, requests telemetry, arms, switches to
+GUIDED, runs the formation tick at a fixed rate and sends one speed/turn-rate
+setpoint per rover per tick; publishes fleet status on Zenoh; records every
+frame to a .tlog. Ctrl-C / SIGTERM: rovers to HOLD, then everything closed.
+With an output directory it writes metrics.json and the figures of
+`gcs simulate`, computed from the telemetry received.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+log = logging.getLogger("gcs.run")
+
+
+def register(sub):
+    p = sub.add_parser("run", help="run the ground-control service for a fleet (config TOML)")
+    p.add_argument("--config", type=Path, required=True, help="fleet config TOML (see deploy/fleet-sim.toml)")
+    p.add_argument("--out", type=Path, help="write metrics.json + figures here at the end (overrides fleet.out)")
+    p.add_argument("--duration-s", type=float, help="mission length in fleet-clock seconds (overrides fleet.duration_s)")
+    p.add_argument("--time-factor", type=float, help="fleet-clock seconds per wall second (overrides fleet.time_factor)")
+    p.add_argument("--tlog", type=Path, help=".tlog path (overrides fleet.tlog)")
+    p.add_argument("--no-figures", action="store_true", help="metrics.json only")
+    p.set_defaults(func=run_command)
+
+
+def load(args):
+    from gcs.cli import UsageError
+    from gcs.io.config import ConfigError, load_config
+
+    for name in ("duration_s", "time_factor"):
+        v = getattr(args, name)
+        if v is not None and not v > 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    try:
+        return load_config(args.config, out=args.out, duration_s=args.duration_s, time_factor=args.time_factor,
+                           tlog=args.tlog)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def run_command(args) -> int:
+    from gcs.cli import UsageError
+    from gcs.io.config import ConfigError
+    from gcs.io.links import LinkError
+    from gcs.io.service import run_service
+
+    cfg = load(args)
+    if not logging.getLogger().isEnabledFor(logging.INFO):
+        logging.getLogger("gcs").setLevel(logging.INFO)
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        log.info("signal %s: stopping (rovers to HOLD first)", signal.Signals(signum).name)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        result = run_service(cfg, stop)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    except LinkError as exc:
+        print(f"gcs run: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if cfg.out is not None:
+        m = write_results(result, cfg, cfg.out, figures=not args.no_figures)
+        if m is not None:
+            from gcs.commands.simulate import _print_summary
+
+            _print_summary(m, cfg.out)
+    return 0
+
+
+def trajectory(fleet):
+    from gcs.closedloop import Trajectory
+
+    t, x, y, th, v, w, rx, ry = fleet.trajectory_arrays()
+    return Trajectory(t, x, y, th, v, w, rx, ry, tuple(s.name for s in fleet.slots))
+
+
+def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
+    """metrics.json (+ figures) from the telemetry the GCS received."""
+    from gcs.metrics import summarize
+
+    fleet, sc = result.fleet, result.scenario
+    out.mkdir(parents=True, exist_ok=True)
+    if not fleet.recording:
+        log.error("the mission never started (not all rovers became active): no metrics")
+        return None
+    tr = trajectory(fleet)
+    m = summarize(tr, sc)
+    m["controller"] = "fuzzy"
+    m["scenario"] = str(cfg.scenario)
+    m["gains"] = str(cfg.gains) if cfg.gains else "Table III, 50 generations (default)"
+    m["source"] = "telemetry received over the wire (poses dead-reckoned to tick times)" if cfg.predict \
+        else "telemetry received over the wire"
+    st = fleet.status(fleet._last_tick_s)
+    m["over_the_wire"] = {
+        "config": cfg.source, "time_factor": cfg.time_factor, "tick_rate_hz": cfg.tick_rate_hz,
+        "ticks": result.ticks, "late_ticks": result.late_ticks, "interrupted": result.interrupted,
+        "rovers": {r["name"]: {"sysid": r["sysid"], "url": r["url"], "final_phase": r["phase"]} for r in st["rovers"]},
+        "counts": st["counts"],
+    }
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    if figures:
+        from gcs import figures as fig
+        from gcs.control.formation import RULES_DIR
+        from gcs.control.fuzzy import load_rulebase
+
+        fig.trajectories(tr, sc, out / "trajectories.png", f"Tracking paths over the wire ({sc.name})")
+        fig.velocities(tr, out / "velocities.png", f"Forward velocities over the wire ({sc.name})", v_d=sc.v_d)
+        fig.control_surfaces(load_rulebase(RULES_DIR / "leader.toml"), load_rulebase(RULES_DIR / "follower.toml"), out)
+    return m

@@ -1,0 +1,87 @@
+"""MAVLink vehicle <-> Zenoh key space: the vehicle (UDP/TCP/serial) appears
+as ``zenoh://<fleet>/<sysid>`` like a simulated rover.
+
+    vehicle -> whole frames -> put (BLOCK) on fleet/F/rover/N/mavlink/up
+    fleet/F/rover/N/mavlink/down -> bytes -> vehicle
+    liveliness token fleet/F/rover/N/alive while the bridge runs
+
+Frames from the vehicle are split (``FrameSplitter``) so every sample holds
+whole frames, as the key space requires. Only frames whose source system is N
+(or any, with ``all_sources``) go up; others are counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+from protocols import keys
+
+from .links import open_link, open_zenoh
+from .tlog import FrameSplitter
+from .urls import Endpoint
+
+log = logging.getLogger("gcs.bridge")
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    mavlink: Endpoint
+    fleet: str
+    sysid: int
+    zenoh_mode: str = "peer"
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_open_timeout_s: float = 10.0
+
+
+def _src_system(frame: bytes) -> int:
+    return frame[5] if frame[0] == 0xFD else frame[3]
+
+
+def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
+    import zenoh
+
+    counts = {"up_frames": 0, "down_samples": 0, "other_source": 0, "skipped_bytes": 0}
+    session = link = token = sub = None
+    try:
+        session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop)
+        pub = session.declare_publisher(keys.mavlink_up(cfg.fleet, cfg.sysid),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        link = open_link(cfg.mavlink)
+        splitter = FrameSplitter(stream=not cfg.mavlink.datagrams)
+
+        def up(data: bytes, _rx: float) -> None:  # on the link's reader thread only
+            frames = splitter.split(data)
+            counts["skipped_bytes"] = splitter.skipped_bytes
+            mine = [f for f in frames if _src_system(f) == cfg.sysid]
+            counts["other_source"] += len(frames) - len(mine)
+            if mine:
+                counts["up_frames"] += len(mine)
+                pub.put(b"".join(mine))
+
+        def down(sample) -> None:  # Zenoh thread; socket sends are thread-safe
+            counts["down_samples"] += 1
+            link.send(sample.payload.to_bytes())
+
+        sub = session.declare_subscriber(keys.mavlink_down(cfg.fleet, cfg.sysid), down)
+        token = session.liveliness().declare_token(keys.alive(cfg.fleet, cfg.sysid))
+        link.start(up)
+        log.info("bridging %s <-> zenoh fleet %r sysid %d", cfg.mavlink, cfg.fleet, cfg.sysid)
+        next_log = time.monotonic() + 10.0
+        while not stop.wait(0.5):
+            if time.monotonic() >= next_log:
+                log.info("bridge: %s; link %s", counts, getattr(link, "state", ""))
+                next_log += 10.0
+        return counts
+    finally:
+        if link is not None:
+            link.close()
+        for d in (token, sub):
+            if d is not None:
+                d.undeclare()
+        if session is not None:
+            session.close()
+        log.info("bridge stopped: %s", counts)

@@ -1,0 +1,198 @@
+"""`gcs run` configuration: one validated object built from a TOML file.
+
+    [fleet]   name (Zenoh fleet name), scenario (path, relative to this file),
+              gains (optional path), tick_rate_hz (10, fleet clock), lost_timeout_s (3.0,
+              wall clock), retry_s (1.0, wall clock), time_factor (1.0: fleet-clock seconds per wall second;
+              must match the simulated rovers' --time-factor), duration_s
+              (optional: mission length; default until Ctrl-C), status_rate_hz (2),
+              tlog (optional path), out (optional: directory for metrics.json + figures),
+              predict (true: dead-reckon poses to the tick time), telemetry_interval_s (0.1)
+    [frame]   home_lat_deg, home_lon_deg, home_alt_m, metres_per_unit
+    [zenoh]   mode ("peer" | "client"), connect = [...], listen = [...], open_timeout_s
+    [[rovers]] role (a scenario robot name), url, sysid (required unless zenoh://F/N)
+
+Unknown keys and bad values raise ConfigError naming the key and the file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocols import keys
+
+from .urls import Endpoint, UrlError, ZenohUrl, parse_url
+
+
+class ConfigError(ValueError):
+    """Invalid fleet config; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class RoverEntry:
+    role: str
+    url: Endpoint
+    sysid: int
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    open_timeout_s: float = 10.0
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    source: str
+    fleet: str
+    scenario: Path
+    rovers: tuple[RoverEntry, ...]
+    gains: Path | None = None
+    tick_rate_hz: float = 10.0
+    lost_timeout_s: float = 3.0
+    retry_s: float = 1.0
+    time_factor: float = 1.0
+    duration_s: float | None = None
+    status_rate_hz: float = 2.0
+    tlog: Path | None = None
+    out: Path | None = None
+    predict: bool = True
+    telemetry_interval_s: float = 0.1
+    home_lat_deg: float = 0.0
+    home_lon_deg: float = 0.0
+    home_alt_m: float = 0.0
+    metres_per_unit: float = 1.0
+    zenoh: ZenohSettings | None = None
+    extra: dict = field(default_factory=dict, compare=False)
+
+
+_FLEET = {"name": str, "scenario": str, "gains": str, "tick_rate_hz": float, "lost_timeout_s": float,
+          "retry_s": float, "time_factor": float, "duration_s": float, "status_rate_hz": float, "tlog": str,
+          "out": str, "predict": bool, "telemetry_interval_s": float}
+_FRAME = {"home_lat_deg": float, "home_lon_deg": float, "home_alt_m": float, "metres_per_unit": float}
+_ZENOH = {"mode": str, "connect": list, "listen": list, "open_timeout_s": float}
+_ROVER = {"role": str, "url": str, "sysid": int}
+_POSITIVE = {"tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
+             "telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
+
+
+def _check(tbl, spec, section, src) -> dict:
+    if not isinstance(tbl, dict):
+        raise ConfigError(f"{src}: [{section}] must be a table")
+    for k, v in tbl.items():
+        if k not in spec:
+            raise ConfigError(f"{src}: unknown key '{section}.{k}' (allowed: {', '.join(spec)})")
+        want = spec[k]
+        ok = isinstance(v, want) and not (want is int and isinstance(v, bool))
+        if want is float:
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        if not ok:
+            raise ConfigError(f"{src}: key '{section}.{k}' must be {want.__name__}, got {v!r}")
+        if want is float and (not math.isfinite(v) or (k in _POSITIVE and v <= 0)):
+            raise ConfigError(f"{src}: key '{section}.{k}' must be a finite{' positive' if k in _POSITIVE else ''} "
+                              f"number, got {v!r}")
+        if want is list and not all(isinstance(e, str) for e in v):
+            raise ConfigError(f"{src}: key '{section}.{k}' must be a list of strings like \"tcp/127.0.0.1:7447\"")
+    return tbl
+
+
+def load_config(path: str | Path, **overrides) -> RunConfig:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return config_from_dict(data, path, **overrides)
+
+
+def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
+    src = str(path)
+    base = path.parent
+    allowed = {"fleet", "frame", "zenoh", "rovers"}
+    for k in data:
+        if k not in allowed:
+            raise ConfigError(f"{src}: unknown key '{k}' (allowed sections: {', '.join(sorted(allowed))})")
+    if "fleet" not in data:
+        raise ConfigError(f"{src}: missing section [fleet]")
+    fl = _check(data["fleet"], _FLEET, "fleet", src)
+    fr = _check(data.get("frame", {}), _FRAME, "frame", src)
+    for k in ("name", "scenario"):
+        if k not in fl:
+            raise ConfigError(f"{src}: missing key 'fleet.{k}'")
+    try:
+        fleet = keys.validate_fleet(fl["name"])
+    except ValueError as exc:
+        raise ConfigError(f"{src}: key 'fleet.name': {exc}") from None
+    zen = None
+    if "zenoh" in data:
+        z = _check(data["zenoh"], _ZENOH, "zenoh", src)
+        mode = z.get("mode", "peer")
+        if mode not in ("peer", "client"):
+            raise ConfigError(f"{src}: key 'zenoh.mode' must be \"peer\" or \"client\", got {mode!r}")
+        for ep in z.get("connect", []) + z.get("listen", []):
+            proto, sep, addr = ep.partition("/")
+            if not sep or not proto or not addr:
+                raise ConfigError(f"{src}: Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+        if mode == "client" and not z.get("connect"):
+            raise ConfigError(f"{src}: zenoh.mode = \"client\" needs zenoh.connect (a router)")
+        zen = ZenohSettings(mode, tuple(z.get("connect", [])), tuple(z.get("listen", [])),
+                            float(z.get("open_timeout_s", 10.0)))
+    rv = data.get("rovers")
+    if not isinstance(rv, list) or not rv:
+        raise ConfigError(f"{src}: need at least one [[rovers]] entry (role, url)")
+    rovers = []
+    for i, r in enumerate(rv):
+        sec = f"rovers[{i}]"
+        _check(r, _ROVER, sec, src)
+        for k in ("role", "url"):
+            if k not in r:
+                raise ConfigError(f"{src}: missing key '{sec}.{k}'")
+        try:
+            url = parse_url(r["url"])
+        except UrlError as exc:
+            raise ConfigError(f"{src}: key '{sec}.url': {exc}") from None
+        sysid = r.get("sysid")
+        if isinstance(url, ZenohUrl):
+            if url.fleet != fleet:
+                raise ConfigError(f"{src}: key '{sec}.url': fleet {url.fleet!r} is not fleet.name {fleet!r}")
+            if sysid is not None and sysid != url.sysid:
+                raise ConfigError(f"{src}: key '{sec}.sysid' = {sysid} contradicts url {r['url']!r}")
+            sysid = url.sysid
+        elif sysid is None:
+            raise ConfigError(f"{src}: missing key '{sec}.sysid' (needed for {r['url']!r}; ArduPilot SYSID_THISMAV)")
+        try:
+            keys.validate_sysid(sysid)
+        except ValueError as exc:
+            raise ConfigError(f"{src}: key '{sec}.sysid': {exc}") from None
+        rovers.append(RoverEntry(r["role"], url, sysid))
+    for what, vals in (("role", [r.role for r in rovers]), ("sysid", [r.sysid for r in rovers]),
+                       ("url", [str(r.url) for r in rovers])):
+        if len(set(vals)) != len(vals):
+            raise ConfigError(f"{src}: two [[rovers]] entries share a {what}: {vals}")
+    if zen is None and any(isinstance(r.url, ZenohUrl) for r in rovers):
+        raise ConfigError(f"{src}: zenoh:// rovers need a [zenoh] section (mode, connect/listen)")
+
+    def rel(p):
+        return None if p is None else (base / p if not Path(p).is_absolute() else Path(p))
+
+    values = dict(
+        source=src, fleet=fleet, scenario=rel(fl["scenario"]), rovers=tuple(rovers), gains=rel(fl.get("gains")),
+        tick_rate_hz=float(fl.get("tick_rate_hz", 10.0)), lost_timeout_s=float(fl.get("lost_timeout_s", 3.0)),
+        retry_s=float(fl.get("retry_s", 1.0)), time_factor=float(fl.get("time_factor", 1.0)),
+        duration_s=None if "duration_s" not in fl else float(fl["duration_s"]),
+        status_rate_hz=float(fl.get("status_rate_hz", 2.0)), tlog=rel(fl.get("tlog")), out=rel(fl.get("out")),
+        predict=bool(fl.get("predict", True)), telemetry_interval_s=float(fl.get("telemetry_interval_s", 0.1)),
+        home_lat_deg=float(fr.get("home_lat_deg", 0.0)), home_lon_deg=float(fr.get("home_lon_deg", 0.0)),
+        home_alt_m=float(fr.get("home_alt_m", 0.0)), metres_per_unit=float(fr.get("metres_per_unit", 1.0)),
+        zenoh=zen,
+    )
+    for k, v in overrides.items():
+        if v is not None:
+            values[k] = v
+    return RunConfig(**values)

@@ -1,0 +1,294 @@
+"""Transports: one Link per connection URL. The only code here that touches sockets.
+
+Every link delivers received bytes through ``deliver(data, rx_monotonic_s)``,
+called on the link's own thread (a reader thread, or a Zenoh callback thread):
+the consumer hands them to its loop through a queue and keeps one parser per
+link on that loop (pymavlink parsers are not thread-safe). ``send(data)`` may be
+called from the loop thread. ``close()`` is idempotent and joins the threads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable
+
+from protocols import keys
+
+from .urls import Endpoint, SerialUrl, TcpUrl, UdpInUrl, UdpOutUrl, ZenohUrl
+
+log = logging.getLogger("gcs.io.links")
+
+Deliver = Callable[[bytes, float], None]
+
+
+class LinkError(Exception):
+    """A transport could not be set up (exit code 1)."""
+
+
+# ------------------------------------------------------------------ Zenoh
+
+
+def zenoh_config(mode: str, connect=(), listen=()):
+    """zenoh.Config with multicast scouting and shared memory off, explicit endpoints."""
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", "false")
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return c
+
+
+def open_zenoh(mode: str, connect=(), listen=(), open_timeout_s: float = 10.0, stop: threading.Event | None = None):
+    """Open a session; in client mode keep retrying until a router answers or the timeout."""
+    import zenoh
+
+    deadline = time.monotonic() + open_timeout_s
+    while True:
+        try:
+            return zenoh.open(zenoh_config(mode, connect, listen))
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+                raise LinkError(f"could not open a Zenoh session (mode {mode}, connect={list(connect)}, "
+                                f"listen={list(listen)}): {exc}") from None
+            time.sleep(0.2)
+
+
+class ZenohRoverLink:
+    """``zenoh://F/N``: subscribe to the rover's up key, publish (BLOCK) on its down key."""
+
+    datagrams = True
+
+    def __init__(self, url: ZenohUrl, session) -> None:
+        self.url = url
+        self._session = session
+        self._sub = self._pub = self._live = None
+        self.present: bool | None = None  # from the rover's liveliness token
+
+    def start(self, deliver: Deliver) -> None:
+        import zenoh
+
+        up, down = keys.mavlink_up(self.url.fleet, self.url.sysid), keys.mavlink_down(self.url.fleet, self.url.sysid)
+        self._pub = self._session.declare_publisher(down, congestion_control=zenoh.CongestionControl.BLOCK)
+
+        def on_sample(sample):
+            deliver(sample.payload.to_bytes(), time.monotonic())
+
+        self._sub = self._session.declare_subscriber(up, on_sample)
+
+        def on_token(sample):
+            self.present = sample.kind == zenoh.SampleKind.PUT
+
+        self._live = self._session.liveliness().declare_subscriber(keys.alive(self.url.fleet, self.url.sysid),
+                                                                   on_token, history=True)
+
+    def send(self, data: bytes) -> None:
+        if self._pub is not None:
+            self._pub.put(data)
+
+    @property
+    def state(self) -> str:
+        return {None: "unknown", True: "present", False: "absent"}[self.present]
+
+    def close(self) -> None:
+        for d in (self._sub, self._live, self._pub):
+            if d is not None:
+                try:
+                    d.undeclare()
+                except Exception:  # the session may already be closed; nothing left to free
+                    pass
+        self._sub = self._live = self._pub = None
+
+
+# -------------------------------------------------------------- sockets
+
+
+class _ThreadLink:
+    """A link with one reader thread."""
+
+    def __init__(self, url: Endpoint) -> None:
+        self.url = url
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.state = "starting"
+
+    def start(self, deliver: Deliver) -> None:
+        self._thread = threading.Thread(target=self._run, args=(deliver,), name=f"link {self.url}", daemon=True)
+        self._thread.start()
+
+    def _run(self, deliver: Deliver) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self._stop.set()
+        self._close_io()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+    def _close_io(self) -> None:
+        pass
+
+
+class UdpLink(_ThreadLink):
+    """``udp://HOST:PORT`` (we send there; replies come back to our port) or
+    ``udpin://HOST:PORT`` (we bind there and answer whoever sent last)."""
+
+    datagrams = True
+
+    def __init__(self, url: UdpOutUrl | UdpInUrl) -> None:
+        super().__init__(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(0.2)
+        try:
+            if isinstance(url, UdpInUrl):
+                self.sock.bind((url.host, url.port))
+                self.peer = None
+            else:
+                self.sock.bind(("0.0.0.0", 0))
+                self.peer = (socket.gethostbyname(url.host), url.port)
+        except OSError as exc:
+            self.sock.close()
+            raise LinkError(f"{url}: {exc}") from None
+        self.state = "listening" if self.peer is None else "sending"
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def _run(self, deliver: Deliver) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            if isinstance(self.url, UdpInUrl):
+                self.peer = addr
+            self.state = f"peer {addr[0]}:{addr[1]}"
+            deliver(data, time.monotonic())
+
+    def send(self, data: bytes) -> None:
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError as exc:  # ECONNREFUSED after an earlier datagram: nobody there yet
+            log.debug("%s: send failed: %s", self.url, exc)
+
+    def _close_io(self) -> None:
+        self.sock.close()
+
+
+class TcpLink(_ThreadLink):
+    """``tcp://HOST:PORT``: connect (and reconnect) to a TCP server."""
+
+    datagrams = False
+
+    def __init__(self, url: TcpUrl) -> None:
+        super().__init__(url)
+        self._sock: socket.socket | None = None
+        self._lock = threading.Lock()
+
+    def _run(self, deliver: Deliver) -> None:
+        while not self._stop.is_set():
+            try:
+                s = socket.create_connection((self.url.host, self.url.port), timeout=1.0)
+            except OSError as exc:
+                self.state = f"connecting ({exc})"
+                self._stop.wait(0.5)
+                continue
+            s.settimeout(0.2)
+            with self._lock:
+                self._sock = s
+            self.state = "connected"
+            log.info("%s: connected", self.url)
+            while not self._stop.is_set():
+                try:
+                    data = s.recv(65536)
+                except socket.timeout:
+                    continue
+                except OSError:
+                    break
+                if not data:
+                    break
+                deliver(data, time.monotonic())
+            with self._lock:
+                self._sock = None
+            s.close()
+            self.state = "disconnected"
+
+    def send(self, data: bytes) -> None:
+        with self._lock:
+            s = self._sock
+            if s is None:
+                return
+            try:
+                s.sendall(data)
+            except OSError as exc:
+                log.debug("%s: send failed: %s", self.url, exc)
+
+    def _close_io(self) -> None:
+        with self._lock:
+            if self._sock is not None:
+                self._sock.close()
+
+
+class SerialLink(_ThreadLink):
+    """``serial:///dev/ttyUSB0?baud=57600`` (pyserial)."""
+
+    datagrams = False
+
+    def __init__(self, url: SerialUrl) -> None:
+        super().__init__(url)
+        try:
+            import serial
+        except ImportError:
+            raise LinkError(f"{url}: pyserial is not installed (pip install pyserial)") from None
+        try:
+            self._port = serial.Serial(url.device, url.baud, timeout=0.2)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"{url}: {exc}") from None
+        self.state = "open"
+
+    def _run(self, deliver: Deliver) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self._port.read(4096)
+            except Exception as exc:  # pyserial raises SerialException or OSError when the device goes away
+                self.state = f"error ({exc})"
+                return
+            if data:
+                deliver(bytes(data), time.monotonic())
+
+    def send(self, data: bytes) -> None:
+        try:
+            self._port.write(data)
+        except Exception as exc:  # device gone: reported by state, the loop keeps going
+            self.state = f"error ({exc})"
+
+    def _close_io(self) -> None:
+        self._port.close()
+
+
+def open_link(url: Endpoint, zenoh_session=None):
+    """The link for a parsed URL (not started yet)."""
+    if isinstance(url, ZenohUrl):
+        if zenoh_session is None:
+            raise LinkError(f"{url}: no Zenoh session (configure [zenoh])")
+        return ZenohRoverLink(url, zenoh_session)
+    if isinstance(url, (UdpOutUrl, UdpInUrl)):
+        return UdpLink(url)
+    if isinstance(url, TcpUrl):
+        return TcpLink(url)
+    if isinstance(url, SerialUrl):
+        return SerialLink(url)
+    raise TypeError(f"not an endpoint: {url!r}")  # a bug: urls.parse_url returns only these

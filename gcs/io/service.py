@@ -1,0 +1,188 @@
+"""The ground-station service: wires links, codecs, the fleet core, the clock,
+the tlog and the status publisher together. The one place that does so.
+
+Threads: each link delivers bytes from its own thread (reader or Zenoh
+callback) into one queue; everything else (parsers, fleet state, encoding,
+sending) runs on the loop thread. The loop is deadline-based: tick k is due at
+t0 + k * period (wall), late ticks are skipped, never bursted; between ticks it
+waits on the queue, so telemetry is applied as it arrives.
+
+Fleet clock: ``now_s = t0 + time_factor * (monotonic - t0)``. All fleet timings
+(tick rate, lost timeout, retries, mission time) are in fleet-clock seconds,
+which is what simulated rovers run by with the same --time-factor. Setpoints
+are stamped with ``int(time.monotonic() * 1000)`` (wall, see protocols/README.md).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+from protocols import keys
+from protocols import profile as P
+from protocols.codec import MavCodec
+from protocols.frames import WorldFrame
+
+from .config import RunConfig
+from .links import LinkError, open_link, open_zenoh
+from .tlog import FrameSplitter, TlogWriter
+
+log = logging.getLogger("gcs.service")
+
+
+@dataclass
+class RunResult:
+    fleet: object
+    scenario: object
+    ticks: int
+    late_ticks: int
+    interrupted: bool
+
+
+def build_fleet(cfg: RunConfig):
+    from gcs.control.gains import load_gains
+    from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
+    from gcs.scenario import load_scenario
+
+    sc = load_scenario(cfg.scenario)
+    by_role = {r.role: r for r in cfg.rovers}
+    missing = [n for n in sc.names if n not in by_role]
+    extra = [r for r in by_role if r not in sc.names]
+    if missing or extra:
+        from gcs.io.config import ConfigError
+
+        raise ConfigError(f"{cfg.source}: [[rovers]] roles must be the scenario's robots {sc.names}; "
+                          f"missing {missing}, unknown {extra}")
+    entries = [by_role[n] for n in sc.names]
+    slots = [RoverSlot(e.role, e.sysid, str(e.url)) for e in entries]
+    intervals = {mid: (cfg.telemetry_interval_s if iv < 1.0 else iv) for mid, iv in P.GCS_REQUESTED_INTERVALS_S.items()}
+    # lost_timeout_s and retry_s are wall-clock seconds (properties of the link), the core runs on the
+    # fleet clock: convert. Tick rate and mission duration are fleet-clock quantities already.
+    params = FleetParams(lost_timeout_s=cfg.lost_timeout_s * cfg.time_factor, retry_s=cfg.retry_s * cfg.time_factor, telemetry_intervals_s=intervals,
+                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz)
+    frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
+    gains = load_gains(cfg.gains) if cfg.gains else None
+    return fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains), sc, entries
+
+
+def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
+    from gcs.fleet.wire import encode_send, encode_setpoints
+
+    fleet, sc, entries = build_fleet(cfg)
+    sysids = [e.sysid for e in entries]
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    t0 = time.monotonic()
+    factor = cfg.time_factor
+
+    def fleet_now(mono: float) -> float:
+        return t0 + factor * (mono - t0)
+
+    session = None
+    links: list = []
+    tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
+    codecs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=e.url.datagrams)
+              for e in entries]
+    splitters = [FrameSplitter(stream=not e.url.datagrams) for e in entries]
+    status_pub = None
+    interrupted = False
+    ticks = late_total = 0
+
+    def send(i: int, frames: list[bytes]) -> None:
+        if not frames:
+            return
+        links[i].send(b"".join(frames))
+        if tlog is not None:
+            tlog.write(frames, time.time())
+
+    def do_sends(sends) -> None:
+        for s in sends:
+            send(s.slot, encode_send(codecs[s.slot], sysids[s.slot], s.action, fleet.params.telemetry_intervals_s))
+
+    def counters():
+        return {i: codecs[i].counters.as_dict() | {"dropped": codecs[i].counters.dropped} for i in range(len(codecs))}
+
+    def publish_status(now_mono: float) -> None:
+        if status_pub is None:
+            return
+        st = fleet.status(fleet_now(now_mono), counters(), {i: getattr(l, "state", "") for i, l in enumerate(links)})
+        st["fleet"] = cfg.fleet
+        st["time_factor"] = factor
+        st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total}
+        status_pub.put(keys.encode_status(st))
+
+    try:
+        if cfg.zenoh is not None:
+            z = cfg.zenoh
+            session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, stop)
+            status_pub = session.declare_publisher(keys.status(cfg.fleet))
+        for i, e in enumerate(entries):
+            link = open_link(e.url, session)
+            links.append(link)
+            link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
+        log.info("fleet %r: %d rovers %s; tick %.1f Hz, time factor %.2f, lost after %.1f s",
+                 cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries), cfg.tick_rate_hz,
+                 factor, cfg.lost_timeout_s)
+        period = 1.0 / (cfg.tick_rate_hz * factor)
+        hb_period = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
+        status_period = 1.0 / cfg.status_rate_hz
+        next_hb = next_status = t0
+        k = 0
+        while not stop.is_set():
+            due = t0 + k * period
+            now = time.monotonic()
+            if now < due:
+                try:
+                    i, data, rx = inbox.get(timeout=min(due - now, 0.05))
+                except queue.Empty:
+                    continue
+                if tlog is not None:
+                    tlog.write(splitters[i].split(data), time.time() - (time.monotonic() - rx))
+                t_rx = fleet_now(rx)
+                for ev in codecs[i].feed(data):
+                    do_sends(fleet.on_event(i, ev, t_rx))
+                continue
+            out = fleet.tick(fleet_now(now))
+            ticks += 1
+            do_sends(out.sends)
+            stamp = int(time.monotonic() * 1000)
+            for i, frame in encode_setpoints(codecs, sysids, out, stamp):
+                send(i, [frame])
+            if now >= next_hb:
+                for i in range(len(links)):
+                    send(i, [codecs[i].gcs_heartbeat()])
+                next_hb = now + hb_period
+            if now >= next_status:
+                publish_status(now)
+                next_status = now + status_period
+            late = int((now - due) / period)
+            late_total += late
+            k += 1 + late
+            if out.done:
+                log.info("mission over after %.1f s (fleet clock)", fleet.mission_time_s)
+                break
+        interrupted = stop.is_set()
+        return RunResult(fleet, sc, ticks, late_total, interrupted)
+    finally:
+        # rovers to HOLD first (twice: datagrams may be lost), then close everything
+        try:
+            if links:
+                sends = fleet.stop(fleet_now(time.monotonic()))
+                for _ in range(2):
+                    do_sends(sends)
+                log.info("sent HOLD to %d rover(s)", len({s.slot for s in sends}))
+                publish_status(time.monotonic())
+        except Exception:  # never let shutdown reporting skip the closing below
+            log.exception("while sending HOLD")
+        for link in links:
+            link.close()
+        if session is not None:
+            if status_pub is not None:
+                status_pub.undeclare()
+            session.close()
+        if tlog is not None:
+            tlog.close()
+            log.info("wrote %d frames to %s", tlog.frames, tlog.path)
+        log.info("ticks %d, late (skipped) %d; link counters %s", ticks, late_total, counters())
