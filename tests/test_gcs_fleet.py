@@ -209,3 +209,11 @@ def test_shutdown_sends_hold():
     for s in (1, 2, 3):
         assert pair.rovers.state_of(s)[0] is P.RoverMode.HOLD
     assert all(pair.fleet.phase_of(i) is Phase.STOPPED for i in range(3))
+
+
+def test_link_down_is_lost_at_once():
+    pair = Pair()
+    pair.run(5.0)
+    pair.fleet.on_link_down(2, pair.t, "token gone")
+    assert pair.fleet.phase_of(2) is Phase.LOST
+    assert pair.fleet.on_link_down(2, pair.t, "again") == []

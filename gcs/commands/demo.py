@@ -26,6 +26,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "deploy/scenarios/paper.toml"
 GAINS = ROOT / "deploy/gains/fleet.toml"
 HOME = (47.397742, 8.545594)
+#: `gcs` in a child process (not `-m gcs.cli`: that would make a second copy of the module as __main__)
+GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
 
 
 def register(sub):
@@ -125,7 +127,7 @@ def run_command(args) -> int:
                                "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
         rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor), out / "rovers.log")
-        gcs = start(stack, [sys.executable, "-m", "gcs.cli", "run", "--config", str(cfg_path), "--out", str(out)],
+        gcs = start(stack, [*GCS, "run", "--config", str(cfg_path), "--out", str(out)],
                     out / "gcs.log", stdout=subprocess.PIPE, text=True)
         try:
             stdout, _ = gcs.communicate(timeout=duration / args.time_factor + 120)

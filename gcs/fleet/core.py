@@ -171,7 +171,7 @@ class Fleet:
             self.retry_due_s[i] = math.inf
         if action is Action.REPORT_LOST:
             self.lost_since_s[i] = now_s
-            log.warning("%s LOST: no HEARTBEAT for %.1f s", self._label(i), now_s - self.last_heartbeat_s[i])
+            log.warning("%s LOST: last HEARTBEAT %.1f s ago", self._label(i), now_s - self.last_heartbeat_s[i])
         elif before is Phase.LOST and after is not Phase.LOST:
             log.warning("%s is back after %.1f s", self._label(i), now_s - self.lost_since_s[i])
             self.lost_since_s[i] = math.nan
@@ -241,6 +241,14 @@ class Fleet:
                                   "drop_rate_comm_pct": ev.drop_rate_comm_pct, "errors_comm": ev.errors_comm}
             return []
         return []
+
+    def on_link_down(self, slot: int, now_s: float, why: str) -> list[Send]:
+        """The transport says the rover is gone (e.g. its Zenoh liveliness token
+        vanished): lost now, without waiting for the heartbeat timeout."""
+        if self.phase_of(slot) not in SUPERVISED:
+            return []
+        log.warning("%s: %s", self._label(slot), why)
+        return self._apply(slot, Input.LINK_LOST, now_s)
 
     def _on_ack(self, i: int, ev: CommandAck, now_s: float) -> list[Send]:
         ph = self.phase_of(i)

@@ -72,6 +72,8 @@ class ZenohRoverLink:
         self._session = session
         self._sub = self._pub = self._live = None
         self.present: bool | None = None  # from the rover's liveliness token
+        #: called (on a Zenoh thread) with False when the rover's token disappears
+        self.on_presence: Callable[[bool, float], None] | None = None
 
     def start(self, deliver: Deliver) -> None:
         import zenoh
@@ -86,6 +88,8 @@ class ZenohRoverLink:
 
         def on_token(sample):
             self.present = sample.kind == zenoh.SampleKind.PUT
+            if self.on_presence is not None:
+                self.on_presence(self.present, time.monotonic())
 
         self._live = self._session.liveliness().declare_subscriber(keys.alive(self.url.fleet, self.url.sysid),
                                                                    on_token, history=True)

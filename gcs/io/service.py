@@ -32,6 +32,8 @@ from .tlog import FrameSplitter, TlogWriter
 
 log = logging.getLogger("gcs.service")
 
+ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
+
 
 @dataclass
 class RunResult:
@@ -121,6 +123,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
         for i, e in enumerate(entries):
             link = open_link(e.url, session)
             links.append(link)
+            if hasattr(link, "on_presence"):  # Zenoh: the rover's liveliness token vanished -> lost at once
+                link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx))
             link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
         log.info("fleet %r: %d rovers %s; tick %.1f Hz, time factor %.2f, lost after %.1f s",
                  cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries), cfg.tick_rate_hz,
@@ -137,6 +141,11 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                 try:
                     i, data, rx = inbox.get(timeout=min(due - now, 0.05))
                 except queue.Empty:
+                    continue
+                if data is None:
+                    continue
+                if data is ABSENT:
+                    do_sends(fleet.on_link_down(i, fleet_now(rx), "liveliness token gone"))
                     continue
                 if tlog is not None:
                     tlog.write(splitters[i].split(data), time.time() - (time.monotonic() - rx))

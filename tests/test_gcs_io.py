@@ -1,0 +1,126 @@
+"""gcs.io without a network: connection URLs, the fleet config, the tlog, CLI exit codes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs.io.config import ConfigError, config_from_dict
+from gcs.io.tlog import FrameSplitter, TlogWriter, read_tlog
+from gcs.io.urls import SerialUrl, TcpUrl, UdpInUrl, UdpOutUrl, UrlError, ZenohUrl, parse_url
+from protocols.codec import Heartbeat, MavCodec
+
+ROOT = Path(__file__).resolve().parents[1]
+GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
+
+
+@pytest.mark.parametrize("text, want", [
+    ("zenoh://demo/3", ZenohUrl("demo", 3)),
+    ("udp://127.0.0.1:14550", UdpOutUrl("127.0.0.1", 14550)),
+    ("udpout:10.0.0.2:14550", UdpOutUrl("10.0.0.2", 14550)),
+    ("udpin://0.0.0.0:14550", UdpInUrl("0.0.0.0", 14550)),
+    ("udpin:0.0.0.0:14550", UdpInUrl("0.0.0.0", 14550)),
+    ("tcp://localhost:5760", TcpUrl("localhost", 5760)),
+    ("serial:///dev/ttyUSB0?baud=57600", SerialUrl("/dev/ttyUSB0", 57600)),
+    ("serial:///dev/ttyACM0", SerialUrl("/dev/ttyACM0", 57600)),
+])
+def test_urls(text, want):
+    got = parse_url(text)
+    assert got == want
+    assert parse_url(str(got)) == got  # str() is a URL that parses back
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "empty"),
+    ("http://x:1", "unknown scheme"),
+    ("zenoh://demo", "zenoh://FLEET/SYSID"),
+    ("zenoh://de mo/1", "invalid fleet name"),
+    ("zenoh://demo/0", "invalid sysid"),
+    ("zenoh://demo/01", "invalid sysid"),
+    ("udp://host", "HOST:PORT"),
+    ("udp://host:x", "is not a number"),
+    ("tcp://host:70000", "out of range"),
+    ("udp://host:0", "out of range"),
+    ("serial://ttyUSB0", "serial:///dev/DEVICE"),
+    ("serial:///dev/ttyUSB0?baud=fast", "baud must be"),
+    ("serial:///dev/ttyUSB0?speed=9600", "unknown option"),
+])
+def test_bad_urls_name_the_url(text, message):
+    with pytest.raises(UrlError) as e:
+        parse_url(text)
+    assert message in str(e.value) and repr(text) in str(e.value)
+
+
+def base_config():
+    return {
+        "fleet": {"name": "f", "scenario": "s.toml"},
+        "zenoh": {"mode": "peer", "connect": ["tcp/127.0.0.1:7447"]},
+        "rovers": [{"role": "leader", "url": "zenoh://f/1"}, {"role": "right", "url": "udp://1.2.3.4:5", "sysid": 2}],
+    }
+
+
+def test_config_ok():
+    cfg = config_from_dict(base_config(), Path("/x/fleet.toml"))
+    assert cfg.scenario == Path("/x/s.toml") and [r.sysid for r in cfg.rovers] == [1, 2]
+    assert cfg.tick_rate_hz == 10.0 and cfg.lost_timeout_s == 3.0
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c["fleet"].update(tick_rate=5), "unknown key 'fleet.tick_rate'"),
+    (lambda c: c.update(extra={}), "unknown key 'extra'"),
+    (lambda c: c["rovers"][0].update(colour="red"), "unknown key 'rovers[0].colour'"),
+    (lambda c: c["rovers"][1].pop("sysid"), "missing key 'rovers[1].sysid'"),
+    (lambda c: c["rovers"][1].update(url="ftp://x"), "key 'rovers[1].url'"),
+    (lambda c: c["rovers"][0].update(url="zenoh://g/1"), "is not fleet.name"),
+    (lambda c: c["rovers"][1].update(sysid=1), "share a sysid"),
+    (lambda c: c["fleet"].update(tick_rate_hz=0), "positive"),
+    (lambda c: c.pop("zenoh"), "need a [zenoh] section"),
+    (lambda c: c["zenoh"].update(mode="router"), "zenoh.mode"),
+])
+def test_config_errors_name_key_and_file(edit, message):
+    c = base_config()
+    edit(c)
+    with pytest.raises(ConfigError) as e:
+        config_from_dict(c, Path("/x/fleet.toml"))
+    assert message in str(e.value) and "/x/fleet.toml" in str(e.value)
+
+
+def test_deploy_configs_load():
+    from gcs.io.config import load_config
+
+    for name in ("fleet-sim.toml", "fleet-ardupilot.toml"):
+        cfg = load_config(ROOT / "deploy" / name)
+        assert cfg.scenario.exists() and len(cfg.rovers) == 3
+
+
+def test_gcs_run_bad_config_exits_2(tmp_path):
+    bad = tmp_path / "fleet.toml"
+    bad.write_text('[fleet]\nname = "f"\nscenario = "s.toml"\nspeed = 3\n')
+    r = subprocess.run([*GCS, "run", "--config", str(bad)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unknown key 'fleet.speed'" in r.stderr and str(bad) in r.stderr
+    r = subprocess.run([*GCS, "bridge", "--mavlink", "udp:nohost", "--fleet", "f",
+                        "--sysid", "1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "'udp:nohost'" in r.stderr
+
+
+def test_splitter_and_tlog_roundtrip(tmp_path):
+    rover = MavCodec(system_id=3, component_id=1)
+    frames = [rover.rover_heartbeat(mode=4, armed=False), rover.statustext(severity=6, text="hi"),
+              rover.attitude(time_boot_ms=1, roll_rad=0, pitch_rad=0, yaw_rad=1, roll_rate_rad_s=0,
+                             pitch_rate_rad_s=0, yaw_rate_rad_s=0)]
+    blob = b"".join(frames)
+    assert FrameSplitter().split(b"\x00junk" + blob) == frames
+    s = FrameSplitter(stream=True)
+    got = s.split(blob[:7]) + s.split(blob[7:30]) + s.split(blob[30:])
+    assert got == frames
+    w = TlogWriter(tmp_path / "a.tlog")
+    w.write(frames, 1700000000.5)
+    w.close()
+    recs = read_tlog(tmp_path / "a.tlog")
+    assert [f for _, f in recs] == frames and recs[0][0] == 1700000000500000
+    gcs = MavCodec(system_id=255, component_id=190, datagrams=True)
+    assert isinstance(gcs.feed(recs[0][1])[0], Heartbeat)
