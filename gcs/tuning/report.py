@@ -30,7 +30,7 @@ def convergence_figure(history_J: list[float], path: Path, criterion: str, marks
     ax.set_ylabel(f"best {criterion.upper()} criterion J (lower is better)")
     ax.set_title(title or f"GA progress: best {criterion.upper()} per generation")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right")
+    ax.legend(loc="center right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
