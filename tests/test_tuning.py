@@ -162,3 +162,10 @@ def test_keyboard_interrupt_during_the_run_keeps_the_best_gains_so_far(kernel):
     full = _tiny(3, kernel)
     assert r.interrupted and r.generations_completed == 2
     assert r.history_J == full.history_J[:3]
+
+
+def test_committed_tuned_gains_load_and_round_trip(tmp_path):
+    g = load_gains(ROOT / "deploy" / "gains" / "tuned.toml")
+    p = tmp_path / "again.toml"
+    p.write_text(dump_gains(g, {"source": "round trip"}))
+    np.testing.assert_array_equal(load_gains(p).as_vector(), g.as_vector())
