@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gcs.control.formation import FuzzyFormationController
-from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, TABLE_III, Gains, GainsError, dump_gains, load_gains
+from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, TABLE_III, GainsError, dump_gains, load_gains
 from gcs.tuning.fitness import (
     CRITERIA,
     CaseSet,
