@@ -210,19 +210,29 @@ def test_udp_arm_guided_drive_and_stop_after_the_timeout():
             wait_for(two_acks, 10, "two COMMAND_ACKs")
             assert {(a.command, a.result) for a in acks[:2]} == {(400, 0), (11, 0)}
 
+            seen = {}
+
             def moving():
                 gcs.send(g.setpoint(target_system=2, forward_m_s=2.0, yaw_rate_rad_s=0.0))
-                return any(isinstance(e, GlobalPosition) and e.ve_m_s > 1.9 for e in gcs.poll())
+                for e in gcs.poll():
+                    if isinstance(e, GlobalPosition) and e.ve_m_s > 1.9:
+                        seen["moving_ms"] = e.time_boot_ms
+                return "moving_ms" in seen
 
             wait_for(moving, 10, "the rover driving east at 2 m/s")
-            t_last = time.monotonic()  # no more setpoints from here on
+            # no more setpoints from here on
 
             def stopped():
-                return any(isinstance(e, GlobalPosition) and e.ve_m_s == 0.0 and e.vn_m_s == 0.0
-                           for e in gcs.poll())
+                for e in gcs.poll():
+                    if isinstance(e, GlobalPosition) and e.ve_m_s == 0.0 and e.vn_m_s == 0.0:
+                        seen["stopped_ms"] = e.time_boot_ms
+                        return True
+                return False
 
             wait_for(stopped, 10, "the rover to stop after its setpoint timeout")
-            assert time.monotonic() - t_last >= P.SETPOINT_TIMEOUT_S / 4 * 0.9  # not before the timeout
+            # Not before the timeout, in the rover's own (sim) clock: the last setpoint
+            # arrived no earlier than the moving report, and reports come every <= 0.5 s.
+            assert seen["stopped_ms"] - seen["moving_ms"] >= (P.SETPOINT_TIMEOUT_S - 0.5) * 1000
     finally:
         gcs.close()
 
