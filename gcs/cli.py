@@ -21,8 +21,7 @@ COMMANDS = (
 )
 
 
-class UsageError(Exception):
-    """A user mistake detected after argument parsing (exit code 2)."""
+from gcs.errors import UsageError  # noqa: E402,F401  (re-exported: gcs.cli.UsageError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,4 +56,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m gcs.cli` runs this file as __main__; use the one gcs.cli module
+    # so that the exception classes the commands raise are the ones caught here.
+    from gcs.cli import main as _main
+
+    sys.exit(_main())

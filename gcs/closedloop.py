@@ -8,25 +8,11 @@ a fixed step; poses are arrays of shape (B, R) — B independent formations
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from gcs.scenario import Scenario
+from gcs.trajectory import Trajectory
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    t: np.ndarray  # (T,)
-    x: np.ndarray  # (T, B, R)
-    y: np.ndarray
-    th: np.ndarray
-    v: np.ndarray  # commanded speed applied over [t, t+dt)
-    w: np.ndarray
-    ref_x: np.ndarray  # (T, B)
-    ref_y: np.ndarray
-    names: tuple[str, ...]
 
 
 def vehicle_limits(sc: Scenario) -> VehicleLimits:

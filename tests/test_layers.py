@@ -1,5 +1,6 @@
 """Layering: protocols imports neither gcs nor sim; sim never imports gcs; the
-controller core (gcs.control, gcs.mapping, gcs.fleet) never imports sim."""
+controller core (gcs.control, gcs.mapping, gcs.fleet) and the service I/O (gcs.io)
+never import sim."""
 
 import ast
 from pathlib import Path
@@ -25,6 +26,7 @@ RULES = [
     ("gcs/control", {"sim"}),
     ("gcs/mapping", {"sim"}),
     ("gcs/fleet", {"sim"}),
+    ("gcs/io", {"sim"}),
 ]
 
 

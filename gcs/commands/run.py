@@ -82,7 +82,7 @@ def run_command(args) -> int:
 
 
 def trajectory(fleet):
-    from gcs.closedloop import Trajectory
+    from gcs.trajectory import Trajectory
 
     t, x, y, th, v, w, rx, ry = fleet.trajectory_arrays()
     return Trajectory(t, x, y, th, v, w, rx, ry, tuple(s.name for s in fleet.slots))
