@@ -129,6 +129,7 @@ def _build_parser() -> argparse.ArgumentParser:
     who.add_argument("--first-sysid", type=int, default=1, help="first sysid with --count (default 1)")
     p.add_argument("--start", action="append", default=[], metavar="X,Y,THETA_DEG",
                    help="start pose in world units and degrees CCW from +x (east); one per rover, in sysid order. "
+                        "A negative first value works as --start=-300,-200,20 or --start -300,-200,20. "
                         "Default: a row along +x, --spacing apart, facing east")
     p.add_argument("--spacing", type=float, default=5.0, help="spacing of the default start row (world units)")
     z = p.add_argument_group("Zenoh (multicast scouting is always off)")
@@ -188,12 +189,30 @@ def parse_args(argv: list[str] | None = None) -> tuple[RoverConfig, str]:
     """Parse and validate the command line; exits with code 2 and a message on
     bad arguments. Returns the config and the log level."""
     parser = _build_parser()
-    a = parser.parse_args(argv)
+    a = parser.parse_args(_join_start_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         cfg = _config_from(a)
     except ValueError as exc:
         parser.error(str(exc))  # exit 2, no traceback
     return cfg, a.log_level
+
+
+def _join_start_values(argv: list[str]) -> list[str]:
+    """``--start -300,-200,20`` -> ``--start=-300,-200,20``: argparse reads a value that
+    starts with '-' and is not a plain negative number as an option, so a pose with a
+    negative x would be rejected ("expected one argument")."""
+    out: list[str] = []
+    it = iter(range(len(argv)))
+    for i in it:
+        if argv[i] == "--start" and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
+            out.append(f"--start={argv[i + 1]}")
+            next(it, None)
+        elif argv[i] == "--":
+            out.extend(argv[i:])
+            break
+        else:
+            out.append(argv[i])
+    return out
 
 
 def _positive(name: str, v: float) -> float:

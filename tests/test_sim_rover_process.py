@@ -104,6 +104,19 @@ def test_parse_args_builds_one_validated_config():
     assert level == "INFO"
 
 
+def test_negative_start_poses_parse_with_a_space_or_an_equals_sign():
+    from sim.rover import parse_args
+
+    cfg, _ = parse_args(["--fleet", "f", "--sysid", "1", "--sysid", "2", "--start", "-300,-200,90",
+                         "--start=-700.5,900,-45"])
+    assert cfg.starts[0][:2] == (-300.0, -200.0) and cfg.starts[1][:2] == (-700.5, 900.0)
+    assert math.isclose(cfg.starts[0][2], math.pi / 2) and math.isclose(cfg.starts[1][2], -math.pi / 4)
+    # a negative value that is not a pose is still reported, not swallowed
+    with pytest.raises(SystemExit) as e:
+        parse_args(["--fleet", "f", "--sysid", "1", "--start", "-300,-200"])
+    assert e.value.code == 2
+
+
 # ---------------------------------------------------------- integration
 
 _MAVSDK_CLIENT = r"""
