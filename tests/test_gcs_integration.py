@@ -240,3 +240,47 @@ def test_gcs_commands_rovers_over_udp_directly_and_through_the_bridge(tmp_path):
     codec = MavCodec(system_id=255, component_id=190, accept_targets={1, 2, 3, 255}, datagrams=True)
     sources = {ev.sysid for _, fr in read_tlog(tmp_path / "fleet.tlog") for ev in codec.feed(fr)}
     assert sources == {1, 2, 3, 255} and codec.counters.dropped == 0
+
+
+def test_junk_from_a_peer_is_counted_in_fleet_status_and_the_gcs_keeps_commanding(tmp_path):
+    """A misbehaving peer publishes junk on rover 3's up key: random bytes, a frame
+    with a bad CRC, an unknown message id, a frame for another target system and a
+    NaN setpoint. The GCS drops and counts all of it (visible in fleet status) and
+    keeps all three rovers ACTIVE."""
+    import numpy as np
+
+    from protocols.codec import MavCodec
+
+    factor = 5.0
+    with Rig(tmp_path, factor=factor) as rig:
+        rig.router()
+        rig.rovers("rovers", [1, 2, 3])
+        status = rig.subscribe(keys.status("t"))
+        gcs = rig.gcs([f"zenoh://t/{i}" for i in (1, 2, 3)], 1000.0)
+        latest_status(status, lambda st: all(r["phase"] == "ACTIVE" for r in st["rovers"]), 40, "all rovers ACTIVE")
+        pub = rig.session.declare_publisher(keys.mavlink_up("t", 3))
+        rig.stack.callback(pub.undeclare)
+        rover3 = MavCodec(system_id=3, component_id=1)
+        rng = np.random.default_rng(0)
+        good = rover3.rover_heartbeat(mode=15, armed=True)
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        unknown = bytearray(good)
+        unknown[7:10] = (0x7F, 0x7F, 0x7F)  # message id nobody knows (CRC then fails or id unknown)
+        other_target = rover3.arm(target_system=42)
+        nan_setpoint = rover3.position_target_raw(target_system=255, vx=float("nan"))
+        junk = [rng.integers(0, 256, 300, dtype=np.uint8).tobytes(), bytes(bad_crc), bytes(unknown),
+                other_target, nan_setpoint, good[: len(good) // 2]]
+        for _ in range(5):
+            for j in junk:
+                pub.put(j)
+
+        def counted(st):
+            d = st["rovers"][2].get("drops") or {}
+            return d.get("dropped", 0) >= 5 and d.get("garbage_bytes", 0) > 0
+        _, st = latest_status(status, counted, 20, "rover 3's drops in fleet status")
+        d = st["rovers"][2]["drops"]
+        assert d["bad_crc"] + d["unknown_id"] > 0 and d["other_target"] + d["invalid_value"] > 0, d
+        _, st = latest_status(status, lambda s: True, 10, "a later status")
+        assert all(r["phase"] == "ACTIVE" for r in st["rovers"]), [r["phase"] for r in st["rovers"]]
+        assert gcs.poll() is None  # still running
