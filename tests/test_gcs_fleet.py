@@ -191,6 +191,35 @@ def test_duplicate_sysid_on_two_links_is_refused():
     assert pair.fleet.phase_of(1) is Phase.ACTIVE
 
 
+def test_same_sysid_in_two_sysid_spaces_is_not_a_duplicate():
+    from gcs.fleet.core import Fleet
+
+    pair = Pair()
+    slots = [RoverSlot("leader", 1, "zenoh://a/1", "a"), RoverSlot("right", 1, "zenoh://b/1", "b"),
+             RoverSlot("left", 2, "zenoh://a/2", "a")]
+    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=pair.params)
+    rover = MavCodec(system_id=1, component_id=1)
+    codec = MavCodec(system_id=255, component_id=190)
+    for t in (0.0, 0.5, 1.0):
+        for slot in (0, 1):
+            for ev in codec.feed(rover.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
+                fleet.on_event(slot, ev, t)
+        fleet.tick(t)
+    assert fleet.phase_of(0) is not Phase.REFUSED and fleet.phase_of(1) is not Phase.REFUSED
+    assert fleet.status(1.0)["duplicates"] == {}
+    # within one space the same sysid twice is still refused, and named with its space
+    impostor = MavCodec(system_id=2, component_id=1)
+    for ev in codec.feed(impostor.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
+        fleet.on_event(0, ev, 1.2)
+    for ev in codec.feed(impostor.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
+        fleet.on_event(2, ev, 1.2)
+    fleet.tick(1.3)
+    assert fleet.phase_of(2) is Phase.REFUSED and fleet.phase_of(1) is not Phase.REFUSED
+    assert fleet.status(1.3)["duplicates"] == {"a/2": ["zenoh://a/1", "zenoh://a/2"]}
+    with pytest.raises(ValueError, match="same sysid"):
+        Fleet(slots[:1] * 2, controller=None, path=None, ref_lead=0, v_d=1, limit=None, frame=FRAME)
+
+
 def test_bring_up_retries_when_commands_are_lost():
     pair = Pair()
     pair.rovers.arming_checks_fail[:] = True

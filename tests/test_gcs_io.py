@@ -74,7 +74,14 @@ def test_config_ok():
     (lambda c: c["rovers"][0].update(colour="red"), "unknown key 'rovers[0].colour'"),
     (lambda c: c["rovers"][1].pop("sysid"), "missing key 'rovers[1].sysid'"),
     (lambda c: c["rovers"][1].update(url="ftp://x"), "key 'rovers[1].url'"),
-    (lambda c: c["rovers"][0].update(url="zenoh://g/1"), "is not fleet.name"),
+    (lambda c: c["rovers"].append({"role": "x", "url": "zenoh://g/3", "sysid": 4}), "contradicts url"),
+    (lambda c: c.update(rover_range=[{"fleet": "g", "count": 256, "role_prefix": "f"}]), "split the rovers"),
+    (lambda c: c.update(rover_range=[{"fleet": "g", "count": 2}]), "missing key 'rover_range[0].role_prefix'"),
+    (lambda c: c.update(rover_range=[{"fleet": "g", "count": 0, "role_prefix": "f"}]), "must be >= 1"),
+    (lambda c: c.update(rover_range=[{"fleet": "g", "count": 1, "role_prefix": "f", "size": 3}]),
+     "unknown key 'rover_range[0].size'"),
+    (lambda c: c.update(rover_range=[{"fleet": "f", "count": 1, "role_prefix": "f", "first_sysid": 2}]),
+     "share a sysid"),
     (lambda c: c["rovers"][1].update(sysid=1), "share a sysid"),
     (lambda c: c["fleet"].update(tick_rate_hz=0), "positive"),
     (lambda c: c.pop("zenoh"), "need a [zenoh] section"),
@@ -86,6 +93,20 @@ def test_config_errors_name_key_and_file(edit, message):
     with pytest.raises(ConfigError) as e:
         config_from_dict(c, Path("/x/fleet.toml"))
     assert message in str(e.value) and "/x/fleet.toml" in str(e.value)
+
+
+def test_rover_range_and_other_zenoh_fleets_are_sysid_spaces_of_their_own():
+    c = base_config()
+    c["rover_range"] = [{"fleet": "b0", "count": 255, "role_prefix": "f", "first_index": 1},
+                        {"fleet": "b1", "first_sysid": 1, "count": 3, "role_prefix": "f", "first_index": 256}]
+    c["rovers"].append({"role": "g1", "url": "zenoh://g/1"})  # another fleet: sysid 1 again is fine
+    cfg = config_from_dict(c, Path("/x/fleet.toml"))
+    assert len(cfg.rovers) == 2 + 1 + 255 + 3
+    by_role = {r.role: r for r in cfg.rovers}
+    assert by_role["f1"].url == ZenohUrl("b0", 1) and by_role["f255"].sysid == 255 and by_role["f1"].network == "b0"
+    assert by_role["f256"].url == ZenohUrl("b1", 1) and by_role["f258"].url == ZenohUrl("b1", 3)
+    # the config's own fleet and direct links share the default space
+    assert by_role["leader"].network == "" and by_role["right"].network == "" and by_role["g1"].network == "g"
 
 
 def test_deploy_configs_load():

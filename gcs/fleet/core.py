@@ -41,11 +41,17 @@ REFUSED = _CODE[Phase.REFUSED]
 
 @dataclass(frozen=True)
 class RoverSlot:
-    """One rover of the fleet: its role name, expected sysid and link (for messages)."""
+    """One rover of the fleet: its role name, expected sysid and link (for messages).
+
+    ``network`` names the sysid space the link belongs to ("" = the default one:
+    direct links and the config's own Zenoh fleet); the duplicate-sysid check
+    compares links within one space only, since one MAVLink network has sysids
+    1..255 and a bigger fleet spans several."""
 
     name: str
     sysid: int
     link: str
+    network: str = ""
 
 
 @dataclass(frozen=True)
@@ -99,15 +105,15 @@ class Fleet:
                  params: FleetParams = FleetParams()) -> None:
         if not slots:
             raise ValueError("a fleet needs at least one rover")
-        sysids = [s.sysid for s in slots]
-        if len(set(sysids)) != len(sysids):
-            raise ValueError(f"two slots expect the same sysid: {sysids}")
+        ids = [(s.network, s.sysid) for s in slots]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"two slots expect the same sysid in one sysid space: {ids}")
         self.slots = tuple(slots)
         self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
         self.limit, self.frame, self.params = limit, frame, params
         r = len(slots)
         self.n = r
-        self._slot_of_sysid = {s.sysid: i for i, s in enumerate(slots)}
+        self._slot_of_sysid = {(s.network, s.sysid): i for i, s in enumerate(slots)}
         self.phase = np.full(r, _CODE[Phase.WAIT_HEARTBEAT], dtype=np.int16)
         self.retry_due_s = np.full(r, math.inf)
         self.attempts = np.zeros(r, dtype=np.int64)
@@ -126,10 +132,10 @@ class Fleet:
         self.lost_since_s = np.full(r, math.nan)
         self.last_text: list[str | None] = [None] * r
         self.sys_status: list[dict | None] = [None] * r
-        # sysid -> {slot whose link heard it: last heartbeat time}
-        self._heard: dict[int, dict[int, float]] = {}
+        # (network, sysid) -> {slot whose link heard it: last heartbeat time}
+        self._heard: dict[tuple[str, int], dict[int, float]] = {}
         self._foreign_logged: set[tuple[int, int]] = set()
-        self.duplicates: dict[int, tuple[int, ...]] = {}  # sysid -> slots whose links carry it
+        self.duplicates: dict[tuple[str, int], tuple[int, ...]] = {}  # (network, sysid) -> slots whose links carry it
         self.counts = {"events": 0, "foreign_sysid": 0, "nonfinite_setpoints": 0, "rejected": 0, "ticks": 0}
         # mission
         self.mission_start_s: float | None = None
@@ -177,10 +183,10 @@ class Fleet:
             self.lost_since_s[i] = math.nan
         elif action is Action.REFUSE:
             s = self.slots[i].sysid
-            others = [self.slots[j].link for j in self.duplicates.get(s, ()) if j != i]
+            others = [self.slots[j].link for j in self.duplicates.get((self.slots[i].network, s), ()) if j != i]
             log.error("%s REFUSED: a vehicle with sysid(s) %s is heard on more than one link (%s); not commanding "
                       "it until only one link carries each sysid (check SYSID_THISMAV)", self._label(i),
-                      sorted(k for k, v in self.duplicates.items() if i in v), ", ".join(others) or "another link")
+                      sorted(k[1] for k, v in self.duplicates.items() if i in v), ", ".join(others) or "another link")
         elif action is Action.STOP_COMMANDING:
             log.warning("%s is no longer armed in GUIDED (mode %d, armed %s): setpoints paused", self._label(i),
                         self.mode[i], bool(self.armed[i]))
@@ -194,7 +200,7 @@ class Fleet:
         if isinstance(ev, Heartbeat):
             if ev.mav_type == P.MAV_TYPE_GCS:
                 return []
-            self._heard.setdefault(ev.sysid, {})[slot] = now_s
+            self._heard.setdefault((self.slots[slot].network, ev.sysid), {})[slot] = now_s
         if ev.sysid != self.slots[slot].sysid:
             self.counts["foreign_sysid"] += 1
             if (slot, ev.sysid) not in self._foreign_logged:
@@ -284,16 +290,18 @@ class Fleet:
         # duplicate sysids: heard on more than one link within the lost timeout
         dup_slots: set[int] = set()
         self.duplicates = {}
-        for sysid, heard in self._heard.items():
+        for key, heard in self._heard.items():
+            if len(heard) < 2:  # heard on one link only (the usual case): no duplicate
+                continue
             live = tuple(sorted(s for s, t in heard.items() if now_s - t <= self.params.lost_timeout_s))
             if len(live) > 1:
-                self.duplicates[sysid] = live
+                self.duplicates[key] = live
                 dup_slots.update(live)
-                own = self._slot_of_sysid.get(sysid)
+                own = self._slot_of_sysid.get(key)
                 if own is not None:
                     dup_slots.add(own)
                     if own not in live:
-                        self.duplicates[sysid] = tuple(sorted(live + (own,)))
+                        self.duplicates[key] = tuple(sorted(live + (own,)))
         refused = self.phase == REFUSED
         for i in sorted(dup_slots):
             if not refused[i] and self.phase_of(i) is not Phase.STOPPED:
@@ -419,7 +427,8 @@ class Fleet:
             "mission": {"started": self.mission_start_s is not None,
                         "t_s": None if mt is None else round(float(mt), 3), "duration_s": self.params.duration_s},
             "rovers": rovers,
-            "duplicates": {str(k): [self.slots[j].link for j in v] for k, v in self.duplicates.items()},
+            "duplicates": {(f"{k[0]}/{k[1]}" if k[0] else str(k[1])): [self.slots[j].link for j in v]
+                           for k, v in self.duplicates.items()},
             "counts": dict(self.counts),
         }
 

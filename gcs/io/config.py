@@ -10,6 +10,14 @@
     [frame]   home_lat_deg, home_lon_deg, home_alt_m, metres_per_unit
     [zenoh]   mode ("peer" | "client"), connect = [...], listen = [...], open_timeout_s
     [[rovers]] role (a scenario robot name), url, sysid (required unless zenoh://F/N)
+    [[rover_range]] compact form for big simulated fleets: ``count`` Zenoh rovers
+              zenoh://<fleet>/<first_sysid + k> with roles <role_prefix><first_index + k>,
+              k = 0..count-1 (keys fleet, count, role_prefix, first_sysid = 1, first_index = 1)
+
+Sysid spaces: a MAVLink sysid is 1..255, so a fleet of more than 255 rovers spans
+several Zenoh fleets. Direct links (udp/tcp/serial) and zenoh://<fleet.name>/N share
+one sysid space (a bridged rover may also be reached directly: the duplicate check
+sees it); every other Zenoh fleet named in a URL is a sysid space of its own.
 
 Unknown keys and bad values raise ConfigError naming the key and the file.
 """
@@ -35,6 +43,8 @@ class RoverEntry:
     role: str
     url: Endpoint
     sysid: int
+    #: sysid space ("" = direct links and the config's own Zenoh fleet; else another Zenoh fleet)
+    network: str = ""
 
 
 @dataclass(frozen=True)
@@ -76,6 +86,7 @@ _FLEET = {"name": str, "scenario": str, "gains": str, "tick_rate_hz": float, "lo
 _FRAME = {"home_lat_deg": float, "home_lon_deg": float, "home_alt_m": float, "metres_per_unit": float}
 _ZENOH = {"mode": str, "connect": list, "listen": list, "open_timeout_s": float}
 _ROVER = {"role": str, "url": str, "sysid": int}
+_RANGE = {"fleet": str, "count": int, "role_prefix": str, "first_sysid": int, "first_index": int}
 _POSITIVE = {"tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
              "telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
 
@@ -114,7 +125,7 @@ def load_config(path: str | Path, **overrides) -> RunConfig:
 def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     src = str(path)
     base = path.parent
-    allowed = {"fleet", "frame", "zenoh", "rovers"}
+    allowed = {"fleet", "frame", "zenoh", "rovers", "rover_range"}
     for k in data:
         if k not in allowed:
             raise ConfigError(f"{src}: unknown key '{k}' (allowed sections: {', '.join(sorted(allowed))})")
@@ -143,9 +154,26 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
             raise ConfigError(f"{src}: zenoh.mode = \"client\" needs zenoh.connect (a router)")
         zen = ZenohSettings(mode, tuple(z.get("connect", [])), tuple(z.get("listen", [])),
                             float(z.get("open_timeout_s", 10.0)))
-    rv = data.get("rovers")
-    if not isinstance(rv, list) or not rv:
-        raise ConfigError(f"{src}: need at least one [[rovers]] entry (role, url)")
+    rv = data.get("rovers", [])
+    ranges = data.get("rover_range", [])
+    if not isinstance(rv, list) or not isinstance(ranges, list) or not (rv or ranges):
+        raise ConfigError(f"{src}: need at least one [[rovers]] entry (role, url) or [[rover_range]]")
+    rv = list(rv)
+    for i, g in enumerate(ranges):
+        sec = f"rover_range[{i}]"
+        _check(g, _RANGE, sec, src)
+        for k in ("fleet", "count", "role_prefix"):
+            if k not in g:
+                raise ConfigError(f"{src}: missing key '{sec}.{k}'")
+        if g["count"] < 1:
+            raise ConfigError(f"{src}: key '{sec}.count' must be >= 1, got {g['count']}")
+        first, first_index = g.get("first_sysid", 1), g.get("first_index", 1)
+        last = first + g["count"] - 1
+        if not (keys.SYSID_MIN <= first and last <= keys.SYSID_MAX):
+            raise ConfigError(f"{src}: [[{sec}]] sysids {first}..{last} leave {keys.SYSID_MIN}..{keys.SYSID_MAX}: "
+                              f"split the rovers over more Zenoh fleets")
+        rv += [{"role": f"{g['role_prefix']}{first_index + k}", "url": f"zenoh://{g['fleet']}/{first + k}"}
+               for k in range(g["count"])]
     rovers = []
     for i, r in enumerate(rv):
         sec = f"rovers[{i}]"
@@ -158,9 +186,9 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
         except UrlError as exc:
             raise ConfigError(f"{src}: key '{sec}.url': {exc}") from None
         sysid = r.get("sysid")
+        network = ""
         if isinstance(url, ZenohUrl):
-            if url.fleet != fleet:
-                raise ConfigError(f"{src}: key '{sec}.url': fleet {url.fleet!r} is not fleet.name {fleet!r}")
+            network = "" if url.fleet == fleet else url.fleet
             if sysid is not None and sysid != url.sysid:
                 raise ConfigError(f"{src}: key '{sec}.sysid' = {sysid} contradicts url {r['url']!r}")
             sysid = url.sysid
@@ -170,8 +198,8 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
             keys.validate_sysid(sysid)
         except ValueError as exc:
             raise ConfigError(f"{src}: key '{sec}.sysid': {exc}") from None
-        rovers.append(RoverEntry(r["role"], url, sysid))
-    for what, vals in (("role", [r.role for r in rovers]), ("sysid", [r.sysid for r in rovers]),
+        rovers.append(RoverEntry(r["role"], url, sysid, network))
+    for what, vals in (("role", [r.role for r in rovers]), ("sysid", [(r.network, r.sysid) for r in rovers]),
                        ("url", [str(r.url) for r in rovers])):
         if len(set(vals)) != len(vals):
             raise ConfigError(f"{src}: two [[rovers]] entries share a {what}: {vals}")

@@ -59,7 +59,7 @@ def build_fleet(cfg: RunConfig):
         raise ConfigError(f"{cfg.source}: [[rovers]] roles must be the scenario's robots {sc.names}; "
                           f"missing {missing}, unknown {extra}")
     entries = [by_role[n] for n in sc.names]
-    slots = [RoverSlot(e.role, e.sysid, str(e.url)) for e in entries]
+    slots = [RoverSlot(e.role, e.sysid, str(e.url), e.network) for e in entries]
     intervals = {mid: (cfg.telemetry_interval_s if iv < 1.0 else iv) for mid, iv in P.GCS_REQUESTED_INTERVALS_S.items()}
     # lost_timeout_s and retry_s are wall-clock seconds (properties of the link), the core runs on the
     # fleet clock: convert. Tick rate and mission duration are fleet-clock quantities already.
