@@ -149,7 +149,7 @@ def test_mavsdk_connects_over_udp_reads_position_and_arms():
     """An independent MAVLink implementation (MAVSDK, C++ via its PyPI wheel)
     discovers the simulated rover over plain UDP, reads its position from
     GLOBAL_POSITION_INT and arms it with COMMAND_LONG 400."""
-    pytest.importorskip("mavsdk")
+    import mavsdk  # noqa: F401  (a test dependency: fail, never skip, if it is missing)
     port = free_port(socket.SOCK_DGRAM)
     frame = WorldFrame(home_lat_deg=47.1, home_lon_deg=8.2, metres_per_unit=2.0)
     client = [sys.executable, "-c", _MAVSDK_CLIENT, f"udpin://127.0.0.1:{port}"]
@@ -252,7 +252,7 @@ def test_udp_arm_guided_drive_and_stop_after_the_timeout():
 
 @pytest.mark.integration
 def test_zenoh_liveliness_commands_and_telemetry_and_clean_exit():
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
     from sim.rover import zenoh_config
 
     port = free_port()
