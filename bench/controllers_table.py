@@ -1,4 +1,4 @@
-"""Closed-loop numbers for the README: fuzzy (Table III and fleet gains) vs baseline.
+"""Closed-loop numbers for the README: fuzzy (Table III, fleet and GA-tuned gains) vs baseline.
 
     .venv/bin/python bench/controllers_table.py      # prints a Markdown table + one JSON line
 """
@@ -21,6 +21,7 @@ from gcs.scenario import load_scenario  # noqa: E402
 
 def main():
     fleet = load_gains(ROOT / "deploy/gains/fleet.toml")
+    tuned = load_gains(ROOT / "deploy/gains/tuned.toml")
     rows, out = [], {}
     print("| scenario | controller | leader settling [s] | leader IAE | follower formation RMS [units] (% of slot) | worst max [units] |")
     print("|---|---|---|---|---|---|")
@@ -29,6 +30,7 @@ def main():
         for label, ctrl in (
             ("fuzzy, Table III gains", FuzzyFormationController(sc.formation(), DEFAULT_GAINS)),
             ("fuzzy, fleet.toml gains", FuzzyFormationController(sc.formation(), fleet)),
+            ("fuzzy, GA tuned.toml gains", FuzzyFormationController(sc.formation(), tuned)),
             ("baseline", BaselineFormationController(sc.formation())),
         ):
             m = summarize(run(sc, ctrl), sc)

@@ -14,6 +14,7 @@ from gcs.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "deploy" / "scenarios"
 FLEET_GAINS = load_gains(ROOT / "deploy" / "gains" / "fleet.toml")
+TUNED_GAINS = load_gains(ROOT / "deploy" / "gains" / "tuned.toml")
 
 
 def _check(m, sc):
@@ -23,10 +24,12 @@ def _check(m, sc):
         assert f["formation_rms"] < 0.02 * f["slot_distance"], (name, f)
 
 
+@pytest.mark.parametrize("gains", ["fleet", "tuned"])
 @pytest.mark.parametrize("scenario", ["paper", "arc", "quadrants"])
-def test_fuzzy_formation_meets_targets(scenario):
+def test_fuzzy_formation_meets_targets(scenario, gains):
     sc = load_scenario(SCEN / f"{scenario}.toml")
-    m = summarize(run(sc, FuzzyFormationController(sc.formation(), FLEET_GAINS)), sc)
+    g = FLEET_GAINS if gains == "fleet" else TUNED_GAINS
+    m = summarize(run(sc, FuzzyFormationController(sc.formation(), g)), sc)
     _check(m, sc)
 
 
