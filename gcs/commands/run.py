@@ -27,6 +27,8 @@ def register(sub):
     p.add_argument("--duration-s", type=float, help="mission length in fleet-clock seconds (overrides fleet.duration_s)")
     p.add_argument("--time-factor", type=float, help="fleet-clock seconds per wall second (overrides fleet.time_factor)")
     p.add_argument("--tlog", type=Path, help=".tlog path (overrides fleet.tlog)")
+    p.add_argument("--stats", type=Path, help="write loop timings (inputs/control/encode/send per tick, CPU) "
+                   "as JSON here at exit (overrides fleet.stats)")
     p.add_argument("--no-figures", action="store_true", help="metrics.json only")
     p.set_defaults(func=run_command)
 
@@ -41,7 +43,7 @@ def load(args):
             raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {v}")
     try:
         return load_config(args.config, out=args.out, duration_s=args.duration_s, time_factor=args.time_factor,
-                           tlog=args.tlog)
+                           tlog=args.tlog, stats=getattr(args, "stats", None))
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
 

@@ -5,7 +5,7 @@
               wall clock), retry_s (1.0, wall clock), time_factor (1.0: fleet-clock seconds per wall second;
               must match the simulated rovers' --time-factor), duration_s
               (optional: mission length; default until Ctrl-C), status_rate_hz (2),
-              tlog (optional path), out (optional: directory for metrics.json + figures),
+              tlog (optional path), stats (optional path: loop timings JSON at exit), out (optional: directory for metrics.json + figures),
               predict (true: dead-reckon poses to the tick time), telemetry_interval_s (0.1)
     [frame]   home_lat_deg, home_lon_deg, home_alt_m, metres_per_unit
     [zenoh]   mode ("peer" | "client"), connect = [...], listen = [...], open_timeout_s
@@ -69,6 +69,7 @@ class RunConfig:
     duration_s: float | None = None
     status_rate_hz: float = 2.0
     tlog: Path | None = None
+    stats: Path | None = None
     out: Path | None = None
     predict: bool = True
     telemetry_interval_s: float = 0.1
@@ -81,7 +82,7 @@ class RunConfig:
 
 
 _FLEET = {"name": str, "scenario": str, "gains": str, "tick_rate_hz": float, "lost_timeout_s": float,
-          "retry_s": float, "time_factor": float, "duration_s": float, "status_rate_hz": float, "tlog": str,
+          "retry_s": float, "time_factor": float, "duration_s": float, "status_rate_hz": float, "tlog": str, "stats": str,
           "out": str, "predict": bool, "telemetry_interval_s": float}
 _FRAME = {"home_lat_deg": float, "home_lon_deg": float, "home_alt_m": float, "metres_per_unit": float}
 _ZENOH = {"mode": str, "connect": list, "listen": list, "open_timeout_s": float}
@@ -214,7 +215,7 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
         tick_rate_hz=float(fl.get("tick_rate_hz", 10.0)), lost_timeout_s=float(fl.get("lost_timeout_s", 3.0)),
         retry_s=float(fl.get("retry_s", 1.0)), time_factor=float(fl.get("time_factor", 1.0)),
         duration_s=None if "duration_s" not in fl else float(fl["duration_s"]),
-        status_rate_hz=float(fl.get("status_rate_hz", 2.0)), tlog=rel(fl.get("tlog")), out=rel(fl.get("out")),
+        status_rate_hz=float(fl.get("status_rate_hz", 2.0)), tlog=rel(fl.get("tlog")), stats=rel(fl.get("stats")), out=rel(fl.get("out")),
         predict=bool(fl.get("predict", True)), telemetry_interval_s=float(fl.get("telemetry_interval_s", 0.1)),
         home_lat_deg=float(fr.get("home_lat_deg", 0.0)), home_lon_deg=float(fr.get("home_lon_deg", 0.0)),
         home_alt_m=float(fr.get("home_alt_m", 0.0)), metres_per_unit=float(fr.get("metres_per_unit", 1.0)),

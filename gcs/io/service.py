@@ -28,6 +28,7 @@ from protocols.frames import WorldFrame
 
 from .config import RunConfig
 from .links import LinkError, open_link, open_zenoh
+from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
 
 log = logging.getLogger("gcs.service")
@@ -91,6 +92,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
     status_pub = None
     interrupted = False
     ticks = late_total = 0
+    stats = LoopStats()
+    clock = time.perf_counter
 
     def send(i: int, frames: list[bytes]) -> None:
         if not frames:
@@ -112,8 +115,24 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
         st = fleet.status(fleet_now(now_mono), counters(), {i: getattr(l, "state", "") for i, l in enumerate(links)})
         st["fleet"] = cfg.fleet
         st["time_factor"] = factor
-        st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total}
+        st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total, "last_ms": stats.last_ms()}
         status_pub.put(keys.encode_status(st))
+
+    def handle(i: int, data, rx: float) -> int:
+        """One inbox item: bytes from link i (or a presence change); returns the number of events."""
+        if data is None:
+            return 0
+        if data is ABSENT:
+            do_sends(fleet.on_link_down(i, fleet_now(rx), "liveliness token gone"))
+            return 0
+        if tlog is not None:
+            tlog.write(splitters[i].split(data), time.time() - (time.monotonic() - rx))
+        t_rx = fleet_now(rx)
+        n = 0
+        for ev in codecs[i].feed(data):
+            do_sends(fleet.on_event(i, ev, t_rx))
+            n += 1
+        return n
 
     try:
         if cfg.zenoh is not None:
@@ -139,35 +158,49 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             now = time.monotonic()
             if now < due:
                 try:
-                    i, data, rx = inbox.get(timeout=min(due - now, 0.05))
+                    item = inbox.get(timeout=min(due - now, 0.05))
                 except queue.Empty:
                     continue
-                if data is None:
-                    continue
-                if data is ABSENT:
-                    do_sends(fleet.on_link_down(i, fleet_now(rx), "liveliness token gone"))
-                    continue
-                if tlog is not None:
-                    tlog.write(splitters[i].split(data), time.time() - (time.monotonic() - rx))
-                t_rx = fleet_now(rx)
-                for ev in codecs[i].feed(data):
-                    do_sends(fleet.on_event(i, ev, t_rx))
+                # everything that has arrived, in one batch (bounded by the tick deadline)
+                c0 = clock()
+                n_ev = n_items = 0
+                while True:
+                    n_ev += handle(*item)
+                    n_items += 1
+                    if n_items & 63 == 0 and time.monotonic() >= due:
+                        break
+                    try:
+                        item = inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                stats.add_inputs(clock() - c0, n_ev)
                 continue
+            c0 = clock()
             out = fleet.tick(fleet_now(now))
             ticks += 1
+            c1 = clock()
             do_sends(out.sends)
             stamp = int(time.monotonic() * 1000)
-            for i, frame in encode_setpoints(codecs, sysids, out, stamp):
-                send(i, [frame])
-            if now >= next_hb:
-                for i in range(len(links)):
-                    send(i, [codecs[i].gcs_heartbeat()])
+            frames = encode_setpoints(codecs, sysids, out, stamp)
+            hb = now >= next_hb
+            if hb:
+                hb_frames = [codecs[i].gcs_heartbeat() for i in range(len(links))]
                 next_hb = now + hb_period
+            c2 = clock()
+            for i, frame in frames:
+                send(i, [frame])
+            if hb:
+                for i, frame in enumerate(hb_frames):
+                    send(i, [frame])
+            c3 = clock()
             if now >= next_status:
                 publish_status(now)
                 next_status = now + status_period
+            c4 = clock()
+            stats.tick(now, c1 - c0, c2 - c1, c3 - c2, c4 - c3, len(frames), fleet.mission_start_s is not None)
             late = int((now - due) / period)
             late_total += late
+            stats.late += late if fleet.mission_start_s is not None else 0
             k += 1 + late
             if out.done:
                 log.info("mission over after %.1f s (fleet clock)", fleet.mission_time_s)
@@ -194,4 +227,9 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
         if tlog is not None:
             tlog.close()
             log.info("wrote %d frames to %s", tlog.frames, tlog.path)
-        log.info("ticks %d, late (skipped) %d; link counters %s", ticks, late_total, counters())
+        stats.close(time.monotonic())
+        if cfg.stats is not None:
+            stats.write(cfg.stats, {"rovers": len(entries), "tick_rate_hz": cfg.tick_rate_hz})
+            log.info("wrote loop timings to %s", cfg.stats)
+        log.info("ticks %d, late (skipped) %d; link counters %s", ticks, late_total,
+                 counters() if len(codecs) <= 20 else f"({len(codecs)} links; see fleet status)")

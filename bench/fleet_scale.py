@@ -1,0 +1,283 @@
+"""Fleet over the wire at scale: the real GCS service (`gcs run`) closed loop at
+10 Hz over real Zenoh on loopback, for 10, 100, 500 and 1000 simulated rovers.
+
+    python bench/fleet_scale.py                      # sizes 10,100,500,1000, 15 s of mission each
+    python bench/fleet_scale.py --sizes 1000 --mission-s 20
+
+Per size, as separate process groups: a Zenoh router (python -m gcs.io.router),
+ceil(N / 250) sim processes (python -m sim.rover, one Zenoh fleet each: a
+MAVLink sysid is 1..255), and `gcs run` with a generated scenario (a leader and
+N-1 followers on a grid of formation slots, each rover starting in its slot)
+and config ([[rover_range]] per fleet). The GCS brings every rover up, runs the
+mission for --mission-s (fleet clock = wall, time factor 1) and exits by
+itself, writing its loop timings (`gcs run --stats`: per tick inputs / control
+/ encode / send / status, achieved rate, process CPU over the mission). The
+rovers write setpoint receipts (`--receipts`: sysid, GCS stamp, receive time,
+both on this machine's monotonic clock); latency = receive - stamp for the
+setpoints stamped inside the mission window. CPU of the sims and the router
+comes from /proc/<pid>/stat over the same window.
+
+Prints a table and, last, one JSON line {"results": [...]}. Every process it
+starts is ended (process group SIGTERM, then SIGKILL) in `finally`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
+PER_PROCESS = 250  # rovers per sim process / Zenoh fleet (sysids 1..255)
+SPACING = 30.0  # world units between formation slots
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cpu_s(pid: int) -> float | None:
+    """utime + stime of a live process (all threads), seconds."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def stop_group(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
+    """SIGTERM the process group we started, then SIGKILL if it does not end."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            pass
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # stragglers in the group, if any
+    except (ProcessLookupError, PermissionError):
+        pass
+    if proc.poll() is None:
+        proc.wait(timeout=timeout_s)
+
+
+def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.Popen:
+    f = stack.enter_context(open(log_path, "w"))
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=kw.pop("stdout", subprocess.DEVNULL), stderr=f,
+                            start_new_session=True, **kw)
+    stack.callback(stop_group, proc)
+    return proc
+
+
+def formation(n: int) -> list[tuple[str, tuple[float, float]]]:
+    """Leader at the origin, N-1 followers on a grid of slots behind it (leader body frame)."""
+    cols = max(1, math.ceil(math.sqrt(n - 1))) if n > 1 else 1
+    slots = [("leader", (0.0, 0.0))]
+    for k in range(n - 1):
+        row, col = divmod(k, cols)
+        slots.append((f"f{k + 1}", (-SPACING * (row + 1), SPACING * (col - (cols - 1) / 2))))
+    return slots
+
+
+def scenario_toml(slots) -> str:
+    lines = ["[scenario]", 'name = "bench-grid"', "duration_s = 3600.0", "dt_s = 0.1", "v_d = 5.0", "",
+             "[path]", 'kind = "line"', "start = [0.0, 0.0]", "heading_deg = 0.0", "ref_lead = 20.0", "",
+             "[vehicle]", "max_speed = 10.0", "max_turn_rate = 0.5", "max_accel = 2.0", "",
+             "[leader]", 'name = "leader"', "start = [0.0, 0.0, 0.0]"]
+    for name, (dx, dy) in slots[1:]:
+        lines += ["", "[[followers]]", f'name = "{name}"', f"offset = [{dx}, {dy}]", f"start = [{dx}, {dy}, 0.0]"]
+    return "\n".join(lines) + "\n"
+
+
+def fleets(n: int) -> list[tuple[str, int]]:
+    """(Zenoh fleet name, rover count) per sim process."""
+    return [(f"b{j}", min(PER_PROCESS, n - j * PER_PROCESS)) for j in range(math.ceil(n / PER_PROCESS))]
+
+
+def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path) -> str:
+    parts = [f"""[fleet]
+name = "bench"
+scenario = "{scenario}"
+tick_rate_hz = 10.0
+lost_timeout_s = 3.0
+retry_s = 1.0
+duration_s = {mission_s}
+stats = "{stats}"
+
+[zenoh]
+mode = "client"
+connect = ["tcp/127.0.0.1:{port}"]
+
+[[rovers]]
+role = "leader"
+url = "zenoh://b0/1"
+"""]
+    index = 1  # follower f1 is the second rover
+    for j, (fleet, count) in enumerate(fleets(n)):
+        first = 2 if j == 0 else 1
+        cnt = count - 1 if j == 0 else count
+        if cnt <= 0:
+            continue
+        parts.append(f'\n[[rover_range]]\nfleet = "{fleet}"\nfirst_sysid = {first}\ncount = {cnt}\n'
+                     f'role_prefix = "f"\nfirst_index = {index}\n')
+        index += cnt
+    return "".join(parts)
+
+
+def wait_ready(router: subprocess.Popen, timeout_s: float) -> None:
+    """The router prints one line when it listens."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = router.stdout.readline()
+        if line:
+            return
+        if router.poll() is not None:
+            raise RuntimeError(f"router exited ({router.returncode})")
+    raise RuntimeError("router did not start")
+
+
+def read_receipts(paths, lo_ms: float, hi_ms: float) -> np.ndarray:
+    rows = []
+    for p in paths:
+        if p.exists() and p.stat().st_size:
+            a = np.loadtxt(p, delimiter=",", ndmin=2)
+            rows.append(a)
+    if not rows:
+        return np.zeros((0, 3))
+    a = np.vstack(rows)
+    return a[(a[:, 1] >= lo_ms) & (a[:, 1] <= hi_ms)]
+
+
+def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float) -> dict:
+    d = work / f"n{n}"
+    d.mkdir(parents=True, exist_ok=True)
+    slots = formation(n)
+    scenario = d / "scenario.toml"
+    scenario.write_text(scenario_toml(slots))
+    port = free_port()
+    stats = d / "gcs-stats.json"
+    cfg = d / "fleet.toml"
+    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats))
+    receipts = []
+    with ExitStack() as stack:
+        router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
+                               "--log-level", "WARNING"], d / "router.log", stdout=subprocess.PIPE, text=True)
+        wait_ready(router, 15.0)
+        sims = []
+        k = 0
+        for fleet, count in fleets(n):
+            starts = [f"--start={x},{y},0" for _, (x, y) in slots[k:k + count]]
+            k += count
+            rc = d / f"receipts-{fleet}.csv"
+            receipts.append(rc)
+            sims.append(start(stack, [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
+                                      *starts, "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{port}",
+                                      "--rate-hz", str(sim_rate_hz), "--receipts", str(rc),
+                                      "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
+        gcs_log = d / "gcs.log"
+        gcs = start(stack, [*GCS, "run", "--config", str(cfg)], gcs_log)
+        t_start = time.monotonic()
+        others = {"router": [router], "sims": sims}
+        cpu0 = None
+        deadline = t_start + bringup_s + mission_s + 60
+        while gcs.poll() is None and time.monotonic() < deadline:
+            if cpu0 is None and "mission starts" in gcs_log.read_text(errors="replace"):
+                cpu0 = ({g: [cpu_s(p.pid) for p in ps] for g, ps in others.items()}, time.monotonic())
+            if cpu0 is None and time.monotonic() > t_start + bringup_s:
+                raise RuntimeError(f"{n} rovers: the mission did not start within {bringup_s} s; see {gcs_log}")
+            time.sleep(0.1)
+        cpu1 = ({g: [cpu_s(p.pid) for p in ps] for g, ps in others.items()}, time.monotonic())
+        if gcs.poll() is None:
+            raise RuntimeError(f"{n} rovers: gcs run did not end by itself; see {gcs_log}")
+        if gcs.returncode != 0:
+            raise RuntimeError(f"{n} rovers: gcs run failed ({gcs.returncode}); see {gcs_log}")
+        dead = [p.args[4] for p in sims if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f"{n} rovers: sim process(es) {dead} ended early; see {d}")
+        for p in sims:  # SIGTERM: they flush their receipts and leave
+            stop_group(p)
+    st = json.loads(stats.read_text())
+    wall = cpu1[1] - cpu0[1]
+    cpu_pct = {g: 100.0 * sum((b or 0) - (a or 0) for a, b in zip(cpu0[0][g], cpu1[0][g])) / wall
+               for g in cpu0[0]}
+    lo, hi = 1000 * st["window_start_mono_s"], 1000 * st["window_end_mono_s"]
+    r = read_receipts(receipts, lo, hi)
+    lat_ms = 1000.0 * r[:, 2] - r[:, 1]
+    expected = st["ticks"] * n
+    ms = st["ms"]
+    return {
+        "rovers": n, "sim_processes": len(sims),
+        "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
+        "latency_p50_ms": round(float(np.percentile(lat_ms, 50)), 2) if len(lat_ms) else None,
+        "latency_p99_ms": round(float(np.percentile(lat_ms, 99)), 2) if len(lat_ms) else None,
+        "latency_max_ms": round(float(lat_ms.max()), 2) if len(lat_ms) else None,
+        "gcs_cpu_percent": round(st["cpu_percent"], 1),
+        "sims_cpu_percent": round(cpu_pct["sims"], 1), "router_cpu_percent": round(cpu_pct["router"], 1),
+        "ticks": st["ticks"], "late_ticks": st["late_ticks"],
+        "setpoints_delivered": round(len(r) / expected, 4) if expected else None,
+        "events_per_tick": round(st["events_per_tick"], 1),
+        "tick_ms_mean": {k: v["mean"] for k, v in ms.items()},
+        "tick_ms_p99": {k: v["p99"] for k, v in ms.items()},
+        "mission_s": round(st["wall_s"], 2),
+    }
+
+
+def table(results) -> str:
+    head = (f"{'rovers':>6} {'procs':>5} {'rate Hz':>7} {'in ms':>6} {'ctl ms':>6} {'enc ms':>6} {'send ms':>7} "
+            f"{'stat ms':>7} {'tick p99':>8} {'lat p50':>7} {'lat p99':>7} {'deliv':>6} {'GCS %':>6} "
+            f"{'sims %':>6} {'rtr %':>6}")
+    rows = [head, "-" * len(head)]
+    for r in results:
+        m = r["tick_ms_mean"]
+        rows.append(f"{r['rovers']:>6} {r['sim_processes']:>5} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
+                    f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
+                    f"{r['tick_ms_p99']['total']:>8.1f} {r['latency_p50_ms']:>7.1f} {r['latency_p99_ms']:>7.1f} "
+                    f"{r['setpoints_delivered']:>6.3f} {r['gcs_cpu_percent']:>6.0f} {r['sims_cpu_percent']:>6.0f} "
+                    f"{r['router_cpu_percent']:>6.0f}")
+    rows.append("in/ctl/enc/send/stat: mean ms per tick spent on inputs (parse + ingest since the previous tick), "
+                "control (fleet.tick), encoding, sending, status; tick p99: their sum; lat: setpoint receive - GCS "
+                "stamp (ms); deliv: receipts / (ticks x rovers); CPU % of one core over the mission window")
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", default="10,100,500,1000", help="comma-separated rover counts")
+    p.add_argument("--mission-s", type=float, default=15.0, help="measured mission time per size (wall s)")
+    p.add_argument("--sim-rate-hz", type=float, default=20.0, help="sim physics/telemetry loop rate")
+    p.add_argument("--bringup-s", type=float, default=60.0, help="give up if the mission has not started by then")
+    p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
+    a = p.parse_args(argv)
+    sizes = [int(s) for s in a.sizes.split(",")]
+    results = []
+    with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
+        work = a.keep or Path(tmp)
+        for n in sizes:
+            print(f"{n} rovers ...", file=sys.stderr, flush=True)
+            results.append(run_size(n, a.mission_s, a.sim_rate_hz, work, a.bringup_s))
+            print(f"  {json.dumps(results[-1])}", file=sys.stderr, flush=True)
+    print(table(results))
+    print(json.dumps({"results": results}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
