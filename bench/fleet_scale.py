@@ -112,7 +112,7 @@ def fleets(n: int) -> list[tuple[str, int]]:
     return [(f"b{j}", min(PER_PROCESS, n - j * PER_PROCESS)) for j in range(math.ceil(n / PER_PROCESS))]
 
 
-def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path) -> str:
+def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path, telemetry_s: float = 0.1) -> str:
     parts = [f"""[fleet]
 name = "bench"
 scenario = "{scenario}"
@@ -121,6 +121,7 @@ lost_timeout_s = 3.0
 retry_s = 1.0
 duration_s = {mission_s}
 stats = "{stats}"
+telemetry_interval_s = {telemetry_s}
 
 [zenoh]
 mode = "client"
@@ -166,7 +167,8 @@ def read_receipts(paths, lo_ms: float, hi_ms: float) -> np.ndarray:
     return a[(a[:, 1] >= lo_ms) & (a[:, 1] <= hi_ms)]
 
 
-def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float) -> dict:
+def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float,
+             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0) -> dict:
     d = work / f"n{n}"
     d.mkdir(parents=True, exist_ok=True)
     slots = formation(n)
@@ -175,7 +177,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     port = free_port()
     stats = d / "gcs-stats.json"
     cfg = d / "fleet.toml"
-    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats))
+    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s))
     receipts = []
     with ExitStack() as stack:
         router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
@@ -188,12 +190,14 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
             k += count
             rc = d / f"receipts-{fleet}.csv"
             receipts.append(rc)
-            sims.append(start(stack, [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
+            nice = ["nice", "-n", str(sim_nice)] if sim_nice else []
+            sims.append(start(stack, [*nice, sys.executable, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
                                       *starts, "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{port}",
                                       "--rate-hz", str(sim_rate_hz), "--receipts", str(rc),
                                       "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
         gcs_log = d / "gcs.log"
-        gcs = start(stack, [*GCS, "run", "--config", str(cfg)], gcs_log)
+        gcs_cmd = GCS if not profile else [sys.executable, "-m", "cProfile", "-o", str(d / "gcs.prof"), "-m", "gcs.cli"]
+        gcs = start(stack, [*gcs_cmd, "run", "--config", str(cfg)], gcs_log)
         t_start = time.monotonic()
         others = {"router": [router], "sims": sims}
         cpu0 = None
@@ -209,7 +213,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
             raise RuntimeError(f"{n} rovers: gcs run did not end by itself; see {gcs_log}")
         if gcs.returncode != 0:
             raise RuntimeError(f"{n} rovers: gcs run failed ({gcs.returncode}); see {gcs_log}")
-        dead = [p.args[4] for p in sims if p.poll() is not None]
+        dead = [p.args for p in sims if p.poll() is not None]
         if dead:
             raise RuntimeError(f"{n} rovers: sim process(es) {dead} ended early; see {d}")
         for p in sims:  # SIGTERM: they flush their receipts and leave
@@ -224,7 +228,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     expected = st["ticks"] * n
     ms = st["ms"]
     return {
-        "rovers": n, "sim_processes": len(sims),
+        "rovers": n, "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
         "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
         "latency_p50_ms": round(float(np.percentile(lat_ms, 50)), 2) if len(lat_ms) else None,
         "latency_p99_ms": round(float(np.percentile(lat_ms, 99)), 2) if len(lat_ms) else None,
@@ -246,6 +250,9 @@ def table(results) -> str:
             f"{'sims %':>6} {'rtr %':>6}")
     rows = [head, "-" * len(head)]
     for r in results:
+        if "error" in r:
+            rows.append(f"{r['rovers']:>6}  FAILED: {r['error']}")
+            continue
         m = r["tick_ms_mean"]
         rows.append(f"{r['rovers']:>6} {r['sim_processes']:>5} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
                     f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
@@ -262,8 +269,12 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="10,100,500,1000", help="comma-separated rover counts")
     p.add_argument("--mission-s", type=float, default=15.0, help="measured mission time per size (wall s)")
-    p.add_argument("--sim-rate-hz", type=float, default=20.0, help="sim physics/telemetry loop rate")
+    p.add_argument("--sim-rate-hz", type=float, default=10.0, help="sim physics/telemetry loop rate")
+    p.add_argument("--sim-nice", type=int, default=0, help="run the sim processes at this niceness (the GCS at 0)")
     p.add_argument("--bringup-s", type=float, default=60.0, help="give up if the mission has not started by then")
+    p.add_argument("--telemetry-interval-s", type=float, default=0.1,
+                   help="interval the GCS requests for GLOBAL_POSITION_INT / ATTITUDE / LOCAL_POSITION_NED")
+    p.add_argument("--profile", action="store_true", help="run gcs run under cProfile (DIR/nN/gcs.prof; slower)")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
@@ -272,7 +283,12 @@ def main(argv=None) -> int:
         work = a.keep or Path(tmp)
         for n in sizes:
             print(f"{n} rovers ...", file=sys.stderr, flush=True)
-            results.append(run_size(n, a.mission_s, a.sim_rate_hz, work, a.bringup_s))
+            try:
+                results.append(run_size(n, a.mission_s, a.sim_rate_hz, work, a.bringup_s, a.profile,
+                                        a.telemetry_interval_s, a.sim_nice))
+            except RuntimeError as exc:  # reported in the table and the JSON line, the other sizes still run
+                results.append({"rovers": n, "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
+                                "latency_p99_ms": None, "gcs_cpu_percent": None})
             print(f"  {json.dumps(results[-1])}", file=sys.stderr, flush=True)
     print(table(results))
     print(json.dumps({"results": results}))

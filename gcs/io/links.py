@@ -75,16 +75,20 @@ class ZenohRoverLink:
         #: called (on a Zenoh thread) with False when the rover's token disappears
         self.on_presence: Callable[[bool, float], None] | None = None
 
-    def start(self, deliver: Deliver) -> None:
+    def start(self, deliver: Deliver | None) -> None:
+        """Publish on the down key; with ``deliver``, subscribe to the up key with a
+        callback (on Zenoh's threads). ``None``: the rover's up key is received by a
+        ``ZenohFleetReceiver`` of its fleet instead."""
         import zenoh
 
         up, down = keys.mavlink_up(self.url.fleet, self.url.sysid), keys.mavlink_down(self.url.fleet, self.url.sysid)
         self._pub = self._session.declare_publisher(down, congestion_control=zenoh.CongestionControl.BLOCK)
 
-        def on_sample(sample):
-            deliver(sample.payload.to_bytes(), time.monotonic())
+        if deliver is not None:
+            def on_sample(sample):
+                deliver(sample.payload.to_bytes(), time.monotonic())
 
-        self._sub = self._session.declare_subscriber(up, on_sample)
+            self._sub = self._session.declare_subscriber(up, on_sample)
 
         def on_token(sample):
             self.present = sample.kind == zenoh.SampleKind.PUT
@@ -110,6 +114,54 @@ class ZenohRoverLink:
                 except Exception:  # the session may already be closed; nothing left to free
                     pass
         self._sub = self._live = self._pub = None
+
+
+class ZenohFleetReceiver:
+    """The up keys of every rover of one Zenoh fleet, through ONE wildcard
+    subscriber whose samples wait in a FIFO inside Zenoh (not in Python
+    callbacks), drained by the loop thread with ``poll()``.
+
+    Why: with a Python callback per sample, Zenoh's threads take the GIL for
+    every telemetry sample (tens of thousands per second for a big fleet) and
+    the loop thread's own work, publisher puts above all, waits for it. Here
+    Zenoh's threads never run Python for telemetry. The receive time is the
+    time the loop takes the sample out (the loop polls every few ms between
+    ticks). A full FIFO makes Zenoh wait (back-pressure), it never drops.
+    """
+
+    def __init__(self, session, fleet: str, slot_of_sysid: dict[int, int], capacity: int = 1 << 16) -> None:
+        import zenoh
+
+        self.fleet = fleet
+        self._slot_of_key = {keys.mavlink_up(fleet, s): i for s, i in slot_of_sysid.items()}
+        self.unknown = 0  # samples from rovers of this fleet that are not in the config
+        self._sub = session.declare_subscriber(keys.all_mavlink_up(fleet), zenoh.handlers.FifoChannel(capacity))
+
+    def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
+        """Hand up to ``limit`` waiting samples to ``handle(slot, data, rx_monotonic_s)``;
+        returns how many were taken."""
+        sub, slots, n = self._sub, self._slot_of_key, 0
+        if sub is None:
+            return 0
+        while n < limit:
+            sample = sub.try_recv()
+            if sample is None:
+                break
+            n += 1
+            slot = slots.get(str(sample.key_expr))
+            if slot is None:
+                self.unknown += 1
+                continue
+            handle(slot, sample.payload.to_bytes(), time.monotonic())
+        return n
+
+    def close(self) -> None:
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except Exception:  # the session may already be closed; nothing left to free
+                pass
+            self._sub = None
 
 
 # -------------------------------------------------------------- sockets

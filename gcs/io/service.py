@@ -23,16 +23,19 @@ from dataclasses import dataclass
 
 from protocols import keys
 from protocols import profile as P
-from protocols.codec import MavCodec
+from protocols.codec import CodecCounters, MavCodec
 from protocols.frames import WorldFrame
 
 from .config import RunConfig
-from .links import LinkError, open_link, open_zenoh
+from .links import LinkError, ZenohFleetReceiver, open_link, open_zenoh
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
+from .urls import ZenohUrl
 
 log = logging.getLogger("gcs.service")
 
+_COUNTER_FIELDS = tuple(CodecCounters.__dataclass_fields__)
+POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
 ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
 
 
@@ -85,6 +88,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
 
     session = None
     links: list = []
+    receivers: list[ZenohFleetReceiver] = []
     tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
     codecs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=e.url.datagrams)
               for e in entries]
@@ -107,7 +111,11 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             send(s.slot, encode_send(codecs[s.slot], sysids[s.slot], s.action, fleet.params.telemetry_intervals_s))
 
     def counters():
-        return {i: codecs[i].counters.as_dict() | {"dropped": codecs[i].counters.dropped} for i in range(len(codecs))}
+        out = {}
+        for i, codec in enumerate(codecs):
+            c = codec.counters  # a frozen snapshot; getattr per field is ~50x cheaper than dataclasses.asdict
+            out[i] = {f: getattr(c, f) for f in _COUNTER_FIELDS} | {"dropped": c.dropped}
+        return out
 
     def publish_status(now_mono: float) -> None:
         if status_pub is None:
@@ -139,14 +147,24 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             z = cfg.zenoh
             session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, stop)
             status_pub = session.declare_publisher(keys.status(cfg.fleet))
+        by_fleet: dict[str, dict[int, int]] = {}
+        for i, e in enumerate(entries):
+            if isinstance(e.url, ZenohUrl):
+                by_fleet.setdefault(e.url.fleet, {})[e.sysid] = i
+        for fleet_name, slot_of in by_fleet.items():
+            receivers.append(ZenohFleetReceiver(session, fleet_name, slot_of))
         for i, e in enumerate(entries):
             link = open_link(e.url, session)
             links.append(link)
             if hasattr(link, "on_presence"):  # Zenoh: the rover's liveliness token vanished -> lost at once
                 link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx))
-            link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
+            if isinstance(e.url, ZenohUrl):
+                link.start(None)  # received by the fleet's receiver
+            else:
+                link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
         log.info("fleet %r: %d rovers %s; tick %.1f Hz, time factor %.2f, lost after %.1f s",
-                 cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries), cfg.tick_rate_hz,
+                 cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries[:20])
+                 + (f", ... ({len(entries) - 20} more)" if len(entries) > 20 else ""), cfg.tick_rate_hz,
                  factor, cfg.lost_timeout_s)
         period = 1.0 / (cfg.tick_rate_hz * factor)
         hb_period = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
@@ -157,22 +175,28 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             due = t0 + k * period
             now = time.monotonic()
             if now < due:
-                try:
-                    item = inbox.get(timeout=min(due - now, 0.05))
-                except queue.Empty:
-                    continue
                 # everything that has arrived, in one batch (bounded by the tick deadline)
                 c0 = clock()
-                n_ev = n_items = 0
-                while True:
-                    n_ev += handle(*item)
-                    n_items += 1
-                    if n_items & 63 == 0 and time.monotonic() >= due:
-                        break
+                n_ev0 = fleet.counts["events"]
+                n_items = 0
+                for rc in receivers:
+                    n_items += rc.poll(handle, 4096)
+                while n_items < 8192:
                     try:
                         item = inbox.get_nowait()
                     except queue.Empty:
                         break
+                    handle(*item)
+                    n_items += 1
+                if n_items:
+                    stats.add_inputs(clock() - c0, fleet.counts["events"] - n_ev0)
+                    continue
+                try:
+                    item = inbox.get(timeout=min(due - now, POLL_S if receivers else 0.05))
+                except queue.Empty:
+                    continue
+                c0 = clock()
+                n_ev = handle(*item)
                 stats.add_inputs(clock() - c0, n_ev)
                 continue
             c0 = clock()
@@ -218,6 +242,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                 publish_status(time.monotonic())
         except Exception:  # never let shutdown reporting skip the closing below
             log.exception("while sending HOLD")
+        for rc in receivers:
+            rc.close()
         for link in links:
             link.close()
         if session is not None:
