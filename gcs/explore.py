@@ -54,7 +54,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.control.avoidance import AvoidanceParams, build_field, repulsion_components
-from gcs.control.formation import FuzzyFormationController
+from gcs.control.follower import RejoinParams, follower_step
+from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
+from gcs.control.leader import leader_step
 from gcs.control.gains import DEFAULT_GAINS
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.scenario import Scenario, ScenarioError
@@ -63,7 +65,7 @@ from sim.sensors import DistanceFan, MineDetector, detect_mines, fan_scan, neare
 from sim.world import World, WorldConfigError, signed_distance, world_from_toml
 
 __all__ = ["ExploreConfig", "SensorConfig", "Polyline", "lawnmower", "formation_swath", "explore_config",
-           "tile_worlds", "ExploreLoop", "BatchResult"]
+           "tile_worlds", "ExploreLoop", "BatchResult", "fillet", "sweep_path"]
 
 
 # --------------------------------------------------------------------------- config
@@ -98,6 +100,20 @@ class ExploreConfig:
     rover_radius_m: float = 0.5
     detour: bool = True
     detour_seed: int = 1
+    # sweep path (gcs explore): perimeter lap first, corners filleted (U-turns become semicircles)
+    perimeter: bool = False
+    corner_radius_m: float = 0.0          # 0: sharp corners (the plain lawnmower)
+    # speed governor (0 = off): the formation's v_d is scaled down near known / sensed obstacles,
+    # in turns and while a follower is away from its slot
+    slow_speed_m_s: float = 0.0           # speed within slow_near_m of an obstacle (and the floor)
+    slow_near_m: float = 8.0
+    slow_far_m: float = 20.0              # full v_d beyond this distance
+    turn_speed_m_s: float = 0.0           # speed while the path ahead turns (0 = no turn slow-down)
+    wait_slot_error_m: float = 0.0        # a follower this far from its slot slows the leader (0 = off)
+    # follower rejoin supervisor (line of sight to the slot) beyond rejoin_out_m, fuzzy law again inside
+    # rejoin_in_m; 0 = the controller's default (RejoinParams(), sized for the paper's formation units)
+    rejoin_out_m: float = 0.0
+    rejoin_in_m: float = 0.0
     sensors: SensorConfig = field(default_factory=SensorConfig)
 
     def __post_init__(self) -> None:
@@ -105,6 +121,13 @@ class ExploreConfig:
             raise ValueError(f"coverage_target must be in (0, 1], got {self.coverage_target}")
         if not 0 <= self.lane_overlap < 1:
             raise ValueError(f"lane_overlap must be in [0, 1), got {self.lane_overlap}")
+        if (self.rejoin_out_m > 0 or self.rejoin_in_m > 0) and not 0 < self.rejoin_in_m < self.rejoin_out_m:
+            raise ValueError(f"need 0 < rejoin_in_m < rejoin_out_m, got {self.rejoin_in_m}, {self.rejoin_out_m}")
+        for k in ("slow_speed_m_s", "corner_radius_m", "turn_speed_m_s", "wait_slot_error_m"):
+            if not (math.isfinite(getattr(self, k)) and getattr(self, k) >= 0):
+                raise ValueError(f"{k} must be finite and >= 0, got {getattr(self, k)}")
+        if not 0 < self.slow_near_m < self.slow_far_m:
+            raise ValueError(f"need 0 < slow_near_m < slow_far_m, got {self.slow_near_m}, {self.slow_far_m}")
         for k in ("lookahead_m", "max_time_s", "cell_size_m", "rover_radius_m"):
             if not (math.isfinite(getattr(self, k)) and getattr(self, k) > 0):
                 raise ValueError(f"{k} must be finite and > 0, got {getattr(self, k)}")
@@ -192,6 +215,19 @@ class Polyline:
         t = s - self.s_at[k]
         return self.pts[k, 0] + t * self.seg_dir[k, 0], self.pts[k, 1] + t * self.seg_dir[k, 1]
 
+    def heading(self, s):
+        """Direction (rad) of the segment at arc length s (vectorised)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        k = np.clip(np.searchsorted(self.s_at, s, side="right") - 1, 0, len(self.seg_len) - 1)
+        return np.arctan2(self.seg_dir[k, 1], self.seg_dir[k, 0])
+
+    def turn_within(self, s, behind_m: float, ahead_m: float, step_m: float = 2.0) -> float:
+        """Largest heading change (rad) of the path within [s - behind_m, s + ahead_m] relative to its
+        heading at s."""
+        q = s + np.arange(-behind_m, ahead_m + 1e-9, step_m)
+        d = np.angle(np.exp(1j * (self.heading(q) - self.heading(s))))
+        return float(np.max(np.abs(d)))
+
     def project_window(self, x, y, s_lo, s_hi):
         """Closest path point with arc length in [s_lo, s_hi] (per point): returns (s, distance)."""
         x = np.asarray(x, dtype=float)[:, None]
@@ -236,6 +272,58 @@ def lawnmower(area, swath_m: float, overlap: float, turn_margin_m: float = 0.0) 
         a, b = (xa, xb) if i % 2 == 0 else (xb, xa)
         pts += [(a, yl), (b, yl)]
     return np.array(pts)
+
+
+def fillet(pts, radius_m: float, step_rad: float = math.radians(10.0)) -> np.ndarray:
+    """Replace every interior corner of a polyline by a circular arc of radius_m (clipped to half the
+    shorter adjacent segment), sampled every step_rad. A lawnmower's two 90 deg corners a lane spacing
+    apart become a semicircle when radius_m >= spacing / 2."""
+    p = np.asarray(pts, dtype=float)
+    if radius_m <= 0 or len(p) < 3:
+        return p
+    out = [p[0]]
+    for i in range(1, len(p) - 1):
+        a, b, c = p[i - 1], p[i], p[i + 1]
+        u, w = b - a, c - b
+        lu, lw = np.hypot(*u), np.hypot(*w)
+        if lu < 1e-9 or lw < 1e-9:
+            continue
+        u, w = u / lu, w / lw
+        turn = math.atan2(u[0] * w[1] - u[1] * w[0], u @ w)
+        if abs(turn) < 1e-6:
+            out.append(b)
+            continue
+        half = abs(turn) / 2
+        r = min(radius_m, 0.5 * min(lu, lw) / math.tan(half))
+        t = r * math.tan(half)                       # tangent length from the corner
+        p0 = b - u * t
+        side = 1.0 if turn > 0 else -1.0
+        ctr = p0 + side * r * np.array([-u[1], u[0]])
+        a0 = math.atan2(p0[1] - ctr[1], p0[0] - ctr[0])
+        n = max(2, int(math.ceil(abs(turn) / step_rad)) + 1)
+        ang = a0 + side * np.linspace(0.0, abs(turn), n)
+        out.extend(np.stack([ctr[0] + r * np.cos(ang), ctr[1] + r * np.sin(ang)], axis=1))
+    out.append(p[-1])
+    return np.array(out)
+
+
+def sweep_path(area, swath_m: float, overlap: float, turn_margin_m: float, start_xy, *,
+               perimeter: bool = True, corner_radius_m: float = 0.0) -> np.ndarray:
+    """The exploration path: from start_xy, one counter-clockwise lap half a swath inside the area's
+    border (it sweeps the band the lane turn-arounds cannot), then a lawnmower over the area left
+    inside that band, every corner filleted with corner_radius_m. Vertices (K, 2)."""
+    x0, y0, x1, y1 = area
+    if not perimeter:
+        wps = lawnmower(area, swath_m, overlap, turn_margin_m=turn_margin_m)
+        return fillet(np.vstack([start_xy, wps]), corner_radius_m)
+    h = swath_m / 2
+    band = swath_m * (1.0 - overlap)
+    inner = (x0 + band, y0 + band, x1 - band, y1 - band)
+    wps = lawnmower(inner, swath_m, overlap, turn_margin_m=turn_margin_m)
+    sx, sy = start_xy
+    lap = [(sx, sy), (max(sx, x0 + h) + h, y0 + h), (x1 - h, y0 + h), (x1 - h, y1 - h), (x0 + h, y1 - h),
+           (x0 + h, wps[0, 1])]
+    return fillet(np.vstack([lap, wps]), corner_radius_m)
 
 
 # --------------------------------------------------------------------------- tiling
@@ -321,7 +409,14 @@ class ExploreLoop:
         self.avoid = avoid or EXPLORE_AVOIDANCE
         self.limits = VehicleLimits(min_speed=sc.actuator.min_speed, max_speed=sc.actuator.max_speed,
                                     max_turn_rate=sc.actuator.max_turn_rate, max_accel=sc.actuator.max_accel)
-        self.ctrl = FuzzyFormationController(sc.formation(), gains, surface=True)
+        rejoin = RejoinParams()
+        if cfg.rejoin_out_m > 0:
+            rejoin = replace(rejoin, radius_out=cfg.rejoin_out_m, radius_in=cfg.rejoin_in_m)
+        self.ctrl = FuzzyFormationController(sc.formation(), gains, surface=True, rejoin=rejoin)
+        self._formation0 = self.ctrl.formation
+        self._off = np.stack([self._formation0.offsets_x, self._formation0.offsets_y])   # (2, R)
+        self.governed = cfg.slow_speed_m_s > 0 or cfg.turn_speed_m_s > 0 or cfg.wait_slot_error_m > 0
+        self.v_scale = np.ones(len(worlds))
         self.state = self.ctrl.initial_state(self.B)
         if starts is None:
             x0, y0, th0 = sc.start_poses()
@@ -362,6 +457,7 @@ class ExploreLoop:
         self.detour_until = np.full(self.B, -np.inf)   # s on the main path where the detour rejoins
         self.detour_checked_at = np.full(self.B, -np.inf)
         self.detours_planned = 0
+        self.escaping = np.zeros(self.B, dtype=bool)    # following a stall-escape detour
         # scores
         B, R = self.B, self.R
         self.min_rock = np.full(B, np.inf)
@@ -400,6 +496,84 @@ class ExploreLoop:
                                 self.s_main[b:b + 1] + 3 * self.cfg.lookahead_m + 40.0)
                for b, p in enumerate(self.main_paths)]
         return np.array([o[0][0] for o in out]), np.array([o[1][0] for o in out])
+
+    def _known_distance(self, b: int) -> np.ndarray:
+        """Distance (m) from each rover of world b to the nearest rock / mine cell of the GCS map (R,)."""
+        f = self.fields[b]
+        out = np.full(self.R, np.inf)
+        if f is None:
+            return out
+        c = f.cell_size_m
+        x, y = self.x[b], self.y[b]
+        col = np.clip(np.floor((x - f.origin_x_m) / c), 0, f.shape[1] - 1).astype(np.intp)
+        row = np.clip(np.floor((y - f.origin_y_m) / c), 0, f.shape[0] - 1).astype(np.intp)
+        for idx in (f.rock_idx, f.mine_idx):
+            if idx is not None:
+                cx = f.origin_x_m + (idx[1, row, col] + 0.5) * c
+                cy = f.origin_y_m + (idx[0, row, col] + 0.5) * c
+                out = np.minimum(out, np.hypot(x - cx, y - cy) - 0.5 * c)
+        return out
+
+    def slot_errors(self) -> np.ndarray:
+        """(B, R) distance of every rover from its formation slot (0 for the leader)."""
+        c, sn = np.cos(self.th[:, :1]), np.sin(self.th[:, :1])
+        ox, oy = self._off
+        sx = self.x[:, :1] + c * ox - sn * oy
+        sy = self.y[:, :1] + sn * ox + c * oy
+        return np.hypot(self.x - sx, self.y - sy)
+
+    def _governed_step(self, rx, ry, v_lead):
+        """FuzzyFormationController.step with the leader at speed v_lead (B,) instead of v_d.
+
+        The followers get the leader's actual command as feed-forward and keep the full v_d
+        authority of their fuzzy speed correction (scaling v_d itself would weaken it at low speed)."""
+        c = self.ctrl
+        f, act, st = c.formation, c.formation.actuator, self.state
+        lg = _slice_gains(c.gains)
+        x, y, th = self.x, self.y, self.th
+        delta1, ls = leader_step(x[:, :1], y[:, :1], th[:, :1], rx[:, None], ry[:, None], st.leader, lg,
+                                 c.leader_engine, c._lev, 0.0, act.wheelbase)
+        v1 = np.broadcast_to(np.asarray(v_lead, dtype=float)[:, None], delta1.shape).copy()
+        w1 = act.turn_rate(v1, delta1)
+        v1, w1 = act.limit(v1, w1, self.v[:, :1], self.dt)
+        v2, delta2, wff, fs = follower_step(
+            (x[:, :1], y[:, :1], th[:, :1]), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]),
+            (f.offsets_x[None, 1:], f.offsets_y[None, 1:]), st.follower, lg, c.follower_engine, f.v_d,
+            c._fev, c.rejoin)
+        w2 = wff + act.turn_rate(np.clip(v2, act.min_speed, act.max_speed), delta2)
+        v2, w2 = act.limit(v2, w2, self.v[:, 1:], self.dt)
+        return (np.concatenate([v1, v2], axis=1), np.concatenate([w1, w2], axis=1),
+                FormationState(ls, fs))
+
+    def _speed_scale(self, ranges) -> np.ndarray:
+        """Speed governor: v_d share per world (B,) from obstacles (map + live fan), turns and slot errors."""
+        cfg = self.cfg
+        vd = float(np.max(self._formation0.v_d))
+        v = np.full(self.B, vd)
+        if cfg.slow_speed_m_s > 0:
+            r = np.where(np.isfinite(ranges) & (ranges > 0)
+                         & (ranges < self.fan.max_range_m - self.avoid.sensor_max_range_margin_m), ranges, np.inf)
+            # returns from the area's own walls are not obstacles (the GCS knows where the border is)
+            a = self.th[:, :, None] + self.fan.beam_angles_rad[None, None, :]
+            rf = np.where(np.isfinite(r), r, 0.0)
+            hx = self.x[:, :, None] - self.origin[:, :1, None] + rf * np.cos(a)
+            hy = self.y[:, :, None] - self.origin[:, 1:, None] + rf * np.sin(a)
+            wall = np.minimum(np.minimum(hx, self.size - hx), np.minimum(hy, self.size - hy)) < 1.0
+            r = np.where(wall, np.inf, r)
+            d = r.min(axis=(1, 2))
+            d = np.minimum(d, [self._known_distance(b).min() for b in range(self.B)])
+            k = np.clip((d - cfg.slow_near_m) / (cfg.slow_far_m - cfg.slow_near_m), 0.0, 1.0)
+            v = np.minimum(v, cfg.slow_speed_m_s + (vd - cfg.slow_speed_m_s) * k)
+        if cfg.turn_speed_m_s > 0:
+            behind = float(np.max(np.abs(self._off[0]))) + 2.0
+            turning = np.array([p.turn_within(si, behind, cfg.slow_far_m) > math.radians(15.0)
+                                for p, si in zip(self.paths, self.s)])
+            v = np.where(turning, np.minimum(v, cfg.turn_speed_m_s), v)
+        if cfg.wait_slot_error_m > 0 and self.R > 1:
+            e = self.slot_errors()[:, 1:].max(axis=1)
+            w = cfg.wait_slot_error_m
+            v = np.minimum(v, vd * np.clip(1.0 - (e - w) / (2.0 * w), 0.3, 1.0))
+        return np.clip(v / vd, 0.05, 1.0)
 
     def tile_layers(self, b: int):
         c0, r0 = self.cell0[b]
@@ -498,7 +672,11 @@ class ExploreLoop:
             self.detour.update(self)
         ref = np.array([p.point(si + la) for p, si in zip(self.paths, self.s)])
         rx, ry = ref[:, 0] + self.origin[:, 0], ref[:, 1] + self.origin[:, 1]
-        v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
+        if self.governed:
+            self.v_scale = self._speed_scale(ranges)
+            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
+        else:
+            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
         # avoidance, per tile (own map field and border)
         rep = np.zeros((B, R, 2))
         hard = np.zeros((B, R))
@@ -516,7 +694,14 @@ class ExploreLoop:
             h = comps["rock"] + comps["mine"] + comps["sensor"]
             hard[b] = np.hypot(h[:, 0], h[:, 1])
         from gcs.control.avoidance import blend
-        vb, wb = blend(v.ravel(), w.ravel(), self.th.ravel(), rep.reshape(-1, 2), self.avoid)
+        goal = None
+        esc = self.escaping & np.array([si < p.length - 0.5 for p, si in zip(self.paths, self.s)])
+        self.escaping &= esc
+        if esc.any():       # leaving a trap: the leader's v_cmd points at its reference on the detour
+            goal = np.full((B, R), np.nan)
+            goal[esc, 0] = np.arctan2(ry - self.y[:, 0], rx - self.x[:, 0])[esc]
+            goal = goal.ravel()
+        vb, wb = blend(v.ravel(), w.ravel(), self.th.ravel(), rep.reshape(-1, 2), self.avoid, goal)
         vb, wb = limit_command(vb.reshape(B, R), wb.reshape(B, R), self.v, self.limits, self.dt)
         fin = self.done()                       # a finished formation stops where it is
         vb[fin], wb[fin] = 0.0, 0.0
@@ -554,7 +739,7 @@ class ExploreLoop:
             self.rover_contacts += dmin <= 2 * rr
         # leader avoidance episodes and rejoin (cross-track distance to its *main* path)
         lcross = np.array([p.distance(lx[b, :1], ly[b, :1])[0] for b, p in enumerate(self.main_paths)])
-        on = leader_hard > 0.05
+        on = (leader_hard > 0.05) & ~self.done()    # a finished formation has stopped: no avoidance
         for b in range(B):
             ep = self._open[b]
             if on[b]:
@@ -623,12 +808,53 @@ class GADetour:
         self.params = params or DetourParams()
         self.seed = seed
         self.plans: list = []
+        self.escapes: list = []          # (world, time) of every stall escape
+        self._prog_s = self._prog_t = None
+
+    def _escape(self, lp: "ExploreLoop", b: int) -> None:
+        """Stalled (a potential-field trap): plan a longer, wider detour on the GCS map from where the
+        leader is back onto its *main* path, and follow it."""
+        from gcs.control.detour import ObstacleDistance, plan_detour
+
+        p = replace(self.params, horizon_m=self.params.escape_horizon_m, max_offset_m=self.params.escape_offset_m)
+        path = lp.main_paths[b]
+        s0 = float(lp.s_main[b])
+        if s0 + 0.5 * p.horizon_m >= path.length:
+            return
+        p = replace(p, horizon_m=min(p.horizon_m, path.length - s0 - 1.0))
+        rock, mine, _ = lp.tile_layers(b)
+        c = lp.cfg.cell_size_m
+        half = int(math.ceil((p.horizon_m + p.max_offset_m + 10.0) / c))
+        lc = int((lp.x[b, 0] - lp.origin[b, 0]) / c)
+        lr = int((lp.y[b, 0] - lp.origin[b, 1]) / c)
+        c0, r0 = max(0, lc - half), max(0, lr - half)
+        sl = (slice(r0, lr + half), slice(c0, lc + half))
+        dist = ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), p.mine_extra_m)
+        start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
+        wps, cost, straight = plan_detour(start, path.point, s0, dist, p, self.seed + 1000 + len(self.plans))
+        self.plans.append((b, lp.t, wps, cost, straight))
+        self.escapes.append((b, lp.t))
+        lp.detours_planned += 1
+        tail = np.array([pt for pt, s in zip(path.pts, path.s_at) if s > s0 + p.horizon_m + 1e-9])
+        lp.paths[b] = Polyline(np.vstack([wps, tail]) if len(tail) else wps)
+        lp.s[b] = 0.0
+        lp.detour_checked_at[b] = p.horizon_m * 0.5
+        lp.escaping[b] = True
 
     def update(self, lp: "ExploreLoop") -> None:
         from gcs.control.detour import ObstacleDistance, blocked, plan_detour
 
         p = self.params
+        if self._prog_s is None:
+            self._prog_s, self._prog_t = lp.s_main.copy(), np.full(lp.B, lp.t)
+        fin = lp.done()
         for b in range(lp.B):
+            if lp.s_main[b] > self._prog_s[b] + p.stall_progress_m or fin[b]:
+                self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
+            elif lp.t - self._prog_t[b] > p.stall_s:
+                self._escape(lp, b)
+                self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
+                continue
             if lp.s[b] - lp.detour_checked_at[b] < p.check_every_m:
                 continue
             lp.detour_checked_at[b] = lp.s[b]

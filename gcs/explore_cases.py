@@ -36,6 +36,12 @@ MINED_SPEC = RandomWorldSpec(size=SIZE, rock_density_per_km2=1200.0, rock_radius
                              border_clearance=2.0)
 
 
+#: Followers re-slot along the line of sight beyond 6 m from their slot (one slot spacing; the controller's
+#: default supervisor is sized for the paper's units and lets a pushed-off follower wander), and the
+#: leader slows down while a follower is more than 3 m from its slot.
+MINED_CONFIG = ExploreConfig(rejoin_out_m=6.0, rejoin_in_m=3.0)
+
+
 def mined_worlds(n: int, seed0: int = 1000) -> list[World]:
     out = []
     for i in range(n):
@@ -48,11 +54,11 @@ def mined_worlds(n: int, seed0: int = 1000) -> list[World]:
 
 
 def mined_loop(n: int, *, seed0: int = 1000, detour: bool = True, rng_seed: int = 0, sensor_faults=None,
-               known_map=False) -> ExploreLoop:
+               known_map=False, cfg: ExploreConfig = MINED_CONFIG) -> ExploreLoop:
     sc = scenario_from_dict(MINED_SCENARIO, "<mined-field>")
     worlds = mined_worlds(n, seed0)
     paths = [Polyline([(0.0, LANE_Y), (SIZE - 4.0, LANE_Y)]) for _ in worlds]
-    lp = ExploreLoop(sc, worlds, paths, ExploreConfig(), np.random.default_rng(rng_seed), aoi=(0, 0, SIZE, SIZE),
+    lp = ExploreLoop(sc, worlds, paths, cfg, np.random.default_rng(rng_seed), aoi=(0, 0, SIZE, SIZE),
                      detour=GADetour(seed=rng_seed + 1) if detour else None, sensor_faults=sensor_faults)
     if known_map:
         seed_known_obstacles(lp)

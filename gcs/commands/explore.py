@@ -58,7 +58,7 @@ def run_command(a) -> int:
 
 
 def build(scenario_path: Path, state_path: Path | None, fresh: bool, detour: bool):
-    from gcs.explore import ExploreLoop, GADetour, Polyline, explore_config, formation_swath, lawnmower
+    from gcs.explore import ExploreLoop, GADetour, Polyline, explore_config, formation_swath, sweep_path
     from gcs.mapping import GridSpec, MapParams, OccupancyMap
     from gcs.mapping.store import MapStoreError, load_map
     from gcs.scenario import ScenarioError, load_scenario
@@ -68,9 +68,11 @@ def build(scenario_path: Path, state_path: Path | None, fresh: bool, detour: boo
     area = cfg.area or (2.0, 2.0, world.size - 2.0, world.size - 2.0)
     swath = formation_swath([r.offset[1] for r in sc.robots], cfg.sensors.detector_radius_m)
     margin = max(abs(r.offset[0]) for r in sc.robots) + 2 * cfg.lookahead_m
-    wps = lawnmower(area, swath, cfg.lane_overlap, turn_margin_m=margin)
+    if cfg.perimeter:      # the lap sweeps the border band: lanes run to one turn radius inside it
+        margin = max(cfg.corner_radius_m, swath * (1 - cfg.lane_overlap) / 2)
     x0, y0, _ = sc.robots[0].start
-    path = Polyline(np.vstack([[x0, y0], wps]))
+    path = Polyline(sweep_path(area, swath, cfg.lane_overlap, margin, (x0, y0), perimeter=cfg.perimeter,
+                               corner_radius_m=cfg.corner_radius_m))
     occ = None
     if state_path is not None and state_path.exists() and not fresh:
         try:

@@ -286,7 +286,7 @@ def repulsion(field: MapField | None, x, y, theta, params: AvoidanceParams, **kw
     return _cap(total, params.max_repulsion_m_s)
 
 
-def blend(v_cmd, omega_cmd, theta, repulsion_xy, params: AvoidanceParams):
+def blend(v_cmd, omega_cmd, theta, repulsion_xy, params: AvoidanceParams, goal_heading=None):
     """Mix a repulsive velocity into (speed, turn-rate) setpoints. Returns (v (N,), omega (N,)).
 
     * speed: ``v = clip(v_cmd + rep . heading, 0, v_cmd)`` -- repulsion against
@@ -298,6 +298,9 @@ def blend(v_cmd, omega_cmd, theta, repulsion_xy, params: AvoidanceParams):
     * turn rate: ``omega = (1 - w) * omega_cmd + w * heading_gain * err`` with
       ``w = min(1, |rep| / takeover_m_s)``: avoidance takes over as it grows
       and gives control back to the fuzzy controller as it fades.
+    * goal_heading: optional (N,) direction (rad, NaN = unused) that replaces the rover's heading as the
+      direction of ``v_cmd`` in the desired vector -- used to leave a potential-field trap along a
+      planned detour, where the current heading is balanced by the push and avoidance has full control.
     Vehicle limits are applied afterwards by the caller.
     """
     v_cmd = np.asarray(v_cmd, dtype=float)
@@ -320,8 +323,14 @@ def blend(v_cmd, omega_cmd, theta, repulsion_xy, params: AvoidanceParams):
     side = np.where(lh > 1e-12, 1.0, np.where(lh < -1e-12, -1.0, np.where(left_of_heading, 1.0, -1.0)))
     opposing = np.clip(-along / mn, 0.0, 1.0)
     t = p.tangential_ratio * m * opposing * side
-    vx = v_cmd * hx + rep[:, 0] + t * lx
-    vy = v_cmd * hy + rep[:, 1] + t * ly
+    gx, gy = hx, hy
+    if goal_heading is not None:
+        g = np.asarray(goal_heading, dtype=float).reshape(-1)
+        use = np.isfinite(g)
+        gx = np.where(use, np.cos(np.where(use, g, 0.0)), hx)
+        gy = np.where(use, np.sin(np.where(use, g, 0.0)), hy)
+    vx = v_cmd * gx + rep[:, 0] + t * lx
+    vy = v_cmd * gy + rep[:, 1] + t * ly
     err = np.arctan2(vx * -hy + vy * hx, vx * hx + vy * hy)   # angle of (vx, vy) relative to heading
     err = np.where(np.hypot(vx, vy) > 1e-9, err, 0.0)
     w = np.minimum(1.0, m / p.takeover_m_s)

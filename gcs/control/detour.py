@@ -37,10 +37,19 @@ class DetourParams:
     generations: int = 40
     population: int = 24
     check_every_m: float = 2.0         # re-check the path ahead after the leader moved this far
+    # local-minimum escape: no progress along the path for stall_s -> a forced detour on the map with a
+    # longer horizon and wider offsets (repulsion traps sit between obstacles the map already holds)
+    stall_s: float = 6.0
+    stall_progress_m: float = 1.0
+    escape_horizon_m: float = 40.0
+    escape_offset_m: float = 20.0
 
     def __post_init__(self) -> None:
         if not (self.horizon_m > 0 and self.corridor_m > 0 and self.max_offset_m > 0 and self.clearance_m > 0):
             raise ValueError("DetourParams: horizon_m, corridor_m, max_offset_m, clearance_m must be > 0")
+        if not (self.stall_s > 0 and self.stall_progress_m > 0 and self.escape_horizon_m > 0
+                and self.escape_offset_m > 0):
+            raise ValueError("DetourParams: stall_s, stall_progress_m, escape_horizon_m, escape_offset_m must be > 0")
         if self.n_waypoints < 1 or self.generations < 1 or self.population < 4:
             raise ValueError("DetourParams: n_waypoints >= 1, generations >= 1, population >= 4")
 
