@@ -357,6 +357,10 @@ EXPLORE_AVOIDANCE = AvoidanceParams(rock_margin_m=1.0, rock_influence_m=6.0, min
                                     border_influence_m=5.0)
 
 
+#: Share of the leader's obstacle push kept while it follows a stall-escape detour.
+ESCAPE_PUSH_SHARE = 0.3
+
+
 @dataclass
 class BatchResult:
     """Per-world scores of a run (arrays of shape (B,) unless noted)."""
@@ -687,6 +691,11 @@ class ExploreLoop:
             if self.n_tile > self.window_cells:
                 comps["border"] = repulsion_components(self.border_fields[b], self.x[b], self.y[b], self.th[b],
                                                        self.avoid)["border"]
+            if self.escaping[b]:
+                # following a stall-escape detour planned with clearance on this very map: the leader's
+                # obstacle push is damped so that it no longer balances the pull along the detour
+                for k in ("rock", "mine", "sensor"):
+                    comps[k] = comps[k] * np.r_[ESCAPE_PUSH_SHARE, np.ones(R - 1)][:, None]
             tot = sum(comps.values())
             n = np.hypot(tot[:, 0], tot[:, 1])
             capv = self.avoid.max_repulsion_m_s

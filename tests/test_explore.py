@@ -17,8 +17,6 @@ from gcs.mapping import occupancy as occ
 
 N_WORLDS = 50
 FALSE_CELLS_BOUND_PER_WORLD = 3          # rock cells > 1.5 m from any true rock (noise 0.05 m, hit threshold 2)
-MIN_COMPLETED = 48                       # known limitation: potential-field traps (see README)
-MIN_REJOINED_SHARE = 0.95
 
 
 @pytest.fixture(scope="module")
@@ -41,16 +39,16 @@ def test_mined_field_no_contacts_and_stays_inside(mined):
           f"rover gap {s['min_rover_gap_m']:.2f} m")
 
 
-def test_mined_field_leader_rejoins_its_path_after_avoidance(mined):
+def test_mined_field_leader_rejoins_its_path_after_every_avoidance(mined):
     lp, res, s = mined
     eps = [e for w in res.avoidances for e in w]
     assert len(eps) >= N_WORLDS // 2, "the worlds must actually force avoidances"
-    rejoined = [e for e in eps if not math.isnan(e[2])]
-    assert len(rejoined) / len(eps) >= MIN_REJOINED_SHARE
-    assert s["worlds_completed"] >= MIN_COMPLETED
-    print(f"avoidances {len(eps)}, rejoined within 1 m {len(rejoined)}, rejoin time median "
-          f"{s['rejoin_time_s_median']:.1f} s max {s['rejoin_time_s_max']:.1f} s; completed "
-          f"{s['worlds_completed']}/{N_WORLDS}")
+    not_back = [e for e in eps if math.isnan(e[2])]
+    assert not_back == [], f"{len(not_back)} avoidances never brought the leader back within 1 m of its path"
+    assert s["worlds_completed"] == N_WORLDS, f"only {s['worlds_completed']}/{N_WORLDS} worlds completed"
+    print(f"avoidances {len(eps)}, all back within 1 m, rejoin time median {s['rejoin_time_s_median']:.1f} s "
+          f"max {s['rejoin_time_s_max']:.1f} s; completed {s['worlds_completed']}/{N_WORLDS}; "
+          f"stall escapes {len(lp.detour.escapes)}")
 
 
 def test_mined_field_map_accuracy(mined):
