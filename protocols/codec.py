@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections import Counter
+from collections import Counter, namedtuple
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict, dataclass
 from typing import Union
@@ -509,6 +509,43 @@ _DECODERS: dict[int, Callable] = {
 _COUNTING_DECODERS = frozenset({_d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE})
 
 
+class _FastMsg:
+    """Mixin for the fast path's light message objects (namedtuples with the
+    dialect's field names in wire order): what ``_deliver`` asks of a message."""
+
+    __slots__ = ()
+    _type = ""
+
+    def get_type(self) -> str:
+        return self._type
+
+
+def _fast_spec(msgtype):
+    nt = namedtuple(msgtype.msgname.title().replace("_", ""), msgtype.ordered_fieldnames)
+    cls = type(nt.__name__, (nt, _FastMsg), {"__slots__": (), "_type": msgtype.msgname})
+    return cls, msgtype.unpacker.size, bytes((msgtype.crc_extra,))
+
+
+#: The fast path: message id -> (light message class, payload size, crc_extra)
+#: for the frames that make up nearly all traffic at fleet scale (per rover
+#: and tick: GLOBAL_POSITION_INT up, the setpoint down; HEARTBEAT at 1 Hz).
+#: pymavlink's ``parse_char`` costs ~20 us per frame in pure Python; struct +
+#: pymavlink's own CRC ~3 us. Only plain MAVLink 2 frames (incompat_flags 0:
+#: no signing) of messages without arrays or strings; everything else, and any
+#: frame whose CRC fails, goes through pymavlink unchanged. Same events, same
+#: counters (tests/test_protocols_codec_fast.py checks it against pymavlink).
+_FAST_TYPES = (_d.MAVLink_heartbeat_message, _d.MAVLink_global_position_int_message,
+               _d.MAVLink_set_position_target_local_ned_message)
+_FAST: dict[int, tuple] = {t.id: _fast_spec(t) for t in _FAST_TYPES}
+_UNPACK: dict[int, Callable] = {t.id: t.unpacker.unpack for t in _FAST_TYPES}
+assert all(sum(t.lengths) == len(t.lengths) for t in _FAST_TYPES)  # no arrays: wire tuple = fields
+
+
+def _crc16(buf: bytes) -> int:
+    """CRC-16/MCRF4XX of ``buf`` (header + payload + crc_extra), pymavlink's own."""
+    return _d.x25crc(buf).crc
+
+
 def _check_id(name: str, value: int) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 255:
         raise ValueError(f"{name} must be an int in 0..255, got {value!r}")
@@ -545,6 +582,7 @@ class MavCodec:
         component_id: int,
         accept_targets: Collection[int] | None = None,
         datagrams: bool = False,
+        fast_path: bool = True,
     ) -> None:
         if _d.MAVLINK_IGNORE_CRC:
             raise RuntimeError("environment variable MAV_IGNORE_CRC is set: pymavlink would skip CRC checks; unset it")
@@ -560,6 +598,10 @@ class MavCodec:
         self._packer = _d.MAVLink(None, system_id, component_id)
         self._n = Counter()
         self._ignored_types: Counter[str] = Counter()
+        #: decode HEARTBEAT / GLOBAL_POSITION_INT / SET_POSITION_TARGET_LOCAL_NED
+        #: with struct when they come as plain MAVLink 2 frames (see ``_FAST``);
+        #: False: everything through pymavlink (the reference the tests compare with)
+        self.fast_path = fast_path
 
     # ---------------------------------------------------------------- receiving
 
@@ -581,7 +623,13 @@ class MavCodec:
         """Parse bytes; return the events they complete, in order. Never raises
         on bad input (see the counters)."""
         events: list[Event] = []
-        self._parse(bytes(data), events)
+        data = bytes(data)
+        if self.fast_path and not self._parser.buf_len():
+            used = self._fast(data, events)
+            if used == len(data):
+                return events
+            data = data[used:]
+        self._parse(data, events)
         if self.datagrams and self._parser.buf_len():
             # A frame start whose frame did not fit in the datagram: either a
             # cut frame or a false start in junk. Drop its first byte and rescan
@@ -644,6 +692,13 @@ class MavCodec:
         if mid == _d.MAVLINK_MSG_ID_UNKNOWN:
             n["unknown_id"] += 1
             return
+        header = msg.get_header()
+        self._deliver(mid, msg, header.srcSystem, header.srcComponent, events)
+
+    def _deliver(self, mid: int, msg, src: int, comp: int, events: list[Event]) -> None:
+        """A frame with a good CRC, decoded (by pymavlink or the fast path):
+        target check, dispatch, counters. ``msg`` has the dialect's field names."""
+        n = self._n
         n["frames"] += 1
         target = getattr(msg, "target_system", 0)
         if target and target not in self.accept_targets:
@@ -654,17 +709,44 @@ class MavCodec:
             n["ignored"] += 1
             self._ignored_types[msg.get_type()] += 1
             return
-        header = msg.get_header()
         try:
             if mid in _COUNTING_DECODERS:
-                event = decoder(msg, header.srcSystem, header.srcComponent, n)
+                event = decoder(msg, src, comp, n)
             else:
-                event = decoder(msg, header.srcSystem, header.srcComponent)
+                event = decoder(msg, src, comp)
         except _Invalid:
             n["invalid_value"] += 1
             return
         n["events"] += 1
         events.append(event)
+
+    def _fast(self, data: bytes, events: list[Event]) -> int:
+        """The fast path (see ``_FAST``): decode the leading run of plain
+        MAVLink 2 frames of the hot types in ``data``; return the offset of the
+        first byte it does not handle (a frame start of another type, a signed
+        frame, a bad CRC, a cut frame, junk: pymavlink takes over from there)."""
+        i, end_all = 0, len(data)
+        fast, crc16, deliver = _FAST, _crc16, self._deliver
+        while i + 12 <= end_all and data[i] == 0xFD and data[i + 2] == 0:  # magic, incompat_flags 0
+            mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            spec = fast.get(mid)
+            if spec is None:
+                break
+            plen = data[i + 1]
+            end = i + 12 + plen
+            if end > end_all:
+                break
+            cls, size, extra = spec
+            if crc16(data[i + 1 : end - 2] + extra) != data[end - 2] | (data[end - 1] << 8):
+                break
+            payload = data[i + 10 : end - 2]
+            if plen < size:
+                payload += bytes(size - plen)  # MAVLink 2 trailing-zero truncation
+            elif plen > size:
+                payload = payload[:size]  # as pymavlink: bytes past the known fields are ignored
+            deliver(mid, cls._make(_UNPACK[mid](payload)), data[i + 5], data[i + 6], events)
+            i = end
+        return i
 
     # ----------------------------------------------------------------- encoding
 

@@ -1,0 +1,114 @@
+"""The codec's fast path (struct + pymavlink's CRC for HEARTBEAT,
+GLOBAL_POSITION_INT, SET_POSITION_TARGET_LOCAL_NED) against the pymavlink
+parser: random valid frames of those types (and others, signed ones, truncated
+payloads) interleaved with junk, fed as datagrams and as a byte stream, must
+give identical events and identical counters."""
+
+from __future__ import annotations
+
+import struct
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocols import profile as P
+from protocols.codec import GlobalPosition, Heartbeat, MavCodec, PositionTargetLocalNed
+from protocols.mavlink import fleet_v20 as _d
+
+u8 = st.integers(0, 255)
+u16 = st.integers(0, 65535)
+u32 = st.integers(0, 2**32 - 1)
+i16 = st.integers(-(2**15), 2**15 - 1)
+i32 = st.integers(-(2**31), 2**31 - 1)
+# float32-representable values, NaN/inf included (pymavlink packs them as is)
+f32 = st.one_of(st.floats(width=32, allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1.0, -2.5]))
+small = st.sampled_from([0, 1, 2, 7, 255])  # sysids/targets that hit the accepted set sometimes
+
+heartbeat = st.builds(_d.MAVLink_heartbeat_message, u8, u8, u8, u32, u8, u8)
+global_pos = st.builds(_d.MAVLink_global_position_int_message, u32, i32, i32, i32, i32, i16, i16, i16,
+                       st.one_of(u16, st.sampled_from([0, 35999, 36000, 65535])))
+setpoint = st.builds(
+    _d.MAVLink_set_position_target_local_ned_message, u32, small, u8, u8,
+    st.one_of(u16, st.just(P.SPEED_TURN_RATE_TYPE_MASK)), f32, f32, f32, f32, f32, f32, f32, f32, f32, f32, f32)
+others = st.one_of(
+    st.builds(_d.MAVLink_attitude_message, u32, f32, f32, f32, f32, f32, f32),
+    st.builds(_d.MAVLink_command_long_message, small, u8, u16, u8, f32, f32, f32, f32, f32, f32, f32),
+    st.builds(_d.MAVLink_param_request_list_message, small, u8),
+)
+
+
+@st.composite
+def frame(draw):
+    msg = draw(st.one_of(heartbeat, global_pos, setpoint, others))
+    mav = _d.MAVLink(None, draw(small), draw(u8))
+    mav.seq = draw(u8)
+    if draw(st.integers(0, 15)) == 0:  # now and then a signed frame (the fast path leaves those to pymavlink)
+        mav.signing.secret_key = bytes(32)
+        mav.signing.link_id = 0
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = 1
+    data = bytes(msg.pack(mav))
+    kind = draw(st.integers(0, 9))
+    if kind == 0:  # a flipped byte somewhere (bad CRC, bad length, bad magic...)
+        k = draw(st.integers(0, len(data) - 1))
+        data = data[:k] + bytes([data[k] ^ draw(st.integers(1, 255))]) + data[k + 1:]
+    elif kind == 1:  # cut off
+        data = data[: draw(st.integers(0, len(data) - 1))]
+    return data
+
+
+junk = st.one_of(st.binary(max_size=20), st.sampled_from([b"\xfd", b"\xfe", b"\xfd\x09\x00", b"\x00" * 5]))
+streams = st.lists(st.one_of(frame(), frame(), frame(), junk), max_size=12)
+
+
+def _run(chunks, *, datagrams: bool, fast: bool):
+    kw = dict(component_id=P.GCS_COMPONENT_ID, accept_targets={1, 2, 255}, datagrams=datagrams, fast_path=fast)
+    c = MavCodec(system_id=P.GCS_SYSTEM_ID, **kw)
+    events = []
+    for ch in chunks:
+        events.append([repr(e) for e in c.feed(ch)])  # repr: NaN fields compare equal
+    return events, c.counters, c.ignored_types, c.pending_bytes
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(parts=streams, group=st.integers(1, 4))
+def test_fast_path_matches_pymavlink_datagrams(parts, group):
+    chunks = [b"".join(parts[k:k + group]) for k in range(0, len(parts), group)]
+    assert _run(chunks, datagrams=True, fast=True) == _run(chunks, datagrams=True, fast=False)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(parts=streams, cuts=st.lists(st.integers(0, 400), max_size=6))
+def test_fast_path_matches_pymavlink_stream(parts, cuts):
+    data = b"".join(parts)
+    idx = sorted({min(c, len(data)) for c in cuts} | {0, len(data)})
+    chunks = [data[a:b] for a, b in zip(idx, idx[1:])]
+    assert _run(chunks, datagrams=False, fast=True) == _run(chunks, datagrams=False, fast=False)
+
+
+def test_fast_path_is_taken_for_hot_frames_and_decodes_them():
+    rover = MavCodec(system_id=1, component_id=P.AUTOPILOT_COMPONENT_ID)
+    data = (rover.rover_heartbeat(mode=P.RoverMode.GUIDED, armed=True)
+            + rover.global_position_int(time_boot_ms=5, lat_deg=1e-4, lon_deg=-2e-4, alt_m=3, relative_alt_m=0,
+                                        vn_m_s=1.0, ve_m_s=-0.5, vd_m_s=0, heading_rad=None))
+    g = MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=True)
+    g._parse = None  # the pymavlink path would fail: the fast path must handle all of it
+    hb, gp = g.feed(data)
+    assert isinstance(hb, Heartbeat) and hb.armed and hb.custom_mode == P.RoverMode.GUIDED
+    assert isinstance(gp, GlobalPosition) and gp.heading_rad is None and gp.vn_m_s == 1.0
+    sp = MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID).setpoint(
+        target_system=1, forward_m_s=2.0, yaw_rate_rad_s=-0.25, time_boot_ms=9)
+    (ev,) = rover.feed(sp)
+    assert isinstance(ev, PositionTargetLocalNed) and ev.forward_m_s == 2.0 and ev.yaw_rate_rad_s == -0.25
+
+
+def test_truncated_payload_is_zero_filled():
+    # MAVLink 2 drops trailing zero bytes of the payload; a zero heading and zero
+    # velocities at the end must come back as zeros, not as a short frame.
+    rover = MavCodec(system_id=1, component_id=1)
+    data = rover.global_position_int(time_boot_ms=1, lat_deg=1e-4, lon_deg=1e-4, alt_m=0, relative_alt_m=0,
+                                     vn_m_s=0, ve_m_s=0, vd_m_s=0, heading_rad=0.0)
+    assert data[1] < struct.calcsize("<IiiiihhhH")
+    for fast in (True, False):
+        (gp,) = MavCodec(system_id=255, component_id=190, fast_path=fast).feed(data)
+        assert gp.heading_rad == 0.0 and gp.vn_m_s == 0.0
