@@ -273,7 +273,8 @@ def main(argv=None) -> int:
     p.add_argument("--sim-nice", type=int, default=0, help="run the sim processes at this niceness (the GCS at 0)")
     p.add_argument("--bringup-s", type=float, default=60.0, help="give up if the mission has not started by then")
     p.add_argument("--telemetry-interval-s", type=float, default=0.1,
-                   help="interval the GCS requests for GLOBAL_POSITION_INT / ATTITUDE / LOCAL_POSITION_NED")
+                   help="interval the GCS requests for GLOBAL_POSITION_INT (the tick-rate stream; ATTITUDE, "
+                        "LOCAL_POSITION_NED and SYS_STATUS stay at the config default slow_telemetry_interval_s, 1 s)")
     p.add_argument("--profile", action="store_true", help="run gcs run under cProfile (DIR/nN/gcs.prof; slower)")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)

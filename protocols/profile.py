@@ -166,12 +166,21 @@ STREAMABLE_MESSAGE_IDS = frozenset(
     {MSG_ID_HEARTBEAT, MSG_ID_SYS_STATUS, MSG_ID_ATTITUDE, MSG_ID_LOCAL_POSITION_NED, MSG_ID_GLOBAL_POSITION_INT}
 )
 
-#: What the GCS asks every rover for (interval in seconds). LOCAL_POSITION_NED
-#: must be asked for: ArduPilot does not stream it by default.
+#: The telemetry plan: what the GCS asks every rover for (interval in seconds).
+#: GLOBAL_POSITION_INT alone feeds the controller at the tick rate: it carries
+#: lat/lon, the NED velocity and ``hdg`` (cdeg; ArduPilot's
+#: GCS_MAVLINK::send_global_position_int fills it with ``ahrs.yaw_sensor``, the
+#: EKF yaw in 0..35999 cdeg, so it is always known on ArduPilot; UINT16_MAX =
+#: unknown, then the GCS falls back to ATTITUDE's yaw). ATTITUDE (yaw rate,
+#: fallback heading), LOCAL_POSITION_NED (must be asked for: ArduPilot does not
+#: stream it by default) and SYS_STATUS are for status only, at a low rate.
+#: ``gcs run`` overrides both rates from the fleet config
+#: (``telemetry_interval_s``, ``slow_telemetry_interval_s``).
+GCS_TICK_RATE_STREAMS = frozenset({MSG_ID_GLOBAL_POSITION_INT})
 GCS_REQUESTED_INTERVALS_S = {
     MSG_ID_GLOBAL_POSITION_INT: 0.1,
-    MSG_ID_ATTITUDE: 0.1,
-    MSG_ID_LOCAL_POSITION_NED: 0.1,
+    MSG_ID_ATTITUDE: 1.0,
+    MSG_ID_LOCAL_POSITION_NED: 1.0,
     MSG_ID_SYS_STATUS: 1.0,
 }
 

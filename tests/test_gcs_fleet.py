@@ -246,3 +246,30 @@ def test_link_down_is_lost_at_once():
     pair.fleet.on_link_down(2, pair.t, "token gone")
     assert pair.fleet.phase_of(2) is Phase.LOST
     assert pair.fleet.on_link_down(2, pair.t, "again") == []
+
+
+def test_telemetry_plan_heading_and_turn_rate_from_global_position_int():
+    """Telemetry plan: GLOBAL_POSITION_INT (tick rate) gives heading and, from two
+    headings, the turn rate; slow ATTITUDE gives the heading only while hdg is unknown."""
+    from protocols.codec import Attitude, GlobalPosition
+    from protocols.frames import yaw_ned_to_theta
+
+    assert set(P.GCS_REQUESTED_INTERVALS_S) >= P.GCS_TICK_RATE_STREAMS == {P.MSG_ID_GLOBAL_POSITION_INT}
+    assert all(iv >= 1.0 for mid, iv in P.GCS_REQUESTED_INTERVALS_S.items() if mid not in P.GCS_TICK_RATE_STREAMS)
+    pair = Pair()
+    f = pair.fleet
+
+    def gpi(ms, yaw_ned):
+        return GlobalPosition(1, 1, ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned)
+
+    f.on_event(0, gpi(1000, 0.10), 1.0)
+    f.on_event(0, Attitude(1, 1, 1050, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0), 1.05)  # slow stream: heading not taken
+    assert f.th[0] == pytest.approx(yaw_ned_to_theta(0.10))
+    f.on_event(0, gpi(1100, 0.15), 1.1)  # 0.05 rad clockwise in 0.1 s -> theta rate -0.5 rad/s
+    assert f.th[0] == pytest.approx(yaw_ned_to_theta(0.15))
+    assert f.omega[0] == pytest.approx(-0.5, abs=1e-9)
+    f.on_event(0, gpi(1200, 2 * math.pi - 0.05), 1.2)  # across north: wraps, 0.2 rad counter-clockwise
+    assert f.omega[0] == pytest.approx(2.0, abs=1e-9)
+    f.on_event(0, gpi(1300, None), 1.3)  # hdg unknown: ATTITUDE stands in
+    f.on_event(0, Attitude(1, 1, 1350, 0.0, 0.0, 1.0, 0.0, 0.0, -0.3), 1.35)
+    assert f.th[0] == pytest.approx(yaw_ned_to_theta(1.0)) and f.omega[0] == pytest.approx(0.3)

@@ -17,6 +17,7 @@ Data flow::
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -127,6 +128,8 @@ class Fleet:
         self.v, self.omega = np.zeros(r), np.zeros(r)
         self.pose_s = np.full(r, -math.inf)
         self.have_attitude = np.zeros(r, dtype=bool)
+        self.gpi_heading = np.zeros(r, dtype=bool)  # the last GLOBAL_POSITION_INT carried a heading
+        self.heading_boot_ms = np.zeros(r, dtype=np.int64)  # its time_boot_ms
         self.local_ne = np.full((r, 2), math.nan)
         self.last_cmd_v = np.zeros(r)
         self.lost_since_s = np.full(r, math.nan)
@@ -215,11 +218,20 @@ class Fleet:
             guided = ev.armed and ev.custom_mode == P.RoverMode.GUIDED
             return self._apply(i, Input.HEARTBEAT_GUIDED if guided else Input.HEARTBEAT_OTHER, now_s)
         if isinstance(ev, GlobalPosition):
-            heading = None if self.have_attitude[i] else ev.heading_rad
+            # The telemetry plan (protocols.profile): GLOBAL_POSITION_INT comes at the tick rate and its
+            # hdg is the heading; ATTITUDE (slow) only stands in while hdg is unknown.
+            heading = ev.heading_rad
             x, y, th = self.frame.global_to_world(ev.lat_deg, ev.lon_deg, 0.0 if heading is None else heading)
             self.x[i], self.y[i] = x, y
             if heading is not None:
+                # turn rate from two headings (ATTITUDE's yaw rate comes only at the slow rate)
+                dt = ((ev.time_boot_ms - self.heading_boot_ms[i]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
+                if self.gpi_heading[i] and 0.0 < dt <= self.params.max_prediction_s:
+                    d = (th - self.th[i] + math.pi) % (2 * math.pi) - math.pi
+                    self.omega[i] = d / dt
                 self.th[i] = th
+                self.heading_boot_ms[i] = ev.time_boot_ms
+            self.gpi_heading[i] = heading is not None
             k = self.frame.metres_per_unit
             speed = math.hypot(ev.vn_m_s, ev.ve_m_s) / k
             # sign: reverse when the velocity points behind the heading
@@ -229,7 +241,8 @@ class Fleet:
             self.have_pose[i] = True
             return []
         if isinstance(ev, Attitude):
-            self.th[i] = yaw_ned_to_theta(ev.yaw_rad)
+            if not self.gpi_heading[i]:
+                self.th[i] = yaw_ned_to_theta(ev.yaw_rad)
             self.omega[i] = -ev.yaw_rate_rad_s
             self.have_attitude[i] = True
             return []
@@ -395,24 +408,38 @@ class Fleet:
     # ---------------------------------------------------------------- status
 
     def status(self, now_s: float, link_counters: dict[int, dict] | None = None, link_state=None) -> dict:
-        """Fleet status for ``protocols.keys.encode_status`` (schema fleet-status/1)."""
+        """Fleet status for ``protocols.keys.encode_status`` (schema fleet-status/1).
+
+        Built column-wise (numpy rounding, one ``tolist()`` per field), then
+        zipped into the per-rover dicts: ~10x cheaper than per-rover float()
+        and round() calls for a big fleet; same fields and values."""
+        hb_age = now_s - self.last_heartbeat_s
+        hb_fin = np.isfinite(hb_age).tolist()
+        hb_r = np.round(np.where(np.isfinite(hb_age), hb_age, 0.0), 3).tolist()
+        names = [PHASES[c].name for c in self.phase.tolist()]
+        mode = self.mode.tolist()
+        armed = self.armed.tolist()
+        have_pose = self.have_pose.tolist()
+        px, py, pv = (np.round(a, 3).tolist() for a in (self.x, self.y, self.v))
+        pth = np.round(np.degrees(self.th), 2).tolist()
+        page = np.round(np.where(self.have_pose, now_s - self.pose_s, 0.0), 3).tolist()
+        lfin = np.isfinite(self.local_ne).all(axis=1).tolist()
+        lne = np.round(np.where(np.isfinite(self.local_ne), self.local_ne, 0.0), 3).tolist()
         rovers = []
         for i, s in enumerate(self.slots):
-            ph = self.phase_of(i)
-            hb_age = now_s - self.last_heartbeat_s[i]
+            ph = names[i]
+            m = mode[i]
             rover = {
-                "sysid": s.sysid, "name": s.name, "slot": i, "url": s.link, "phase": ph.name,
-                "link": ("duplicate" if ph is Phase.REFUSED else "lost" if ph is Phase.LOST
-                         else "down" if not math.isfinite(hb_age) else "up"),
-                "heartbeat_age_s": round(float(hb_age), 3) if math.isfinite(hb_age) else None,
-                "mode": int(self.mode[i]) if self.mode[i] >= 0 else None,
-                "mode_name": _mode_name(int(self.mode[i])),
-                "armed": bool(self.armed[i]),
-                "pose": ({"x": round(float(self.x[i]), 3), "y": round(float(self.y[i]), 3),
-                          "theta_deg": round(math.degrees(float(self.th[i])), 2), "v": round(float(self.v[i]), 3),
-                          "age_s": round(float(now_s - self.pose_s[i]), 3)} if self.have_pose[i] else None),
-                "local_ned_m": (None if not np.isfinite(self.local_ne[i]).all()
-                                else [round(float(a), 3) for a in self.local_ne[i]]),
+                "sysid": s.sysid, "name": s.name, "slot": i, "url": s.link, "phase": ph,
+                "link": ("duplicate" if ph == "REFUSED" else "lost" if ph == "LOST"
+                         else "down" if not hb_fin[i] else "up"),
+                "heartbeat_age_s": hb_r[i] if hb_fin[i] else None,
+                "mode": m if m >= 0 else None,
+                "mode_name": _mode_name(m),
+                "armed": armed[i],
+                "pose": ({"x": px[i], "y": py[i], "theta_deg": pth[i], "v": pv[i], "age_s": page[i]}
+                         if have_pose[i] else None),
+                "local_ned_m": lne[i] if lfin[i] else None,
                 "last_statustext": self.last_text[i],
                 "sys_status": self.sys_status[i],
             }
@@ -449,6 +476,7 @@ def _result_name(result: int) -> str:
         return f"result {result}"
 
 
+@functools.lru_cache(maxsize=64)
 def _mode_name(mode: int) -> str | None:
     try:
         return P.RoverMode(mode).name

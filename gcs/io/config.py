@@ -6,7 +6,9 @@
               must match the simulated rovers' --time-factor), duration_s
               (optional: mission length; default until Ctrl-C), status_rate_hz (2),
               tlog (optional path), stats (optional path: loop timings JSON at exit), out (optional: directory for metrics.json + figures),
-              predict (true: dead-reckon poses to the tick time), telemetry_interval_s (0.1)
+              predict (true: dead-reckon poses to the tick time), telemetry_interval_s (0.1:
+              GLOBAL_POSITION_INT, which the controller runs on), slow_telemetry_interval_s (1.0:
+              ATTITUDE, LOCAL_POSITION_NED, SYS_STATUS, for status; see protocols.profile)
     [frame]   home_lat_deg, home_lon_deg, home_alt_m, metres_per_unit
     [zenoh]   mode ("peer" | "client"), connect = [...], listen = [...], open_timeout_s
     [[rovers]] role (a scenario robot name), url, sysid (required unless zenoh://F/N)
@@ -73,6 +75,7 @@ class RunConfig:
     out: Path | None = None
     predict: bool = True
     telemetry_interval_s: float = 0.1
+    slow_telemetry_interval_s: float = 1.0
     home_lat_deg: float = 0.0
     home_lon_deg: float = 0.0
     home_alt_m: float = 0.0
@@ -83,13 +86,14 @@ class RunConfig:
 
 _FLEET = {"name": str, "scenario": str, "gains": str, "tick_rate_hz": float, "lost_timeout_s": float,
           "retry_s": float, "time_factor": float, "duration_s": float, "status_rate_hz": float, "tlog": str, "stats": str,
-          "out": str, "predict": bool, "telemetry_interval_s": float}
+          "out": str, "predict": bool, "telemetry_interval_s": float,
+          "slow_telemetry_interval_s": float}
 _FRAME = {"home_lat_deg": float, "home_lon_deg": float, "home_alt_m": float, "metres_per_unit": float}
 _ZENOH = {"mode": str, "connect": list, "listen": list, "open_timeout_s": float}
 _ROVER = {"role": str, "url": str, "sysid": int}
 _RANGE = {"fleet": str, "count": int, "role_prefix": str, "first_sysid": int, "first_index": int}
 _POSITIVE = {"tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
-             "telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
+             "telemetry_interval_s", "slow_telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
 
 
 def _check(tbl, spec, section, src) -> dict:
@@ -217,6 +221,7 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
         duration_s=None if "duration_s" not in fl else float(fl["duration_s"]),
         status_rate_hz=float(fl.get("status_rate_hz", 2.0)), tlog=rel(fl.get("tlog")), stats=rel(fl.get("stats")), out=rel(fl.get("out")),
         predict=bool(fl.get("predict", True)), telemetry_interval_s=float(fl.get("telemetry_interval_s", 0.1)),
+        slow_telemetry_interval_s=float(fl.get("slow_telemetry_interval_s", 1.0)),
         home_lat_deg=float(fr.get("home_lat_deg", 0.0)), home_lon_deg=float(fr.get("home_lon_deg", 0.0)),
         home_alt_m=float(fr.get("home_alt_m", 0.0)), metres_per_unit=float(fr.get("metres_per_unit", 1.0)),
         zenoh=zen,

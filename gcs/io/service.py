@@ -64,7 +64,10 @@ def build_fleet(cfg: RunConfig):
                           f"missing {missing}, unknown {extra}")
     entries = [by_role[n] for n in sc.names]
     slots = [RoverSlot(e.role, e.sysid, str(e.url), e.network) for e in entries]
-    intervals = {mid: (cfg.telemetry_interval_s if iv < 1.0 else iv) for mid, iv in P.GCS_REQUESTED_INTERVALS_S.items()}
+    # the telemetry plan (protocols.profile): GLOBAL_POSITION_INT at telemetry_interval_s, the rest at
+    # slow_telemetry_interval_s (status only)
+    intervals = {mid: (cfg.telemetry_interval_s if mid in P.GCS_TICK_RATE_STREAMS else cfg.slow_telemetry_interval_s)
+                 for mid in P.GCS_REQUESTED_INTERVALS_S}
     # lost_timeout_s and retry_s are wall-clock seconds (properties of the link), the core runs on the
     # fleet clock: convert. Tick rate and mission duration are fleet-clock quantities already.
     params = FleetParams(lost_timeout_s=cfg.lost_timeout_s * cfg.time_factor, retry_s=cfg.retry_s * cfg.time_factor, telemetry_intervals_s=intervals,
