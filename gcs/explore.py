@@ -100,6 +100,7 @@ class ExploreConfig:
     rover_radius_m: float = 0.5
     detour: bool = True
     detour_seed: int = 1
+    stall_escape: bool = True             # forced GA detour when the leader makes no progress (see GADetour)
     # sweep path (gcs explore): perimeter lap first, corners filleted (U-turns become semicircles)
     perimeter: bool = False
     corner_radius_m: float = 0.0          # 0: sharp corners (the plain lawnmower)
@@ -811,11 +812,12 @@ class GADetour:
     rest of the main path.  Planned detours are kept in ``plans`` (world, time, waypoints, cost, straight cost).
     """
 
-    def __init__(self, params=None, seed: int = 1) -> None:
+    def __init__(self, params=None, seed: int = 1, escape: bool = True) -> None:
         from gcs.control.detour import DetourParams
 
         self.params = params or DetourParams()
         self.seed = seed
+        self.escape = escape
         self.plans: list = []
         self.escapes: list = []          # (world, time) of every stall escape
         self._prog_s = self._prog_t = None
@@ -860,7 +862,7 @@ class GADetour:
         for b in range(lp.B):
             if lp.s_main[b] > self._prog_s[b] + p.stall_progress_m or fin[b]:
                 self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
-            elif lp.t - self._prog_t[b] > p.stall_s:
+            elif self.escape and lp.t - self._prog_t[b] > p.stall_s:
                 self._escape(lp, b)
                 self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
                 continue

@@ -85,7 +85,7 @@ def build(scenario_path: Path, state_path: Path | None, fresh: bool, detour: boo
     if occ is None:
         occ = OccupancyMap(GridSpec(world.size, cfg.cell_size_m), MapParams())
     lp = ExploreLoop(sc, [world], [path], cfg, np.random.default_rng(sc.seed), aoi=area, occupancy=occ,
-                     detour=GADetour(seed=cfg.detour_seed) if (detour and cfg.detour) else None,
+                     detour=GADetour(seed=cfg.detour_seed, escape=cfg.stall_escape) if (detour and cfg.detour) else None,
                      record_every=max(1, int(round(5.0 / sc.dt_s))))
     return sc, world, cfg, lp, path, swath
 
