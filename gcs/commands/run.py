@@ -15,6 +15,7 @@ import logging
 import signal
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 log = logging.getLogger("gcs.run")
@@ -30,6 +31,7 @@ def register(sub):
     p.add_argument("--stats", type=Path, help="write loop timings (inputs/control/encode/send per tick, CPU) "
                    "as JSON here at exit (overrides fleet.stats)")
     p.add_argument("--no-figures", action="store_true", help="metrics.json only")
+    p.add_argument("--fresh-map", action="store_true", help="with [map]: ignore the saved map state, start a new map")
     p.set_defaults(func=run_command)
 
 
@@ -42,10 +44,15 @@ def load(args):
         if v is not None and not v > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {v}")
     try:
-        return load_config(args.config, out=args.out, duration_s=args.duration_s, time_factor=args.time_factor,
-                           tlog=args.tlog, stats=getattr(args, "stats", None))
+        cfg = load_config(args.config, out=args.out, duration_s=args.duration_s, time_factor=args.time_factor,
+                          tlog=args.tlog, stats=getattr(args, "stats", None))
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
+    if getattr(args, "fresh_map", False):
+        if cfg.map is None:
+            raise UsageError(f"--fresh-map: {args.config} has no [map] section")
+        cfg = replace(cfg, map=replace(cfg.map, fresh=True))
+    return cfg
 
 
 def run_command(args) -> int:

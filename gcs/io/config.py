@@ -15,6 +15,16 @@
     [[rover_range]] compact form for big simulated fleets: ``count`` Zenoh rovers
               zenoh://<fleet>/<first_sysid + k> with roles <role_prefix><first_index + k>,
               k = 0..count-1 (keys fleet, count, role_prefix, first_sysid = 1, first_index = 1)
+    [map]     optional: build the occupancy map T from the rovers' sensor reports (see
+              gcs/io/mapservice.py). Geometry in world units (metres_per_unit apart):
+              area_size (default: the scenario's [world] size), cell_size (1.0),
+              origin_x, origin_y (0.0: the area's south-west corner); state (path of the
+              persistent map state .npz, relative to this file; default: not persisted),
+              save_every_s (0.5, wall clock: save throttle), publish (true: MAPWIRE on
+              fleet/<name>/map, needs [zenoh]), rovers_every_s (0.5, wall clock: rover
+              positions for watchers), hit_threshold (2), max_range_m (100.0) and
+              max_detector_radius_m (10.0) (sensor reach believed, metres).
+              Without [map] no map is built.
 
 Sysid spaces: a MAVLink sysid is 1..255, so a fleet of more than 255 rovers spans
 several Zenoh fleets. Direct links (udp/tcp/serial) and zenoh://<fleet.name>/N share
@@ -28,9 +38,10 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from gcs.mapping.grid import GridSpec
 from protocols import keys
 
 from .urls import Endpoint, UrlError, ZenohUrl, parse_url
@@ -58,6 +69,24 @@ class ZenohSettings:
 
 
 @dataclass(frozen=True)
+class MapSettings:
+    """The [map] section. Lengths in world units unless the name says _m (metres) or _s (wall seconds)."""
+
+    area_size: float | None = None   # None: the scenario's [world] size
+    cell_size: float = 1.0
+    origin_x: float = 0.0
+    origin_y: float = 0.0
+    state: Path | None = None
+    save_every_s: float = 0.5
+    publish: bool = True
+    rovers_every_s: float = 0.5
+    hit_threshold: int = 2
+    max_range_m: float = 100.0
+    max_detector_radius_m: float = 10.0
+    fresh: bool = False              # ignore a saved state (gcs run --fresh-map)
+
+
+@dataclass(frozen=True)
 class RunConfig:
     source: str
     fleet: str
@@ -81,6 +110,7 @@ class RunConfig:
     home_alt_m: float = 0.0
     metres_per_unit: float = 1.0
     zenoh: ZenohSettings | None = None
+    map: MapSettings | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -92,7 +122,11 @@ _FRAME = {"home_lat_deg": float, "home_lon_deg": float, "home_alt_m": float, "me
 _ZENOH = {"mode": str, "connect": list, "listen": list, "open_timeout_s": float}
 _ROVER = {"role": str, "url": str, "sysid": int}
 _RANGE = {"fleet": str, "count": int, "role_prefix": str, "first_sysid": int, "first_index": int}
-_POSITIVE = {"tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
+_MAP = {"area_size": float, "cell_size": float, "origin_x": float, "origin_y": float, "state": str,
+        "save_every_s": float, "publish": bool, "rovers_every_s": float, "hit_threshold": int,
+        "max_range_m": float, "max_detector_radius_m": float}
+_POSITIVE = {"area_size", "cell_size", "save_every_s", "rovers_every_s", "max_range_m", "max_detector_radius_m",
+             "tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
              "telemetry_interval_s", "slow_telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
 
 
@@ -130,7 +164,7 @@ def load_config(path: str | Path, **overrides) -> RunConfig:
 def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     src = str(path)
     base = path.parent
-    allowed = {"fleet", "frame", "zenoh", "rovers", "rover_range"}
+    allowed = {"fleet", "frame", "zenoh", "rovers", "rover_range", "map"}
     for k in data:
         if k not in allowed:
             raise ConfigError(f"{src}: unknown key '{k}' (allowed sections: {', '.join(sorted(allowed))})")
@@ -224,9 +258,29 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
         slow_telemetry_interval_s=float(fl.get("slow_telemetry_interval_s", 1.0)),
         home_lat_deg=float(fr.get("home_lat_deg", 0.0)), home_lon_deg=float(fr.get("home_lon_deg", 0.0)),
         home_alt_m=float(fr.get("home_alt_m", 0.0)), metres_per_unit=float(fr.get("metres_per_unit", 1.0)),
-        zenoh=zen,
+        zenoh=zen, map=_map_settings(data["map"], src, zen, rel) if "map" in data else None,
     )
     for k, v in overrides.items():
         if v is not None:
             values[k] = v
     return RunConfig(**values)
+
+
+def _map_settings(tbl, src: str, zen: ZenohSettings | None, rel) -> MapSettings:
+    m = _check(tbl, _MAP, "map", src)
+    if m.get("hit_threshold", 2) < 1:
+        raise ConfigError(f"{src}: key 'map.hit_threshold' must be >= 1, got {m['hit_threshold']}")
+    publish = m.get("publish", True)
+    if publish and zen is None:
+        raise ConfigError(f"{src}: key 'map.publish' = true needs a [zenoh] section (or set map.publish = false)")
+    d = MapSettings()
+    kw = {k: (float(v) if _MAP[k] is float else v) for k, v in m.items() if k != "state"}
+    if "state" in m:
+        kw["state"] = rel(m["state"])
+    try:
+        s = replace(d, **kw)
+        if s.area_size is not None:
+            GridSpec(s.area_size, s.cell_size, s.origin_x, s.origin_y)
+    except ValueError as exc:
+        raise ConfigError(f"{src}: [map]: {exc}") from None
+    return s

@@ -96,7 +96,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
     codecs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=e.url.datagrams)
               for e in entries]
     splitters = [FrameSplitter(stream=not e.url.datagrams) for e in entries]
-    status_pub = None
+    status_pub = mapsvc = None  # mapsvc: the map inside gcs run ([map], gcs.io.mapservice)
     interrupted = False
     ticks = late_total = 0
     stats = LoopStats()
@@ -127,6 +127,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
         st["fleet"] = cfg.fleet
         st["time_factor"] = factor
         st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total, "last_ms": stats.last_ms()}
+        if mapsvc is not None:
+            st["map"] = mapsvc.status()
         status_pub.put(keys.encode_status(st))
 
     def handle(i: int, data, rx: float) -> int:
@@ -142,6 +144,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
         n = 0
         for ev in codecs[i].feed(data):
             do_sends(fleet.on_event(i, ev, t_rx))
+            if mapsvc is not None:
+                mapsvc.on_event(i, ev)
             n += 1
         return n
 
@@ -150,6 +154,9 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             z = cfg.zenoh
             session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, stop)
             status_pub = session.declare_publisher(keys.status(cfg.fleet))
+        if cfg.map is not None:
+            from .mapservice import MapService
+            mapsvc = MapService(cfg, sc, fleet)
         by_fleet: dict[str, dict[int, int]] = {}
         for i, e in enumerate(entries):
             if isinstance(e.url, ZenohUrl):
@@ -223,6 +230,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             if now >= next_status:
                 publish_status(now)
                 next_status = now + status_period
+            if mapsvc is not None:
+                mapsvc.poll(now, fleet_now(now))
             c4 = clock()
             stats.tick(now, c1 - c0, c2 - c1, c3 - c2, c4 - c3, len(frames), fleet.mission_start_s is not None)
             late = int((now - due) / period)
@@ -249,6 +258,11 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             rc.close()
         for link in links:
             link.close()
+        if mapsvc is not None:
+            try:
+                mapsvc.close()  # last save + publish
+            except Exception:
+                log.exception("while closing the map")
         if session is not None:
             if status_pub is not None:
                 status_pub.undeclare()

@@ -1,0 +1,152 @@
+"""The map inside `gcs run`: sensor events -> LiveMap -> saved state -> MAPWIRE on Zenoh.
+
+Owned by the service loop thread (gcs.io.service); three calls from it:
+
+* :meth:`MapService.on_event` for each decoded event of link ``slot`` (non-sensor
+  events return at once), with the fleet's latest world pose of that slot;
+* :meth:`MapService.poll` once per tick (wall clock ``now_mono``): when deltas are
+  pending and ``save_every_s`` has passed (or a snapshot query waits) the state is
+  saved atomically **first**, then the deltas are published, so a SIGKILL never
+  loses a cell anyone has seen; snapshot queries are answered only with nothing
+  pending (the snapshot never shows unsaved cells); rover positions every
+  ``rovers_every_s``;
+* :meth:`MapService.close` at shutdown: a last save + publish, then the session.
+
+Reload: with ``[map] state`` set and the file present, the saved map is loaded
+(unless ``fresh``) and must have the configured grid, else ConfigError.
+The publisher is gcs.io.mapzenoh.MapPublisher (its own peer session, connected to
+the [zenoh] endpoints).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+from gcs.mapping import GridSpec, MapParams, OccupancyMap
+from gcs.mapping.live import SENSOR_EVENT_TYPES, LiveMap
+from gcs.mapping.mavlink_adapter import AdapterLimits, Pose
+
+from .config import ConfigError, RunConfig
+
+log = logging.getLogger("gcs.io.mapservice")
+
+
+def map_grid(cfg: RunConfig, scenario) -> GridSpec:
+    m = cfg.map
+    size = m.area_size
+    if size is None:
+        size = (scenario.world or {}).get("size")
+        if not isinstance(size, (int, float)) or isinstance(size, bool):
+            raise ConfigError(f"{cfg.source}: [map] needs area_size (the scenario {scenario.source} "
+                              f"has no [world] size)")
+    try:
+        return GridSpec(float(size), m.cell_size, m.origin_x, m.origin_y)
+    except ValueError as exc:
+        raise ConfigError(f"{cfg.source}: [map]: {exc}") from None
+
+
+class MapService:
+    def __init__(self, cfg: RunConfig, scenario, fleet) -> None:
+        from gcs.mapping.store import MapStoreError, load_map
+
+        m = cfg.map
+        self.cfg, self.settings, self.fleet = cfg, m, fleet
+        grid = map_grid(cfg, scenario)
+        params = MapParams(hit_threshold=m.hit_threshold)
+        omap = None
+        if m.state is not None and m.state.exists() and not m.fresh:
+            try:
+                omap = load_map(m.state, params)
+            except MapStoreError as exc:
+                raise ConfigError(f"{exc} (gcs run --fresh-map starts a new map)") from None
+            if omap.grid != grid:
+                raise ConfigError(f"{m.state}: saved map grid {omap.grid} does not match [map] of {cfg.source} "
+                                  f"({grid}); gcs run --fresh-map starts a new map")
+            log.info("map: reloaded %s at seq %d (%d rock, %d mine cells)", m.state, omap.seq,
+                     int(omap.rock.sum()), int(omap.mine.sum()))
+        if omap is None:
+            omap = OccupancyMap(grid, params)
+        self.live = LiveMap(omap, metres_per_unit=cfg.metres_per_unit,
+                            limits=AdapterLimits(m.max_range_m, m.max_detector_radius_m))
+        self._sysids = [s.sysid for s in fleet.slots]
+        self._names = [s.name for s in fleet.slots]
+        self.pub = None
+        self.saves = 0
+        self.save_ms_max = 0.0
+        self._last_save = -math.inf
+        self._next_rovers = 0.0
+        if m.state is not None:
+            self._save()                  # the file exists from the start (and a fresh map replaces an old one)
+        if m.publish:
+            from .mapzenoh import MapPublisher
+
+            z = cfg.zenoh
+            self.pub = MapPublisher(cfg.fleet, connect=z.connect or z.listen)
+        log.info("map: %d x %d cells of %g units, origin (%g, %g); state %s; publish %s", grid.n, grid.n,
+                 grid.cell_size_m, grid.origin_x_m, grid.origin_y_m, m.state or "(not persisted)",
+                 f"fleet/{cfg.fleet}/map" if self.pub else "off")
+
+    @property
+    def map(self) -> OccupancyMap:
+        return self.live.map
+
+    def on_event(self, slot: int, ev) -> None:
+        if ev.__class__ not in SENSOR_EVENT_TYPES:
+            return
+        f = self.fleet
+        pose = Pose(float(f.x[slot]), float(f.y[slot]), float(f.th[slot])) if f.have_pose[slot] else None
+        self.live.apply(ev, self._sysids[slot], pose)
+
+    def _save(self) -> None:
+        if self.settings.state is None:
+            return
+        from gcs.mapping.store import save_map
+
+        c0 = time.perf_counter()
+        save_map(self.settings.state, self.map)
+        self.save_ms_max = max(self.save_ms_max, (time.perf_counter() - c0) * 1e3)
+        self.saves += 1
+
+    def flush(self, now_mono: float) -> None:
+        """Durable first (save), then visible (publish)."""
+        deltas = self.live.take_pending()
+        self._save()
+        self._last_save = now_mono
+        if self.pub is not None:
+            for d in deltas:
+                self.pub.publish_delta(d)
+
+    def poll(self, now_mono: float, fleet_time_s: float) -> None:
+        want_query = self.pub is not None and self.pub.has_queries()
+        if self.live.pending and (now_mono - self._last_save >= self.settings.save_every_s or want_query):
+            self.flush(now_mono)
+        if self.pub is None:
+            return
+        if want_query and not self.live.pending:
+            self.pub.serve_queries(self.live.snapshot)
+        if now_mono >= self._next_rovers:
+            self._next_rovers = now_mono + self.settings.rovers_every_s
+            f = self.fleet
+            self.pub.publish_rovers(fleet_time_s, self._names, f.x, f.y, f.th)
+
+    def status(self) -> dict:
+        st = self.live.status()
+        st["saves"] = self.saves
+        st["save_ms_max"] = round(self.save_ms_max, 2)
+        if self.pub is not None:
+            st["deltas_published"] = self.pub.deltas_published
+            st["snapshots_served"] = self.pub.snapshots_served
+        return st
+
+    def close(self) -> None:
+        try:
+            if self.live.pending:
+                self.flush(time.monotonic())
+            log.info("map: seq %d, %d rock / %d mine / %d swept cells; rejected %s", self.map.seq,
+                     int(self.map.rock.sum()), int(self.map.mine.sum()), int(self.map.swept.sum()),
+                     dict(self.map.rejected))
+        finally:
+            if self.pub is not None:
+                self.pub.close()
