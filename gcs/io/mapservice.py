@@ -144,9 +144,11 @@ class MapService:
         try:
             if self.live.pending:
                 self.flush(time.monotonic())
-            log.info("map: seq %d, %d rock / %d mine / %d swept cells; rejected %s", self.map.seq,
-                     int(self.map.rock.sum()), int(self.map.mine.sum()), int(self.map.swept.sum()),
-                     dict(self.map.rejected))
+            log.info("map: seq %d, %d rock / %d mine / %d swept cells; %d reports, rejected %s; %d saves "
+                     "(max %.1f ms); %d deltas published", self.map.seq, int(self.map.rock.sum()),
+                     int(self.map.mine.sum()), int(self.map.swept.sum()), self.live.reports,
+                     dict(self.map.rejected), self.saves, self.save_ms_max,
+                     0 if self.pub is None else self.pub.deltas_published)
         finally:
             if self.pub is not None:
                 self.pub.close()
