@@ -81,8 +81,12 @@ def stop_group(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
 
 def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.Popen:
     f = stack.enter_context(open(log_path, "w"))
+    # A process group of its own (so stop_group can end it and its children), but the bench's session:
+    # with the kernel's autogroup scheduling (sched_autogroup_enabled = 1, as here) every session is a
+    # scheduling group of its own and niceness only counts inside a group, so --sim-nice would not give
+    # the GCS priority over sims started with start_new_session.
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=kw.pop("stdout", subprocess.DEVNULL), stderr=f,
-                            start_new_session=True, **kw)
+                            process_group=0, **kw)
     stack.callback(stop_group, proc)
     return proc
 
@@ -191,7 +195,9 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
             rc = d / f"receipts-{fleet}.csv"
             receipts.append(rc)
             nice = ["nice", "-n", str(sim_nice)] if sim_nice else []
-            sims.append(start(stack, [*nice, sys.executable, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
+            sim_py = [sys.executable] if not profile else [sys.executable, "-m", "cProfile", "-o",
+                                                           str(d / f"sim-{fleet}.prof")]
+            sims.append(start(stack, [*nice, *sim_py, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
                                       *starts, "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{port}",
                                       "--rate-hz", str(sim_rate_hz), "--receipts", str(rc),
                                       "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
@@ -275,7 +281,7 @@ def main(argv=None) -> int:
     p.add_argument("--telemetry-interval-s", type=float, default=0.1,
                    help="interval the GCS requests for GLOBAL_POSITION_INT (the tick-rate stream; ATTITUDE, "
                         "LOCAL_POSITION_NED and SYS_STATUS stay at the config default slow_telemetry_interval_s, 1 s)")
-    p.add_argument("--profile", action="store_true", help="run gcs run under cProfile (DIR/nN/gcs.prof; slower)")
+    p.add_argument("--profile", action="store_true", help="run gcs run and the sims under cProfile (DIR/nN/gcs.prof, sim-*.prof; slower)")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]

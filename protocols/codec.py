@@ -610,6 +610,13 @@ class MavCodec:
         return CodecCounters(**{k: self._n[k] for k in CodecCounters.__dataclass_fields__})
 
     @property
+    def dropped(self) -> int:
+        """``counters.dropped`` without building the snapshot."""
+        n = self._n
+        return (n["bad_crc"] + n["bad_frame"] + n["truncated"] + n["unknown_id"] + n["other_target"]
+                + n["invalid_value"])
+
+    @property
     def ignored_types(self) -> dict[str, int]:
         """Valid frames outside the profile, by message name (e.g. PARAM_REQUEST_LIST)."""
         return dict(self._ignored_types)

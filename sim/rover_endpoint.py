@@ -414,6 +414,7 @@ class RoverFleet:
         lat, lon, yaw = np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(yaw)
         vn, ve = f.velocity_to_ned(self.v, self.theta)
         vn, ve = np.atleast_1d(vn), np.atleast_1d(ve)
+        dropped = None
         for i, k in zip(rows.tolist(), cols.tolist()):
             enc = self._encoders[i]
             mid = STREAMS[k]
@@ -429,7 +430,8 @@ class RoverFleet:
                     time_boot_ms=tb, roll_rad=0.0, pitch_rad=0.0, yaw_rad=float(yaw[i]), roll_rate_rad_s=0.0,
                     pitch_rate_rad_s=0.0, yaw_rate_rad_s=-float(self.omega[i]))
             elif mid == P.MSG_ID_SYS_STATUS:
-                dropped = sum(c.counters.dropped for c in self._links.values())
+                if dropped is None:  # once per call, not per rover: O(links), not O(rovers x links)
+                    dropped = sum(c.dropped for c in self._links.values())
                 frame = enc.sys_status(voltage_v=12.6, battery_remaining_pct=100, errors_comm=min(dropped, 65535))
             else:  # LOCAL_POSITION_NED, relative to this rover's own origin
                 k_m = f.metres_per_unit

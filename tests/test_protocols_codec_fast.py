@@ -67,6 +67,7 @@ def _run(chunks, *, datagrams: bool, fast: bool):
     events = []
     for ch in chunks:
         events.append([repr(e) for e in c.feed(ch)])  # repr: NaN fields compare equal
+    assert c.dropped == c.counters.dropped
     return events, c.counters, c.ignored_types, c.pending_bytes
 
 

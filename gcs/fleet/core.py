@@ -218,27 +218,7 @@ class Fleet:
             guided = ev.armed and ev.custom_mode == P.RoverMode.GUIDED
             return self._apply(i, Input.HEARTBEAT_GUIDED if guided else Input.HEARTBEAT_OTHER, now_s)
         if isinstance(ev, GlobalPosition):
-            # The telemetry plan (protocols.profile): GLOBAL_POSITION_INT comes at the tick rate and its
-            # hdg is the heading; ATTITUDE (slow) only stands in while hdg is unknown.
-            heading = ev.heading_rad
-            x, y, th = self.frame.global_to_world(ev.lat_deg, ev.lon_deg, 0.0 if heading is None else heading)
-            self.x[i], self.y[i] = x, y
-            if heading is not None:
-                # turn rate from two headings (ATTITUDE's yaw rate comes only at the slow rate)
-                dt = ((ev.time_boot_ms - self.heading_boot_ms[i]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
-                if self.gpi_heading[i] and 0.0 < dt <= self.params.max_prediction_s:
-                    d = (th - self.th[i] + math.pi) % (2 * math.pi) - math.pi
-                    self.omega[i] = d / dt
-                self.th[i] = th
-                self.heading_boot_ms[i] = ev.time_boot_ms
-            self.gpi_heading[i] = heading is not None
-            k = self.frame.metres_per_unit
-            speed = math.hypot(ev.vn_m_s, ev.ve_m_s) / k
-            # sign: reverse when the velocity points behind the heading
-            ve, vn = math.cos(self.th[i]), math.sin(self.th[i])
-            self.v[i] = -speed if ev.ve_m_s * ve + ev.vn_m_s * vn < 0 else speed
-            self.pose_s[i] = now_s
-            self.have_pose[i] = True
+            self._positions([i], [ev], [now_s])
             return []
         if isinstance(ev, Attitude):
             if not self.gpi_heading[i]:
@@ -260,6 +240,65 @@ class Fleet:
                                   "drop_rate_comm_pct": ev.drop_rate_comm_pct, "errors_comm": ev.errors_comm}
             return []
         return []
+
+    def on_events(self, items) -> list[Send]:
+        """Apply a batch of ``(slot, event, now_s)`` in arrival order, like
+        ``on_event`` one by one, except that the batch's GLOBAL_POSITION_INT
+        (the tick-rate stream, nearly all the traffic of a big fleet) are applied
+        together at the end, vectorised, the last one per rover winning."""
+        sends: list[Send] = []
+        pos_slots, pos_evs, pos_t = [], [], []
+        slots = self.slots
+        for slot, ev, now_s in items:
+            if type(ev) is GlobalPosition and ev.sysid == slots[slot].sysid:
+                self.counts["events"] += 1
+                pos_slots.append(slot)
+                pos_evs.append(ev)
+                pos_t.append(now_s)
+            else:
+                sends += self.on_event(slot, ev, now_s)
+        if pos_slots:
+            self._positions(pos_slots, pos_evs, pos_t)
+        return sends
+
+    def _positions(self, slots, evs, times) -> None:
+        """GLOBAL_POSITION_INT of rovers ``slots`` (own sysid checked), vectorised.
+
+        The telemetry plan (protocols.profile): this stream comes at the tick rate
+        and its hdg is the heading; ATTITUDE (slow) only stands in while hdg is
+        unknown. The turn rate comes from two consecutive headings (ATTITUDE's yaw
+        rate arrives only at the slow rate)."""
+        s = np.asarray(slots, dtype=np.intp)
+        if len(s) > 1:  # the last event per rover wins
+            _, first_rev = np.unique(s[::-1], return_index=True)
+            keep = len(s) - 1 - first_rev
+            s = s[keep]
+            evs = [evs[k] for k in keep.tolist()]
+            times = [times[k] for k in keep.tolist()]
+        lat = np.array([e.lat_deg for e in evs])
+        lon = np.array([e.lon_deg for e in evs])
+        hdg = np.array([math.nan if e.heading_rad is None else e.heading_rad for e in evs])
+        vn = np.array([e.vn_m_s for e in evs])
+        ve = np.array([e.ve_m_s for e in evs])
+        boot = np.array([e.time_boot_ms for e in evs], dtype=np.int64)
+        has = ~np.isnan(hdg)
+        x, y, th = self.frame.global_to_world(lat, lon, np.where(has, hdg, 0.0))
+        x, y, th = np.atleast_1d(x), np.atleast_1d(y), np.atleast_1d(th)
+        self.x[s], self.y[s] = x, y
+        # turn rate from two headings
+        dt = ((boot - self.heading_boot_ms[s]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
+        rate_ok = has & self.gpi_heading[s] & (dt > 0.0) & (dt <= self.params.max_prediction_s)
+        d = np.mod(th - self.th[s] + math.pi, 2 * math.pi) - math.pi
+        self.omega[s] = np.where(rate_ok, d / np.where(rate_ok, dt, 1.0), self.omega[s])
+        self.th[s] = np.where(has, th, self.th[s])
+        self.heading_boot_ms[s] = np.where(has, boot, self.heading_boot_ms[s])
+        self.gpi_heading[s] = has
+        # speed, with the sign: reverse when the velocity points behind the heading
+        thi = self.th[s]
+        speed = np.hypot(vn, ve) / self.frame.metres_per_unit
+        self.v[s] = np.where(ve * np.cos(thi) + vn * np.sin(thi) < 0, -speed, speed)
+        self.pose_s[s] = times
+        self.have_pose[s] = True
 
     def on_link_down(self, slot: int, now_s: float, why: str) -> list[Send]:
         """The transport says the rover is gone (e.g. its Zenoh liveliness token

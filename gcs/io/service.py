@@ -131,23 +131,31 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             st["map"] = mapsvc.status()
         status_pub.put(keys.encode_status(st))
 
+    pending: list[tuple] = []  # (slot, event, fleet time) decoded, applied by flush() at the end of a batch
+
     def handle(i: int, data, rx: float) -> int:
         """One inbox item: bytes from link i (or a presence change); returns the number of events."""
         if data is None:
             return 0
         if data is ABSENT:
+            flush()
             do_sends(fleet.on_link_down(i, fleet_now(rx), "liveliness token gone"))
             return 0
         if tlog is not None:
             tlog.write(splitters[i].split(data), time.time() - (time.monotonic() - rx))
         t_rx = fleet_now(rx)
-        n = 0
-        for ev in codecs[i].feed(data):
-            do_sends(fleet.on_event(i, ev, t_rx))
+        evs = codecs[i].feed(data)
+        for ev in evs:
+            pending.append((i, ev, t_rx))
             if mapsvc is not None:
                 mapsvc.on_event(i, ev)
-            n += 1
-        return n
+        return len(evs)
+
+    def flush() -> None:
+        """Apply the events of the batch handled so far (fleet.on_events: positions vectorised)."""
+        if pending:
+            do_sends(fleet.on_events(pending))
+            pending.clear()
 
     try:
         if cfg.zenoh is not None:
@@ -198,6 +206,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                         break
                     handle(*item)
                     n_items += 1
+                flush()
                 if n_items:
                     stats.add_inputs(clock() - c0, fleet.counts["events"] - n_ev0)
                     continue
@@ -207,6 +216,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                     continue
                 c0 = clock()
                 n_ev = handle(*item)
+                flush()
                 stats.add_inputs(clock() - c0, n_ev)
                 continue
             c0 = clock()
