@@ -149,3 +149,62 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
             assert lost == 0, f"{lost} published {name} cells missing after SIGKILL + restart"
         stop_process(gcs2)
         assert gcs2.returncode == 0, logs("gcs2")
+
+
+def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path):
+    """[map] avoid = true: the leader, driving straight at the rock, is pushed around it once the rock is in
+    the map (without avoid it drives through: its path is y = 30, the rock's centre line)."""
+    from gcs.io.links import open_zenoh
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cfg = tmp_path / "fleet.toml"
+    rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://ta/{i + 1}"\n'
+                     for i, n in enumerate(("leader", "right", "left")))
+    cfg.write_text(f'[fleet]\nname = "ta"\nscenario = "{SCEN}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
+                   f'duration_s = 200.0\nstatus_rate_hz = 20.0\n'
+                   f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
+                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
+                   f'[map]\npublish = false\navoid = true\navoid_rebuild_s = 0.1\n{rovers}')
+    with ExitStack() as stack:
+        def start(name, cmd, **kw):
+            log = stack.enter_context(open(tmp_path / f"{name}.log", "w"))
+            p = subprocess.Popen(cmd, cwd=ROOT, stderr=log, stdout=kw.pop("stdout", log), **kw)
+            stack.callback(stop_process, p)
+            return p
+
+        router = start("router", [sys.executable, "-m", "gcs.io.router", "--listen", ep], stdout=subprocess.PIPE,
+                       text=True)
+        assert "ready" in router.stdout.readline()
+        start("sim", [sys.executable, "-m", "sim.rover", "--fleet", "ta", "--sysid", "1", "--sysid", "2", "--sysid", "3",
+                      "--start=8,30,0", "--start=3,24,0", "--start=3,36,0", "--world", str(SCEN),
+                      "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
+                      "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
+                      "--zenoh-mode", "client", "--zenoh-connect", ep])
+        gcs = start("gcs", [*GCS, "run", "--config", str(cfg)])
+        session = open_zenoh("client", [ep], (), 10.0)
+        stack.callback(session.close)
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        sub = session.declare_subscriber(keys.status("ta"), lambda s: q.put(s.payload.to_bytes()))
+        stack.callback(sub.undeclare)
+        track = []
+        last = {}
+
+        def past_the_rock():
+            assert gcs.poll() is None, (tmp_path / "gcs.log").read_text()
+            while True:
+                try:
+                    st = keys.check_status_schema(q.get_nowait())
+                except queue.Empty:
+                    break
+                pose = st["rovers"][0]["pose"]
+                if pose is not None and st["mission"]["started"]:
+                    track.append((pose["x"], pose["y"]))
+                last.update(st.get("map", {}))
+            return track and track[-1][0] > ROCK[0] + 6.0
+        wait_for(past_the_rock, 30, "the leader past the rock")
+        xy = np.array(track)
+        clearance = np.hypot(xy[:, 0] - ROCK[0], xy[:, 1] - ROCK[1]) - ROCK[2]
+        assert last["rock_cells"] > 0 and last["avoid_field_builds"] > 1
+        assert clearance.min() > 0, f"leader inside the rock: min clearance {clearance.min():.2f}"
+        print(f"min leader clearance to the rock {clearance.min():.2f} units over {len(xy)} status samples")

@@ -182,3 +182,24 @@ def test_mapservice_rejects_a_saved_map_of_another_grid(tmp_path):
     svc.close()
     with pytest.raises(ConfigError, match="does not match"):
         service(tmp_path, cell_size=2.0)
+
+
+def test_mapservice_avoid_blends_repulsion_only_with_avoid_and_a_map(tmp_path):
+    from gcs.fleet.core import TickOutput
+
+    out = TickOutput((), np.array([True, True, False]), np.array([2.0, 2.0, 2.0]), np.zeros(3), False)
+    plain, _ = service(tmp_path)
+    assert plain.avoid(out, 0.0) is out                       # avoid off (default): untouched
+    svc, _ = service(tmp_path / "b", avoid=True)
+    assert svc.avoid(out, 0.0).forward_m_s.tolist() == [2.0, 2.0, 2.0]   # empty map, rovers far from the border
+    svc.map.rock[29:32, 13] = 1                               # a wall 2.5 units ahead of rover 0 (at x=10, y=30)
+    svc.map.seq += 1
+    a = svc.avoid(out, 1.0)
+    assert a.forward_m_s[0] < 2.0 and a.forward_m_s[1] == 2.0 and a.forward_m_s[2] == 2.0
+    assert np.isfinite(a.yaw_rate_rad_s).all() and a.yaw_rate_rad_s[2] == 0.0
+    assert svc.field_builds == 2
+    svc.map.seq += 1
+    svc.avoid(out, 1.1)                                       # changed, but within avoid_rebuild_s: no rebuild
+    assert svc.field_builds == 2
+    svc.avoid(out, 1.6)
+    assert svc.field_builds == 3 and svc.status()["avoid_field_builds"] == 3

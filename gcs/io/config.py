@@ -23,7 +23,9 @@
               save_every_s (0.5, wall clock: save throttle), publish (true: MAPWIRE on
               fleet/<name>/map, needs [zenoh]), rovers_every_s (0.5, wall clock: rover
               positions for watchers), hit_threshold (2), max_range_m (100.0) and
-              max_detector_radius_m (10.0) (sensor reach believed, metres).
+              max_detector_radius_m (10.0) (sensor reach believed, metres), avoid (false:
+              blend gcs.control.avoidance repulsion from the live map into the setpoints),
+              avoid_rebuild_s (0.5, wall clock: repulsion field rebuilt at most this often).
               Without [map] no map is built.
 
 Sysid spaces: a MAVLink sysid is 1..255, so a fleet of more than 255 rovers spans
@@ -83,6 +85,8 @@ class MapSettings:
     hit_threshold: int = 2
     max_range_m: float = 100.0
     max_detector_radius_m: float = 10.0
+    avoid: bool = False              # blend repulsion from the live map into the setpoints
+    avoid_rebuild_s: float = 0.5     # wall seconds: the repulsion field is rebuilt at most this often (on change)
     fresh: bool = False              # ignore a saved state (gcs run --fresh-map)
 
 
@@ -124,8 +128,8 @@ _ROVER = {"role": str, "url": str, "sysid": int}
 _RANGE = {"fleet": str, "count": int, "role_prefix": str, "first_sysid": int, "first_index": int}
 _MAP = {"area_size": float, "cell_size": float, "origin_x": float, "origin_y": float, "state": str,
         "save_every_s": float, "publish": bool, "rovers_every_s": float, "hit_threshold": int,
-        "max_range_m": float, "max_detector_radius_m": float}
-_POSITIVE = {"area_size", "cell_size", "save_every_s", "rovers_every_s", "max_range_m", "max_detector_radius_m",
+        "max_range_m": float, "max_detector_radius_m": float, "avoid": bool, "avoid_rebuild_s": float}
+_POSITIVE = {"area_size", "cell_size", "avoid_rebuild_s", "save_every_s", "rovers_every_s", "max_range_m", "max_detector_radius_m",
              "tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
              "telemetry_interval_s", "slow_telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
 

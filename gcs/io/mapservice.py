@@ -10,6 +10,10 @@ Owned by the service loop thread (gcs.io.service); three calls from it:
   loses a cell anyone has seen; snapshot queries are answered only with nothing
   pending (the snapshot never shows unsaved cells); rover positions every
   ``rovers_every_s``;
+* with ``avoid``: :meth:`MapService.avoid` on each tick's output: repulsion from the
+  live map (rocks, mines, border, swept; rover-rover) blended into the setpoints of
+  the commanded rovers (gcs.control.avoidance, vectorised over the fleet); the field
+  is rebuilt only when the map changed and at most every ``avoid_rebuild_s``;
 * :meth:`MapService.close` at shutdown: a last save + publish, then the session.
 
 Reload: with ``[map] state`` set and the file present, the saved map is loaded
@@ -23,6 +27,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+
+import numpy as np
 
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.mapping.live import SENSOR_EVENT_TYPES, LiveMap
@@ -77,6 +83,15 @@ class MapService:
         self.save_ms_max = 0.0
         self._last_save = -math.inf
         self._next_rovers = 0.0
+        self._field = None
+        self._field_seq = -1
+        self._next_field = -math.inf
+        self.avoid_params = None
+        if m.avoid:
+            from gcs.control.avoidance import AvoidanceParams
+
+            self.avoid_params = AvoidanceParams()
+        self.field_builds = 0
         if m.state is not None:
             self._save()                  # the file exists from the start (and a fresh map replaces an old one)
         if m.publish:
@@ -131,8 +146,40 @@ class MapService:
             f = self.fleet
             self.pub.publish_rovers(fleet_time_s, self._names, f.x, f.y, f.th)
 
+    def avoid(self, out, now_mono: float):
+        """The tick's TickOutput with repulsion from the map blended in (unchanged without ``avoid``)."""
+        if self.avoid_params is None:
+            return out
+        from dataclasses import replace
+
+        from gcs.control.avoidance import blend, build_field, repulsion
+        from protocols import profile as P
+
+        m = self.map
+        if m.seq != self._field_seq and now_mono >= self._next_field:
+            g = m.grid
+            self._field = build_field(m.rock, m.mine, m.swept, g.cell_size_m, (g.origin_x_m, g.origin_y_m),
+                                      g.area_size_m)
+            self._field_seq, self._next_field = m.seq, now_mono + self.settings.avoid_rebuild_s
+            self.field_builds += 1
+        mask = out.send_mask
+        if self._field is None or not mask.any():
+            return out
+        f, k = self.fleet, self.cfg.metres_per_unit
+        v = np.asarray(out.forward_m_s, float) / k
+        w = -np.asarray(out.yaw_rate_rad_s, float)
+        rep = repulsion(self._field, f.x, f.y, f.th, self.avoid_params, rover_mask=f.have_pose)
+        vb, wb = blend(v, w, f.th, rep, self.avoid_params)
+        use = mask & (v > 0)
+        fwd = np.where(use, np.clip(vb * k, -P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S), out.forward_m_s)
+        yaw = np.where(use, np.clip(-wb, -P.SETPOINT_MAX_YAW_RATE_RAD_S, P.SETPOINT_MAX_YAW_RATE_RAD_S),
+                       out.yaw_rate_rad_s)
+        return replace(out, forward_m_s=fwd, yaw_rate_rad_s=yaw)
+
     def status(self) -> dict:
         st = self.live.status()
+        if self.avoid_params is not None:
+            st["avoid_field_builds"] = self.field_builds
         st["saves"] = self.saves
         st["save_ms_max"] = round(self.save_ms_max, 2)
         if self.pub is not None:

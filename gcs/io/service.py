@@ -221,6 +221,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                 continue
             c0 = clock()
             out = fleet.tick(fleet_now(now))
+            if mapsvc is not None:
+                out = mapsvc.avoid(out, now)  # [map] avoid: repulsion from the live map
             ticks += 1
             c1 = clock()
             do_sends(out.sends)
