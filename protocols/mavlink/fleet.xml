@@ -1,6 +1,7 @@
 <?xml version="1.0"?>
 <!--
-  fleet-gcs project dialect: common.xml plus the messages no common message covers.
+  fleet-gcs project dialect: ardupilotmega.xml (which includes common.xml) plus the
+  messages no common message covers.
 
   Message ids 43500-43599 are reserved for this dialect. 43500 was checked against
   every XML bundled with pymavlink 2.4.50 (pymavlink/dialects/v20/*.xml, including
@@ -9,7 +10,7 @@
   generator command.
 -->
 <mavlink>
-  <include>common.xml</include>
+  <include>ardupilotmega.xml</include>
   <version>1</version>
   <dialect>43</dialect>
   <messages>
