@@ -541,6 +541,16 @@ _UNPACK: dict[int, Callable] = {t.id: t.unpacker.unpack for t in _FAST_TYPES}
 assert all(sum(t.lengths) == len(t.lengths) for t in _FAST_TYPES)  # no arrays: wire tuple = fields
 
 
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
+_CRC = struct.Struct("<H")
+
+
+def _declared_order(msgtype, wire_values):
+    """Wire-order values -> the generated constructor's (declared) order."""
+    by_name = dict(zip(msgtype.ordered_fieldnames, wire_values))
+    return [by_name[f] for f in msgtype.fieldnames]
+
+
 def _crc16(buf: bytes) -> int:
     """CRC-16/MCRF4XX of ``buf`` (header + payload + crc_extra), pymavlink's own."""
     return _d.x25crc(buf).crc
@@ -763,8 +773,25 @@ class MavCodec:
         mav.seq = (mav.seq + 1) % 256
         return bytes(buf)
 
+    def _pack_fast(self, msgtype, *wire_values) -> bytes:
+        """The frame pymavlink's ``msg.pack`` makes (MAVLink 2, trailing zeros of
+        the payload stripped, at least one byte kept, CRC with crc_extra), built
+        with struct: for the per-tick frames (setpoint, GLOBAL_POSITION_INT,
+        HEARTBEAT). ``wire_values`` in wire order. Falls back to pymavlink when
+        the packer signs or the fast path is off; tests compare the bytes."""
+        mav = self._packer
+        if not self.fast_path or mav.signing.sign_outgoing:
+            return self._pack(msgtype(*_declared_order(msgtype, wire_values)))
+        payload = msgtype.unpacker.pack(*wire_values).rstrip(b"\0") or b"\0"
+        mid = msgtype.id
+        head = _HEADER_V2.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF,
+                               mid >> 16)
+        mav.seq = (mav.seq + 1) % 256
+        body = head + payload
+        return body + _CRC.pack(_crc16(body[1:] + _FAST[mid][2]))
+
     def heartbeat(self, *, mav_type: int, autopilot: int, base_mode: int, custom_mode: int, system_status: int) -> bytes:
-        return self._pack(_d.MAVLink_heartbeat_message(mav_type, autopilot, base_mode, custom_mode, system_status, 3))
+        return self._pack_fast(_d.MAVLink_heartbeat_message, custom_mode, mav_type, autopilot, base_mode, system_status, 3)
 
     def gcs_heartbeat(self) -> bytes:
         """HEARTBEAT as a ground station sends it."""
@@ -863,12 +890,11 @@ class MavCodec:
             raise ValueError(f"forward_m_s {forward_m_s} beyond +-{P.SETPOINT_MAX_SPEED_M_S}")
         if abs(yaw_rate_rad_s) > P.SETPOINT_MAX_YAW_RATE_RAD_S:
             raise ValueError(f"yaw_rate_rad_s {yaw_rate_rad_s} beyond +-{P.SETPOINT_MAX_YAW_RATE_RAD_S}")
-        return self._pack(
-            _d.MAVLink_set_position_target_local_ned_message(
-                int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, _check_id("target_system", target_system),
-                _check_id("target_component", target_component), P.MAV_FRAME_BODY_NED, P.SPEED_TURN_RATE_TYPE_MASK,
-                0.0, 0.0, 0.0, float(forward_m_s), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_rate_rad_s),
-            )
+        return self._pack_fast(
+            _d.MAVLink_set_position_target_local_ned_message,
+            int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, 0.0, 0.0, 0.0, float(forward_m_s), 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, float(yaw_rate_rad_s), P.SPEED_TURN_RATE_TYPE_MASK, _check_id("target_system", target_system),
+            _check_id("target_component", target_component), P.MAV_FRAME_BODY_NED,
         )
 
     def position_target_raw(self, **fields) -> bytes:
@@ -903,12 +929,11 @@ class MavCodec:
         if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
             raise ValueError(f"lat/lon out of range: {lat_deg}, {lon_deg}")
         hdg = 65535 if heading_rad is None else int(round(math.degrees(heading_rad % (2 * math.pi)) * 100)) % 36000
-        return self._pack(
-            _d.MAVLink_global_position_int_message(
-                int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
-                int(round(alt_m * 1000)), int(round(relative_alt_m * 1000)), _i16(vn_m_s * 100), _i16(ve_m_s * 100),
-                _i16(vd_m_s * 100), hdg,
-            )
+        return self._pack_fast(
+            _d.MAVLink_global_position_int_message,
+            int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+            int(round(alt_m * 1000)), int(round(relative_alt_m * 1000)), _i16(vn_m_s * 100), _i16(ve_m_s * 100),
+            _i16(vd_m_s * 100), hdg,
         )
 
     def local_position_ned(

@@ -3,9 +3,10 @@
 Runs N rovers (one ``RoverFleet``) at a fixed real-time rate and connects them
 to the outside world:
 
-- over Zenoh (default): per rover, a subscriber on
-  ``fleet/<F>/rover/<sysid>/mavlink/down``, a publisher (congestion control
-  BLOCK) on ``.../mavlink/up`` and a liveliness token ``.../alive``. Multicast
+- over Zenoh (default): per rover a publisher (congestion control BLOCK) on
+  ``fleet/<F>/rover/<sysid>/mavlink/up`` and a liveliness token ``.../alive``;
+  one wildcard subscriber on ``fleet/<F>/rover/*/mavlink/down`` whose samples
+  wait in a Zenoh FIFO that the main loop drains (every POLL_S while idle). Multicast
   scouting is off; endpoints are explicit (``--zenoh-connect`` /
   ``--zenoh-listen``);
 - optionally over plain UDP (``--mavlink udpout:HOST:PORT`` or
@@ -13,9 +14,9 @@ to the outside world:
   (MAVProxy, QGroundControl, MAVSDK) can talk to them.
 
 This is the only sim module that touches sockets, sessions, signals and the
-clock. Zenoh callbacks and the UDP reader run on their own threads and only put
-``(via, bytes)`` into a queue; the main thread owns the endpoint and its
-parsers. The loop is deadline-based (tick k is due at t0 + k / rate; a late
+clock. The UDP reader runs on its own thread and only puts ``(via, bytes)``
+into a queue; the main thread drains that queue and the Zenoh FIFO and owns
+the endpoint and its parsers. The loop is deadline-based (tick k is due at t0 + k / rate; a late
 tick never shifts the later ones) and waits on the queue, so commands are
 handled as they arrive, not at the next tick. SIGINT/SIGTERM end it cleanly.
 
@@ -57,6 +58,8 @@ from sim.sensors import DistanceFan, MineDetector
 from sim.world import World, world_from_toml
 
 log = logging.getLogger("sim.rover")
+
+POLL_S = 0.001  # with Zenoh: how often the idle loop looks at the down-key FIFO
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1
@@ -400,19 +403,37 @@ class ZenohLink:
                 time.sleep(0.2)
         self._pubs = {}
         self._decls = []
+        self._sysid_of_key = {keys.mavlink_down(cfg.fleet, s): s for s in cfg.sysids}
+        self.foreign = 0  # down samples for rovers of this fleet that live in another process
         try:
             for sysid in cfg.sysids:
                 self._pubs[sysid] = self.session.declare_publisher(
                     keys.mavlink_up(cfg.fleet, sysid), congestion_control=zenoh.CongestionControl.BLOCK)
-
-                def on_sample(sample, _sysid=sysid):
-                    inbox.put((_sysid, sample.payload.to_bytes(), time.monotonic()))
-
-                self._decls.append(self.session.declare_subscriber(keys.mavlink_down(cfg.fleet, sysid), on_sample))
                 self._decls.append(self.session.liveliness().declare_token(keys.alive(cfg.fleet, sysid)))
+            # One wildcard subscriber whose samples wait in a FIFO inside Zenoh, drained by the main
+            # loop (poll): no Python callback per sample on Zenoh's threads, which had to take the GIL
+            # from the main loop for every setpoint (latency grew along the fleet's sysids).
+            self._sub = self.session.declare_subscriber(keys.all_mavlink_down(cfg.fleet),
+                                                        zenoh.handlers.FifoChannel(1 << 16))
+            self._decls.append(self._sub)
         except BaseException:
             self.close()
             raise
+
+    def poll(self, handle, limit: int) -> int:
+        """Hand up to ``limit`` waiting samples to ``handle(sysid, data, rx_monotonic_s)``."""
+        sub, sysid_of, n = self._sub, self._sysid_of_key, 0
+        while n < limit:
+            sample = sub.try_recv()
+            if sample is None:
+                break
+            n += 1
+            sysid = sysid_of.get(str(sample.key_expr))
+            if sysid is None:
+                self.foreign += 1
+                continue
+            handle(sysid, sample.payload.to_bytes(), time.monotonic())
+        return n
 
     def send(self, sysid: int, payload: bytes) -> None:
         self._pubs[sysid].put(payload)
@@ -512,6 +533,9 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
                 if udp is not None:
                     udp.send(payload)
 
+        def on_bytes(via, data, rx) -> None:
+            send(endpoint.receive(data, sim_now(rx), via=via))
+
         period = 1.0 / cfg.rate_hz
         k = 0
         overruns = 0
@@ -523,11 +547,21 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             if end is not None and now >= end:
                 break
             if now < due:
-                try:
-                    via, data, rx = inbox.get(timeout=min(due - now, 0.1))
+                n = zlink.poll(on_bytes, 4096) if zlink is not None else 0
+                while True:
+                    try:
+                        via, data, rx = inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    on_bytes(via, data, rx)
+                    n += 1
+                if n:
+                    continue
+                try:  # with Zenoh: look at its FIFO again after POLL_S
+                    via, data, rx = inbox.get(timeout=min(due - now, POLL_S if zlink is not None else 0.1))
                 except queue.Empty:
                     continue
-                send(endpoint.receive(data, sim_now(rx), via=via))
+                on_bytes(via, data, rx)
                 continue
             send(endpoint.tick(sim_now(now)))
             # next deadline on the grid; skip missed ticks instead of bursting

@@ -113,3 +113,27 @@ def test_truncated_payload_is_zero_filled():
     for fast in (True, False):
         (gp,) = MavCodec(system_id=255, component_id=190, fast_path=fast).feed(data)
         assert gp.heading_rad == 0.0 and gp.vn_m_s == 0.0
+
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(n=st.integers(1, 3), sysid=st.integers(1, 255), ms=st.integers(0, 2**40), fwd=st.floats(-50, 50),
+       yr=st.floats(-12.5, 12.5), lat=st.floats(-90, 90), lon=st.floats(-180, 180), alt=st.floats(-1e3, 1e4),
+       v=st.tuples(finite, finite, finite), hdg=st.one_of(st.none(), st.floats(-10, 10)),
+       mode=st.sampled_from(list(P.RoverMode)), armed=st.booleans())
+def test_fast_encoding_is_byte_identical_to_pymavlink(n, sysid, ms, fwd, yr, lat, lon, alt, v, hdg, mode, armed):
+    def frames(fast):
+        g = MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, fast_path=fast)
+        r = MavCodec(system_id=sysid, component_id=P.AUTOPILOT_COMPONENT_ID, fast_path=fast)
+        out = []
+        for _ in range(n):  # the sequence number advances alike
+            out.append(g.setpoint(target_system=sysid, forward_m_s=fwd, yaw_rate_rad_s=yr, time_boot_ms=ms))
+            out.append(g.gcs_heartbeat())
+            out.append(r.rover_heartbeat(mode=mode, armed=armed))
+            out.append(r.global_position_int(time_boot_ms=ms, lat_deg=lat, lon_deg=lon, alt_m=alt, relative_alt_m=0.0,
+                                             vn_m_s=v[0], ve_m_s=v[1], vd_m_s=v[2], heading_rad=hdg))
+        return out
+
+    assert frames(True) == frames(False)

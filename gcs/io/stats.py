@@ -74,6 +74,8 @@ class LoopStats:
             "cpu_percent": 100.0 * (end["cpu_s"] - self.window["cpu_s"]) / wall if wall > 0 else None,
             "events_per_tick": float(a[:, 6].mean()), "setpoints_per_tick": float(a[:, 7].mean()),
             "ms": {name: _dist(a[:, 1 + k]) for k, name in enumerate(PARTS)} | {"total": _dist(total)},
+            # every mission tick: monotonic start (s), the parts (ms), events; to line up with receipts
+            "per_tick": [[round(r[0], 4), *(round(1000 * v, 2) for v in r[1:6]), int(r[6])] for r in a.tolist()],
         })
         return out
 
