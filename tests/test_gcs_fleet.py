@@ -273,3 +273,24 @@ def test_telemetry_plan_heading_and_turn_rate_from_global_position_int():
     f.on_event(0, gpi(1300, None), 1.3)  # hdg unknown: ATTITUDE stands in
     f.on_event(0, Attitude(1, 1, 1350, 0.0, 0.0, 1.0, 0.0, 0.0, -0.3), 1.35)
     assert f.th[0] == pytest.approx(yaw_ned_to_theta(1.0)) and f.omega[0] == pytest.approx(0.3)
+
+
+def test_backlogged_inbox_does_not_make_rovers_lost_but_two_timeouts_do():
+    """Heartbeat age is measured against the time up to which the shell has
+    drained its inbox (drained_s), capped at two lost timeouts."""
+    pair = Pair()
+    pair.run(5.0)
+    f = pair.fleet
+    assert f.phase_of(0) is Phase.ACTIVE
+    last = float(f.last_heartbeat_s[0])
+    # the shell is backlogged since just after that heartbeat: 4 s later, not lost
+    f.tick(last + 4.0, drained_s=last + 0.5)
+    assert f.phase_of(0) is Phase.ACTIVE
+    # caught up, nothing newer in the inbox: lost
+    f.tick(last + 4.1, drained_s=last + 4.1)
+    assert f.phase_of(0) is Phase.LOST
+    pair2 = Pair()
+    pair2.run(5.0)
+    last = float(pair2.fleet.last_heartbeat_s[1])
+    pair2.fleet.tick(last + 6.1, drained_s=last)  # backlogged for two timeouts: lost anyway
+    assert pair2.fleet.phase_of(1) is Phase.LOST

@@ -337,7 +337,13 @@ class Fleet:
 
     # ------------------------------------------------------------- supervisor
 
-    def supervise(self, now_s: float) -> list[Send]:
+    def supervise(self, now_s: float, drained_s: float | None = None) -> list[Send]:
+        """Duplicates, lost links, retry timers. ``drained_s``: the fleet time up
+        to which the shell has handled every frame that arrived (it last found
+        its inbox empty then; None = now). A heartbeat's age is measured against
+        it, so frames still waiting in a backlogged inbox (a big fleet's
+        bring-up) do not make rovers LOST; a link is lost in any case once
+        ``now_s`` is two timeouts past its last heartbeat."""
         sends: list[Send] = []
         # duplicate sysids: heard on more than one link within the lost timeout
         dup_slots: set[int] = set()
@@ -362,7 +368,10 @@ class Fleet:
             if int(i) not in dup_slots:
                 sends += self._apply(int(i), Input.DUPLICATE_CLEARED, now_s)
         # lost links
-        lost = np.isin(self.phase, _SUPERVISED_CODES) & (now_s - self.last_heartbeat_s > self.params.lost_timeout_s)
+        t_lost = self.params.lost_timeout_s
+        ref_s = now_s if drained_s is None else min(now_s, drained_s)
+        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - self.last_heartbeat_s > t_lost)
+                                                          | (now_s - self.last_heartbeat_s > 2 * t_lost))
         for i in np.flatnonzero(lost):
             sends += self._apply(int(i), Input.LINK_LOST, now_s)
         # retry timers
@@ -389,11 +398,11 @@ class Fleet:
     def mission_time_s(self):
         return None if self.mission_start_s is None else self._last_tick_s - self.mission_start_s
 
-    def tick(self, now_s: float) -> TickOutput:
+    def tick(self, now_s: float, drained_s: float | None = None) -> TickOutput:
         """Supervisor -> formation controller -> limits -> setpoints, for all rovers."""
         self.counts["ticks"] += 1
         self._last_tick_s = now_s
-        sends = self.supervise(now_s)
+        sends = self.supervise(now_s, drained_s)
         r = self.n
         commandable = (self.phase == ACTIVE) & self.have_pose
         x, y, th = self.predicted_poses(now_s)

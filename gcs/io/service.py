@@ -188,6 +188,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
         hb_period = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
         status_period = 1.0 / cfg.status_rate_hz
         next_hb = next_status = t0
+        drained = t0  # monotonic time up to which every frame that arrived has been handled
         k = 0
         while not stop.is_set():
             due = t0 + k * period
@@ -197,9 +198,16 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                 c0 = clock()
                 n_ev0 = fleet.counts["events"]
                 n_items = 0
+                pass_start = time.monotonic()
+                backlog = False
                 for rc in receivers:
-                    n_items += rc.poll(handle, 4096)
-                while n_items < 8192:
+                    got = rc.poll(handle, 4096)
+                    n_items += got
+                    backlog |= got >= 4096
+                while True:
+                    if n_items >= 8192:
+                        backlog = True
+                        break
                     try:
                         item = inbox.get_nowait()
                     except queue.Empty:
@@ -207,12 +215,16 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                     handle(*item)
                     n_items += 1
                 flush()
+                if not backlog:  # everything that arrived before this pass is handled
+                    drained = pass_start
                 if n_items:
                     stats.add_inputs(clock() - c0, fleet.counts["events"] - n_ev0)
                     continue
                 try:
                     item = inbox.get(timeout=min(due - now, POLL_S if receivers else 0.05))
                 except queue.Empty:
+                    if not receivers:
+                        drained = time.monotonic()
                     continue
                 c0 = clock()
                 n_ev = handle(*item)
@@ -220,7 +232,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                 stats.add_inputs(clock() - c0, n_ev)
                 continue
             c0 = clock()
-            out = fleet.tick(fleet_now(now))
+            out = fleet.tick(fleet_now(now), fleet_now(drained))
             if mapsvc is not None:
                 out = mapsvc.avoid(out, now)  # [map] avoid: repulsion from the live map
             ticks += 1
