@@ -33,6 +33,7 @@ import numpy as np
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.mapping.live import SENSOR_EVENT_TYPES, LiveMap
 from gcs.mapping.mavlink_adapter import AdapterLimits, Pose
+from protocols.codec import GlobalPosition
 
 from .config import ConfigError, RunConfig
 
@@ -77,6 +78,7 @@ class MapService:
         self.live = LiveMap(omap, metres_per_unit=cfg.metres_per_unit,
                             limits=AdapterLimits(m.max_range_m, m.max_detector_radius_m))
         self._sysids = [s.sysid for s in fleet.slots]
+        self._pose: dict[int, Pose] = {}  # slot -> pose from its latest GLOBAL_POSITION_INT (see on_event)
         self._names = [s.name for s in fleet.slots]
         self.pub = None
         self.saves = 0
@@ -108,10 +110,27 @@ class MapService:
         return self.live.map
 
     def on_event(self, slot: int, ev) -> None:
+        """Called for every decoded event in arrival order. The fleet applies
+        positions per input batch, so a sensor report is paired here with the
+        rover's latest GLOBAL_POSITION_INT seen *before it on the same link*
+        (a rover sends a scan in the same tick as the position it belongs to),
+        not with the fleet's pose from before the batch."""
+        if ev.__class__ is GlobalPosition:
+            if ev.sysid == self._sysids[slot]:
+                f = self.fleet
+                hdg = ev.heading_rad
+                x, y, th = f.frame.global_to_world(ev.lat_deg, ev.lon_deg, 0.0 if hdg is None else hdg)
+                prev = self._pose.get(slot)
+                if hdg is None:
+                    th = prev.theta if prev is not None else float(f.th[slot])
+                self._pose[slot] = Pose(float(x), float(y), float(th))
+            return
         if ev.__class__ not in SENSOR_EVENT_TYPES:
             return
         f = self.fleet
-        pose = Pose(float(f.x[slot]), float(f.y[slot]), float(f.th[slot])) if f.have_pose[slot] else None
+        pose = self._pose.get(slot)
+        if pose is None and f.have_pose[slot]:
+            pose = Pose(float(f.x[slot]), float(f.y[slot]), float(f.th[slot]))
         self.live.apply(ev, self._sysids[slot], pose)
 
     def _save(self) -> None:
