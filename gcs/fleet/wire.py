@@ -28,11 +28,15 @@ def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[i
     raise ValueError(f"action {action} has no frames")  # a bug on our side
 
 
+def iter_setpoints(codecs, sysids, out, stamp_ms: int):
+    """Yield (slot, frame) for every slot in ``out.send_mask``, one at a time
+    (the shell sends each before the next is encoded)."""
+    fwd, yr = out.forward_m_s.tolist(), out.yaw_rate_rad_s.tolist()
+    for i in np.flatnonzero(out.send_mask).tolist():
+        yield i, codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
+                                    time_boot_ms=stamp_ms)
+
+
 def encode_setpoints(codecs, sysids, out, stamp_ms: int) -> list[tuple[int, bytes]]:
     """(slot, frame) for every slot in ``out.send_mask``."""
-    frames = []
-    fwd, yr = out.forward_m_s, out.yaw_rate_rad_s
-    for i in np.flatnonzero(out.send_mask).tolist():
-        frames.append((i, codecs[i].setpoint(target_system=sysids[i], forward_m_s=float(fwd[i]),
-                                              yaw_rate_rad_s=float(yr[i]), time_boot_ms=stamp_ms)))
-    return frames
+    return list(iter_setpoints(codecs, sysids, out, stamp_ms))

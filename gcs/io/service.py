@@ -78,7 +78,7 @@ def build_fleet(cfg: RunConfig):
 
 
 def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
-    from gcs.fleet.wire import encode_send, encode_setpoints
+    from gcs.fleet.wire import encode_send, iter_setpoints
 
     fleet, sc, entries = build_fleet(cfg)
     sysids = [e.sysid for e in entries]
@@ -239,17 +239,26 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             c1 = clock()
             do_sends(out.sends)
             stamp = int(time.monotonic() * 1000)
-            frames = encode_setpoints(codecs, sysids, out, stamp)
-            hb = now >= next_hb
-            if hb:
-                hb_frames = [codecs[i].gcs_heartbeat() for i in range(len(links))]
-                next_hb = now + hb_period
-            c2 = clock()
-            for i, frame in frames:
+            # encode and send rover by rover, so the first setpoints are on their way while the rest
+            # are encoded (the two parts are still timed apart)
+            t_e = clock()
+            enc_s, send_s, n_set = t_e - c1, 0.0, 0
+            for i, frame in iter_setpoints(codecs, sysids, out, stamp):
+                t_s = clock()
+                enc_s += t_s - t_e
                 send(i, [frame])
-            if hb:
+                t_e = clock()
+                send_s += t_e - t_s
+                n_set += 1
+            if now >= next_hb:
+                next_hb = now + hb_period
+                hb_frames = [codecs[i].gcs_heartbeat() for i in range(len(links))]
+                t_s = clock()
+                enc_s += t_s - t_e
                 for i, frame in enumerate(hb_frames):
                     send(i, [frame])
+                t_e = clock()
+                send_s += t_e - t_s
             c3 = clock()
             if now >= next_status:
                 publish_status(now)
@@ -257,7 +266,7 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
             if mapsvc is not None:
                 mapsvc.poll(now, fleet_now(now))
             c4 = clock()
-            stats.tick(now, c1 - c0, c2 - c1, c3 - c2, c4 - c3, len(frames), fleet.mission_start_s is not None)
+            stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3, n_set, fleet.mission_start_s is not None)
             late = int((now - due) / period)
             late_total += late
             stats.late += late if fleet.mission_start_s is not None else 0
