@@ -137,8 +137,11 @@ def finished(proc, timeout_s):
 # Over 200 s the followers are still converging (RMS over the second half ~25 and
 # ~90 units); the wire adds telemetry age (<= 0.1 s, dead-reckoned away), setpoint
 # latency and the rover's own tick phase (<= 0.1 s sim), and ticks skipped under
-# load: within 10 % here. Late in the paper run, where the in-process RMS is a
-# fraction of a unit, the same few-centimetre effects are +30..50 % (make demo prints it).
+# load: within 10 % here when the machine is otherwise idle. With other heavy jobs on
+# the two cores we measured -13 % and -16 % (ticks skipped, rover ticks late), so the
+# test allows 20 % to stay a regression check rather than a load meter. Late in the
+# paper run, where the in-process RMS is a fraction of a unit, the same few-centimetre
+# effects are +30..110 % (make demo prints it).
 def test_three_rover_formation_over_the_wire_matches_in_process(tmp_path):
     dur = 200.0
     with Rig(tmp_path, factor=10.0) as rig:
@@ -154,7 +157,7 @@ def test_three_rover_formation_over_the_wire_matches_in_process(tmp_path):
     assert m["leader"]["cross_track_iae"] == pytest.approx(ref["leader"]["cross_track_iae"], rel=0.10)
     for name in ("right", "left"):
         assert m["followers"][name]["formation_rms"] == pytest.approx(ref["followers"][name]["formation_rms"],
-                                                                      rel=0.10), name
+                                                                      rel=0.20), name
     assert all(r["final_phase"] == "STOPPED" for r in m["over_the_wire"]["rovers"].values())
 
 
