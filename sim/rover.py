@@ -604,7 +604,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
 
     def on_signal(signum, _frame):
-        log.info("signal %s: stopping", signal.Signals(signum).name)
+        # only the flag: logging from a signal handler can raise and skip stop.set()
         stop.set()
 
     signal.signal(signal.SIGINT, on_signal)

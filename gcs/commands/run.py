@@ -66,13 +66,19 @@ def run_command(args) -> int:
         logging.getLogger("gcs").setLevel(logging.INFO)
     stop = threading.Event()
 
+    got: list[int] = []
+
     def on_signal(signum, _frame):
-        log.info("signal %s: stopping (rovers to HOLD first)", signal.Signals(signum).name)
+        # Only set the flag here. Logging from a signal handler can raise (a reentrant
+        # write to stderr when the signal lands inside another log call), which then
+        # skipped stop.set() and left the service running after SIGTERM.
         stop.set()
+        got.append(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        result = run_service(cfg, stop)
+        result = run_service(cfg, stop, on_stop=lambda: got and log.info(
+            "signal %s: stopping (rovers to HOLD first)", signal.Signals(got[0]).name))
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     except LinkError as exc:

@@ -77,7 +77,7 @@ def build_fleet(cfg: RunConfig):
     return fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains), sc, entries
 
 
-def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
+def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResult:
     from gcs.fleet.wire import encode_send, iter_setpoints
 
     fleet, sc, entries = build_fleet(cfg)
@@ -275,6 +275,8 @@ def run_service(cfg: RunConfig, stop: threading.Event) -> RunResult:
                 log.info("mission over after %.1f s (fleet clock)", fleet.mission_time_s)
                 break
         interrupted = stop.is_set()
+        if interrupted and on_stop is not None:
+            on_stop()
         return RunResult(fleet, sc, ticks, late_total, interrupted)
     finally:
         # rovers to HOLD first (twice: datagrams may be lost), then close everything
