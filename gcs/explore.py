@@ -115,6 +115,15 @@ class ExploreConfig:
     # rejoin_in_m; 0 = the controller's default (RejoinParams(), sized for the paper's formation units)
     rejoin_out_m: float = 0.0
     rejoin_in_m: float = 0.0
+    # rover-rover braking: no rover drives towards another faster than it can stop short of it
+    # (sqrt(2 a d) on the gap left, a = 80 % of max_accel); the repulsion alone starts 3 m out and a
+    # re-slotting follower at 4-5 m/s cannot stop in that
+    rover_brake: bool = False
+    rover_brake_gap_m: float = 0.5       # gap (between rover outlines) the braking aims to keep
+    # the same braking towards the nearest rock cell and mine cell of the GCS map (a mine first seen by
+    # the detector 6 m ahead of a rover at 6 m/s is inside its stopping distance)
+    obstacle_brake: bool = False
+    obstacle_brake_gap_m: float = 1.0    # gap between the rover's outline and a rock cell's edge / a mine's cell centre
     sensors: SensorConfig = field(default_factory=SensorConfig)
 
     def __post_init__(self) -> None:
@@ -463,6 +472,7 @@ class ExploreLoop:
         self.detour_checked_at = np.full(self.B, -np.inf)
         self.detours_planned = 0
         self.escaping = np.zeros(self.B, dtype=bool)    # following a stall-escape detour
+        self.escape_end = np.full(self.B, np.inf)       # arc length on paths[b] where that detour rejoins
         # scores
         B, R = self.B, self.R
         self.min_rock = np.full(B, np.inf)
@@ -579,6 +589,50 @@ class ExploreLoop:
             w = cfg.wait_slot_error_m
             v = np.minimum(v, vd * np.clip(1.0 - (e - w) / (2.0 * w), 0.3, 1.0))
         return np.clip(v / vd, 0.05, 1.0)
+
+    def _rover_brake(self, vb: np.ndarray) -> np.ndarray:
+        """Cap each rover's speed (B, R) so that its closing speed on every other rover ahead of it stays
+        below sqrt(2 a (gap - rover_brake_gap_m)), with the other rover's current velocity."""
+        a = 0.8 * self.limits.max_accel
+        dx = self.x[:, None, :] - self.x[:, :, None]          # [b, i, j]: from i to j
+        dy = self.y[:, None, :] - self.y[:, :, None]
+        d = np.hypot(dx, dy)
+        dn = np.where(d > 0, d, 1.0)
+        ux, uy = dx / dn, dy / dn
+        cos_i = np.cos(self.th)[:, :, None] * ux + np.sin(self.th)[:, :, None] * uy   # i's heading towards j
+        away_j = self.v[:, None, :] * (np.cos(self.th)[:, None, :] * ux + np.sin(self.th)[:, None, :] * uy)
+        gap = d - 2 * self.cfg.rover_radius_m - self.cfg.rover_brake_gap_m
+        allowed = np.sqrt(2 * a * np.maximum(gap, 0.0)) - a * self.dt + away_j     # i's speed towards j
+        cap = np.where((cos_i > 0.05) & (d > 0), np.maximum(allowed, 0.0) / np.maximum(cos_i, 0.05), np.inf)
+        cap[:, np.arange(self.R), np.arange(self.R)] = np.inf
+        return np.minimum(vb, cap.min(axis=2))
+
+    def _obstacle_brake(self, vb: np.ndarray) -> np.ndarray:
+        """Cap each rover's speed (B, R) so that its speed towards the nearest rock cell and the nearest
+        mine cell of the map stays below sqrt(2 a (distance - rover radius - obstacle_brake_gap_m)), distance to
+        the rock cell's edge, to the mine cell's centre."""
+        a = 0.8 * self.limits.max_accel
+        out = vb.copy()
+        g = self.cfg.obstacle_brake_gap_m
+        for b in range(self.B):
+            f = self.fields[b]
+            if f is None:
+                continue
+            c = f.cell_size_m
+            x, y, th = self.x[b], self.y[b], self.th[b]
+            col = np.clip(np.floor((x - f.origin_x_m) / c), 0, f.shape[1] - 1).astype(np.intp)
+            row = np.clip(np.floor((y - f.origin_y_m) / c), 0, f.shape[0] - 1).astype(np.intp)
+            for idx, stop in ((f.rock_idx, 0.5 * c + self.cfg.rover_radius_m + g), (f.mine_idx, self.cfg.rover_radius_m + g)):
+                if idx is None:
+                    continue
+                dx = f.origin_x_m + (idx[1, row, col] + 0.5) * c - x
+                dy = f.origin_y_m + (idx[0, row, col] + 0.5) * c - y
+                d = np.hypot(dx, dy)
+                cos_i = (np.cos(th) * dx + np.sin(th) * dy) / np.where(d > 0, d, 1.0)
+                allowed = np.maximum(np.sqrt(2 * a * np.maximum(d - stop, 0.0)) - a * self.dt, 0.0)
+                cap = np.where(cos_i > 0.05, allowed / np.maximum(cos_i, 0.05), np.inf)
+                out[b] = np.minimum(out[b], cap)
+        return out
 
     def tile_layers(self, b: int):
         c0, r0 = self.cell0[b]
@@ -705,14 +759,20 @@ class ExploreLoop:
             hard[b] = np.hypot(h[:, 0], h[:, 1])
         from gcs.control.avoidance import blend
         goal = None
-        esc = self.escaping & np.array([si < p.length - 0.5 for p, si in zip(self.paths, self.s)])
+        # the escape ends where its detour rejoins the main path (paths[b] is detour + rest of the mission)
+        esc = self.escaping & (self.s < self.escape_end - 0.5)
         self.escaping &= esc
         if esc.any():       # leaving a trap: the leader's v_cmd points at its reference on the detour
             goal = np.full((B, R), np.nan)
             goal[esc, 0] = np.arctan2(ry - self.y[:, 0], rx - self.x[:, 0])[esc]
             goal = goal.ravel()
         vb, wb = blend(v.ravel(), w.ravel(), self.th.ravel(), rep.reshape(-1, 2), self.avoid, goal)
-        vb, wb = limit_command(vb.reshape(B, R), wb.reshape(B, R), self.v, self.limits, self.dt)
+        vb, wb = vb.reshape(B, R), wb.reshape(B, R)
+        if self.cfg.rover_brake and R > 1:
+            vb = self._rover_brake(vb)
+        if self.cfg.obstacle_brake:
+            vb = self._obstacle_brake(vb)
+        vb, wb = limit_command(vb, wb, self.v, self.limits, self.dt)
         fin = self.done()                       # a finished formation stops where it is
         vb[fin], wb[fin] = 0.0, 0.0
         x0, y0 = self.x[:, 0].copy(), self.y[:, 0].copy()
@@ -851,6 +911,7 @@ class GADetour:
         lp.s[b] = 0.0
         lp.detour_checked_at[b] = p.horizon_m * 0.5
         lp.escaping[b] = True
+        lp.escape_end[b] = Polyline(wps).length
 
     def update(self, lp: "ExploreLoop") -> None:
         from gcs.control.detour import ObstacleDistance, blocked, plan_detour
@@ -894,5 +955,6 @@ class GADetour:
             new = np.vstack([wps, tail]) if len(tail) else wps
             lp.paths[b] = Polyline(new)
             lp.s[b] = 0.0
+            lp.escaping[b] = False              # a regular detour replaces whatever was being followed
             lp.detour_checked_at[b] = 0.0 + p.horizon_m * 0.5   # re-check once half-way along the detour
             del rest

@@ -39,7 +39,7 @@ MINED_SPEC = RandomWorldSpec(size=SIZE, rock_density_per_km2=1200.0, rock_radius
 #: Followers re-slot along the line of sight beyond 6 m from their slot (one slot spacing; the controller's
 #: default supervisor is sized for the paper's units and lets a pushed-off follower wander), and the
 #: leader slows down while a follower is more than 3 m from its slot.
-MINED_CONFIG = ExploreConfig(rejoin_out_m=6.0, rejoin_in_m=3.0)
+MINED_CONFIG = ExploreConfig(rejoin_out_m=6.0, rejoin_in_m=3.0, rover_brake=True)
 
 
 def mined_worlds(n: int, seed0: int = 1000) -> list[World]:
