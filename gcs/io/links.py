@@ -263,6 +263,9 @@ class TcpLink(_ThreadLink):
                 self._stop.wait(0.5)
                 continue
             s.settimeout(0.2)
+            # small frames go out at once (Nagle would hold a setpoint behind an
+            # unacknowledged heartbeat); pymavlink's tcp link does the same
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with self._lock:
                 self._sock = s
             self.state = "connected"
@@ -316,9 +319,15 @@ class SerialLink(_ThreadLink):
         self.state = "open"
 
     def _run(self, deliver: Deliver) -> None:
+        port = self._port
         while not self._stop.is_set():
             try:
-                data = self._port.read(4096)
+                # read(n) with a timeout returns only after n bytes or the timeout: asking
+                # for 4096 held every frame back ~0.2 s (a 57600-baud radio never fills
+                # 4096 bytes in 0.2 s). Wait for one byte, then take what is buffered.
+                data = port.read(1)
+                if data and port.in_waiting:
+                    data += port.read(port.in_waiting)
             except Exception as exc:  # pyserial raises SerialException or OSError when the device goes away
                 self.state = f"error ({exc})"
                 return
