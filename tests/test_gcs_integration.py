@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import free_port, wait_for
+
 from gcs.commands.demo import GAINS, GCS, HOME, SCENARIO, stop_process
 from gcs.scenario import load_scenario
 from protocols import keys
@@ -29,20 +31,6 @@ SC = load_scenario(SCENARIO)
 pytestmark = pytest.mark.integration
 
 
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = pred()
-        if got:
-            return got
-        time.sleep(0.01)  # polling interval, not a wait for an outcome
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class Rig:

@@ -12,11 +12,8 @@ is ended in finally. Run alone: ``pytest -m integration tests/test_gcs_map_integ
 
 from __future__ import annotations
 
-import json
-import math
 import queue
 import signal
-import socket
 import subprocess
 import sys
 from contextlib import ExitStack
@@ -24,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.helpers import free_port, wait_for
 
 from gcs.commands.demo import GAINS, GCS, HOME, stop_process
 from protocols import keys
@@ -36,22 +35,6 @@ ROCK = (36.0, 30.0, 2.0)
 pytestmark = pytest.mark.integration
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout_s: float, what: str):
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = pred()
-        if got:
-            return got
-        time.sleep(0.02)  # polling interval, not a wait for an outcome
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def cells_near(layer, x, y, r):

@@ -1,16 +1,15 @@
 """Integration: `gcs explore` publishes the map on Zenoh; `gcs map watch` processes reconstruct T exactly;
 a late joiner gets the snapshot first; SIGKILL of the GCS loses no published cell."""
 
-import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.helpers import free_port, wait_for
 
 from gcs.mapping.store import load_map
 
@@ -54,20 +53,6 @@ max_time_s = 60.0
 """
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(cond, timeout_s, what):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def read_dump(p: Path):

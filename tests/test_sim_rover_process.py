@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import free_port, wait_for
+
 from protocols import keys
 from protocols import profile as P
 from protocols.codec import CommandAck, GlobalPosition, Heartbeat, MavCodec
@@ -50,19 +52,6 @@ def running(cmd: list[str], **kw):
                 stream.close()
 
 
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        got = pred()
-        if got:
-            return got
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 # ------------------------------------------------------------------ CLI
