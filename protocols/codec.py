@@ -360,6 +360,9 @@ class CodecCounters:
         return asdict(self)
 
 
+_COUNTER_NAMES: tuple[str, ...] = tuple(CodecCounters.__dataclass_fields__)
+
+
 class _Invalid(Exception):
     """A decoded frame whose values are unusable (internal: counted, dropped)."""
 
@@ -618,6 +621,16 @@ class MavCodec:
     @property
     def counters(self) -> CodecCounters:
         return CodecCounters(**{k: self._n[k] for k in CodecCounters.__dataclass_fields__})
+
+    def counters_dict(self) -> dict[str, int]:
+        """``counters`` as a plain dict plus ``"dropped"`` (what the fleet status
+        carries per link), without building the dataclass snapshot: ~5x cheaper,
+        which counts for 1000 links twice a second."""
+        get = self._n.get  # .get: Counter[k] of an absent key goes through a Python __missing__
+        out = {k: get(k, 0) for k in _COUNTER_NAMES}
+        out["dropped"] = (out["bad_crc"] + out["bad_frame"] + out["truncated"] + out["unknown_id"]
+                          + out["other_target"] + out["invalid_value"])
+        return out
 
     @property
     def dropped(self) -> int:

@@ -15,6 +15,7 @@ are stamped with ``int(time.monotonic() * 1000)`` (wall, see protocols/README.md
 
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import threading
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 from protocols import keys
 from protocols import profile as P
-from protocols.codec import CodecCounters, MavCodec
+from protocols.codec import MavCodec
 from protocols.frames import WorldFrame
 
 from .config import RunConfig
@@ -34,7 +35,6 @@ from .urls import ZenohUrl
 
 log = logging.getLogger("gcs.service")
 
-_COUNTER_FIELDS = tuple(CodecCounters.__dataclass_fields__)
 POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
 ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
 
@@ -114,22 +114,34 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
             send(s.slot, encode_send(codecs[s.slot], sysids[s.slot], s.action, fleet.params.telemetry_intervals_s))
 
     def counters():
-        out = {}
-        for i, codec in enumerate(codecs):
-            c = codec.counters  # a frozen snapshot; getattr per field is ~50x cheaper than dataclasses.asdict
-            out[i] = {f: getattr(c, f) for f in _COUNTER_FIELDS} | {"dropped": c.dropped}
-        return out
+        # plain dicts straight from the codecs' counts (no CodecCounters snapshot per link)
+        return {i: codec.counters_dict() for i, codec in enumerate(codecs)}
 
     def publish_status(now_mono: float) -> None:
         if status_pub is None:
             return
-        st = fleet.status(fleet_now(now_mono), counters(), {i: getattr(l, "state", "") for i, l in enumerate(links)})
-        st["fleet"] = cfg.fleet
-        st["time_factor"] = factor
-        st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total, "last_ms": stats.last_ms()}
-        if mapsvc is not None:
-            st["map"] = mapsvc.status()
-        status_pub.put(keys.encode_status(st))
+        # The status of a big fleet is tens of thousands of short-lived dicts, lists and floats, all freed
+        # by reference counting right after encoding, so the cyclic collector is paused while it is built:
+        # otherwise the build sets off collections, now and then a full one over the whole heap (offline,
+        # 1000 rovers, 400k-object heap, 30 builds: max 68 ms with the collector on, 10 ms paused; live
+        # at 1000 rovers it costs ~14 ms CPU per status with the collector paused).
+        was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            st = fleet.status(fleet_now(now_mono), counters(),
+                              {i: getattr(l, "state", "") for i, l in enumerate(links)})
+            st["fleet"] = cfg.fleet
+            st["time_factor"] = factor
+            st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total,
+                          "last_ms": stats.last_ms()}
+            if mapsvc is not None:
+                st["map"] = mapsvc.status()
+            payload = keys.encode_status(st)
+            del st
+        finally:
+            if was_enabled:
+                gc.enable()
+        status_pub.put(payload)
 
     pending: list[tuple] = []  # (slot, event, fleet time) decoded, applied by flush() at the end of a batch
 
@@ -188,12 +200,23 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
         hb_period = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
         status_period = 1.0 / cfg.status_rate_hz
         next_hb = next_status = t0
+        # The status is published half a period after the tick that found it due, not right after the
+        # setpoints: the rovers' side (on this machine the sims, which share the cores) handles those
+        # setpoints in the first part of the period, and the status build must not take the CPU then.
+        status_at = None  # monotonic time the pending status is published at (None: none pending)
+        status_s = 0.0  # time spent publishing since the previous tick (counted in the next tick's "status")
         drained = t0  # monotonic time up to which every frame that arrived has been handled
         k = 0
         while not stop.is_set():
             due = t0 + k * period
             now = time.monotonic()
             if now < due:
+                if status_at is not None and now >= status_at:
+                    c0 = clock()
+                    publish_status(now)
+                    status_at = None
+                    status_s += clock() - c0
+                    continue
                 # everything that has arrived, in one batch (bounded by the tick deadline)
                 c0 = clock()
                 n_ev0 = fleet.counts["events"]
@@ -260,13 +283,17 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
                 t_e = clock()
                 send_s += t_e - t_s
             c3 = clock()
-            if now >= next_status:
+            if status_at is not None:  # still pending (no idle time in the last period): publish now
                 publish_status(now)
+                status_at = None
+            if now >= next_status:
+                status_at = now + period / 2
                 next_status = now + status_period
             if mapsvc is not None:
                 mapsvc.poll(now, fleet_now(now))
             c4 = clock()
-            stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3, n_set, fleet.mission_start_s is not None)
+            stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3 + status_s, n_set, fleet.mission_start_s is not None)
+            status_s = 0.0
             late = int((now - due) / period)
             late_total += late
             stats.late += late if fleet.mission_start_s is not None else 0
