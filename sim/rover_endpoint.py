@@ -76,6 +76,8 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
 TIMEOUT_TEXT = "target not received last 3secs, stopping"
 ACC_IGNORE_TEXT = "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask"
 _MODE_BY_NUMBER = {int(m): inp for inp, m in MODE_INPUTS.items()}
+_IN_KEY = {inp: f"in_{inp.name}" for inp in Input}  # stats keys (Enum.name is a slow property)
+_MODE_ENUM = {int(m): m for m in P.RoverMode}
 
 
 @dataclass(frozen=True)
@@ -273,13 +275,14 @@ class RoverFleet:
 
     def _apply(self, i: int, inp: Input) -> tuple[P.MavResult | None, Action]:
         """Run one input through the transition table for rover index i."""
-        state = (P.RoverMode(int(self.mode[i])), bool(self.armed[i]))
+        m = int(self.mode[i])
+        state = (_MODE_ENUM[m] if m in _MODE_ENUM else P.RoverMode(m), bool(self.armed[i]))
         result, (mode, armed), action = transition(state, inp)
         self.mode[i] = int(mode)
         self.armed[i] = armed
         if action is Action.STOP:
             self.has_target[i] = False
-        self.stats[f"in_{inp.name}"] += 1
+        self.stats[_IN_KEY[inp]] += 1
         return result, action
 
     def _ack(self, i: int, command: int, result: P.MavResult, src, out: list[Outgoing]) -> None:
@@ -305,9 +308,12 @@ class RoverFleet:
             if self._apply(i, Input.SETPOINT)[1] is not Action.TAKE_SETPOINT:
                 self.stats["setpoint_ignored"] += 1
                 continue
-            speed_max_m_s = self.limits.max_speed * self.frame.metres_per_unit
+            mpu = self.frame.metres_per_unit
+            speed_max_m_s = self.limits.max_speed * mpu
             fwd = max(-speed_max_m_s, min(speed_max_m_s, ev.forward_m_s))
-            v, w = self.frame.mavlink_to_command(fwd, ev.yaw_rate_rad_s)
+            # WorldFrame.mavlink_to_command for one setpoint, in plain floats (the numpy round trip
+            # was a quarter of the sim's per-setpoint time; same IEEE operations, same values)
+            v, w = float(fwd) / mpu, -float(ev.yaw_rate_rad_s)
             self.target_v[i], self.target_omega[i] = v, w
             self.has_target[i] = True
             self.last_setpoint_s[i] = now_s
