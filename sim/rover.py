@@ -34,7 +34,6 @@ Sim time is ``now_s = t0 + time_factor * (time.monotonic() - t0)``; with
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import queue
@@ -51,6 +50,7 @@ import numpy as np
 
 from protocols import keys
 from protocols.frames import WorldFrame
+from protocols.zenoh_session import zenoh_config
 from sim.kinematics import VehicleLimits
 from sim.rover_endpoint import Faults, RoverFleet, parse_starts
 from sim.rover_sensors import DEFAULT_SENSOR_INTERVAL_S, SensorRovers
@@ -369,19 +369,6 @@ class LinkError(Exception):
     """A transport could not be set up (reported, exit code 1)."""
 
 
-def zenoh_config(mode: str, connect: tuple[str, ...], listen: tuple[str, ...]):
-    """A zenoh.Config with multicast scouting and shared memory off."""
-    import zenoh
-
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("transport/shared_memory/enabled", "false")
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return c
 
 
 class ZenohLink:

@@ -9,7 +9,6 @@ called from the loop thread. ``close()`` is idempotent and joins the threads.
 
 from __future__ import annotations
 
-import json
 import logging
 import socket
 import threading
@@ -17,6 +16,7 @@ import time
 from collections.abc import Callable
 
 from protocols import keys
+from protocols.zenoh_session import zenoh_config
 
 from .urls import Endpoint, SerialUrl, TcpUrl, UdpInUrl, UdpOutUrl, ZenohUrl
 
@@ -32,19 +32,6 @@ class LinkError(Exception):
 # ------------------------------------------------------------------ Zenoh
 
 
-def zenoh_config(mode: str, connect=(), listen=()):
-    """zenoh.Config with multicast scouting and shared memory off, explicit endpoints."""
-    import zenoh
-
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("transport/shared_memory/enabled", "false")
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return c
 
 
 def open_zenoh(mode: str, connect=(), listen=(), open_timeout_s: float = 10.0, stop: threading.Event | None = None):

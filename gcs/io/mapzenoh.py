@@ -18,7 +18,6 @@ replies to queries and applies samples.  Sessions are closed in ``close()``.
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 
@@ -26,22 +25,14 @@ import numpy as np
 
 from protocols import keys
 from protocols import mapwire as mw
+from protocols.zenoh_session import zenoh_config as _project_config
 
 log = logging.getLogger("gcs.io.mapzenoh")
 
 
 def zenoh_config(connect=(), listen=()):
-    import zenoh
-
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps("peer"))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("transport/shared_memory/enabled", "false")
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return c
+    """Peer-mode config for the map publisher and watchers (the project policy)."""
+    return _project_config("peer", connect, listen)
 
 
 class MapPublisher:
