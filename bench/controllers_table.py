@@ -12,7 +12,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gcs.closedloop import run  # noqa: E402
+from gcs.lab.closedloop import run  # noqa: E402
 from gcs.control.formation import BaselineFormationController, FuzzyFormationController  # noqa: E402
 from gcs.control.gains import DEFAULT_GAINS, load_gains  # noqa: E402
 from gcs.metrics import summarize  # noqa: E402

@@ -8,7 +8,7 @@ population) in this one process, side by side:
   case in ONE fused, vectorised closed-loop run (surface tables),
   fitness_batch_size = population;
 * naive: the way a user would write it first — pygad calls the fitness once
-  per solution, which runs gcs.closedloop.run for that one solution with the
+  per solution, which runs gcs.lab.closedloop.run for that one solution with the
   fuzzy inference done by scikit-fuzzy's ControlSystemSimulation, one
   compute() per rover and per fuzzy evaluation (gcs.control.skfuzzy_ref).
 
@@ -33,7 +33,7 @@ def ga_seconds_per_generation(fitness, batch_size, population, generations, seed
     import pygad
 
     from gcs.control.gains import GAIN_NAMES
-    from gcs.tuning.fitness import bounds_arrays
+    from gcs.lab.fitness import bounds_arrays
     from gcs.tuning.ga import initial_population
 
     lo, hi = bounds_arrays()
@@ -68,11 +68,11 @@ def skfuzzy_controller(formation):
 
 
 def main(argv=None) -> int:
-    from gcs.closedloop import run
+    from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import Gains
-    from gcs.tuning.fitness import batch_objective, case_set, criteria_from_traj
-    from gcs.tuning.kernel import FusedKernel
+    from gcs.lab.fitness import batch_objective, case_set, criteria_from_traj
+    from gcs.lab.kernel import FusedKernel
     from gcs.tuning.sets import load, training_cases
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
 
     full = training_cases(args.seed)
     rng = np.random.default_rng(0)
-    from gcs.tuning.fitness import bounds_arrays
+    from gcs.lab.fitness import bounds_arrays
 
     lo, hi = bounds_arrays()
     sol = rng.uniform(lo, hi, (18, 10))

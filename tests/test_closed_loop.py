@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.closedloop import run
+from gcs.lab.closedloop import run
 from gcs.control.formation import BaselineFormationController, FuzzyFormationController
 from gcs.control.gains import DEFAULT_GAINS, Gains, load_gains
 from gcs.metrics import summarize

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from gcs.control.detour import DetourParams, ObstacleDistance, plan_detour
-from gcs.explore import Polyline, formation_swath, lawnmower
-from gcs.explore_cases import MINED_SCENARIO, map_accuracy, mined_loop, summary
+from gcs.lab.explore import Polyline, formation_swath, lawnmower
+from gcs.lab.explore_cases import MINED_SCENARIO, map_accuracy, mined_loop, summary
 from gcs.mapping import occupancy as occ
 
 N_WORLDS = 50

@@ -147,7 +147,7 @@ def test_bring_up_and_formation_against_in_memory_rovers():
         px, py, _ = pair.rovers.pose(s)
         assert math.hypot(px - pair.fleet.x[i], py - pair.fleet.y[i]) < 2.0
     # the same formation RMS as the in-process closed loop (same controller, same plant)
-    from gcs.closedloop import Trajectory, run
+    from gcs.lab.closedloop import Trajectory, run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import DEFAULT_GAINS
     from gcs.metrics import summarize

@@ -108,7 +108,7 @@ def latest_status(q, pred, timeout_s, what):
 
 
 def reference(duration_s):
-    from gcs.closedloop import run
+    from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import load_gains
     from gcs.metrics import summarize

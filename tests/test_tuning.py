@@ -9,7 +9,7 @@ import pytest
 
 from gcs.control.formation import FuzzyFormationController
 from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, TABLE_III, GainsError, dump_gains, load_gains
-from gcs.tuning.fitness import (
+from gcs.lab.fitness import (
     CRITERIA,
     CaseSet,
     batch_objective,
@@ -19,7 +19,7 @@ from gcs.tuning.fitness import (
     plain_objective,
 )
 from gcs.tuning.ga import tune
-from gcs.tuning.kernel import FusedKernel
+from gcs.lab.kernel import FusedKernel
 from gcs.tuning.sets import load, training_cases
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,7 +53,7 @@ def test_batched_fitness_equals_plain_per_solution_path(cases, template, kernel,
     known = [TABLE_III[50], FLEET]
     sol = np.stack([g.as_vector() for g in known])
     plain = np.array([plain_objective(cases, g, criterion, template=template) for g in known])
-    # Same harness, all solutions x cases in one gcs.closedloop.run: equal to rounding.
+    # Same harness, all solutions x cases in one gcs.lab.closedloop.run: equal to rounding.
     generic = batch_objective(cases, sol, criterion, controller=template)
     np.testing.assert_allclose(generic, plain, rtol=1e-12)
     # The GA's fused kernel (precomputed references, odd table): equal to rounding.

@@ -154,7 +154,7 @@ def run_command(args) -> int:
 
 def reference(sc, duration: float, out: Path) -> dict:
     """The in-process closed loop with the GCS's controller (surface tables), for comparison."""
-    from gcs.closedloop import run
+    from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import load_gains
     from gcs.metrics import summarize

@@ -128,7 +128,7 @@ def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
     }
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
     if figures:
-        from gcs import figures as fig
+        from gcs.lab import figures as fig
         from gcs.control.formation import RULES_DIR
         from gcs.control.fuzzy import load_rulebase
 

@@ -24,7 +24,7 @@ def register(sub):
 
 def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_path: Path | None = None,
              surface: bool = False, figures: bool = True) -> dict:
-    from gcs.closedloop import run
+    from gcs.lab.closedloop import run
     from gcs.control.formation import BaselineFormationController, FuzzyFormationController
     from gcs.control.gains import DEFAULT_GAINS, load_gains
     from gcs.metrics import summarize
@@ -50,7 +50,7 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
         metrics["baseline"] = results["baseline"]
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if figures:
-        from gcs import figures as fig
+        from gcs.lab import figures as fig
         from gcs.control.fuzzy import load_rulebase
         from gcs.control.formation import RULES_DIR
 

@@ -97,7 +97,7 @@ class Fleet:
     """The whole fleet's state and its one tick.
 
     ``path``, ``ref_lead``, ``v_d`` describe the reference point (as in
-    gcs.closedloop: s_ref = s0 + v_d * t, s0 = projection of the leader at
+    gcs.lab.closedloop: s_ref = s0 + v_d * t, s0 = projection of the leader at
     mission start + ref_lead); ``controller`` is a formation controller
     (gcs.control.formation); ``limit(v, w, v_prev, dt)`` the actuator limits.
     """

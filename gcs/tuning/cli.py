@@ -77,7 +77,7 @@ def _jitter(s: str) -> int:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from gcs.tuning.fitness import CRITERIA
+    from gcs.lab.fitness import CRITERIA
     from gcs.tuning.sets import DEFAULT_HORIZON_S, DEFAULT_JITTER
 
     p.add_argument("--generations", type=_positive_int, default=50, help="generations (default 50)")
@@ -104,9 +104,9 @@ def register(subparsers) -> None:
 def run_command(args) -> int:
     from gcs.control.gains import TABLE_III, dump_gains
     from gcs.tuning import report
-    from gcs.tuning.fitness import batch_objective
+    from gcs.lab.fitness import batch_objective
     from gcs.tuning.ga import tune
-    from gcs.tuning.kernel import FusedKernel
+    from gcs.lab.kernel import FusedKernel
     from gcs.tuning.sets import training_cases
 
     t0 = time.perf_counter()

@@ -5,7 +5,7 @@ its documented bounds (gcs.control.gains.GAIN_BOUNDS; pygad's gene_space, so
 mutation replaces a gene by a uniform draw inside its bounds).
 
 Fitness: -J, J the mean criterion over the training cases
-(gcs.tuning.fitness); the whole population (every solution pygad has not
+(gcs.lab.fitness); the whole population (every solution pygad has not
 seen yet) is simulated in one batched closed-loop run per generation
 (fitness_batch_size = population size).
 
@@ -26,8 +26,8 @@ import numpy as np
 
 from gcs.control.formation import FuzzyFormationController
 from gcs.control.gains import GAIN_NAMES, TABLE_III, Gains
-from gcs.tuning.fitness import CaseSet, batch_objective, bounds_arrays, check_criterion
-from gcs.tuning.kernel import FusedKernel
+from gcs.lab.fitness import CaseSet, batch_objective, bounds_arrays, check_criterion
+from gcs.lab.kernel import FusedKernel
 
 
 @dataclass

@@ -20,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from gcs.scenario import load_scenario
-from gcs.tuning.fitness import CaseSet, case_set
+from gcs.lab.fitness import CaseSet, case_set
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "deploy" / "scenarios"
 TRAIN_SCENARIOS = ("paper", "arc")

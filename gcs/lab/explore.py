@@ -1,7 +1,7 @@
 """In-process exploration closed loop (issue 4): sensors -> GCS map -> avoidance + fuzzy formation -> unicycles.
 
 This harness is where the ground-station code (gcs.control, gcs.mapping) meets
-the plant and the world (sim.*), as :mod:`gcs.closedloop` does for formation
+the plant and the world (sim.*), as :mod:`gcs.lab.closedloop` does for formation
 tracking; gcs.control / gcs.mapping never import sim.  The GCS side only ever
 sees what a real GCS would: rover poses, distance-fan ranges and mine-detector
 reports.  Ground truth (rocks, mines) is read only to *simulate* the sensors

@@ -1,6 +1,6 @@
 """Compare gain files on the held-out cases (gcs.tuning.sets.heldout_cases).
 
-    python -m gcs.tuning.heldout --criterion itae deploy/gains/paper50.toml deploy/gains/fleet.toml \\
+    python -m gcs.lab.heldout --criterion itae deploy/gains/paper50.toml deploy/gains/fleet.toml \\
         deploy/gains/tuned.toml [--json out.json]
 
 Every gain set runs every held-out case with the exact Mamdani engine
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.control.gains import GAIN_NAMES, Gains, load_gains
-from gcs.tuning.fitness import CaseSet, criteria_from_traj, simulate_cases
+from gcs.lab.fitness import CaseSet, criteria_from_traj, simulate_cases
 
 
 def evaluate(gain_sets: dict[str, Gains], criterion: str, case_sets: list[CaseSet], surface: bool = False) -> dict:
@@ -58,10 +58,10 @@ def markdown(res: dict) -> str:
 
 
 def main(argv=None) -> int:
-    from gcs.tuning.fitness import CRITERIA
+    from gcs.lab.fitness import CRITERIA
     from gcs.tuning.sets import heldout_cases
 
-    p = argparse.ArgumentParser(prog="python -m gcs.tuning.heldout", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m gcs.lab.heldout", description=__doc__.split("\n\n")[0])
     p.add_argument("gains", nargs="+", type=Path, help="gains TOML files")
     p.add_argument("--criterion", choices=CRITERIA, default="itae")
     p.add_argument("--json", type=Path, default=None, help="also write the full result as JSON")

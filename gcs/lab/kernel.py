@@ -1,6 +1,6 @@
 """A fused closed-loop kernel for the GA's fitness: the same controller, fewer numpy calls.
 
-:func:`gcs.closedloop.run` with :class:`gcs.control.formation.FuzzyFormationController`
+:func:`gcs.lab.closedloop.run` with :class:`gcs.control.formation.FuzzyFormationController`
 (surface tables) is the reference: this kernel computes the same thing step
 for step (leader eq. 2-5, follower eq. 7-9 with feed-forward and the rejoin
 supervisor, the actuator limits, then the vehicle limits and the unicycle
@@ -15,7 +15,7 @@ step of sim.kinematics), with three changes that only affect speed:
 * no per-step dataclasses, wrappers or ``np.where(started, ...)`` after step 0.
 
 Results agree with the reference to rounding (tests/test_tuning.py checks
-the criterion against gcs.closedloop.run to 1e-9 relative).
+the criterion against gcs.lab.closedloop.run to 1e-9 relative).
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ class FusedKernel:
             w2 = np.clip(w2, -act.max_turn_rate, act.max_turn_rate)
             v = np.concatenate([v1c, v2], axis=1)
             w = np.concatenate([w1c, w2], axis=1)
-            # ---- vehicle limits and plant (gcs.closedloop.run)
+            # ---- vehicle limits and plant (gcs.lab.closedloop.run)
             v = np.clip(np.clip(v, v_prev - dv_lim, v_prev + dv_lim), lim.min_speed, lim.max_speed)
             w = np.clip(w, -lim.max_turn_rate, lim.max_turn_rate)
             if k < n:

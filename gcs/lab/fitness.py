@@ -13,7 +13,7 @@ fitness of a gain set over a scenario set is the mean of J over the
 scenarios; pygad maximises, so the GA's fitness is -J.
 
 Batching: B = S x P formations (S scenarios x P gain sets) are simulated in
-ONE :func:`gcs.closedloop.run` call. Row r = s * P + p carries scenario s's
+ONE :func:`gcs.lab.closedloop.run` call. Row r = s * P + p carries scenario s's
 start poses and path and gain set p. Scenarios with different paths (the
 straight paper line and the arc) share a run through :class:`RowPaths`, which
 dispatches every path query to the path of each row. All scenarios of a set
@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcs.closedloop import run
+from gcs.lab.closedloop import run
 from gcs.control.formation import FuzzyFormationController
 from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, Gains
 from gcs.metrics import formation_distance, integrals
@@ -135,8 +135,8 @@ def _gain_rows(gains: Gains) -> np.ndarray:
 def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controller=None, kernel=None):
     """Simulate every case with every gain set (gains: (P,) arrays or floats) in one batch.
 
-    With ``kernel`` (a :class:`gcs.tuning.kernel.FusedKernel`) the fused loop
-    is used, otherwise :func:`gcs.closedloop.run` with a FuzzyFormationController
+    With ``kernel`` (a :class:`gcs.lab.kernel.FusedKernel`) the fused loop
+    is used, otherwise :func:`gcs.lab.closedloop.run` with a FuzzyFormationController
     (``controller`` is reused as a template if given, so its surface tables are
     not rebuilt). Returns (traj, scenario, P): B = S*P rows (row = s*P + p)."""
     vec = _gain_rows(gains)
@@ -146,7 +146,7 @@ def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controlle
     if kernel is not None:
         from types import SimpleNamespace
 
-        from gcs.closedloop import vehicle_limits
+        from gcs.lab.closedloop import vehicle_limits
 
         t, x, y, th = kernel.run(sc, rows_g, start, cases.duration_s, vehicle_limits(sc))
         return SimpleNamespace(t=t, x=x, y=y, th=th), sc, p
@@ -196,7 +196,7 @@ def batch_objective(cases: CaseSet, solutions, criterion: str, surface: bool = T
 
 def plain_objective(cases: CaseSet, gains: Gains, criterion: str, surface: bool = True, template=None) -> float:
     """The same J, computed the plain way: one solution and one case per
-    gcs.closedloop.run (``template``: a FuzzyFormationController whose tables are reused)."""
+    gcs.lab.closedloop.run (``template``: a FuzzyFormationController whose tables are reused)."""
     vals = []
     for c in cases.cases:
         if template is None:

@@ -1,6 +1,6 @@
 """Seeded batches of exploration cases: the mined field (Fig. 9-like) and GA detour vs repulsion alone.
 
-``python -m gcs.explore_cases mined --worlds 50`` and ``python -m gcs.explore_cases detour --worlds 20``
+``python -m gcs.lab.explore_cases mined --worlds 50`` and ``python -m gcs.lab.explore_cases detour --worlds 20``
 print one JSON object of results (the numbers quoted in the README).
 """
 
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from gcs.explore import ExploreConfig, ExploreLoop, GADetour, Polyline
+from gcs.lab.explore import ExploreConfig, ExploreLoop, GADetour, Polyline
 from gcs.scenario import scenario_from_dict
 from sim.world import RandomWorldSpec, World, random_world, signed_distance
 
@@ -129,7 +129,7 @@ def summary(lp: ExploreLoop, res) -> dict:
 
 
 def _main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m gcs.explore_cases")
+    ap = argparse.ArgumentParser(prog="python -m gcs.lab.explore_cases")
     ap.add_argument("case", choices=("mined", "detour"))
     ap.add_argument("--worlds", type=int, default=50)
     a = ap.parse_args(argv)
