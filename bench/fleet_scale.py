@@ -28,7 +28,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -38,17 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbase.ports import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
 PER_PROCESS = 250  # rovers per sim process / Zenoh fleet (sysids 1..255)
 SPACING = 30.0  # world units between formation slots
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def cpu_s(pid: int) -> float | None:

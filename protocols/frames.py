@@ -35,8 +35,9 @@ import numpy as np
 METRES_PER_DEG_LAT = 0.011131884502145034 * 1e7
 
 
-def _wrap_pi(a):
-    """Wrap to (-pi, pi]."""
+def wrap_angle(a):
+    """Wrap angles (scalar or array) to (-pi, pi]; the one implementation
+    (gcs.control.angles and sim.kinematics use it)."""
     a = np.asarray(a, dtype=float)
     w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
     return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
@@ -48,12 +49,12 @@ def _scalar(x):
 
 def theta_to_yaw_ned(theta_rad):
     """World heading (CCW from east) -> NED yaw (CW from north), in (-pi, pi]."""
-    return _scalar(_wrap_pi(np.pi / 2 - np.asarray(theta_rad, dtype=float)))
+    return _scalar(wrap_angle(np.pi / 2 - np.asarray(theta_rad, dtype=float)))
 
 
 def yaw_ned_to_theta(yaw_rad):
     """NED yaw (CW from north) -> world heading (CCW from east), in (-pi, pi]."""
-    return _scalar(_wrap_pi(np.pi / 2 - np.asarray(yaw_rad, dtype=float)))
+    return _scalar(wrap_angle(np.pi / 2 - np.asarray(yaw_rad, dtype=float)))
 
 
 def heading_deg_0_360(yaw_rad):

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.frames import wrap_angle  # the one implementation, shared with gcs
+
 _OMEGA_EPS = 1e-9
 
 
@@ -35,13 +37,6 @@ class VehicleLimits:
             raise ValueError(f"max_speed {self.max_speed} < min_speed {self.min_speed}")
         if self.max_turn_rate <= 0 or self.max_accel <= 0:
             raise ValueError("max_turn_rate and max_accel must be > 0")
-
-
-def wrap_angle(a):
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(a, dtype=float)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi  # [-pi, pi)
-    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
 def limit_command(v_cmd, omega_cmd, v_prev, limits: VehicleLimits, dt_s: float):

@@ -1,17 +1,10 @@
-"""Shared helpers for the process-level tests: free loopback ports and waiting
-on a condition with a deadline (never a fixed sleep for an outcome)."""
+"""Shared helpers for the process-level tests: waiting on a condition with a
+deadline (never a fixed sleep for an outcome). Free loopback ports come from
+``fleetbase.ports.free_port``."""
 
 from __future__ import annotations
 
-import socket
 import time
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port on 127.0.0.1 that was free a moment ago (TCP by default)."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.01):

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import free_port, wait_for
+from fleetbase.ports import free_port
+from tests.helpers import wait_for
 
 from gcs.commands.demo import GAINS, GCS, HOME, SCENARIO, stop_process
 from gcs.scenario import load_scenario

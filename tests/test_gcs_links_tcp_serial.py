@@ -33,7 +33,8 @@ from gcs.io.tlog import FrameSplitter, read_tlog
 from protocols import profile as P
 from protocols.codec import CommandLong, GlobalPosition, Heartbeat, MavCodec, PositionTargetLocalNed, SetMode
 
-from test_gcs_integration import Rig, finished, free_port
+from fleetbase.ports import free_port
+from test_gcs_integration import Rig, finished
 
 pytestmark = pytest.mark.integration
 SET_POSITION_TARGET = 84  # SET_POSITION_TARGET_LOCAL_NED message id

@@ -6,10 +6,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.control.angles import from_body, to_body, wrap_angle
+import gcs.control.angles
+import sim.kinematics
+from gcs.control.angles import from_body, to_body
 from gcs.control.follower import formation_errors
+from protocols.frames import wrap_angle
 from sim.kinematics import dynamics, unicycle_step
-from sim.kinematics import wrap_angle as sim_wrap
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
 angle = st.floats(-50, 50, allow_nan=False)
@@ -17,10 +19,22 @@ angle = st.floats(-50, 50, allow_nan=False)
 
 @settings(max_examples=300, deadline=None)
 @given(angle)
-def test_wrap_angle_range_and_equivalence(a):
-    for w in (float(wrap_angle(a)), float(sim_wrap(a))):
-        assert -math.pi < w <= math.pi
-        assert abs(math.sin(w) - math.sin(a)) < 1e-9 and abs(math.cos(w) - math.cos(a)) < 1e-9
+def test_wrap_angle_range(a):
+    w = float(wrap_angle(a))
+    assert -math.pi < w <= math.pi
+    assert abs(math.sin(w) - math.sin(a)) < 1e-9 and abs(math.cos(w) - math.cos(a)) < 1e-9
+
+
+def test_one_wrap_angle_for_gcs_and_sim():
+    assert gcs.control.angles.wrap_angle is wrap_angle
+    assert sim.kinematics.wrap_angle is wrap_angle
+
+
+def test_wrap_angle_arrays_keep_their_shape():
+    a = np.array([[-3 * math.pi, -math.pi], [0.5, 7.0]])
+    w = wrap_angle(a)
+    assert w.shape == a.shape
+    np.testing.assert_allclose(w, [[math.pi, math.pi], [0.5, 7.0 - 2 * math.pi]])
 
 
 def test_wrap_angle_boundaries():

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.helpers import free_port, wait_for
+from fleetbase.ports import free_port
+from tests.helpers import wait_for
 
 from gcs.mapping.store import load_map
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import free_port, wait_for
+from fleetbase.ports import free_port
+from tests.helpers import wait_for
 
 from protocols import keys
 from protocols import profile as P

@@ -15,12 +15,13 @@ from __future__ import annotations
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
+
+from fleetbase.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "deploy/scenarios/paper.toml"
@@ -36,12 +37,6 @@ def register(sub):
     p.add_argument("--time-factor", type=float, default=20.0, help="sim seconds per wall second (default 20)")
     p.add_argument("--duration-s", type=float, help="mission length, sim seconds (default: the scenario's)")
     p.set_defaults(func=run_command)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:

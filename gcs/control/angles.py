@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from protocols.frames import wrap_angle  # the one implementation, shared with sim
 
-def wrap_angle(a):
-    """Wrap to (-pi, pi]."""
-    a = np.asarray(a, dtype=float)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+__all__ = ["from_body", "to_body", "wrap_angle"]
 
 
 def to_body(dx, dy, theta):
