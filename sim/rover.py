@@ -13,7 +13,10 @@ to the outside world:
   ``udpin:HOST:PORT``), one socket for all rovers, so any MAVLink ground station
   (MAVProxy, QGroundControl, MAVSDK) can talk to them.
 
-This is the only sim module that touches sockets, sessions, signals and the
+The URL parser, the links and the Zenoh session policy are the project's one
+transport layer (``fleetbase.urls``, ``fleetbase.links``,
+``fleetbase.zenoh_session``, ``fleetbase.zenoh_fleet``), shared with gcs.
+This is the only sim module that uses sockets, sessions, signals and the
 clock. The UDP reader runs on its own thread and only puts ``(via, bytes)``
 into a queue; the main thread drains that queue and the Zenoh FIFO and owns
 the endpoint and its parsers. The loop is deadline-based (tick k is due at t0 + k / rate; a late
@@ -38,7 +41,6 @@ import logging
 import math
 import queue
 import signal
-import socket
 import sys
 import threading
 import time
@@ -48,9 +50,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbase.links import LinkError, UdpLink
+from fleetbase.urls import UdpInUrl, UdpOutUrl, UrlError, parse_url
+from fleetbase.zenoh_fleet import ZenohVehicles
+from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols.frames import WorldFrame
-from protocols.zenoh_session import zenoh_config
 from sim.kinematics import VehicleLimits
 from sim.rover_endpoint import Faults, RoverFleet, parse_starts
 from sim.rover_sensors import DEFAULT_SENSOR_INTERVAL_S, SensorRovers
@@ -69,29 +74,19 @@ EXIT_USAGE = 2
 # ------------------------------------------------------------------ config
 
 
-@dataclass(frozen=True)
-class UdpEndpoint:
-    """``udpout:HOST:PORT`` (send to a GCS listening there; replies come back
-    to our ephemeral port) or ``udpin:HOST:PORT`` (bind there; answer whoever
-    sent last)."""
-
-    mode: str
-    host: str
-    port: int
-
-    @classmethod
-    def parse(cls, text: str) -> UdpEndpoint:
-        mode, sep, rest = text.partition(":")
-        host, sep2, port_s = rest.rpartition(":")
-        if mode not in ("udpout", "udpin") or not sep or not sep2 or not host:
-            raise ValueError(f"--mavlink {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
-        try:
-            port = int(port_s)
-        except ValueError:
-            raise ValueError(f"--mavlink {text!r}: port {port_s!r} is not a number") from None
-        if not 0 < port < 65536 and not (mode == "udpin" and port == 0):
-            raise ValueError(f"--mavlink {text!r}: port {port} out of range")
-        return cls(mode, host, port)
+def parse_mavlink_url(text: str) -> UdpOutUrl | UdpInUrl:
+    """``--mavlink``: ``udpout:HOST:PORT`` (send to a GCS listening there; replies
+    come back to our ephemeral port) or ``udpin:HOST:PORT`` (bind there; answer
+    whoever sent last), parsed by the project's one URL parser
+    (``fleetbase.urls``, which also takes ``udp://`` and ``udpin://``)."""
+    try:
+        url = parse_url(text)
+    except UrlError as exc:
+        raise UrlError(f"--mavlink: {exc}") from None
+    if not isinstance(url, (UdpOutUrl, UdpInUrl)):
+        raise UrlError(f"--mavlink {text!r}: the simulated rovers speak MAVLink over UDP only: "
+                       "expected udpout:HOST:PORT or udpin:HOST:PORT")
+    return url
 
 
 @dataclass(frozen=True)
@@ -103,7 +98,7 @@ class RoverConfig:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_open_timeout_s: float = 10.0
-    mavlink: UdpEndpoint | None = None
+    mavlink: UdpOutUrl | UdpInUrl | None = None
     rate_hz: float = 50.0
     time_factor: float = 1.0
     duration_s: float | None = None
@@ -275,7 +270,7 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         zenoh_connect=connect,
         zenoh_listen=listen,
         zenoh_open_timeout_s=_positive("--zenoh-open-timeout-s", a.zenoh_open_timeout_s),
-        mavlink=UdpEndpoint.parse(a.mavlink) if a.mavlink else None,
+        mavlink=parse_mavlink_url(a.mavlink) if a.mavlink else None,
         rate_hz=_positive("--rate-hz", a.rate_hz),
         time_factor=_positive("--time-factor", a.time_factor),
         duration_s=a.duration_s,
@@ -362,127 +357,6 @@ def build_endpoint(cfg: RoverConfig, now_s: float) -> tuple[RoverFleet, RoverFle
     return fleet, sensors
 
 
-# -------------------------------------------------------------- transports
-
-
-class LinkError(Exception):
-    """A transport could not be set up (reported, exit code 1)."""
-
-
-
-
-class ZenohLink:
-    """Per-rover subscriber, BLOCK publisher and liveliness token."""
-
-    def __init__(self, cfg: RoverConfig, inbox: queue.Queue, stop: threading.Event) -> None:
-        import zenoh
-
-        self._zenoh = zenoh
-        deadline = time.monotonic() + cfg.zenoh_open_timeout_s
-        while True:
-            try:
-                self.session = zenoh.open(zenoh_config(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen))
-                break
-            except zenoh.ZError as exc:  # client mode: no router answered yet
-                if time.monotonic() >= deadline or stop.is_set():
-                    raise LinkError(f"could not open a Zenoh session ({cfg.zenoh_mode}, connect="
-                                       f"{list(cfg.zenoh_connect)}, listen={list(cfg.zenoh_listen)}): {exc}") from None
-                time.sleep(0.2)
-        self._pubs = {}
-        self._decls = []
-        self._sysid_of_key = {keys.mavlink_down(cfg.fleet, s): s for s in cfg.sysids}
-        self.foreign = 0  # down samples for rovers of this fleet that live in another process
-        try:
-            for sysid in cfg.sysids:
-                self._pubs[sysid] = self.session.declare_publisher(
-                    keys.mavlink_up(cfg.fleet, sysid), congestion_control=zenoh.CongestionControl.BLOCK)
-                self._decls.append(self.session.liveliness().declare_token(keys.alive(cfg.fleet, sysid)))
-            # One wildcard subscriber whose samples wait in a FIFO inside Zenoh, drained by the main
-            # loop (poll): no Python callback per sample on Zenoh's threads, which had to take the GIL
-            # from the main loop for every setpoint (latency grew along the fleet's sysids).
-            self._sub = self.session.declare_subscriber(keys.all_mavlink_down(cfg.fleet),
-                                                        zenoh.handlers.FifoChannel(1 << 16))
-            self._decls.append(self._sub)
-        except BaseException:
-            self.close()
-            raise
-
-    def poll(self, handle, limit: int) -> int:
-        """Hand up to ``limit`` waiting samples to ``handle(sysid, data, rx_monotonic_s)``."""
-        sub, sysid_of, n = self._sub, self._sysid_of_key, 0
-        while n < limit:
-            sample = sub.try_recv()
-            if sample is None:
-                break
-            n += 1
-            sysid = sysid_of.get(str(sample.key_expr))
-            if sysid is None:
-                self.foreign += 1
-                continue
-            handle(sysid, sample.payload.to_bytes(), time.monotonic())
-        return n
-
-    def send(self, sysid: int, payload: bytes) -> None:
-        self._pubs[sysid].put(payload)
-
-    def close(self) -> None:
-        for d in self._decls + list(self._pubs.values()):
-            try:
-                d.undeclare()
-            except Exception:  # already gone with the session; nothing to do
-                pass
-        self._decls, self._pubs = [], {}
-        self.session.close()
-
-
-class UdpLink:
-    """One UDP socket for all rovers; a reader thread feeds the inbox."""
-
-    def __init__(self, ep: UdpEndpoint, inbox: queue.Queue, stop: threading.Event) -> None:
-        self.ep = ep
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.settimeout(0.2)
-        if ep.mode == "udpin":
-            self.sock.bind((ep.host, ep.port))
-            self.peer = None
-        else:
-            self.sock.bind(("0.0.0.0", 0))
-            self.peer = (socket.gethostbyname(ep.host), ep.port)
-        self._stop = stop
-        self._inbox = inbox
-        self._thread = threading.Thread(target=self._read, name="udp-reader", daemon=True)
-        self._thread.start()
-
-    @property
-    def local_port(self) -> int:
-        return self.sock.getsockname()[1]
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except socket.timeout:
-                continue
-            except OSError:
-                return  # socket closed
-            if self.ep.mode == "udpin":
-                self.peer = addr
-            self._inbox.put((None, data, time.monotonic()))
-
-    def send(self, payload: bytes) -> None:
-        if self.peer is None:
-            return  # udpin: nobody has talked to us yet
-        try:
-            self.sock.sendto(payload, self.peer)
-        except OSError as exc:  # e.g. ECONNREFUSED from an earlier datagram: the GCS is not up yet
-            log.debug("udp send failed: %s", exc)
-
-    def close(self) -> None:
-        self._stop.set()
-        self.sock.close()
-        self._thread.join(timeout=2.0)
-
-
 # -------------------------------------------------------------------- run
 
 
@@ -495,16 +369,18 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
         return t0 + cfg.time_factor * (wall - t0)
 
     fleet, endpoint = build_endpoint(cfg, sim_now(t0))
-    zlink = udp = None
+    session = zlink = udp = None
     receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None
     try:
         if cfg.zenoh_mode is not None:
-            zlink = ZenohLink(cfg, inbox, stop)
+            session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop)
+            zlink = ZenohVehicles(session, cfg.fleet, cfg.sysids)
         if cfg.mavlink is not None:
-            udp = UdpLink(cfg.mavlink, inbox, stop)
+            udp = UdpLink(cfg.mavlink)  # one socket for all rovers; its reader thread feeds the inbox
+            udp.start(lambda data, rx: inbox.put((None, data, rx)))
         log.info("%d rover(s) sysid %s fleet %r up: zenoh %s connect=%s listen=%s; udp %s%s; %.0f Hz x%.2f",
                  len(cfg.sysids), _ids(cfg.sysids), cfg.fleet, cfg.zenoh_mode or "off", list(cfg.zenoh_connect),
-                 list(cfg.zenoh_listen), f"{cfg.mavlink.mode}:{cfg.mavlink.host}:{cfg.mavlink.port}" if udp else "off",
+                 list(cfg.zenoh_listen), cfg.mavlink if udp else "off",
                  f" (local port {udp.local_port})" if udp else "", cfg.rate_hz, cfg.time_factor)
 
         def send(out) -> None:
@@ -569,6 +445,8 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             udp.close()
         if zlink is not None:
             zlink.close()
+        if session is not None:
+            session.close()
 
 
 def _write_receipts(f, fleet: RoverFleet) -> None:

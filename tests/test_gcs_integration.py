@@ -85,7 +85,7 @@ class Rig:
         return self.start("gcs", [*GCS, "run", "--config", str(cfg), "--out", str(self.tmp / out), "--no-figures"])
 
     def subscribe(self, key):
-        from gcs.io.links import open_zenoh
+        from fleetbase.zenoh_session import open_zenoh
 
         if self.session is None:
             self.session = open_zenoh("client", [f"tcp/127.0.0.1:{self.port}"], (), 10.0)

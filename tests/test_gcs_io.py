@@ -1,4 +1,5 @@
-"""gcs.io without a network: connection URLs, the fleet config, the tlog, CLI exit codes."""
+"""gcs.io without a network: the fleet config, the tlog, CLI exit codes (connection
+URLs: tests/test_fleetbase_urls.py)."""
 
 from __future__ import annotations
 
@@ -8,50 +9,13 @@ from pathlib import Path
 
 import pytest
 
+from fleetbase.urls import ZenohUrl
 from gcs.io.config import ConfigError, config_from_dict
 from gcs.io.tlog import FrameSplitter, TlogWriter, read_tlog
-from gcs.io.urls import SerialUrl, TcpUrl, UdpInUrl, UdpOutUrl, UrlError, ZenohUrl, parse_url
 from protocols.codec import Heartbeat, MavCodec
 
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
-
-
-@pytest.mark.parametrize("text, want", [
-    ("zenoh://demo/3", ZenohUrl("demo", 3)),
-    ("udp://127.0.0.1:14550", UdpOutUrl("127.0.0.1", 14550)),
-    ("udpout:10.0.0.2:14550", UdpOutUrl("10.0.0.2", 14550)),
-    ("udpin://0.0.0.0:14550", UdpInUrl("0.0.0.0", 14550)),
-    ("udpin:0.0.0.0:14550", UdpInUrl("0.0.0.0", 14550)),
-    ("tcp://localhost:5760", TcpUrl("localhost", 5760)),
-    ("serial:///dev/ttyUSB0?baud=57600", SerialUrl("/dev/ttyUSB0", 57600)),
-    ("serial:///dev/ttyACM0", SerialUrl("/dev/ttyACM0", 57600)),
-])
-def test_urls(text, want):
-    got = parse_url(text)
-    assert got == want
-    assert parse_url(str(got)) == got  # str() is a URL that parses back
-
-
-@pytest.mark.parametrize("text, message", [
-    ("", "empty"),
-    ("http://x:1", "unknown scheme"),
-    ("zenoh://demo", "zenoh://FLEET/SYSID"),
-    ("zenoh://de mo/1", "invalid fleet name"),
-    ("zenoh://demo/0", "invalid sysid"),
-    ("zenoh://demo/01", "invalid sysid"),
-    ("udp://host", "HOST:PORT"),
-    ("udp://host:x", "is not a number"),
-    ("tcp://host:70000", "out of range"),
-    ("udp://host:0", "out of range"),
-    ("serial://ttyUSB0", "serial:///dev/DEVICE"),
-    ("serial:///dev/ttyUSB0?baud=fast", "baud must be"),
-    ("serial:///dev/ttyUSB0?speed=9600", "unknown option"),
-])
-def test_bad_urls_name_the_url(text, message):
-    with pytest.raises(UrlError) as e:
-        parse_url(text)
-    assert message in str(e.value) and repr(text) in str(e.value)
 
 
 def base_config():

@@ -138,7 +138,7 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
 def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path):
     """[map] avoid = true: the leader, driving straight at the rock, is pushed around it once the rock is in
     the map (without avoid it drives through: its path is y = 30, the rock's centre line)."""
-    from gcs.io.links import open_zenoh
+    from fleetbase.zenoh_session import open_zenoh
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from fleetbase.ports import free_port
+from fleetbase.urls import UdpOutUrl
 from tests.helpers import wait_for
 
 from protocols import keys
@@ -90,7 +91,7 @@ def test_parse_args_builds_one_validated_config():
     assert cfg.sysids == (10, 11, 12) and cfg.starts[2] == (10.0, 0.0, 0.0)
     assert cfg.frame == WorldFrame(home_lat_deg=47.0, home_lon_deg=8.0, metres_per_unit=0.5)
     assert cfg.zenoh_connect == ("tcp/127.0.0.1:7447",) and cfg.zenoh_mode == "peer"
-    assert (cfg.mavlink.mode, cfg.mavlink.host, cfg.mavlink.port) == ("udpout", "127.0.0.1", 14550)
+    assert cfg.mavlink == UdpOutUrl("127.0.0.1", 14550)
     assert level == "INFO"
 
 
@@ -243,7 +244,7 @@ def test_udp_arm_guided_drive_and_stop_after_the_timeout():
 @pytest.mark.integration
 def test_zenoh_liveliness_commands_and_telemetry_and_clean_exit():
     import zenoh
-    from sim.rover import zenoh_config
+    from fleetbase.zenoh_session import zenoh_config
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"

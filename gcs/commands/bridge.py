@@ -23,8 +23,8 @@ def register(sub):
 def run_command(args) -> int:
     from gcs.cli import UsageError
     from gcs.io.bridge import BridgeConfig, run_bridge
-    from gcs.io.links import LinkError
-    from gcs.io.urls import UrlError, ZenohUrl, parse_url
+    from fleetbase.links import LinkError
+    from fleetbase.urls import UrlError, ZenohUrl, parse_url
     from protocols import keys
 
     try:

@@ -58,12 +58,13 @@ def load(args):
 def run_command(args) -> int:
     from gcs.cli import UsageError
     from gcs.io.config import ConfigError
-    from gcs.io.links import LinkError
+    from fleetbase.links import LinkError
     from gcs.io.service import run_service
 
     cfg = load(args)
     if not logging.getLogger().isEnabledFor(logging.INFO):
         logging.getLogger("gcs").setLevel(logging.INFO)
+        logging.getLogger("fleetbase").setLevel(logging.INFO)  # the links' "connected" lines, as before
     stop = threading.Event()
 
     got: list[int] = []

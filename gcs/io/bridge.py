@@ -17,11 +17,12 @@ import threading
 import time
 from dataclasses import dataclass
 
+from fleetbase.links import open_link
+from fleetbase.urls import Endpoint
+from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 
-from .links import open_link, open_zenoh
 from .tlog import FrameSplitter
-from .urls import Endpoint
 
 log = logging.getLogger("gcs.bridge")
 

@@ -43,10 +43,10 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from fleetbase.urls import Endpoint, UrlError, ZenohUrl, parse_url
 from gcs.mapping.grid import GridSpec
 from protocols import keys
 
-from .urls import Endpoint, UrlError, ZenohUrl, parse_url
 
 
 class ConfigError(ValueError):

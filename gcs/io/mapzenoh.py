@@ -23,9 +23,9 @@ import queue
 
 import numpy as np
 
+from fleetbase.zenoh_session import zenoh_config as _project_config
 from protocols import keys
 from protocols import mapwire as mw
-from protocols.zenoh_session import zenoh_config as _project_config
 
 log = logging.getLogger("gcs.io.mapzenoh")
 

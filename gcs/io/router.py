@@ -14,7 +14,8 @@ import signal
 import sys
 import threading
 
-from .links import LinkError, open_zenoh
+from fleetbase.links import LinkError
+from fleetbase.zenoh_session import open_zenoh
 
 log = logging.getLogger("gcs.io.router")
 

@@ -22,16 +22,18 @@ import threading
 import time
 from dataclasses import dataclass
 
+from fleetbase.links import LinkError, open_link
+from fleetbase.urls import ZenohUrl
+from fleetbase.zenoh_fleet import ZenohFleetReceiver
+from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols import profile as P
 from protocols.codec import MavCodec
 from protocols.frames import WorldFrame
 
 from .config import RunConfig
-from .links import LinkError, ZenohFleetReceiver, open_link, open_zenoh
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
-from .urls import ZenohUrl
 
 log = logging.getLogger("gcs.service")
 

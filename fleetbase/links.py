@@ -1,4 +1,5 @@
-"""Transports: one Link per connection URL. The only code here that touches sockets.
+"""Transports shared by gcs and sim: one Link per connection URL (the only code
+here that touches sockets), and the one ``LinkError``.
 
 Every link delivers received bytes through ``deliver(data, rx_monotonic_s)``,
 called on the link's own thread (a reader thread, or a Zenoh callback thread):
@@ -15,38 +16,21 @@ import threading
 import time
 from collections.abc import Callable
 
+from fleetbase.urls import Endpoint, SerialUrl, TcpUrl, UdpInUrl, UdpOutUrl, ZenohUrl
 from protocols import keys
-from protocols.zenoh_session import zenoh_config
 
-from .urls import Endpoint, SerialUrl, TcpUrl, UdpInUrl, UdpOutUrl, ZenohUrl
-
-log = logging.getLogger("gcs.io.links")
+log = logging.getLogger("fleetbase.links")
 
 Deliver = Callable[[bytes, float], None]
 
 
 class LinkError(Exception):
-    """A transport could not be set up (exit code 1)."""
+    """A transport could not be set up at run time: a port in use, a device that
+    is not there, no Zenoh router answering (exit code 1). Not a UserError: a
+    URL that cannot be parsed is a ``fleetbase.urls.UrlError`` (exit code 2)."""
 
 
 # ------------------------------------------------------------------ Zenoh
-
-
-
-
-def open_zenoh(mode: str, connect=(), listen=(), open_timeout_s: float = 10.0, stop: threading.Event | None = None):
-    """Open a session; in client mode keep retrying until a router answers or the timeout."""
-    import zenoh
-
-    deadline = time.monotonic() + open_timeout_s
-    while True:
-        try:
-            return zenoh.open(zenoh_config(mode, connect, listen))
-        except zenoh.ZError as exc:
-            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
-                raise LinkError(f"could not open a Zenoh session (mode {mode}, connect={list(connect)}, "
-                                f"listen={list(listen)}): {exc}") from None
-            time.sleep(0.2)
 
 
 class ZenohRoverLink:
@@ -101,54 +85,6 @@ class ZenohRoverLink:
                 except Exception:  # the session may already be closed; nothing left to free
                     pass
         self._sub = self._live = self._pub = None
-
-
-class ZenohFleetReceiver:
-    """The up keys of every rover of one Zenoh fleet, through ONE wildcard
-    subscriber whose samples wait in a FIFO inside Zenoh (not in Python
-    callbacks), drained by the loop thread with ``poll()``.
-
-    Why: with a Python callback per sample, Zenoh's threads take the GIL for
-    every telemetry sample (tens of thousands per second for a big fleet) and
-    the loop thread's own work, publisher puts above all, waits for it. Here
-    Zenoh's threads never run Python for telemetry. The receive time is the
-    time the loop takes the sample out (the loop polls every few ms between
-    ticks). A full FIFO makes Zenoh wait (back-pressure), it never drops.
-    """
-
-    def __init__(self, session, fleet: str, slot_of_sysid: dict[int, int], capacity: int = 1 << 16) -> None:
-        import zenoh
-
-        self.fleet = fleet
-        self._slot_of_key = {keys.mavlink_up(fleet, s): i for s, i in slot_of_sysid.items()}
-        self.unknown = 0  # samples from rovers of this fleet that are not in the config
-        self._sub = session.declare_subscriber(keys.all_mavlink_up(fleet), zenoh.handlers.FifoChannel(capacity))
-
-    def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
-        """Hand up to ``limit`` waiting samples to ``handle(slot, data, rx_monotonic_s)``;
-        returns how many were taken."""
-        sub, slots, n = self._sub, self._slot_of_key, 0
-        if sub is None:
-            return 0
-        while n < limit:
-            sample = sub.try_recv()
-            if sample is None:
-                break
-            n += 1
-            slot = slots.get(str(sample.key_expr))
-            if slot is None:
-                self.unknown += 1
-                continue
-            handle(slot, sample.payload.to_bytes(), time.monotonic())
-        return n
-
-    def close(self) -> None:
-        if self._sub is not None:
-            try:
-                self._sub.undeclare()
-            except Exception:  # the session may already be closed; nothing left to free
-                pass
-            self._sub = None
 
 
 # -------------------------------------------------------------- sockets

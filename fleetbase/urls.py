@@ -1,5 +1,9 @@
 """Connection URLs, parsed once into typed endpoints (no transport sniffing later).
 
+The one URL parser of the project: the ground station's rover URLs (``[[rovers]]
+url``), ``gcs bridge --mavlink`` and the simulated rover's ``--mavlink`` all go
+through :func:`parse_url`; each caller then checks which endpoint kinds it can use.
+
     zenoh://<fleet>/<sysid>          the rover's MAVLink keys on the Zenoh key space
     udp://HOST:PORT                  we send to HOST:PORT (the vehicle listens there)
     udpin://HOST:PORT                we listen on HOST:PORT (the vehicle sends to us)
@@ -16,11 +20,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from urllib.parse import parse_qs
 
+from fleetbase.errors import UserError
 from protocols import keys
 
 
-class UrlError(ValueError):
-    """A connection URL that cannot be used; the message names it."""
+class UrlError(UserError, ValueError):
+    """A connection URL that cannot be used (a user's mistake, exit code 2);
+    the message names the URL and what is wrong with it."""
 
 
 @dataclass(frozen=True)
