@@ -47,6 +47,19 @@ def test_mavutil_is_never_imported_and_environment_untouched():
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
+def test_the_codec_package_keeps_every_public_name_one_concern_per_module():
+    import protocols.codec as C
+    from protocols.codec.encode_gcs import GcsEncoder
+    from protocols.codec.encode_rover import RoverEncoder
+
+    assert all(hasattr(C, name) for name in C.__all__) and len(C.__all__) == 18
+    assert C.MavCodec.__module__ == "protocols.codec.mavcodec"
+    assert {t.__module__ for t in C.EVENT_TYPES} == {"protocols.codec.events"}
+    assert hasattr(GcsEncoder, "setpoint") and not hasattr(GcsEncoder, "global_position_int")
+    assert hasattr(RoverEncoder, "global_position_int") and not hasattr(RoverEncoder, "setpoint")
+    assert issubclass(C.MavCodec, GcsEncoder) and issubclass(C.MavCodec, RoverEncoder)
+
+
 def test_commands_round_trip():
     g, r = gcs(), rover(7)
     data = (

@@ -13,7 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 PROTOCOL_MODULES = ["protocols.profile", "protocols.codec", "protocols.frames", "protocols.keys",
-                    "protocols.mavlink.fleet_v20"]
+                    "protocols.mapwire", "protocols.mavlink.fleet_v20"]
 SIM_MODULES = ["sim.rover_modes", "sim.rover_endpoint", "sim.rover"]
 
 
@@ -35,6 +35,8 @@ def test_protocols_is_the_bottom_layer(module):
     mods = imported_after(module)
     assert not {m for m in mods if m == "gcs" or m.startswith(("gcs.", "sim."))} and "sim" not in mods
     assert "pymavlink.mavutil" not in mods
+    # no transport below fleetbase: the Zenoh session policy lives in fleetbase.zenoh_session
+    assert "zenoh" not in mods and "fleetbase" not in mods
 
 
 @pytest.mark.parametrize("module", SIM_MODULES)

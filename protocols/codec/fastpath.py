@@ -1,0 +1,103 @@
+"""The fast path: HEARTBEAT, GLOBAL_POSITION_INT and SET_POSITION_TARGET_LOCAL_NED
+as plain MAVLink 2 frames decoded and packed with struct and pymavlink's own
+CRC instead of pymavlink's per-byte parser and message objects. Same events,
+same counters, same bytes (tests/test_protocols_codec_fast.py checks it
+against pymavlink)."""
+
+from __future__ import annotations
+
+import struct
+from collections import namedtuple
+from collections.abc import Callable
+
+from protocols.mavlink import fleet_v20 as _d
+
+class _FastMsg:
+    """Mixin for the fast path's light message objects (namedtuples with the
+    dialect's field names in wire order): what the receiver's ``deliver`` asks of a message."""
+
+    __slots__ = ()
+    _type = ""
+
+    def get_type(self) -> str:
+        return self._type
+
+
+def _fast_spec(msgtype):
+    nt = namedtuple(msgtype.msgname.title().replace("_", ""), msgtype.ordered_fieldnames)
+    cls = type(nt.__name__, (nt, _FastMsg), {"__slots__": (), "_type": msgtype.msgname})
+    return cls, msgtype.unpacker.size, bytes((msgtype.crc_extra,))
+
+
+#: The fast path: message id -> (light message class, payload size, crc_extra)
+#: for the frames that make up nearly all traffic at fleet scale (per rover
+#: and tick: GLOBAL_POSITION_INT up, the setpoint down; HEARTBEAT at 1 Hz).
+#: pymavlink's ``parse_char`` costs ~20 us per frame in pure Python; struct +
+#: pymavlink's own CRC ~3 us. Only plain MAVLink 2 frames (incompat_flags 0:
+#: no signing) of messages without arrays or strings; everything else, and any
+#: frame whose CRC fails, goes through pymavlink unchanged. Same events, same
+#: counters (tests/test_protocols_codec_fast.py checks it against pymavlink).
+FAST_TYPES = (_d.MAVLink_heartbeat_message, _d.MAVLink_global_position_int_message,
+              _d.MAVLink_set_position_target_local_ned_message)
+FAST: dict[int, tuple] = {t.id: _fast_spec(t) for t in FAST_TYPES}
+UNPACK: dict[int, Callable] = {t.id: t.unpacker.unpack for t in FAST_TYPES}
+assert all(sum(t.lengths) == len(t.lengths) for t in FAST_TYPES)  # no arrays: wire tuple = fields
+
+
+HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
+CRC = struct.Struct("<H")
+
+
+def declared_order(msgtype, wire_values):
+    """Wire-order values -> the generated constructor's (declared) order."""
+    by_name = dict(zip(msgtype.ordered_fieldnames, wire_values))
+    return [by_name[f] for f in msgtype.fieldnames]
+
+
+def crc16(buf: bytes) -> int:
+    """CRC-16/MCRF4XX of ``buf`` (header + payload + crc_extra), pymavlink's own."""
+    return _d.x25crc(buf).crc
+
+
+
+def decode_fast(data: bytes, deliver: Callable, events: list) -> int:
+    """Decode the leading run of plain MAVLink 2 frames of the hot types in
+    ``data``, handing each to ``deliver(mid, msg, src, comp, events)``; return
+    the offset of the first byte it does not handle (a frame start of another
+    type, a signed frame, a bad CRC, a cut frame, junk: pymavlink takes over
+    from there)."""
+    i, end_all = 0, len(data)
+    fast, crc, unpack = FAST, crc16, UNPACK
+    while i + 12 <= end_all and data[i] == 0xFD and data[i + 2] == 0:  # magic, incompat_flags 0
+        mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        spec = fast.get(mid)
+        if spec is None:
+            break
+        plen = data[i + 1]
+        end = i + 12 + plen
+        if end > end_all:
+            break
+        cls, size, extra = spec
+        if crc(data[i + 1 : end - 2] + extra) != data[end - 2] | (data[end - 1] << 8):
+            break
+        payload = data[i + 10 : end - 2]
+        if plen < size:
+            payload += bytes(size - plen)  # MAVLink 2 trailing-zero truncation
+        elif plen > size:
+            payload = payload[:size]  # as pymavlink: bytes past the known fields are ignored
+        deliver(mid, cls._make(unpack[mid](payload)), data[i + 5], data[i + 6], events)
+        i = end
+    return i
+
+
+def pack_fast(mav, msgtype, wire_values) -> bytes:
+    """The frame pymavlink's ``msg.pack(mav)`` makes for a fast-path type
+    (MAVLink 2, trailing zeros of the payload stripped, at least one byte kept,
+    CRC with crc_extra), built with struct; advances ``mav.seq``. The caller
+    checks that ``mav`` does not sign."""
+    payload = msgtype.unpacker.pack(*wire_values).rstrip(b"\0") or b"\0"
+    mid = msgtype.id
+    head = HEADER_V2.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+    mav.seq = (mav.seq + 1) % 256
+    body = head + payload
+    return body + CRC.pack(crc16(body[1:] + FAST[mid][2]))
