@@ -5,7 +5,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out/demo
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test bench results clean venv
 
 venv: $(STAMP)
 
@@ -23,6 +23,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VPY) bench/fuzzy_engine.py
+
+# Rerun every benchmark and rewrite the generated part of docs/results.md (RESULTS_ARGS=--quick: smoke run).
+results: $(STAMP)
+	$(VPY) bench/results.py $(RESULTS_ARGS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
