@@ -26,6 +26,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -190,8 +191,9 @@ def render_heldout(data: dict) -> str:
     return f"{len(data['cases'])} cases: {', '.join(data['cases'])}\n\n" + table(head, rows)
 
 
-def section(job: Job, command: str, when: str, commit: str, body: str) -> str:
-    return f"### {job.title}\n\n`{command}` ({when}, commit {commit})\n\n{body}\n"
+def section(job: Job, command: str, when: str, commit: str, body: str, wall_s: float | None = None) -> str:
+    took = "" if wall_s is None else f", {wall_s:.0f} s wall"
+    return f"### {job.title}\n\n`{command}` ({when}, commit {commit}{took})\n\n{body}"
 
 
 def replace_generated(doc: str, generated: str) -> str:
@@ -230,13 +232,13 @@ JOBS = (
         (GCS, "explore", "--scenario", "deploy/scenarios/explore_300.toml", "--out", "{out}", "--no-figures"),
         (GCS, "explore", "--scenario", "deploy/scenarios/explore_300.toml", "--out", "{out}", "--no-figures",
          "--max-time-s", "60"), render_explore, json_file="metrics.json"),
-    Job("explore_mined", "Mined field, 50 seeded worlds, three rovers",
+    Job("explore_mined", "Mined field: seeded worlds, three rovers, v_d = 2 m/s",
         (PY, "-m", "gcs.lab.explore_cases", "mined", "--worlds", "50"),
         (PY, "-m", "gcs.lab.explore_cases", "mined", "--worlds", "2"), render_key_values),
-    Job("explore_detour", "GA detour vs repulsion alone (20 worlds, every obstacle known beforehand)",
+    Job("explore_detour", "GA detour vs repulsion alone (seeded worlds, every obstacle known beforehand)",
         (PY, "-m", "gcs.lab.explore_cases", "detour", "--worlds", "20"),
         (PY, "-m", "gcs.lab.explore_cases", "detour", "--worlds", "2"), render_detour),
-    Job("heldout", "Held-out comparison of gain files (9 cases, exact engine, full durations)",
+    Job("heldout", "Held-out comparison of gain files (exact engine, full durations)",
         (PY, "-m", "gcs.lab.heldout", "--criterion", "itae", "deploy/gains/paper50.toml",
          "deploy/gains/fleet.toml", "deploy/gains/tuned.toml", "--json", "{out}/heldout.json"),
         None, render_heldout, json_file="heldout.json"),
@@ -253,16 +255,16 @@ def argv_for(args: tuple[str, ...], out: Path) -> list[str]:
     return argv
 
 
-def shown(args: tuple[str, ...]) -> str:
-    """The command as a user types it from the repository root (scratch dirs shown as out/results/...)."""
-    return shlex.join(args).replace("{out}", "out/results")
+def shown(args: tuple[str, ...], name: str) -> str:
+    """The command as a user types it from the repository root (the scratch dir shown as out/results/NAME)."""
+    return shlex.join(a.replace("{out}", f"out/results/{name}") for a in args)
 
 
 def run_job(job: Job, args: tuple[str, ...], scratch: Path) -> str:
     """Run one job; return its Markdown body (or a FAILED note)."""
     out = scratch / job.name
     out.mkdir(parents=True, exist_ok=True)
-    print(f"results: {job.name}: {shown(args)}", file=sys.stderr, flush=True)
+    print(f"results: {job.name}: {shown(args, job.name)}", file=sys.stderr, flush=True)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     p = subprocess.run(argv_for(args, out), cwd=ROOT, env=env, capture_output=True, text=True)
     if p.returncode != 0:
@@ -294,16 +296,17 @@ def generate(jobs, quick: bool, scratch: Path, commit: str) -> tuple[str, int]:
     for job in jobs:
         args = job.quick if quick else job.full
         if args is None:
-            parts.append(f"### {job.title}\n\nskipped in --quick (`{shown(job.full)}`)\n")
+            parts.append(f"### {job.title}\n\nskipped in --quick (`{shown(job.full, job.name)}`)")
             continue
         when = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        t0 = time.monotonic()
         try:
             body = run_job(job, args, scratch)
         except (ResultsError, OSError, ValueError, KeyError) as exc:
             failed += 1
             body = f"FAILED: {exc}"
-        parts.append(section(job, shown(args), when, commit, body))
-    return "\n".join(parts), failed
+        parts.append(section(job, shown(args, job.name), when, commit, body, time.monotonic() - t0))
+    return "\n\n".join(parts), failed
 
 
 def main(argv=None) -> int:

@@ -136,3 +136,20 @@ def test_the_real_document_has_the_markers_and_names_the_command():
     text = (ROOT / "docs" / "results.md").read_text()
     R.replace_generated(text, "")
     assert "make results" in text
+
+
+def test_shown_names_the_scratch_dir_without_quotes():
+    cmd = R.shown(("gcs", "explore", "--scenario", "deploy/scenarios/map_small.toml", "--out", "{out}"), "small")
+    assert cmd == "gcs explore --scenario deploy/scenarios/map_small.toml --out out/results/small"
+
+
+def test_keep_markdown_appends_the_commands_own_table_and_sections_are_separated(tmp_path):
+    out = "| scenario | IAE |\n|---|---|\n| paper | 12420 |\n" + json.dumps({"paper/baseline": {
+        "settling_time_s": 228.5, "max_rms_pct": 0.0}})
+    code = f"print({out!r})"
+    job = R.Job("ctl", "Closed loop", ("python", "-c", code), None, R.render_controllers, keep_markdown=True)
+    text, failed = R.generate((job,), quick=False, scratch=tmp_path, commit="abc1234")
+    assert failed == 0
+    assert "| paper | baseline | 228.5 | 0 |" in text
+    assert text.rindex("| paper | 12420 |") > text.index("| paper | baseline |")  # after the JSON table
+    assert "abc1234.\n\n### Closed loop\n\n`python -c" in text
