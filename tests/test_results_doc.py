@@ -153,3 +153,11 @@ def test_keep_markdown_appends_the_commands_own_table_and_sections_are_separated
     assert "| paper | baseline | 228.5 | 0 |" in text
     assert text.rindex("| paper | 12420 |") > text.index("| paper | baseline |")  # after the JSON table
     assert "abc1234.\n\n### Closed loop\n\n`python -c" in text
+
+
+def test_readme_stays_a_short_guide_that_points_at_the_results():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) < 250
+    assert "make test" in text and "make results" in text and "docs/results.md" in text
+    for link in ("docs/results.md", "docs/architecture.md", "docs/tuning.md"):
+        assert (ROOT / link).is_file(), link
