@@ -58,7 +58,9 @@ def run_command(a) -> int:
 
 
 def build(scenario_path: Path, state_path: Path | None, fresh: bool, detour: bool):
-    from gcs.lab.explore import ExploreLoop, GADetour, Polyline, explore_config, formation_swath, sweep_path
+    from gcs.control.lawnmower import formation_swath, sweep_path
+    from gcs.control.polyline import Polyline
+    from gcs.lab.explore import ExploreLoop, GADetour, explore_config
     from gcs.mapping import GridSpec, MapParams, OccupancyMap
     from gcs.mapping.store import MapStoreError, load_map
     from gcs.scenario import ScenarioError, load_scenario

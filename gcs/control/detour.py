@@ -17,12 +17,13 @@ Pure: the map layers and a seed are inputs; nothing here imports ``sim``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-__all__ = ["DetourParams", "ObstacleDistance", "blocked", "plan_detour"]
+__all__ = ["DetourParams", "ObstacleDistance", "local_obstacle_distance", "blocked", "path_blocked", "plan_detour"]
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,19 @@ class ObstacleDistance:
         return out
 
 
+def local_obstacle_distance(rock, mine, cell_size_m: float, centre_xy, reach_m: float,
+                            mine_extra_m: float = 0.0) -> ObstacleDistance:
+    """:class:`ObstacleDistance` over the window of map layers (rows = y, cols = x, origin (0, 0)) that
+    reaches reach_m around centre_xy (what a detour from there can get near), not the whole map."""
+    c = cell_size_m
+    half = int(math.ceil(reach_m / c))
+    lc = int(centre_xy[0] / c)
+    lr = int(centre_xy[1] / c)
+    c0, r0 = max(0, lc - half), max(0, lr - half)
+    sl = (slice(r0, lr + half), slice(c0, lc + half))
+    return ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), mine_extra_m)
+
+
 def _sample(pts: np.ndarray, step: float):
     """Points every ``step`` along polylines pts (P, K, 2); returns (P, S, 2) and lengths (P,)."""
     seg = np.diff(pts, axis=1)
@@ -97,6 +111,14 @@ def blocked(dist: ObstacleDistance, path_xy: np.ndarray, corridor_m: float) -> b
     if not dist.any or len(path_xy) == 0:
         return False
     return bool(np.min(dist(path_xy[:, 0], path_xy[:, 1])) < corridor_m)
+
+
+def path_blocked(dist: ObstacleDistance, path_point, s0: float, horizon_m: float, step_m: float,
+                 corridor_m: float) -> bool:
+    """True if a known obstacle lies within corridor_m of the path (path_point(s) -> (x, y)) sampled
+    every step_m over [s0, s0 + horizon_m)."""
+    ahead = np.stack(path_point(s0 + np.arange(0.0, horizon_m, step_m)), axis=1)
+    return blocked(dist, ahead, corridor_m)
 
 
 def plan_detour(start_xy, path_point, s0: float, dist: ObstacleDistance, params: DetourParams, seed: int,

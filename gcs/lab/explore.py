@@ -45,6 +45,7 @@ TOML (inside the scenario's free-form ``[world]`` section)::
 Everything else in ``[world]`` is the sim world (:func:`sim.world.world_from_toml`).
 """
 
+
 from __future__ import annotations
 
 import math
@@ -53,19 +54,28 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gcs.control.avoidance import AvoidanceParams, build_field, repulsion_components
+from gcs.control.avoidance import AvoidanceParams, blend, build_field, repulsion_components
+from gcs.control.brakes import nearest_obstacle_cells, obstacle_brake_cap, rover_brake_cap
+from gcs.control.detour import DetourParams, local_obstacle_distance, path_blocked, plan_detour
 from gcs.control.follower import RejoinParams, follower_step
 from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
-from gcs.control.leader import leader_step
 from gcs.control.gains import DEFAULT_GAINS
+from gcs.control.governor import (GovernorParams, known_obstacle_distance, path_turning, sensed_obstacle_distance,
+                                  slot_errors, speed_scale)
+from gcs.control.lawnmower import fillet, formation_swath, lawnmower, sweep_path
+from gcs.control.leader import leader_step
+from gcs.control.polyline import Polyline, splice
+from gcs.control.supervisor import Action, Event, Mode, check_events, escape_end_events, stall_events, transition
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.scenario import Scenario, ScenarioError
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
 from sim.sensors import DistanceFan, MineDetector, detect_mines, fan_scan, nearest_mine_reports
 from sim.world import World, WorldConfigError, signed_distance, world_from_toml
 
+# Polyline, formation_swath, lawnmower, fillet and sweep_path live in gcs.control (re-exported here)
 __all__ = ["ExploreConfig", "SensorConfig", "Polyline", "lawnmower", "formation_swath", "explore_config",
-           "tile_worlds", "ExploreLoop", "BatchResult", "fillet", "sweep_path"]
+           "tile_worlds", "ExploreLoop", "BatchResult", "fillet", "sweep_path", "GADetour"]
+
 
 
 # --------------------------------------------------------------------------- config
@@ -200,142 +210,6 @@ def explore_config(sc: Scenario, rng: np.random.Generator | None = None) -> tupl
     return world, cfg
 
 
-# --------------------------------------------------------------------------- paths
-
-
-class Polyline:
-    """A path through K >= 2 vertices; arc length s from the first vertex (vectorised point())."""
-
-    def __init__(self, pts) -> None:
-        p = np.asarray(pts, dtype=float).reshape(-1, 2)
-        keep = np.r_[True, np.hypot(*np.diff(p, axis=0).T) > 1e-9]
-        p = p[keep]
-        if len(p) < 2:
-            raise ValueError("Polyline needs >= 2 distinct vertices")
-        self.pts = p
-        seg = np.diff(p, axis=0)
-        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        self.seg_dir = seg / self.seg_len[:, None]
-        self.s_at = np.r_[0.0, np.cumsum(self.seg_len)]
-        self.length = float(self.s_at[-1])
-
-    def point(self, s):
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.s_at, s, side="right") - 1, 0, len(self.seg_len) - 1)
-        t = s - self.s_at[k]
-        return self.pts[k, 0] + t * self.seg_dir[k, 0], self.pts[k, 1] + t * self.seg_dir[k, 1]
-
-    def heading(self, s):
-        """Direction (rad) of the segment at arc length s (vectorised)."""
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.s_at, s, side="right") - 1, 0, len(self.seg_len) - 1)
-        return np.arctan2(self.seg_dir[k, 1], self.seg_dir[k, 0])
-
-    def turn_within(self, s, behind_m: float, ahead_m: float, step_m: float = 2.0) -> float:
-        """Largest heading change (rad) of the path within [s - behind_m, s + ahead_m] relative to its
-        heading at s."""
-        q = s + np.arange(-behind_m, ahead_m + 1e-9, step_m)
-        d = np.angle(np.exp(1j * (self.heading(q) - self.heading(s))))
-        return float(np.max(np.abs(d)))
-
-    def project_window(self, x, y, s_lo, s_hi):
-        """Closest path point with arc length in [s_lo, s_hi] (per point): returns (s, distance)."""
-        x = np.asarray(x, dtype=float)[:, None]
-        y = np.asarray(y, dtype=float)[:, None]
-        a = self.pts[None, :-1]
-        t = (x - a[..., 0]) * self.seg_dir[:, 0] + (y - a[..., 1]) * self.seg_dir[:, 1]
-        s = self.s_at[None, :-1] + np.clip(t, 0.0, self.seg_len)
-        s = np.clip(s, np.asarray(s_lo)[:, None], np.asarray(s_hi)[:, None])
-        px, py = self.point(s)
-        d = np.hypot(px - x, py - y)
-        k = np.argmin(d, axis=1)
-        i = np.arange(len(k))
-        return s[i, k], d[i, k]
-
-    def distance(self, x, y):
-        """Distance from points (N,) to the whole path."""
-        n = np.size(x)
-        return self.project_window(np.ravel(x), np.ravel(y), np.zeros(n), np.full(n, self.length))[1]
-
-
-def formation_swath(offsets_y, detector_radius_m: float) -> float:
-    """Width swept by the formation's mine detectors across its direction of travel (contiguous discs)."""
-    oy = np.sort(np.asarray(offsets_y, dtype=float))
-    gaps = np.diff(oy)
-    if np.any(gaps > 2 * detector_radius_m):
-        # discs do not overlap: only the widest contiguous band counts
-        return 2 * detector_radius_m
-    return float(oy[-1] - oy[0] + 2 * detector_radius_m)
-
-
-def lawnmower(area, swath_m: float, overlap: float, turn_margin_m: float = 0.0) -> np.ndarray:
-    """Boustrophedon waypoints over area (x0, y0, x1, y1): lanes along x, spacing swath*(1 - overlap)."""
-    x0, y0, x1, y1 = area
-    spacing = swath_m * (1.0 - overlap)
-    h = y1 - y0
-    n = max(1, int(math.ceil((h - swath_m) / spacing)) + 1) if h > swath_m else 1
-    ys = y0 + swath_m / 2 + np.arange(n) * spacing
-    ys = np.minimum(ys, y1 - swath_m / 2) if h > swath_m else np.full(n, (y0 + y1) / 2)
-    pts = []
-    xa, xb = x0 + turn_margin_m, x1 - turn_margin_m
-    for i, yl in enumerate(ys):
-        a, b = (xa, xb) if i % 2 == 0 else (xb, xa)
-        pts += [(a, yl), (b, yl)]
-    return np.array(pts)
-
-
-def fillet(pts, radius_m: float, step_rad: float = math.radians(10.0)) -> np.ndarray:
-    """Replace every interior corner of a polyline by a circular arc of radius_m (clipped to half the
-    shorter adjacent segment), sampled every step_rad. A lawnmower's two 90 deg corners a lane spacing
-    apart become a semicircle when radius_m >= spacing / 2."""
-    p = np.asarray(pts, dtype=float)
-    if radius_m <= 0 or len(p) < 3:
-        return p
-    out = [p[0]]
-    for i in range(1, len(p) - 1):
-        a, b, c = p[i - 1], p[i], p[i + 1]
-        u, w = b - a, c - b
-        lu, lw = np.hypot(*u), np.hypot(*w)
-        if lu < 1e-9 or lw < 1e-9:
-            continue
-        u, w = u / lu, w / lw
-        turn = math.atan2(u[0] * w[1] - u[1] * w[0], u @ w)
-        if abs(turn) < 1e-6:
-            out.append(b)
-            continue
-        half = abs(turn) / 2
-        r = min(radius_m, 0.5 * min(lu, lw) / math.tan(half))
-        t = r * math.tan(half)                       # tangent length from the corner
-        p0 = b - u * t
-        side = 1.0 if turn > 0 else -1.0
-        ctr = p0 + side * r * np.array([-u[1], u[0]])
-        a0 = math.atan2(p0[1] - ctr[1], p0[0] - ctr[0])
-        n = max(2, int(math.ceil(abs(turn) / step_rad)) + 1)
-        ang = a0 + side * np.linspace(0.0, abs(turn), n)
-        out.extend(np.stack([ctr[0] + r * np.cos(ang), ctr[1] + r * np.sin(ang)], axis=1))
-    out.append(p[-1])
-    return np.array(out)
-
-
-def sweep_path(area, swath_m: float, overlap: float, turn_margin_m: float, start_xy, *,
-               perimeter: bool = True, corner_radius_m: float = 0.0) -> np.ndarray:
-    """The exploration path: from start_xy, one counter-clockwise lap half a swath inside the area's
-    border (it sweeps the band the lane turn-arounds cannot), then a lawnmower over the area left
-    inside that band, every corner filleted with corner_radius_m. Vertices (K, 2)."""
-    x0, y0, x1, y1 = area
-    if not perimeter:
-        wps = lawnmower(area, swath_m, overlap, turn_margin_m=turn_margin_m)
-        return fillet(np.vstack([start_xy, wps]), corner_radius_m)
-    h = swath_m / 2
-    band = swath_m * (1.0 - overlap)
-    inner = (x0 + band, y0 + band, x1 - band, y1 - band)
-    wps = lawnmower(inner, swath_m, overlap, turn_margin_m=turn_margin_m)
-    sx, sy = start_xy
-    lap = [(sx, sy), (max(sx, x0 + h) + h, y0 + h), (x1 - h, y0 + h), (x1 - h, y1 - h), (x0 + h, y1 - h),
-           (x0 + h, wps[0, 1])]
-    return fillet(np.vstack([lap, wps]), corner_radius_m)
-
-
 # --------------------------------------------------------------------------- tiling
 
 
@@ -429,7 +303,10 @@ class ExploreLoop:
         self.ctrl = FuzzyFormationController(sc.formation(), gains, surface=True, rejoin=rejoin)
         self._formation0 = self.ctrl.formation
         self._off = np.stack([self._formation0.offsets_x, self._formation0.offsets_y])   # (2, R)
-        self.governed = cfg.slow_speed_m_s > 0 or cfg.turn_speed_m_s > 0 or cfg.wait_slot_error_m > 0
+        self.governor = GovernorParams(slow_speed_m_s=cfg.slow_speed_m_s, slow_near_m=cfg.slow_near_m,
+                                       slow_far_m=cfg.slow_far_m, turn_speed_m_s=cfg.turn_speed_m_s,
+                                       wait_slot_error_m=cfg.wait_slot_error_m)
+        self.governed = self.governor.active
         self.v_scale = np.ones(len(worlds))
         self.state = self.ctrl.initial_state(self.B)
         if starts is None:
@@ -468,12 +345,18 @@ class ExploreLoop:
         self.aoi_mask = ((cc[:, None] >= ay0) & (cc[:, None] < ay1)) & ((cc[None, :] >= ax0) & (cc[None, :] < ax1))
         self.aoi_cells = max(1, int(self.aoi_mask.sum()))
         self.detour = detour
-        self.detour_until = np.full(self.B, -np.inf)   # s on the main path where the detour rejoins
         self.detour_checked_at = np.full(self.B, -np.inf)
         self.detours_planned = 0
-        self.escaping = np.zeros(self.B, dtype=bool)    # following a stall-escape detour
+        self.mode = np.full(self.B, Mode.FOLLOW, dtype=np.int8)   # detour / stall-escape supervisor state
         self.escape_end = np.full(self.B, np.inf)       # arc length on paths[b] where that detour rejoins
-        # scores
+        self._init_scores(record_every)
+        self.last_changes = []
+        # fault knob: f(rng, ranges (N, beams), det (detected, fwd, right)) -> same, corrupted copies
+        self.sensor_faults = sensor_faults
+
+    # ------------------------------------------------------------------ helpers
+
+    def _init_scores(self, record_every: int) -> None:
         B, R = self.B, self.R
         self.min_rock = np.full(B, np.inf)
         self.min_mine = np.full(B, np.inf)
@@ -492,11 +375,28 @@ class ExploreLoop:
         self.record_every = record_every
         self.cov_t, self.cov_hist, self.track = [], [], []
         self.time_to_target = np.full(B, np.nan)
-        self.last_changes = []
-        # fault knob: f(rng, ranges (N, beams), det (detected, fwd, right)) -> same, corrupted copies
-        self.sensor_faults = sensor_faults
 
-    # ------------------------------------------------------------------ helpers
+
+    @property
+    def escaping(self) -> np.ndarray:
+        """(B,) bool: following a stall-escape detour."""
+        return self.mode == Mode.ESCAPE
+
+    def _nearest_cells(self) -> dict:
+        """Centres of the nearest rock / mine cell of the GCS map to every rover: kind -> (cx, cy) (B, R),
+        NaN where the map holds none."""
+        out = {k: (np.full((self.B, self.R), np.nan), np.full((self.B, self.R), np.nan)) for k in ("rock", "mine")}
+        for b, f in enumerate(self.fields):
+            if f is not None:
+                for k, (cx, cy) in nearest_obstacle_cells(f, self.x[b], self.y[b]).items():
+                    out[k][0][b], out[k][1][b] = cx, cy
+        return out
+
+    def slot_errors(self) -> np.ndarray:
+        """(B, R) distance of every rover from its formation slot (0 for the leader)."""
+        return slot_errors(self.x, self.y, self.th, *self._off)
+
+
     def _project(self, s_lo, s_hi):
         xs, ys = self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1]
         s = np.empty(self.B)
@@ -511,31 +411,6 @@ class ExploreLoop:
                                 self.s_main[b:b + 1] + 3 * self.cfg.lookahead_m + 40.0)
                for b, p in enumerate(self.main_paths)]
         return np.array([o[0][0] for o in out]), np.array([o[1][0] for o in out])
-
-    def _known_distance(self, b: int) -> np.ndarray:
-        """Distance (m) from each rover of world b to the nearest rock / mine cell of the GCS map (R,)."""
-        f = self.fields[b]
-        out = np.full(self.R, np.inf)
-        if f is None:
-            return out
-        c = f.cell_size_m
-        x, y = self.x[b], self.y[b]
-        col = np.clip(np.floor((x - f.origin_x_m) / c), 0, f.shape[1] - 1).astype(np.intp)
-        row = np.clip(np.floor((y - f.origin_y_m) / c), 0, f.shape[0] - 1).astype(np.intp)
-        for idx in (f.rock_idx, f.mine_idx):
-            if idx is not None:
-                cx = f.origin_x_m + (idx[1, row, col] + 0.5) * c
-                cy = f.origin_y_m + (idx[0, row, col] + 0.5) * c
-                out = np.minimum(out, np.hypot(x - cx, y - cy) - 0.5 * c)
-        return out
-
-    def slot_errors(self) -> np.ndarray:
-        """(B, R) distance of every rover from its formation slot (0 for the leader)."""
-        c, sn = np.cos(self.th[:, :1]), np.sin(self.th[:, :1])
-        ox, oy = self._off
-        sx = self.x[:, :1] + c * ox - sn * oy
-        sy = self.y[:, :1] + sn * ox + c * oy
-        return np.hypot(self.x - sx, self.y - sy)
 
     def _governed_step(self, rx, ry, v_lead):
         """FuzzyFormationController.step with the leader at speed v_lead (B,) instead of v_d.
@@ -560,79 +435,47 @@ class ExploreLoop:
         return (np.concatenate([v1, v2], axis=1), np.concatenate([w1, w2], axis=1),
                 FormationState(ls, fs))
 
-    def _speed_scale(self, ranges) -> np.ndarray:
-        """Speed governor: v_d share per world (B,) from obstacles (map + live fan), turns and slot errors."""
-        cfg = self.cfg
-        vd = float(np.max(self._formation0.v_d))
-        v = np.full(self.B, vd)
-        if cfg.slow_speed_m_s > 0:
-            r = np.where(np.isfinite(ranges) & (ranges > 0)
-                         & (ranges < self.fan.max_range_m - self.avoid.sensor_max_range_margin_m), ranges, np.inf)
-            # returns from the area's own walls are not obstacles (the GCS knows where the border is)
-            a = self.th[:, :, None] + self.fan.beam_angles_rad[None, None, :]
-            rf = np.where(np.isfinite(r), r, 0.0)
-            hx = self.x[:, :, None] - self.origin[:, :1, None] + rf * np.cos(a)
-            hy = self.y[:, :, None] - self.origin[:, 1:, None] + rf * np.sin(a)
-            wall = np.minimum(np.minimum(hx, self.size - hx), np.minimum(hy, self.size - hy)) < 1.0
-            r = np.where(wall, np.inf, r)
-            d = r.min(axis=(1, 2))
-            d = np.minimum(d, [self._known_distance(b).min() for b in range(self.B)])
-            k = np.clip((d - cfg.slow_near_m) / (cfg.slow_far_m - cfg.slow_near_m), 0.0, 1.0)
-            v = np.minimum(v, cfg.slow_speed_m_s + (vd - cfg.slow_speed_m_s) * k)
-        if cfg.turn_speed_m_s > 0:
+
+    def _speed_scale(self, ranges, cells) -> np.ndarray:
+        """Speed governor inputs (map + live fan, turns ahead, slot errors) -> v_d share per world (B,)."""
+        gp = self.governor
+        obstacle = turning = slot = None
+        if gp.slow_speed_m_s > 0:
+            usable = self.fan.max_range_m - self.avoid.sensor_max_range_margin_m
+            sensed = sensed_obstacle_distance(self.x, self.y, self.th, ranges, self.fan.beam_angles_rad, usable,
+                                              self.origin, self.size)
+            known = known_obstacle_distance(self.x, self.y, cells, self.cfg.cell_size_m)
+            obstacle = np.minimum(sensed, known.min(axis=1))
+        if gp.turn_speed_m_s > 0:
             behind = float(np.max(np.abs(self._off[0]))) + 2.0
-            turning = np.array([p.turn_within(si, behind, cfg.slow_far_m) > math.radians(15.0)
-                                for p, si in zip(self.paths, self.s)])
-            v = np.where(turning, np.minimum(v, cfg.turn_speed_m_s), v)
-        if cfg.wait_slot_error_m > 0 and self.R > 1:
-            e = self.slot_errors()[:, 1:].max(axis=1)
-            w = cfg.wait_slot_error_m
-            v = np.minimum(v, vd * np.clip(1.0 - (e - w) / (2.0 * w), 0.3, 1.0))
-        return np.clip(v / vd, 0.05, 1.0)
+            turning = path_turning(self.paths, self.s, behind, self.cfg.slow_far_m)
+        if gp.wait_slot_error_m > 0:
+            slot = self.slot_errors()[:, 1:].max(axis=1) if self.R > 1 else np.zeros(self.B)
+        return speed_scale(float(np.max(self._formation0.v_d)), gp, obstacle_m=obstacle, turning=turning,
+                           slot_error_m=slot)
 
-    def _rover_brake(self, vb: np.ndarray) -> np.ndarray:
-        """Cap each rover's speed (B, R) so that its closing speed on every other rover ahead of it stays
-        below sqrt(2 a (gap - rover_brake_gap_m)), with the other rover's current velocity."""
-        a = 0.8 * self.limits.max_accel
-        dx = self.x[:, None, :] - self.x[:, :, None]          # [b, i, j]: from i to j
-        dy = self.y[:, None, :] - self.y[:, :, None]
-        d = np.hypot(dx, dy)
-        dn = np.where(d > 0, d, 1.0)
-        ux, uy = dx / dn, dy / dn
-        cos_i = np.cos(self.th)[:, :, None] * ux + np.sin(self.th)[:, :, None] * uy   # i's heading towards j
-        away_j = self.v[:, None, :] * (np.cos(self.th)[:, None, :] * ux + np.sin(self.th)[:, None, :] * uy)
-        gap = d - 2 * self.cfg.rover_radius_m - self.cfg.rover_brake_gap_m
-        allowed = np.sqrt(2 * a * np.maximum(gap, 0.0)) - a * self.dt + away_j     # i's speed towards j
-        cap = np.where((cos_i > 0.05) & (d > 0), np.maximum(allowed, 0.0) / np.maximum(cos_i, 0.05), np.inf)
-        cap[:, np.arange(self.R), np.arange(self.R)] = np.inf
-        return np.minimum(vb, cap.min(axis=2))
+    def _brake(self, vb: np.ndarray, cells) -> np.ndarray:
+        """Stopping-distance caps (B, R) towards the other rovers and the nearest rock / mine cell of the map."""
+        cfg, rr = self.cfg, self.cfg.rover_radius_m
+        kw = dict(max_accel_m_s2=self.limits.max_accel, dt_s=self.dt)
+        if cfg.rover_brake and self.R > 1:
+            vb = np.minimum(vb, rover_brake_cap(self.x, self.y, self.th, self.v, rover_radius_m=rr,
+                                                gap_m=cfg.rover_brake_gap_m, **kw))
+        if cfg.obstacle_brake:
+            g = cfg.obstacle_brake_gap_m
+            # distance to a rock cell's edge, to a mine cell's centre
+            stop = {"rock": 0.5 * cfg.cell_size_m + rr + g, "mine": rr + g}
+            for k, (cx, cy) in cells.items():
+                vb = np.minimum(vb, obstacle_brake_cap(self.x, self.y, self.th, cx, cy, stop_m=stop[k], **kw))
+        return vb
 
-    def _obstacle_brake(self, vb: np.ndarray) -> np.ndarray:
-        """Cap each rover's speed (B, R) so that its speed towards the nearest rock cell and the nearest
-        mine cell of the map stays below sqrt(2 a (distance - rover radius - obstacle_brake_gap_m)), distance to
-        the rock cell's edge, to the mine cell's centre."""
-        a = 0.8 * self.limits.max_accel
-        out = vb.copy()
-        g = self.cfg.obstacle_brake_gap_m
-        for b in range(self.B):
-            f = self.fields[b]
-            if f is None:
-                continue
-            c = f.cell_size_m
-            x, y, th = self.x[b], self.y[b], self.th[b]
-            col = np.clip(np.floor((x - f.origin_x_m) / c), 0, f.shape[1] - 1).astype(np.intp)
-            row = np.clip(np.floor((y - f.origin_y_m) / c), 0, f.shape[0] - 1).astype(np.intp)
-            for idx, stop in ((f.rock_idx, 0.5 * c + self.cfg.rover_radius_m + g), (f.mine_idx, self.cfg.rover_radius_m + g)):
-                if idx is None:
-                    continue
-                dx = f.origin_x_m + (idx[1, row, col] + 0.5) * c - x
-                dy = f.origin_y_m + (idx[0, row, col] + 0.5) * c - y
-                d = np.hypot(dx, dy)
-                cos_i = (np.cos(th) * dx + np.sin(th) * dy) / np.where(d > 0, d, 1.0)
-                allowed = np.maximum(np.sqrt(2 * a * np.maximum(d - stop, 0.0)) - a * self.dt, 0.0)
-                cap = np.where(cos_i > 0.05, allowed / np.maximum(cos_i, 0.05), np.inf)
-                out[b] = np.minimum(out[b], cap)
-        return out
+
+    def local_distance(self, b: int, p: DetourParams):
+        """Map distance of world b around its leader, as far as a detour with params p can reach."""
+        rock, mine, _ = self.tile_layers(b)
+        start = (self.x[b, 0] - self.origin[b, 0], self.y[b, 0] - self.origin[b, 1])
+        return local_obstacle_distance(rock, mine, self.cfg.cell_size_m, start, p.horizon_m + p.max_offset_m + 10.0,
+                                       p.mine_extra_m)
 
     def tile_layers(self, b: int):
         c0, r0 = self.cell0[b]
@@ -716,27 +559,13 @@ class ExploreLoop:
             self._mark_dirty(c)
         return r_map.reshape(self.B, self.R, -1), changes
 
-    def step(self):
-        """Advance one dt. Returns the non-empty CellChanges of this step (in seq order)."""
+
+    def _repulsion(self, ranges, damp):
+        """Avoidance per tile (own map field and border): repulsion (B, R, 2) capped, and the size of its
+        hard part (rock + mine + sensor) (B, R). damp (B,): the leader's obstacle push is cut to
+        ESCAPE_PUSH_SHARE (following a stall-escape detour planned with clearance on this very map, so
+        that the push no longer balances the pull along the detour)."""
         B, R = self.B, self.R
-        ranges, changes = self.sense_and_map()
-        self._build_fields()
-        # leader reference on its path
-        la = self.cfg.lookahead_m
-        s, cross = self._project(self.s - 1.0, self.s + 3 * la)
-        self.s = np.maximum(self.s, s)
-        sm, _ = self._project_main()
-        self.s_main = np.maximum(self.s_main, sm)
-        if self.detour is not None:
-            self.detour.update(self)
-        ref = np.array([p.point(si + la) for p, si in zip(self.paths, self.s)])
-        rx, ry = ref[:, 0] + self.origin[:, 0], ref[:, 1] + self.origin[:, 1]
-        if self.governed:
-            self.v_scale = self._speed_scale(ranges)
-            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
-        else:
-            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
-        # avoidance, per tile (own map field and border)
         rep = np.zeros((B, R, 2))
         hard = np.zeros((B, R))
         for b in range(B):
@@ -746,9 +575,7 @@ class ExploreLoop:
             if self.n_tile > self.window_cells:
                 comps["border"] = repulsion_components(self.border_fields[b], self.x[b], self.y[b], self.th[b],
                                                        self.avoid)["border"]
-            if self.escaping[b]:
-                # following a stall-escape detour planned with clearance on this very map: the leader's
-                # obstacle push is damped so that it no longer balances the pull along the detour
+            if damp[b]:
                 for k in ("rock", "mine", "sensor"):
                     comps[k] = comps[k] * np.r_[ESCAPE_PUSH_SHARE, np.ones(R - 1)][:, None]
             tot = sum(comps.values())
@@ -757,24 +584,46 @@ class ExploreLoop:
             rep[b] = tot * np.where(n > capv, capv / np.maximum(n, 1e-12), 1.0)[:, None]
             h = comps["rock"] + comps["mine"] + comps["sensor"]
             hard[b] = np.hypot(h[:, 0], h[:, 1])
-        from gcs.control.avoidance import blend
-        goal = None
+        return rep, hard
+
+    def _reference(self):
+        """Leader progress along its path and main path; the supervisor; the reference point (B,) x 2."""
+        la = self.cfg.lookahead_m
+        s, cross = self._project(self.s - 1.0, self.s + 3 * la)
+        self.s = np.maximum(self.s, s)
+        sm, _ = self._project_main()
+        self.s_main = np.maximum(self.s_main, sm)
+        if self.detour is not None:
+            self.detour.update(self)
+        ref = np.array([p.point(si + la) for p, si in zip(self.paths, self.s)])
+        return ref[:, 0] + self.origin[:, 0], ref[:, 1] + self.origin[:, 1], cross
+
+    def step(self):
+        """Advance one dt. Returns the non-empty CellChanges of this step (in seq order)."""
+        B, R = self.B, self.R
+        ranges, changes = self.sense_and_map()
+        self._build_fields()
+        rx, ry, cross = self._reference()
+        cells = self._nearest_cells() if (self.cfg.obstacle_brake or self.governor.slow_speed_m_s > 0) else {}
+        if self.governed:
+            self.v_scale = self._speed_scale(ranges, cells)
+            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
+        else:
+            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
+        rep, hard = self._repulsion(ranges, self.mode == Mode.ESCAPE)
         # the escape ends where its detour rejoins the main path (paths[b] is detour + rest of the mission)
-        esc = self.escaping & (self.s < self.escape_end - 0.5)
-        self.escaping &= esc
+        _, self.mode = transition(self.mode, escape_end_events(self.mode, self.s, self.escape_end))
+        goal = None
+        esc = self.mode == Mode.ESCAPE
         if esc.any():       # leaving a trap: the leader's v_cmd points at its reference on the detour
             goal = np.full((B, R), np.nan)
             goal[esc, 0] = np.arctan2(ry - self.y[:, 0], rx - self.x[:, 0])[esc]
             goal = goal.ravel()
         vb, wb = blend(v.ravel(), w.ravel(), self.th.ravel(), rep.reshape(-1, 2), self.avoid, goal)
-        vb, wb = vb.reshape(B, R), wb.reshape(B, R)
-        if self.cfg.rover_brake and R > 1:
-            vb = self._rover_brake(vb)
-        if self.cfg.obstacle_brake:
-            vb = self._obstacle_brake(vb)
+        vb, wb = self._brake(vb.reshape(B, R), cells), wb.reshape(B, R)
         vb, wb = limit_command(vb, wb, self.v, self.limits, self.dt)
-        fin = self.done()                       # a finished formation stops where it is
-        vb[fin], wb[fin] = 0.0, 0.0
+        stop = self.done() | (self.mode == Mode.HOLD)   # a finished (or held) formation stops where it is
+        vb[stop], wb[stop] = 0.0, 0.0
         x0, y0 = self.x[:, 0].copy(), self.y[:, 0].copy()
         self.x, self.y, self.th = unicycle_step(self.x, self.y, self.th, vb, wb, self.dt)
         self.v = vb
@@ -864,17 +713,18 @@ class ExploreLoop:
         return self.result()
 
 
+
 class GADetour:
-    """Drives :func:`gcs.control.detour.plan_detour` inside :class:`ExploreLoop` (one formation at a time).
+    """Carries out the supervisor's actions (:mod:`gcs.control.supervisor`) inside :class:`ExploreLoop`
+    with the GA planner :func:`gcs.control.detour.plan_detour` (one formation at a time).
 
     Every ``check_every_m`` of leader progress, the next ``horizon_m`` of the current path is checked
     against the tile's known obstacles; if blocked, the path is replaced by the detour followed by the
-    rest of the main path.  Planned detours are kept in ``plans`` (world, time, waypoints, cost, straight cost).
+    rest of the path; a stalled leader gets a longer, wider escape detour back onto its main path.
+    Planned detours are kept in ``plans`` (world, time, waypoints, cost, straight cost).
     """
 
     def __init__(self, params=None, seed: int = 1, escape: bool = True) -> None:
-        from gcs.control.detour import DetourParams
-
         self.params = params or DetourParams()
         self.seed = seed
         self.escape = escape
@@ -882,79 +732,67 @@ class GADetour:
         self.escapes: list = []          # (world, time) of every stall escape
         self._prog_s = self._prog_t = None
 
+    def _plan(self, lp: "ExploreLoop", b: int, path: Polyline, s0: float, p: DetourParams, seed: int, dist=None):
+        start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
+        if dist is None:
+            dist = lp.local_distance(b, p)
+        wps, cost, straight = plan_detour(start, path.point, s0, dist, p, seed)
+        self.plans.append((b, lp.t, wps, cost, straight))
+        lp.detours_planned += 1
+        return wps
+
     def _escape(self, lp: "ExploreLoop", b: int) -> None:
         """Stalled (a potential-field trap): plan a longer, wider detour on the GCS map from where the
         leader is back onto its *main* path, and follow it."""
-        from gcs.control.detour import ObstacleDistance, plan_detour
-
         p = replace(self.params, horizon_m=self.params.escape_horizon_m, max_offset_m=self.params.escape_offset_m)
         path = lp.main_paths[b]
         s0 = float(lp.s_main[b])
-        if s0 + 0.5 * p.horizon_m >= path.length:
-            return
         p = replace(p, horizon_m=min(p.horizon_m, path.length - s0 - 1.0))
-        rock, mine, _ = lp.tile_layers(b)
-        c = lp.cfg.cell_size_m
-        half = int(math.ceil((p.horizon_m + p.max_offset_m + 10.0) / c))
-        lc = int((lp.x[b, 0] - lp.origin[b, 0]) / c)
-        lr = int((lp.y[b, 0] - lp.origin[b, 1]) / c)
-        c0, r0 = max(0, lc - half), max(0, lr - half)
-        sl = (slice(r0, lr + half), slice(c0, lc + half))
-        dist = ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), p.mine_extra_m)
-        start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
-        wps, cost, straight = plan_detour(start, path.point, s0, dist, p, self.seed + 1000 + len(self.plans))
-        self.plans.append((b, lp.t, wps, cost, straight))
+        wps = self._plan(lp, b, path, s0, p, self.seed + 1000 + len(self.plans))
         self.escapes.append((b, lp.t))
-        lp.detours_planned += 1
-        tail = np.array([pt for pt, s in zip(path.pts, path.s_at) if s > s0 + p.horizon_m + 1e-9])
-        lp.paths[b] = Polyline(np.vstack([wps, tail]) if len(tail) else wps)
+        lp.paths[b] = splice(wps, path, s0 + p.horizon_m)
         lp.s[b] = 0.0
         lp.detour_checked_at[b] = p.horizon_m * 0.5
-        lp.escaping[b] = True
         lp.escape_end[b] = Polyline(wps).length
 
-    def update(self, lp: "ExploreLoop") -> None:
-        from gcs.control.detour import ObstacleDistance, blocked, plan_detour
+    def _detour(self, lp: "ExploreLoop", b: int, dist) -> None:
+        """The path ahead is blocked: replace it by a detour followed by the rest of the current path."""
+        p = self.params
+        path, s0 = lp.paths[b], lp.s[b]
+        wps = self._plan(lp, b, path, s0, p, self.seed + len(self.plans), dist)
+        lp.paths[b] = splice(wps, path, s0 + p.horizon_m)
+        lp.s[b] = 0.0
+        lp.detour_checked_at[b] = 0.0 + p.horizon_m * 0.5   # re-check once half-way along the detour
 
+    def events(self, lp: "ExploreLoop"):
+        """This step's supervisor events (B,) and the map distance of every formation found blocked."""
         p = self.params
         if self._prog_s is None:
             self._prog_s, self._prog_t = lp.s_main.copy(), np.full(lp.B, lp.t)
-        fin = lp.done()
-        for b in range(lp.B):
-            if lp.s_main[b] > self._prog_s[b] + p.stall_progress_m or fin[b]:
-                self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
-            elif self.escape and lp.t - self._prog_t[b] > p.stall_s:
+        ev, self._prog_s, self._prog_t = stall_events(
+            lp.s_main, self._prog_s, self._prog_t, lp.t, lp.done(), [q.length for q in lp.main_paths],
+            stall_s=p.stall_s, stall_progress_m=p.stall_progress_m, escape_horizon_m=p.escape_horizon_m,
+            escape=self.escape)
+        chk, look = check_events(lp.s, lp.detour_checked_at, [q.length for q in lp.paths],
+                                 check_every_m=p.check_every_m, horizon_m=p.horizon_m)
+        look &= ev == Event.NONE                 # a stall comes first: no check in the same step
+        ev = np.where(ev == Event.NONE, chk, ev)
+        dists = {}
+        for b in np.flatnonzero(look):
+            dist = lp.local_distance(b, p)
+            if path_blocked(dist, lp.paths[b].point, lp.s[b], p.horizon_m, 0.5 * lp.cfg.cell_size_m, p.corridor_m):
+                ev[b], dists[b] = Event.BLOCKED, dist
+            else:
+                ev[b] = Event.CLEAR
+        return ev, dists
+
+    def update(self, lp: "ExploreLoop") -> None:
+        ev, dists = self.events(lp)
+        action, lp.mode = transition(lp.mode, ev)
+        for b in np.flatnonzero(action != Action.NONE):      # in world order: the plans' seeds depend on it
+            if action[b] == Action.MARK_CHECKED:
+                lp.detour_checked_at[b] = lp.s[b]
+            elif action[b] == Action.PLAN_DETOUR:
+                self._detour(lp, b, dists[b])
+            elif action[b] == Action.PLAN_ESCAPE:
                 self._escape(lp, b)
-                self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
-                continue
-            if lp.s[b] - lp.detour_checked_at[b] < p.check_every_m:
-                continue
-            lp.detour_checked_at[b] = lp.s[b]
-            path = lp.paths[b]
-            s0 = lp.s[b]
-            if s0 + p.horizon_m >= path.length:
-                continue
-            ahead = np.stack(path.point(s0 + np.arange(0.0, p.horizon_m, 0.5 * lp.cfg.cell_size_m)), axis=1)
-            rock, mine, _ = lp.tile_layers(b)
-            c = lp.cfg.cell_size_m
-            half = int(math.ceil((p.horizon_m + p.max_offset_m + 10.0) / c))
-            lc = int((lp.x[b, 0] - lp.origin[b, 0]) / c)
-            lr = int((lp.y[b, 0] - lp.origin[b, 1]) / c)
-            c0, r0 = max(0, lc - half), max(0, lr - half)
-            sl = (slice(r0, lr + half), slice(c0, lc + half))
-            dist = ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), p.mine_extra_m)
-            if not blocked(dist, ahead, p.corridor_m):
-                continue
-            start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
-            wps, c, c0 = plan_detour(start, path.point, s0, dist, p, self.seed + len(self.plans))
-            self.plans.append((b, lp.t, wps, c, c0))
-            lp.detours_planned += 1
-            s_end = s0 + p.horizon_m
-            rest = [v for v in path.pts if True]
-            tail = np.array([pt for pt, s in zip(path.pts, path.s_at) if s > s_end + 1e-9])
-            new = np.vstack([wps, tail]) if len(tail) else wps
-            lp.paths[b] = Polyline(new)
-            lp.s[b] = 0.0
-            lp.escaping[b] = False              # a regular detour replaces whatever was being followed
-            lp.detour_checked_at[b] = 0.0 + p.horizon_m * 0.5   # re-check once half-way along the detour
-            del rest
