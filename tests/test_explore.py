@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from gcs.control.detour import DetourParams, ObstacleDistance, plan_detour
-from gcs.lab.explore import Polyline, formation_swath, lawnmower
+from gcs.control.lawnmower import formation_swath, lawnmower
+from gcs.control.polyline import Polyline
 from gcs.lab.explore_cases import MINED_SCENARIO, map_accuracy, mined_loop, summary
 from gcs.mapping import occupancy as occ
 
@@ -144,3 +145,17 @@ def test_explore_does_not_pull_sim_into_the_core():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=os.path.dirname(os.path.dirname(__file__)))
     assert out.returncode == 0, out.stderr
+
+
+def test_a_formation_the_supervisor_holds_stops_and_the_others_go_on():
+    from gcs.control.supervisor import Mode
+
+    lp = mined_loop(2, detour=False)
+    for _ in range(20):
+        lp.step()
+    assert np.all(lp.v > 0.5)
+    lp.mode[1] = Mode.HOLD                      # e.g. after an input the supervisor table does not know
+    x1, y1 = lp.x[1].copy(), lp.y[1].copy()
+    lp.step()
+    assert np.all(lp.v[1] == 0.0) and np.array_equal(lp.x[1], x1) and np.array_equal(lp.y[1], y1)
+    assert np.all(lp.v[0] > 0.5) and lp.mode[1] == Mode.HOLD

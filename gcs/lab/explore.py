@@ -21,6 +21,13 @@ their slots relative to the leader as usual.  When map obstacles lie on the
 path ahead, an optional GA detour (:mod:`gcs.control.detour`) replaces the
 next stretch of path by planned waypoints.
 
+The controls are pure functions of gcs.control that this harness only wires to the plant:
+:mod:`~gcs.control.polyline` (path geometry), :mod:`~gcs.control.lawnmower` (sweep path),
+:mod:`~gcs.control.governor` (speed governor), :mod:`~gcs.control.brakes` (stopping-distance caps),
+:mod:`~gcs.control.supervisor` (the detour / stall-escape state table; :class:`GADetour` carries out
+its actions with the planner :mod:`~gcs.control.detour`).  They see the GCS map (avoidance fields
+built from the OccupancyMap layers), fan ranges and poses as arrays, never the true world.
+
 TOML (inside the scenario's free-form ``[world]`` section)::
 
     [world.explore]                       # all optional
