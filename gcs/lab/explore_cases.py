@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from gcs.lab.explore import ExploreConfig, ExploreLoop, GADetour, Polyline
+from gcs.control.polyline import Polyline
+from gcs.lab.explore import ExploreConfig, ExploreLoop, GADetour
 from gcs.scenario import scenario_from_dict
 from sim.world import RandomWorldSpec, World, random_world, signed_distance
 
