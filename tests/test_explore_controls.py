@@ -285,3 +285,24 @@ def test_check_and_escape_end_events():
     ev = sv.escape_end_events([sv.Mode.ESCAPE, sv.Mode.ESCAPE, sv.Mode.FOLLOW], np.array([9.6, 9.4, 50.0]),
                               np.array([10.0, 10.0, np.inf]))
     assert ev.tolist() == [sv.Event.ESCAPE_DONE, sv.Event.NONE, sv.Event.NONE]
+
+
+def test_escape_push_share_and_goal_heading():
+    mode = np.array([sv.Mode.FOLLOW, sv.Mode.ESCAPE])
+    share = sv.obstacle_push_share(mode, 3)
+    assert share.tolist() == [[1.0, 1.0, 1.0], [sv.ESCAPE_PUSH_SHARE, 1.0, 1.0]]
+    x, y = np.zeros((2, 3)), np.zeros((2, 3))
+    goal = sv.escape_goal_heading(mode, x, y, np.array([5.0, 0.0]), np.array([0.0, 5.0]))
+    assert goal[1, 0] == pytest.approx(math.pi / 2)
+    assert np.isnan(goal[0]).all() and np.isnan(goal[1, 1:]).all()
+    assert sv.escape_goal_heading(np.array([sv.Mode.FOLLOW] * 2), x, y, np.zeros(2), np.zeros(2)) is None
+
+
+def test_project_each_and_points_at_use_each_formations_own_path():
+    from gcs.control.polyline import points_at, project_each
+
+    paths = [Polyline([(0, 0), (100, 0)]), Polyline([(0, 0), (0, 100)])]
+    s, d = project_each(paths, np.array([10.0, 3.0]), np.array([2.0, 20.0]), np.zeros(2), np.array([50.0, 15.0]))
+    assert s.tolist() == [10.0, 15.0] and d == pytest.approx([2.0, math.hypot(3.0, 5.0)])
+    x, y = points_at(paths, np.array([7.0, 9.0]))
+    assert x.tolist() == [7.0, 0.0] and y.tolist() == [0.0, 9.0]

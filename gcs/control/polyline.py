@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Polyline", "splice"]
+__all__ = ["Polyline", "splice", "project_each", "points_at"]
 
 
 class Polyline:
@@ -76,3 +76,19 @@ def splice(waypoints, path: Polyline, s_rejoin: float) -> Polyline:
     wps = np.asarray(waypoints, dtype=float)
     tail = path.pts[path.s_at > s_rejoin + 1e-9]
     return Polyline(np.vstack([wps, tail]) if len(tail) else wps)
+
+
+def project_each(paths, x, y, s_lo, s_hi):
+    """Per formation b: the closest point of paths[b] to (x[b], y[b]) with arc length in
+    [s_lo[b], s_hi[b]]. Returns (s (B,), distance (B,))."""
+    s = np.empty(len(paths))
+    d = np.empty(len(paths))
+    for b, p in enumerate(paths):
+        s[b], d[b] = (a[0] for a in p.project_window(x[b:b + 1], y[b:b + 1], s_lo[b:b + 1], s_hi[b:b + 1]))
+    return s, d
+
+
+def points_at(paths, s):
+    """Per formation b: the point of paths[b] at arc length s[b]. Returns (x (B,), y (B,))."""
+    ref = np.array([p.point(si) for p, si in zip(paths, s)])
+    return ref[:, 0], ref[:, 1]

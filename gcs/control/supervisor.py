@@ -21,10 +21,15 @@ from enum import IntEnum
 import numpy as np
 
 __all__ = ["Mode", "Event", "Action", "TABLE", "transition", "stall_events", "check_events",
-           "escape_end_events", "ESCAPE_END_MARGIN_M"]
+           "escape_end_events", "obstacle_push_share", "escape_goal_heading", "ESCAPE_END_MARGIN_M",
+           "ESCAPE_PUSH_SHARE"]
 
 #: An escape ends this far before the end of its detour.
 ESCAPE_END_MARGIN_M = 0.5
+#: Share of the leader's obstacle push (rock, mine, sensor repulsion) kept while it follows a
+#: stall-escape detour: planned with clearance on this very map, the detour is trusted, and the full
+#: push would balance the pull along it (the trap it escapes from).
+ESCAPE_PUSH_SHARE = 0.3
 
 
 class Mode(IntEnum):
@@ -115,3 +120,23 @@ def escape_end_events(mode, s, escape_end_s):
     (escape_end_s on its current path, less ESCAPE_END_MARGIN_M), NONE elsewhere."""
     done = (np.asarray(mode) == Mode.ESCAPE) & ~(np.asarray(s) < np.asarray(escape_end_s) - ESCAPE_END_MARGIN_M)
     return np.where(done, Event.ESCAPE_DONE, Event.NONE).astype(np.int8)
+
+
+def obstacle_push_share(mode, n_rovers: int) -> np.ndarray:
+    """(B, R) factor on each rover's obstacle repulsion: ESCAPE_PUSH_SHARE for the leader (rover 0) of
+    an escaping formation, 1 elsewhere."""
+    share = np.ones((len(mode), n_rovers))
+    share[np.asarray(mode) == Mode.ESCAPE, 0] = ESCAPE_PUSH_SHARE
+    return share
+
+
+def escape_goal_heading(mode, x, y, ref_x, ref_y):
+    """(B, R) heading (rad) the avoidance blend must keep for each rover: for the leader of an escaping
+    formation, towards its reference point (ref_x, ref_y) (B,) on the escape detour; NaN (no goal)
+    elsewhere. None if no formation escapes."""
+    esc = np.asarray(mode) == Mode.ESCAPE
+    if not esc.any():
+        return None
+    goal = np.full(np.shape(x), np.nan)
+    goal[esc, 0] = np.arctan2(ref_y - y[:, 0], ref_x - x[:, 0])[esc]
+    return goal

@@ -71,8 +71,9 @@ from gcs.control.governor import (GovernorParams, known_obstacle_distance, path_
                                   slot_errors, speed_scale)
 from gcs.control.lawnmower import fillet, formation_swath, lawnmower, sweep_path
 from gcs.control.leader import leader_step
-from gcs.control.polyline import Polyline, splice
-from gcs.control.supervisor import Action, Event, Mode, check_events, escape_end_events, stall_events, transition
+from gcs.control.polyline import Polyline, points_at, project_each, splice
+from gcs.control.supervisor import (Action, Event, Mode, check_events, escape_end_events, escape_goal_heading,
+                                    obstacle_push_share, stall_events, transition)
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.scenario import Scenario, ScenarioError
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
@@ -248,9 +249,6 @@ EXPLORE_AVOIDANCE = AvoidanceParams(rock_margin_m=1.0, rock_influence_m=6.0, min
                                     border_influence_m=5.0)
 
 
-#: Share of the leader's obstacle push kept while it follows a stall-escape detour.
-ESCAPE_PUSH_SHARE = 0.3
-
 
 @dataclass
 class BatchResult:
@@ -273,6 +271,76 @@ class BatchResult:
     coverage_hist: np.ndarray   # (T, B)
     time_to_target_s: np.ndarray  # first time coverage >= target (nan if never)
     track: np.ndarray | None = None  # (T, B, R, 2) sampled positions (if recorded)
+
+
+class ExploreScores:
+    """Per-world scores of a run (B worlds of R rovers) against the true world: clearances and contacts
+    (rocks, mines, other rovers, the area's border), mines passed within detector range, and the
+    leader's avoidance episodes. The harness's only reader of the truth besides the simulated sensors;
+    nothing here feeds back into the control."""
+
+    def __init__(self, big: World, origin, size_m: float, rover_radius_m: float, B: int, R: int) -> None:
+        self.big, self.origin, self.size, self.rr, self.B, self.R = big, origin, size_m, rover_radius_m, B, R
+        self.min_rock = np.full(B, np.inf)
+        self.min_mine = np.full(B, np.inf)
+        self.min_rover = np.full(B, np.inf)
+        self.min_border = np.full(B, np.inf)
+        self.rock_contacts = np.zeros(B, dtype=int)
+        self.mine_contacts = np.zeros(B, dtype=int)
+        self.rover_contacts = np.zeros(B, dtype=int)
+        self.left_area = np.zeros(B, dtype=bool)
+        self.episodes: list[list] = [[] for _ in range(B)]   # [t_start, t_end, t_rejoined or nan, max cross]
+        self._open: list = [None] * B
+        self._mine_tree = cKDTree(big.mines) if len(big.mines) else None
+        self.mines_passed = np.zeros(len(big.mines), dtype=bool)   # came within detector range of a rover
+
+    def update(self, t_s: float, x, y, leader_avoiding, leader_cross_m, finished) -> None:
+        """After a step: poses (B, R); leader_avoiding (B,) bool, its distance to its main path (B,),
+        finished (B,) (a finished formation has stopped: no avoidance episode)."""
+        self._clearances(x, y)
+        self._episodes(t_s, leader_avoiding & ~finished, leader_cross_m)
+
+    def _clearances(self, x, y) -> None:
+        B, R, rr = self.B, self.R, self.rr
+        X, Y = x.ravel(), y.ravel()
+        dr = signed_distance(self.big, X, Y).reshape(B, R) - rr
+        self.min_rock = np.minimum(self.min_rock, dr.min(axis=1))
+        self.rock_contacts += (dr <= 0).any(axis=1)
+        if self._mine_tree is not None:
+            dm, _ = self._mine_tree.query(np.stack([X, Y], 1))
+            dm = dm.reshape(B, R)
+            self.min_mine = np.minimum(self.min_mine, dm.min(axis=1))
+            self.mine_contacts += (dm <= rr).any(axis=1)
+        lx, ly = x - self.origin[:, :1], y - self.origin[:, 1:]
+        db = np.minimum(np.minimum(lx, self.size - lx), np.minimum(ly, self.size - ly))
+        self.min_border = np.minimum(self.min_border, db.min(axis=1) - rr)
+        self.left_area |= (db <= 0).any(axis=1)
+        if R > 1:
+            dx = x[:, :, None] - x[:, None, :]
+            dy = y[:, :, None] - y[:, None, :]
+            d = np.hypot(dx, dy) + np.eye(R)[None] * 1e9
+            dmin = d.reshape(B, -1).min(axis=1)
+            self.min_rover = np.minimum(self.min_rover, dmin - 2 * rr)
+            self.rover_contacts += dmin <= 2 * rr
+
+    def _episodes(self, t_s: float, on, lcross) -> None:
+        """An episode opens when the leader's hard avoidance is on, ends when it is off, and counts as
+        rejoined when the leader is back within 1 m of its main path."""
+        for b in range(self.B):
+            ep = self._open[b]
+            if on[b]:
+                if ep is None or (ep[2] is not None and not math.isnan(ep[2])):
+                    ep = [t_s, t_s, math.nan, lcross[b]]
+                    self._open[b] = ep
+                    self.episodes[b].append(ep)
+                ep[1] = t_s
+                ep[2] = math.nan
+                ep[3] = max(ep[3], lcross[b])
+            elif ep is not None and math.isnan(ep[2]):
+                ep[3] = max(ep[3], lcross[b])
+                if lcross[b] <= 1.0:
+                    ep[2] = t_s
+                    self._open[b] = None
 
 
 class ExploreLoop:
@@ -330,11 +398,27 @@ class ExploreLoop:
         s, _ = self._project(np.zeros(self.B), np.full(self.B, 1e9))
         self.s = s
         self.s_main = s.copy()
+        self._init_fields(window_m, field_period_steps, swept_period_steps)
+        self._init_aoi(aoi)
+        self.detour = detour
+        self.detour_checked_at = np.full(self.B, -np.inf)
+        self.detours_planned = 0
+        self.mode = np.full(self.B, Mode.FOLLOW, dtype=np.int8)   # detour / stall-escape supervisor state
+        self.escape_end = np.full(self.B, np.inf)       # arc length on paths[b] where that detour rejoins
+        self._init_record(record_every)
+        self.last_changes = []
+        # fault knob: f(rng, ranges (N, beams), det (detected, fwd, right)) -> same, corrupted copies
+        self.sensor_faults = sensor_faults
+
+    # ------------------------------------------------------------------ helpers
+
+    def _init_fields(self, window_m: float, field_period_steps: int, swept_period_steps: int) -> None:
+        """Avoidance fields of the GCS map, one per tile (windowed around the formation on big maps)."""
         self.fields = [None] * self.B
         self.dirty = np.ones(self.B, dtype=bool)
         self.swept_dirty = np.zeros(self.B, dtype=bool)
         self.last_build = np.full(self.B, -10 ** 9)
-        self.window_cells = int(math.ceil(window_m / cfg.cell_size_m))
+        self.window_cells = int(math.ceil(window_m / self.cfg.cell_size_m))
         self.win_c = np.zeros((self.B, 2))
         self.field_period = field_period_steps
         self.swept_period = swept_period_steps
@@ -342,7 +426,10 @@ class ExploreLoop:
         self.border_fields = [build_field(z1, z1, z1, self.size, tuple(o), area_size_m=self.size)
                               for o in self.origin]
         self._build_fields(force=True)
-        # area of interest per tile, as a cell mask
+
+    def _init_aoi(self, aoi) -> None:
+        """The area of interest per tile, as a cell mask."""
+        c = self.cfg.cell_size_m
         n = self.n_tile
         cc = (np.arange(n) + 0.5) * c
         if aoi is None:
@@ -351,38 +438,14 @@ class ExploreLoop:
         ax0, ay0, ax1, ay1 = aoi
         self.aoi_mask = ((cc[:, None] >= ay0) & (cc[:, None] < ay1)) & ((cc[None, :] >= ax0) & (cc[None, :] < ax1))
         self.aoi_cells = max(1, int(self.aoi_mask.sum()))
-        self.detour = detour
-        self.detour_checked_at = np.full(self.B, -np.inf)
-        self.detours_planned = 0
-        self.mode = np.full(self.B, Mode.FOLLOW, dtype=np.int8)   # detour / stall-escape supervisor state
-        self.escape_end = np.full(self.B, np.inf)       # arc length on paths[b] where that detour rejoins
-        self._init_scores(record_every)
-        self.last_changes = []
-        # fault knob: f(rng, ranges (N, beams), det (detected, fwd, right)) -> same, corrupted copies
-        self.sensor_faults = sensor_faults
 
-    # ------------------------------------------------------------------ helpers
-
-    def _init_scores(self, record_every: int) -> None:
-        B, R = self.B, self.R
-        self.min_rock = np.full(B, np.inf)
-        self.min_mine = np.full(B, np.inf)
-        self.min_rover = np.full(B, np.inf)
-        self.min_border = np.full(B, np.inf)
-        self.rock_contacts = np.zeros(B, dtype=int)
-        self.mine_contacts = np.zeros(B, dtype=int)
-        self.rover_contacts = np.zeros(B, dtype=int)
-        self.left_area = np.zeros(B, dtype=bool)
+    def _init_record(self, record_every: int) -> None:
+        B = self.B
+        self.scores = ExploreScores(self.big, self.origin, self.size, self.cfg.rover_radius_m, B, self.R)
         self.path_len = np.zeros(B)
-        self._avoiding = np.zeros(B, dtype=bool)
-        self._ep: list[list] = [[] for _ in range(B)]
-        self._open: list = [None] * B
-        self._mine_tree = cKDTree(self.big.mines) if len(self.big.mines) else None
-        self.mines_passed = np.zeros(len(self.big.mines), dtype=bool)   # came within detector range of a rover
         self.record_every = record_every
         self.cov_t, self.cov_hist, self.track = [], [], []
         self.time_to_target = np.full(B, np.nan)
-
 
     @property
     def escaping(self) -> np.ndarray:
@@ -405,19 +468,13 @@ class ExploreLoop:
 
 
     def _project(self, s_lo, s_hi):
-        xs, ys = self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1]
-        s = np.empty(self.B)
-        d = np.empty(self.B)
-        for b, p in enumerate(self.paths):
-            s[b], d[b] = (a[0] for a in p.project_window(xs[b:b + 1], ys[b:b + 1], s_lo[b:b + 1], s_hi[b:b + 1]))
-        return s, d
+        """Leader's projection on its current path within [s_lo, s_hi] (B,): (s, distance)."""
+        return project_each(self.paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1], s_lo, s_hi)
 
     def _project_main(self):
-        xs, ys = self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1]
-        out = [p.project_window(xs[b:b + 1], ys[b:b + 1], self.s_main[b:b + 1] - 1.0,
-                                self.s_main[b:b + 1] + 3 * self.cfg.lookahead_m + 40.0)
-               for b, p in enumerate(self.main_paths)]
-        return np.array([o[0][0] for o in out]), np.array([o[1][0] for o in out])
+        """Leader's projection on its main (mission) path, in a window from where it last was."""
+        return project_each(self.main_paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1],
+                            self.s_main - 1.0, self.s_main + 3 * self.cfg.lookahead_m + 40.0)
 
     def _governed_step(self, rx, ry, v_lead):
         """FuzzyFormationController.step with the leader at speed v_lead (B,) instead of v_d.
@@ -543,7 +600,7 @@ class ExploreLoop:
         r = fan_scan(self.big, self.fan, X, Y, TH, self.rng)
         dets = detect_mines(self.big, self.det, X, Y, TH, self.rng)
         if len(dets.mine):
-            self.mines_passed[dets.mine] = True
+            self.scores.mines_passed[dets.mine] = True
         d, f, rr = nearest_mine_reports(dets, X.size)
         r_map = r
         if self.sensor_faults is not None:
@@ -567,12 +624,13 @@ class ExploreLoop:
         return r_map.reshape(self.B, self.R, -1), changes
 
 
-    def _repulsion(self, ranges, damp):
+    def _repulsion(self, ranges, mode):
         """Avoidance per tile (own map field and border): repulsion (B, R, 2) capped, and the size of its
-        hard part (rock + mine + sensor) (B, R). damp (B,): the leader's obstacle push is cut to
-        ESCAPE_PUSH_SHARE (following a stall-escape detour planned with clearance on this very map, so
-        that the push no longer balances the pull along the detour)."""
+        hard part (rock + mine + sensor) (B, R); the obstacle push is scaled by the supervisor's
+        share for its mode (:func:`gcs.control.supervisor.obstacle_push_share`)."""
         B, R = self.B, self.R
+        share = obstacle_push_share(mode, R)
+        damp = np.any(share != 1.0, axis=1)
         rep = np.zeros((B, R, 2))
         hard = np.zeros((B, R))
         for b in range(B):
@@ -584,7 +642,7 @@ class ExploreLoop:
                                                        self.avoid)["border"]
             if damp[b]:
                 for k in ("rock", "mine", "sensor"):
-                    comps[k] = comps[k] * np.r_[ESCAPE_PUSH_SHARE, np.ones(R - 1)][:, None]
+                    comps[k] = comps[k] * share[b][:, None]
             tot = sum(comps.values())
             n = np.hypot(tot[:, 0], tot[:, 1])
             capv = self.avoid.max_repulsion_m_s
@@ -596,36 +654,32 @@ class ExploreLoop:
     def _reference(self):
         """Leader progress along its path and main path; the supervisor; the reference point (B,) x 2."""
         la = self.cfg.lookahead_m
-        s, cross = self._project(self.s - 1.0, self.s + 3 * la)
+        s, _ = self._project(self.s - 1.0, self.s + 3 * la)
         self.s = np.maximum(self.s, s)
         sm, _ = self._project_main()
         self.s_main = np.maximum(self.s_main, sm)
         if self.detour is not None:
             self.detour.update(self)
-        ref = np.array([p.point(si + la) for p, si in zip(self.paths, self.s)])
-        return ref[:, 0] + self.origin[:, 0], ref[:, 1] + self.origin[:, 1], cross
+        rx, ry = points_at(self.paths, self.s + la)
+        return rx + self.origin[:, 0], ry + self.origin[:, 1]
 
     def step(self):
         """Advance one dt. Returns the non-empty CellChanges of this step (in seq order)."""
         B, R = self.B, self.R
         ranges, changes = self.sense_and_map()
         self._build_fields()
-        rx, ry, cross = self._reference()
+        rx, ry = self._reference()
         cells = self._nearest_cells() if (self.cfg.obstacle_brake or self.governor.slow_speed_m_s > 0) else {}
         if self.governed:
             self.v_scale = self._speed_scale(ranges, cells)
             v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
         else:
             v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
-        rep, hard = self._repulsion(ranges, self.mode == Mode.ESCAPE)
+        rep, hard = self._repulsion(ranges, self.mode)
         # the escape ends where its detour rejoins the main path (paths[b] is detour + rest of the mission)
         _, self.mode = transition(self.mode, escape_end_events(self.mode, self.s, self.escape_end))
-        goal = None
-        esc = self.mode == Mode.ESCAPE
-        if esc.any():       # leaving a trap: the leader's v_cmd points at its reference on the detour
-            goal = np.full((B, R), np.nan)
-            goal[esc, 0] = np.arctan2(ry - self.y[:, 0], rx - self.x[:, 0])[esc]
-            goal = goal.ravel()
+        goal = escape_goal_heading(self.mode, self.x, self.y, rx, ry)
+        goal = None if goal is None else goal.ravel()
         vb, wb = blend(v.ravel(), w.ravel(), self.th.ravel(), rep.reshape(-1, 2), self.avoid, goal)
         vb, wb = self._brake(vb.reshape(B, R), cells), wb.reshape(B, R)
         vb, wb = limit_command(vb, wb, self.v, self.limits, self.dt)
@@ -637,50 +691,14 @@ class ExploreLoop:
         self.t += self.dt
         self.k += 1
         self.path_len += np.hypot(self.x[:, 0] - x0, self.y[:, 0] - y0)
-        self._score(hard[:, 0], cross)
+        self._score(hard[:, 0])
         return changes
 
-    def _score(self, leader_hard, cross) -> None:
-        B, R = self.B, self.R
-        rr = self.cfg.rover_radius_m
-        X, Y = self.x.ravel(), self.y.ravel()
-        dr = signed_distance(self.big, X, Y).reshape(B, R) - rr
-        self.min_rock = np.minimum(self.min_rock, dr.min(axis=1))
-        self.rock_contacts += (dr <= 0).any(axis=1)
-        if self._mine_tree is not None:
-            dm, _ = self._mine_tree.query(np.stack([X, Y], 1))
-            dm = dm.reshape(B, R)
-            self.min_mine = np.minimum(self.min_mine, dm.min(axis=1))
-            self.mine_contacts += (dm <= rr).any(axis=1)
+    def _score(self, leader_hard) -> None:
         lx, ly = self.x - self.origin[:, :1], self.y - self.origin[:, 1:]
-        db = np.minimum(np.minimum(lx, self.size - lx), np.minimum(ly, self.size - ly))
-        self.min_border = np.minimum(self.min_border, db.min(axis=1) - rr)
-        self.left_area |= (db <= 0).any(axis=1)
-        if R > 1:
-            dx = self.x[:, :, None] - self.x[:, None, :]
-            dy = self.y[:, :, None] - self.y[:, None, :]
-            d = np.hypot(dx, dy) + np.eye(R)[None] * 1e9
-            dmin = d.reshape(B, -1).min(axis=1)
-            self.min_rover = np.minimum(self.min_rover, dmin - 2 * rr)
-            self.rover_contacts += dmin <= 2 * rr
         # leader avoidance episodes and rejoin (cross-track distance to its *main* path)
         lcross = np.array([p.distance(lx[b, :1], ly[b, :1])[0] for b, p in enumerate(self.main_paths)])
-        on = (leader_hard > 0.05) & ~self.done()    # a finished formation has stopped: no avoidance
-        for b in range(B):
-            ep = self._open[b]
-            if on[b]:
-                if ep is None or (ep[2] is not None and not math.isnan(ep[2])):
-                    ep = [self.t, self.t, math.nan, lcross[b]]
-                    self._open[b] = ep
-                    self._ep[b].append(ep)
-                ep[1] = self.t
-                ep[2] = math.nan
-                ep[3] = max(ep[3], lcross[b])
-            elif ep is not None and math.isnan(ep[2]):
-                ep[3] = max(ep[3], lcross[b])
-                if lcross[b] <= 1.0:
-                    ep[2] = self.t
-                    self._open[b] = None
+        self.scores.update(self.t, self.x, self.y, leader_hard > 0.05, lcross, self.done())
         if self.k % self.record_every == 0:
             cov = self.coverage()
             self.cov_t.append(self.t)
@@ -697,13 +715,18 @@ class ExploreLoop:
         end = np.array([s >= p.length - 0.5 for s, p in zip(self.s, self.paths)])
         return end | ~np.isnan(self.time_to_target)
 
+    @property
+    def mines_passed(self) -> np.ndarray:
+        return self.scores.mines_passed
+
     def result(self) -> BatchResult:
         cov = self.coverage()
+        sc = self.scores
         return BatchResult(
-            t_end_s=self.t, min_rock_clearance_m=self.min_rock, min_mine_distance_m=self.min_mine,
-            min_rover_distance_m=self.min_rover, min_border_distance_m=self.min_border,
-            rock_contacts=self.rock_contacts, mine_contacts=self.mine_contacts, rover_contacts=self.rover_contacts,
-            left_area=self.left_area, avoidances=[[tuple(e) for e in eps] for eps in self._ep],
+            t_end_s=self.t, min_rock_clearance_m=sc.min_rock, min_mine_distance_m=sc.min_mine,
+            min_rover_distance_m=sc.min_rover, min_border_distance_m=sc.min_border,
+            rock_contacts=sc.rock_contacts, mine_contacts=sc.mine_contacts, rover_contacts=sc.rover_contacts,
+            left_area=sc.left_area, avoidances=[[tuple(e) for e in eps] for eps in sc.episodes],
             path_length_m=self.path_len, progress=self.progress(), coverage=cov,
             coverage_t=np.array(self.cov_t), coverage_hist=np.array(self.cov_hist).reshape(-1, self.B),
             time_to_target_s=self.time_to_target,
