@@ -343,6 +343,93 @@ class ExploreScores:
                     self._open[b] = None
 
 
+class MapTiles:
+    """The GCS map of B worlds batched as tiles of one OccupancyMap, and its avoidance fields (one per
+    tile, each with its own border): a tile's field is rebuilt when its rock / mine cells changed
+    (every field_period steps at most) or its swept cells (every swept_period steps), and on big maps
+    over a window (window_m) around the formation, moved when the formation leaves its middle."""
+
+    def __init__(self, occupancy: OccupancyMap, origin, tile_size_m: float, cell_size_m: float, aoi, *,
+                 window_m: float, field_period_steps: int, swept_period_steps: int) -> None:
+        self.map, self.origin, self.size, self.c = occupancy, origin, tile_size_m, cell_size_m
+        self.B = len(origin)
+        self.n_tile = int(math.ceil(tile_size_m / cell_size_m))
+        self.cell0 = np.rint(origin / cell_size_m).astype(int)   # (B, 2) col, row of each tile's first cell
+        self.fields = [None] * self.B
+        self.dirty = np.ones(self.B, dtype=bool)
+        self.swept_dirty = np.zeros(self.B, dtype=bool)
+        self.last_build = np.full(self.B, -10 ** 9)
+        self.window_cells = int(math.ceil(window_m / cell_size_m))
+        self.windowed = self.n_tile > self.window_cells
+        self.win_c = np.zeros((self.B, 2))
+        self.field_period = field_period_steps
+        self.swept_period = swept_period_steps
+        z1 = np.zeros((1, 1), np.uint8)
+        self.border_fields = [build_field(z1, z1, z1, tile_size_m, tuple(o), area_size_m=tile_size_m)
+                              for o in origin]
+        # area of interest per tile, as a cell mask
+        cc = (np.arange(self.n_tile) + 0.5) * cell_size_m
+        ax0, ay0, ax1, ay1 = aoi
+        self.aoi_mask = ((cc[:, None] >= ay0) & (cc[:, None] < ay1)) & ((cc[None, :] >= ax0) & (cc[None, :] < ax1))
+        self.aoi_cells = max(1, int(self.aoi_mask.sum()))
+
+    def layers(self, b: int):
+        """(rock, mine, swept) views of tile b."""
+        c0, r0 = self.cell0[b]
+        n = self.n_tile
+        sl = (slice(r0, r0 + n), slice(c0, c0 + n))
+        return self.map.rock[sl], self.map.mine[sl], self.map.swept[sl]
+
+    def build(self, k: int, x, y, force: bool = False) -> None:
+        """Rebuild the fields that are due at step k, formations at (x, y) (B, R)."""
+        due = self.dirty & (k - self.last_build >= self.field_period)
+        due |= self.swept_dirty & (k - self.last_build >= self.swept_period)
+        if force:
+            due[:] = True
+        if self.windowed:
+            # big maps: build the field over a window around the formation (EDT cost ~ window, not map)
+            cx = (x.mean(axis=1) - self.origin[:, 0]) / self.c
+            cy = (y.mean(axis=1) - self.origin[:, 1]) / self.c
+            far = np.hypot(cx - self.win_c[:, 0], cy - self.win_c[:, 1]) > self.window_cells / 4
+            due |= far
+        for b in np.flatnonzero(due):
+            rock, mine, swept = self.layers(b)
+            org = tuple(self.origin[b])
+            if self.windowed:
+                w = self.window_cells
+                c0 = int(np.clip(cx[b] - w / 2, 0, self.n_tile - w))
+                r0 = int(np.clip(cy[b] - w / 2, 0, self.n_tile - w))
+                self.win_c[b] = (c0 + w / 2, r0 + w / 2)
+                sl = (slice(r0, r0 + w), slice(c0, c0 + w))
+                rock, mine, swept = rock[sl], mine[sl], swept[sl]
+                org = (org[0] + c0 * self.c, org[1] + r0 * self.c)
+            self.fields[b] = build_field(rock, mine, swept, self.c, org, area_size_m=self.size)
+            self.last_build[b] = k
+        self.dirty &= ~due
+        self.swept_dirty &= ~due
+
+    def mark_dirty(self, ch) -> None:
+        """Note the tiles a map change touches (rock / mine changes and swept-only ones)."""
+        if not len(ch):
+            return
+        n = self.n_tile
+        pitch_cells = (self.cell0[1, 0] if self.B > 1 else n) or n
+        cols = int(math.ceil(math.sqrt(self.B))) if self.B > 1 else 1
+        tb = (ch.rows // pitch_cells) * cols + (ch.cols // pitch_cells)
+        tb = np.clip(tb, 0, self.B - 1)
+        hard = (ch.values & 0x03) != 0
+        self.dirty[np.unique(tb[hard])] = True
+        self.swept_dirty[np.unique(tb)] = True
+
+    def coverage(self) -> np.ndarray:
+        """Swept share of the area of interest per tile (B,)."""
+        out = np.empty(self.B)
+        for b in range(self.B):
+            sw = self.layers(b)[2]
+            out[b] = np.count_nonzero(sw[self.aoi_mask]) / self.aoi_cells
+        return out
+
+
 class ExploreLoop:
     """B worlds x R rovers, one step at a time. Pure apart from the passed rng; no clock."""
 
@@ -364,9 +451,6 @@ class ExploreLoop:
         self.map = occupancy or OccupancyMap(GridSpec(side, cfg.cell_size_m), map_params or MapParams())
         if self.map.grid.area_size_m != side:
             raise ValueError("occupancy map does not match the world size")
-        self.n_tile = int(math.ceil(self.size / cfg.cell_size_m))
-        c = cfg.cell_size_m
-        self.cell0 = np.rint(self.origin / c).astype(int)   # (B, 2) col, row of each tile's first cell
         self.paths = list(paths)
         self.main_paths = list(paths)
         self.avoid = avoid or EXPLORE_AVOIDANCE
@@ -398,8 +482,10 @@ class ExploreLoop:
         s, _ = self._project(np.zeros(self.B), np.full(self.B, 1e9))
         self.s = s
         self.s_main = s.copy()
-        self._init_fields(window_m, field_period_steps, swept_period_steps)
-        self._init_aoi(aoi)
+        self.aoi = aoi if aoi is not None else (0.0, 0.0, self.size, self.size)
+        self.tiles = MapTiles(self.map, self.origin, self.size, cfg.cell_size_m, self.aoi, window_m=window_m,
+                              field_period_steps=field_period_steps, swept_period_steps=swept_period_steps)
+        self.tiles.build(self.k, self.x, self.y, force=True)
         self.detour = detour
         self.detour_checked_at = np.full(self.B, -np.inf)
         self.detours_planned = 0
@@ -412,33 +498,6 @@ class ExploreLoop:
 
     # ------------------------------------------------------------------ helpers
 
-    def _init_fields(self, window_m: float, field_period_steps: int, swept_period_steps: int) -> None:
-        """Avoidance fields of the GCS map, one per tile (windowed around the formation on big maps)."""
-        self.fields = [None] * self.B
-        self.dirty = np.ones(self.B, dtype=bool)
-        self.swept_dirty = np.zeros(self.B, dtype=bool)
-        self.last_build = np.full(self.B, -10 ** 9)
-        self.window_cells = int(math.ceil(window_m / self.cfg.cell_size_m))
-        self.win_c = np.zeros((self.B, 2))
-        self.field_period = field_period_steps
-        self.swept_period = swept_period_steps
-        z1 = np.zeros((1, 1), np.uint8)
-        self.border_fields = [build_field(z1, z1, z1, self.size, tuple(o), area_size_m=self.size)
-                              for o in self.origin]
-        self._build_fields(force=True)
-
-    def _init_aoi(self, aoi) -> None:
-        """The area of interest per tile, as a cell mask."""
-        c = self.cfg.cell_size_m
-        n = self.n_tile
-        cc = (np.arange(n) + 0.5) * c
-        if aoi is None:
-            aoi = (0.0, 0.0, self.size, self.size)
-        self.aoi = aoi
-        ax0, ay0, ax1, ay1 = aoi
-        self.aoi_mask = ((cc[:, None] >= ay0) & (cc[:, None] < ay1)) & ((cc[None, :] >= ax0) & (cc[None, :] < ax1))
-        self.aoi_cells = max(1, int(self.aoi_mask.sum()))
-
     def _init_record(self, record_every: int) -> None:
         B = self.B
         self.scores = ExploreScores(self.big, self.origin, self.size, self.cfg.rover_radius_m, B, self.R)
@@ -446,6 +505,25 @@ class ExploreLoop:
         self.record_every = record_every
         self.cov_t, self.cov_hist, self.track = [], [], []
         self.time_to_target = np.full(B, np.nan)
+
+    # the GCS map's tiles and fields (see MapTiles)
+    @property
+    def fields(self) -> list:
+        return self.tiles.fields
+
+    @property
+    def n_tile(self) -> int:
+        return self.tiles.n_tile
+
+    @property
+    def cell0(self) -> np.ndarray:
+        return self.tiles.cell0
+
+    def tile_layers(self, b: int):
+        return self.tiles.layers(b)
+
+    def coverage(self) -> np.ndarray:
+        return self.tiles.coverage()
 
     @property
     def escaping(self) -> np.ndarray:
@@ -541,58 +619,6 @@ class ExploreLoop:
         return local_obstacle_distance(rock, mine, self.cfg.cell_size_m, start, p.horizon_m + p.max_offset_m + 10.0,
                                        p.mine_extra_m)
 
-    def tile_layers(self, b: int):
-        c0, r0 = self.cell0[b]
-        n = self.n_tile
-        sl = (slice(r0, r0 + n), slice(c0, c0 + n))
-        return self.map.rock[sl], self.map.mine[sl], self.map.swept[sl]
-
-    def _build_fields(self, force=False) -> None:
-        due = self.dirty & (self.k - self.last_build >= self.field_period)
-        due |= self.swept_dirty & (self.k - self.last_build >= self.swept_period)
-        if force:
-            due[:] = True
-        if self.n_tile > self.window_cells:
-            # big maps: build the field over a window around the formation (EDT cost ~ window, not map)
-            cx = (self.x.mean(axis=1) - self.origin[:, 0]) / self.cfg.cell_size_m
-            cy = (self.y.mean(axis=1) - self.origin[:, 1]) / self.cfg.cell_size_m
-            far = np.hypot(cx - self.win_c[:, 0], cy - self.win_c[:, 1]) > self.window_cells / 4
-            due |= far
-        for b in np.flatnonzero(due):
-            rock, mine, swept = self.tile_layers(b)
-            org = tuple(self.origin[b])
-            if self.n_tile > self.window_cells:
-                w = self.window_cells
-                c0 = int(np.clip(cx[b] - w / 2, 0, self.n_tile - w))
-                r0 = int(np.clip(cy[b] - w / 2, 0, self.n_tile - w))
-                self.win_c[b] = (c0 + w / 2, r0 + w / 2)
-                sl = (slice(r0, r0 + w), slice(c0, c0 + w))
-                rock, mine, swept = rock[sl], mine[sl], swept[sl]
-                org = (org[0] + c0 * self.cfg.cell_size_m, org[1] + r0 * self.cfg.cell_size_m)
-            self.fields[b] = build_field(rock, mine, swept, self.cfg.cell_size_m, org, area_size_m=self.size)
-            self.last_build[b] = self.k
-        self.dirty &= ~due
-        self.swept_dirty &= ~due
-
-    def _mark_dirty(self, ch) -> None:
-        if not len(ch):
-            return
-        n = self.n_tile
-        pitch_cells = (self.cell0[1, 0] if self.B > 1 else n) or n
-        cols = int(math.ceil(math.sqrt(self.B))) if self.B > 1 else 1
-        tb = (ch.rows // pitch_cells) * cols + (ch.cols // pitch_cells)
-        tb = np.clip(tb, 0, self.B - 1)
-        hard = (ch.values & 0x03) != 0
-        self.dirty[np.unique(tb[hard])] = True
-        self.swept_dirty[np.unique(tb)] = True
-
-    def coverage(self) -> np.ndarray:
-        out = np.empty(self.B)
-        for b in range(self.B):
-            sw = self.tile_layers(b)[2]
-            out[b] = np.count_nonzero(sw[self.aoi_mask]) / self.aoi_cells
-        return out
-
     # ------------------------------------------------------------------ one step
     def sense_and_map(self):
         """Simulated sensors -> GCS map. Returns (ranges (B, R, beams), list of non-empty CellChanges)."""
@@ -620,7 +646,7 @@ class ExploreLoop:
             if len(ch3):
                 changes.append(ch3)
         for c in changes:
-            self._mark_dirty(c)
+            self.tiles.mark_dirty(c)
         return r_map.reshape(self.B, self.R, -1), changes
 
 
@@ -637,8 +663,8 @@ class ExploreLoop:
             comps = repulsion_components(self.fields[b], self.x[b], self.y[b], self.th[b], self.avoid,
                                          beam_ranges_m=ranges[b], beam_angles_rad=self.fan.beam_angles_rad,
                                          beam_max_range_m=self.fan.max_range_m)
-            if self.n_tile > self.window_cells:
-                comps["border"] = repulsion_components(self.border_fields[b], self.x[b], self.y[b], self.th[b],
+            if self.tiles.windowed:
+                comps["border"] = repulsion_components(self.tiles.border_fields[b], self.x[b], self.y[b], self.th[b],
                                                        self.avoid)["border"]
             if damp[b]:
                 for k in ("rock", "mine", "sensor"):
@@ -667,7 +693,7 @@ class ExploreLoop:
         """Advance one dt. Returns the non-empty CellChanges of this step (in seq order)."""
         B, R = self.B, self.R
         ranges, changes = self.sense_and_map()
-        self._build_fields()
+        self.tiles.build(self.k, self.x, self.y)
         rx, ry = self._reference()
         cells = self._nearest_cells() if (self.cfg.obstacle_brake or self.governor.slow_speed_m_s > 0) else {}
         if self.governed:

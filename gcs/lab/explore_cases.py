@@ -78,8 +78,7 @@ def seed_known_obstacles(lp: ExploreLoop) -> None:
     if len(lp.big.mines):
         r, c, ok = g.cell_of(lp.big.mines[:, 0], lp.big.mines[:, 1])
         m.mine[r[ok], c[ok]] = 1
-    lp.dirty[:] = True
-    lp._build_fields(force=True)
+    lp.tiles.build(lp.k, lp.x, lp.y, force=True)
 
 
 def map_accuracy(lp: ExploreLoop, false_distance_m: float = 1.5) -> dict:
