@@ -21,6 +21,13 @@ their slots relative to the leader as usual.  When map obstacles lie on the
 path ahead, an optional GA detour (:mod:`gcs.control.detour`) replaces the
 next stretch of path by planned waypoints.
 
+The controls are pure functions of gcs.control that this harness only wires to the plant:
+:mod:`~gcs.control.polyline` (path geometry), :mod:`~gcs.control.lawnmower` (sweep path),
+:mod:`~gcs.control.governor` (speed governor), :mod:`~gcs.control.brakes` (stopping-distance caps),
+:mod:`~gcs.control.supervisor` (the detour / stall-escape state table; :class:`GADetour` carries out
+its actions with the planner :mod:`~gcs.control.detour`).  They see the GCS map (avoidance fields
+built from the OccupancyMap layers), fan ranges and poses as arrays, never the true world.
+
 TOML (inside the scenario's free-form ``[world]`` section)::
 
     [world.explore]                       # all optional
@@ -45,6 +52,7 @@ TOML (inside the scenario's free-form ``[world]`` section)::
 Everything else in ``[world]`` is the sim world (:func:`sim.world.world_from_toml`).
 """
 
+
 from __future__ import annotations
 
 import math
@@ -53,19 +61,29 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gcs.control.avoidance import AvoidanceParams, build_field, repulsion_components
+from gcs.control.avoidance import AvoidanceParams, blend, build_field, repulsion_components
+from gcs.control.brakes import nearest_obstacle_cells, obstacle_brake_cap, rover_brake_cap
+from gcs.control.detour import DetourParams, local_obstacle_distance, path_blocked, plan_detour
 from gcs.control.follower import RejoinParams, follower_step
 from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
-from gcs.control.leader import leader_step
 from gcs.control.gains import DEFAULT_GAINS
+from gcs.control.governor import (GovernorParams, known_obstacle_distance, path_turning, sensed_obstacle_distance,
+                                  slot_errors, speed_scale)
+from gcs.control.lawnmower import fillet, formation_swath, lawnmower, sweep_path
+from gcs.control.leader import leader_step
+from gcs.control.polyline import Polyline, points_at, project_each, splice
+from gcs.control.supervisor import (Action, Event, Mode, check_events, escape_end_events, escape_goal_heading,
+                                    obstacle_push_share, stall_events, transition)
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.scenario import Scenario, ScenarioError
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
 from sim.sensors import DistanceFan, MineDetector, detect_mines, fan_scan, nearest_mine_reports
 from sim.world import World, WorldConfigError, signed_distance, world_from_toml
 
+# Polyline, formation_swath, lawnmower, fillet and sweep_path live in gcs.control (re-exported here)
 __all__ = ["ExploreConfig", "SensorConfig", "Polyline", "lawnmower", "formation_swath", "explore_config",
-           "tile_worlds", "ExploreLoop", "BatchResult", "fillet", "sweep_path"]
+           "tile_worlds", "ExploreLoop", "BatchResult", "fillet", "sweep_path", "GADetour"]
+
 
 
 # --------------------------------------------------------------------------- config
@@ -200,142 +218,6 @@ def explore_config(sc: Scenario, rng: np.random.Generator | None = None) -> tupl
     return world, cfg
 
 
-# --------------------------------------------------------------------------- paths
-
-
-class Polyline:
-    """A path through K >= 2 vertices; arc length s from the first vertex (vectorised point())."""
-
-    def __init__(self, pts) -> None:
-        p = np.asarray(pts, dtype=float).reshape(-1, 2)
-        keep = np.r_[True, np.hypot(*np.diff(p, axis=0).T) > 1e-9]
-        p = p[keep]
-        if len(p) < 2:
-            raise ValueError("Polyline needs >= 2 distinct vertices")
-        self.pts = p
-        seg = np.diff(p, axis=0)
-        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        self.seg_dir = seg / self.seg_len[:, None]
-        self.s_at = np.r_[0.0, np.cumsum(self.seg_len)]
-        self.length = float(self.s_at[-1])
-
-    def point(self, s):
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.s_at, s, side="right") - 1, 0, len(self.seg_len) - 1)
-        t = s - self.s_at[k]
-        return self.pts[k, 0] + t * self.seg_dir[k, 0], self.pts[k, 1] + t * self.seg_dir[k, 1]
-
-    def heading(self, s):
-        """Direction (rad) of the segment at arc length s (vectorised)."""
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        k = np.clip(np.searchsorted(self.s_at, s, side="right") - 1, 0, len(self.seg_len) - 1)
-        return np.arctan2(self.seg_dir[k, 1], self.seg_dir[k, 0])
-
-    def turn_within(self, s, behind_m: float, ahead_m: float, step_m: float = 2.0) -> float:
-        """Largest heading change (rad) of the path within [s - behind_m, s + ahead_m] relative to its
-        heading at s."""
-        q = s + np.arange(-behind_m, ahead_m + 1e-9, step_m)
-        d = np.angle(np.exp(1j * (self.heading(q) - self.heading(s))))
-        return float(np.max(np.abs(d)))
-
-    def project_window(self, x, y, s_lo, s_hi):
-        """Closest path point with arc length in [s_lo, s_hi] (per point): returns (s, distance)."""
-        x = np.asarray(x, dtype=float)[:, None]
-        y = np.asarray(y, dtype=float)[:, None]
-        a = self.pts[None, :-1]
-        t = (x - a[..., 0]) * self.seg_dir[:, 0] + (y - a[..., 1]) * self.seg_dir[:, 1]
-        s = self.s_at[None, :-1] + np.clip(t, 0.0, self.seg_len)
-        s = np.clip(s, np.asarray(s_lo)[:, None], np.asarray(s_hi)[:, None])
-        px, py = self.point(s)
-        d = np.hypot(px - x, py - y)
-        k = np.argmin(d, axis=1)
-        i = np.arange(len(k))
-        return s[i, k], d[i, k]
-
-    def distance(self, x, y):
-        """Distance from points (N,) to the whole path."""
-        n = np.size(x)
-        return self.project_window(np.ravel(x), np.ravel(y), np.zeros(n), np.full(n, self.length))[1]
-
-
-def formation_swath(offsets_y, detector_radius_m: float) -> float:
-    """Width swept by the formation's mine detectors across its direction of travel (contiguous discs)."""
-    oy = np.sort(np.asarray(offsets_y, dtype=float))
-    gaps = np.diff(oy)
-    if np.any(gaps > 2 * detector_radius_m):
-        # discs do not overlap: only the widest contiguous band counts
-        return 2 * detector_radius_m
-    return float(oy[-1] - oy[0] + 2 * detector_radius_m)
-
-
-def lawnmower(area, swath_m: float, overlap: float, turn_margin_m: float = 0.0) -> np.ndarray:
-    """Boustrophedon waypoints over area (x0, y0, x1, y1): lanes along x, spacing swath*(1 - overlap)."""
-    x0, y0, x1, y1 = area
-    spacing = swath_m * (1.0 - overlap)
-    h = y1 - y0
-    n = max(1, int(math.ceil((h - swath_m) / spacing)) + 1) if h > swath_m else 1
-    ys = y0 + swath_m / 2 + np.arange(n) * spacing
-    ys = np.minimum(ys, y1 - swath_m / 2) if h > swath_m else np.full(n, (y0 + y1) / 2)
-    pts = []
-    xa, xb = x0 + turn_margin_m, x1 - turn_margin_m
-    for i, yl in enumerate(ys):
-        a, b = (xa, xb) if i % 2 == 0 else (xb, xa)
-        pts += [(a, yl), (b, yl)]
-    return np.array(pts)
-
-
-def fillet(pts, radius_m: float, step_rad: float = math.radians(10.0)) -> np.ndarray:
-    """Replace every interior corner of a polyline by a circular arc of radius_m (clipped to half the
-    shorter adjacent segment), sampled every step_rad. A lawnmower's two 90 deg corners a lane spacing
-    apart become a semicircle when radius_m >= spacing / 2."""
-    p = np.asarray(pts, dtype=float)
-    if radius_m <= 0 or len(p) < 3:
-        return p
-    out = [p[0]]
-    for i in range(1, len(p) - 1):
-        a, b, c = p[i - 1], p[i], p[i + 1]
-        u, w = b - a, c - b
-        lu, lw = np.hypot(*u), np.hypot(*w)
-        if lu < 1e-9 or lw < 1e-9:
-            continue
-        u, w = u / lu, w / lw
-        turn = math.atan2(u[0] * w[1] - u[1] * w[0], u @ w)
-        if abs(turn) < 1e-6:
-            out.append(b)
-            continue
-        half = abs(turn) / 2
-        r = min(radius_m, 0.5 * min(lu, lw) / math.tan(half))
-        t = r * math.tan(half)                       # tangent length from the corner
-        p0 = b - u * t
-        side = 1.0 if turn > 0 else -1.0
-        ctr = p0 + side * r * np.array([-u[1], u[0]])
-        a0 = math.atan2(p0[1] - ctr[1], p0[0] - ctr[0])
-        n = max(2, int(math.ceil(abs(turn) / step_rad)) + 1)
-        ang = a0 + side * np.linspace(0.0, abs(turn), n)
-        out.extend(np.stack([ctr[0] + r * np.cos(ang), ctr[1] + r * np.sin(ang)], axis=1))
-    out.append(p[-1])
-    return np.array(out)
-
-
-def sweep_path(area, swath_m: float, overlap: float, turn_margin_m: float, start_xy, *,
-               perimeter: bool = True, corner_radius_m: float = 0.0) -> np.ndarray:
-    """The exploration path: from start_xy, one counter-clockwise lap half a swath inside the area's
-    border (it sweeps the band the lane turn-arounds cannot), then a lawnmower over the area left
-    inside that band, every corner filleted with corner_radius_m. Vertices (K, 2)."""
-    x0, y0, x1, y1 = area
-    if not perimeter:
-        wps = lawnmower(area, swath_m, overlap, turn_margin_m=turn_margin_m)
-        return fillet(np.vstack([start_xy, wps]), corner_radius_m)
-    h = swath_m / 2
-    band = swath_m * (1.0 - overlap)
-    inner = (x0 + band, y0 + band, x1 - band, y1 - band)
-    wps = lawnmower(inner, swath_m, overlap, turn_margin_m=turn_margin_m)
-    sx, sy = start_xy
-    lap = [(sx, sy), (max(sx, x0 + h) + h, y0 + h), (x1 - h, y0 + h), (x1 - h, y1 - h), (x0 + h, y1 - h),
-           (x0 + h, wps[0, 1])]
-    return fillet(np.vstack([lap, wps]), corner_radius_m)
-
-
 # --------------------------------------------------------------------------- tiling
 
 
@@ -367,9 +249,6 @@ EXPLORE_AVOIDANCE = AvoidanceParams(rock_margin_m=1.0, rock_influence_m=6.0, min
                                     border_influence_m=5.0)
 
 
-#: Share of the leader's obstacle push kept while it follows a stall-escape detour.
-ESCAPE_PUSH_SHARE = 0.3
-
 
 @dataclass
 class BatchResult:
@@ -394,6 +273,163 @@ class BatchResult:
     track: np.ndarray | None = None  # (T, B, R, 2) sampled positions (if recorded)
 
 
+class ExploreScores:
+    """Per-world scores of a run (B worlds of R rovers) against the true world: clearances and contacts
+    (rocks, mines, other rovers, the area's border), mines passed within detector range, and the
+    leader's avoidance episodes. The harness's only reader of the truth besides the simulated sensors;
+    nothing here feeds back into the control."""
+
+    def __init__(self, big: World, origin, size_m: float, rover_radius_m: float, B: int, R: int) -> None:
+        self.big, self.origin, self.size, self.rr, self.B, self.R = big, origin, size_m, rover_radius_m, B, R
+        self.min_rock = np.full(B, np.inf)
+        self.min_mine = np.full(B, np.inf)
+        self.min_rover = np.full(B, np.inf)
+        self.min_border = np.full(B, np.inf)
+        self.rock_contacts = np.zeros(B, dtype=int)
+        self.mine_contacts = np.zeros(B, dtype=int)
+        self.rover_contacts = np.zeros(B, dtype=int)
+        self.left_area = np.zeros(B, dtype=bool)
+        self.episodes: list[list] = [[] for _ in range(B)]   # [t_start, t_end, t_rejoined or nan, max cross]
+        self._open: list = [None] * B
+        self._mine_tree = cKDTree(big.mines) if len(big.mines) else None
+        self.mines_passed = np.zeros(len(big.mines), dtype=bool)   # came within detector range of a rover
+
+    def update(self, t_s: float, x, y, leader_avoiding, leader_cross_m, finished) -> None:
+        """After a step: poses (B, R); leader_avoiding (B,) bool, its distance to its main path (B,),
+        finished (B,) (a finished formation has stopped: no avoidance episode)."""
+        self._clearances(x, y)
+        self._episodes(t_s, leader_avoiding & ~finished, leader_cross_m)
+
+    def _clearances(self, x, y) -> None:
+        B, R, rr = self.B, self.R, self.rr
+        X, Y = x.ravel(), y.ravel()
+        dr = signed_distance(self.big, X, Y).reshape(B, R) - rr
+        self.min_rock = np.minimum(self.min_rock, dr.min(axis=1))
+        self.rock_contacts += (dr <= 0).any(axis=1)
+        if self._mine_tree is not None:
+            dm, _ = self._mine_tree.query(np.stack([X, Y], 1))
+            dm = dm.reshape(B, R)
+            self.min_mine = np.minimum(self.min_mine, dm.min(axis=1))
+            self.mine_contacts += (dm <= rr).any(axis=1)
+        lx, ly = x - self.origin[:, :1], y - self.origin[:, 1:]
+        db = np.minimum(np.minimum(lx, self.size - lx), np.minimum(ly, self.size - ly))
+        self.min_border = np.minimum(self.min_border, db.min(axis=1) - rr)
+        self.left_area |= (db <= 0).any(axis=1)
+        if R > 1:
+            dx = x[:, :, None] - x[:, None, :]
+            dy = y[:, :, None] - y[:, None, :]
+            d = np.hypot(dx, dy) + np.eye(R)[None] * 1e9
+            dmin = d.reshape(B, -1).min(axis=1)
+            self.min_rover = np.minimum(self.min_rover, dmin - 2 * rr)
+            self.rover_contacts += dmin <= 2 * rr
+
+    def _episodes(self, t_s: float, on, lcross) -> None:
+        """An episode opens when the leader's hard avoidance is on, ends when it is off, and counts as
+        rejoined when the leader is back within 1 m of its main path."""
+        for b in range(self.B):
+            ep = self._open[b]
+            if on[b]:
+                if ep is None or (ep[2] is not None and not math.isnan(ep[2])):
+                    ep = [t_s, t_s, math.nan, lcross[b]]
+                    self._open[b] = ep
+                    self.episodes[b].append(ep)
+                ep[1] = t_s
+                ep[2] = math.nan
+                ep[3] = max(ep[3], lcross[b])
+            elif ep is not None and math.isnan(ep[2]):
+                ep[3] = max(ep[3], lcross[b])
+                if lcross[b] <= 1.0:
+                    ep[2] = t_s
+                    self._open[b] = None
+
+
+class MapTiles:
+    """The GCS map of B worlds batched as tiles of one OccupancyMap, and its avoidance fields (one per
+    tile, each with its own border): a tile's field is rebuilt when its rock / mine cells changed
+    (every field_period steps at most) or its swept cells (every swept_period steps), and on big maps
+    over a window (window_m) around the formation, moved when the formation leaves its middle."""
+
+    def __init__(self, occupancy: OccupancyMap, origin, tile_size_m: float, cell_size_m: float, aoi, *,
+                 window_m: float, field_period_steps: int, swept_period_steps: int) -> None:
+        self.map, self.origin, self.size, self.c = occupancy, origin, tile_size_m, cell_size_m
+        self.B = len(origin)
+        self.n_tile = int(math.ceil(tile_size_m / cell_size_m))
+        self.cell0 = np.rint(origin / cell_size_m).astype(int)   # (B, 2) col, row of each tile's first cell
+        self.fields = [None] * self.B
+        self.dirty = np.ones(self.B, dtype=bool)
+        self.swept_dirty = np.zeros(self.B, dtype=bool)
+        self.last_build = np.full(self.B, -10 ** 9)
+        self.window_cells = int(math.ceil(window_m / cell_size_m))
+        self.windowed = self.n_tile > self.window_cells
+        self.win_c = np.zeros((self.B, 2))
+        self.field_period = field_period_steps
+        self.swept_period = swept_period_steps
+        z1 = np.zeros((1, 1), np.uint8)
+        self.border_fields = [build_field(z1, z1, z1, tile_size_m, tuple(o), area_size_m=tile_size_m)
+                              for o in origin]
+        # area of interest per tile, as a cell mask
+        cc = (np.arange(self.n_tile) + 0.5) * cell_size_m
+        ax0, ay0, ax1, ay1 = aoi
+        self.aoi_mask = ((cc[:, None] >= ay0) & (cc[:, None] < ay1)) & ((cc[None, :] >= ax0) & (cc[None, :] < ax1))
+        self.aoi_cells = max(1, int(self.aoi_mask.sum()))
+
+    def layers(self, b: int):
+        """(rock, mine, swept) views of tile b."""
+        c0, r0 = self.cell0[b]
+        n = self.n_tile
+        sl = (slice(r0, r0 + n), slice(c0, c0 + n))
+        return self.map.rock[sl], self.map.mine[sl], self.map.swept[sl]
+
+    def build(self, k: int, x, y, force: bool = False) -> None:
+        """Rebuild the fields that are due at step k, formations at (x, y) (B, R)."""
+        due = self.dirty & (k - self.last_build >= self.field_period)
+        due |= self.swept_dirty & (k - self.last_build >= self.swept_period)
+        if force:
+            due[:] = True
+        if self.windowed:
+            # big maps: build the field over a window around the formation (EDT cost ~ window, not map)
+            cx = (x.mean(axis=1) - self.origin[:, 0]) / self.c
+            cy = (y.mean(axis=1) - self.origin[:, 1]) / self.c
+            far = np.hypot(cx - self.win_c[:, 0], cy - self.win_c[:, 1]) > self.window_cells / 4
+            due |= far
+        for b in np.flatnonzero(due):
+            rock, mine, swept = self.layers(b)
+            org = tuple(self.origin[b])
+            if self.windowed:
+                w = self.window_cells
+                c0 = int(np.clip(cx[b] - w / 2, 0, self.n_tile - w))
+                r0 = int(np.clip(cy[b] - w / 2, 0, self.n_tile - w))
+                self.win_c[b] = (c0 + w / 2, r0 + w / 2)
+                sl = (slice(r0, r0 + w), slice(c0, c0 + w))
+                rock, mine, swept = rock[sl], mine[sl], swept[sl]
+                org = (org[0] + c0 * self.c, org[1] + r0 * self.c)
+            self.fields[b] = build_field(rock, mine, swept, self.c, org, area_size_m=self.size)
+            self.last_build[b] = k
+        self.dirty &= ~due
+        self.swept_dirty &= ~due
+
+    def mark_dirty(self, ch) -> None:
+        """Note the tiles a map change touches (rock / mine changes and swept-only ones)."""
+        if not len(ch):
+            return
+        n = self.n_tile
+        pitch_cells = (self.cell0[1, 0] if self.B > 1 else n) or n
+        cols = int(math.ceil(math.sqrt(self.B))) if self.B > 1 else 1
+        tb = (ch.rows // pitch_cells) * cols + (ch.cols // pitch_cells)
+        tb = np.clip(tb, 0, self.B - 1)
+        hard = (ch.values & 0x03) != 0
+        self.dirty[np.unique(tb[hard])] = True
+        self.swept_dirty[np.unique(tb)] = True
+
+    def coverage(self) -> np.ndarray:
+        """Swept share of the area of interest per tile (B,)."""
+        out = np.empty(self.B)
+        for b in range(self.B):
+            sw = self.layers(b)[2]
+            out[b] = np.count_nonzero(sw[self.aoi_mask]) / self.aoi_cells
+        return out
+
+
 class ExploreLoop:
     """B worlds x R rovers, one step at a time. Pure apart from the passed rng; no clock."""
 
@@ -415,9 +451,6 @@ class ExploreLoop:
         self.map = occupancy or OccupancyMap(GridSpec(side, cfg.cell_size_m), map_params or MapParams())
         if self.map.grid.area_size_m != side:
             raise ValueError("occupancy map does not match the world size")
-        self.n_tile = int(math.ceil(self.size / cfg.cell_size_m))
-        c = cfg.cell_size_m
-        self.cell0 = np.rint(self.origin / c).astype(int)   # (B, 2) col, row of each tile's first cell
         self.paths = list(paths)
         self.main_paths = list(paths)
         self.avoid = avoid or EXPLORE_AVOIDANCE
@@ -429,7 +462,10 @@ class ExploreLoop:
         self.ctrl = FuzzyFormationController(sc.formation(), gains, surface=True, rejoin=rejoin)
         self._formation0 = self.ctrl.formation
         self._off = np.stack([self._formation0.offsets_x, self._formation0.offsets_y])   # (2, R)
-        self.governed = cfg.slow_speed_m_s > 0 or cfg.turn_speed_m_s > 0 or cfg.wait_slot_error_m > 0
+        self.governor = GovernorParams(slow_speed_m_s=cfg.slow_speed_m_s, slow_near_m=cfg.slow_near_m,
+                                       slow_far_m=cfg.slow_far_m, turn_speed_m_s=cfg.turn_speed_m_s,
+                                       wait_slot_error_m=cfg.wait_slot_error_m)
+        self.governed = self.governor.active
         self.v_scale = np.ones(len(worlds))
         self.state = self.ctrl.initial_state(self.B)
         if starts is None:
@@ -446,96 +482,77 @@ class ExploreLoop:
         s, _ = self._project(np.zeros(self.B), np.full(self.B, 1e9))
         self.s = s
         self.s_main = s.copy()
-        self.fields = [None] * self.B
-        self.dirty = np.ones(self.B, dtype=bool)
-        self.swept_dirty = np.zeros(self.B, dtype=bool)
-        self.last_build = np.full(self.B, -10 ** 9)
-        self.window_cells = int(math.ceil(window_m / cfg.cell_size_m))
-        self.win_c = np.zeros((self.B, 2))
-        self.field_period = field_period_steps
-        self.swept_period = swept_period_steps
-        z1 = np.zeros((1, 1), np.uint8)
-        self.border_fields = [build_field(z1, z1, z1, self.size, tuple(o), area_size_m=self.size)
-                              for o in self.origin]
-        self._build_fields(force=True)
-        # area of interest per tile, as a cell mask
-        n = self.n_tile
-        cc = (np.arange(n) + 0.5) * c
-        if aoi is None:
-            aoi = (0.0, 0.0, self.size, self.size)
-        self.aoi = aoi
-        ax0, ay0, ax1, ay1 = aoi
-        self.aoi_mask = ((cc[:, None] >= ay0) & (cc[:, None] < ay1)) & ((cc[None, :] >= ax0) & (cc[None, :] < ax1))
-        self.aoi_cells = max(1, int(self.aoi_mask.sum()))
+        self.aoi = aoi if aoi is not None else (0.0, 0.0, self.size, self.size)
+        self.tiles = MapTiles(self.map, self.origin, self.size, cfg.cell_size_m, self.aoi, window_m=window_m,
+                              field_period_steps=field_period_steps, swept_period_steps=swept_period_steps)
+        self.tiles.build(self.k, self.x, self.y, force=True)
         self.detour = detour
-        self.detour_until = np.full(self.B, -np.inf)   # s on the main path where the detour rejoins
         self.detour_checked_at = np.full(self.B, -np.inf)
         self.detours_planned = 0
-        self.escaping = np.zeros(self.B, dtype=bool)    # following a stall-escape detour
+        self.mode = np.full(self.B, Mode.FOLLOW, dtype=np.int8)   # detour / stall-escape supervisor state
         self.escape_end = np.full(self.B, np.inf)       # arc length on paths[b] where that detour rejoins
-        # scores
-        B, R = self.B, self.R
-        self.min_rock = np.full(B, np.inf)
-        self.min_mine = np.full(B, np.inf)
-        self.min_rover = np.full(B, np.inf)
-        self.min_border = np.full(B, np.inf)
-        self.rock_contacts = np.zeros(B, dtype=int)
-        self.mine_contacts = np.zeros(B, dtype=int)
-        self.rover_contacts = np.zeros(B, dtype=int)
-        self.left_area = np.zeros(B, dtype=bool)
-        self.path_len = np.zeros(B)
-        self._avoiding = np.zeros(B, dtype=bool)
-        self._ep: list[list] = [[] for _ in range(B)]
-        self._open: list = [None] * B
-        self._mine_tree = cKDTree(self.big.mines) if len(self.big.mines) else None
-        self.mines_passed = np.zeros(len(self.big.mines), dtype=bool)   # came within detector range of a rover
-        self.record_every = record_every
-        self.cov_t, self.cov_hist, self.track = [], [], []
-        self.time_to_target = np.full(B, np.nan)
+        self._init_record(record_every)
         self.last_changes = []
         # fault knob: f(rng, ranges (N, beams), det (detected, fwd, right)) -> same, corrupted copies
         self.sensor_faults = sensor_faults
 
     # ------------------------------------------------------------------ helpers
-    def _project(self, s_lo, s_hi):
-        xs, ys = self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1]
-        s = np.empty(self.B)
-        d = np.empty(self.B)
-        for b, p in enumerate(self.paths):
-            s[b], d[b] = (a[0] for a in p.project_window(xs[b:b + 1], ys[b:b + 1], s_lo[b:b + 1], s_hi[b:b + 1]))
-        return s, d
 
-    def _project_main(self):
-        xs, ys = self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1]
-        out = [p.project_window(xs[b:b + 1], ys[b:b + 1], self.s_main[b:b + 1] - 1.0,
-                                self.s_main[b:b + 1] + 3 * self.cfg.lookahead_m + 40.0)
-               for b, p in enumerate(self.main_paths)]
-        return np.array([o[0][0] for o in out]), np.array([o[1][0] for o in out])
+    def _init_record(self, record_every: int) -> None:
+        B = self.B
+        self.scores = ExploreScores(self.big, self.origin, self.size, self.cfg.rover_radius_m, B, self.R)
+        self.path_len = np.zeros(B)
+        self.record_every = record_every
+        self.cov_t, self.cov_hist, self.track = [], [], []
+        self.time_to_target = np.full(B, np.nan)
 
-    def _known_distance(self, b: int) -> np.ndarray:
-        """Distance (m) from each rover of world b to the nearest rock / mine cell of the GCS map (R,)."""
-        f = self.fields[b]
-        out = np.full(self.R, np.inf)
-        if f is None:
-            return out
-        c = f.cell_size_m
-        x, y = self.x[b], self.y[b]
-        col = np.clip(np.floor((x - f.origin_x_m) / c), 0, f.shape[1] - 1).astype(np.intp)
-        row = np.clip(np.floor((y - f.origin_y_m) / c), 0, f.shape[0] - 1).astype(np.intp)
-        for idx in (f.rock_idx, f.mine_idx):
-            if idx is not None:
-                cx = f.origin_x_m + (idx[1, row, col] + 0.5) * c
-                cy = f.origin_y_m + (idx[0, row, col] + 0.5) * c
-                out = np.minimum(out, np.hypot(x - cx, y - cy) - 0.5 * c)
+    # the GCS map's tiles and fields (see MapTiles)
+    @property
+    def fields(self) -> list:
+        return self.tiles.fields
+
+    @property
+    def n_tile(self) -> int:
+        return self.tiles.n_tile
+
+    @property
+    def cell0(self) -> np.ndarray:
+        return self.tiles.cell0
+
+    def tile_layers(self, b: int):
+        return self.tiles.layers(b)
+
+    def coverage(self) -> np.ndarray:
+        return self.tiles.coverage()
+
+    @property
+    def escaping(self) -> np.ndarray:
+        """(B,) bool: following a stall-escape detour."""
+        return self.mode == Mode.ESCAPE
+
+    def _nearest_cells(self) -> dict:
+        """Centres of the nearest rock / mine cell of the GCS map to every rover: kind -> (cx, cy) (B, R),
+        NaN where the map holds none."""
+        out = {k: (np.full((self.B, self.R), np.nan), np.full((self.B, self.R), np.nan)) for k in ("rock", "mine")}
+        for b, f in enumerate(self.fields):
+            if f is not None:
+                for k, (cx, cy) in nearest_obstacle_cells(f, self.x[b], self.y[b]).items():
+                    out[k][0][b], out[k][1][b] = cx, cy
         return out
 
     def slot_errors(self) -> np.ndarray:
         """(B, R) distance of every rover from its formation slot (0 for the leader)."""
-        c, sn = np.cos(self.th[:, :1]), np.sin(self.th[:, :1])
-        ox, oy = self._off
-        sx = self.x[:, :1] + c * ox - sn * oy
-        sy = self.y[:, :1] + sn * ox + c * oy
-        return np.hypot(self.x - sx, self.y - sy)
+        return slot_errors(self.x, self.y, self.th, *self._off)
+
+
+    def _project(self, s_lo, s_hi):
+        """Leader's projection on its current path within [s_lo, s_hi] (B,): (s, distance)."""
+        return project_each(self.paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1], s_lo, s_hi)
+
+    def _project_main(self):
+        """Leader's projection on its main (mission) path, in a window from where it last was."""
+        return project_each(self.main_paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1],
+                            self.s_main - 1.0, self.s_main + 3 * self.cfg.lookahead_m + 40.0)
 
     def _governed_step(self, rx, ry, v_lead):
         """FuzzyFormationController.step with the leader at speed v_lead (B,) instead of v_d.
@@ -560,131 +577,47 @@ class ExploreLoop:
         return (np.concatenate([v1, v2], axis=1), np.concatenate([w1, w2], axis=1),
                 FormationState(ls, fs))
 
-    def _speed_scale(self, ranges) -> np.ndarray:
-        """Speed governor: v_d share per world (B,) from obstacles (map + live fan), turns and slot errors."""
-        cfg = self.cfg
-        vd = float(np.max(self._formation0.v_d))
-        v = np.full(self.B, vd)
-        if cfg.slow_speed_m_s > 0:
-            r = np.where(np.isfinite(ranges) & (ranges > 0)
-                         & (ranges < self.fan.max_range_m - self.avoid.sensor_max_range_margin_m), ranges, np.inf)
-            # returns from the area's own walls are not obstacles (the GCS knows where the border is)
-            a = self.th[:, :, None] + self.fan.beam_angles_rad[None, None, :]
-            rf = np.where(np.isfinite(r), r, 0.0)
-            hx = self.x[:, :, None] - self.origin[:, :1, None] + rf * np.cos(a)
-            hy = self.y[:, :, None] - self.origin[:, 1:, None] + rf * np.sin(a)
-            wall = np.minimum(np.minimum(hx, self.size - hx), np.minimum(hy, self.size - hy)) < 1.0
-            r = np.where(wall, np.inf, r)
-            d = r.min(axis=(1, 2))
-            d = np.minimum(d, [self._known_distance(b).min() for b in range(self.B)])
-            k = np.clip((d - cfg.slow_near_m) / (cfg.slow_far_m - cfg.slow_near_m), 0.0, 1.0)
-            v = np.minimum(v, cfg.slow_speed_m_s + (vd - cfg.slow_speed_m_s) * k)
-        if cfg.turn_speed_m_s > 0:
+
+    def _speed_scale(self, ranges, cells) -> np.ndarray:
+        """Speed governor inputs (map + live fan, turns ahead, slot errors) -> v_d share per world (B,)."""
+        gp = self.governor
+        obstacle = turning = slot = None
+        if gp.slow_speed_m_s > 0:
+            usable = self.fan.max_range_m - self.avoid.sensor_max_range_margin_m
+            sensed = sensed_obstacle_distance(self.x, self.y, self.th, ranges, self.fan.beam_angles_rad, usable,
+                                              self.origin, self.size)
+            known = known_obstacle_distance(self.x, self.y, cells, self.cfg.cell_size_m)
+            obstacle = np.minimum(sensed, known.min(axis=1))
+        if gp.turn_speed_m_s > 0:
             behind = float(np.max(np.abs(self._off[0]))) + 2.0
-            turning = np.array([p.turn_within(si, behind, cfg.slow_far_m) > math.radians(15.0)
-                                for p, si in zip(self.paths, self.s)])
-            v = np.where(turning, np.minimum(v, cfg.turn_speed_m_s), v)
-        if cfg.wait_slot_error_m > 0 and self.R > 1:
-            e = self.slot_errors()[:, 1:].max(axis=1)
-            w = cfg.wait_slot_error_m
-            v = np.minimum(v, vd * np.clip(1.0 - (e - w) / (2.0 * w), 0.3, 1.0))
-        return np.clip(v / vd, 0.05, 1.0)
+            turning = path_turning(self.paths, self.s, behind, self.cfg.slow_far_m)
+        if gp.wait_slot_error_m > 0:
+            slot = self.slot_errors()[:, 1:].max(axis=1) if self.R > 1 else np.zeros(self.B)
+        return speed_scale(float(np.max(self._formation0.v_d)), gp, obstacle_m=obstacle, turning=turning,
+                           slot_error_m=slot)
 
-    def _rover_brake(self, vb: np.ndarray) -> np.ndarray:
-        """Cap each rover's speed (B, R) so that its closing speed on every other rover ahead of it stays
-        below sqrt(2 a (gap - rover_brake_gap_m)), with the other rover's current velocity."""
-        a = 0.8 * self.limits.max_accel
-        dx = self.x[:, None, :] - self.x[:, :, None]          # [b, i, j]: from i to j
-        dy = self.y[:, None, :] - self.y[:, :, None]
-        d = np.hypot(dx, dy)
-        dn = np.where(d > 0, d, 1.0)
-        ux, uy = dx / dn, dy / dn
-        cos_i = np.cos(self.th)[:, :, None] * ux + np.sin(self.th)[:, :, None] * uy   # i's heading towards j
-        away_j = self.v[:, None, :] * (np.cos(self.th)[:, None, :] * ux + np.sin(self.th)[:, None, :] * uy)
-        gap = d - 2 * self.cfg.rover_radius_m - self.cfg.rover_brake_gap_m
-        allowed = np.sqrt(2 * a * np.maximum(gap, 0.0)) - a * self.dt + away_j     # i's speed towards j
-        cap = np.where((cos_i > 0.05) & (d > 0), np.maximum(allowed, 0.0) / np.maximum(cos_i, 0.05), np.inf)
-        cap[:, np.arange(self.R), np.arange(self.R)] = np.inf
-        return np.minimum(vb, cap.min(axis=2))
+    def _brake(self, vb: np.ndarray, cells) -> np.ndarray:
+        """Stopping-distance caps (B, R) towards the other rovers and the nearest rock / mine cell of the map."""
+        cfg, rr = self.cfg, self.cfg.rover_radius_m
+        kw = dict(max_accel_m_s2=self.limits.max_accel, dt_s=self.dt)
+        if cfg.rover_brake and self.R > 1:
+            vb = np.minimum(vb, rover_brake_cap(self.x, self.y, self.th, self.v, rover_radius_m=rr,
+                                                gap_m=cfg.rover_brake_gap_m, **kw))
+        if cfg.obstacle_brake:
+            g = cfg.obstacle_brake_gap_m
+            # distance to a rock cell's edge, to a mine cell's centre
+            stop = {"rock": 0.5 * cfg.cell_size_m + rr + g, "mine": rr + g}
+            for k, (cx, cy) in cells.items():
+                vb = np.minimum(vb, obstacle_brake_cap(self.x, self.y, self.th, cx, cy, stop_m=stop[k], **kw))
+        return vb
 
-    def _obstacle_brake(self, vb: np.ndarray) -> np.ndarray:
-        """Cap each rover's speed (B, R) so that its speed towards the nearest rock cell and the nearest
-        mine cell of the map stays below sqrt(2 a (distance - rover radius - obstacle_brake_gap_m)), distance to
-        the rock cell's edge, to the mine cell's centre."""
-        a = 0.8 * self.limits.max_accel
-        out = vb.copy()
-        g = self.cfg.obstacle_brake_gap_m
-        for b in range(self.B):
-            f = self.fields[b]
-            if f is None:
-                continue
-            c = f.cell_size_m
-            x, y, th = self.x[b], self.y[b], self.th[b]
-            col = np.clip(np.floor((x - f.origin_x_m) / c), 0, f.shape[1] - 1).astype(np.intp)
-            row = np.clip(np.floor((y - f.origin_y_m) / c), 0, f.shape[0] - 1).astype(np.intp)
-            for idx, stop in ((f.rock_idx, 0.5 * c + self.cfg.rover_radius_m + g), (f.mine_idx, self.cfg.rover_radius_m + g)):
-                if idx is None:
-                    continue
-                dx = f.origin_x_m + (idx[1, row, col] + 0.5) * c - x
-                dy = f.origin_y_m + (idx[0, row, col] + 0.5) * c - y
-                d = np.hypot(dx, dy)
-                cos_i = (np.cos(th) * dx + np.sin(th) * dy) / np.where(d > 0, d, 1.0)
-                allowed = np.maximum(np.sqrt(2 * a * np.maximum(d - stop, 0.0)) - a * self.dt, 0.0)
-                cap = np.where(cos_i > 0.05, allowed / np.maximum(cos_i, 0.05), np.inf)
-                out[b] = np.minimum(out[b], cap)
-        return out
 
-    def tile_layers(self, b: int):
-        c0, r0 = self.cell0[b]
-        n = self.n_tile
-        sl = (slice(r0, r0 + n), slice(c0, c0 + n))
-        return self.map.rock[sl], self.map.mine[sl], self.map.swept[sl]
-
-    def _build_fields(self, force=False) -> None:
-        due = self.dirty & (self.k - self.last_build >= self.field_period)
-        due |= self.swept_dirty & (self.k - self.last_build >= self.swept_period)
-        if force:
-            due[:] = True
-        if self.n_tile > self.window_cells:
-            # big maps: build the field over a window around the formation (EDT cost ~ window, not map)
-            cx = (self.x.mean(axis=1) - self.origin[:, 0]) / self.cfg.cell_size_m
-            cy = (self.y.mean(axis=1) - self.origin[:, 1]) / self.cfg.cell_size_m
-            far = np.hypot(cx - self.win_c[:, 0], cy - self.win_c[:, 1]) > self.window_cells / 4
-            due |= far
-        for b in np.flatnonzero(due):
-            rock, mine, swept = self.tile_layers(b)
-            org = tuple(self.origin[b])
-            if self.n_tile > self.window_cells:
-                w = self.window_cells
-                c0 = int(np.clip(cx[b] - w / 2, 0, self.n_tile - w))
-                r0 = int(np.clip(cy[b] - w / 2, 0, self.n_tile - w))
-                self.win_c[b] = (c0 + w / 2, r0 + w / 2)
-                sl = (slice(r0, r0 + w), slice(c0, c0 + w))
-                rock, mine, swept = rock[sl], mine[sl], swept[sl]
-                org = (org[0] + c0 * self.cfg.cell_size_m, org[1] + r0 * self.cfg.cell_size_m)
-            self.fields[b] = build_field(rock, mine, swept, self.cfg.cell_size_m, org, area_size_m=self.size)
-            self.last_build[b] = self.k
-        self.dirty &= ~due
-        self.swept_dirty &= ~due
-
-    def _mark_dirty(self, ch) -> None:
-        if not len(ch):
-            return
-        n = self.n_tile
-        pitch_cells = (self.cell0[1, 0] if self.B > 1 else n) or n
-        cols = int(math.ceil(math.sqrt(self.B))) if self.B > 1 else 1
-        tb = (ch.rows // pitch_cells) * cols + (ch.cols // pitch_cells)
-        tb = np.clip(tb, 0, self.B - 1)
-        hard = (ch.values & 0x03) != 0
-        self.dirty[np.unique(tb[hard])] = True
-        self.swept_dirty[np.unique(tb)] = True
-
-    def coverage(self) -> np.ndarray:
-        out = np.empty(self.B)
-        for b in range(self.B):
-            sw = self.tile_layers(b)[2]
-            out[b] = np.count_nonzero(sw[self.aoi_mask]) / self.aoi_cells
-        return out
+    def local_distance(self, b: int, p: DetourParams):
+        """Map distance of world b around its leader, as far as a detour with params p can reach."""
+        rock, mine, _ = self.tile_layers(b)
+        start = (self.x[b, 0] - self.origin[b, 0], self.y[b, 0] - self.origin[b, 1])
+        return local_obstacle_distance(rock, mine, self.cfg.cell_size_m, start, p.horizon_m + p.max_offset_m + 10.0,
+                                       p.mine_extra_m)
 
     # ------------------------------------------------------------------ one step
     def sense_and_map(self):
@@ -693,7 +626,7 @@ class ExploreLoop:
         r = fan_scan(self.big, self.fan, X, Y, TH, self.rng)
         dets = detect_mines(self.big, self.det, X, Y, TH, self.rng)
         if len(dets.mine):
-            self.mines_passed[dets.mine] = True
+            self.scores.mines_passed[dets.mine] = True
         d, f, rr = nearest_mine_reports(dets, X.size)
         r_map = r
         if self.sensor_faults is not None:
@@ -713,118 +646,85 @@ class ExploreLoop:
             if len(ch3):
                 changes.append(ch3)
         for c in changes:
-            self._mark_dirty(c)
+            self.tiles.mark_dirty(c)
         return r_map.reshape(self.B, self.R, -1), changes
 
-    def step(self):
-        """Advance one dt. Returns the non-empty CellChanges of this step (in seq order)."""
+
+    def _repulsion(self, ranges, mode):
+        """Avoidance per tile (own map field and border): repulsion (B, R, 2) capped, and the size of its
+        hard part (rock + mine + sensor) (B, R); the obstacle push is scaled by the supervisor's
+        share for its mode (:func:`gcs.control.supervisor.obstacle_push_share`)."""
         B, R = self.B, self.R
-        ranges, changes = self.sense_and_map()
-        self._build_fields()
-        # leader reference on its path
-        la = self.cfg.lookahead_m
-        s, cross = self._project(self.s - 1.0, self.s + 3 * la)
-        self.s = np.maximum(self.s, s)
-        sm, _ = self._project_main()
-        self.s_main = np.maximum(self.s_main, sm)
-        if self.detour is not None:
-            self.detour.update(self)
-        ref = np.array([p.point(si + la) for p, si in zip(self.paths, self.s)])
-        rx, ry = ref[:, 0] + self.origin[:, 0], ref[:, 1] + self.origin[:, 1]
-        if self.governed:
-            self.v_scale = self._speed_scale(ranges)
-            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
-        else:
-            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
-        # avoidance, per tile (own map field and border)
+        share = obstacle_push_share(mode, R)
+        damp = np.any(share != 1.0, axis=1)
         rep = np.zeros((B, R, 2))
         hard = np.zeros((B, R))
         for b in range(B):
             comps = repulsion_components(self.fields[b], self.x[b], self.y[b], self.th[b], self.avoid,
                                          beam_ranges_m=ranges[b], beam_angles_rad=self.fan.beam_angles_rad,
                                          beam_max_range_m=self.fan.max_range_m)
-            if self.n_tile > self.window_cells:
-                comps["border"] = repulsion_components(self.border_fields[b], self.x[b], self.y[b], self.th[b],
+            if self.tiles.windowed:
+                comps["border"] = repulsion_components(self.tiles.border_fields[b], self.x[b], self.y[b], self.th[b],
                                                        self.avoid)["border"]
-            if self.escaping[b]:
-                # following a stall-escape detour planned with clearance on this very map: the leader's
-                # obstacle push is damped so that it no longer balances the pull along the detour
+            if damp[b]:
                 for k in ("rock", "mine", "sensor"):
-                    comps[k] = comps[k] * np.r_[ESCAPE_PUSH_SHARE, np.ones(R - 1)][:, None]
+                    comps[k] = comps[k] * share[b][:, None]
             tot = sum(comps.values())
             n = np.hypot(tot[:, 0], tot[:, 1])
             capv = self.avoid.max_repulsion_m_s
             rep[b] = tot * np.where(n > capv, capv / np.maximum(n, 1e-12), 1.0)[:, None]
             h = comps["rock"] + comps["mine"] + comps["sensor"]
             hard[b] = np.hypot(h[:, 0], h[:, 1])
-        from gcs.control.avoidance import blend
-        goal = None
+        return rep, hard
+
+    def _reference(self):
+        """Leader progress along its path and main path; the supervisor; the reference point (B,) x 2."""
+        la = self.cfg.lookahead_m
+        s, _ = self._project(self.s - 1.0, self.s + 3 * la)
+        self.s = np.maximum(self.s, s)
+        sm, _ = self._project_main()
+        self.s_main = np.maximum(self.s_main, sm)
+        if self.detour is not None:
+            self.detour.update(self)
+        rx, ry = points_at(self.paths, self.s + la)
+        return rx + self.origin[:, 0], ry + self.origin[:, 1]
+
+    def step(self):
+        """Advance one dt. Returns the non-empty CellChanges of this step (in seq order)."""
+        B, R = self.B, self.R
+        ranges, changes = self.sense_and_map()
+        self.tiles.build(self.k, self.x, self.y)
+        rx, ry = self._reference()
+        cells = self._nearest_cells() if (self.cfg.obstacle_brake or self.governor.slow_speed_m_s > 0) else {}
+        if self.governed:
+            self.v_scale = self._speed_scale(ranges, cells)
+            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
+        else:
+            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
+        rep, hard = self._repulsion(ranges, self.mode)
         # the escape ends where its detour rejoins the main path (paths[b] is detour + rest of the mission)
-        esc = self.escaping & (self.s < self.escape_end - 0.5)
-        self.escaping &= esc
-        if esc.any():       # leaving a trap: the leader's v_cmd points at its reference on the detour
-            goal = np.full((B, R), np.nan)
-            goal[esc, 0] = np.arctan2(ry - self.y[:, 0], rx - self.x[:, 0])[esc]
-            goal = goal.ravel()
+        _, self.mode = transition(self.mode, escape_end_events(self.mode, self.s, self.escape_end))
+        goal = escape_goal_heading(self.mode, self.x, self.y, rx, ry)
+        goal = None if goal is None else goal.ravel()
         vb, wb = blend(v.ravel(), w.ravel(), self.th.ravel(), rep.reshape(-1, 2), self.avoid, goal)
-        vb, wb = vb.reshape(B, R), wb.reshape(B, R)
-        if self.cfg.rover_brake and R > 1:
-            vb = self._rover_brake(vb)
-        if self.cfg.obstacle_brake:
-            vb = self._obstacle_brake(vb)
+        vb, wb = self._brake(vb.reshape(B, R), cells), wb.reshape(B, R)
         vb, wb = limit_command(vb, wb, self.v, self.limits, self.dt)
-        fin = self.done()                       # a finished formation stops where it is
-        vb[fin], wb[fin] = 0.0, 0.0
+        stop = self.done() | (self.mode == Mode.HOLD)   # a finished (or held) formation stops where it is
+        vb[stop], wb[stop] = 0.0, 0.0
         x0, y0 = self.x[:, 0].copy(), self.y[:, 0].copy()
         self.x, self.y, self.th = unicycle_step(self.x, self.y, self.th, vb, wb, self.dt)
         self.v = vb
         self.t += self.dt
         self.k += 1
         self.path_len += np.hypot(self.x[:, 0] - x0, self.y[:, 0] - y0)
-        self._score(hard[:, 0], cross)
+        self._score(hard[:, 0])
         return changes
 
-    def _score(self, leader_hard, cross) -> None:
-        B, R = self.B, self.R
-        rr = self.cfg.rover_radius_m
-        X, Y = self.x.ravel(), self.y.ravel()
-        dr = signed_distance(self.big, X, Y).reshape(B, R) - rr
-        self.min_rock = np.minimum(self.min_rock, dr.min(axis=1))
-        self.rock_contacts += (dr <= 0).any(axis=1)
-        if self._mine_tree is not None:
-            dm, _ = self._mine_tree.query(np.stack([X, Y], 1))
-            dm = dm.reshape(B, R)
-            self.min_mine = np.minimum(self.min_mine, dm.min(axis=1))
-            self.mine_contacts += (dm <= rr).any(axis=1)
+    def _score(self, leader_hard) -> None:
         lx, ly = self.x - self.origin[:, :1], self.y - self.origin[:, 1:]
-        db = np.minimum(np.minimum(lx, self.size - lx), np.minimum(ly, self.size - ly))
-        self.min_border = np.minimum(self.min_border, db.min(axis=1) - rr)
-        self.left_area |= (db <= 0).any(axis=1)
-        if R > 1:
-            dx = self.x[:, :, None] - self.x[:, None, :]
-            dy = self.y[:, :, None] - self.y[:, None, :]
-            d = np.hypot(dx, dy) + np.eye(R)[None] * 1e9
-            dmin = d.reshape(B, -1).min(axis=1)
-            self.min_rover = np.minimum(self.min_rover, dmin - 2 * rr)
-            self.rover_contacts += dmin <= 2 * rr
         # leader avoidance episodes and rejoin (cross-track distance to its *main* path)
         lcross = np.array([p.distance(lx[b, :1], ly[b, :1])[0] for b, p in enumerate(self.main_paths)])
-        on = (leader_hard > 0.05) & ~self.done()    # a finished formation has stopped: no avoidance
-        for b in range(B):
-            ep = self._open[b]
-            if on[b]:
-                if ep is None or (ep[2] is not None and not math.isnan(ep[2])):
-                    ep = [self.t, self.t, math.nan, lcross[b]]
-                    self._open[b] = ep
-                    self._ep[b].append(ep)
-                ep[1] = self.t
-                ep[2] = math.nan
-                ep[3] = max(ep[3], lcross[b])
-            elif ep is not None and math.isnan(ep[2]):
-                ep[3] = max(ep[3], lcross[b])
-                if lcross[b] <= 1.0:
-                    ep[2] = self.t
-                    self._open[b] = None
+        self.scores.update(self.t, self.x, self.y, leader_hard > 0.05, lcross, self.done())
         if self.k % self.record_every == 0:
             cov = self.coverage()
             self.cov_t.append(self.t)
@@ -841,13 +741,18 @@ class ExploreLoop:
         end = np.array([s >= p.length - 0.5 for s, p in zip(self.s, self.paths)])
         return end | ~np.isnan(self.time_to_target)
 
+    @property
+    def mines_passed(self) -> np.ndarray:
+        return self.scores.mines_passed
+
     def result(self) -> BatchResult:
         cov = self.coverage()
+        sc = self.scores
         return BatchResult(
-            t_end_s=self.t, min_rock_clearance_m=self.min_rock, min_mine_distance_m=self.min_mine,
-            min_rover_distance_m=self.min_rover, min_border_distance_m=self.min_border,
-            rock_contacts=self.rock_contacts, mine_contacts=self.mine_contacts, rover_contacts=self.rover_contacts,
-            left_area=self.left_area, avoidances=[[tuple(e) for e in eps] for eps in self._ep],
+            t_end_s=self.t, min_rock_clearance_m=sc.min_rock, min_mine_distance_m=sc.min_mine,
+            min_rover_distance_m=sc.min_rover, min_border_distance_m=sc.min_border,
+            rock_contacts=sc.rock_contacts, mine_contacts=sc.mine_contacts, rover_contacts=sc.rover_contacts,
+            left_area=sc.left_area, avoidances=[[tuple(e) for e in eps] for eps in sc.episodes],
             path_length_m=self.path_len, progress=self.progress(), coverage=cov,
             coverage_t=np.array(self.cov_t), coverage_hist=np.array(self.cov_hist).reshape(-1, self.B),
             time_to_target_s=self.time_to_target,
@@ -864,17 +769,18 @@ class ExploreLoop:
         return self.result()
 
 
+
 class GADetour:
-    """Drives :func:`gcs.control.detour.plan_detour` inside :class:`ExploreLoop` (one formation at a time).
+    """Carries out the supervisor's actions (:mod:`gcs.control.supervisor`) inside :class:`ExploreLoop`
+    with the GA planner :func:`gcs.control.detour.plan_detour` (one formation at a time).
 
     Every ``check_every_m`` of leader progress, the next ``horizon_m`` of the current path is checked
     against the tile's known obstacles; if blocked, the path is replaced by the detour followed by the
-    rest of the main path.  Planned detours are kept in ``plans`` (world, time, waypoints, cost, straight cost).
+    rest of the path; a stalled leader gets a longer, wider escape detour back onto its main path.
+    Planned detours are kept in ``plans`` (world, time, waypoints, cost, straight cost).
     """
 
     def __init__(self, params=None, seed: int = 1, escape: bool = True) -> None:
-        from gcs.control.detour import DetourParams
-
         self.params = params or DetourParams()
         self.seed = seed
         self.escape = escape
@@ -882,79 +788,67 @@ class GADetour:
         self.escapes: list = []          # (world, time) of every stall escape
         self._prog_s = self._prog_t = None
 
+    def _plan(self, lp: "ExploreLoop", b: int, path: Polyline, s0: float, p: DetourParams, seed: int, dist=None):
+        start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
+        if dist is None:
+            dist = lp.local_distance(b, p)
+        wps, cost, straight = plan_detour(start, path.point, s0, dist, p, seed)
+        self.plans.append((b, lp.t, wps, cost, straight))
+        lp.detours_planned += 1
+        return wps
+
     def _escape(self, lp: "ExploreLoop", b: int) -> None:
         """Stalled (a potential-field trap): plan a longer, wider detour on the GCS map from where the
         leader is back onto its *main* path, and follow it."""
-        from gcs.control.detour import ObstacleDistance, plan_detour
-
         p = replace(self.params, horizon_m=self.params.escape_horizon_m, max_offset_m=self.params.escape_offset_m)
         path = lp.main_paths[b]
         s0 = float(lp.s_main[b])
-        if s0 + 0.5 * p.horizon_m >= path.length:
-            return
         p = replace(p, horizon_m=min(p.horizon_m, path.length - s0 - 1.0))
-        rock, mine, _ = lp.tile_layers(b)
-        c = lp.cfg.cell_size_m
-        half = int(math.ceil((p.horizon_m + p.max_offset_m + 10.0) / c))
-        lc = int((lp.x[b, 0] - lp.origin[b, 0]) / c)
-        lr = int((lp.y[b, 0] - lp.origin[b, 1]) / c)
-        c0, r0 = max(0, lc - half), max(0, lr - half)
-        sl = (slice(r0, lr + half), slice(c0, lc + half))
-        dist = ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), p.mine_extra_m)
-        start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
-        wps, cost, straight = plan_detour(start, path.point, s0, dist, p, self.seed + 1000 + len(self.plans))
-        self.plans.append((b, lp.t, wps, cost, straight))
+        wps = self._plan(lp, b, path, s0, p, self.seed + 1000 + len(self.plans))
         self.escapes.append((b, lp.t))
-        lp.detours_planned += 1
-        tail = np.array([pt for pt, s in zip(path.pts, path.s_at) if s > s0 + p.horizon_m + 1e-9])
-        lp.paths[b] = Polyline(np.vstack([wps, tail]) if len(tail) else wps)
+        lp.paths[b] = splice(wps, path, s0 + p.horizon_m)
         lp.s[b] = 0.0
         lp.detour_checked_at[b] = p.horizon_m * 0.5
-        lp.escaping[b] = True
         lp.escape_end[b] = Polyline(wps).length
 
-    def update(self, lp: "ExploreLoop") -> None:
-        from gcs.control.detour import ObstacleDistance, blocked, plan_detour
+    def _detour(self, lp: "ExploreLoop", b: int, dist) -> None:
+        """The path ahead is blocked: replace it by a detour followed by the rest of the current path."""
+        p = self.params
+        path, s0 = lp.paths[b], lp.s[b]
+        wps = self._plan(lp, b, path, s0, p, self.seed + len(self.plans), dist)
+        lp.paths[b] = splice(wps, path, s0 + p.horizon_m)
+        lp.s[b] = 0.0
+        lp.detour_checked_at[b] = 0.0 + p.horizon_m * 0.5   # re-check once half-way along the detour
 
+    def events(self, lp: "ExploreLoop"):
+        """This step's supervisor events (B,) and the map distance of every formation found blocked."""
         p = self.params
         if self._prog_s is None:
             self._prog_s, self._prog_t = lp.s_main.copy(), np.full(lp.B, lp.t)
-        fin = lp.done()
-        for b in range(lp.B):
-            if lp.s_main[b] > self._prog_s[b] + p.stall_progress_m or fin[b]:
-                self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
-            elif self.escape and lp.t - self._prog_t[b] > p.stall_s:
+        ev, self._prog_s, self._prog_t = stall_events(
+            lp.s_main, self._prog_s, self._prog_t, lp.t, lp.done(), [q.length for q in lp.main_paths],
+            stall_s=p.stall_s, stall_progress_m=p.stall_progress_m, escape_horizon_m=p.escape_horizon_m,
+            escape=self.escape)
+        chk, look = check_events(lp.s, lp.detour_checked_at, [q.length for q in lp.paths],
+                                 check_every_m=p.check_every_m, horizon_m=p.horizon_m)
+        look &= ev == Event.NONE                 # a stall comes first: no check in the same step
+        ev = np.where(ev == Event.NONE, chk, ev)
+        dists = {}
+        for b in np.flatnonzero(look):
+            dist = lp.local_distance(b, p)
+            if path_blocked(dist, lp.paths[b].point, lp.s[b], p.horizon_m, 0.5 * lp.cfg.cell_size_m, p.corridor_m):
+                ev[b], dists[b] = Event.BLOCKED, dist
+            else:
+                ev[b] = Event.CLEAR
+        return ev, dists
+
+    def update(self, lp: "ExploreLoop") -> None:
+        ev, dists = self.events(lp)
+        action, lp.mode = transition(lp.mode, ev)
+        for b in np.flatnonzero(action != Action.NONE):      # in world order: the plans' seeds depend on it
+            if action[b] == Action.MARK_CHECKED:
+                lp.detour_checked_at[b] = lp.s[b]
+            elif action[b] == Action.PLAN_DETOUR:
+                self._detour(lp, b, dists[b])
+            elif action[b] == Action.PLAN_ESCAPE:
                 self._escape(lp, b)
-                self._prog_s[b], self._prog_t[b] = lp.s_main[b], lp.t
-                continue
-            if lp.s[b] - lp.detour_checked_at[b] < p.check_every_m:
-                continue
-            lp.detour_checked_at[b] = lp.s[b]
-            path = lp.paths[b]
-            s0 = lp.s[b]
-            if s0 + p.horizon_m >= path.length:
-                continue
-            ahead = np.stack(path.point(s0 + np.arange(0.0, p.horizon_m, 0.5 * lp.cfg.cell_size_m)), axis=1)
-            rock, mine, _ = lp.tile_layers(b)
-            c = lp.cfg.cell_size_m
-            half = int(math.ceil((p.horizon_m + p.max_offset_m + 10.0) / c))
-            lc = int((lp.x[b, 0] - lp.origin[b, 0]) / c)
-            lr = int((lp.y[b, 0] - lp.origin[b, 1]) / c)
-            c0, r0 = max(0, lc - half), max(0, lr - half)
-            sl = (slice(r0, lr + half), slice(c0, lc + half))
-            dist = ObstacleDistance(rock[sl], mine[sl], c, (c0 * c, r0 * c), p.mine_extra_m)
-            if not blocked(dist, ahead, p.corridor_m):
-                continue
-            start = (lp.x[b, 0] - lp.origin[b, 0], lp.y[b, 0] - lp.origin[b, 1])
-            wps, c, c0 = plan_detour(start, path.point, s0, dist, p, self.seed + len(self.plans))
-            self.plans.append((b, lp.t, wps, c, c0))
-            lp.detours_planned += 1
-            s_end = s0 + p.horizon_m
-            rest = [v for v in path.pts if True]
-            tail = np.array([pt for pt, s in zip(path.pts, path.s_at) if s > s_end + 1e-9])
-            new = np.vstack([wps, tail]) if len(tail) else wps
-            lp.paths[b] = Polyline(new)
-            lp.s[b] = 0.0
-            lp.escaping[b] = False              # a regular detour replaces whatever was being followed
-            lp.detour_checked_at[b] = 0.0 + p.horizon_m * 0.5   # re-check once half-way along the detour
-            del rest

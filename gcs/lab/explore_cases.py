@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from gcs.lab.explore import ExploreConfig, ExploreLoop, GADetour, Polyline
+from gcs.control.polyline import Polyline
+from gcs.lab.explore import ExploreConfig, ExploreLoop, GADetour
 from gcs.scenario import scenario_from_dict
 from sim.world import RandomWorldSpec, World, random_world, signed_distance
 
@@ -77,8 +78,7 @@ def seed_known_obstacles(lp: ExploreLoop) -> None:
     if len(lp.big.mines):
         r, c, ok = g.cell_of(lp.big.mines[:, 0], lp.big.mines[:, 1])
         m.mine[r[ok], c[ok]] = 1
-    lp.dirty[:] = True
-    lp._build_fields(force=True)
+    lp.tiles.build(lp.k, lp.x, lp.y, force=True)
 
 
 def map_accuracy(lp: ExploreLoop, false_distance_m: float = 1.5) -> dict:
