@@ -133,9 +133,10 @@ def _write(tmp_path, gains: dict):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda d: d.pop("K_dv"), r"g\.toml: gain 'K_dv' is missing"),
-        (lambda d: d.__setitem__("K_Ex", -0.01), r"g\.toml: gain 'K_Ex' = -0\.01 is negative"),
-        (lambda d: d.__setitem__("K_v", 1e3), r"g\.toml: gain 'K_v' = 1000\.0 is outside its bounds \[0\.0, 10\.0\]"),
+        (lambda d: d.pop("K_dv"), r"g\.toml: missing key 'gains\.K_dv'"),
+        (lambda d: d.__setitem__("K_Ex", -0.01), r"g\.toml: key 'gains\.K_Ex' must be in \[0, 0\.05\], got -0\.01"),
+        (lambda d: d.__setitem__("K_v", 1e3), r"g\.toml: key 'gains\.K_v' must be in \[0, 10\], got 1000"),
+        (lambda d: d.__setitem__("K_vv", 1.0), r"g\.toml: unknown key 'gains\.K_vv' \(known: K_e, K_de,"),
     ],
 )
 def test_bad_gains_file_is_refused_naming_the_gain_and_file(tmp_path, change, message):

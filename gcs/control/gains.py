@@ -20,13 +20,12 @@ Follower (gcs/control/follower.py), eq. 7-9:
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields, make_dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .tomlfile import read_toml
+from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 
 GAIN_NAMES = ("K_e", "K_de", "K_Ex", "K_dEx", "K_Ey", "K_dEy", "K_v", "K_dv", "K_delta", "K_ddelta")
 
@@ -45,8 +44,21 @@ GAIN_BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 
-class GainsError(ValueError):
+class GainsError(InvalidConfigError):
     """A gains file or gains value is invalid; the message names what and where."""
+
+
+#: The [gains] table: every factor required, within GAIN_BOUNDS.
+GainsTable = make_dataclass("GainsTable", [(k, float, setting(ge=lo, le=hi)) for k, (lo, hi) in GAIN_BOUNDS.items()],
+                            frozen=True)
+
+
+@dataclass(frozen=True)
+class GainsFile:
+    """A gains file: [gains] and an optional free-form [meta] (criterion, seed, ... of a GA run)."""
+
+    gains: GainsTable
+    meta: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -89,35 +101,16 @@ DEFAULT_GAINS = TABLE_III[50]
 
 
 def validate(values: dict, source: str = "<gains>") -> Gains:
-    unknown = set(values) - set(GAIN_NAMES)
-    if unknown:
-        raise GainsError(f"{source}: unknown gain {sorted(unknown)[0]!r} (expected {', '.join(GAIN_NAMES)})")
-    missing = [k for k in GAIN_NAMES if k not in values]
-    if missing:
-        raise GainsError(f"{source}: gain {missing[0]!r} is missing")
-    out = {}
-    for k in GAIN_NAMES:
-        v = values[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise GainsError(f"{source}: gain {k!r} must be a finite number, got {v!r}")
-        lo, hi = GAIN_BOUNDS[k]
-        if v < 0:
-            raise GainsError(f"{source}: gain {k!r} = {v} is negative")
-        if not lo <= v <= hi:
-            raise GainsError(f"{source}: gain {k!r} = {v} is outside its bounds [{lo}, {hi}]")
-        out[k] = float(v)
-    return Gains(**out)
+    """The ten gains of a [gains] table (all required, within GAIN_BOUNDS); GainsError names source and gain."""
+    t = load_table(GainsTable, values, where=source, section="gains", error=GainsError)
+    return Gains(**{k: getattr(t, k) for k in GAIN_NAMES})
 
 
 def load_gains(path: str | Path) -> Gains:
     path = Path(path)
-    data = read_toml(path, GainsError, "gains file")
-    extra = set(data) - {"gains", "meta"}
-    if extra:
-        raise GainsError(f"{path}: unknown key {sorted(extra)[0]!r} (expected [gains] and optional [meta])")
-    if "gains" not in data:
-        raise GainsError(f"{path}: missing [gains] section")
-    return validate(data["gains"], source=str(path))
+    data = read_toml(path, error=GainsError, what="gains file")
+    f = load_table(GainsFile, data, where=str(path), error=GainsError)
+    return Gains(**{k: getattr(f.gains, k) for k in GAIN_NAMES})
 
 
 def dump_gains(g: Gains, meta: dict | None = None) -> str:
