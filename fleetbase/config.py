@@ -10,7 +10,7 @@ types and :func:`setting` adds ranges and checks. Defaults live only there.
   ``str``, ``Path`` (a string; relative paths are joined to ``base_dir``),
   ``Literal[...]`` (choices), ``Enum`` (by value), ``X | None`` (optional: TOML has
   no null, so a present key is an X), ``tuple[X, ...]`` and ``tuple[X, Y]``
-  (lists), ``dict`` (a free-form table), a nested dataclass (a sub-table),
+  (lists), ``dict`` (a free-form table; ``dict[str, X]``: every value an X), a nested dataclass (a sub-table),
   ``tuple[Dataclass, ...]`` (an array of tables ``[[key]]``), and ``A | B`` of
   dataclasses tagged by a ``Literal`` first field (e.g. ``kind = "line"``);
 * ``setting(gt=, ge=, lt=, le=)`` bounds every number of the value, ``check=``
@@ -209,10 +209,13 @@ class _Loader:
         return out
 
     def value(self, tp, v: Any, key: str):
-        if tp is Any or tp is dict or typing.get_origin(tp) is dict:
-            if tp is not Any and not isinstance(v, Mapping):
+        if tp is Any:
+            return v
+        if tp is dict or typing.get_origin(tp) is dict:
+            if not isinstance(v, Mapping):
                 raise self.wrong(tp, v, key)
-            return dict(v) if isinstance(v, Mapping) else v
+            args = typing.get_args(tp)
+            return {k: self.value(args[1], x, _key(key, k)) for k, x in v.items()} if args else dict(v)
         if _is_union(tp):
             return self.union(tp, v, key)
         if tp in _NAMES:

@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .tomlfile import read_toml
+from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 
 
-class RuleFileError(ValueError):
+class RuleFileError(InvalidConfigError):
     """A rules file is malformed; the message names the file and the problem."""
 
 
@@ -99,13 +99,32 @@ class RuleBase:
         return out
 
 
-_ALLOWED_TOP = {"universe", "inputs", "outputs", "rules", "completed"}
+@dataclass(frozen=True)
+class _Universe:
+    points: int = setting(ge=3)      # samples of the output universe [-1, 1] (required)
+
+
+@dataclass(frozen=True)
+class _Rules:
+    columns: tuple[str, ...]         # every input and output variable once
+    rows: tuple[str, ...]            # one rule per row: a term label per column, space separated
+
+
+@dataclass(frozen=True)
+class _RuleFile:
+    """A rules file: [universe], [inputs] and [outputs] (variable = [term labels]), [rules], [completed] (notes)."""
+
+    universe: _Universe
+    inputs: dict[str, tuple[str, ...]]
+    outputs: dict[str, tuple[str, ...]]
+    rules: _Rules
+    completed: dict = field(default_factory=dict)
 
 
 def load_rulebase(path: str | Path) -> RuleBase:
     """Load a rules file (TOML). Errors name the file and the offending key/row."""
     path = Path(path)
-    data = read_toml(path, RuleFileError, "rules file")
+    data = read_toml(path, error=RuleFileError, what="rules file")
     return rulebase_from_dict(data, source=str(path))
 
 
@@ -113,31 +132,20 @@ def rulebase_from_dict(data: dict, source: str = "<memory>") -> RuleBase:
     def err(msg: str) -> RuleFileError:
         return RuleFileError(f"{source}: {msg}")
 
-    unknown = set(data) - _ALLOWED_TOP
-    if unknown:
-        raise err(f"unknown key {sorted(unknown)[0]!r} (allowed: {sorted(_ALLOWED_TOP)})")
-    for key in ("universe", "inputs", "outputs", "rules"):
-        if key not in data:
-            raise err(f"missing section [{key}]")
-    uni = data["universe"]
-    bad = set(uni) - {"points"}
-    if bad:
-        raise err(f"unknown key 'universe.{sorted(bad)[0]}'")
-    points = uni.get("points")
-    if not isinstance(points, int) or points < 3:
-        raise err("universe.points must be an integer >= 3")
+    f = load_table(_RuleFile, data, where=source, error=RuleFileError)
+    points = f.universe.points
 
     def variables(section: str) -> tuple[Variable, ...]:
         vs = []
-        for name, terms in data[section].items():
-            if not (isinstance(terms, list) and len(terms) >= 2 and all(isinstance(t, str) for t in terms)):
-                raise err(f"{section}.{name} must be a list of at least two term labels")
+        for name, terms in getattr(f, section).items():
+            if len(terms) < 2:
+                raise err(f"key '{section}.{name}' must be a list of at least two term labels")
             if len(set(terms)) != len(terms):
-                raise err(f"{section}.{name} has duplicate term labels")
+                raise err(f"key '{section}.{name}' has duplicate term labels")
             if (points - 1) % (len(terms) - 1):
                 raise err(
                     f"universe.points - 1 = {points - 1} is not a multiple of "
-                    f"{len(terms) - 1}, so the peaks of {section}.{name} are not on the grid"
+                    f"{len(terms) - 1}, so the peaks of '{section}.{name}' are not on the grid"
                 )
             vs.append(Variable(name, tuple(terms)))
         if not vs:
@@ -146,33 +154,26 @@ def rulebase_from_dict(data: dict, source: str = "<memory>") -> RuleBase:
 
     inputs = variables("inputs")
     outputs = variables("outputs")
-    rules = data["rules"]
-    bad = set(rules) - {"columns", "rows"}
-    if bad:
-        raise err(f"unknown key 'rules.{sorted(bad)[0]}'")
-    columns = rules.get("columns")
-    rows = rules.get("rows")
+    columns, rows = list(f.rules.columns), f.rules.rows
     names = {v.name: v for v in inputs + outputs}
-    if not isinstance(columns, list) or sorted(columns) != sorted(names):
-        raise err(f"rules.columns must list every variable once: {sorted(names)}")
-    if not isinstance(rows, list) or not rows:
-        raise err("rules.rows must be a non-empty list of strings")
+    if sorted(columns) != sorted(names):
+        raise err(f"key 'rules.columns' must list every variable once: {sorted(names)}")
+    if not rows:
+        raise err("key 'rules.rows' must be a non-empty list of strings")
     in_pos = [columns.index(v.name) for v in inputs]
     out_pos = [columns.index(v.name) for v in outputs]
     seen: dict[tuple[int, ...], tuple[int, ...]] = {}
-    for n, row in enumerate(rows, 1):
-        if not isinstance(row, str):
-            raise err(f"rules.rows[{n}] is not a string")
+    for n, row in enumerate(rows):
         cells = row.split()
         if len(cells) != len(columns):
-            raise err(f"rules.rows[{n}] {row!r} has {len(cells)} labels, expected {len(columns)}")
+            raise err(f"key 'rules.rows[{n}]' {row!r} has {len(cells)} labels, expected {len(columns)}")
         try:
             ante = tuple(inputs[i].index(cells[p]) for i, p in enumerate(in_pos))
             cons = tuple(outputs[i].index(cells[p]) for i, p in enumerate(out_pos))
         except KeyError as e:
-            raise err(f"rules.rows[{n}] {row!r}: unknown term {e.args[0]!r}") from None
+            raise err(f"key 'rules.rows[{n}]' {row!r}: unknown term {e.args[0]!r}") from None
         if ante in seen and seen[ante] != cons:
-            raise err(f"rules.rows[{n}] {row!r} contradicts an earlier rule with the same inputs")
+            raise err(f"key 'rules.rows[{n}]' {row!r} contradicts an earlier rule with the same inputs")
         seen[ante] = cons
     missing = [c for c in product(*(range(len(v.terms)) for v in inputs)) if c not in seen]
     if missing:
@@ -186,7 +187,7 @@ def rulebase_from_dict(data: dict, source: str = "<memory>") -> RuleBase:
         consequents=np.array([seen[k] for k in keys], dtype=np.intp),
         universe_points=points,
         source=source,
-        notes=dict(data.get("completed", {})),
+        notes=dict(f.completed),
     )
 
 
