@@ -12,6 +12,8 @@ the CLI turns that into a one-line message and exit code 2.
     [leader]    name, start = [x, y, heading_deg]
     [[followers]] name, offset = [Dx, Dy] (leader body frame), start = [x, y, heading_deg]
     [world]     optional, free-form: read by the mapping/exploration code
+
+The tables are the dataclasses below (defaults there only); fleetbase.config checks them.
 """
 
 from __future__ import annotations
@@ -19,16 +21,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
+from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from gcs.control.actuator import ActuatorModel
 from gcs.control.formation import Formation
 from gcs.control.path import ArcPath, LinePath
-from gcs.control.tomlfile import read_toml
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InvalidConfigError):
     """Invalid scenario file; the message names the file and the key."""
 
 
@@ -78,121 +81,127 @@ class Scenario:
         return float(self.path.project(x, y)) + self.ref_lead
 
 
-_SPEC = {
-    "scenario": {"name": str, "duration_s": float, "dt_s": float, "v_d": float, "seed": int, "start_jitter": float},
-    "path": {"kind": str, "start": list, "heading_deg": float, "center": list, "radius": float,
-             "start_angle_deg": float, "direction": str, "ref_lead": float},
-    "vehicle": {"wheelbase": float, "max_steer_deg": float, "min_speed": float, "max_speed": float,
-                "max_turn_rate": float, "max_accel": float},
-    "leader": {"name": str, "start": list},
-    "followers": {"name": str, "offset": list, "start": list},
-}
-_REQUIRED = {
-    "scenario": ["name", "duration_s", "dt_s", "v_d"],
-    "path": ["kind"],
-    "leader": ["start"],
-    "followers": ["offset", "start"],
-}
+# --------------------------------------------------------------------------- the file's tables
 
 
-def _check_table(tbl, section, source):
-    if not isinstance(tbl, dict):
-        raise ScenarioError(f"{source}: [{section}] must be a table")
-    for k, v in tbl.items():
-        if k not in _SPEC[section]:
-            raise ScenarioError(f"{source}: unknown key '{section}.{k}' (allowed: {', '.join(_SPEC[section])})")
-        want = _SPEC[section][k]
-        ok = isinstance(v, want) or (want is float and isinstance(v, int) and not isinstance(v, bool))
-        if not ok or (want is int and isinstance(v, bool)):
-            raise ScenarioError(f"{source}: key '{section}.{k}' must be {want.__name__}, got {v!r}")
-        if want is float and not math.isfinite(v):
-            raise ScenarioError(f"{source}: key '{section}.{k}' must be finite, got {v!r}")
-    for k in _REQUIRED.get(section, []):
-        if k not in tbl:
-            raise ScenarioError(f"{source}: missing key '{section}.{k}'")
+@dataclass(frozen=True, kw_only=True)
+class ScenarioSection:
+    """[scenario]"""
+
+    name: str
+    duration_s: float = setting(gt=0)
+    dt_s: float = setting(gt=0)
+    v_d: float = setting(gt=0)
+    seed: int = 0
+    start_jitter: float = 0.0            # units: start positions drawn +- this around the given ones
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > self.dt_s:
+            raise ValueError(f"duration_s must be > dt_s, got {self.duration_s:g} <= {self.dt_s:g}")
 
 
-def _vec(v, n, key, source):
-    if len(v) != n or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in v):
-        raise ScenarioError(f"{source}: key '{key}' must be a list of {n} finite numbers, got {v!r}")
-    return tuple(float(a) for a in v)
+@dataclass(frozen=True, kw_only=True)
+class _PathSection:
+    ref_lead: float = 150.0              # units ahead of the leader's projection on the path, at the start
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinePathSection(_PathSection):
+    """[path] kind = "line"."""
+
+    kind: Literal["line"]
+    start: tuple[float, float] = (0.0, 0.0)
+    heading_deg: float = 0.0
+
+    def path(self) -> LinePath:
+        return LinePath(self.start[0], self.start[1], math.radians(self.heading_deg))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArcPathSection(_PathSection):
+    """[path] kind = "arc"."""
+
+    kind: Literal["arc"]
+    radius: float = setting(gt=0)
+    center: tuple[float, float] = (0.0, 0.0)
+    start_angle_deg: float = 0.0
+    direction: Literal["ccw", "cw"] = "ccw"
+
+    def path(self) -> ArcPath:
+        return ArcPath(self.center[0], self.center[1], self.radius, math.radians(self.start_angle_deg),
+                       self.direction == "ccw")
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleSection:
+    """[vehicle] (units, units/s, rad/s, units/s^2)"""
+
+    wheelbase: float = 2.0
+    max_steer_deg: float = 35.0
+    min_speed: float = 0.0
+    max_speed: float = 10.0
+    max_turn_rate: float = 0.5
+    max_accel: float = 2.0
+
+    def __post_init__(self) -> None:
+        self.actuator()                  # ActuatorModel's checks, named [vehicle]
+
+    def actuator(self) -> ActuatorModel:
+        return ActuatorModel(wheelbase=self.wheelbase, max_steer_rad=math.radians(self.max_steer_deg),
+                             min_speed=self.min_speed, max_speed=self.max_speed,
+                             max_turn_rate=self.max_turn_rate, max_accel=self.max_accel)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LeaderSection:
+    """[leader]"""
+
+    name: str = "leader"
+    start: tuple[float, float, float]    # x, y, heading_deg
+
+
+@dataclass(frozen=True, kw_only=True)
+class FollowerSection:
+    """[[followers]]"""
+
+    name: str | None = None              # None: follower<k>, k = 1, 2, ... in file order
+    offset: tuple[float, float]          # Dx, Dy in the leader's body frame
+    start: tuple[float, float, float]    # x, y, heading_deg
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioFile:
+    """A whole scenario file; [world] is free-form (read by the mapping / exploration code)."""
+
+    scenario: ScenarioSection
+    path: LinePathSection | ArcPathSection
+    vehicle: VehicleSection = field(default_factory=VehicleSection)
+    leader: LeaderSection
+    followers: tuple[FollowerSection, ...] = ()
+    world: dict = field(default_factory=dict)
 
 
 def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
-    data = read_toml(path, ScenarioError, "scenario file")
+    data = read_toml(path, error=ScenarioError, what="scenario file")
     return scenario_from_dict(data, str(path))
 
 
 def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
-    allowed = set(_SPEC) | {"world"}
-    for k in data:
-        if k not in allowed:
-            raise ScenarioError(f"{source}: unknown key '{k}' (allowed sections: {', '.join(sorted(allowed))})")
-    for sec in ("scenario", "path", "leader"):
-        if sec not in data:
-            raise ScenarioError(f"{source}: missing section [{sec}]")
-        _check_table(data[sec], sec, source)
-    fol = data.get("followers", [])
-    if not isinstance(fol, list):
-        raise ScenarioError(f"{source}: 'followers' must be an array of tables [[followers]]")
-    for i, f in enumerate(fol):
-        _check_table(f, "followers", f"{source} (followers[{i}])")
-    veh = data.get("vehicle", {})
-    _check_table(veh, "vehicle", source)
-    sc = data["scenario"]
-    if not (sc["dt_s"] > 0 and sc["duration_s"] > sc["dt_s"] and sc["v_d"] > 0):
-        raise ScenarioError(f"{source}: need scenario.dt_s > 0, duration_s > dt_s and v_d > 0")
-    p = data["path"]
-    kind = p["kind"]
-    if kind == "line":
-        for k in ("center", "radius", "start_angle_deg", "direction"):
-            if k in p:
-                raise ScenarioError(f"{source}: key 'path.{k}' does not apply to kind = \"line\"")
-        x0, y0 = _vec(p.get("start", [0.0, 0.0]), 2, "path.start", source)
-        path_obj = LinePath(x0, y0, math.radians(p.get("heading_deg", 0.0)))
-    elif kind == "arc":
-        for k in ("start", "heading_deg"):
-            if k in p:
-                raise ScenarioError(f"{source}: key 'path.{k}' does not apply to kind = \"arc\"")
-        if "radius" not in p or p["radius"] <= 0:
-            raise ScenarioError(f"{source}: key 'path.radius' must be > 0 for an arc")
-        cx, cy = _vec(p.get("center", [0.0, 0.0]), 2, "path.center", source)
-        direction = p.get("direction", "ccw")
-        if direction not in ("ccw", "cw"):
-            raise ScenarioError(f"{source}: key 'path.direction' must be \"ccw\" or \"cw\", got {direction!r}")
-        path_obj = ArcPath(cx, cy, float(p["radius"]), math.radians(p.get("start_angle_deg", 0.0)), direction == "ccw")
-    else:
-        raise ScenarioError(f"{source}: key 'path.kind' must be \"line\" or \"arc\", got {kind!r}")
-    try:
-        act = ActuatorModel(
-            wheelbase=veh.get("wheelbase", 2.0),
-            max_steer_rad=math.radians(veh.get("max_steer_deg", 35.0)),
-            min_speed=veh.get("min_speed", 0.0),
-            max_speed=veh.get("max_speed", 10.0),
-            max_turn_rate=veh.get("max_turn_rate", 0.5),
-            max_accel=veh.get("max_accel", 2.0),
-        )
-    except ValueError as e:
-        raise ScenarioError(f"{source}: [vehicle]: {e}") from None
+    f = load_table(ScenarioFile, data, where=source, error=ScenarioError)
 
-    def pose(v, key):
-        x, y, h = _vec(v, 3, key, source)
+    def pose(start):
+        x, y, h = start
         return (x, y, math.radians(h))
 
-    ld = data["leader"]
-    robots = [Robot(ld.get("name", "leader"), (0.0, 0.0), pose(ld["start"], "leader.start"))]
-    for i, f in enumerate(fol):
-        robots.append(
-            Robot(f.get("name", f"follower{i + 1}"), _vec(f["offset"], 2, f"followers[{i}].offset", source),
-                  pose(f["start"], f"followers[{i}].start"))
-        )
+    robots = [Robot(f.leader.name, (0.0, 0.0), pose(f.leader.start))]
+    robots += [Robot(fo.name or f"follower{i + 1}", fo.offset, pose(fo.start)) for i, fo in enumerate(f.followers)]
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
         raise ScenarioError(f"{source}: robot names must be unique, got {names}")
+    sc = f.scenario
     return Scenario(
-        name=sc["name"], source=source, duration_s=float(sc["duration_s"]), dt_s=float(sc["dt_s"]),
-        v_d=float(sc["v_d"]), seed=int(sc.get("seed", 0)), start_jitter=float(sc.get("start_jitter", 0.0)),
-        path=path_obj, ref_lead=float(p.get("ref_lead", 150.0)), actuator=act, robots=tuple(robots),
-        world=dict(data.get("world", {})),
+        name=sc.name, source=source, duration_s=sc.duration_s, dt_s=sc.dt_s, v_d=sc.v_d, seed=sc.seed,
+        start_jitter=sc.start_jitter, path=f.path.path(), ref_lead=f.path.ref_lead, actuator=f.vehicle.actuator(),
+        robots=tuple(robots), world=f.world,
     )
