@@ -83,9 +83,12 @@ def test_config_ok():
     (lambda c: c.update(rover_range=[{"fleet": "f", "count": 1, "role_prefix": "f", "first_sysid": 2}]),
      "share a sysid"),
     (lambda c: c["rovers"][1].update(sysid=1), "share a sysid"),
-    (lambda c: c["fleet"].update(tick_rate_hz=0), "positive"),
+    (lambda c: c["fleet"].update(tick_rate_hz=0), "key 'fleet.tick_rate_hz' must be > 0, got 0"),
+    (lambda c: c["fleet"].update(name="a b"), "key 'fleet.name': invalid fleet name 'a b'"),
+    (lambda c: c["zenoh"].update(connect=["localhost"]), "key 'zenoh.connect': Zenoh endpoint 'localhost'"),
+    (lambda c: c["rovers"][0].update(sysid="1"), "key 'rovers[0].sysid' must be an integer, got '1'"),
     (lambda c: c.pop("zenoh"), "need a [zenoh] section"),
-    (lambda c: c["zenoh"].update(mode="router"), "zenoh.mode"),
+    (lambda c: c["zenoh"].update(mode="router"), 'key \'zenoh.mode\' must be one of "peer", "client", got \'router\''),
 ])
 def test_config_errors_name_key_and_file(edit, message):
     c = base_config()

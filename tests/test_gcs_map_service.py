@@ -55,13 +55,14 @@ def test_map_section_values_and_defaults():
 
 @pytest.mark.parametrize("tbl, words", [
     ({"bogus": 1}, ["'map.bogus'", "/cfg/fleet.toml"]),
-    ({"cell_size": 0}, ["'map.cell_size'", "positive"]),
+    ({"cell_size": 0}, ["'map.cell_size' must be > 0, got 0"]),
     ({"cell_size": math.nan}, ["'map.cell_size'"]),
     ({"area_size": -1.0}, ["'map.area_size'"]),
-    ({"save_every_s": "1"}, ["'map.save_every_s'", "float"]),
-    ({"publish": 1}, ["'map.publish'", "bool"]),
-    ({"hit_threshold": 0}, ["'map.hit_threshold'"]),
-    ({"state": 3}, ["'map.state'"]),
+    ({"save_every_s": "1"}, ["'map.save_every_s' must be a number, got '1'"]),
+    ({"publish": 1}, ["'map.publish' must be a boolean, got 1"]),
+    ({"hit_threshold": 0}, ["'map.hit_threshold' must be >= 1, got 0"]),
+    ({"state": 3}, ["'map.state' must be a path (string), got 3"]),
+    ({"fresh": True}, ["unknown key 'map.fresh'"]),
     ({"area_size": 1e9, "cell_size": 1.0}, ["[map]", "65536"]),
 ])
 def test_map_section_errors_name_key_and_file(tbl, words):

@@ -33,23 +33,25 @@ several Zenoh fleets. Direct links (udp/tcp/serial) and zenoh://<fleet.name>/N s
 one sysid space (a bridged rover may also be reached directly: the duplicate check
 sees it); every other Zenoh fleet named in a URL is a sysid space of its own.
 
-Unknown keys and bad values raise ConfigError naming the key and the file.
+Each table is a frozen dataclass below (its defaults are the only ones);
+fleetbase.config checks the file against them. Unknown keys and bad values raise
+ConfigError (a UserError) naming the key and the file.
 """
 
 from __future__ import annotations
 
-import math
-import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Literal
 
+from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from gcs.mapping.grid import GridSpec
 from protocols import keys
 
 from .urls import Endpoint, UrlError, ZenohUrl, parse_url
 
 
-class ConfigError(ValueError):
+class ConfigError(InvalidConfigError):
     """Invalid fleet config; the message names the file and the key."""
 
 
@@ -62,229 +64,203 @@ class RoverEntry:
     network: str = ""
 
 
+def _endpoints(eps: tuple[str, ...]) -> None:
+    for ep in eps:
+        proto, sep, addr = ep.partition("/")
+        if not sep or not proto or not addr:
+            raise ValueError(f"Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+
+
 @dataclass(frozen=True)
 class ZenohSettings:
-    mode: str = "peer"
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    open_timeout_s: float = 10.0
+    """The [zenoh] section."""
+
+    mode: Literal["peer", "client"] = "peer"
+    connect: tuple[str, ...] = setting((), check=_endpoints)
+    listen: tuple[str, ...] = setting((), check=_endpoints)
+    open_timeout_s: float = setting(10.0, gt=0)
+
+    def __post_init__(self) -> None:
+        if self.mode == "client" and not self.connect:
+            raise ValueError('mode = "client" needs zenoh.connect (a router)')
 
 
 @dataclass(frozen=True)
 class MapSettings:
     """The [map] section. Lengths in world units unless the name says _m (metres) or _s (wall seconds)."""
 
-    area_size: float | None = None   # None: the scenario's [world] size
-    cell_size: float = 1.0
+    area_size: float | None = setting(None, gt=0)   # None: the scenario's [world] size
+    cell_size: float = setting(1.0, gt=0)
     origin_x: float = 0.0
     origin_y: float = 0.0
     state: Path | None = None
-    save_every_s: float = 0.5
+    save_every_s: float = setting(0.5, gt=0)
     publish: bool = True
-    rovers_every_s: float = 0.5
-    hit_threshold: int = 2
-    max_range_m: float = 100.0
-    max_detector_radius_m: float = 10.0
+    rovers_every_s: float = setting(0.5, gt=0)
+    hit_threshold: int = setting(2, ge=1)
+    max_range_m: float = setting(100.0, gt=0)
+    max_detector_radius_m: float = setting(10.0, gt=0)
     avoid: bool = False              # blend repulsion from the live map into the setpoints
-    avoid_rebuild_s: float = 0.5     # wall seconds: the repulsion field is rebuilt at most this often (on change)
-    fresh: bool = False              # ignore a saved state (gcs run --fresh-map)
+    avoid_rebuild_s: float = setting(0.5, gt=0)     # wall seconds: the repulsion field is rebuilt at most this often
+    fresh: bool = setting(False, in_file=False)     # ignore a saved state (gcs run --fresh-map)
+
+    def __post_init__(self) -> None:
+        if self.area_size is not None:
+            GridSpec(self.area_size, self.cell_size, self.origin_x, self.origin_y)
 
 
-@dataclass(frozen=True)
-class RunConfig:
-    source: str
-    fleet: str
+@dataclass(frozen=True, kw_only=True)
+class FleetSection:
+    """The [fleet] section (see the module docstring; paths relative to the config file)."""
+
+    name: str = setting(check=keys.validate_fleet)
     scenario: Path
-    rovers: tuple[RoverEntry, ...]
     gains: Path | None = None
-    tick_rate_hz: float = 10.0
-    lost_timeout_s: float = 3.0
-    retry_s: float = 1.0
-    time_factor: float = 1.0
-    duration_s: float | None = None
-    status_rate_hz: float = 2.0
+    tick_rate_hz: float = setting(10.0, gt=0)
+    lost_timeout_s: float = setting(3.0, gt=0)
+    retry_s: float = setting(1.0, gt=0)
+    time_factor: float = setting(1.0, gt=0)
+    duration_s: float | None = setting(None, gt=0)
+    status_rate_hz: float = setting(2.0, gt=0)
     tlog: Path | None = None
     stats: Path | None = None
     out: Path | None = None
     predict: bool = True
-    telemetry_interval_s: float = 0.1
-    slow_telemetry_interval_s: float = 1.0
+    telemetry_interval_s: float = setting(0.1, gt=0)
+    slow_telemetry_interval_s: float = setting(1.0, gt=0)
+
+
+@dataclass(frozen=True)
+class FrameSection:
+    """The [frame] section."""
+
     home_lat_deg: float = 0.0
     home_lon_deg: float = 0.0
     home_alt_m: float = 0.0
-    metres_per_unit: float = 1.0
+    metres_per_unit: float = setting(1.0, gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoverTable:
+    """One [[rovers]] entry."""
+
+    role: str
+    url: str
+    sysid: int | None = None         # required unless the url is zenoh://F/N
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoverRange:
+    """One [[rover_range]] entry."""
+
+    fleet: str
+    count: int = setting(ge=1)
+    role_prefix: str
+    first_sysid: int = 1
+    first_index: int = 1
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunFile:
+    """A whole `gcs run` config file."""
+
+    fleet: FleetSection
+    frame: FrameSection = field(default_factory=FrameSection)
     zenoh: ZenohSettings | None = None
+    rovers: tuple[RoverTable, ...] = ()
+    rover_range: tuple[RoverRange, ...] = ()
     map: MapSettings | None = None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What `gcs run` runs: [fleet] and [frame] flattened (``fleet`` is the fleet name), rovers resolved."""
+
+    source: str
+    fleet: str
+    scenario: Path
+    rovers: tuple[RoverEntry, ...]
+    gains: Path | None
+    tick_rate_hz: float
+    lost_timeout_s: float
+    retry_s: float
+    time_factor: float
+    duration_s: float | None
+    status_rate_hz: float
+    tlog: Path | None
+    stats: Path | None
+    out: Path | None
+    predict: bool
+    telemetry_interval_s: float
+    slow_telemetry_interval_s: float
+    home_lat_deg: float
+    home_lon_deg: float
+    home_alt_m: float
+    metres_per_unit: float
+    zenoh: ZenohSettings | None
+    map: MapSettings | None
     extra: dict = field(default_factory=dict, compare=False)
-
-
-_FLEET = {"name": str, "scenario": str, "gains": str, "tick_rate_hz": float, "lost_timeout_s": float,
-          "retry_s": float, "time_factor": float, "duration_s": float, "status_rate_hz": float, "tlog": str, "stats": str,
-          "out": str, "predict": bool, "telemetry_interval_s": float,
-          "slow_telemetry_interval_s": float}
-_FRAME = {"home_lat_deg": float, "home_lon_deg": float, "home_alt_m": float, "metres_per_unit": float}
-_ZENOH = {"mode": str, "connect": list, "listen": list, "open_timeout_s": float}
-_ROVER = {"role": str, "url": str, "sysid": int}
-_RANGE = {"fleet": str, "count": int, "role_prefix": str, "first_sysid": int, "first_index": int}
-_MAP = {"area_size": float, "cell_size": float, "origin_x": float, "origin_y": float, "state": str,
-        "save_every_s": float, "publish": bool, "rovers_every_s": float, "hit_threshold": int,
-        "max_range_m": float, "max_detector_radius_m": float, "avoid": bool, "avoid_rebuild_s": float}
-_POSITIVE = {"area_size", "cell_size", "avoid_rebuild_s", "save_every_s", "rovers_every_s", "max_range_m", "max_detector_radius_m",
-             "tick_rate_hz", "lost_timeout_s", "retry_s", "time_factor", "duration_s", "status_rate_hz",
-             "telemetry_interval_s", "slow_telemetry_interval_s", "metres_per_unit", "open_timeout_s"}
-
-
-def _check(tbl, spec, section, src) -> dict:
-    if not isinstance(tbl, dict):
-        raise ConfigError(f"{src}: [{section}] must be a table")
-    for k, v in tbl.items():
-        if k not in spec:
-            raise ConfigError(f"{src}: unknown key '{section}.{k}' (allowed: {', '.join(spec)})")
-        want = spec[k]
-        ok = isinstance(v, want) and not (want is int and isinstance(v, bool))
-        if want is float:
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-        if not ok:
-            raise ConfigError(f"{src}: key '{section}.{k}' must be {want.__name__}, got {v!r}")
-        if want is float and (not math.isfinite(v) or (k in _POSITIVE and v <= 0)):
-            raise ConfigError(f"{src}: key '{section}.{k}' must be a finite{' positive' if k in _POSITIVE else ''} "
-                              f"number, got {v!r}")
-        if want is list and not all(isinstance(e, str) for e in v):
-            raise ConfigError(f"{src}: key '{section}.{k}' must be a list of strings like \"tcp/127.0.0.1:7447\"")
-    return tbl
 
 
 def load_config(path: str | Path, **overrides) -> RunConfig:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return config_from_dict(data, path, **overrides)
+    return config_from_dict(read_toml(path, error=ConfigError), path, **overrides)
 
 
 def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
+    """Validate a parsed config file (``path`` names it; relative paths are taken from its directory).
+
+    ``overrides`` (command-line values) replace RunConfig fields when not None.
+    """
     src = str(path)
-    base = path.parent
-    allowed = {"fleet", "frame", "zenoh", "rovers", "rover_range", "map"}
-    for k in data:
-        if k not in allowed:
-            raise ConfigError(f"{src}: unknown key '{k}' (allowed sections: {', '.join(sorted(allowed))})")
-    if "fleet" not in data:
-        raise ConfigError(f"{src}: missing section [fleet]")
-    fl = _check(data["fleet"], _FLEET, "fleet", src)
-    fr = _check(data.get("frame", {}), _FRAME, "frame", src)
-    for k in ("name", "scenario"):
-        if k not in fl:
-            raise ConfigError(f"{src}: missing key 'fleet.{k}'")
-    try:
-        fleet = keys.validate_fleet(fl["name"])
-    except ValueError as exc:
-        raise ConfigError(f"{src}: key 'fleet.name': {exc}") from None
-    zen = None
-    if "zenoh" in data:
-        z = _check(data["zenoh"], _ZENOH, "zenoh", src)
-        mode = z.get("mode", "peer")
-        if mode not in ("peer", "client"):
-            raise ConfigError(f"{src}: key 'zenoh.mode' must be \"peer\" or \"client\", got {mode!r}")
-        for ep in z.get("connect", []) + z.get("listen", []):
-            proto, sep, addr = ep.partition("/")
-            if not sep or not proto or not addr:
-                raise ConfigError(f"{src}: Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
-        if mode == "client" and not z.get("connect"):
-            raise ConfigError(f"{src}: zenoh.mode = \"client\" needs zenoh.connect (a router)")
-        zen = ZenohSettings(mode, tuple(z.get("connect", [])), tuple(z.get("listen", [])),
-                            float(z.get("open_timeout_s", 10.0)))
-    rv = data.get("rovers", [])
-    ranges = data.get("rover_range", [])
-    if not isinstance(rv, list) or not isinstance(ranges, list) or not (rv or ranges):
+    f = load_table(RunFile, data, where=src, error=ConfigError, base_dir=Path(path).parent)
+    rovers = _rovers(f, src)
+    if f.zenoh is None and any(isinstance(r.url, ZenohUrl) for r in rovers):
+        raise ConfigError(f"{src}: zenoh:// rovers need a [zenoh] section (mode, connect/listen)")
+    if f.map is not None and f.map.publish and f.zenoh is None:
+        raise ConfigError(f"{src}: key 'map.publish' = true needs a [zenoh] section (or set map.publish = false)")
+    values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
+    values["fleet"] = values.pop("name")
+    values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
+    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map)
+    values |= {k: v for k, v in overrides.items() if v is not None}
+    return RunConfig(**values)
+
+
+def _rovers(f: RunFile, src: str) -> tuple[RoverEntry, ...]:
+    """[[rovers]] and the expanded [[rover_range]]s, each url parsed, sysid spaces checked."""
+    if not (f.rovers or f.rover_range):
         raise ConfigError(f"{src}: need at least one [[rovers]] entry (role, url) or [[rover_range]]")
-    rv = list(rv)
-    for i, g in enumerate(ranges):
-        sec = f"rover_range[{i}]"
-        _check(g, _RANGE, sec, src)
-        for k in ("fleet", "count", "role_prefix"):
-            if k not in g:
-                raise ConfigError(f"{src}: missing key '{sec}.{k}'")
-        if g["count"] < 1:
-            raise ConfigError(f"{src}: key '{sec}.count' must be >= 1, got {g['count']}")
-        first, first_index = g.get("first_sysid", 1), g.get("first_index", 1)
-        last = first + g["count"] - 1
-        if not (keys.SYSID_MIN <= first and last <= keys.SYSID_MAX):
-            raise ConfigError(f"{src}: [[{sec}]] sysids {first}..{last} leave {keys.SYSID_MIN}..{keys.SYSID_MAX}: "
-                              f"split the rovers over more Zenoh fleets")
-        rv += [{"role": f"{g['role_prefix']}{first_index + k}", "url": f"zenoh://{g['fleet']}/{first + k}"}
-               for k in range(g["count"])]
+    tables = list(f.rovers)
+    for i, g in enumerate(f.rover_range):
+        last = g.first_sysid + g.count - 1
+        if not (keys.SYSID_MIN <= g.first_sysid and last <= keys.SYSID_MAX):
+            raise ConfigError(f"{src}: [[rover_range[{i}]]] sysids {g.first_sysid}..{last} leave "
+                              f"{keys.SYSID_MIN}..{keys.SYSID_MAX}: split the rovers over more Zenoh fleets")
+        tables += [RoverTable(role=f"{g.role_prefix}{g.first_index + k}", url=f"zenoh://{g.fleet}/{g.first_sysid + k}")
+                   for k in range(g.count)]
     rovers = []
-    for i, r in enumerate(rv):
+    for i, r in enumerate(tables):
         sec = f"rovers[{i}]"
-        _check(r, _ROVER, sec, src)
-        for k in ("role", "url"):
-            if k not in r:
-                raise ConfigError(f"{src}: missing key '{sec}.{k}'")
         try:
-            url = parse_url(r["url"])
+            url = parse_url(r.url)
         except UrlError as exc:
             raise ConfigError(f"{src}: key '{sec}.url': {exc}") from None
-        sysid = r.get("sysid")
-        network = ""
+        sysid, network = r.sysid, ""
         if isinstance(url, ZenohUrl):
-            network = "" if url.fleet == fleet else url.fleet
+            network = "" if url.fleet == f.fleet.name else url.fleet
             if sysid is not None and sysid != url.sysid:
-                raise ConfigError(f"{src}: key '{sec}.sysid' = {sysid} contradicts url {r['url']!r}")
+                raise ConfigError(f"{src}: key '{sec}.sysid' = {sysid} contradicts url {r.url!r}")
             sysid = url.sysid
         elif sysid is None:
-            raise ConfigError(f"{src}: missing key '{sec}.sysid' (needed for {r['url']!r}; ArduPilot SYSID_THISMAV)")
+            raise ConfigError(f"{src}: missing key '{sec}.sysid' (needed for {r.url!r}; ArduPilot SYSID_THISMAV)")
         try:
             keys.validate_sysid(sysid)
         except ValueError as exc:
             raise ConfigError(f"{src}: key '{sec}.sysid': {exc}") from None
-        rovers.append(RoverEntry(r["role"], url, sysid, network))
+        rovers.append(RoverEntry(r.role, url, sysid, network))
     for what, vals in (("role", [r.role for r in rovers]), ("sysid", [(r.network, r.sysid) for r in rovers]),
                        ("url", [str(r.url) for r in rovers])):
         if len(set(vals)) != len(vals):
             raise ConfigError(f"{src}: two [[rovers]] entries share a {what}: {vals}")
-    if zen is None and any(isinstance(r.url, ZenohUrl) for r in rovers):
-        raise ConfigError(f"{src}: zenoh:// rovers need a [zenoh] section (mode, connect/listen)")
-
-    def rel(p):
-        return None if p is None else (base / p if not Path(p).is_absolute() else Path(p))
-
-    values = dict(
-        source=src, fleet=fleet, scenario=rel(fl["scenario"]), rovers=tuple(rovers), gains=rel(fl.get("gains")),
-        tick_rate_hz=float(fl.get("tick_rate_hz", 10.0)), lost_timeout_s=float(fl.get("lost_timeout_s", 3.0)),
-        retry_s=float(fl.get("retry_s", 1.0)), time_factor=float(fl.get("time_factor", 1.0)),
-        duration_s=None if "duration_s" not in fl else float(fl["duration_s"]),
-        status_rate_hz=float(fl.get("status_rate_hz", 2.0)), tlog=rel(fl.get("tlog")), stats=rel(fl.get("stats")), out=rel(fl.get("out")),
-        predict=bool(fl.get("predict", True)), telemetry_interval_s=float(fl.get("telemetry_interval_s", 0.1)),
-        slow_telemetry_interval_s=float(fl.get("slow_telemetry_interval_s", 1.0)),
-        home_lat_deg=float(fr.get("home_lat_deg", 0.0)), home_lon_deg=float(fr.get("home_lon_deg", 0.0)),
-        home_alt_m=float(fr.get("home_alt_m", 0.0)), metres_per_unit=float(fr.get("metres_per_unit", 1.0)),
-        zenoh=zen, map=_map_settings(data["map"], src, zen, rel) if "map" in data else None,
-    )
-    for k, v in overrides.items():
-        if v is not None:
-            values[k] = v
-    return RunConfig(**values)
-
-
-def _map_settings(tbl, src: str, zen: ZenohSettings | None, rel) -> MapSettings:
-    m = _check(tbl, _MAP, "map", src)
-    if m.get("hit_threshold", 2) < 1:
-        raise ConfigError(f"{src}: key 'map.hit_threshold' must be >= 1, got {m['hit_threshold']}")
-    publish = m.get("publish", True)
-    if publish and zen is None:
-        raise ConfigError(f"{src}: key 'map.publish' = true needs a [zenoh] section (or set map.publish = false)")
-    d = MapSettings()
-    kw = {k: (float(v) if _MAP[k] is float else v) for k, v in m.items() if k != "state"}
-    if "state" in m:
-        kw["state"] = rel(m["state"])
-    try:
-        s = replace(d, **kw)
-        if s.area_size is not None:
-            GridSpec(s.area_size, s.cell_size, s.origin_x, s.origin_y)
-    except ValueError as exc:
-        raise ConfigError(f"{src}: [map]: {exc}") from None
-    return s
+    return tuple(rovers)
