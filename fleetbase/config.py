@@ -15,7 +15,7 @@ types and :func:`setting` adds ranges and checks. Defaults live only there.
   dataclasses tagged by a ``Literal`` first field (e.g. ``kind = "line"``);
 * ``setting(gt=, ge=, lt=, le=)`` bounds every number of the value, ``check=``
   runs a callable that raises ValueError;
-* a ValueError from the dataclass' ``__post_init__`` (cross-key rules) names the table.
+* a ValueError from the dataclass' ``__post_init__`` (cross-key rules) is reported naming the table.
 
 Every problem raises ``error`` (a subclass of :class:`InvalidConfigError`, a
 :class:`~fleetbase.errors.UserError`) with one line naming the file and the key::
@@ -98,14 +98,16 @@ def load_file(cls, path: str | Path, *, error: type[InvalidConfigError] = Invali
 
 
 def load_table(cls, table: Any, *, where: str, section: str = "",
-               error: type[InvalidConfigError] = InvalidConfigError, base_dir: Path | None = None):
+               error: type[InvalidConfigError] = InvalidConfigError, base_dir: Path | None = None,
+               given: Mapping | None = None):
     """Validate ``table`` (a parsed TOML table) into the frozen dataclass ``cls``.
 
     where: the file (or another name of the source) every message starts with;
     section: the dotted path of ``table`` in the file ("" for the whole file);
-    base_dir: relative ``Path`` values are joined to it (None: left as written).
+    base_dir: relative ``Path`` values are joined to it (None: left as written);
+    given: values of fields the code sets (``setting(in_file=False)``), e.g. from another table.
     """
-    return _Loader(where, error, base_dir).table(cls, table, section)
+    return _Loader(where, error, base_dir).table(cls, table, section, given)
 
 
 # --------------------------------------------------------------------------- internals
@@ -170,7 +172,7 @@ class _Loader:
     def fail(self, msg: str) -> InvalidConfigError:
         return self.error(f"{self.where}: {msg}")
 
-    def table(self, cls, table: Any, section: str):
+    def table(self, cls, table: Any, section: str, given: Mapping | None = None):
         if not isinstance(table, Mapping):
             what = f"[{section}]" if section else "the file"
             raise self.fail(f"{what} must be a table, got {table!r}")
@@ -188,11 +190,10 @@ class _Loader:
                 tp = hints[name]
                 what = f"section [{key}]" if dataclasses.is_dataclass(tp) else f"key {key!r}"
                 raise self.fail(f"missing {what}")
+        kw |= given or {}
         try:
             return cls(**kw)
-        except UserError:
-            raise
-        except ValueError as e:
+        except ValueError as e:  # __post_init__ (nested tables were built above)
             raise self.fail(f"[{section}]: {e}" if section else str(e)) from None
 
     def field_value(self, tp, v: Any, key: str, md: Mapping):

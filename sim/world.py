@@ -39,15 +39,20 @@ TOML section (``[world]`` of a scenario file; pass the parsed table to
     border_clearance = 2.0             # rocks/mines keep this far from borders
     mines_in_lane = false              # true: mines may lie in the lane (rocks never do)
 
-Unknown keys raise :class:`WorldConfigError` naming the key and its table.
+The tables are frozen dataclasses (:class:`WorldSection`, :class:`RandomWorldSpec`)
+checked by fleetbase.config: unknown keys and bad values raise
+:class:`WorldConfigError` (a UserError) naming the key and the file.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+
+from fleetbase.config import InvalidConfigError, load_table, setting
 
 __all__ = [
     "WorldConfigError",
@@ -63,7 +68,7 @@ __all__ = [
 ]
 
 
-class WorldConfigError(ValueError):
+class WorldConfigError(InvalidConfigError):
     """A world TOML section (or a World built in code) is invalid."""
 
 
@@ -217,16 +222,11 @@ def in_contact(world: World, x, y, rover_radius: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- TOML
 
-_TOP_KEYS = {"size", "rocks", "mines", "random"}
-_CIRCLE_KEYS = {"type", "center", "radius"}
-_POLY_KEYS = {"type", "vertices"}
-
-
 @dataclass(frozen=True)
 class RandomWorldSpec:
     """Parameters of a seeded random world (see module docstring for units)."""
 
-    size: float = 200.0
+    size: float = setting(200.0, in_file=False)   # in TOML: [world] size
     rock_density_per_km2: float = 400.0
     rock_radius: tuple[float, float] = (2.0, 6.0)
     polygon_fraction: float = 0.5
@@ -261,21 +261,36 @@ class RandomWorldSpec:
                 raise WorldConfigError(f"random world: {name} must be >= 0")
 
 
-_RANDOM_KEYS = set(RandomWorldSpec.__dataclass_fields__)
+def _three_vertices(vertices: tuple) -> None:
+    if len(vertices) < 3:
+        raise ValueError(f"a polygon needs >= 3 vertices, got {len(vertices)}")
 
 
-def _check_keys(table: Mapping, allowed: set[str], where: str, source: str) -> None:
-    for k in table:
-        if k not in allowed:
-            raise WorldConfigError(f"{source}: unknown key {k!r} in {where} (allowed: {', '.join(sorted(allowed))})")
+@dataclass(frozen=True, kw_only=True)
+class CircleRock:
+    """[[world.rocks]] type = "circle"."""
+
+    type: Literal["circle"]
+    center: tuple[float, float]
+    radius: float = setting(gt=0)
 
 
-def _pair(v, where: str, source: str) -> tuple[float, float]:
-    try:
-        a, b = v
-        return float(a), float(b)
-    except (TypeError, ValueError):
-        raise WorldConfigError(f"{source}: {where} must be a pair [x, y], got {v!r}") from None
+@dataclass(frozen=True, kw_only=True)
+class PolygonRock:
+    """[[world.rocks]] type = "polygon" (a simple polygon, either winding)."""
+
+    type: Literal["polygon"]
+    vertices: tuple[tuple[float, float], ...] = setting(check=_three_vertices)
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldSection:
+    """A [world] table (without the [world.random] sub-table, checked against RandomWorldSpec)."""
+
+    size: float = setting(gt=0)
+    rocks: tuple[CircleRock | PolygonRock, ...] = ()
+    mines: tuple[tuple[float, float], ...] = ()
+    random: dict | None = None
 
 
 def world_from_toml(section: Mapping, *, source: str = "<world>", rng: np.random.Generator | None = None) -> World:
@@ -285,58 +300,24 @@ def world_from_toml(section: Mapping, *, source: str = "<world>", rng: np.random
     the explicit ones, drawn from ``rng`` (or from ``default_rng(random.seed)``
     when ``rng`` is None; a missing seed is then an error).
     """
-    if not isinstance(section, Mapping):
-        raise WorldConfigError(f"{source}: [world] must be a table")
-    _check_keys(section, _TOP_KEYS, "[world]", source)
-    if "size" not in section:
-        raise WorldConfigError(f"{source}: [world] needs 'size'")
-    size = float(section["size"])
-    circles, polys = [], []
-    for i, r in enumerate(section.get("rocks", [])):
-        where = f"[[world.rocks]] #{i}"
-        if not isinstance(r, Mapping) or "type" not in r:
-            raise WorldConfigError(f"{source}: {where} needs a 'type' (circle or polygon)")
-        if r["type"] == "circle":
-            _check_keys(r, _CIRCLE_KEYS, where, source)
-            if "center" not in r or "radius" not in r:
-                raise WorldConfigError(f"{source}: {where} circle needs 'center' and 'radius'")
-            cx, cy = _pair(r["center"], f"{where}.center", source)
-            circles.append((cx, cy, float(r["radius"])))
-        elif r["type"] == "polygon":
-            _check_keys(r, _POLY_KEYS, where, source)
-            if "vertices" not in r:
-                raise WorldConfigError(f"{source}: {where} polygon needs 'vertices'")
-            polys.append(np.array([_pair(v, f"{where}.vertices", source) for v in r["vertices"]]))
-        else:
-            raise WorldConfigError(f"{source}: {where} has unknown type {r['type']!r} (circle or polygon)")
-    mines = [_pair(m, "[world].mines", source) for m in section.get("mines", [])]
+    ws = load_table(WorldSection, section, where=source, section="world", error=WorldConfigError)
+    circles = [(r.center[0], r.center[1], r.radius) for r in ws.rocks if isinstance(r, CircleRock)]
+    polys = [np.array(r.vertices) for r in ws.rocks if isinstance(r, PolygonRock)]
     try:
-        base = World(size=size, circles=np.array(circles).reshape(-1, 3), polygons=tuple(polys),
-                     mines=np.array(mines).reshape(-1, 2))
+        base = World(size=ws.size, circles=np.array(circles).reshape(-1, 3), polygons=tuple(polys),
+                     mines=np.array(ws.mines).reshape(-1, 2))
     except WorldConfigError as e:
-        raise WorldConfigError(f"{source}: {e}") from None
-    if "random" not in section:
+        raise WorldConfigError(f"{source}: [world]: {e}") from None
+    if ws.random is None:
         return base
-    rt = section["random"]
-    if not isinstance(rt, Mapping):
-        raise WorldConfigError(f"{source}: [world.random] must be a table")
-    _check_keys(rt, _RANDOM_KEYS - {"size"}, "[world.random]", source)
-    kw = dict(rt)
-    for k in ("rock_radius", "start_center"):
-        if k in kw:
-            kw[k] = _pair(kw[k], f"[world.random].{k}", source)
-    if "lane" in kw:
-        a, b = kw["lane"] if len(kw["lane"]) == 2 else (None, None)
-        if a is None:
-            raise WorldConfigError(f"{source}: [world.random].lane must be [[x0, y0], [x1, y1]]")
-        kw["lane"] = (_pair(a, "[world.random].lane", source), _pair(b, "[world.random].lane", source))
-    spec = RandomWorldSpec(size=size, **kw)
+    spec = load_table(RandomWorldSpec, ws.random, where=source, section="world.random", error=WorldConfigError,
+                      given={"size": ws.size})
     if rng is None:
         if spec.seed is None:
             raise WorldConfigError(f"{source}: [world.random] needs 'seed' when no Generator is passed")
         rng = np.random.default_rng(spec.seed)
     rnd = random_world(spec, rng)
-    return World(size=size,
+    return World(size=ws.size,
                  circles=np.vstack([base.circles, rnd.circles]),
                  polygons=base.polygons + rnd.polygons,
                  mines=np.vstack([base.mines, rnd.mines]))

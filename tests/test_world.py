@@ -65,10 +65,11 @@ def test_from_toml():
 
 
 @pytest.mark.parametrize("snippet, key", [
-    ("[world]\nsize = 1\nsizee = 2\n", "sizee"),
-    ("[world]\nsize = 1\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=1\ncolor='red'\n", "color"),
-    ("[world]\nsize = 1\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0],[0,1]]\nradius=1\n", "radius"),
-    ("[world]\nsize = 100\n[world.random]\nseed = 1\nmines = 3\n", "mines"),
+    ("[world]\nsize = 1\nsizee = 2\n", "world.sizee"),
+    ("[world]\nsize = 1\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=1\ncolor='red'\n", r"world\.rocks\[0\]\.color"),
+    ("[world]\nsize = 1\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0],[0,1]]\nradius=1\n", r"world\.rocks\[0\]\.radius"),
+    ("[world]\nsize = 100\n[world.random]\nseed = 1\nmines = 3\n", r"world\.random\.mines"),
+    ("[world]\nsize = 100\n[world.random]\nseed = 1\nsize = 3\n", r"world\.random\.size"),
 ])
 def test_unknown_keys_named(snippet, key):
     with pytest.raises(WorldConfigError, match=rf"f\.toml: unknown key '{key}'"):
@@ -76,11 +77,16 @@ def test_unknown_keys_named(snippet, key):
 
 
 @pytest.mark.parametrize("snippet, msg", [
-    ("[world]\n", "needs 'size'"),
-    ("[world]\nsize = -1\n", "size"),
-    ("[world]\nsize = 10\n[[world.rocks]]\ntype='blob'\n", "unknown type"),
-    ("[world]\nsize = 10\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=0\n", "radius"),
-    ("[world]\nsize = 10\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0]]\n", "vertices"),
+    ("[world]\n", "f.toml: missing key 'world.size'"),
+    ("[world]\nsize = -1\n", "f.toml: key 'world.size' must be > 0, got -1"),
+    ("[world]\nsize = 10\n[[world.rocks]]\ntype='blob'\n",
+     "f.toml: key 'world.rocks\\[0\\].type' must be one of \"circle\", \"polygon\", got 'blob'"),
+    ("[world]\nsize = 10\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=0\n", r"f\.toml: key 'world\.rocks\[0\]\.radius' must be > 0, got 0"),
+    ("[world]\nsize = 10\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0]]\n",
+     r"f\.toml: key 'world\.rocks\[0\]\.vertices': a polygon needs >= 3 vertices, got 2"),
+    ("[world]\nsize = 10\nmines = [[1, 2], [3]]\n", r"f\.toml: key 'world\.mines\[1\]' must be a list of 2 numbers"),
+    ("[world]\nsize = 10\n[world.random]\nseed = 1\npolygon_fraction = 2.0\n",
+     r"f\.toml: \[world\.random\]: random world: polygon_fraction must be in \[0, 1\]"),
     ("[world]\nsize = 10\n[world.random]\nmine_count=1\n", "needs 'seed'"),
 ])
 def test_invalid_world(snippet, msg):
