@@ -53,6 +53,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from fleetbase.config import load_table, setting
 from gcs.control.avoidance import AvoidanceParams, build_field, repulsion_components
 from gcs.control.follower import RejoinParams, follower_step
 from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
@@ -124,7 +125,7 @@ class ExploreConfig:
     # the detector 6 m ahead of a rover at 6 m/s is inside its stopping distance)
     obstacle_brake: bool = False
     obstacle_brake_gap_m: float = 1.0    # gap between the rover's outline and a rock cell's edge / a mine's cell centre
-    sensors: SensorConfig = field(default_factory=SensorConfig)
+    sensors: SensorConfig = setting(default_factory=SensorConfig, in_file=False)   # TOML: [world.sensors]
 
     def __post_init__(self) -> None:
         if not 0 < self.coverage_target <= 1:
@@ -147,33 +148,6 @@ class ExploreConfig:
                 raise ValueError(f"area must be [x0, y0, x1, y1] with x1 > x0 and y1 > y0, got {list(self.area)}")
 
 
-def _typed(table: dict, cls, where: str, source: str) -> dict:
-    allowed = {f.name: f for f in cls.__dataclass_fields__.values() if f.name != "sensors"}
-    out = {}
-    for k, v in table.items():
-        if k not in allowed:
-            raise ScenarioError(f"{source}: unknown key '{where}.{k}' (allowed: {', '.join(allowed)})")
-        t = allowed[k].type
-        if k == "area":
-            if not (isinstance(v, list) and len(v) == 4 and all(isinstance(a, (int, float)) and not isinstance(a, bool)
-                                                                for a in v)):
-                raise ScenarioError(f"{source}: key '{where}.area' must be [x0, y0, x1, y1], got {v!r}")
-            out[k] = tuple(float(a) for a in v)
-        elif t in ("bool",) or t is bool:
-            if not isinstance(v, bool):
-                raise ScenarioError(f"{source}: key '{where}.{k}' must be a boolean, got {v!r}")
-            out[k] = v
-        elif t in ("int",) or t is int:
-            if not isinstance(v, int) or isinstance(v, bool):
-                raise ScenarioError(f"{source}: key '{where}.{k}' must be an integer, got {v!r}")
-            out[k] = v
-        else:
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise ScenarioError(f"{source}: key '{where}.{k}' must be a finite number, got {v!r}")
-            out[k] = float(v)
-    return out
-
-
 def explore_config(sc: Scenario, rng: np.random.Generator | None = None) -> tuple[World, ExploreConfig]:
     """Split the scenario's ``[world]`` into the sim world and the exploration config (validated)."""
     w = dict(sc.world)
@@ -181,17 +155,17 @@ def explore_config(sc: Scenario, rng: np.random.Generator | None = None) -> tupl
         raise ScenarioError(f"{sc.source}: exploration needs a [world] section with 'size'")
     ex = w.pop("explore", {})
     se = w.pop("sensors", {})
-    if not isinstance(ex, dict) or not isinstance(se, dict):
-        raise ScenarioError(f"{sc.source}: [world.explore] and [world.sensors] must be tables")
+    sens = load_table(SensorConfig, se, where=sc.source, section="world.sensors", error=ScenarioError)
     try:
-        sens = SensorConfig(**_typed(se, SensorConfig, "world.sensors", sc.source))
         sens.fan(), sens.detector()
-        cfg = ExploreConfig(sensors=sens, **_typed(ex, ExploreConfig, "world.explore", sc.source))
+    except ValueError as e:
+        raise ScenarioError(f"{sc.source}: [world.sensors]: {e}") from None
+    cfg = load_table(ExploreConfig, ex, where=sc.source, section="world.explore", error=ScenarioError,
+                     given={"sensors": sens})
+    try:
         world = world_from_toml(w, source=sc.source, rng=rng)
     except WorldConfigError as e:
         raise ScenarioError(str(e)) from None
-    except (ValueError, TypeError) as e:
-        raise ScenarioError(f"{sc.source}: [world]: {e}") from None
     if cfg.area is not None:
         x0, y0, x1, y1 = cfg.area
         if x0 < 0 or y0 < 0 or x1 > world.size or y1 > world.size:
