@@ -34,9 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from gcs.control.fuzzy import NonFiniteInputError, RuleFileError
-    from gcs.control.gains import GainsError
-    from gcs.scenario import ScenarioError
+    from fleetbase.errors import UserError
+    from gcs.control.fuzzy import NonFiniteInputError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -44,15 +43,20 @@ def main(argv=None) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (ScenarioError, GainsError, RuleFileError, UsageError) as e:
-        print(f"gcs {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    except UserError as e:
+        print(f"gcs {args.command}: error: {_one_line(e)}", file=sys.stderr)
+        return e.exit_code
     except NonFiniteInputError as e:
         print(f"gcs {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"gcs {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _one_line(e: Exception) -> str:
+    """The message on one line (a message quoting a file's text could carry a newline)."""
+    return " ".join(line.strip() for line in str(e).splitlines() if line.strip())
 
 
 if __name__ == "__main__":

@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbase.errors import UserError
 from protocols import keys
 from protocols.frames import WorldFrame
 from protocols.zenoh_session import zenoh_config
@@ -195,7 +196,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[RoverConfig, str]:
     a = parser.parse_args(_join_start_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         cfg = _config_from(a)
-    except ValueError as exc:
+    except (ValueError, UserError) as exc:  # a bad argument or --world file
         parser.error(str(exc))  # exit 2, no traceback
     return cfg, a.log_level
 
@@ -598,6 +599,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     try:
         return run(cfg, stop)
+    except UserError as exc:  # one line, exit 2
+        print(f"python -m sim.rover: error: {exc}", file=sys.stderr)
+        return exc.exit_code
     except LinkError as exc:
         log.error("%s", exc)
         return EXIT_RUNTIME

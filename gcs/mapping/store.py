@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbase.errors import UserError
 from gcs.mapping.grid import GridSpec
 from gcs.mapping.occupancy import MapParams, OccupancyMap
 from gcs.mapping.render import render_png, to_csv
@@ -31,8 +32,8 @@ __all__ = ["MapStoreError", "atomic_write_bytes", "save_map", "load_map", "expor
 STATE_FORMAT = 1
 
 
-class MapStoreError(ValueError):
-    """A state file is unreadable or inconsistent."""
+class MapStoreError(UserError, ValueError):
+    """A state file is unreadable or inconsistent (the message names the file)."""
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
