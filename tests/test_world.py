@@ -66,8 +66,10 @@ def test_from_toml():
 
 @pytest.mark.parametrize("snippet, key", [
     ("[world]\nsize = 1\nsizee = 2\n", "world.sizee"),
-    ("[world]\nsize = 1\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=1\ncolor='red'\n", r"world\.rocks\[0\]\.color"),
-    ("[world]\nsize = 1\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0],[0,1]]\nradius=1\n", r"world\.rocks\[0\]\.radius"),
+    ("[world]\nsize = 1\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=1\ncolor='red'\n",
+     r"world\.rocks\[0\]\.color"),
+    ("[world]\nsize = 1\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0],[0,1]]\nradius=1\n",
+     r"world\.rocks\[0\]\.radius"),
     ("[world]\nsize = 100\n[world.random]\nseed = 1\nmines = 3\n", r"world\.random\.mines"),
     ("[world]\nsize = 100\n[world.random]\nseed = 1\nsize = 3\n", r"world\.random\.size"),
 ])
@@ -80,8 +82,9 @@ def test_unknown_keys_named(snippet, key):
     ("[world]\n", "f.toml: missing key 'world.size'"),
     ("[world]\nsize = -1\n", "f.toml: key 'world.size' must be > 0, got -1"),
     ("[world]\nsize = 10\n[[world.rocks]]\ntype='blob'\n",
-     "f.toml: key 'world.rocks\\[0\\].type' must be one of \"circle\", \"polygon\", got 'blob'"),
-    ("[world]\nsize = 10\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=0\n", r"f\.toml: key 'world\.rocks\[0\]\.radius' must be > 0, got 0"),
+     r"f\.toml: key 'world\.rocks\[0\]\.type' must be one of \"circle\", \"polygon\", got 'blob'"),
+    ("[world]\nsize = 10\n[[world.rocks]]\ntype='circle'\ncenter=[0,0]\nradius=0\n",
+     r"f\.toml: key 'world\.rocks\[0\]\.radius' must be > 0, got 0"),
     ("[world]\nsize = 10\n[[world.rocks]]\ntype='polygon'\nvertices=[[0,0],[1,0]]\n",
      r"f\.toml: key 'world\.rocks\[0\]\.vertices': a polygon needs >= 3 vertices, got 2"),
     ("[world]\nsize = 10\nmines = [[1, 2], [3]]\n", r"f\.toml: key 'world\.mines\[1\]' must be a list of 2 numbers"),

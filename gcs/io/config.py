@@ -1,41 +1,24 @@
 """`gcs run` configuration: one validated object built from a TOML file.
 
-    [fleet]   name (Zenoh fleet name), scenario (path, relative to this file),
-              gains (optional path), tick_rate_hz (10, fleet clock), lost_timeout_s (3.0,
-              wall clock), retry_s (1.0, wall clock), time_factor (1.0: fleet-clock seconds per wall second;
-              must match the simulated rovers' --time-factor), duration_s
-              (optional: mission length; default until Ctrl-C), status_rate_hz (2),
-              tlog (optional path), stats (optional path: loop timings JSON at exit), out (optional: directory for metrics.json + figures),
-              predict (true: dead-reckon poses to the tick time), telemetry_interval_s (0.1:
-              GLOBAL_POSITION_INT, which the controller runs on), slow_telemetry_interval_s (1.0:
-              ATTITUDE, LOCAL_POSITION_NED, SYS_STATUS, for status; see protocols.profile)
-    [frame]   home_lat_deg, home_lon_deg, home_alt_m, metres_per_unit
-    [zenoh]   mode ("peer" | "client"), connect = [...], listen = [...], open_timeout_s
+    [fleet]   the fleet: its Zenoh name, the scenario, gains, clocks, outputs (FleetSection)
+    [frame]   where world (0, 0) is on Earth and metres per world unit (FrameSection)
+    [zenoh]   optional: the Zenoh session, mode "peer" | "client", endpoints (ZenohSettings)
     [[rovers]] role (a scenario robot name), url, sysid (required unless zenoh://F/N)
     [[rover_range]] compact form for big simulated fleets: ``count`` Zenoh rovers
               zenoh://<fleet>/<first_sysid + k> with roles <role_prefix><first_index + k>,
-              k = 0..count-1 (keys fleet, count, role_prefix, first_sysid = 1, first_index = 1)
+              k = 0..count-1 (RoverRange)
     [map]     optional: build the occupancy map T from the rovers' sensor reports (see
-              gcs/io/mapservice.py). Geometry in world units (metres_per_unit apart):
-              area_size (default: the scenario's [world] size), cell_size (1.0),
-              origin_x, origin_y (0.0: the area's south-west corner); state (path of the
-              persistent map state .npz, relative to this file; default: not persisted),
-              save_every_s (0.5, wall clock: save throttle), publish (true: MAPWIRE on
-              fleet/<name>/map, needs [zenoh]), rovers_every_s (0.5, wall clock: rover
-              positions for watchers), hit_threshold (2), max_range_m (100.0) and
-              max_detector_radius_m (10.0) (sensor reach believed, metres), avoid (false:
-              blend gcs.control.avoidance repulsion from the live map into the setpoints),
-              avoid_rebuild_s (0.5, wall clock: repulsion field rebuilt at most this often).
-              Without [map] no map is built.
+              gcs/io/mapservice.py; MapSettings). Without [map] no map is built.
+
+Each table is a frozen dataclass below: its fields are the keys, with their
+units, meanings and defaults (written there only). Paths are relative to the
+config file. fleetbase.config checks the file against them: unknown keys and
+bad values raise ConfigError (a UserError) naming the key and the file.
 
 Sysid spaces: a MAVLink sysid is 1..255, so a fleet of more than 255 rovers spans
 several Zenoh fleets. Direct links (udp/tcp/serial) and zenoh://<fleet.name>/N share
 one sysid space (a bridged rover may also be reached directly: the duplicate check
 sees it); every other Zenoh fleet named in a URL is a sysid space of its own.
-
-Each table is a frozen dataclass below (its defaults are the only ones);
-fleetbase.config checks the file against them. Unknown keys and bad values raise
-ConfigError (a UserError) naming the key and the file.
 """
 
 from __future__ import annotations
@@ -87,21 +70,22 @@ class ZenohSettings:
 
 @dataclass(frozen=True)
 class MapSettings:
-    """The [map] section. Lengths in world units unless the name says _m (metres) or _s (wall seconds)."""
+    """The [map] section. Geometry in world units (metres_per_unit apart) unless the name says
+    _m (metres); _s: wall-clock seconds."""
 
     area_size: float | None = setting(None, gt=0)   # None: the scenario's [world] size
     cell_size: float = setting(1.0, gt=0)
-    origin_x: float = 0.0
+    origin_x: float = 0.0            # the area's south-west corner
     origin_y: float = 0.0
-    state: Path | None = None
-    save_every_s: float = setting(0.5, gt=0)
-    publish: bool = True
-    rovers_every_s: float = setting(0.5, gt=0)
+    state: Path | None = None        # the persistent map state (.npz); None: not persisted
+    save_every_s: float = setting(0.5, gt=0)        # save throttle
+    publish: bool = True             # MAPWIRE on fleet/<name>/map (needs [zenoh])
+    rovers_every_s: float = setting(0.5, gt=0)      # rover positions for watchers
     hit_threshold: int = setting(2, ge=1)
-    max_range_m: float = setting(100.0, gt=0)
+    max_range_m: float = setting(100.0, gt=0)       # sensor reach believed
     max_detector_radius_m: float = setting(10.0, gt=0)
-    avoid: bool = False              # blend repulsion from the live map into the setpoints
-    avoid_rebuild_s: float = setting(0.5, gt=0)     # wall seconds: the repulsion field is rebuilt at most this often
+    avoid: bool = False              # blend gcs.control.avoidance repulsion from the live map into the setpoints
+    avoid_rebuild_s: float = setting(0.5, gt=0)     # the repulsion field is rebuilt at most this often (on change)
     fresh: bool = setting(False, in_file=False)     # ignore a saved state (gcs run --fresh-map)
 
     def __post_init__(self) -> None:
@@ -111,30 +95,30 @@ class MapSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class FleetSection:
-    """The [fleet] section (see the module docstring; paths relative to the config file)."""
+    """The [fleet] section. _s: wall-clock seconds unless said otherwise."""
 
-    name: str = setting(check=keys.validate_fleet)
+    name: str = setting(check=keys.validate_fleet)  # the Zenoh fleet name
     scenario: Path
-    gains: Path | None = None
-    tick_rate_hz: float = setting(10.0, gt=0)
+    gains: Path | None = None        # None: the fleet's default gains
+    tick_rate_hz: float = setting(10.0, gt=0)       # fleet clock
     lost_timeout_s: float = setting(3.0, gt=0)
     retry_s: float = setting(1.0, gt=0)
-    time_factor: float = setting(1.0, gt=0)
-    duration_s: float | None = setting(None, gt=0)
+    time_factor: float = setting(1.0, gt=0)         # fleet-clock seconds per wall second (= the rovers' --time-factor)
+    duration_s: float | None = setting(None, gt=0)  # mission length (fleet clock); None: until Ctrl-C
     status_rate_hz: float = setting(2.0, gt=0)
     tlog: Path | None = None
-    stats: Path | None = None
-    out: Path | None = None
-    predict: bool = True
-    telemetry_interval_s: float = setting(0.1, gt=0)
-    slow_telemetry_interval_s: float = setting(1.0, gt=0)
+    stats: Path | None = None        # loop timings JSON at exit
+    out: Path | None = None          # directory for metrics.json + figures
+    predict: bool = True             # dead-reckon poses to the tick time
+    telemetry_interval_s: float = setting(0.1, gt=0)          # GLOBAL_POSITION_INT, which the controller runs on
+    slow_telemetry_interval_s: float = setting(1.0, gt=0)     # ATTITUDE, LOCAL_POSITION_NED, SYS_STATUS (status)
 
 
 @dataclass(frozen=True)
 class FrameSection:
     """The [frame] section."""
 
-    home_lat_deg: float = 0.0
+    home_lat_deg: float = 0.0        # world (0, 0) on Earth
     home_lon_deg: float = 0.0
     home_alt_m: float = 0.0
     metres_per_unit: float = setting(1.0, gt=0)
