@@ -3,11 +3,11 @@
 Unknown or wrong keys raise :class:`ScenarioError` naming the key and the file;
 the CLI turns that into a one-line message and exit code 2.
 
-    [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units, default 0)
+    [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units)
     [path]      kind = "line": start = [x, y], heading_deg
                 kind = "arc":  center = [x, y], radius, start_angle_deg, direction = "ccw"|"cw"
                 ref_lead: initial distance of the reference point ahead of the
-                leader's projection on the path (units, default 150)
+                leader's projection on the path (units)
     [vehicle]   wheelbase, max_steer_deg, min_speed, max_speed, max_turn_rate, max_accel
     [leader]    name, start = [x, y, heading_deg]
     [[followers]] name, offset = [Dx, Dy] (leader body frame), start = [x, y, heading_deg]
