@@ -223,8 +223,7 @@ class _Loader:
             return self.scalar(tp, v, key)
         origin = typing.get_origin(tp)
         if origin is Literal:
-            if v not in typing.get_args(tp) or isinstance(v, bool) != any(isinstance(a, bool) for a in
-                                                                            typing.get_args(tp)):
+            if not _is_choice(v, typing.get_args(tp)):
                 raise self.wrong(tp, v, key)
             return v
         if isinstance(tp, type) and issubclass(tp, enum.Enum):
@@ -273,7 +272,7 @@ class _Loader:
             raise self.fail(f"[{key}] must be a table, got {v!r}")
         if tag not in v:
             raise self.fail(f"missing key {_key(key, tag)!r}")
-        if v[tag] not in by_tag or isinstance(v[tag], bool):
+        if not _is_choice(v[tag], tuple(by_tag)):
             raise self.wrong(Literal[tuple(by_tag)], v[tag], _key(key, tag))
         return self.table(by_tag[v[tag]], v, key)
 
@@ -289,6 +288,11 @@ class _Loader:
             return tuple(self.value(a, x, f"{key}[{i}]") for i, (a, x) in enumerate(zip(args, v)))
         except self.error:
             raise self.wrong(tp, v, key) from None
+
+
+def _is_choice(v: Any, choices: tuple) -> bool:
+    """v is one of ``choices`` (and of the same type: True is not 1, 1.0 is not 1)."""
+    return any(type(v) is type(c) and v == c for c in choices)
 
 
 def _tag(cls) -> str:

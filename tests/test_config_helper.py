@@ -148,6 +148,8 @@ def test_section_prefixes_every_key():
     ({"rate_hz": 1, "items": {"name": "a"}}, "key 'items' must be an array of tables, got a table"),
     ({"rate_hz": 1, "notes": [1]}, "key 'notes' must be a table, got [1]"),
     ({"rate_hz": 1, "shape": {"kind": "spiral"}}, "key 'shape.kind' must be one of \"line\", \"arc\", got 'spiral'"),
+    ({"rate_hz": 1, "shape": {"kind": ["line"]}}, "key 'shape.kind' must be one of \"line\", \"arc\", got ['line']"),
+    ({"rate_hz": 1, "mode": ["peer"]}, "key 'mode' must be one of \"peer\", \"client\", got ['peer']"),
 ])
 def test_wrong_types_name_the_key_the_type_and_the_value(table, message):
     assert error_of(table) == f"cfg.toml: {message}"
