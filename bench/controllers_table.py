@@ -15,18 +15,19 @@ sys.path.insert(0, str(ROOT))
 from gcs.lab.closedloop import run  # noqa: E402
 from gcs.control.formation import BaselineFormationController, FuzzyFormationController  # noqa: E402
 from gcs.control.gains import DEFAULT_GAINS, load_gains  # noqa: E402
+from gcs.data import gains_path, scenario_path  # noqa: E402
 from gcs.metrics import summarize  # noqa: E402
 from gcs.scenario import load_scenario  # noqa: E402
 
 
 def main():
-    fleet = load_gains(ROOT / "deploy/gains/fleet.toml")
-    tuned = load_gains(ROOT / "deploy/gains/tuned.toml")
+    fleet = load_gains(gains_path("fleet"))
+    tuned = load_gains(gains_path("tuned"))
     rows, out = [], {}
     print("| scenario | controller | leader settling [s] | leader IAE | follower formation RMS [units] (% of slot) | worst max [units] |")
     print("|---|---|---|---|---|---|")
     for name in ("paper", "arc", "quadrants"):
-        sc = load_scenario(ROOT / f"deploy/scenarios/{name}.toml")
+        sc = load_scenario(scenario_path(name))
         for label, ctrl in (
             ("fuzzy, Table III gains", FuzzyFormationController(sc.formation(), DEFAULT_GAINS)),
             ("fuzzy, fleet.toml gains", FuzzyFormationController(sc.formation(), fleet)),

@@ -1,6 +1,6 @@
 """`gcs demo`: the paper scenario over the wire, as separate OS processes (what `make demo` runs).
 
-    Zenoh router (python -m gcs.io.router)  <- clients: 3 simulated rovers (python -m sim.rover)
+    Zenoh router (gcs router)               <- clients: 3 simulated rovers (python -m sim.rover)
                                                         the ground station (gcs run)
 
 Everything on loopback (multicast scouting off, explicit endpoints), with a
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -22,9 +23,8 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-SCENARIO = ROOT / "deploy/scenarios/paper.toml"
-GAINS = ROOT / "deploy/gains/fleet.toml"
+SCENARIO = "paper"   #: bundled names (gcs/data), resolved with gcs.data at run time
+GAINS = "fleet"
 HOME = (47.397742, 8.545594)
 #: `gcs` in a child process (not `-m gcs.cli`: that would make a second copy of the module as __main__)
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
@@ -54,20 +54,32 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
             proc.wait(timeout=timeout_s)
 
 
+def child_env() -> dict[str, str]:
+    """The environment of the child processes: this copy of gcs/sim/protocols first on their path,
+    so they run the same code from any working directory (checkout or installed wheel)."""
+    import gcs
+
+    top = str(Path(gcs.__file__).resolve().parents[1])
+    rest = os.environ.get("PYTHONPATH", "")
+    return {**os.environ, "PYTHONPATH": top + (os.pathsep + rest if rest else "")}
+
+
 def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.Popen:
     f = stack.enter_context(open(log_path, "w"))
-    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=f, **kw)
+    proc = subprocess.Popen(cmd, env=child_env(), stderr=f, **kw)
     stack.callback(stop_process, proc)
     return proc
 
 
 def fleet_config(fleet: str, port: int, sysids, names, factor: float, duration_s: float, out: Path) -> str:
+    from gcs.data import gains_path, scenario_path
+
     rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "zenoh://{fleet}/{s}"\n' for n, s in zip(names, sysids))
     return f"""# written by gcs demo
 [fleet]
 name = "{fleet}"
-scenario = "{SCENARIO}"
-gains = "{GAINS}"
+scenario = "{scenario_path(SCENARIO)}"
+gains = "{gains_path(GAINS)}"
 tick_rate_hz = 10.0
 time_factor = {factor}
 duration_s = {duration_s}
@@ -107,13 +119,14 @@ def wait_ready(proc: subprocess.Popen, timeout_s: float) -> None:
 def run_command(args) -> int:
     from gcs.cli import UsageError
     from gcs.commands.simulate import _print_summary
+    from gcs.data import scenario_path
     from gcs.scenario import load_scenario
 
     if not args.time_factor > 0:
         raise UsageError(f"--time-factor must be > 0, got {args.time_factor}")
-    sc = load_scenario(SCENARIO)
+    sc = load_scenario(scenario_path(SCENARIO))
     duration = args.duration_s or sc.duration_s
-    out: Path = args.out
+    out: Path = args.out.resolve()      # the children share no working directory assumption
     out.mkdir(parents=True, exist_ok=True)
     fleet, port, sysids = "demo", free_port(), [1, 2, 3]
     cfg_path = out / "fleet.toml"
@@ -123,7 +136,7 @@ def run_command(args) -> int:
           f"{sysids} in one sim process, ground station `gcs run --config {cfg_path}`")
     t_wall = time.monotonic()
     with ExitStack() as stack:
-        router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
+        router = start(stack, [*GCS, "router", "--listen", f"tcp/127.0.0.1:{port}",
                                "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
         rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor), out / "rovers.log")
@@ -142,7 +155,7 @@ def run_command(args) -> int:
         print(f"gcs demo: ground station failed (exit {gcs.returncode}); see {out / 'gcs.log'}", file=sys.stderr)
         return 1
     wire = json.loads((out / "metrics.json").read_text())
-    wire["scenario"] = str(SCENARIO)
+    wire["scenario"] = str(scenario_path(SCENARIO))
     _print_summary(wire, out)
     ref = reference(sc, duration, out / "inprocess")
     print("formation RMS, over the wire vs in-process (same controller and gains, surface tables):")
@@ -157,9 +170,10 @@ def reference(sc, duration: float, out: Path) -> dict:
     from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import load_gains
+    from gcs.data import gains_path
     from gcs.metrics import summarize
 
-    m = summarize(run(sc, FuzzyFormationController(sc.formation(), load_gains(GAINS), surface=True),
+    m = summarize(run(sc, FuzzyFormationController(sc.formation(), load_gains(gains_path(GAINS)), surface=True),
                       duration_s=duration), sc)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")

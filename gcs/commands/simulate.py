@@ -8,15 +8,20 @@ from pathlib import Path
 
 log = logging.getLogger("gcs.simulate")
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "deploy" / "scenarios" / "paper.toml"
+DEFAULT_SCENARIO = "paper"  #: bundled name (gcs/data/scenarios/paper.toml)
 
 
 def register(sub):
     p = sub.add_parser("simulate", help="run a scenario in-process (no network) and write metrics + figures")
-    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML file")
+    from gcs.data import arg_type, names
+
+    p.add_argument("--scenario", type=arg_type("scenario"), default=DEFAULT_SCENARIO,
+                   help=f"scenario TOML file or bundled name ({', '.join(names('scenario'))}; default %(default)s)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--controller", choices=("fuzzy", "baseline", "both"), default="both")
-    p.add_argument("--gains", type=Path, default=None, help="gains TOML (default: Table III, 50 generations)")
+    p.add_argument("--gains", type=arg_type("gains"), default=None,
+                   help=f"gains TOML file or bundled name ({', '.join(names('gains'))}; "
+                   "default: Table III, 50 generations)")
     p.add_argument("--surface", action="store_true", help="use the precomputed surface tables (fast path)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=run_command)

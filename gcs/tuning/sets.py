@@ -1,7 +1,7 @@
 """The training and held-out case sets (which scenarios, which start poses, how long).
 
 Training (what the GA sees): the paper's run and the arc path
-(deploy/scenarios/paper.toml, arc.toml), each with its file's start poses
+(the bundled gcs/data/scenarios/paper.toml, arc.toml), each with its file's start poses
 plus ``n_jitter`` start poses drawn from ``numpy.random.default_rng(seed)``
 (leader up to 150 units off the path, each follower within 140 units of its
 slot, headings within +-30 degrees), over a shortened horizon (default
@@ -19,10 +19,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gcs.data import scenario_path
 from gcs.scenario import load_scenario
 from gcs.lab.fitness import CaseSet, case_set
-
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "deploy" / "scenarios"
 TRAIN_SCENARIOS = ("paper", "arc")
 DEFAULT_HORIZON_S = 120.0
 DEFAULT_JITTER = 2
@@ -30,8 +29,10 @@ HELDOUT_SEEDS = {"paper": 9001, "arc": 9002}
 HELDOUT_JITTER = 4
 
 
-def load(names, directory: Path = SCENARIO_DIR):
-    return {n: load_scenario(directory / f"{n}.toml") for n in names}
+def load(names, directory: Path | None = None):
+    """Scenarios by name: the bundled ones (gcs.data), or ``directory/<name>.toml``."""
+    return {n: load_scenario(directory / f"{n}.toml" if directory is not None else scenario_path(n))
+            for n in names}
 
 
 def training_cases(seed: int, horizon_s: float = DEFAULT_HORIZON_S, n_jitter: int = DEFAULT_JITTER) -> CaseSet:
