@@ -11,13 +11,19 @@ import importlib
 import logging
 import sys
 
+#: every user-facing entry point, in the order `gcs --help` lists them
 COMMANDS = (
     "gcs.commands.simulate",
     "gcs.commands.demo",
     "gcs.commands.explore",
-    "gcs.commands.mapwatch",
+    "gcs.commands.explore_cases",
     "gcs.tuning.cli",
-    "gcs.commands.run", "gcs.commands.bridge",
+    "gcs.commands.heldout",
+    "gcs.commands.run",
+    "gcs.commands.status",
+    "gcs.commands.mapwatch",
+    "gcs.commands.router",
+    "gcs.commands.bridge",
 )
 
 

@@ -64,3 +64,25 @@ def test_bad_gains_exit_2(tmp_path):
 def test_bad_command_line_exit_2(tmp_path):
     r = _gcs("simulate", "--controller", "nope", "--out", str(tmp_path))
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_simulate_default_scenario_and_bundled_names_from_any_directory(tmp_path):
+    """No --scenario: the bundled paper scenario; --scenario/--gains take bundled names; any working directory."""
+    from gcs.data import gains_path, scenario_path
+
+    r = _gcs_in(tmp_path, "simulate", "--out", "o1", "--controller", "baseline", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "o1" / "metrics.json").read_text())
+    assert m["scenario"] == str(scenario_path("paper")) and set(m["followers"]) == {"right", "left"}
+    r = _gcs_in(tmp_path, "simulate", "--scenario", "arc", "--gains", "tuned", "--controller", "fuzzy",
+                "--surface", "--out", "o2", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "o2" / "metrics.json").read_text())
+    assert m["scenario"] == str(scenario_path("arc")) and m["gains"] == str(gains_path("tuned"))
+    r = _gcs_in(tmp_path, "simulate", "--scenario", "nosuch", "--out", "o3")
+    assert r.returncode == 2 and "no bundled scenario named 'nosuch'" in r.stderr and "paper" in r.stderr
+
+
+def _gcs_in(cwd, *args):
+    return subprocess.run([sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))",
+                           *args], capture_output=True, text=True, cwd=cwd, timeout=300)

@@ -1,12 +1,11 @@
 """Seeded batches of exploration cases: the mined field (Fig. 9-like) and GA detour vs repulsion alone.
 
-``python -m gcs.lab.explore_cases mined --worlds 50`` and ``python -m gcs.lab.explore_cases detour --worlds 20``
-print one JSON object of results (the numbers quoted in the README).
+``gcs explore-cases mined --worlds 50`` and ``gcs explore-cases detour --worlds 20`` (or
+``python -m gcs.lab.explore_cases ...``) print one JSON object of results (the numbers quoted in the README).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
@@ -129,10 +128,16 @@ def summary(lp: ExploreLoop, res) -> dict:
 
 
 def _main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m gcs.lab.explore_cases")
-    ap.add_argument("case", choices=("mined", "detour"))
-    ap.add_argument("--worlds", type=int, default=50)
-    a = ap.parse_args(argv)
+    """``python -m gcs.lab.explore_cases``: the same command as ``gcs explore-cases`` (gcs.commands.explore_cases)."""
+    import sys
+
+    from gcs.cli import main as gcs_main
+
+    return gcs_main(["explore-cases", *(sys.argv[1:] if argv is None else argv)])
+
+
+def run_command(a) -> int:
+    """Run the batch, print one JSON object."""
     t0 = time.perf_counter()
     if a.case == "mined":
         lp = mined_loop(a.worlds)

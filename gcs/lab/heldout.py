@@ -1,7 +1,9 @@
 """Compare gain files on the held-out cases (gcs.tuning.sets.heldout_cases).
 
-    python -m gcs.lab.heldout --criterion itae deploy/gains/paper50.toml deploy/gains/fleet.toml \\
-        deploy/gains/tuned.toml [--json out.json]
+    gcs heldout --criterion itae paper50 fleet tuned [--json out.json]
+    gcs heldout deploy/gains/paper50.toml my_gains.toml        (paths work too)
+
+(``python -m gcs.lab.heldout`` is the same command.)
 
 Every gain set runs every held-out case with the exact Mamdani engine
 (surface=False, the controller `gcs simulate` uses by default) over the
@@ -14,10 +16,7 @@ followers and cases, in units and in % of the slot distance).
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -58,27 +57,10 @@ def markdown(res: dict) -> str:
 
 
 def main(argv=None) -> int:
-    from gcs.lab.fitness import CRITERIA
-    from gcs.tuning.sets import heldout_cases
+    """``python -m gcs.lab.heldout``: the same command as ``gcs heldout`` (gcs.commands.heldout)."""
+    from gcs.cli import main as gcs_main
 
-    p = argparse.ArgumentParser(prog="python -m gcs.lab.heldout", description=__doc__.split("\n\n")[0])
-    p.add_argument("gains", nargs="+", type=Path, help="gains TOML files")
-    p.add_argument("--criterion", choices=CRITERIA, default="itae")
-    p.add_argument("--json", type=Path, default=None, help="also write the full result as JSON")
-    args = p.parse_args(argv)
-    from gcs.control.gains import GainsError
-
-    try:
-        sets = {str(g): load_gains(g) for g in args.gains}
-    except GainsError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    res = evaluate(sets, args.criterion, heldout_cases())
-    print("held-out cases:", ", ".join(res["cases"]))
-    print(markdown(res))
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=2) + "\n")
-    return 0
+    return gcs_main(["heldout", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

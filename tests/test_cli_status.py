@@ -1,0 +1,147 @@
+"""`gcs status` and `gcs router`: a real `gcs router` process on loopback, a real Zenoh publisher of
+fleet-status/1 payloads (scouting off, explicit endpoints), `gcs status --once [--json]` as a process."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from gcs.commands.status import COLUMNS, render_table, rover_row
+from tests.helpers import free_port, wait_for
+
+ROOT = Path(__file__).resolve().parents[1]
+GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
+
+
+def _status(fleet: str, seq: int) -> dict:
+    """A fleet-status/1 payload shaped like `gcs run`'s (gcs.fleet status + what gcs.io.service adds)."""
+    rover = {"sysid": 1, "name": "leader", "slot": 0, "url": f"zenoh://{fleet}/1", "phase": "ACTIVE",
+             "link": "up", "heartbeat_age_s": 0.2, "mode": 15, "mode_name": "GUIDED", "armed": True,
+             "pose": {"x": 10.0, "y": 2.5, "theta_deg": 3.0, "v": 4.25, "age_s": 0.05},
+             "drops": {"bad_crc": 2, "dropped": 3}, "transport": ""}
+    lost = dict(rover, sysid=2, name="right", slot=1, url=f"zenoh://{fleet}/2", phase="LOST", link="lost",
+                heartbeat_age_s=None, mode=None, mode_name=None, armed=False, pose=None,
+                drops={"dropped": 0}, alarms=["link lost"])
+    return {"fleet": fleet, "time_s": 12.5 + seq, "mission": {"started": True, "t_s": 7.0 + seq, "duration_s": 800.0},
+            "rovers": [rover, lost], "duplicates": {}, "counts": {}, "seq": seq,
+            "tick": {"rate_hz": 10.0, "ticks": 70 + seq, "late": 0, "last_ms": 1.0}}
+
+
+def test_table_has_one_row_per_rover_and_dashes_for_absent_fields():
+    txt = render_table(_status("t", 0))
+    head, cols, lead, right = txt.splitlines()
+    assert head.startswith("fleet t  time 12.50 s  mission 7.0 / 800 s") and "ticks 70" in head
+    assert cols.split()[:3] == ["rover", "sysid", "phase"]
+    assert lead.split() == ["leader", "1", "ACTIVE", "up", "GUIDED", "yes", "4.25", "0.05", "3", "-"]
+    assert right.split() == ["right", "2", "LOST", "lost", "-", "no", "-", "-", "0", "link", "lost"]
+    assert len(rover_row({})) == len(COLUMNS) and set(rover_row({})) == {"-"}
+    assert "mission not started" in render_table({"fleet": "t", "rovers": []})
+
+
+@pytest.fixture
+def router():
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    p = subprocess.Popen([*GCS, "router", "--listen", ep, "--log-level", "WARNING"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "ready", p.stderr.read()
+        yield ep, p
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            p.wait(15)
+
+
+class Publisher:
+    """Publishes a fresh status on fleet/<fleet>/status every 50 ms from a thread, through the router."""
+
+    def __init__(self, fleet: str, ep: str):
+        import zenoh
+
+        from protocols import keys
+        from protocols.zenoh_session import zenoh_config
+
+        self.session = wait_for(lambda: _try_open(zenoh, zenoh_config("client", [ep])), 30, "publisher session")
+        self.pub = self.session.declare_publisher(keys.status(fleet))
+        self.sent: list[bytes] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, args=(fleet, keys), daemon=True)
+        self.thread.start()
+
+    def _run(self, fleet, keys):
+        seq = 0
+        while not self.stop.wait(0.05):   # the publishing period, not a wait for an outcome
+            payload = keys.encode_status(_status(fleet, seq))
+            self.sent.append(payload)
+            self.pub.put(payload)
+            seq += 1
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(10)
+        self.session.close()
+
+
+def _try_open(zenoh, cfg):
+    try:
+        return zenoh.open(cfg)
+    except Exception:
+        return None
+
+
+@pytest.mark.integration
+def test_status_once_json_and_table_through_a_real_router(router):
+    ep, proc = router
+    pub = Publisher("zs", ep)
+    try:
+        r = subprocess.run([*GCS, "status", "--fleet", "zs", "--connect", ep, "--once", "--json",
+                            "--timeout-s", "20"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        lines = r.stdout.strip().splitlines()
+        assert len(lines) == 1
+        got = json.loads(lines[0])
+        assert got["schema"] == "fleet-status/1" and got["fleet"] == "zs"
+        assert lines[0].encode() in [s.strip() for s in pub.sent]       # the raw payload, unchanged
+        assert got == {**_status("zs", got["seq"]), "schema": "fleet-status/1"}
+        t = subprocess.run([*GCS, "status", "--fleet", "zs", "--connect", ep, "--once", "--timeout-s", "20"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert t.returncode == 0, t.stderr
+        rows = t.stdout.strip().splitlines()
+        assert rows[0].startswith("fleet zs") and rows[1].split()[0] == "rover"
+        assert [r.split()[0] for r in rows[2:]] == ["leader", "right"]
+    finally:
+        pub.close()
+    assert proc.poll() is None, "the router ended early"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(15) == 0
+
+
+@pytest.mark.integration
+def test_status_without_a_publisher_says_so_and_exits_1(router):
+    ep, _ = router
+    r = subprocess.run([*GCS, "status", "--fleet", "nobody", "--connect", ep, "--once", "--timeout-s", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert "no status on fleet/nobody/status within 1 s" in r.stderr and "Traceback" not in r.stderr
+    assert r.stdout == ""
+
+
+def test_status_without_a_router_exits_1_in_one_line():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    r = subprocess.run([*GCS, "status", "--connect", ep, "--once", "--timeout-s", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert "could not open a Zenoh session" in r.stderr and ep in r.stderr
+
+
+@pytest.mark.parametrize("args,needle", [(["--fleet", "a/b"], "fleet"), (["--timeout-s", "0"], "--timeout-s")])
+def test_status_bad_arguments_exit_2(args, needle):
+    r = subprocess.run([*GCS, "status", *args, "--once"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
