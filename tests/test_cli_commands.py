@@ -167,3 +167,13 @@ def test_fleet_configs_resolve_in_the_package_and_through_deploy(name):
     assert Path(inside.scenario).resolve() == Path(via.scenario).resolve()
     assert Path(inside.scenario).resolve().parent == (data_dir() / "scenarios").resolve()
     assert Path(inside.gains).resolve() == Path(via.gains).resolve()
+
+
+def test_run_config_takes_a_bundled_name_or_a_path(tmp_path):
+    from gcs.data import config_path
+
+    p = build_parser()
+    assert p.parse_args(["run", "--config", "sim"]).config == config_path("sim")
+    assert p.parse_args(["run", "--config", str(tmp_path / "f.toml")]).config == tmp_path / "f.toml"
+    r = _gcs("run", "--config", "nosuch")
+    assert r.returncode == 2 and "no bundled config named 'nosuch'" in r.stderr and "sim-map" in r.stderr

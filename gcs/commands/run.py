@@ -23,7 +23,11 @@ log = logging.getLogger("gcs.run")
 
 def register(sub):
     p = sub.add_parser("run", help="run the ground-control service for a fleet (config TOML)")
-    p.add_argument("--config", type=Path, required=True, help="fleet config TOML (see deploy/fleet-sim.toml)")
+    from gcs.data import arg_type, names
+
+    p.add_argument("--config", type=arg_type("config"), required=True,
+                   help=f"fleet config TOML, or a bundled example ({', '.join(names('config'))}: "
+                   "gcs/data/fleet-<name>.toml, also deploy/fleet-<name>.toml in a checkout)")
     p.add_argument("--out", type=Path, help="write metrics.json + figures here at the end (overrides fleet.out)")
     p.add_argument("--duration-s", type=float, help="mission length in fleet-clock seconds (overrides fleet.duration_s)")
     p.add_argument("--time-factor", type=float, help="fleet-clock seconds per wall second (overrides fleet.time_factor)")
