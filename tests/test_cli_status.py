@@ -145,3 +145,59 @@ def test_status_without_a_router_exits_1_in_one_line():
 def test_status_bad_arguments_exit_2(args, needle):
     r = subprocess.run([*GCS, "status", *args, "--once"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.integration
+def test_status_of_a_real_gcs_run(router, tmp_path):
+    """`gcs run` with three sim rovers over the router; `gcs status --json` (live) until every rover is
+    ACTIVE, then `gcs status --once` prints their rows."""
+    import math
+
+    from gcs.commands.demo import GAINS, HOME, SCENARIO, stop_process
+    from gcs.scenario import load_scenario
+
+    ep, _ = router
+    sc = load_scenario(SCENARIO)
+    factor = 10.0
+    rov = [sys.executable, "-m", "sim.rover", "--fleet", "rs", "--time-factor", str(factor), "--rate-hz", "100",
+           "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
+           "--zenoh-mode", "client", "--zenoh-connect", ep]
+    for s, r in enumerate(sc.robots, start=1):
+        x, y, th = r.start
+        rov += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
+    cfg = tmp_path / "fleet.toml"
+    cfg.write_text(f'[fleet]\nname = "rs"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {factor}\n'
+                   f'duration_s = 600.0\n[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
+                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
+                   + "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://rs/{i}"\n' for i, n in enumerate(sc.names, 1)))
+    procs = []
+    try:
+        with open(tmp_path / "rovers.log", "w") as rl, open(tmp_path / "gcs.log", "w") as gl:
+            procs.append(subprocess.Popen(rov, cwd=ROOT, stderr=rl))
+            procs.append(subprocess.Popen([*GCS, "run", "--config", str(cfg)], cwd=ROOT, stderr=gl))
+        watch = subprocess.Popen([*GCS, "status", "--fleet", "rs", "--connect", ep, "--json", "--timeout-s", "60"],
+                                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(watch)
+        seen = []
+
+        def all_active():
+            line = watch.stdout.readline()      # the watcher prints ~2 lines a second; ends on exit
+            if not line:
+                raise AssertionError(f"gcs status ended: {watch.wait(10)} {watch.stderr.read()}")
+            st = json.loads(line)
+            seen.append(st)
+            return [r["phase"] for r in st["rovers"]] == ["ACTIVE"] * 3
+
+        wait_for(all_active, 120, "every rover ACTIVE in the published status")
+        st = seen[-1]
+        assert st["schema"] == "fleet-status/1" and st["fleet"] == "rs"
+        assert [r["name"] for r in st["rovers"]] == list(sc.names) and st["mission"]["started"]
+        assert all(r["link"] == "up" and r["armed"] and r["pose"] is not None for r in st["rovers"])
+        t = subprocess.run([*GCS, "status", "--fleet", "rs", "--connect", ep, "--once", "--timeout-s", "30"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert t.returncode == 0, t.stderr
+        rows = [r.split() for r in t.stdout.strip().splitlines()[2:]]
+        assert [r[:4] for r in rows] == [[n, str(i), "ACTIVE", "up"] for i, n in enumerate(sc.names, 1)]
+    finally:
+        for p in reversed(procs):
+            stop_process(p)

@@ -23,8 +23,10 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-SCENARIO = "paper"   #: bundled names (gcs/data), resolved with gcs.data at run time
-GAINS = "fleet"
+from gcs.data import gains_path, scenario_path  # light: no numpy, no simulator
+
+SCENARIO = scenario_path("paper")   #: the bundled files (gcs/data), wherever the package is installed
+GAINS = gains_path("fleet")
 HOME = (47.397742, 8.545594)
 #: `gcs` in a child process (not `-m gcs.cli`: that would make a second copy of the module as __main__)
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
@@ -72,14 +74,12 @@ def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.
 
 
 def fleet_config(fleet: str, port: int, sysids, names, factor: float, duration_s: float, out: Path) -> str:
-    from gcs.data import gains_path, scenario_path
-
     rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "zenoh://{fleet}/{s}"\n' for n, s in zip(names, sysids))
     return f"""# written by gcs demo
 [fleet]
 name = "{fleet}"
-scenario = "{scenario_path(SCENARIO)}"
-gains = "{gains_path(GAINS)}"
+scenario = "{SCENARIO}"
+gains = "{GAINS}"
 tick_rate_hz = 10.0
 time_factor = {factor}
 duration_s = {duration_s}
@@ -119,12 +119,11 @@ def wait_ready(proc: subprocess.Popen, timeout_s: float) -> None:
 def run_command(args) -> int:
     from gcs.cli import UsageError
     from gcs.commands.simulate import _print_summary
-    from gcs.data import scenario_path
     from gcs.scenario import load_scenario
 
     if not args.time_factor > 0:
         raise UsageError(f"--time-factor must be > 0, got {args.time_factor}")
-    sc = load_scenario(scenario_path(SCENARIO))
+    sc = load_scenario(SCENARIO)
     duration = args.duration_s or sc.duration_s
     out: Path = args.out.resolve()      # the children share no working directory assumption
     out.mkdir(parents=True, exist_ok=True)
@@ -155,7 +154,7 @@ def run_command(args) -> int:
         print(f"gcs demo: ground station failed (exit {gcs.returncode}); see {out / 'gcs.log'}", file=sys.stderr)
         return 1
     wire = json.loads((out / "metrics.json").read_text())
-    wire["scenario"] = str(scenario_path(SCENARIO))
+    wire["scenario"] = str(SCENARIO)
     _print_summary(wire, out)
     ref = reference(sc, duration, out / "inprocess")
     print("formation RMS, over the wire vs in-process (same controller and gains, surface tables):")
@@ -170,10 +169,9 @@ def reference(sc, duration: float, out: Path) -> dict:
     from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import load_gains
-    from gcs.data import gains_path
     from gcs.metrics import summarize
 
-    m = summarize(run(sc, FuzzyFormationController(sc.formation(), load_gains(gains_path(GAINS)), surface=True),
+    m = summarize(run(sc, FuzzyFormationController(sc.formation(), load_gains(GAINS), surface=True),
                       duration_s=duration), sc)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
