@@ -1,6 +1,6 @@
 """`gcs demo`: the paper scenario over the wire, as separate OS processes (what `make demo` runs).
 
-    Zenoh router (python -m gcs.io.router)  <- clients: 3 simulated rovers (python -m sim.rover)
+    Zenoh router (gcs router)               <- clients: 3 simulated rovers (python -m sim.rover)
                                                         the ground station (gcs run)
 
 Everything on loopback (multicast scouting off, explicit endpoints), with a
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -22,10 +23,10 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from fleetbase.ports import free_port
+from gcs.data import gains_path, scenario_path  # light: no numpy, no simulator
 
-ROOT = Path(__file__).resolve().parents[2]
-SCENARIO = ROOT / "deploy/scenarios/paper.toml"
-GAINS = ROOT / "deploy/gains/fleet.toml"
+SCENARIO = scenario_path("paper")   #: the bundled files (gcs/data), wherever the package is installed
+GAINS = gains_path("fleet")
 HOME = (47.397742, 8.545594)
 #: `gcs` in a child process (not `-m gcs.cli`: that would make a second copy of the module as __main__)
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
@@ -49,9 +50,19 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
             proc.wait(timeout=timeout_s)
 
 
+def child_env() -> dict[str, str]:
+    """The environment of the child processes: this copy of gcs/sim/protocols first on their path,
+    so they run the same code from any working directory (checkout or installed wheel)."""
+    import gcs
+
+    top = str(Path(gcs.__file__).resolve().parents[1])
+    rest = os.environ.get("PYTHONPATH", "")
+    return {**os.environ, "PYTHONPATH": top + (os.pathsep + rest if rest else "")}
+
+
 def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.Popen:
     f = stack.enter_context(open(log_path, "w"))
-    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=f, **kw)
+    proc = subprocess.Popen(cmd, env=child_env(), stderr=f, **kw)
     stack.callback(stop_process, proc)
     return proc
 
@@ -108,7 +119,7 @@ def run_command(args) -> int:
         raise UsageError(f"--time-factor must be > 0, got {args.time_factor}")
     sc = load_scenario(SCENARIO)
     duration = args.duration_s or sc.duration_s
-    out: Path = args.out
+    out: Path = args.out.resolve()      # the children share no working directory assumption
     out.mkdir(parents=True, exist_ok=True)
     fleet, port, sysids = "demo", free_port(), [1, 2, 3]
     cfg_path = out / "fleet.toml"
@@ -118,7 +129,7 @@ def run_command(args) -> int:
           f"{sysids} in one sim process, ground station `gcs run --config {cfg_path}`")
     t_wall = time.monotonic()
     with ExitStack() as stack:
-        router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
+        router = start(stack, [*GCS, "router", "--listen", f"tcp/127.0.0.1:{port}",
                                "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
         rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor), out / "rovers.log")
