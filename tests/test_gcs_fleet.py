@@ -1,27 +1,20 @@
 """gcs.fleet: the bring-up table over every pair, and tick() against an
-in-memory simulated fleet (sans-I/O RoverFleet, no network, fake clock)."""
+in-memory simulated fleet (sans-I/O RoverFleet, no network, fake clock), through
+the Station (gcs.station) and its batched input path, as `gcs run` drives it."""
 
 from __future__ import annotations
 
 import math
 from itertools import product
 
-import numpy as np
 import pytest
 
 from gcs.fleet.bringup import RETRYING, SAFE, SUPERVISED, TABLE, Action, Input, Phase, transition
-from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
-from gcs.fleet.wire import encode_send, encode_setpoints
-from gcs.scenario import load_scenario
+from gcs.fleet.core import RoverSlot, fleet_from_scenario
+from gcs.station import Station
 from protocols import profile as P
 from protocols.codec import MavCodec
-from protocols.frames import WorldFrame
-from sim.kinematics import VehicleLimits
-from sim.rover_endpoint import RoverFleet
-
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
+from test_station import FRAME, SC, StationPair as Pair
 
 # ------------------------------------------------------------ the table
 
@@ -78,60 +71,6 @@ def test_stopped_and_refused_never_command():
 
 # -------------------------------------------------------- in-memory fleet
 
-SC = load_scenario(ROOT / "deploy/scenarios/paper.toml")
-FRAME = WorldFrame(home_lat_deg=47.0, home_lon_deg=8.0)
-
-
-class Pair:
-    """GCS Fleet + RoverFleet connected in memory, one datagram link per rover."""
-
-    def __init__(self, duration_s=None, lost_timeout_s=3.0, rover_sysids=(1, 2, 3), starts=None):
-        a = SC.actuator
-        lim = VehicleLimits(min_speed=a.min_speed, max_speed=a.max_speed, max_turn_rate=a.max_turn_rate,
-                            max_accel=a.max_accel)
-        x0, y0, th0 = SC.start_poses()
-        if starts is None:
-            starts = np.c_[x0, y0, th0]
-        self.t = 0.0
-        self.rovers = RoverFleet(list(rover_sysids), starts, now_s=0.0, frame=FRAME, limits=lim)
-        self.slots = [RoverSlot(n, s, f"mem://{s}") for n, s in zip(SC.names, (1, 2, 3))]
-        self.params = FleetParams(duration_s=duration_s, lost_timeout_s=lost_timeout_s)
-        self.fleet = fleet_from_scenario(SC, self.slots, frame=FRAME, params=self.params)
-        self.codecs = [MavCodec(system_id=255, component_id=190, datagrams=True) for _ in self.slots]
-        self.slot_of = {s.sysid: i for i, s in enumerate(self.slots)}
-        self.alive = set(rover_sysids)
-
-    def _to_rovers(self, slot, frames):
-        sysid = self.slots[slot].sysid
-        if frames and sysid in self.alive:
-            self._from_rovers(self.rovers.receive(b"".join(frames), self.t, via=sysid))
-
-    def _from_rovers(self, out):
-        for sysid, frame in out:
-            if sysid not in self.alive:
-                continue
-            i = self.slot_of[sysid]
-            for ev in self.codecs[i].feed(frame):
-                self._do(self.fleet.on_event(i, ev, self.t))
-
-    def _do(self, sends):
-        for s in sends:
-            self._to_rovers(s.slot, encode_send(self.codecs[s.slot], self.slots[s.slot].sysid, s.action,
-                                                self.params.telemetry_intervals_s))
-
-    def run(self, until_s, dt=0.1, sub=2):
-        out = None
-        while self.t < until_s - 1e-9:
-            for _ in range(sub):  # rover physics/telemetry at dt/sub
-                self.t = round(self.t + dt / sub, 9)
-                self._from_rovers(self.rovers.tick(self.t))
-            out = self.fleet.tick(self.t)
-            self._do(out.sends)
-            for i, frame in encode_setpoints(self.codecs, [s.sysid for s in self.slots], out, 0):
-                self._to_rovers(i, [frame])
-        return out
-
-
 def test_bring_up_and_formation_against_in_memory_rovers():
     pair = Pair(duration_s=300.0)
     pair.run(5.0)
@@ -181,8 +120,7 @@ def test_duplicate_sysid_on_two_links_is_refused():
     # a second vehicle with sysid 2 shows up on rover 3's link
     imp = MavCodec(system_id=2, component_id=1)
     for _ in range(3):
-        for ev in pair.codecs[2].feed(imp.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
-            pair.fleet.on_event(2, ev, pair.t)
+        pair.deliver(pair.station.receive(2, imp.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False), pair.t))
         out = pair.run(pair.t + 0.5)
     assert pair.fleet.phase_of(1) is Phase.REFUSED and pair.fleet.phase_of(2) is Phase.REFUSED
     assert out.send_mask.tolist() == [True, False, False]
@@ -197,25 +135,20 @@ def test_same_sysid_in_two_sysid_spaces_is_not_a_duplicate():
     pair = Pair()
     slots = [RoverSlot("leader", 1, "zenoh://a/1", "a"), RoverSlot("right", 1, "zenoh://b/1", "b"),
              RoverSlot("left", 2, "zenoh://a/2", "a")]
-    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=pair.params)
+    st = Station(fleet_from_scenario(SC, slots, frame=FRAME, params=pair.params), [True] * 3)
+    fleet = st.fleet
     rover = MavCodec(system_id=1, component_id=1)
-    codec = MavCodec(system_id=255, component_id=190)
     for t in (0.0, 0.5, 1.0):
-        for slot in (0, 1):
-            for ev in codec.feed(rover.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
-                fleet.on_event(slot, ev, t)
-        fleet.tick(t)
+        st.receive_batch([(slot, rover.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False), t) for slot in (0, 1)])
+        st.tick(t)
     assert fleet.phase_of(0) is not Phase.REFUSED and fleet.phase_of(1) is not Phase.REFUSED
-    assert fleet.status(1.0)["duplicates"] == {}
+    assert st.status(1.0)["duplicates"] == {}
     # within one space the same sysid twice is still refused, and named with its space
     impostor = MavCodec(system_id=2, component_id=1)
-    for ev in codec.feed(impostor.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
-        fleet.on_event(0, ev, 1.2)
-    for ev in codec.feed(impostor.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)):
-        fleet.on_event(2, ev, 1.2)
-    fleet.tick(1.3)
+    st.receive_batch([(slot, impostor.rover_heartbeat(mode=P.RoverMode.HOLD, armed=False), 1.2) for slot in (0, 2)])
+    st.tick(1.3)
     assert fleet.phase_of(2) is Phase.REFUSED and fleet.phase_of(1) is not Phase.REFUSED
-    assert fleet.status(1.3)["duplicates"] == {"a/2": ["zenoh://a/1", "zenoh://a/2"]}
+    assert st.status(1.3)["duplicates"] == {"a/2": ["zenoh://a/1", "zenoh://a/2"]}
     with pytest.raises(ValueError, match="same sysid"):
         Fleet(slots[:1] * 2, controller=None, path=None, ref_lead=0, v_d=1, limit=None, frame=FRAME)
 
@@ -234,7 +167,7 @@ def test_bring_up_retries_when_commands_are_lost():
 def test_shutdown_sends_hold():
     pair = Pair()
     pair.run(5.0)
-    pair._do(pair.fleet.stop(pair.t))
+    pair.deliver(pair.station.stop(pair.t))
     for s in (1, 2, 3):
         assert pair.rovers.state_of(s)[0] is P.RoverMode.HOLD
     assert all(pair.fleet.phase_of(i) is Phase.STOPPED for i in range(3))
@@ -243,9 +176,9 @@ def test_shutdown_sends_hold():
 def test_link_down_is_lost_at_once():
     pair = Pair()
     pair.run(5.0)
-    pair.fleet.on_link_down(2, pair.t, "token gone")
+    pair.deliver(pair.station.link_down(2, pair.t, "token gone"))
     assert pair.fleet.phase_of(2) is Phase.LOST
-    assert pair.fleet.on_link_down(2, pair.t, "again") == []
+    assert list(pair.station.link_down(2, pair.t, "again")) == []
 
 
 def test_telemetry_plan_heading_and_turn_rate_from_global_position_int():
@@ -284,13 +217,13 @@ def test_backlogged_inbox_does_not_make_rovers_lost_but_two_timeouts_do():
     assert f.phase_of(0) is Phase.ACTIVE
     last = float(f.last_heartbeat_s[0])
     # the shell is backlogged since just after that heartbeat: 4 s later, not lost
-    f.tick(last + 4.0, drained_s=last + 0.5)
+    pair.station.tick(last + 4.0, drained_s=last + 0.5)
     assert f.phase_of(0) is Phase.ACTIVE
     # caught up, nothing newer in the inbox: lost
-    f.tick(last + 4.1, drained_s=last + 4.1)
+    pair.station.tick(last + 4.1, drained_s=last + 4.1)
     assert f.phase_of(0) is Phase.LOST
     pair2 = Pair()
     pair2.run(5.0)
     last = float(pair2.fleet.last_heartbeat_s[1])
-    pair2.fleet.tick(last + 6.1, drained_s=last)  # backlogged for two timeouts: lost anyway
+    pair2.station.tick(last + 6.1, drained_s=last)  # backlogged for two timeouts: lost anyway
     assert pair2.fleet.phase_of(1) is Phase.LOST

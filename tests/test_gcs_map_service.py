@@ -1,5 +1,6 @@
 """The [map] section of the fleet config, LiveMap (pure) and MapService (save before publish, reload)
-without a network."""
+without a network. (Sensor reports reach the map through the station, and avoidance is a stage of the
+tick: tests/test_station.py.)"""
 
 from __future__ import annotations
 
@@ -151,21 +152,28 @@ def service(tmp_path, **map_kw):
     return MapService(cfg, SimpleNamespace(world={"size": 60.0}, source="s"), fleet), cfg
 
 
+def report(svc, slot, ev):
+    """A sensor report of link ``slot`` into the map with that rover's pose, as the station does."""
+    f = svc.fleet
+    pose = Pose(float(f.x[slot]), float(f.y[slot]), float(f.th[slot])) if f.have_pose[slot] else None
+    svc.live.apply(ev, f.slots[slot].sysid, pose)
+
+
 def test_mapservice_saves_before_publishing_throttled_and_reloads(tmp_path):
     svc, cfg = service(tmp_path, save_every_s=1.0)
     assert svc.map.grid == GridSpec(60.0)          # area from the scenario's [world] size
     svc.pub = pub = FakePub(cfg.map.state)
-    svc.on_event(0, scan(1))
-    svc.on_event(2, scan(3))                        # slot 2 has no pose yet
+    report(svc, 0, scan(1))
+    report(svc, 2, scan(3))                        # slot 2 has no pose yet
     svc.poll(100.0, 0.0)                            # first batch: saved, then published
     assert len(pub.published) == 1
-    svc.on_event(1, scan(2, fwd=1.0))
+    report(svc, 1, scan(2, fwd=1.0))
     svc.poll(100.5, 0.0)                            # within the throttle: held back
     assert len(pub.published) == 1 and svc.live.pending == 1
     pub.queries = 1                                 # a snapshot query forces the save + publish first
     svc.poll(100.6, 0.0)
     assert len(pub.published) == 2 and pub.snapshots_served == 1
-    svc.on_event(0, scan(1, right=1.0))
+    report(svc, 0, scan(1, right=1.0))
     svc.close()                                     # the last batch too
     assert len(pub.published) == 3
     assert svc.status()["rejected"] == {R_NO_POSE: 1}
@@ -182,24 +190,3 @@ def test_mapservice_rejects_a_saved_map_of_another_grid(tmp_path):
     svc.close()
     with pytest.raises(ConfigError, match="does not match"):
         service(tmp_path, cell_size=2.0)
-
-
-def test_mapservice_avoid_blends_repulsion_only_with_avoid_and_a_map(tmp_path):
-    from gcs.fleet.core import TickOutput
-
-    out = TickOutput((), np.array([True, True, False]), np.array([2.0, 2.0, 2.0]), np.zeros(3), False)
-    plain, _ = service(tmp_path)
-    assert plain.avoid(out, 0.0) is out                       # avoid off (default): untouched
-    svc, _ = service(tmp_path / "b", avoid=True)
-    assert svc.avoid(out, 0.0).forward_m_s.tolist() == [2.0, 2.0, 2.0]   # empty map, rovers far from the border
-    svc.map.rock[29:32, 13] = 1                               # a wall 2.5 units ahead of rover 0 (at x=10, y=30)
-    svc.map.seq += 1
-    a = svc.avoid(out, 1.0)
-    assert a.forward_m_s[0] < 2.0 and a.forward_m_s[1] == 2.0 and a.forward_m_s[2] == 2.0
-    assert np.isfinite(a.yaw_rate_rad_s).all() and a.yaw_rate_rad_s[2] == 0.0
-    assert svc.field_builds == 2
-    svc.map.seq += 1
-    svc.avoid(out, 1.1)                                       # changed, but within avoid_rebuild_s: no rebuild
-    assert svc.field_builds == 2
-    svc.avoid(out, 1.6)
-    assert svc.field_builds == 3 and svc.status()["avoid_field_builds"] == 3

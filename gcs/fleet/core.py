@@ -4,14 +4,18 @@ files; time is always a parameter, MAVLink bytes never appear here (the I/O
 shell encodes what ``tick`` and ``on_event`` ask for).
 
 One rover per slot; slot 0 is the formation leader, slot order is the
-scenario's robot order. State is arrays of shape (R,); events are applied one
-by one (they arrive one by one); supervision and control are vectorised.
+scenario's robot order. State is arrays of shape (R,); events are applied in
+batches (``on_events``: positions vectorised, the rest one by one in arrival
+order); supervision and control are vectorised.
 
 Data flow::
 
-    events (protocols.codec) -> on_event(slot, ev, now_s) -> [Send]
+    events (protocols.codec) -> on_events([(slot, ev, now_s)], passed) -> [Send]
+        (events the fleet does not use, e.g. sensor reports, go to ``passed``
+        with the rover's world pose when they arrived: a pose is converted once)
     tick(now_s): supervisor (lost / duplicate / retry timers) -> [Send]
                  -> formation controller on predicted poses -> limits
+                 -> avoidance stage (world units, optional) -> recorded
                  -> setpoints (forward_m_s, yaw_rate_rad_s NED) for ACTIVE rovers
 """
 
@@ -38,6 +42,9 @@ _RETRYING_CODES = np.array([_CODE[p] for p in RETRYING])
 _SUPERVISED_CODES = np.array([_CODE[p] for p in SUPERVISED])
 ACTIVE = _CODE[Phase.ACTIVE]
 REFUSED = _CODE[Phase.REFUSED]
+#: the event types the fleet uses; ``on_events`` passes every other one on (sensor reports)
+FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPosition, CommandAck, StatusText,
+                               SysStatus})
 
 
 @dataclass(frozen=True)
@@ -100,10 +107,14 @@ class Fleet:
     gcs.lab.closedloop: s_ref = s0 + v_d * t, s0 = projection of the leader at
     mission start + ref_lead); ``controller`` is a formation controller
     (gcs.control.formation); ``limit(v, w, v_prev, dt)`` the actuator limits.
+    ``avoid`` (optional, may be set later): a stage of the tick after the
+    limits, ``avoid(x, y, th, v, w, mask, now_s) -> (v, w)``, all world units
+    (poses the controller used, commands of the ``mask`` rovers); what it
+    returns is what is recorded and sent.
     """
 
     def __init__(self, slots, *, controller, path, ref_lead: float, v_d: float, limit, frame: WorldFrame,
-                 params: FleetParams = FleetParams()) -> None:
+                 params: FleetParams = FleetParams(), avoid=None) -> None:
         if not slots:
             raise ValueError("a fleet needs at least one rover")
         ids = [(s.network, s.sysid) for s in slots]
@@ -111,7 +122,7 @@ class Fleet:
             raise ValueError(f"two slots expect the same sysid in one sysid space: {ids}")
         self.slots = tuple(slots)
         self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
-        self.limit, self.frame, self.params = limit, frame, params
+        self.limit, self.frame, self.params, self.avoid = limit, frame, params, avoid
         r = len(slots)
         self.n = r
         self._slot_of_sysid = {(s.network, s.sysid): i for i, s in enumerate(slots)}
@@ -241,49 +252,79 @@ class Fleet:
             return []
         return []
 
-    def on_events(self, items) -> list[Send]:
+    def on_events(self, items, passed: list | None = None) -> list[Send]:
         """Apply a batch of ``(slot, event, now_s)`` in arrival order, like
         ``on_event`` one by one, except that the batch's GLOBAL_POSITION_INT
         (the tick-rate stream, nearly all the traffic of a big fleet) are applied
-        together at the end, vectorised, the last one per rover winning."""
+        together at the end, vectorised, the last one per rover winning.
+
+        Events of a type the fleet does not use (not in ``FLEET_EVENT_TYPES``:
+        sensor reports) are appended to ``passed`` (if given) as ``(slot, ev,
+        pose)``, pose = ``(x, y, theta)`` world of the slot's rover when the
+        event arrived: from its latest GLOBAL_POSITION_INT before it in the
+        batch (a rover sends a scan in the same tick as the position it belongs
+        to), else the fleet's pose from before the batch, None if it has none.
+        Each position is converted to world once, for the fleet and for them."""
         sends: list[Send] = []
         pos_slots, pos_evs, pos_t = [], [], []
+        latest: dict[int, int] = {}  # slot -> index in pos_* of its latest position so far
+        refs: list[tuple] = []  # (slot, ev, index in pos_* or -1, pose before the batch)
         slots = self.slots
         for slot, ev, now_s in items:
-            if type(ev) is GlobalPosition and ev.sysid == slots[slot].sysid:
+            cls = type(ev)
+            if cls is GlobalPosition and ev.sysid == slots[slot].sysid:
                 self.counts["events"] += 1
+                latest[slot] = len(pos_slots)
                 pos_slots.append(slot)
                 pos_evs.append(ev)
                 pos_t.append(now_s)
-            else:
-                sends += self.on_event(slot, ev, now_s)
-        if pos_slots:
-            self._positions(pos_slots, pos_evs, pos_t)
+                continue
+            sends += self.on_event(slot, ev, now_s)
+            if passed is not None and cls not in FLEET_EVENT_TYPES:
+                before = ((float(self.x[slot]), float(self.y[slot]), float(self.th[slot]))
+                          if self.have_pose[slot] else None)
+                refs.append((slot, ev, latest.get(slot, -1), before))
+        wanted = sorted({k for _, _, k, _ in refs if k >= 0})
+        poses = self._positions(pos_slots, pos_evs, pos_t, wanted) if pos_slots else {}
+        for slot, ev, k, before in refs:
+            if k < 0:
+                passed.append((slot, ev, before))
+                continue
+            x, y, th, has = poses[k]
+            if not has:  # that GLOBAL_POSITION_INT had no heading: the heading known before
+                th = before[2] if before is not None else float(self.th[slot])
+            passed.append((slot, ev, (x, y, th)))
         return sends
 
-    def _positions(self, slots, evs, times) -> None:
+    def _positions(self, slots, evs, times, wanted=()) -> dict:
         """GLOBAL_POSITION_INT of rovers ``slots`` (own sysid checked), vectorised.
 
         The telemetry plan (protocols.profile): this stream comes at the tick rate
         and its hdg is the heading; ATTITUDE (slow) only stands in while hdg is
         unknown. The turn rate comes from two consecutive headings (ATTITUDE's yaw
-        rate arrives only at the slow rate)."""
+        rate arrives only at the slow rate). Returns ``{k: (x, y, theta, has_heading)}``
+        world, for the indices ``wanted`` into ``evs`` (converted in the same call)."""
         s = np.asarray(slots, dtype=np.intp)
+        keep = np.arange(len(s))
         if len(s) > 1:  # the last event per rover wins
             _, first_rev = np.unique(s[::-1], return_index=True)
-            keep = len(s) - 1 - first_rev
-            s = s[keep]
-            evs = [evs[k] for k in keep.tolist()]
-            times = [times[k] for k in keep.tolist()]
-        lat = np.array([e.lat_deg for e in evs])
-        lon = np.array([e.lon_deg for e in evs])
-        hdg = np.array([math.nan if e.heading_rad is None else e.heading_rad for e in evs])
+            keep = np.sort(len(s) - 1 - first_rev)
+        conv = np.union1d(keep, np.asarray(wanted, dtype=np.intp)) if len(wanted) else keep
+        cevs = [evs[k] for k in conv.tolist()]
+        lat = np.array([e.lat_deg for e in cevs])
+        lon = np.array([e.lon_deg for e in cevs])
+        hdg_all = np.array([math.nan if e.heading_rad is None else e.heading_rad for e in cevs])
+        has_all = ~np.isnan(hdg_all)
+        xa, ya, tha = (np.atleast_1d(a) for a in self.frame.global_to_world(lat, lon, np.where(has_all, hdg_all, 0.0)))
+        converted = dict(zip(conv.tolist(), zip(xa.tolist(), ya.tolist(), tha.tolist(), has_all.tolist())))
+        at = np.searchsorted(conv, keep)
+        s = s[keep]
+        evs = [evs[k] for k in keep.tolist()]
+        times = [times[k] for k in keep.tolist()]
+        x, y, th, has = xa[at], ya[at], tha[at], has_all[at]
         vn = np.array([e.vn_m_s for e in evs])
         ve = np.array([e.ve_m_s for e in evs])
         boot = np.array([e.time_boot_ms for e in evs], dtype=np.int64)
-        has = ~np.isnan(hdg)
-        x, y, th = self.frame.global_to_world(lat, lon, np.where(has, hdg, 0.0))
-        x, y, th = np.atleast_1d(x), np.atleast_1d(y), np.atleast_1d(th)
         self.x[s], self.y[s] = x, y
         # turn rate from two headings
         dt = ((boot - self.heading_boot_ms[s]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
@@ -299,6 +340,7 @@ class Fleet:
         self.v[s] = np.where(ve * np.cos(thi) + vn * np.sin(thi) < 0, -speed, speed)
         self.pose_s[s] = times
         self.have_pose[s] = True
+        return converted
 
     def on_link_down(self, slot: int, now_s: float, why: str) -> list[Send]:
         """The transport says the rover is gone (e.g. its Zenoh liveliness token
@@ -432,6 +474,9 @@ class Fleet:
             if not commandable[0]:
                 v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
                 w[:] = 0.0
+            if self.avoid is not None:  # a stage of the tick, in world units, before conversion to MAVLink
+                v, w = self.avoid(x, y, th, v, w, commandable, now_s)
+                v, w = np.array(v, dtype=float), np.array(w, dtype=float)
             bad = ~(np.isfinite(v) & np.isfinite(w))
             if bad.any():
                 self.counts["nonfinite_setpoints"] += int(bad.sum())

@@ -1,19 +1,16 @@
-"""The map inside `gcs run`: sensor events -> LiveMap -> saved state -> MAPWIRE on Zenoh.
+"""The map inside `gcs run`, its I/O half: load the saved state, save it, publish MAPWIRE on Zenoh.
 
-Owned by the service loop thread (gcs.io.service); three calls from it:
+The pure half is gcs.mapping.live.LiveMap, owned by the station (gcs.station):
+sensor events reach it there, paired with the rover's pose when they arrived,
+and avoidance from it is a stage of the tick (gcs.station.MapAvoidance). Owned
+by the service loop thread (gcs.io.service); two calls from it:
 
-* :meth:`MapService.on_event` for each decoded event of link ``slot`` (non-sensor
-  events return at once), with the fleet's latest world pose of that slot;
 * :meth:`MapService.poll` once per tick (wall clock ``now_mono``): when deltas are
   pending and ``save_every_s`` has passed (or a snapshot query waits) the state is
   saved atomically **first**, then the deltas are published, so a SIGKILL never
   loses a cell anyone has seen; snapshot queries are answered only with nothing
   pending (the snapshot never shows unsaved cells); rover positions every
   ``rovers_every_s``;
-* with ``avoid``: :meth:`MapService.avoid` on each tick's output: repulsion from the
-  live map (rocks, mines, border, swept; rover-rover) blended into the setpoints of
-  the commanded rovers (gcs.control.avoidance, vectorised over the fleet); the field
-  is rebuilt only when the map changed and at most every ``avoid_rebuild_s``;
 * :meth:`MapService.close` at shutdown: a last save + publish, then the session.
 
 Reload: with ``[map] state`` set and the file present, the saved map is loaded
@@ -28,12 +25,9 @@ import logging
 import math
 import time
 
-import numpy as np
-
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
-from gcs.mapping.live import SENSOR_EVENT_TYPES, LiveMap
-from gcs.mapping.mavlink_adapter import AdapterLimits, Pose
-from protocols.codec import GlobalPosition
+from gcs.mapping.live import LiveMap
+from gcs.mapping.mavlink_adapter import AdapterLimits
 
 from .config import ConfigError, RunConfig
 
@@ -77,23 +71,12 @@ class MapService:
             omap = OccupancyMap(grid, params)
         self.live = LiveMap(omap, metres_per_unit=cfg.metres_per_unit,
                             limits=AdapterLimits(m.max_range_m, m.max_detector_radius_m))
-        self._sysids = [s.sysid for s in fleet.slots]
-        self._pose: dict[int, Pose] = {}  # slot -> pose from its latest GLOBAL_POSITION_INT (see on_event)
         self._names = [s.name for s in fleet.slots]
         self.pub = None
         self.saves = 0
         self.save_ms_max = 0.0
         self._last_save = -math.inf
         self._next_rovers = 0.0
-        self._field = None
-        self._field_seq = -1
-        self._next_field = -math.inf
-        self.avoid_params = None
-        if m.avoid:
-            from gcs.control.avoidance import AvoidanceParams
-
-            self.avoid_params = AvoidanceParams()
-        self.field_builds = 0
         if m.state is not None:
             self._save()                  # the file exists from the start (and a fresh map replaces an old one)
         if m.publish:
@@ -108,30 +91,6 @@ class MapService:
     @property
     def map(self) -> OccupancyMap:
         return self.live.map
-
-    def on_event(self, slot: int, ev) -> None:
-        """Called for every decoded event in arrival order. The fleet applies
-        positions per input batch, so a sensor report is paired here with the
-        rover's latest GLOBAL_POSITION_INT seen *before it on the same link*
-        (a rover sends a scan in the same tick as the position it belongs to),
-        not with the fleet's pose from before the batch."""
-        if ev.__class__ is GlobalPosition:
-            if ev.sysid == self._sysids[slot]:
-                f = self.fleet
-                hdg = ev.heading_rad
-                x, y, th = f.frame.global_to_world(ev.lat_deg, ev.lon_deg, 0.0 if hdg is None else hdg)
-                prev = self._pose.get(slot)
-                if hdg is None:
-                    th = prev.theta if prev is not None else float(f.th[slot])
-                self._pose[slot] = Pose(float(x), float(y), float(th))
-            return
-        if ev.__class__ not in SENSOR_EVENT_TYPES:
-            return
-        f = self.fleet
-        pose = self._pose.get(slot)
-        if pose is None and f.have_pose[slot]:
-            pose = Pose(float(f.x[slot]), float(f.y[slot]), float(f.th[slot]))
-        self.live.apply(ev, self._sysids[slot], pose)
 
     def _save(self) -> None:
         if self.settings.state is None:
@@ -165,42 +124,13 @@ class MapService:
             f = self.fleet
             self.pub.publish_rovers(fleet_time_s, self._names, f.x, f.y, f.th)
 
-    def avoid(self, out, now_mono: float):
-        """The tick's TickOutput with repulsion from the map blended in (unchanged without ``avoid``)."""
-        if self.avoid_params is None:
-            return out
-        from dataclasses import replace
-
-        from gcs.control.avoidance import blend, build_field, repulsion
-        from protocols import profile as P
-
-        m = self.map
-        if m.seq != self._field_seq and now_mono >= self._next_field:
-            g = m.grid
-            self._field = build_field(m.rock, m.mine, m.swept, g.cell_size_m, (g.origin_x_m, g.origin_y_m),
-                                      g.area_size_m)
-            self._field_seq, self._next_field = m.seq, now_mono + self.settings.avoid_rebuild_s
-            self.field_builds += 1
-        mask = out.send_mask
-        if self._field is None or not mask.any():
-            return out
-        f, k = self.fleet, self.cfg.metres_per_unit
-        v = np.asarray(out.forward_m_s, float) / k
-        w = -np.asarray(out.yaw_rate_rad_s, float)
-        rep = repulsion(self._field, f.x, f.y, f.th, self.avoid_params, rover_mask=f.have_pose)
-        vb, wb = blend(v, w, f.th, rep, self.avoid_params)
-        use = mask & (v > 0)
-        fwd = np.where(use, np.clip(vb * k, -P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S), out.forward_m_s)
-        yaw = np.where(use, np.clip(-wb, -P.SETPOINT_MAX_YAW_RATE_RAD_S, P.SETPOINT_MAX_YAW_RATE_RAD_S),
-                       out.yaw_rate_rad_s)
-        return replace(out, forward_m_s=fwd, yaw_rate_rad_s=yaw)
-
     def status(self) -> dict:
-        st = self.live.status()
-        if self.avoid_params is not None:
-            st["avoid_field_builds"] = self.field_builds
-        st["saves"] = self.saves
-        st["save_ms_max"] = round(self.save_ms_max, 2)
+        """The live map's status and the I/O counters."""
+        return self.live.status() | self.io_status()
+
+    def io_status(self) -> dict:
+        """Saves and publications (the station reports the map itself)."""
+        st = {"saves": self.saves, "save_ms_max": round(self.save_ms_max, 2)}
         if self.pub is not None:
             st["deltas_published"] = self.pub.deltas_published
             st["snapshots_served"] = self.pub.snapshots_served

@@ -1,5 +1,7 @@
-"""The ground-station service: wires links, codecs, the fleet core, the clock,
-the tlog and the status publisher together. The one place that does so.
+"""The ground-station service: a thin loop around the sans-I/O station
+(gcs.station.Station: codecs, fleet, map, avoidance). It wires links, the
+clock, the tlog, the map's files and publisher, the status publisher and the
+loop timings to it. The one place that does so.
 
 Threads: each link delivers bytes from its own thread (reader or Zenoh
 callback) into one queue; everything else (parsers, fleet state, encoding,
@@ -22,9 +24,10 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from protocols import keys
 from protocols import profile as P
-from protocols.codec import MavCodec
 from protocols.frames import WorldFrame
 
 from .config import RunConfig
@@ -37,6 +40,9 @@ log = logging.getLogger("gcs.service")
 
 POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
 ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
+HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
+ZENOH_POLL_MAX = 4096  # items taken from one Zenoh receiver per input pass
+INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time is not advanced)
 
 
 @dataclass
@@ -77,115 +83,84 @@ def build_fleet(cfg: RunConfig):
     return fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains), sc, entries
 
 
+def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
+    """The station of ``cfg``: one codec per link, the fleet, the map of ``mapsvc`` and,
+    with ``[map] avoid``, avoidance as a stage of the tick."""
+    from gcs.station import Station
+
+    avoid = rebuild_s = None
+    if cfg.map is not None and cfg.map.avoid:
+        from gcs.control.avoidance import AvoidanceParams
+
+        avoid = AvoidanceParams()
+        rebuild_s = cfg.map.avoid_rebuild_s * cfg.time_factor  # wall seconds in the config; the station: fleet clock
+    return Station(fleet, [e.url.datagrams for e in entries], live_map=None if mapsvc is None else mapsvc.live,
+                   avoid=avoid, **({} if rebuild_s is None else {"avoid_rebuild_s": rebuild_s}))
+
+
 def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResult:
-    from gcs.fleet.wire import encode_send, iter_setpoints
-
-    fleet, sc, entries = build_fleet(cfg)
-    sysids = [e.sysid for e in entries]
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
-    t0 = time.monotonic()
-    factor = cfg.time_factor
-
-    def fleet_now(mono: float) -> float:
-        return t0 + factor * (mono - t0)
-
-    session = None
-    links: list = []
-    receivers: list[ZenohFleetReceiver] = []
-    tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
-    codecs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=e.url.datagrams)
-              for e in entries]
-    splitters = [FrameSplitter(stream=not e.url.datagrams) for e in entries]
-    status_pub = mapsvc = None  # mapsvc: the map inside gcs run ([map], gcs.io.mapservice)
-    interrupted = False
-    ticks = late_total = 0
-    stats = LoopStats()
-    clock = time.perf_counter
-
-    def send(i: int, frames: list[bytes]) -> None:
-        if not frames:
-            return
-        links[i].send(b"".join(frames))
-        if tlog is not None:
-            tlog.write(frames, time.time())
-
-    def do_sends(sends) -> None:
-        for s in sends:
-            send(s.slot, encode_send(codecs[s.slot], sysids[s.slot], s.action, fleet.params.telemetry_intervals_s))
-
-    def counters():
-        # plain dicts straight from the codecs' counts (no CodecCounters snapshot per link)
-        return {i: codec.counters_dict() for i, codec in enumerate(codecs)}
-
-    def publish_status(now_mono: float) -> None:
-        if status_pub is None:
-            return
-        # The status of a big fleet is tens of thousands of short-lived dicts, lists and floats, all freed
-        # by reference counting right after encoding, so the cyclic collector is paused while it is built:
-        # otherwise the build sets off collections, now and then a full one over the whole heap (offline,
-        # 1000 rovers, 400k-object heap, 30 builds: max 68 ms with the collector on, 10 ms paused; live
-        # at 1000 rovers it costs ~14 ms CPU per status with the collector paused).
-        was_enabled = gc.isenabled()
-        gc.disable()
-        try:
-            st = fleet.status(fleet_now(now_mono), counters(),
-                              {i: getattr(l, "state", "") for i, l in enumerate(links)})
-            st["fleet"] = cfg.fleet
-            st["time_factor"] = factor
-            st["tick"] = {"rate_hz": cfg.tick_rate_hz, "ticks": ticks, "late": late_total,
-                          "last_ms": stats.last_ms()}
-            if mapsvc is not None:
-                st["map"] = mapsvc.status()
-            payload = keys.encode_status(st)
-            del st
-        finally:
-            if was_enabled:
-                gc.enable()
-        status_pub.put(payload)
-
-    pending: list[tuple] = []  # (slot, event, fleet time) decoded, applied by flush() at the end of a batch
-
-    def handle(i: int, data, rx: float) -> int:
-        """One inbox item: bytes from link i (or a presence change); returns the number of events."""
-        if data is None:
-            return 0
-        if data is ABSENT:
-            flush()
-            do_sends(fleet.on_link_down(i, fleet_now(rx), "liveliness token gone"))
-            return 0
-        if tlog is not None:
-            tlog.write(splitters[i].split(data), time.time() - (time.monotonic() - rx))
-        t_rx = fleet_now(rx)
-        evs = codecs[i].feed(data)
-        for ev in evs:
-            pending.append((i, ev, t_rx))
-            if mapsvc is not None:
-                mapsvc.on_event(i, ev)
-        return len(evs)
-
-    def flush() -> None:
-        """Apply the events of the batch handled so far (fleet.on_events: positions vectorised)."""
-        if pending:
-            do_sends(fleet.on_events(pending))
-            pending.clear()
-
+    shell = _Shell(cfg, stop)
     try:
+        shell.open()
+        shell.loop()
+        interrupted = stop.is_set()
+        if interrupted and on_stop is not None:
+            on_stop()
+        return RunResult(shell.fleet, shell.sc, shell.ticks, shell.late_total, interrupted)
+    finally:
+        shell.close()
+
+
+class _Shell:
+    """The I/O around one Station: links, inbox, clock, tlog, map I/O, status, loop stats."""
+
+    def __init__(self, cfg: RunConfig, stop: threading.Event) -> None:
+        self.cfg, self.stop = cfg, stop
+        self.fleet, self.sc, self.entries = build_fleet(cfg)
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.t0 = time.monotonic()
+        self.factor = cfg.time_factor
+        self.session = self.status_pub = self.mapsvc = self.station = None
+        self.links: list = []
+        self.receivers: list[ZenohFleetReceiver] = []
+        self.tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
+        self.splitters = [FrameSplitter(stream=not e.url.datagrams) for e in self.entries]
+        self.ticks = self.late_total = 0
+        self.stats = LoopStats()
+        self.period = 1.0 / (cfg.tick_rate_hz * self.factor)  # wall seconds per tick
+        self.next_hb = self.next_status = self.t0
+        # The status is published half a period after the tick that found it due, not right after the
+        # setpoints: the rovers' side (on this machine the sims, which share the cores) handles those
+        # setpoints in the first part of the period, and the status build must not take the CPU then.
+        self.status_at = None  # monotonic time the pending status is published at (None: none pending)
+        self.status_s = 0.0  # time spent publishing since the previous tick (counted in the next tick's "status")
+        self.drained = self.t0  # monotonic time up to which every frame that arrived has been handled
+
+    def fleet_now(self, mono: float) -> float:
+        return self.t0 + self.factor * (mono - self.t0)
+
+    # ------------------------------------------------------------ wiring
+
+    def open(self) -> None:
+        cfg, entries = self.cfg, self.entries
         if cfg.zenoh is not None:
             z = cfg.zenoh
-            session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, stop)
-            status_pub = session.declare_publisher(keys.status(cfg.fleet))
+            self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop)
+            self.status_pub = self.session.declare_publisher(keys.status(cfg.fleet))
         if cfg.map is not None:
             from .mapservice import MapService
-            mapsvc = MapService(cfg, sc, fleet)
+            self.mapsvc = MapService(cfg, self.sc, self.fleet)
+        self.station = build_station(cfg, self.fleet, entries, self.mapsvc)
         by_fleet: dict[str, dict[int, int]] = {}
         for i, e in enumerate(entries):
             if isinstance(e.url, ZenohUrl):
                 by_fleet.setdefault(e.url.fleet, {})[e.sysid] = i
         for fleet_name, slot_of in by_fleet.items():
-            receivers.append(ZenohFleetReceiver(session, fleet_name, slot_of))
+            self.receivers.append(ZenohFleetReceiver(self.session, fleet_name, slot_of))
+        inbox = self.inbox
         for i, e in enumerate(entries):
-            link = open_link(e.url, session)
-            links.append(link)
+            link = open_link(e.url, self.session)
+            self.links.append(link)
             if hasattr(link, "on_presence"):  # Zenoh: the rover's liveliness token vanished -> lost at once
                 link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx))
             if isinstance(e.url, ZenohUrl):
@@ -195,146 +170,203 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
         log.info("fleet %r: %d rovers %s; tick %.1f Hz, time factor %.2f, lost after %.1f s",
                  cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries[:20])
                  + (f", ... ({len(entries) - 20} more)" if len(entries) > 20 else ""), cfg.tick_rate_hz,
-                 factor, cfg.lost_timeout_s)
-        period = 1.0 / (cfg.tick_rate_hz * factor)
-        hb_period = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
-        status_period = 1.0 / cfg.status_rate_hz
-        next_hb = next_status = t0
-        # The status is published half a period after the tick that found it due, not right after the
-        # setpoints: the rovers' side (on this machine the sims, which share the cores) handles those
-        # setpoints in the first part of the period, and the status build must not take the CPU then.
-        status_at = None  # monotonic time the pending status is published at (None: none pending)
-        status_s = 0.0  # time spent publishing since the previous tick (counted in the next tick's "status")
-        drained = t0  # monotonic time up to which every frame that arrived has been handled
+                 self.factor, cfg.lost_timeout_s)
+
+    def send(self, i: int, frames: list[bytes]) -> None:
+        if not frames:
+            return
+        self.links[i].send(b"".join(frames))
+        if self.tlog is not None:
+            self.tlog.write(frames, time.time())
+
+    def send_all(self, out) -> None:
+        for i, frames in out:
+            self.send(i, frames)
+
+    # ------------------------------------------------------------ inputs
+
+    def handle(self, i: int, data, rx: float) -> int:
+        """One inbox item: bytes from link i (or a presence change); returns the number of events."""
+        if data is None:
+            return 0
+        if data is ABSENT:
+            self.send_all(self.station.link_down(i, self.fleet_now(rx), "liveliness token gone"))
+            return 0
+        if self.tlog is not None:
+            self.tlog.write(self.splitters[i].split(data), time.time() - (time.monotonic() - rx))
+        return self.station.feed(i, data, self.fleet_now(rx))
+
+    def flush(self) -> None:
+        """Apply the batch handled so far (positions vectorised) and send what it calls for."""
+        self.send_all(self.station.flush())
+
+    def inputs(self, now: float, due: float) -> None:
+        """Between ticks: everything that has arrived, in one batch (bounded); if nothing
+        had, wait for the next item until the tick is due."""
+        clock, counts = time.perf_counter, self.fleet.counts
+        c0 = clock()
+        n_ev0 = counts["events"]
+        n_items = 0
+        pass_start = time.monotonic()
+        backlog = False
+        for rc in self.receivers:
+            got = rc.poll(self.handle, ZENOH_POLL_MAX)
+            n_items += got
+            backlog |= got >= ZENOH_POLL_MAX
+        while True:
+            if n_items >= INBOX_PASS_MAX:
+                backlog = True
+                break
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            self.handle(*item)
+            n_items += 1
+        self.flush()
+        if not backlog:  # everything that arrived before this pass is handled
+            self.drained = pass_start
+        if n_items:
+            self.stats.add_inputs(clock() - c0, counts["events"] - n_ev0)
+            return
+        try:
+            item = self.inbox.get(timeout=min(due - now, POLL_S if self.receivers else 0.05))
+        except queue.Empty:
+            if not self.receivers:
+                self.drained = time.monotonic()
+            return
+        c0 = clock()
+        n_ev = self.handle(*item)
+        self.flush()
+        self.stats.add_inputs(clock() - c0, n_ev)
+
+    # ------------------------------------------------------------ the loop
+
+    def loop(self) -> None:
+        """Tick k is due at t0 + k * period (wall); late ticks are skipped, never bursted;
+        between ticks: inputs, and the pending status when its time has come."""
         k = 0
-        while not stop.is_set():
-            due = t0 + k * period
+        clock = time.perf_counter
+        while not self.stop.is_set():
+            due = self.t0 + k * self.period
             now = time.monotonic()
             if now < due:
-                if status_at is not None and now >= status_at:
+                if self.status_at is not None and now >= self.status_at:
                     c0 = clock()
-                    publish_status(now)
-                    status_at = None
-                    status_s += clock() - c0
+                    self.publish_status(now)
+                    self.status_at = None
+                    self.status_s += clock() - c0
                     continue
-                # everything that has arrived, in one batch (bounded by the tick deadline)
-                c0 = clock()
-                n_ev0 = fleet.counts["events"]
-                n_items = 0
-                pass_start = time.monotonic()
-                backlog = False
-                for rc in receivers:
-                    got = rc.poll(handle, 4096)
-                    n_items += got
-                    backlog |= got >= 4096
-                while True:
-                    if n_items >= 8192:
-                        backlog = True
-                        break
-                    try:
-                        item = inbox.get_nowait()
-                    except queue.Empty:
-                        break
-                    handle(*item)
-                    n_items += 1
-                flush()
-                if not backlog:  # everything that arrived before this pass is handled
-                    drained = pass_start
-                if n_items:
-                    stats.add_inputs(clock() - c0, fleet.counts["events"] - n_ev0)
-                    continue
-                try:
-                    item = inbox.get(timeout=min(due - now, POLL_S if receivers else 0.05))
-                except queue.Empty:
-                    if not receivers:
-                        drained = time.monotonic()
-                    continue
-                c0 = clock()
-                n_ev = handle(*item)
-                flush()
-                stats.add_inputs(clock() - c0, n_ev)
+                self.inputs(now, due)
                 continue
-            c0 = clock()
-            out = fleet.tick(fleet_now(now), fleet_now(drained))
-            if mapsvc is not None:
-                out = mapsvc.avoid(out, now)  # [map] avoid: repulsion from the live map
-            ticks += 1
-            c1 = clock()
-            do_sends(out.sends)
-            stamp = int(time.monotonic() * 1000)
-            # encode and send rover by rover, so the first setpoints are on their way while the rest
-            # are encoded (the two parts are still timed apart)
-            t_e = clock()
-            enc_s, send_s, n_set = t_e - c1, 0.0, 0
-            for i, frame in iter_setpoints(codecs, sysids, out, stamp):
-                t_s = clock()
-                enc_s += t_s - t_e
-                send(i, [frame])
-                t_e = clock()
-                send_s += t_e - t_s
-                n_set += 1
-            if now >= next_hb:
-                next_hb = now + hb_period
-                hb_frames = [codecs[i].gcs_heartbeat() for i in range(len(links))]
-                t_s = clock()
-                enc_s += t_s - t_e
-                for i, frame in enumerate(hb_frames):
-                    send(i, [frame])
-                t_e = clock()
-                send_s += t_e - t_s
-            c3 = clock()
-            if status_at is not None:  # still pending (no idle time in the last period): publish now
-                publish_status(now)
-                status_at = None
-            if now >= next_status:
-                status_at = now + period / 2
-                next_status = now + status_period
-            if mapsvc is not None:
-                mapsvc.poll(now, fleet_now(now))
-            c4 = clock()
-            stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3 + status_s, n_set, fleet.mission_start_s is not None)
-            status_s = 0.0
-            late = int((now - due) / period)
-            late_total += late
-            stats.late += late if fleet.mission_start_s is not None else 0
+            done, late = self.tick(now, due)
             k += 1 + late
-            if out.done:
-                log.info("mission over after %.1f s (fleet clock)", fleet.mission_time_s)
+            if done:
+                log.info("mission over after %.1f s (fleet clock)", self.fleet.mission_time_s)
                 break
-        interrupted = stop.is_set()
-        if interrupted and on_stop is not None:
-            on_stop()
-        return RunResult(fleet, sc, ticks, late_total, interrupted)
-    finally:
-        # rovers to HOLD first (twice: datagrams may be lost), then close everything
+
+    def tick(self, now: float, due: float) -> tuple[bool, int]:
+        """One tick at wall time ``now``: control, setpoints, heartbeats (1 Hz wall), status
+        scheduling, map I/O, timings. Returns (mission over, ticks skipped as late)."""
+        clock = time.perf_counter
+        c0 = clock()
+        hb = now >= self.next_hb
+        if hb:
+            self.next_hb = now + HB_PERIOD_S
+        out = self.station.tick(self.fleet_now(now), drained_s=self.fleet_now(self.drained), heartbeat=hb)
+        self.ticks += 1
+        c1 = clock()
+        out.stamp_ms = int(time.monotonic() * 1000)
+        # encoded and sent rover by rover, so the first setpoints are on their way while the rest are
+        # encoded (the two parts are still timed apart)
+        enc_s = send_s = 0.0
+        t_e = c1
+        for i, frames in out:
+            t_s = clock()
+            enc_s += t_s - t_e
+            self.send(i, frames)
+            t_e = clock()
+            send_s += t_e - t_s
+        c3 = clock()
+        if self.status_at is not None:  # still pending (no idle time in the last period): publish now
+            self.publish_status(now)
+            self.status_at = None
+        if now >= self.next_status:
+            self.status_at = now + self.period / 2
+            self.next_status = now + 1.0 / self.cfg.status_rate_hz
+        if self.mapsvc is not None:
+            self.mapsvc.poll(now, self.fleet_now(now))
+        c4 = clock()
+        in_mission = self.fleet.mission_start_s is not None
+        self.stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3 + self.status_s,
+                        int(np.count_nonzero(out.setpoints.send_mask)), in_mission)
+        self.status_s = 0.0
+        late = int((now - due) / self.period)
+        self.late_total += late
+        self.stats.late += late if in_mission else 0
+        return out.done, late
+
+    def publish_status(self, now_mono: float) -> None:
+        if self.status_pub is None:
+            return
+        # The status of a big fleet is tens of thousands of short-lived dicts, lists and floats, all freed
+        # by reference counting right after encoding, so the cyclic collector is paused while it is built:
+        # otherwise the build sets off collections, now and then a full one over the whole heap (offline,
+        # 1000 rovers, 400k-object heap, 30 builds: max 68 ms with the collector on, 10 ms paused; live
+        # at 1000 rovers it costs ~14 ms CPU per status with the collector paused).
+        was_enabled = gc.isenabled()
+        gc.disable()
         try:
-            if links:
-                sends = fleet.stop(fleet_now(time.monotonic()))
-                for _ in range(2):
-                    do_sends(sends)
-                log.info("sent HOLD to %d rover(s)", len({s.slot for s in sends}))
-                publish_status(time.monotonic())
+            st = self.station.status(self.fleet_now(now_mono),
+                                     {i: getattr(link, "state", "") for i, link in enumerate(self.links)})
+            map_st = st.pop("map", None)
+            st["fleet"] = self.cfg.fleet
+            st["time_factor"] = self.factor
+            st["tick"] = {"rate_hz": self.cfg.tick_rate_hz, "ticks": self.ticks, "late": self.late_total,
+                          "last_ms": self.stats.last_ms()}
+            if map_st is not None:
+                st["map"] = map_st | self.mapsvc.io_status()
+            payload = keys.encode_status(st)
+            del st
+        finally:
+            if was_enabled:
+                gc.enable()
+        self.status_pub.put(payload)
+
+    # ------------------------------------------------------------ shutdown
+
+    def close(self) -> None:
+        """Rovers to HOLD first (twice: datagrams may be lost), then close everything."""
+        try:
+            if self.links:
+                out = self.station.stop(self.fleet_now(time.monotonic()))
+                self.send_all(out)
+                log.info("sent HOLD to %d rover(s)", len({i for i, _ in out.control}))
+                self.publish_status(time.monotonic())
         except Exception:  # never let shutdown reporting skip the closing below
             log.exception("while sending HOLD")
-        for rc in receivers:
+        for rc in self.receivers:
             rc.close()
-        for link in links:
+        for link in self.links:
             link.close()
-        if mapsvc is not None:
+        if self.mapsvc is not None:
             try:
-                mapsvc.close()  # last save + publish
+                self.mapsvc.close()  # last save + publish
             except Exception:
                 log.exception("while closing the map")
-        if session is not None:
-            if status_pub is not None:
-                status_pub.undeclare()
-            session.close()
-        if tlog is not None:
-            tlog.close()
-            log.info("wrote %d frames to %s", tlog.frames, tlog.path)
-        stats.close(time.monotonic())
+        if self.session is not None:
+            if self.status_pub is not None:
+                self.status_pub.undeclare()
+            self.session.close()
+        if self.tlog is not None:
+            self.tlog.close()
+            log.info("wrote %d frames to %s", self.tlog.frames, self.tlog.path)
+        self.stats.close(time.monotonic())
+        cfg = self.cfg
         if cfg.stats is not None:
-            stats.write(cfg.stats, {"rovers": len(entries), "tick_rate_hz": cfg.tick_rate_hz})
+            self.stats.write(cfg.stats, {"rovers": len(self.entries), "tick_rate_hz": cfg.tick_rate_hz})
             log.info("wrote loop timings to %s", cfg.stats)
-        log.info("ticks %d, late (skipped) %d; link counters %s", ticks, late_total,
-                 counters() if len(codecs) <= 20 else f"({len(codecs)} links; see fleet status)")
+        if self.station is not None:
+            n = len(self.station.codecs)
+            log.info("ticks %d, late (skipped) %d; link counters %s", self.ticks, self.late_total,
+                     self.station.counters() if n <= 20 else f"({n} links; see fleet status)")

@@ -1,0 +1,242 @@
+"""The ground station without I/O: bytes in, bytes out, time always a parameter.
+
+A :class:`Station` owns what `gcs run` keeps between two inputs: one
+``protocols.codec.MavCodec`` per link, the fleet core (``gcs.fleet.core.Fleet``,
+which holds the formation mission), the live map (``gcs.mapping.live.LiveMap``,
+optional) and the avoidance stage of the tick. The shell (``gcs.io.service``)
+owns sockets, Zenoh, files and the clock, and calls::
+
+    feed(link, data, now_s) -> events      decode, buffer (any number of times)
+    flush() -> Outgoing                    apply the buffered batch
+    receive(link, data, now_s) -> Outgoing feed + flush (a batch of one)
+    receive_batch(items) -> Outgoing       feed each (link, data, now_s) + flush
+    link_down(link, now_s, why) -> Outgoing   the transport says the rover is gone
+    tick(now_s, ...) -> Outgoing           supervisor, control, avoidance, setpoints
+    stop(now_s) -> Outgoing                HOLD to every rover (shutdown)
+    status(now_s, link_state) -> dict      fleet-status/1 (without the shell's fields)
+
+A batch is applied as the fleet applies it in production (``Fleet.on_events``):
+positions of the whole batch vectorised, the last per rover winning; sensor
+reports go into the map with the rover's pose when they arrived, taken from the
+same converted positions (one conversion per GLOBAL_POSITION_INT).
+
+:class:`Outgoing` is what to send: per link, lists of frames (each list goes out
+as one write / datagram, as the codec packed it). Setpoints and heartbeats are
+encoded lazily while the shell iterates, so the first rovers' setpoints are on
+their way while the rest are encoded: iterate an Outgoing once, before the next
+call to the station. Map deltas are not in it: the live map queues them and the
+shell makes them durable, then visible (``LiveMap.take_pending``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.fleet.core import Fleet, Send, TickOutput
+from gcs.fleet.wire import encode_send, iter_setpoints
+from gcs.mapping.live import LiveMap
+from gcs.mapping.mavlink_adapter import Pose
+from protocols import profile as P
+from protocols.codec import MavCodec
+
+__all__ = ["Station", "Outgoing", "MapAvoidance"]
+
+
+@dataclass
+class Outgoing:
+    """Frames for the links: ``control`` (bring-up / shutdown commands, encoded),
+    then the setpoints of ``setpoints`` and the heartbeats (encoded while iterated).
+
+    Iterating yields ``(link, frames)``: send ``b"".join(frames)`` on ``link``."""
+
+    control: list[tuple[int, list[bytes]]] = field(default_factory=list)
+    setpoints: TickOutput | None = None
+    done: bool = False  # the mission is over
+    #: the setpoints' time_boot_ms; read when iteration reaches them (the shell may stamp late)
+    stamp_ms: int = 0
+    _lazy: Callable[[Outgoing], Iterator[tuple[int, list[bytes]]]] | None = None
+
+    def __iter__(self) -> Iterator[tuple[int, list[bytes]]]:
+        yield from self.control
+        if self._lazy is not None:
+            yield from self._lazy(self)
+
+    def by_link(self) -> dict[int, list[bytes]]:
+        """Everything, encoded now: link -> its frames in sending order."""
+        out: dict[int, list[bytes]] = {}
+        for link, frames in self:
+            out.setdefault(link, []).extend(frames)
+        return out
+
+
+class MapAvoidance:
+    """The avoidance stage of the tick: repulsion from the live map (rocks, mines,
+    border, swept; rover-rover) blended into the commands of the masked rovers that
+    drive forward, in world units (``gcs.control.avoidance``, vectorised).
+
+    The repulsion field is rebuilt only when the map changed, at most every
+    ``rebuild_s`` (fleet-clock seconds)."""
+
+    def __init__(self, live: LiveMap, params, rebuild_s: float) -> None:
+        self.live, self.params, self.rebuild_s = live, params, float(rebuild_s)
+        self.field = None
+        self.field_builds = 0
+        self._field_seq = -1
+        self._next_field_s = -math.inf
+
+    def _refresh(self, now_s: float) -> None:
+        from gcs.control.avoidance import build_field
+
+        m = self.live.map
+        if m.seq != self._field_seq and now_s >= self._next_field_s:
+            g = m.grid
+            self.field = build_field(m.rock, m.mine, m.swept, g.cell_size_m, (g.origin_x_m, g.origin_y_m),
+                                     g.area_size_m)
+            self._field_seq, self._next_field_s = m.seq, now_s + self.rebuild_s
+            self.field_builds += 1
+
+    def __call__(self, x, y, th, v, w, mask, now_s: float, rover_mask=None):
+        """(v, w) world units (units/s, rad/s CCW) with the repulsion blended in where ``mask & (v > 0)``."""
+        from gcs.control.avoidance import blend, repulsion
+
+        self._refresh(now_s)
+        if self.field is None or not np.any(mask):
+            return v, w
+        rep = repulsion(self.field, x, y, th, self.params, rover_mask=rover_mask)
+        vb, wb = blend(v, w, th, rep, self.params)
+        use = mask & (v > 0)
+        return np.where(use, vb, v), np.where(use, wb, w)
+
+
+class Station:
+    """Codecs, fleet, map and avoidance of one ground station; no I/O, no clock.
+
+    ``datagrams[i]``: link i carries datagrams (UDP, Zenoh) rather than a byte
+    stream (TCP, serial). ``live_map``: the map sensor reports go into (None: no
+    map). ``avoid``: ``gcs.control.avoidance.AvoidanceParams`` to make avoidance
+    a stage of the tick (needs ``live_map``), its field rebuilt at most every
+    ``avoid_rebuild_s`` fleet-clock seconds.
+    """
+
+    def __init__(self, fleet: Fleet, datagrams: Sequence[bool], *, live_map: LiveMap | None = None,
+                 avoid=None, avoid_rebuild_s: float = 0.5, system_id: int = P.GCS_SYSTEM_ID,
+                 component_id: int = P.GCS_COMPONENT_ID) -> None:
+        if len(datagrams) != fleet.n:
+            raise ValueError(f"one link per rover: {len(datagrams)} links for {fleet.n} rovers")
+        if avoid is not None and live_map is None:
+            raise ValueError("avoidance from the map needs a map (live_map)")
+        self.fleet = fleet
+        self.sysids = [s.sysid for s in fleet.slots]
+        self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d))
+                       for d in datagrams]
+        self.map = live_map
+        self.avoidance = None
+        if avoid is not None:
+            self.avoidance = MapAvoidance(live_map, avoid, avoid_rebuild_s)
+            fleet.avoid = self._avoid_stage
+        self._pending: list[tuple] = []  # (link, event, now_s) decoded, applied by flush()
+        self._passed: list[tuple] = []  # scratch: events the fleet passes on (sensor reports)
+
+    # ---------------------------------------------------------------- inputs
+
+    def feed(self, link: int, data: bytes, now_s: float) -> int:
+        """Decode bytes that arrived on ``link`` at ``now_s``; buffer the events
+        for :meth:`flush`. Returns the number of events."""
+        evs = self.codecs[link].feed(data)
+        if evs:
+            self._pending.extend((link, ev, now_s) for ev in evs)
+        return len(evs)
+
+    def flush(self) -> Outgoing:
+        """Apply the buffered batch: fleet state (positions vectorised), then the
+        sensor reports into the map. Returns the commands it calls for."""
+        if not self._pending:
+            return Outgoing()
+        passed = self._passed
+        sends = self.fleet.on_events(self._pending, passed if self.map is not None else None)
+        self._pending = []
+        if passed:
+            live, sysids = self.map, self.sysids
+            for link, ev, pose in passed:
+                live.apply(ev, sysids[link], None if pose is None else Pose(*pose))
+            passed.clear()
+        return Outgoing(self._encode(sends))
+
+    def receive(self, link: int, data: bytes, now_s: float) -> Outgoing:
+        """A batch of one: :meth:`feed` then :meth:`flush`."""
+        self.feed(link, data, now_s)
+        return self.flush()
+
+    def receive_batch(self, items: Iterable[tuple[int, bytes, float]]) -> Outgoing:
+        """``(link, data, now_s)`` items in arrival order, applied as one batch."""
+        for link, data, now_s in items:
+            self.feed(link, data, now_s)
+        return self.flush()
+
+    def link_down(self, link: int, now_s: float, why: str = "link down") -> Outgoing:
+        """The transport reports the rover of ``link`` gone (e.g. Zenoh liveliness):
+        the batch so far is applied first, then the rover is lost at once."""
+        out = self.flush()
+        out.control += self._encode(self.fleet.on_link_down(link, now_s, why))
+        return out
+
+    # ---------------------------------------------------------------- outputs
+
+    def tick(self, now_s: float, *, drained_s: float | None = None, stamp_ms: int = 0,
+             heartbeat: bool = False) -> Outgoing:
+        """One tick of the fleet (supervisor, formation control, limits, avoidance)
+        at fleet time ``now_s``. ``drained_s``: fleet time up to which every frame
+        that arrived is handled (see ``Fleet.supervise``); ``stamp_ms``: the
+        setpoints' time_boot_ms (the shell's wall clock, protocols/README.md);
+        ``heartbeat``: also a GCS HEARTBEAT on every link (after the setpoints).
+        The setpoints are encoded while the result is iterated, stamped with its
+        ``stamp_ms`` then (the shell may set it after the tick, as production does)."""
+        out = self.fleet.tick(now_s, drained_s)
+
+        def lazy(o: Outgoing):
+            return self._lazy_frames(out, o.stamp_ms, heartbeat)
+
+        return Outgoing(self._encode(out.sends), out, out.done, stamp_ms, lazy)
+
+    def stop(self, now_s: float, copies: int = 2) -> Outgoing:
+        """Shutdown: HOLD to every rover we may have armed or steered, ``copies``
+        times (datagrams may be lost)."""
+        sends = self.fleet.stop(now_s)
+        control: list[tuple[int, list[bytes]]] = []
+        for _ in range(copies):
+            control += self._encode(sends)
+        return Outgoing(control)
+
+    def status(self, now_s: float, link_state: dict[int, str] | None = None) -> dict:
+        """fleet-status/1 as far as the station knows it (the shell adds fleet name,
+        time factor, tick timings and the map's I/O counters)."""
+        st = self.fleet.status(now_s, self.counters(), link_state)
+        if self.map is not None:
+            st["map"] = self.map.status()
+            if self.avoidance is not None:
+                st["map"]["avoid_field_builds"] = self.avoidance.field_builds
+        return st
+
+    def counters(self) -> dict[int, dict]:
+        """Per link: the codec's counts of the peer's junk (plain dicts)."""
+        return {i: codec.counters_dict() for i, codec in enumerate(self.codecs)}
+
+    # ---------------------------------------------------------------- helpers
+
+    def _avoid_stage(self, x, y, th, v, w, mask, now_s):
+        return self.avoidance(x, y, th, v, w, mask, now_s, rover_mask=self.fleet.have_pose)
+
+    def _encode(self, sends: Iterable[Send]) -> list[tuple[int, list[bytes]]]:
+        iv = self.fleet.params.telemetry_intervals_s
+        return [(s.slot, encode_send(self.codecs[s.slot], self.sysids[s.slot], s.action, iv)) for s in sends]
+
+    def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
+        for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms):
+            yield i, [frame]
+        if heartbeat:
+            for i, codec in enumerate(self.codecs):
+                yield i, [codec.gcs_heartbeat()]
