@@ -14,7 +14,8 @@ Data flow::
         (events the fleet does not use, e.g. sensor reports, go to ``passed``
         with the rover's world pose when they arrived: a pose is converted once)
     tick(now_s): supervisor (lost / duplicate / retry timers) -> [Send]
-                 -> formation controller on predicted poses -> limits
+                 -> mission.step (FormationMission: formation controller on
+                    predicted poses -> limits)
                  -> avoidance stage (world units, optional) -> recorded
                  -> setpoints (forward_m_s, yaw_rate_rad_s NED) for ACTIVE rovers
 """
@@ -100,13 +101,73 @@ class TickOutput:
     done: bool  # the mission duration is over
 
 
+@dataclass(frozen=True)
+class MissionStep:
+    """What a mission commands in one tick, world units: v (R,) units/s forward, w (R,) rad/s CCW;
+    ``t_s`` mission time, ``ref_xy`` the reference point (recorded), ``done`` the mission is over."""
+
+    t_s: float
+    v: np.ndarray
+    w: np.ndarray
+    ref_xy: tuple[float, float]
+    done: bool
+
+
+class FormationMission:
+    """The formation mission the fleet's tick steps: it starts once every rover is
+    commandable; the reference point runs along ``path`` (s_ref = s0 + v_d * t, s0 =
+    projection of the leader at the start + ``ref_lead``, as in gcs.lab.closedloop);
+    ``controller`` (gcs.control.formation) on the poses given, then ``limit(v, w,
+    v_prev, dt)``, the actuator limits; no leader, no formation: all stop.
+
+    The seam for other mission kinds: an object with ``start_s``, ``duration_s`` and
+    ``step(now_s, x, y, th, v_prev, commandable) -> MissionStep | None`` (None: not
+    started, nothing to command)."""
+
+    kind = "formation"
+
+    def __init__(self, *, controller, path, ref_lead: float, v_d: float, limit, duration_s: float | None = None,
+                 nominal_dt_s: float = 0.1) -> None:
+        self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
+        self.limit, self.duration_s, self.nominal_dt_s = limit, duration_s, float(nominal_dt_s)
+        self.start_s: float | None = None
+        self._s0 = 0.0
+        self._ctl_state = controller.initial_state(1) if controller is not None else None
+        self._last_ctl_s: float | None = None
+
+    def step(self, now_s: float, x, y, th, v_prev, commandable) -> MissionStep | None:
+        if self.start_s is None and commandable.all():
+            self.start_s = now_s
+            self._s0 = float(self.path.project(x[0], y[0])) + self.ref_lead
+            self._last_ctl_s = None
+            log.info("all %d rovers active: mission starts (reference at s = %.1f)", len(x), self._s0)
+        if self.start_s is None:
+            return None
+        t = now_s - self.start_s
+        done = self.duration_s is not None and t >= self.duration_s
+        dt = self.nominal_dt_s if self._last_ctl_s is None else min(max(now_s - self._last_ctl_s, 1e-3), 1.0)
+        self._last_ctl_s = now_s
+        s_ref = np.array([self._s0 + self.v_d * t])
+        rx, ry = self.path.point(s_ref)
+        rx, ry = np.atleast_1d(rx).astype(float), np.atleast_1d(ry).astype(float)
+        vp = v_prev[None, :]
+        vc, wc, self._ctl_state = self.controller.step(
+            t, x[None, :], y[None, :], th[None, :], rx, ry, vp, self._ctl_state, dt,
+            np.atleast_1d(self.path.curvature(s_ref)).astype(float))
+        vc, wc = self.limit(vc, wc, vp, dt)
+        v, w = np.array(vc[0], dtype=float), np.array(wc[0], dtype=float)
+        if not commandable[0]:
+            v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
+            w[:] = 0.0
+        return MissionStep(t, v, w, (float(rx[0]), float(ry[0])), done)
+
+
 class Fleet:
     """The whole fleet's state and its one tick.
 
-    ``path``, ``ref_lead``, ``v_d`` describe the reference point (as in
-    gcs.lab.closedloop: s_ref = s0 + v_d * t, s0 = projection of the leader at
-    mission start + ref_lead); ``controller`` is a formation controller
-    (gcs.control.formation); ``limit(v, w, v_prev, dt)`` the actuator limits.
+    ``controller``, ``path``, ``ref_lead``, ``v_d``, ``limit``: the
+    :class:`FormationMission` the tick steps (``mission``; another mission object
+    with the same ``step`` may replace it before the start).
     ``avoid`` (optional, may be set later): a stage of the tick after the
     limits, ``avoid(x, y, th, v, w, mask, now_s) -> (v, w)``, all world units
     (poses the controller used, commands of the ``mask`` rovers); what it
@@ -121,8 +182,9 @@ class Fleet:
         if len(set(ids)) != len(ids):
             raise ValueError(f"two slots expect the same sysid in one sysid space: {ids}")
         self.slots = tuple(slots)
-        self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
-        self.limit, self.frame, self.params, self.avoid = limit, frame, params, avoid
+        self.mission = FormationMission(controller=controller, path=path, ref_lead=ref_lead, v_d=v_d, limit=limit,
+                                        duration_s=params.duration_s, nominal_dt_s=params.nominal_dt_s)
+        self.frame, self.params, self.avoid = frame, params, avoid
         r = len(slots)
         self.n = r
         self._slot_of_sysid = {(s.network, s.sysid): i for i, s in enumerate(slots)}
@@ -151,11 +213,7 @@ class Fleet:
         self._foreign_logged: set[tuple[int, int]] = set()
         self.duplicates: dict[tuple[str, int], tuple[int, ...]] = {}  # (network, sysid) -> slots whose links carry it
         self.counts = {"events": 0, "foreign_sysid": 0, "nonfinite_setpoints": 0, "rejected": 0, "ticks": 0}
-        # mission
-        self.mission_start_s: float | None = None
-        self._s0 = 0.0
-        self._ctl_state = controller.initial_state(1)
-        self._last_ctl_s: float | None = None
+        # what was commanded in the mission, tick by tick (see trajectory_arrays)
         self.recording: list[tuple] = []
         self.record = True
         self._last_tick_s = -math.inf
@@ -437,11 +495,15 @@ class Fleet:
         return self.x + dx, self.y + dy, np.arctan2(np.sin(th1), np.cos(th1))
 
     @property
+    def mission_start_s(self) -> float | None:
+        return self.mission.start_s
+
+    @property
     def mission_time_s(self):
         return None if self.mission_start_s is None else self._last_tick_s - self.mission_start_s
 
     def tick(self, now_s: float, drained_s: float | None = None) -> TickOutput:
-        """Supervisor -> formation controller -> limits -> setpoints, for all rovers."""
+        """Supervisor -> mission (formation controller -> limits) -> avoidance -> setpoints, for all rovers."""
         self.counts["ticks"] += 1
         self._last_tick_s = now_s
         sends = self.supervise(now_s, drained_s)
@@ -450,30 +512,10 @@ class Fleet:
         x, y, th = self.predicted_poses(now_s)
         v = np.zeros(r)
         w = np.zeros(r)
-        done = False
-        if self.mission_start_s is None and commandable.all():
-            self.mission_start_s = now_s
-            self._s0 = float(self.path.project(x[0], y[0])) + self.ref_lead
-            self._last_ctl_s = None
-            log.info("all %d rovers active: mission starts (reference at s = %.1f)", r, self._s0)
-        if self.mission_start_s is not None:
-            t = now_s - self.mission_start_s
-            dur = self.params.duration_s
-            done = dur is not None and t >= dur
-            dt = self.params.nominal_dt_s if self._last_ctl_s is None else min(max(now_s - self._last_ctl_s, 1e-3), 1.0)
-            self._last_ctl_s = now_s
-            s_ref = np.array([self._s0 + self.v_d * t])
-            rx, ry = self.path.point(s_ref)
-            rx, ry = np.atleast_1d(rx).astype(float), np.atleast_1d(ry).astype(float)
-            v_prev = np.where(commandable, self.last_cmd_v, self.v)[None, :]
-            vc, wc, self._ctl_state = self.controller.step(
-                t, x[None, :], y[None, :], th[None, :], rx, ry, v_prev, self._ctl_state, dt,
-                np.atleast_1d(self.path.curvature(s_ref)).astype(float))
-            vc, wc = self.limit(vc, wc, v_prev, dt)
-            v, w = np.array(vc[0], dtype=float), np.array(wc[0], dtype=float)
-            if not commandable[0]:
-                v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
-                w[:] = 0.0
+        step = self.mission.step(now_s, x, y, th, np.where(commandable, self.last_cmd_v, self.v), commandable)
+        done = step is not None and step.done
+        if step is not None:
+            v, w = step.v, step.w
             if self.avoid is not None:  # a stage of the tick, in world units, before conversion to MAVLink
                 v, w = self.avoid(x, y, th, v, w, commandable, now_s)
                 v, w = np.array(v, dtype=float), np.array(w, dtype=float)
@@ -483,8 +525,7 @@ class Fleet:
                 v[bad] = 0.0
                 w[bad] = 0.0
             if self.record and not done:
-                self.recording.append((t, x.copy(), y.copy(), th.copy(), v.copy(), w.copy(), float(rx[0]),
-                                       float(ry[0])))
+                self.recording.append((step.t_s, x.copy(), y.copy(), th.copy(), v.copy(), w.copy(), *step.ref_xy))
         self.last_cmd_v = np.where(commandable, v, self.v)
         fwd, yaw_rate = self.frame.command_to_mavlink(v, w)
         fwd = np.clip(np.atleast_1d(fwd), -P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S)
