@@ -1,9 +1,11 @@
 """The ground station without I/O: bytes in, bytes out, time always a parameter.
 
 A :class:`Station` owns what `gcs run` keeps between two inputs: one
-``protocols.codec.MavCodec`` per link, the fleet core (``gcs.fleet.core.Fleet``,
-which holds the formation mission), the live map (``gcs.mapping.live.LiveMap``,
-optional) and the avoidance stage of the tick. The shell (``gcs.io.service``)
+``protocols.codec.MavCodec`` per link, the fleet core (``gcs.fleet.core.Fleet``)
+with the mission its tick steps (``fleet.mission``: a ``FormationMission``; the
+seam for other mission kinds and operator commands), the live map
+(``gcs.mapping.live.LiveMap``, optional) and the avoidance stage of the tick
+(:class:`MapAvoidance`, installed as ``fleet.avoid``). The shell (``gcs.io.service``)
 owns sockets, Zenoh, files and the clock, and calls::
 
     feed(link, data, now_s) -> events      decode, buffer (any number of times)
@@ -140,6 +142,11 @@ class Station:
             fleet.avoid = self._avoid_stage
         self._pending: list[tuple] = []  # (link, event, now_s) decoded, applied by flush()
         self._passed: list[tuple] = []  # scratch: events the fleet passes on (sensor reports)
+
+    @property
+    def mission(self):
+        """The mission the tick steps (``fleet.mission``)."""
+        return self.fleet.mission
 
     # ---------------------------------------------------------------- inputs
 

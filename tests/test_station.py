@@ -274,3 +274,29 @@ def test_the_avoid_stage_gets_the_controllers_poses_and_only_commandable_rovers(
     np.testing.assert_allclose(rec[1], x_used)
     np.testing.assert_allclose(out.forward_m_s, rec[4] * FRAME.metres_per_unit, atol=1e-12)
     np.testing.assert_allclose(pair.fleet.last_cmd_v, rec[4])
+
+
+def test_the_mission_is_an_object_the_tick_steps_and_can_be_replaced():
+    from gcs.fleet.core import FormationMission, MissionStep
+
+    class Straight:
+        """Another mission kind: every rover straight ahead at 1 unit/s, for 2 s."""
+
+        start_s = None
+        duration_s = 2.0
+
+        def step(self, now_s, x, y, th, v_prev, commandable):
+            if self.start_s is None and commandable.all():
+                self.start_s = now_s
+            if self.start_s is None:
+                return None
+            t = now_s - self.start_s
+            return MissionStep(t, np.ones(len(x)), np.zeros(len(x)), (0.0, 0.0), t >= self.duration_s)
+
+    pair = StationPair()
+    assert isinstance(pair.station.mission, FormationMission) and pair.station.mission.kind == "formation"
+    pair.fleet.mission = Straight()
+    out = pair.run(5.0)
+    assert pair.fleet.mission_start_s is not None and out.done
+    assert out.forward_m_s.tolist() == [1.0 * FRAME.metres_per_unit] * 3 and out.yaw_rate_rad_s.tolist() == [0.0] * 3
+    assert pair.station.status(pair.t)["mission"]["started"]

@@ -119,7 +119,7 @@ def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
     m["gains"] = str(cfg.gains) if cfg.gains else "Table III, 50 generations (default)"
     m["source"] = "telemetry received over the wire (poses dead-reckoned to tick times)" if cfg.predict \
         else "telemetry received over the wire"
-    st = fleet.status(fleet._last_tick_s)
+    st = fleet.status(fleet.last_tick_s)
     m["over_the_wire"] = {
         "config": cfg.source, "time_factor": cfg.time_factor, "tick_rate_hz": cfg.tick_rate_hz,
         "ticks": result.ticks, "late_ticks": result.late_ticks, "interrupted": result.interrupted,

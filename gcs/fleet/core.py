@@ -499,6 +499,11 @@ class Fleet:
         return self.mission.start_s
 
     @property
+    def last_tick_s(self) -> float:
+        """Fleet time of the last tick (-inf before the first)."""
+        return self._last_tick_s
+
+    @property
     def mission_time_s(self):
         return None if self.mission_start_s is None else self._last_tick_s - self.mission_start_s
 

@@ -1,9 +1,11 @@
 """Where the service loop's time goes: a few ``perf_counter`` deltas per tick.
 
 The loop owns one ``LoopStats``. Per tick it records the time spent on inputs
-since the previous tick (parsing and ingesting everything that arrived: codec
-feed + ``fleet.on_event``), control (``fleet.tick``), encoding (setpoints and
-heartbeats to bytes), sending (link ``send`` + tlog) and status publishing, and
+since the previous tick (parsing and ingesting everything that arrived:
+``Station.feed`` + ``Station.flush``), control (``Station.tick``: the fleet's
+tick with its avoidance stage), encoding (setpoints and heartbeats to bytes,
+while the station's Outgoing is iterated), sending (link ``send`` + tlog) and
+status publishing, and
 the number of events and setpoints. Costs a handful of clock reads per tick
 and two per inbox batch; samples are kept in a bounded deque.
 
