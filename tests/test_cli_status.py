@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from gcs.commands.status import COLUMNS, render_table, rover_row
-from tests.helpers import free_port, wait_for
+from fleetbase.ports import free_port
+from tests.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
