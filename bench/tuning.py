@@ -16,6 +16,12 @@ Prints a few lines, then one JSON line with batched_s_per_generation,
 naive_s_per_generation and speedup. A second, informational measurement runs
 the batched fitness on the real `gcs tune` training set (6 cases, 120 s).
 
+A third compares, on that training set (6 cases x population 20 by default),
+GA seconds per generation of the fused kernel (gcs.lab.kernel) and of the
+batched gcs.lab.closedloop.run with a FuzzyFormationController on the same
+surface tables, run alternately ``--repeats`` times (best of each kept):
+closedloop_over_kernel in the JSON line.
+
     .venv/bin/python bench/tuning.py [--naive-generations 2] [--steps 10]
 """
 
@@ -67,6 +73,28 @@ def skfuzzy_controller(formation):
     return c
 
 
+def compare_kernel_closedloop(seed: int, population: int, generations: int, repeats: int, crit: str):
+    """GA s/generation on gcs tune's training set: fused kernel vs closedloop.run (same surface tables)."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.lab.fitness import batch_objective
+    from gcs.lab.kernel import FusedKernel
+    from gcs.tuning.sets import training_cases
+
+    full = training_cases(seed)
+    template = FuzzyFormationController(full.cases[0].scenario.formation(), surface=True)
+    kernel = FusedKernel(template)
+    paths = {
+        "kernel": lambda ga, sol, idx: list(-batch_objective(full, np.atleast_2d(sol), crit, kernel=kernel)),
+        "closedloop": lambda ga, sol, idx: list(-batch_objective(full, np.atleast_2d(sol), crit, controller=template)),
+    }
+    best = {k: np.inf for k in paths}
+    for _ in range(repeats):
+        for name, fit in paths.items():
+            s, _ga = ga_seconds_per_generation(fit, population, population, generations, seed)
+            best[name] = min(best[name], s)
+    return best, len(full.cases)
+
+
 def main(argv=None) -> int:
     from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
@@ -81,6 +109,9 @@ def main(argv=None) -> int:
     ap.add_argument("--naive-generations", type=int, default=2)
     ap.add_argument("--batched-generations", type=int, default=10)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--compare-population", type=int, default=20)
+    ap.add_argument("--compare-generations", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=2, help="alternate runs of the kernel / closedloop comparison")
     args = ap.parse_args(argv)
 
     sc = load(["paper"])
@@ -124,9 +155,16 @@ def main(argv=None) -> int:
     full_s = time.perf_counter() - t
     print(f"info: one batched generation of gcs tune's training set ({len(full.cases)} cases x 18 new solutions, "
           f"{full.duration_s:g} s): {full_s:.3f} s")
+    cmp, n_cases = compare_kernel_closedloop(args.seed, args.compare_population, args.compare_generations,
+                                             args.repeats, crit)
+    print(f"training set ({n_cases} cases x population {args.compare_population}, best of {args.repeats}): "
+          f"fused kernel {cmp['kernel']:.3f} s/generation, closedloop.run {cmp['closedloop']:.3f} s/generation")
     print(json.dumps({"batched_s_per_generation": round(b_s, 5), "naive_s_per_generation": round(n_s, 4),
                       "speedup": round(n_s / b_s, 1), "steps": args.steps, "population": args.population,
-                      "fitness_max_rel_diff": rel, "full_training_set_batched_s_per_generation": round(full_s, 3)}))
+                      "fitness_max_rel_diff": rel, "full_training_set_batched_s_per_generation": round(full_s, 3),
+                      "kernel_s_per_generation": round(cmp["kernel"], 4),
+                      "closedloop_s_per_generation": round(cmp["closedloop"], 4),
+                      "closedloop_over_kernel": round(cmp["closedloop"] / cmp["kernel"], 3)}))
     return 0
 
 
