@@ -5,7 +5,8 @@ paper scenario's start poses, a few seconds of simulated time, a small
 population) in this one process, side by side:
 
 * batched: what `gcs tune` does — every new solution of a generation x every
-  case in ONE fused, vectorised closed-loop run (surface tables),
+  case in ONE vectorised gcs.lab.closedloop.run of the one formation step
+  (gcs.control.formation.FuzzyFormationController, surface tables),
   fitness_batch_size = population;
 * naive: the way a user would write it first — pygad calls the fitness once
   per solution, which runs gcs.lab.closedloop.run for that one solution with the
@@ -17,10 +18,14 @@ naive_s_per_generation and speedup. A second, informational measurement runs
 the batched fitness on the real `gcs tune` training set (6 cases, 120 s).
 
 A third compares, on that training set (6 cases x population 20 by default),
-GA seconds per generation of the fused kernel (gcs.lab.kernel) and of the
-batched gcs.lab.closedloop.run with a FuzzyFormationController on the same
-surface tables, run alternately ``--repeats`` times (best of each kept):
-closedloop_over_kernel in the JSON line.
+GA seconds per generation of the batched closedloop.run with the one formation
+step and of the fused kernel the GA used before it (gone from gcs; a frozen
+copy, bench/fused_kernel_baseline.py, is the baseline), on the same surface
+tables, run alternately ``--repeats`` times (best of each kept):
+one_step_over_kernel in the JSON line (target: <= 1). Measured before the one
+step, on the same workload: the kernel 1.93 s, closedloop.run 3.39 s per
+generation on the loaded shared machine (closedloop_over_kernel 1.76; 0.41 s
+vs 0.64 s on a quiet one).
 
     .venv/bin/python bench/tuning.py [--naive-generations 2] [--steps 10]
 """
@@ -63,36 +68,65 @@ def ga_seconds_per_generation(fitness, batch_size, population, generations, seed
 
 def skfuzzy_controller(formation):
     """A FuzzyFormationController whose fuzzy inference is scikit-fuzzy, one compute() per point."""
-    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.follower import FOLLOWER_INPUTS, FOLLOWER_OUTPUTS
+    from gcs.control.formation import FuzzyFormationController, fuzzy_function, odd_function
+    from gcs.control.leader import LEADER_INPUTS, LEADER_OUTPUTS
     from gcs.control.skfuzzy_ref import evaluate_reference, make_simulation
 
     c = FuzzyFormationController(formation)
-    lsim, fsim = make_simulation(c.leader_engine.rulebase), make_simulation(c.follower_engine.rulebase)
-    c._lev = lambda inputs: evaluate_reference(c.leader_engine.rulebase, inputs, lsim)
-    c._fev = lambda inputs: evaluate_reference(c.follower_engine.rulebase, inputs, fsim)
+    lrb, frb = c.leader_engine.rulebase, c.follower_engine.rulebase
+    lsim, fsim = make_simulation(lrb), make_simulation(frb)
+    c.leader_fuzzy = fuzzy_function(lambda inputs: evaluate_reference(lrb, inputs, lsim), LEADER_INPUTS,
+                                    LEADER_OUTPUTS)
+    c.follower_odd = odd_function(fuzzy_function(lambda inputs: evaluate_reference(frb, inputs, fsim),
+                                                 FOLLOWER_INPUTS, FOLLOWER_OUTPUTS))
     return c
 
 
-def compare_kernel_closedloop(seed: int, population: int, generations: int, repeats: int, crit: str):
-    """GA s/generation on gcs tune's training set: fused kernel vs closedloop.run (same surface tables)."""
+def kernel_objective(kernel, cases, solutions, crit):
+    """batch_objective as the GA computed it before the one formation step (frozen fused kernel)."""
+    from types import SimpleNamespace
+
+    from gcs.lab.closedloop import vehicle_limits
+    from gcs.lab.fitness import _gain_rows, batch_scenario, criteria_from_traj, gains_matrix
+
+    vec = _gain_rows(gains_matrix(solutions))
+    p = vec.shape[0]
+    sc, start = batch_scenario(cases, p)
+    t, x, y, th = kernel.run(sc, np.tile(vec, (len(cases.cases), 1)), start, cases.duration_s, vehicle_limits(sc))
+    j = criteria_from_traj(SimpleNamespace(t=t, x=x, y=y, th=th), sc, crit)["J"].reshape(len(cases.cases), p)
+    return np.where(np.isfinite(j), j, np.inf).mean(axis=0)
+
+
+def compare_one_step_kernel(seed: int, population: int, generations: int, repeats: int, crit: str):
+    """GA s/generation on gcs tune's training set: the one step (closedloop.run) vs the frozen fused kernel."""
+    from fused_kernel_baseline import FusedKernel
+
     from gcs.control.formation import FuzzyFormationController
     from gcs.lab.fitness import batch_objective
-    from gcs.lab.kernel import FusedKernel
     from gcs.tuning.sets import training_cases
 
     full = training_cases(seed)
     template = FuzzyFormationController(full.cases[0].scenario.formation(), surface=True)
     kernel = FusedKernel(template)
     paths = {
-        "kernel": lambda ga, sol, idx: list(-batch_objective(full, np.atleast_2d(sol), crit, kernel=kernel)),
-        "closedloop": lambda ga, sol, idx: list(-batch_objective(full, np.atleast_2d(sol), crit, controller=template)),
+        "one_step": lambda ga, sol, idx: list(-batch_objective(full, np.atleast_2d(sol), crit, controller=template)),
+        "kernel": lambda ga, sol, idx: list(-kernel_objective(kernel, full, np.atleast_2d(sol), crit)),
     }
     best = {k: np.inf for k in paths}
     for _ in range(repeats):
         for name, fit in paths.items():
             s, _ga = ga_seconds_per_generation(fit, population, population, generations, seed)
             best[name] = min(best[name], s)
-    return best, len(full.cases)
+    sol = initial_population_rows(seed, population)
+    a, b = batch_objective(full, sol, crit, controller=template), kernel_objective(kernel, full, sol, crit)
+    return best, len(full.cases), float(np.max(np.abs(a - b) / np.abs(b)))
+
+
+def initial_population_rows(seed: int, population: int) -> np.ndarray:
+    from gcs.tuning.ga import initial_population
+
+    return initial_population(np.random.default_rng(seed), population)
 
 
 def main(argv=None) -> int:
@@ -100,13 +134,12 @@ def main(argv=None) -> int:
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import Gains
     from gcs.lab.fitness import batch_objective, case_set, criteria_from_traj
-    from gcs.lab.kernel import FusedKernel
     from gcs.tuning.sets import load, training_cases
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=10, help="simulated control steps per case (0.1 s each)")
     ap.add_argument("--population", type=int, default=6)
-    ap.add_argument("--naive-generations", type=int, default=2)
+    ap.add_argument("--naive-generations", type=int, default=2, help="0: skip the scikit-fuzzy run")
     ap.add_argument("--batched-generations", type=int, default=10)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--compare-population", type=int, default=20)
@@ -117,12 +150,12 @@ def main(argv=None) -> int:
     sc = load(["paper"])
     cases = case_set(sc, args.seed, 0, args.steps * sc["paper"].dt_s)  # the paper run's own start poses
     case = cases.cases[0]
-    kernel = FusedKernel(FuzzyFormationController(case.scenario.formation()))
+    template = FuzzyFormationController(case.scenario.formation(), surface=True)
     naive_ctrl = skfuzzy_controller(case.scenario.formation())
     crit = "itae"
 
     def batched_fitness(ga, solutions, idx):
-        return list(-batch_objective(cases, np.atleast_2d(solutions), crit, kernel=kernel))
+        return list(-batch_objective(cases, np.atleast_2d(solutions), crit, controller=template))
 
     def naive_fitness(ga, solution, idx):
         naive_ctrl.gains = Gains.from_vector(np.asarray(solution, float))
@@ -134,15 +167,17 @@ def main(argv=None) -> int:
     b_s, b_ga = ga_seconds_per_generation(batched_fitness, args.population, args.population,
                                           args.batched_generations, args.seed)
     print(f"batched: {b_s:.4f} s/generation over {args.batched_generations} generations")
-    n_s, n_ga = ga_seconds_per_generation(naive_fitness, None, args.population, args.naive_generations, args.seed)
-    print(f"naive (scikit-fuzzy, one solution at a time): {n_s:.3f} s/generation over "
-          f"{args.naive_generations} generations")
-    # Same fitness on the same solutions (surface table vs exact engine: close, not identical).
-    pop = n_ga.population
-    nf = np.array([naive_fitness(None, s, i) for i, s in enumerate(pop[:2])])
-    bf = np.array(batched_fitness(None, pop[:2], None))
-    rel = float(np.max(np.abs(nf - bf) / np.abs(nf)))
-    print(f"fitness agreement on 2 solutions (surface table vs scikit-fuzzy): max relative difference {rel:.2e}")
+    n_s = rel = None
+    if args.naive_generations > 0:  # 0 skips the slow scikit-fuzzy run (minutes)
+        n_s, n_ga = ga_seconds_per_generation(naive_fitness, None, args.population, args.naive_generations, args.seed)
+        print(f"naive (scikit-fuzzy, one solution at a time): {n_s:.3f} s/generation over "
+              f"{args.naive_generations} generations")
+        # Same fitness on the same solutions (surface table vs exact engine: close, not identical).
+        pop = n_ga.population
+        nf = np.array([naive_fitness(None, s, i) for i, s in enumerate(pop[:2])])
+        bf = np.array(batched_fitness(None, pop[:2], None))
+        rel = float(np.max(np.abs(nf - bf) / np.abs(nf)))
+        print(f"fitness agreement on 2 solutions (surface table vs scikit-fuzzy): max relative difference {rel:.2e}")
 
     full = training_cases(args.seed)
     rng = np.random.default_rng(0)
@@ -151,20 +186,23 @@ def main(argv=None) -> int:
     lo, hi = bounds_arrays()
     sol = rng.uniform(lo, hi, (18, 10))
     t = time.perf_counter()
-    batch_objective(full, sol, crit, kernel=kernel)
+    batch_objective(full, sol, crit, controller=template)
     full_s = time.perf_counter() - t
     print(f"info: one batched generation of gcs tune's training set ({len(full.cases)} cases x 18 new solutions, "
           f"{full.duration_s:g} s): {full_s:.3f} s")
-    cmp, n_cases = compare_kernel_closedloop(args.seed, args.compare_population, args.compare_generations,
-                                             args.repeats, crit)
+    cmp, n_cases, agree = compare_one_step_kernel(args.seed, args.compare_population, args.compare_generations,
+                                                  args.repeats, crit)
     print(f"training set ({n_cases} cases x population {args.compare_population}, best of {args.repeats}): "
-          f"fused kernel {cmp['kernel']:.3f} s/generation, closedloop.run {cmp['closedloop']:.3f} s/generation")
-    print(json.dumps({"batched_s_per_generation": round(b_s, 5), "naive_s_per_generation": round(n_s, 4),
-                      "speedup": round(n_s / b_s, 1), "steps": args.steps, "population": args.population,
+          f"one step (closedloop.run) {cmp['one_step']:.3f} s/generation, frozen fused kernel "
+          f"{cmp['kernel']:.3f} s/generation; J agreement {agree:.1e} relative")
+    print(json.dumps({"batched_s_per_generation": round(b_s, 5),
+                      "naive_s_per_generation": None if n_s is None else round(n_s, 4),
+                      "speedup": None if n_s is None else round(n_s / b_s, 1), "steps": args.steps, "population": args.population,
                       "fitness_max_rel_diff": rel, "full_training_set_batched_s_per_generation": round(full_s, 3),
+                      "one_step_s_per_generation": round(cmp["one_step"], 4),
                       "kernel_s_per_generation": round(cmp["kernel"], 4),
-                      "closedloop_s_per_generation": round(cmp["closedloop"], 4),
-                      "closedloop_over_kernel": round(cmp["closedloop"] / cmp["kernel"], 3)}))
+                      "one_step_over_kernel": round(cmp["one_step"] / cmp["kernel"], 3),
+                      "one_step_vs_kernel_J_max_rel_diff": agree}))
     return 0
 
 

@@ -19,7 +19,6 @@ from gcs.lab.fitness import (
     plain_objective,
 )
 from gcs.tuning.ga import tune
-from gcs.lab.kernel import FusedKernel
 from gcs.tuning.sets import load, training_cases
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,10 +36,6 @@ def template(cases):
     return FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True)
 
 
-@pytest.fixture(scope="module")
-def kernel(cases):
-    return FusedKernel(FuzzyFormationController(cases.cases[0].scenario.formation()))
-
 
 def test_training_set_mixes_the_line_and_the_arc(cases):
     labels = [c.label for c in cases.cases]
@@ -48,29 +43,41 @@ def test_training_set_mixes_the_line_and_the_arc(cases):
     assert {type(c.scenario.path).__name__ for c in cases.cases} == {"LinePath", "ArcPath"}
 
 
+#: J of (Table III 50 gen., fleet.toml) on the ``cases`` fixture, recorded from the code before the
+#: one formation step (closedloop.run per solution, the follower's surface interpolated at +in and
+#: -in, references computed in the loop, gains sliced every step): the one step must agree to rounding.
+RECORDED_J = {
+    "iae": (7692.297490261774, 7694.875427531918),
+    "ise": (3536424.548873406, 3537382.259199851),
+    "itae": (57998.67523708836, 58024.03170444703),
+    "itse": (26746001.780707546, 26755355.85574022),
+}
+#: itae J of five random gain sets (default_rng(7) inside the bounds), recorded the same way.
+RECORDED_RANDOM_ITAE = (60910.559913954974, 60473.642430323605, 60100.15078319745, 61500.8850479526, 58963.397751483586)
+
+
 @pytest.mark.parametrize("criterion", CRITERIA)
-def test_batched_fitness_equals_plain_per_solution_path(cases, template, kernel, criterion):
+def test_batched_fitness_equals_plain_per_solution_path(cases, template, criterion):
     known = [TABLE_III[50], FLEET]
     sol = np.stack([g.as_vector() for g in known])
     plain = np.array([plain_objective(cases, g, criterion, template=template) for g in known])
     # Same harness, all solutions x cases in one gcs.lab.closedloop.run: equal to rounding.
-    generic = batch_objective(cases, sol, criterion, controller=template)
-    np.testing.assert_allclose(generic, plain, rtol=1e-12)
-    # The GA's fused kernel (precomputed references, odd table): equal to rounding.
-    fused = batch_objective(cases, sol, criterion, kernel=kernel)
-    np.testing.assert_allclose(fused, plain, rtol=1e-9)
+    batched = batch_objective(cases, sol, criterion, controller=template)
+    np.testing.assert_allclose(batched, plain, rtol=1e-12)
+    # And equal to the numbers of the code before the one formation step (odd-part table: rounding).
+    np.testing.assert_allclose(batched, RECORDED_J[criterion], rtol=1e-9)
     assert plain[0] != plain[1]
 
 
-def test_fused_kernel_matches_with_random_gains_inside_the_bounds(cases, template, kernel):
+def test_batched_fitness_with_random_gains_matches_the_recorded_numbers(cases, template):
     lo, hi = bounds_arrays()
     sol = np.random.default_rng(7).uniform(lo, hi, (5, len(GAIN_NAMES)))
-    np.testing.assert_allclose(batch_objective(cases, sol, "itae", kernel=kernel),
-                               batch_objective(cases, sol, "itae", controller=template), rtol=1e-9)
+    np.testing.assert_allclose(batch_objective(cases, sol, "itae", controller=template), RECORDED_RANDOM_ITAE,
+                               rtol=1e-9)
 
 
-def test_criteria_differ_and_unknown_criterion_is_refused(cases, kernel):
-    vals = {c: batch_objective(cases, [TABLE_III[50].as_vector()], c, kernel=kernel)[0] for c in CRITERIA}
+def test_criteria_differ_and_unknown_criterion_is_refused(cases, template):
+    vals = {c: batch_objective(cases, [TABLE_III[50].as_vector()], c, controller=template)[0] for c in CRITERIA}
     assert len(set(np.round(list(vals.values()), 6))) == 4
     with pytest.raises(ValueError, match="unknown criterion 'mse'"):
         check_criterion("mse")
@@ -86,21 +93,21 @@ def test_jittered_starts_are_seeded():
     assert not np.array_equal(np.stack(a.cases[0].start), np.stack(c.cases[0].start))
 
 
-def _tiny(seed, kernel, **kw):
+def _tiny(seed, template, **kw):
     cs = training_cases(seed=seed, horizon_s=5.0, n_jitter=1)
-    return tune(cs, generations=3, population=4, criterion="itae", seed=seed, kernel=kernel, **kw)
+    return tune(cs, generations=3, population=4, criterion="itae", seed=seed, controller=template, **kw)
 
 
-def test_same_seed_reproduces_the_same_best_gains(kernel):
-    a, b = _tiny(3, kernel), _tiny(3, kernel)
+def test_same_seed_reproduces_the_same_best_gains(template):
+    a, b = _tiny(3, template), _tiny(3, template)
     np.testing.assert_array_equal(a.best_gains.as_vector(), b.best_gains.as_vector())
     assert a.history_J == b.history_J
-    c = _tiny(4, kernel)
+    c = _tiny(4, template)
     assert not np.array_equal(a.best_gains.as_vector(), c.best_gains.as_vector())
 
 
-def test_ga_result_is_consistent_and_inside_the_bounds(kernel):
-    r = _tiny(3, kernel, snapshot_at=(1, 3))
+def test_ga_result_is_consistent_and_inside_the_bounds(template):
+    r = _tiny(3, template, snapshot_at=(1, 3))
     assert r.generations_completed == 3 and len(r.history_J) == 4
     assert all(x >= y for x, y in zip(r.history_J, r.history_J[1:]))  # best-so-far never gets worse
     assert r.snapshots[3][1] == r.best_J and r.snapshots[1][1] >= r.best_J
@@ -108,17 +115,17 @@ def test_ga_result_is_consistent_and_inside_the_bounds(kernel):
     v = r.best_gains.as_vector()
     assert np.all(v >= lo) and np.all(v <= hi)
     cs = training_cases(seed=3, horizon_s=5.0, n_jitter=1)
-    assert batch_objective(cs, [v], "itae", kernel=kernel)[0] == pytest.approx(r.best_J, rel=1e-12)
+    assert batch_objective(cs, [v], "itae", controller=template)[0] == pytest.approx(r.best_J, rel=1e-12)
 
 
-def test_stop_request_keeps_the_best_gains_so_far(kernel):
-    r = _tiny(3, kernel, should_stop=lambda: True)
+def test_stop_request_keeps_the_best_gains_so_far(template):
+    r = _tiny(3, template, should_stop=lambda: True)
     assert r.interrupted and r.generations_completed == 1
     assert np.isfinite(r.best_J)
 
 
-def test_tuned_gains_file_round_trips(tmp_path, kernel):
-    r = _tiny(3, kernel)
+def test_tuned_gains_file_round_trips(tmp_path, template):
+    r = _tiny(3, template)
     p = tmp_path / "tuned.toml"
     p.write_text(dump_gains(r.best_gains, {"criterion": "itae", "seed": 3, "training_J": r.best_J}))
     np.testing.assert_array_equal(load_gains(p).as_vector(), r.best_gains.as_vector())
@@ -152,13 +159,13 @@ def test_bounds_hold_the_papers_table_iii():
             assert lo <= getattr(g, k) <= hi
 
 
-def test_keyboard_interrupt_during_the_run_keeps_the_best_gains_so_far(kernel):
+def test_keyboard_interrupt_during_the_run_keeps_the_best_gains_so_far(template):
     def ctrl_c(gen, best_j):
         if gen == 2:
             raise KeyboardInterrupt
 
-    r = _tiny(3, kernel, on_generation=ctrl_c)
-    full = _tiny(3, kernel)
+    r = _tiny(3, template, on_generation=ctrl_c)
+    full = _tiny(3, template)
     assert r.interrupted and r.generations_completed == 2
     assert r.history_J == full.history_J[:3]
 

@@ -53,19 +53,24 @@ from .angles import to_body, wrap_angle
 from .fuzzy import MamdaniEngine
 
 
+#: The odd surface's inputs and outputs, in the order :func:`follower_step` passes them.
+FOLLOWER_INPUTS = ("Ex2", "Ey2", "theta_e2")
+FOLLOWER_OUTPUTS = ("delta2", "v2")
+
+
 @dataclass(frozen=True)
 class FollowerState:
     prev_ex: np.ndarray
     prev_ey: np.ndarray
     prev_u_delta: np.ndarray
     prev_u_v: np.ndarray
-    started: np.ndarray
+    started: bool  # False before the first step (all formations of a batch start together)
     rejoining: np.ndarray
 
     @classmethod
     def initial(cls, shape) -> "FollowerState":
         z = np.zeros(shape)
-        return cls(z, z, z, z, np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool))
+        return cls(z, z, z, z, False, np.zeros(shape, dtype=bool))
 
 
 def formation_errors(x1, y1, th1, x2, y2, dx, dy):
@@ -81,12 +86,13 @@ def feed_forward(v1, omega1, dx, dy):
     return np.hypot(vx, vy), np.arctan2(vy, vx)
 
 
-def follower_step(
-    leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, engine: MamdaniEngine, v_d, evaluate=None,
-    rejoin: "RejoinParams | None" = None,
-):
+def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, odd_fuzzy, v_d,
+                  rejoin: "RejoinParams | None" = None):
     """leader_pose = (x1, y1, th1), leader_cmd = (v1, omega1) broadcastable to the
-    followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy).
+    followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy); gains floats or (B, 1) columns.
+    ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the odd part (F(in) - F(-in)) / 2 of
+    the Table II surface (a SurfaceTable.odd_part()'s interpolate, or
+    gcs.control.formation.odd_function of the exact engine).
     Returns (v_2, delta_2, omega_ff, new_state)."""
     x1, y1, th1 = leader_pose
     v1, w1 = leader_cmd
@@ -96,44 +102,44 @@ def follower_step(
     v_ff, dth = feed_forward(v1, w1, dx, dy)
     th_ref = th1 + dth
     the = wrap_angle(th_ref - th2)
-    dex = np.where(state.started, ex - state.prev_ex, 0.0)
-    dey = np.where(state.started, ey - state.prev_ey, 0.0)
     shape = ex.shape
-    inp = {
-        "Ex2": (gains.K_Ex * ex + gains.K_dEx * dex).ravel(),
-        "Ey2": (gains.K_Ey * ey + gains.K_dEy * dey).ravel(),
-        "theta_e2": (gains.K_e * the).ravel(),
-    }
-    ev = evaluate or engine.evaluate
-    both = ev({k: np.concatenate([v, -v]) for k, v in inp.items()})
-    n = inp["Ex2"].size
-    u_d = (0.5 * (both["delta2"][:n] - both["delta2"][n:])).reshape(shape)
-    u_v = (0.5 * (both["v2"][:n] - both["v2"][n:])).reshape(shape)
-    du_d = np.where(state.started, u_d - state.prev_u_delta, 0.0)
-    du_v = np.where(state.started, u_v - state.prev_u_v, 0.0)
-    delta = gains.K_delta * u_d + gains.K_ddelta * du_d
-    v2 = v_ff + v_d * (gains.K_v * u_v + gains.K_dv * du_v)
-    w_out = np.broadcast_to(w1, shape).astype(float)
-    rejoining = np.zeros(shape, dtype=bool)
+    if state.started:
+        u_d, u_v = odd_fuzzy(gains.K_Ex * ex + gains.K_dEx * (ex - state.prev_ex),
+                             gains.K_Ey * ey + gains.K_dEy * (ey - state.prev_ey), gains.K_e * the)
+        delta = gains.K_delta * u_d + gains.K_ddelta * (u_d - state.prev_u_delta)
+        v2 = v_ff + v_d * (gains.K_v * u_v + gains.K_dv * (u_v - state.prev_u_v))
+    else:  # first step: no changes yet
+        u_d, u_v = odd_fuzzy(gains.K_Ex * ex, gains.K_Ey * ey, gains.K_e * the)
+        delta = gains.K_delta * u_d
+        v2 = v_ff + v_d * (gains.K_v * u_v)
+    w_out = np.broadcast_to(w1, shape)
+    rejoining = state.rejoining
     if rejoin is not None:
-        # Rejoin supervisor (hysteresis): far from the slot or badly misaligned,
-        # steer along the line of sight to the slot; near it, the fuzzy law.
-        c, sn = np.cos(th1), np.sin(th1)
-        wx, wy = -(ex * c - ey * sn), -(ex * sn + ey * c)  # world vector follower -> slot
-        d = np.hypot(wx, wy)
-        pull = v_d * np.minimum(d / rejoin.radius_in, 1.0) / np.maximum(d, 1e-9)
-        los = np.arctan2(v_ff * np.sin(th_ref) + pull * wy, v_ff * np.cos(th_ref) + pull * wx)
-        herr = wrap_angle(los - th2)
-        enter = (d > rejoin.radius_out) | (np.abs(the) > rejoin.heading_out_rad)
-        leave = (d < rejoin.radius_in) & (np.abs(the) < rejoin.heading_in_rad)
-        rejoining = np.where(state.rejoining, ~leave, enter)
-        v_rj = np.hypot(v_ff * np.cos(th_ref) + pull * wx, v_ff * np.sin(th_ref) + pull * wy) * np.maximum(
-            np.cos(herr), 0.1)
-        v2 = np.where(rejoining, v_rj, v2)
-        delta = np.where(rejoining, 0.0, delta)
-        w_out = np.where(rejoining, w_out + rejoin.heading_gain * herr, w_out)
-    new = FollowerState(ex, ey, u_d, u_v, np.ones(shape, dtype=bool), rejoining)
-    return v2, delta, w_out, new
+        v2, delta, w_out, rejoining = _rejoin(rejoin, (th1, th2, th_ref, the), (ex, ey), v_ff, v_d, state.rejoining,
+                                              (v2, delta, w_out))
+    return v2, delta, w_out, FollowerState(ex, ey, u_d, u_v, True, rejoining)
+
+
+def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_cmd):
+    """Rejoin supervisor (hysteresis): far from the slot or badly misaligned, steer
+    along the line of sight to the slot; near it, the fuzzy law's (v2, delta, omega)."""
+    th1, th2, th_ref, the = angles
+    ex, ey = errors
+    v2, delta, w_out = fuzzy_cmd
+    c, sn = np.cos(th1), np.sin(th1)
+    wx, wy = -(ex * c - ey * sn), -(ex * sn + ey * c)  # world vector follower -> slot
+    d = np.hypot(wx, wy)
+    pull = v_d * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
+    ax = v_ff * np.cos(th_ref) + pull * wx
+    ay = v_ff * np.sin(th_ref) + pull * wy
+    herr = wrap_angle(np.arctan2(ay, ax) - th2)
+    abs_the = np.abs(the)
+    enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)
+    leave = (d < p.radius_in) & (abs_the < p.heading_in_rad)
+    rejoining = np.where(was_rejoining, ~leave, enter)
+    v_rj = np.hypot(ax, ay) * np.maximum(np.cos(herr), 0.1)
+    return (np.where(rejoining, v_rj, v2), np.where(rejoining, 0.0, delta),
+            np.where(rejoining, w_out + p.heading_gain * herr, w_out), rejoining)
 
 
 @dataclass(frozen=True)

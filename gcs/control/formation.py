@@ -2,8 +2,16 @@
 
 Both take poses of shape (B, R) — B independent formations (B = 1 normally,
 B = population size when tuning) of R robots, robot 0 being the leader — plus
-the leader's reference point (B,), and return limited (v, omega) setpoints of
-shape (B, R). Pure: time and state are parameters, nothing is read or kept.
+the leader's reference point (B,) and optionally the leader's speed per
+formation (B,) (default the formation's v_d: a speed governor passes its own),
+and return limited (v, omega) setpoints of shape (B, R). Pure: time and state
+are parameters, nothing is read or kept.
+
+:meth:`FuzzyFormationController.step` is the one fuzzy formation step: the
+fleet's tick, the in-process closed loop, the GA's fitness and the exploration
+loop all call it. What makes it cheap is done once, not per step: gains sliced
+to (B, 1) columns when they are set, the surface tables (and the follower's
+odd-part table) built at construction.
 """
 
 from __future__ import annotations
@@ -15,10 +23,11 @@ import numpy as np
 
 from .actuator import ActuatorModel
 from .angles import wrap_angle
-from .follower import FollowerState, RejoinParams, feed_forward, follower_step, formation_errors
-from .fuzzy import MamdaniEngine, SurfaceTable, load_rulebase
+from .follower import (FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, FollowerState, RejoinParams, feed_forward, follower_step,
+                       formation_errors)
+from .fuzzy import MamdaniEngine, RuleFileError, SurfaceTable, load_rulebase
 from .gains import DEFAULT_GAINS, Gains
-from .leader import LeaderState, heading_error, leader_step
+from .leader import LEADER_INPUTS, LEADER_OUTPUTS, LeaderState, heading_error, leader_step
 
 RULES_DIR = Path(__file__).resolve().parent / "rules"
 
@@ -33,8 +42,8 @@ class Formation:
 
 @dataclass(frozen=True)
 class FormationState:
-    leader: object
-    follower: object
+    leader: LeaderState
+    follower: FollowerState
 
 
 def _engines(leader_rules=None, follower_rules=None):
@@ -43,8 +52,55 @@ def _engines(leader_rules=None, follower_rules=None):
     return MamdaniEngine(lr), MamdaniEngine(fr)
 
 
+def fuzzy_function(evaluate, inputs: tuple[str, ...], outputs: tuple[str, ...]):
+    """A dict -> dict evaluator on (N,) arrays (MamdaniEngine.evaluate, the scikit-fuzzy
+    reference) as the positional function the controllers call: (in_1, ...) in the
+    order ``inputs``, arrays of one shape -> [out_1, ...] in the order ``outputs``."""
+
+    def fuzzy(*xs):
+        shape = np.shape(xs[0])
+        r = evaluate({n: np.ravel(x) for n, x in zip(inputs, xs)})
+        return [r[k].reshape(shape) for k in outputs]
+
+    return fuzzy
+
+
+def odd_function(fuzzy):
+    """The odd part (F(in) - F(-in)) / 2 of a positional fuzzy function, in one call of F on [in, -in]."""
+
+    def odd(*xs):
+        shape = np.shape(xs[0])
+        n = int(np.prod(shape))
+        both = fuzzy(*(np.concatenate([np.ravel(x), -np.ravel(x)]) for x in xs))
+        return [(0.5 * (b[:n] - b[n:])).reshape(shape) for b in both]
+
+    return odd
+
+
+def _table_function(table: SurfaceTable, inputs: tuple[str, ...], outputs: tuple[str, ...]):
+    """``table.interpolate`` taking ``inputs`` and returning ``outputs`` in the given orders."""
+    names, outs = table.names, tuple(table.tables)
+    if (names, outs) == (inputs, outputs):
+        return table.interpolate
+    perm, opos = [inputs.index(n) for n in names], [outs.index(k) for k in outputs]
+    return lambda *xs: (lambda r: [r[j] for j in opos])(table.interpolate(*(xs[p] for p in perm)))
+
+
+def _check_variables(rb, inputs, outputs, role: str) -> None:
+    if sorted(rb.input_names) != sorted(inputs) or not set(outputs) <= set(rb.output_names):
+        raise RuleFileError(f"{rb.source}: a {role} rule base needs inputs {list(inputs)} and outputs "
+                            f"{list(outputs)}, it has {list(rb.input_names)} -> {list(rb.output_names)}")
+
+
 class FuzzyFormationController:
-    name = "fuzzy"
+    """The paper's fuzzy leader (Table I) and followers (Table II), one step for B formations.
+
+    ``surface=True``: the rule bases are read from tables built once (leader 361^2,
+    follower's odd part 61^3, gcs.control.fuzzy.SurfaceTable); otherwise the exact
+    Mamdani engine. The fuzzy functions are the attributes ``leader_fuzzy`` and
+    ``follower_odd`` (positional, see :func:`fuzzy_function`); a caller may replace
+    them (bench/tuning.py puts scikit-fuzzy there). ``gains`` may be set at any
+    time: per-formation arrays (B,) are sliced to (B, 1) columns once, when set."""
 
     def __init__(self, formation: Formation, gains: Gains = DEFAULT_GAINS, leader_rules=None, follower_rules=None,
                  surface: bool = False, rejoin: RejoinParams | None = RejoinParams()):
@@ -52,32 +108,55 @@ class FuzzyFormationController:
         self.formation = formation
         self.gains = gains
         self.leader_engine, self.follower_engine = _engines(leader_rules, follower_rules)
-        self._lev = self._fev = None
+        _check_variables(self.leader_engine.rulebase, LEADER_INPUTS, LEADER_OUTPUTS, "leader")
+        _check_variables(self.follower_engine.rulebase, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, "follower")
         if surface:
-            self._lev = SurfaceTable(self.leader_engine, 361).evaluate
-            self._fev = SurfaceTable(self.follower_engine, 61).evaluate
+            self.leader_fuzzy = _table_function(SurfaceTable(self.leader_engine, 361), LEADER_INPUTS, LEADER_OUTPUTS)
+            self.follower_odd = _table_function(SurfaceTable(self.follower_engine, 61).odd_part(),
+                                                FOLLOWER_INPUTS, FOLLOWER_OUTPUTS)
+        else:
+            self.leader_fuzzy = fuzzy_function(self.leader_engine.evaluate, LEADER_INPUTS, LEADER_OUTPUTS)
+            self.follower_odd = odd_function(
+                fuzzy_function(self.follower_engine.evaluate, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS))
+
+    @property
+    def gains(self) -> Gains:
+        return self._gains
+
+    @gains.setter
+    def gains(self, g: Gains) -> None:
+        self._gains = g
+        self._columns = _slice_gains(g)
 
     def initial_state(self, batch: int) -> FormationState:
         r = len(self.formation.offsets_x)
         return FormationState(LeaderState.initial((batch, 1)), FollowerState.initial((batch, r - 1)))
 
-    def step(self, now_s, x, y, th, ref_x, ref_y, v_prev, state: FormationState, dt_s: float, ref_curvature=None):
+    def step(self, now_s, x, y, th, ref_x, ref_y, v_prev, state: FormationState, dt_s: float, ref_curvature=None,
+             v_lead=None):
+        """One control step of B formations: poses and v_prev (B, R), reference point (B,),
+        ``ref_curvature`` (B,) or None (straight), ``v_lead`` the leader's speed per formation
+        (B,) or (B, 1), default the formation's v_d (a speed governor passes its own; the
+        followers keep the full v_d authority of their fuzzy speed correction).
+        Returns limited (v, omega) of shape (B, R) and the new state."""
         f = self.formation
         act = f.actuator
-        g = self.gains
-        lg = _slice_gains(g)
-        delta1, ls = leader_step(x[:, :1], y[:, :1], th[:, :1], ref_x[:, None], ref_y[:, None], state.leader,
-                                 lg, self.leader_engine, self._lev,
-                                 0.0 if ref_curvature is None else ref_curvature[:, None], act.wheelbase)
-        v1 = np.full_like(delta1, f.v_d)
+        g = self._columns
+        b = x.shape[0]
+        x1, y1, th1 = x[:, :1], y[:, :1], th[:, :1]
+        delta1, ls = leader_step(x1, y1, th1, ref_x[:, None], ref_y[:, None], state.leader, g, self.leader_fuzzy,
+                                 None if ref_curvature is None else ref_curvature[:, None], act.wheelbase)
+        if v_lead is None:
+            v1 = np.full((b, 1), f.v_d)
+        else:
+            v1 = np.broadcast_to(np.reshape(np.asarray(v_lead, dtype=float), (-1, 1)), (b, 1))
         w1 = act.turn_rate(v1, delta1)
         v1, w1 = act.limit(v1, w1, v_prev[:, :1], dt_s)
         if x.shape[1] == 1:
             return v1, w1, FormationState(ls, state.follower)
         v2, delta2, wff, fs = follower_step(
-            (x[:, :1], y[:, :1], th[:, :1]), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]),
-            (f.offsets_x[None, 1:], f.offsets_y[None, 1:]), state.follower, lg, self.follower_engine, f.v_d,
-            self._fev, self.rejoin,
+            (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), (f.offsets_x[None, 1:], f.offsets_y[None, 1:]),
+            state.follower, g, self.follower_odd, f.v_d, self.rejoin,
         )
         w2 = wff + act.turn_rate(np.clip(v2, act.min_speed, act.max_speed), delta2)
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)
@@ -89,7 +168,7 @@ def _slice_gains(g: Gains) -> Gains:
     vals = {}
     for k, v in g.__dict__.items():
         v = np.asarray(v, dtype=float)
-        vals[k] = v.reshape(-1, 1) if v.ndim == 1 else v
+        vals[k] = np.ascontiguousarray(v.reshape(-1, 1)) if v.ndim == 1 else v
     return Gains(**vals)
 
 
@@ -115,11 +194,15 @@ class BaselineFormationController:
     def initial_state(self, batch: int):
         return None
 
-    def step(self, now_s, x, y, th, ref_x, ref_y, v_prev, state, dt_s: float, ref_curvature=None):
+    def step(self, now_s, x, y, th, ref_x, ref_y, v_prev, state, dt_s: float, ref_curvature=None, v_lead=None):
+        """The same interface as FuzzyFormationController.step (ref_curvature unused)."""
         f, p, act = self.formation, self.params, self.formation.actuator
         alpha = heading_error(x[:, :1], y[:, :1], th[:, :1], ref_x[:, None], ref_y[:, None])
         ld = np.maximum(np.hypot(ref_x[:, None] - x[:, :1], ref_y[:, None] - y[:, :1]), p.min_lookahead)
-        v1 = np.full_like(alpha, f.v_d)
+        if v_lead is None:
+            v1 = np.full_like(alpha, f.v_d)
+        else:
+            v1 = np.broadcast_to(np.reshape(np.asarray(v_lead, dtype=float), (-1, 1)), alpha.shape)
         w1 = 2.0 * v1 * np.sin(alpha) / ld
         v1, w1 = act.limit(v1, w1, v_prev[:, :1], dt_s)
         if x.shape[1] == 1:
@@ -142,5 +225,5 @@ class BaselineFormationController:
 
 __all__ = [
     "Formation", "FuzzyFormationController", "BaselineFormationController", "BaselineParams",
-    "formation_errors",
+    "formation_errors", "fuzzy_function", "odd_function",
 ]

@@ -365,64 +365,91 @@ class SurfaceTable:
     Built by sampling the exact engine on a regular grid of ``points`` per
     input axis over [-1, 1]. Its maximum error against the exact engine is
     measured by :meth:`max_error` (see bench/fuzzy_engine.py for the number).
+    :meth:`odd_part` gives the table of (F(in) - F(-in)) / 2, built once.
     """
 
     def __init__(self, engine: MamdaniEngine, points: int = 361):
-        self.engine = engine
         rb = engine.rulebase
-        self.names = rb.input_names
-        self.points = points
-        axes = [np.linspace(-1.0, 1.0, points)] * len(self.names)
+        names = rb.input_names
+        axes = [np.linspace(-1.0, 1.0, points)] * len(names)
         mesh = np.meshgrid(*axes, indexing="ij")
-        flat = {n: m.ravel() for n, m in zip(self.names, mesh)}
-        total = points ** len(self.names)
+        flat = {n: m.ravel() for n, m in zip(names, mesh)}
+        total = points ** len(names)
         res = {k: np.empty(total) for k in rb.output_names}
         for s in range(0, total, 8192):  # chunks keep the working set in cache
             part = engine.evaluate({n: v[s : s + 8192] for n, v in flat.items()})
             for k, v in part.items():
                 res[k][s : s + 8192] = v
-        shape = (points,) * len(self.names)
-        self.tables = {k: v.reshape(shape) for k, v in res.items()}
+        shape = (points,) * len(names)
+        self._init(engine, points, {k: v.reshape(shape) for k, v in res.items()}, odd=False)
+
+    def _init(self, engine: MamdaniEngine, points: int, tables: dict, odd: bool) -> None:
+        self.engine = engine
+        self.names = engine.rulebase.input_names
+        self.points = points
+        self.odd = odd  # True: the table holds (F(in) - F(-in)) / 2 of the engine's F
+        self.tables = tables
         self._step = 2.0 / (points - 1)
         # Flattened tables for fast gather.
-        self._flat = {k: v.ravel() for k, v in self.tables.items()}
-        self._strides = np.array([points ** (len(self.names) - 1 - i) for i in range(len(self.names))])
+        self._flat = [v.ravel() for v in tables.values()]
+        self._outputs = tuple(tables)
+        self._strides = [points ** (len(self.names) - 1 - i) for i in range(len(self.names))]
+
+    def odd_part(self) -> "SurfaceTable":
+        """The table of G(in) = (F(in) - F(-in)) / 2, from this one's nodes (G = (T - T mirrored) / 2).
+
+        Interpolating G once equals interpolating F at in and at -in and halving
+        the difference, up to rounding: multilinear interpolation is linear in the
+        node values and the grid is symmetric about 0."""
+        flip = (slice(None, None, -1),) * len(self.names)
+        odd = object.__new__(SurfaceTable)
+        odd._init(self.engine, self.points, {k: 0.5 * (t - t[flip]) for k, t in self.tables.items()}, odd=True)
+        return odd
 
     def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
-        # Speed: the corner weights and gather indices are built once per call
-        # and shared by all outputs (the same products, in the same order, as
-        # prod over axes of frac / 1 - frac; results are bit-identical).
-        idx = []
-        frac = []
-        for n in self.names:
-            x = np.asarray(inputs[n], dtype=float)
-            if not np.isfinite(x).all():
-                raise NonFiniteInputError(f"fuzzy input {n!r} is not finite")
-            u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
-            i = np.minimum(u.astype(np.intp), self.points - 2)
-            idx.append(i)
-            frac.append(u - i)
-        base = 0
-        for i, s in zip(idx, self._strides):
-            base = base + i * s
+        return dict(zip(self._outputs, self.interpolate(*(inputs[n] for n in self.names))))
+
+    def interpolate(self, *xs) -> list[np.ndarray]:
+        """The outputs (in the rule base's output order) at inputs given in its input order;
+        the inputs are arrays of one common shape (or broadcastable), and so are the outputs."""
+        # Speed: all axes in one array; the corner weights and gather indices are
+        # built once per call and shared by all outputs (the same products, in the
+        # same order, as prod over axes of frac / 1 - frac).
+        arrays = [np.asarray(x, dtype=float) for x in xs]
+        shape = arrays[0].shape
+        if any(a.shape != shape for a in arrays):
+            arrays = np.broadcast_arrays(*arrays)
+        x = np.stack(arrays)
+        if not np.isfinite(x).all():
+            bad = next(n for n, a in zip(self.names, arrays) if not np.isfinite(a).all())
+            raise NonFiniteInputError(f"fuzzy input {bad!r} is not finite")
+        u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
+        i = np.minimum(u.astype(np.intp), self.points - 2)
+        frac = u - i
+        lo_all = 1.0 - frac
+        base = i[-1]  # stride 1
+        for a in range(len(self.names) - 1):
+            base = base + i[a] * self._strides[a]
         # corners[c] = (weight, offset); bit a of c selects frac[a] (else 1 - frac[a]).
         corners = [(1.0, 0)]
-        for axis in range(len(self.names)):
-            lo, hi = 1.0 - frac[axis], frac[axis]
-            s = int(self._strides[axis])
+        for axis, s in enumerate(self._strides):
+            lo, hi = lo_all[axis], frac[axis]
             corners = [(w * lo, o) for w, o in corners] + [(w * hi, o + s) for w, o in corners]
         gather = [base + o for _, o in corners]
-        out = {}
-        for k, flat in self._flat.items():
+        out = []
+        for flat in self._flat:
             acc = 0.0
             for (w, _), g in zip(corners, gather):
                 acc = acc + w * flat[g]
-            out[k] = acc
+            out.append(acc)
         return out
 
     def max_error(self, n_samples: int = 200_000, rng: np.random.Generator | None = None) -> float:
         rng = rng or np.random.default_rng(0)
         pts = {n: rng.uniform(-1.0, 1.0, n_samples) for n in self.names}
         exact = self.engine.evaluate(pts)
+        if self.odd:
+            neg = self.engine.evaluate({n: -v for n, v in pts.items()})
+            exact = {k: 0.5 * (v - neg[k]) for k, v in exact.items()}
         approx = self.evaluate(pts)
         return float(max(np.max(np.abs(exact[k] - approx[k])) for k in exact))

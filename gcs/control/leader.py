@@ -35,38 +35,47 @@ from .angles import wrap_angle
 from .fuzzy import MamdaniEngine
 
 
+#: The fuzzy surface's inputs and output, in the order :func:`leader_step` passes them.
+LEADER_INPUTS = ("angle_error", "change_of_error")
+LEADER_OUTPUTS = ("actuator_angle",)
+
+
 @dataclass(frozen=True)
 class LeaderState:
     prev_error: np.ndarray
     prev_u: np.ndarray
-    started: np.ndarray  # bool
+    started: bool  # False before the first step (all formations of a batch start together)
 
     @classmethod
     def initial(cls, shape) -> "LeaderState":
-        return cls(np.zeros(shape), np.zeros(shape), np.zeros(shape, dtype=bool))
+        return cls(np.zeros(shape), np.zeros(shape), False)
 
 
-def heading_error(x, y, theta, ref_x, ref_y, ref_curvature=0.0):
+def heading_error(x, y, theta, ref_x, ref_y, ref_curvature=None):
+    """Eq. 2-3 (with the curved-path lean); ``ref_curvature`` None or 0 means a straight path."""
     ex, ey = np.asarray(ref_x) - x, np.asarray(ref_y) - y
     theta_d = np.arctan2(ey, ex)
-    if np.any(ref_curvature):
+    if ref_curvature is not None and np.any(ref_curvature):
         theta_d = theta_d - np.arcsin(np.clip(ref_curvature * np.hypot(ex, ey) / 2.0, -1.0, 1.0))
     return wrap_angle(theta_d - theta)
 
 
-def leader_step(x, y, theta, ref_x, ref_y, state: LeaderState, gains, engine: MamdaniEngine, evaluate=None,
-                ref_curvature=0.0, wheelbase: float = 1.0):
-    """Returns (delta_1 [rad], new_state). ``evaluate`` may be a surface table's."""
+def leader_step(x, y, theta, ref_x, ref_y, state: LeaderState, gains, fuzzy, ref_curvature=None,
+                wheelbase: float = 1.0):
+    """Returns (delta_1 [rad], new_state).
+
+    ``fuzzy(angle_error, change_of_error) -> [u]``: the Table I surface on arrays
+    of the poses' shape (a SurfaceTable's interpolate, or the exact engine through
+    gcs.control.formation.fuzzy_function). ``gains``: floats or (B, 1) columns;
+    ``ref_curvature`` None (straight path) or broadcastable to the poses."""
     e = heading_error(x, y, theta, ref_x, ref_y, ref_curvature)
-    de = np.where(state.started, wrap_angle(e - state.prev_error), 0.0)
-    shape = e.shape
-    ev = evaluate or engine.evaluate
-    u = ev(
-        {
-            "angle_error": (gains.K_e * e).ravel(),
-            "change_of_error": (gains.K_de * de).ravel(),
-        }
-    )["actuator_angle"].reshape(shape)
-    du = np.where(state.started, u - state.prev_u, 0.0)
-    delta = gains.K_delta * u + gains.K_ddelta * du + np.arctan(wheelbase * np.asarray(ref_curvature))
-    return delta, LeaderState(e, u, np.ones(shape, dtype=bool))
+    if state.started:
+        de = wrap_angle(e - state.prev_error)
+        (u,) = fuzzy(gains.K_e * e, gains.K_de * de)
+        delta = gains.K_delta * u + gains.K_ddelta * (u - state.prev_u)
+    else:  # first step: no change of error yet
+        (u,) = fuzzy(gains.K_e * e, gains.K_de * np.zeros_like(e))
+        delta = gains.K_delta * u
+    if ref_curvature is not None:
+        delta = delta + np.arctan(wheelbase * np.asarray(ref_curvature))
+    return delta, LeaderState(e, u, True)

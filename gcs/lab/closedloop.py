@@ -21,12 +21,23 @@ def vehicle_limits(sc: Scenario) -> VehicleLimits:
                          max_accel=a.max_accel)
 
 
+def references(sc: Scenario, s0: np.ndarray, n_steps: int):
+    """Reference points of every step, computed before the loop (they do not depend on the state):
+    rx, ry (n_steps + 1, B) and the path curvature there, None on a straight path."""
+    t = np.arange(n_steps + 1)[:, None] * sc.dt_s
+    s_ref = s0[None, :] + sc.v_d * t
+    rx, ry = sc.path.point(s_ref)
+    kappa = sc.path.curvature(s_ref)
+    return rx, ry, (kappa if np.any(kappa) else None)
+
+
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
         record: bool = True) -> Trajectory:
     """Simulate ``controller`` on scenario ``sc``.
 
     start: optional (x, y, th) arrays of shape (B, R) (default: the scenario's
-    start poses for every formation). Returns the full trajectory.
+    start poses for every formation). Returns the full trajectory (only the
+    last step with record=False).
     """
     dt = sc.dt_s
     n = int(round((duration_s or sc.duration_s) / dt))
@@ -43,20 +54,18 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     state = controller.initial_state(batch)
     v_prev = np.zeros((batch, r))
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
+    rx, ry, kappa = references(sc, s0, n)
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
-    refs = np.empty((T, 2, batch))
+    ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))
     for k in range(n + 1):
-        t = k * dt
-        s_ref = s0 + sc.v_d * t
-        rx, ry = sc.path.point(s_ref)
-        v, w, state = controller.step(t, x, y, th, rx, ry, v_prev, state, dt, sc.path.curvature(s_ref))
+        v, w, state = controller.step(k * dt, x, y, th, rx[k], ry[k], v_prev, state, dt,
+                                      None if kappa is None else kappa[k])
         v, w = limit_command(v, w, v_prev, lim, dt)
         i = k if record else 0
-        out["x"][i], out["y"][i], out["th"][i], out["v"][i], out["w"][i] = x, y, th, v, w
-        refs[i, 0], refs[i, 1] = rx, ry
+        ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
         if k < n:
             x, y, th = unicycle_step(x, y, th, v, w, dt)
             v_prev = v
-    return Trajectory(np.arange(T) * dt, out["x"], out["y"], out["th"], out["v"], out["w"], refs[:, 0], refs[:, 1],
-                      tuple(sc.names))
+    refs_x, refs_y = (rx, ry) if record else (rx[-1:], ry[-1:])
+    return Trajectory(np.arange(T) * dt, ox, oy, oth, ov, ow, refs_x, refs_y, tuple(sc.names))

@@ -54,9 +54,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gcs.control.avoidance import AvoidanceParams, build_field, repulsion_components
-from gcs.control.follower import RejoinParams, follower_step
-from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
-from gcs.control.leader import leader_step
+from gcs.control.follower import RejoinParams
+from gcs.control.formation import FuzzyFormationController
 from gcs.control.gains import DEFAULT_GAINS
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
 from gcs.scenario import Scenario, ScenarioError
@@ -537,29 +536,6 @@ class ExploreLoop:
         sy = self.y[:, :1] + sn * ox + c * oy
         return np.hypot(self.x - sx, self.y - sy)
 
-    def _governed_step(self, rx, ry, v_lead):
-        """FuzzyFormationController.step with the leader at speed v_lead (B,) instead of v_d.
-
-        The followers get the leader's actual command as feed-forward and keep the full v_d
-        authority of their fuzzy speed correction (scaling v_d itself would weaken it at low speed)."""
-        c = self.ctrl
-        f, act, st = c.formation, c.formation.actuator, self.state
-        lg = _slice_gains(c.gains)
-        x, y, th = self.x, self.y, self.th
-        delta1, ls = leader_step(x[:, :1], y[:, :1], th[:, :1], rx[:, None], ry[:, None], st.leader, lg,
-                                 c.leader_engine, c._lev, 0.0, act.wheelbase)
-        v1 = np.broadcast_to(np.asarray(v_lead, dtype=float)[:, None], delta1.shape).copy()
-        w1 = act.turn_rate(v1, delta1)
-        v1, w1 = act.limit(v1, w1, self.v[:, :1], self.dt)
-        v2, delta2, wff, fs = follower_step(
-            (x[:, :1], y[:, :1], th[:, :1]), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]),
-            (f.offsets_x[None, 1:], f.offsets_y[None, 1:]), st.follower, lg, c.follower_engine, f.v_d,
-            c._fev, c.rejoin)
-        w2 = wff + act.turn_rate(np.clip(v2, act.min_speed, act.max_speed), delta2)
-        v2, w2 = act.limit(v2, w2, self.v[:, 1:], self.dt)
-        return (np.concatenate([v1, v2], axis=1), np.concatenate([w1, w2], axis=1),
-                FormationState(ls, fs))
-
     def _speed_scale(self, ranges) -> np.ndarray:
         """Speed governor: v_d share per world (B,) from obstacles (map + live fan), turns and slot errors."""
         cfg = self.cfg
@@ -733,9 +709,9 @@ class ExploreLoop:
         rx, ry = ref[:, 0] + self.origin[:, 0], ref[:, 1] + self.origin[:, 1]
         if self.governed:
             self.v_scale = self._speed_scale(ranges)
-            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
-        else:
-            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
+        # the one formation step, the leader at the governed speed (v_scale stays 1 when ungoverned)
+        v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt,
+                                          v_lead=self._formation0.v_d * self.v_scale)
         # avoidance, per tile (own map field and border)
         rep = np.zeros((B, R, 2))
         hard = np.zeros((B, R))

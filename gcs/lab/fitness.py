@@ -132,24 +132,15 @@ def _gain_rows(gains: Gains) -> np.ndarray:
     return np.stack([np.atleast_1d(np.asarray(getattr(gains, k), float)) for k in GAIN_NAMES], axis=1)
 
 
-def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controller=None, kernel=None):
-    """Simulate every case with every gain set (gains: (P,) arrays or floats) in one batch.
-
-    With ``kernel`` (a :class:`gcs.lab.kernel.FusedKernel`) the fused loop
-    is used, otherwise :func:`gcs.lab.closedloop.run` with a FuzzyFormationController
-    (``controller`` is reused as a template if given, so its surface tables are
-    not rebuilt). Returns (traj, scenario, P): B = S*P rows (row = s*P + p)."""
+def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controller=None):
+    """Simulate every case with every gain set (gains: (P,) arrays or floats) in one batch:
+    one :func:`gcs.lab.closedloop.run` of a FuzzyFormationController (``controller`` is
+    reused as a template if given, so its surface tables are not rebuilt).
+    Returns (traj, scenario, P): B = S*P rows (row = s*P + p)."""
     vec = _gain_rows(gains)
     p = vec.shape[0]
     rows_g = np.tile(vec, (len(cases.cases), 1))
     sc, start = batch_scenario(cases, p)
-    if kernel is not None:
-        from types import SimpleNamespace
-
-        from gcs.lab.closedloop import vehicle_limits
-
-        t, x, y, th = kernel.run(sc, rows_g, start, cases.duration_s, vehicle_limits(sc))
-        return SimpleNamespace(t=t, x=x, y=y, th=th), sc, p
     rowg = Gains.from_vector(rows_g)
     if controller is None:
         controller = FuzzyFormationController(sc.formation(), rowg, surface=surface)
@@ -160,7 +151,8 @@ def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controlle
 
 
 def _with_gains(controller, gains):
-    """A copy of a FuzzyFormationController with other gains (its engines/tables are reused)."""
+    """A copy of a FuzzyFormationController with other gains (its engines/tables are reused;
+    the gains are sliced to columns once, when set)."""
     import copy
 
     c = copy.copy(controller)
@@ -185,10 +177,9 @@ def check_criterion(criterion: str) -> None:
         raise ValueError(f"unknown criterion {criterion!r} (choose from {', '.join(CRITERIA)})")
 
 
-def batch_objective(cases: CaseSet, solutions, criterion: str, surface: bool = True, controller=None,
-                    kernel=None) -> np.ndarray:
+def batch_objective(cases: CaseSet, solutions, criterion: str, surface: bool = True, controller=None) -> np.ndarray:
     """Mean criterion J over the cases for each solution row: (P,). Lower is better."""
-    traj, sc, p = simulate_cases(cases, gains_matrix(solutions), surface, controller, kernel)
+    traj, sc, p = simulate_cases(cases, gains_matrix(solutions), surface, controller)
     j = criteria_from_traj(traj, sc, criterion)["J"].reshape(len(cases.cases), p)
     j = np.where(np.isfinite(j), j, np.inf)
     return j.mean(axis=0)

@@ -106,7 +106,6 @@ def run_command(args) -> int:
     from gcs.tuning import report
     from gcs.lab.fitness import batch_objective
     from gcs.tuning.ga import tune
-    from gcs.lab.kernel import FusedKernel
     from gcs.tuning.sets import training_cases
 
     t0 = time.perf_counter()
@@ -129,10 +128,10 @@ def run_command(args) -> int:
             else:
                 bar.refresh()
 
-    kernel = FusedKernel(_template(cases))
+    template = _template(cases)
     try:
         res = tune(cases, total, args.population, args.criterion, args.seed,
-                   snapshot_at=set(compare) | {args.generations}, on_generation=progress, kernel=kernel)
+                   snapshot_at=set(compare) | {args.generations}, on_generation=progress, controller=template)
     finally:
         if bar is not None:
             bar.close()
@@ -152,7 +151,7 @@ def run_command(args) -> int:
     out.write_text(dump_gains(gains, meta))
     # The paper's three columns on the same training cases (one batched run).
     paper = dict(zip((30, 50, 80), batch_objective(
-        cases, [TABLE_III[g].as_vector() for g in (30, 50, 80)], args.criterion, kernel=kernel).tolist()))
+        cases, [TABLE_III[g].as_vector() for g in (30, 50, 80)], args.criterion, controller=template).tolist()))
     fig_path = out.with_name(out.stem + "_convergence.png")
     report.convergence_figure(res.history_J, fig_path, args.criterion, marks=compare,
                               reference=("paper Table III, 50 gen.", paper[50]))
@@ -175,7 +174,7 @@ def run_command(args) -> int:
 def _template(cases):
     from gcs.control.formation import FuzzyFormationController
 
-    return FuzzyFormationController(cases.cases[0].scenario.formation())
+    return FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True)
 
 
 def main(argv=None) -> int:

@@ -27,7 +27,6 @@ import numpy as np
 from gcs.control.formation import FuzzyFormationController
 from gcs.control.gains import GAIN_NAMES, TABLE_III, Gains
 from gcs.lab.fitness import CaseSet, batch_objective, bounds_arrays, check_criterion
-from gcs.lab.kernel import FusedKernel
 
 
 @dataclass
@@ -51,26 +50,28 @@ def initial_population(rng: np.random.Generator, size: int) -> np.ndarray:
 
 def tune(cases: CaseSet, generations: int, population: int, criterion: str, seed: int,
          snapshot_at=(), on_generation: Callable[[int, float], None] | None = None,
-         should_stop: Callable[[], bool] | None = None, kernel: FusedKernel | None = None) -> GAResult:
+         should_stop: Callable[[], bool] | None = None,
+         controller: FuzzyFormationController | None = None) -> GAResult:
     """Run the GA. ``on_generation(gen, best_J)`` is called after every generation;
     when ``should_stop()`` turns true the run stops after the current
     generation, and on KeyboardInterrupt (Ctrl-C) it stops at once; either way
-    the best gains found so far are returned (interrupted=True)."""
+    the best gains found so far are returned (interrupted=True). ``controller``: a
+    FuzzyFormationController template (surface tables) to reuse, else one is built."""
     import pygad
 
     check_criterion(criterion)
     if generations < 1 or population < 2:
         raise ValueError("need generations >= 1 and population >= 2")
     lo, hi = bounds_arrays()
-    # The controller only supplies rule bases, formation and rejoin settings; the
-    # fused kernel (surface tables, one batched loop) does the simulation.
-    if kernel is None:
-        kernel = FusedKernel(FuzzyFormationController(cases.cases[0].scenario.formation()))
+    # One template (rule bases, surface tables, formation, rejoin) for every generation;
+    # each generation is one batched gcs.lab.closedloop.run of it with the population's gains.
+    if controller is None:
+        controller = FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True)
     best = {"J": np.inf, "sol": None, "evals": 0}
 
     def fitness(ga, solutions, idx):
         sol = np.atleast_2d(solutions)
-        j = batch_objective(cases, sol, criterion, kernel=kernel)
+        j = batch_objective(cases, sol, criterion, controller=controller)
         best["evals"] += len(j)
         k = int(np.argmin(j))
         if j[k] < best["J"]:

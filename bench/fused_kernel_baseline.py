@@ -1,21 +1,18 @@
-"""A fused closed-loop kernel for the GA's fitness: the same controller, fewer numpy calls.
+"""Timing baseline for bench/tuning.py only: the fused GA kernel as it was before the one formation step.
 
-:func:`gcs.lab.closedloop.run` with :class:`gcs.control.formation.FuzzyFormationController`
-(surface tables) is the reference: this kernel computes the same thing step
-for step (leader eq. 2-5, follower eq. 7-9 with feed-forward and the rejoin
-supervisor, the actuator limits, then the vehicle limits and the unicycle
-step of sim.kinematics), with three changes that only affect speed:
+This is a frozen copy of gcs/tuning/kernel.py (later gcs/lab/kernel.py), deleted from the
+package by issue 8 ("one formation step"): the GA now runs gcs.lab.closedloop.run with
+gcs.control.formation.FuzzyFormationController, whose one step took over the kernel's
+tricks (references precomputed, the odd-part table, gains sliced once). It is kept here
+so that bench/tuning.py can time the one step against the kernel in the same run (the
+machine is shared, so seconds from another run are not comparable). It is not part of
+gcs, nothing imports it but the bench, and it is not kept in step with the controller:
+if the controller's behaviour changes, only its agreement check in the bench moves.
 
-* the reference points of every step are computed before the loop (they do
-  not depend on the state);
-* the follower's odd part u(in) = (F(in) - F(-in)) / 2 is read from a
-  precomputed odd table G = (T - T mirrored) / 2 instead of interpolating the
-  table twice (the same value up to rounding: trilinear interpolation is
-  linear and the grid is symmetric);
-* no per-step dataclasses, wrappers or ``np.where(started, ...)`` after step 0.
-
-Results agree with the reference to rounding (tests/test_tuning.py checks
-the criterion against gcs.lab.closedloop.run to 1e-9 relative).
+What it computes, step for step: leader eq. 2-5, follower eq. 7-9 with feed-forward and
+the rejoin supervisor, the actuator limits, then the vehicle limits and the unicycle step
+of sim.kinematics, with the reference points of every step computed before the loop, the
+follower's odd part read from G = (T - T mirrored) / 2 and no per-step dataclasses.
 """
 
 from __future__ import annotations
@@ -61,7 +58,8 @@ class _Table:
 
 
 class FusedKernel:
-    """Built once from a FuzzyFormationController (its rule bases, formation, rejoin)."""
+    """Built once from a FuzzyFormationController (its rule bases, formation, rejoin).
+    Its ``run`` is one ~110-line loop, as it was; frozen, so not split."""
 
     def __init__(self, controller, leader_points: int = 361, follower_points: int = 61):
         c = controller
