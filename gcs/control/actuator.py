@@ -35,14 +35,18 @@ class ActuatorModel:
         if self.max_speed < self.min_speed:
             raise ValueError("actuator max_speed < min_speed")
 
+    # np.minimum(np.maximum(x, lo), hi) is np.clip(x, lo, hi) (lo <= hi), at half its cost per call:
+    # these run every control step of every formation (the GA's inner loop).
+
     def turn_rate(self, v, delta):
-        d = np.clip(delta, -self.max_steer_rad, self.max_steer_rad)
+        d = np.minimum(np.maximum(delta, -self.max_steer_rad), self.max_steer_rad)
         return np.asarray(v) * np.tan(d) / self.wheelbase
 
     def limit(self, v_cmd, omega_cmd, v_prev, dt_s: float):
         """Clip (v, omega) to the limits; returns new arrays."""
-        v = np.clip(v_cmd, self.min_speed, self.max_speed)
+        v = np.minimum(np.maximum(v_cmd, self.min_speed), self.max_speed)
         dv = self.max_accel * dt_s
-        v = np.clip(v, np.asarray(v_prev) - dv, np.asarray(v_prev) + dv)
-        omega = np.clip(omega_cmd, -self.max_turn_rate, self.max_turn_rate)
+        v_prev = np.asarray(v_prev)
+        v = np.minimum(np.maximum(v, v_prev - dv), v_prev + dv)
+        omega = np.minimum(np.maximum(omega_cmd, -self.max_turn_rate), self.max_turn_rate)
         return v, omega

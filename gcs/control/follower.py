@@ -93,12 +93,14 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the odd part (F(in) - F(-in)) / 2 of
     the Table II surface (a SurfaceTable.odd_part()'s interpolate, or
     gcs.control.formation.odd_function of the exact engine).
-    Returns (v_2, delta_2, omega_ff, new_state)."""
+    Returns (v_2, delta_2, omega_ff, new_state); omega_ff may be the leader's (B, 1) column."""
     x1, y1, th1 = leader_pose
     v1, w1 = leader_cmd
     x2, y2, th2 = pose
     dx, dy = offsets
-    ex, ey = formation_errors(x1, y1, th1, x2, y2, dx, dy)
+    c, sn = np.cos(th1), np.sin(th1)  # once, for eq. 8 and the rejoin supervisor
+    rel_x, rel_y = x2 - x1, y2 - y1
+    ex, ey = rel_x * c + rel_y * sn - dx, -rel_x * sn + rel_y * c - dy  # formation_errors, eq. 8
     v_ff, dth = feed_forward(v1, w1, dx, dy)
     th_ref = th1 + dth
     the = wrap_angle(th_ref - th2)
@@ -112,31 +114,30 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
         u_d, u_v = odd_fuzzy(gains.K_Ex * ex, gains.K_Ey * ey, gains.K_e * the)
         delta = gains.K_delta * u_d
         v2 = v_ff + v_d * (gains.K_v * u_v)
-    w_out = np.broadcast_to(w1, shape)
     rejoining = state.rejoining
+    w_out = w1  # omega_ff: the leader's turn rate, broadcastable to the followers' shape
     if rejoin is not None:
-        v2, delta, w_out, rejoining = _rejoin(rejoin, (th1, th2, th_ref, the), (ex, ey), v_ff, v_d, state.rejoining,
-                                              (v2, delta, w_out))
+        v2, delta, w_out, rejoining = _rejoin(rejoin, (c, sn, th2, th_ref, the), (ex, ey), v_ff, v_d,
+                                              state.rejoining, (v2, delta, w_out))
     return v2, delta, w_out, FollowerState(ex, ey, u_d, u_v, True, rejoining)
 
 
 def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_cmd):
     """Rejoin supervisor (hysteresis): far from the slot or badly misaligned, steer
     along the line of sight to the slot; near it, the fuzzy law's (v2, delta, omega)."""
-    th1, th2, th_ref, the = angles
+    c, sn, th2, th_ref, the = angles  # c, sn: cos and sin of the leader's heading
     ex, ey = errors
     v2, delta, w_out = fuzzy_cmd
-    c, sn = np.cos(th1), np.sin(th1)
     wx, wy = -(ex * c - ey * sn), -(ex * sn + ey * c)  # world vector follower -> slot
     d = np.hypot(wx, wy)
-    pull = v_d * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
-    ax = v_ff * np.cos(th_ref) + pull * wx
-    ay = v_ff * np.sin(th_ref) + pull * wy
-    herr = wrap_angle(np.arctan2(ay, ax) - th2)
     abs_the = np.abs(the)
     enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)
     leave = (d < p.radius_in) & (abs_the < p.heading_in_rad)
     rejoining = np.where(was_rejoining, ~leave, enter)
+    pull = v_d * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
+    ax = v_ff * np.cos(th_ref) + pull * wx
+    ay = v_ff * np.sin(th_ref) + pull * wy
+    herr = wrap_angle(np.arctan2(ay, ax) - th2)
     v_rj = np.hypot(ax, ay) * np.maximum(np.cos(herr), 0.1)
     return (np.where(rejoining, v_rj, v2), np.where(rejoining, 0.0, delta),
             np.where(rejoining, w_out + p.heading_gain * herr, w_out), rejoining)

@@ -158,7 +158,7 @@ class FuzzyFormationController:
             (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), (f.offsets_x[None, 1:], f.offsets_y[None, 1:]),
             state.follower, g, self.follower_odd, f.v_d, self.rejoin,
         )
-        w2 = wff + act.turn_rate(np.clip(v2, act.min_speed, act.max_speed), delta2)
+        w2 = wff + act.turn_rate(np.minimum(np.maximum(v2, act.min_speed), act.max_speed), delta2)  # == np.clip
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)
         return np.concatenate([v1, v2], axis=1), np.concatenate([w1, w2], axis=1), FormationState(ls, fs)
 

@@ -25,6 +25,7 @@ All evaluation takes arrays of shape (N,) and returns arrays of shape (N,).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from itertools import product
 from pathlib import Path
@@ -420,9 +421,10 @@ class SurfaceTable:
         if any(a.shape != shape for a in arrays):
             arrays = np.broadcast_arrays(*arrays)
         x = np.stack(arrays)
-        if not np.isfinite(x).all():
-            bad = next(n for n, a in zip(self.names, arrays) if not np.isfinite(a).all())
-            raise NonFiniteInputError(f"fuzzy input {bad!r} is not finite")
+        if not math.isfinite(x.sum()):  # one reduction; a NaN or an infinity makes the sum non-finite
+            bad = next((n for n, a in zip(self.names, arrays) if not np.isfinite(a).all()), None)
+            if bad is not None:  # (else only the sum overflowed: huge but finite inputs, clipped below)
+                raise NonFiniteInputError(f"fuzzy input {bad!r} is not finite")
         u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
         i = np.minimum(u.astype(np.intp), self.points - 2)
         frac = u - i
@@ -431,9 +433,9 @@ class SurfaceTable:
         for a in range(len(self.names) - 1):
             base = base + i[a] * self._strides[a]
         # corners[c] = (weight, offset); bit a of c selects frac[a] (else 1 - frac[a]).
-        corners = [(1.0, 0)]
-        for axis, s in enumerate(self._strides):
-            lo, hi = lo_all[axis], frac[axis]
+        corners = [(lo_all[0], 0), (frac[0], self._strides[0])]
+        for axis in range(1, len(self.names)):
+            lo, hi, s = lo_all[axis], frac[axis], self._strides[axis]
             corners = [(w * lo, o) for w, o in corners] + [(w * hi, o + s) for w, o in corners]
         gather = [base + o for _, o in corners]
         out = []

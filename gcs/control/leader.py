@@ -52,11 +52,12 @@ class LeaderState:
 
 
 def heading_error(x, y, theta, ref_x, ref_y, ref_curvature=None):
-    """Eq. 2-3 (with the curved-path lean); ``ref_curvature`` None or 0 means a straight path."""
+    """Eq. 2-3 (with the curved-path lean); ``ref_curvature`` None means a straight path
+    (zeros give the same result, with a few more operations)."""
     ex, ey = np.asarray(ref_x) - x, np.asarray(ref_y) - y
     theta_d = np.arctan2(ey, ex)
-    if ref_curvature is not None and np.any(ref_curvature):
-        theta_d = theta_d - np.arcsin(np.clip(ref_curvature * np.hypot(ex, ey) / 2.0, -1.0, 1.0))
+    if ref_curvature is not None:
+        theta_d = theta_d - np.arcsin(np.minimum(np.maximum(ref_curvature * np.hypot(ex, ey) / 2.0, -1.0), 1.0))
     return wrap_angle(theta_d - theta)
 
 
