@@ -21,8 +21,10 @@ A third compares, on that training set (6 cases x population 20 by default),
 GA seconds per generation of the batched closedloop.run with the one formation
 step and of the fused kernel the GA used before it (gone from gcs; a frozen
 copy, bench/fused_kernel_baseline.py, is the baseline), on the same surface
-tables, run alternately ``--repeats`` times (best of each kept):
-one_step_over_kernel in the JSON line (target: <= 1). Measured before the one
+tables, run alternately ``--repeats`` times (best of each kept), timed in
+CPU seconds of this process (time.process_time: on the shared 2-core machine,
+with a load average of ~7, wall-clock ratios of the same code moved by +-20 %
+from run to run): one_step_over_kernel in the JSON line (target: <= 1). Measured before the one
 step, on the same workload: the kernel 1.93 s, closedloop.run 3.39 s per
 generation on the loaded shared machine (closedloop_over_kernel 1.76; 0.41 s
 vs 0.64 s on a quiet one).
@@ -39,8 +41,9 @@ import time
 import numpy as np
 
 
-def ga_seconds_per_generation(fitness, batch_size, population, generations, seed):
-    """Run pygad; return (mean seconds per generation after the initial population, best solution)."""
+def ga_seconds_per_generation(fitness, batch_size, population, generations, seed, clock=time.perf_counter):
+    """Run pygad; return (mean seconds per generation after the initial population, best solution).
+    ``clock``: time.perf_counter (wall) or time.process_time (this process's CPU time)."""
     import pygad
 
     from gcs.control.gains import GAIN_NAMES
@@ -55,8 +58,8 @@ def ga_seconds_per_generation(fitness, batch_size, population, generations, seed
         gene_type=float, gene_space=[{"low": float(a), "high": float(b)} for a, b in zip(lo, hi)],
         parent_selection_type="tournament", K_tournament=3, keep_elitism=2, crossover_type="uniform",
         mutation_type="random", mutation_probability=0.15, random_seed=seed, suppress_warnings=True,
-        on_start=lambda ga: stamps.append(time.perf_counter()),
-        on_generation=lambda ga: stamps.append(time.perf_counter()),
+        on_start=lambda ga: stamps.append(clock()),
+        on_generation=lambda ga: stamps.append(clock()),
         on_fitness=None,
     )
     ga.run()
@@ -116,7 +119,7 @@ def compare_one_step_kernel(seed: int, population: int, generations: int, repeat
     best = {k: np.inf for k in paths}
     for _ in range(repeats):
         for name, fit in paths.items():
-            s, _ga = ga_seconds_per_generation(fit, population, population, generations, seed)
+            s, _ga = ga_seconds_per_generation(fit, population, population, generations, seed, time.process_time)
             best[name] = min(best[name], s)
     sol = initial_population_rows(seed, population)
     a, b = batch_objective(full, sol, crit, controller=template), kernel_objective(kernel, full, sol, crit)
@@ -193,8 +196,8 @@ def main(argv=None) -> int:
     cmp, n_cases, agree = compare_one_step_kernel(args.seed, args.compare_population, args.compare_generations,
                                                   args.repeats, crit)
     print(f"training set ({n_cases} cases x population {args.compare_population}, best of {args.repeats}): "
-          f"one step (closedloop.run) {cmp['one_step']:.3f} s/generation, frozen fused kernel "
-          f"{cmp['kernel']:.3f} s/generation; J agreement {agree:.1e} relative")
+          f"one step (closedloop.run) {cmp['one_step']:.3f} CPU s/generation, frozen fused kernel "
+          f"{cmp['kernel']:.3f} CPU s/generation; J agreement {agree:.1e} relative")
     print(json.dumps({"batched_s_per_generation": round(b_s, 5),
                       "naive_s_per_generation": None if n_s is None else round(n_s, 4),
                       "speedup": None if n_s is None else round(n_s / b_s, 1), "steps": args.steps, "population": args.population,

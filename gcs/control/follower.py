@@ -128,7 +128,7 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     c, sn, th2, th_ref, the = angles  # c, sn: cos and sin of the leader's heading
     ex, ey = errors
     v2, delta, w_out = fuzzy_cmd
-    wx, wy = -(ex * c - ey * sn), -(ex * sn + ey * c)  # world vector follower -> slot
+    wx, wy = ey * sn - ex * c, -(ex * sn + ey * c)  # world vector follower -> slot
     d = np.hypot(wx, wy)
     abs_the = np.abs(the)
     enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)

@@ -120,6 +120,15 @@ class FuzzyFormationController:
                 fuzzy_function(self.follower_engine.evaluate, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS))
 
     @property
+    def formation(self) -> Formation:
+        return self._formation
+
+    @formation.setter
+    def formation(self, f: Formation) -> None:
+        self._formation = f
+        self._slots = (f.offsets_x[None, 1:], f.offsets_y[None, 1:])  # the followers' slots, (1, F) each
+
+    @property
     def gains(self) -> Gains:
         return self._gains
 
@@ -155,8 +164,8 @@ class FuzzyFormationController:
         if x.shape[1] == 1:
             return v1, w1, FormationState(ls, state.follower)
         v2, delta2, wff, fs = follower_step(
-            (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), (f.offsets_x[None, 1:], f.offsets_y[None, 1:]),
-            state.follower, g, self.follower_odd, f.v_d, self.rejoin,
+            (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), self._slots, state.follower, g,
+            self.follower_odd, f.v_d, self.rejoin,
         )
         w2 = wff + act.turn_rate(np.minimum(np.maximum(v2, act.min_speed), act.max_speed), delta2)  # == np.clip
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)

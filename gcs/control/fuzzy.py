@@ -393,8 +393,17 @@ class SurfaceTable:
         self._step = 2.0 / (points - 1)
         # Flattened tables for fast gather.
         self._flat = [v.ravel() for v in tables.values()]
+        # Two outputs (the follower's delta2, v2) share one complex table, real + 1j * imag:
+        # one gather, product and sum per corner for both (weight * (a + bj) = wa + wbj exactly).
+        self._pair = self._flat[0] + 1j * self._flat[1] if len(self._flat) == 2 else None
         self._outputs = tuple(tables)
         self._strides = [points ** (len(self.names) - 1 - i) for i in range(len(self.names))]
+        # Corner c of a grid cell: bit a of c selects the upper node on axis a; corner 0 first,
+        # axis 0 fastest (the order in which the weights are multiplied out and summed).
+        d = len(self.names)
+        self._offsets = np.array([sum(s for a, s in enumerate(self._strides) if c >> a & 1) for c in range(2**d)])
+        # where axis a's pair (1 - frac, frac) sits among the d leading corner axes (axis 0 last)
+        self._pair_axes = [(1,) * (d - 1 - a) + (2,) + (1,) * a for a in range(d)]
 
     def odd_part(self) -> "SurfaceTable":
         """The table of G(in) = (F(in) - F(-in)) / 2, from this one's nodes (G = (T - T mirrored) / 2).
@@ -413,14 +422,13 @@ class SurfaceTable:
     def interpolate(self, *xs) -> list[np.ndarray]:
         """The outputs (in the rule base's output order) at inputs given in its input order;
         the inputs are arrays of one common shape (or broadcastable), and so are the outputs."""
-        # Speed: all axes in one array; the corner weights and gather indices are
-        # built once per call and shared by all outputs (the same products, in the
-        # same order, as prod over axes of frac / 1 - frac).
+        # Speed: a fixed number of array operations whatever the dimension: all axes in
+        # one array, the weights and node indices of all 2^d corners at once, one gather
+        # per table (both outputs of a pair in one complex table).
         arrays = [np.asarray(x, dtype=float) for x in xs]
-        shape = arrays[0].shape
-        if any(a.shape != shape for a in arrays):
+        if len({a.shape for a in arrays}) > 1:
             arrays = np.broadcast_arrays(*arrays)
-        x = np.stack(arrays)
+        x = np.array(arrays)  # (d, ...): all axes at once (np.array of a list: cheaper than np.stack)
         if not math.isfinite(x.sum()):  # one reduction; a NaN or an infinity makes the sum non-finite
             bad = next((n for n, a in zip(self.names, arrays) if not np.isfinite(a).all()), None)
             if bad is not None:  # (else only the sum overflowed: huge but finite inputs, clipped below)
@@ -428,23 +436,21 @@ class SurfaceTable:
         u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
         i = np.minimum(u.astype(np.intp), self.points - 2)
         frac = u - i
-        lo_all = 1.0 - frac
+        pairs = np.array([1.0 - frac, frac])  # (2, d, ...): per axis, the lower and upper node weights
         base = i[-1]  # stride 1
         for a in range(len(self.names) - 1):
             base = base + i[a] * self._strides[a]
-        # corners[c] = (weight, offset); bit a of c selects frac[a] (else 1 - frac[a]).
-        corners = [(lo_all[0], 0), (frac[0], self._strides[0])]
-        for axis in range(1, len(self.names)):
-            lo, hi, s = lo_all[axis], frac[axis], self._strides[axis]
-            corners = [(w * lo, o) for w, o in corners] + [(w * hi, o + s) for w, o in corners]
-        gather = [base + o for _, o in corners]
-        out = []
-        for flat in self._flat:
-            acc = 0.0
-            for (w, _), g in zip(corners, gather):
-                acc = acc + w * flat[g]
-            out.append(acc)
-        return out
+        tail = x.shape[1:]
+        # weights of the 2^d corners, (2^d, ...): prod over axes of (1 - frac or frac), axis 0 first
+        weights = pairs[:, 0].reshape(self._pair_axes[0] + tail)
+        for a in range(1, len(self.names)):
+            weights = weights * pairs[:, a].reshape(self._pair_axes[a] + tail)
+        weights = weights.reshape((-1,) + tail)
+        gather = base + self._offsets.reshape((-1,) + (1,) * len(tail))  # (2^d, ...) node indices
+        if self._pair is not None:
+            both = (weights * self._pair[gather]).sum(axis=0)  # sums over corners in corner order
+            return [both.real, both.imag]
+        return [(weights * flat[gather]).sum(axis=0) for flat in self._flat]
 
     def max_error(self, n_samples: int = 200_000, rng: np.random.Generator | None = None) -> float:
         rng = rng or np.random.default_rng(0)
