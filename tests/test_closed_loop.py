@@ -168,3 +168,14 @@ def test_follower_odd_table_equals_the_surface_read_at_plus_and_minus_inputs():
         assert once.shape == (50, 2)
         np.testing.assert_allclose(once, two, rtol=0, atol=1e-14)
     assert np.abs(ctrl.follower_odd(*xs)[0]).max() > 0.1  # not trivially zero
+
+
+def test_rule_base_with_other_variables_is_refused_naming_the_file(tmp_path):
+    from gcs.control.formation import RULES_DIR
+    from gcs.control.fuzzy import RuleFileError
+
+    p = tmp_path / "follower.toml"
+    p.write_text((RULES_DIR / "follower.toml").read_text().replace("Ex2", "Xe2"))
+    sc = load_scenario(SCEN / "paper.toml")
+    with pytest.raises(RuleFileError, match=r"follower\.toml: a follower rule base needs inputs \['Ex2'"):
+        FuzzyFormationController(sc.formation(), follower_rules=p)
