@@ -25,6 +25,7 @@ All evaluation takes arrays of shape (N,) and returns arrays of shape (N,).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from itertools import product
 from pathlib import Path
@@ -366,64 +367,98 @@ class SurfaceTable:
     Built by sampling the exact engine on a regular grid of ``points`` per
     input axis over [-1, 1]. Its maximum error against the exact engine is
     measured by :meth:`max_error` (see bench/fuzzy_engine.py for the number).
+    :meth:`odd_part` gives the table of (F(in) - F(-in)) / 2, built once.
     """
 
     def __init__(self, engine: MamdaniEngine, points: int = 361):
-        self.engine = engine
         rb = engine.rulebase
-        self.names = rb.input_names
-        self.points = points
-        axes = [np.linspace(-1.0, 1.0, points)] * len(self.names)
+        names = rb.input_names
+        axes = [np.linspace(-1.0, 1.0, points)] * len(names)
         mesh = np.meshgrid(*axes, indexing="ij")
-        flat = {n: m.ravel() for n, m in zip(self.names, mesh)}
-        total = points ** len(self.names)
+        flat = {n: m.ravel() for n, m in zip(names, mesh)}
+        total = points ** len(names)
         res = {k: np.empty(total) for k in rb.output_names}
         for s in range(0, total, 8192):  # chunks keep the working set in cache
             part = engine.evaluate({n: v[s : s + 8192] for n, v in flat.items()})
             for k, v in part.items():
                 res[k][s : s + 8192] = v
-        shape = (points,) * len(self.names)
-        self.tables = {k: v.reshape(shape) for k, v in res.items()}
+        shape = (points,) * len(names)
+        self._init(engine, points, {k: v.reshape(shape) for k, v in res.items()}, odd=False)
+
+    def _init(self, engine: MamdaniEngine, points: int, tables: dict, odd: bool) -> None:
+        self.engine = engine
+        self.names = engine.rulebase.input_names
+        self.points = points
+        self.odd = odd  # True: the table holds (F(in) - F(-in)) / 2 of the engine's F
+        self.tables = tables
         self._step = 2.0 / (points - 1)
         # Flattened tables for fast gather.
-        self._flat = {k: v.ravel() for k, v in self.tables.items()}
-        self._strides = np.array([points ** (len(self.names) - 1 - i) for i in range(len(self.names))])
+        self._flat = [v.ravel() for v in tables.values()]
+        # Two outputs (the follower's delta2, v2) share one complex table, real + 1j * imag:
+        # one gather, product and sum per corner for both (weight * (a + bj) = wa + wbj exactly).
+        self._pair = self._flat[0] + 1j * self._flat[1] if len(self._flat) == 2 else None
+        self._outputs = tuple(tables)
+        self._strides = [points ** (len(self.names) - 1 - i) for i in range(len(self.names))]
+        # Corner c of a grid cell: bit a of c selects the upper node on axis a; corner 0 first,
+        # axis 0 fastest (the order in which the weights are multiplied out and summed).
+        d = len(self.names)
+        self._offsets = np.array([sum(s for a, s in enumerate(self._strides) if c >> a & 1) for c in range(2**d)])
+        # where axis a's pair (1 - frac, frac) sits among the d leading corner axes (axis 0 last)
+        self._pair_axes = [(1,) * (d - 1 - a) + (2,) + (1,) * a for a in range(d)]
+
+    def odd_part(self) -> "SurfaceTable":
+        """The table of G(in) = (F(in) - F(-in)) / 2, from this one's nodes (G = (T - T mirrored) / 2).
+
+        Interpolating G once equals interpolating F at in and at -in and halving
+        the difference, up to rounding: multilinear interpolation is linear in the
+        node values and the grid is symmetric about 0."""
+        flip = (slice(None, None, -1),) * len(self.names)
+        odd = object.__new__(SurfaceTable)
+        odd._init(self.engine, self.points, {k: 0.5 * (t - t[flip]) for k, t in self.tables.items()}, odd=True)
+        return odd
 
     def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
-        # Speed: the corner weights and gather indices are built once per call
-        # and shared by all outputs (the same products, in the same order, as
-        # prod over axes of frac / 1 - frac; results are bit-identical).
-        idx = []
-        frac = []
-        for n in self.names:
-            x = np.asarray(inputs[n], dtype=float)
-            if not np.isfinite(x).all():
-                raise NonFiniteInputError(f"fuzzy input {n!r} is not finite")
-            u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
-            i = np.minimum(u.astype(np.intp), self.points - 2)
-            idx.append(i)
-            frac.append(u - i)
-        base = 0
-        for i, s in zip(idx, self._strides):
-            base = base + i * s
-        # corners[c] = (weight, offset); bit a of c selects frac[a] (else 1 - frac[a]).
-        corners = [(1.0, 0)]
-        for axis in range(len(self.names)):
-            lo, hi = 1.0 - frac[axis], frac[axis]
-            s = int(self._strides[axis])
-            corners = [(w * lo, o) for w, o in corners] + [(w * hi, o + s) for w, o in corners]
-        gather = [base + o for _, o in corners]
-        out = {}
-        for k, flat in self._flat.items():
-            acc = 0.0
-            for (w, _), g in zip(corners, gather):
-                acc = acc + w * flat[g]
-            out[k] = acc
-        return out
+        return dict(zip(self._outputs, self.interpolate(*(inputs[n] for n in self.names))))
+
+    def interpolate(self, *xs) -> list[np.ndarray]:
+        """The outputs (in the rule base's output order) at inputs given in its input order;
+        the inputs are arrays of one common shape (or broadcastable), and so are the outputs."""
+        # Speed: a fixed number of array operations whatever the dimension: all axes in
+        # one array, the weights and node indices of all 2^d corners at once, one gather
+        # per table (both outputs of a pair in one complex table).
+        arrays = [np.asarray(x, dtype=float) for x in xs]
+        if len({a.shape for a in arrays}) > 1:
+            arrays = np.broadcast_arrays(*arrays)
+        x = np.array(arrays)  # (d, ...): all axes at once (np.array of a list: cheaper than np.stack)
+        if not math.isfinite(x.sum()):  # one reduction; a NaN or an infinity makes the sum non-finite
+            bad = next((n for n, a in zip(self.names, arrays) if not np.isfinite(a).all()), None)
+            if bad is not None:  # (else only the sum overflowed: huge but finite inputs, clipped below)
+                raise NonFiniteInputError(f"fuzzy input {bad!r} is not finite")
+        u = (np.minimum(np.maximum(x, -1.0), 1.0) + 1.0) / self._step  # == np.clip, cheaper
+        i = np.minimum(u.astype(np.intp), self.points - 2)
+        frac = u - i
+        pairs = np.array([1.0 - frac, frac])  # (2, d, ...): per axis, the lower and upper node weights
+        base = i[-1]  # stride 1
+        for a in range(len(self.names) - 1):
+            base = base + i[a] * self._strides[a]
+        tail = x.shape[1:]
+        # weights of the 2^d corners, (2^d, ...): prod over axes of (1 - frac or frac), axis 0 first
+        weights = pairs[:, 0].reshape(self._pair_axes[0] + tail)
+        for a in range(1, len(self.names)):
+            weights = weights * pairs[:, a].reshape(self._pair_axes[a] + tail)
+        weights = weights.reshape((-1,) + tail)
+        gather = base + self._offsets.reshape((-1,) + (1,) * len(tail))  # (2^d, ...) node indices
+        if self._pair is not None:
+            both = (weights * self._pair[gather]).sum(axis=0)  # sums over corners in corner order
+            return [both.real, both.imag]
+        return [(weights * flat[gather]).sum(axis=0) for flat in self._flat]
 
     def max_error(self, n_samples: int = 200_000, rng: np.random.Generator | None = None) -> float:
         rng = rng or np.random.default_rng(0)
         pts = {n: rng.uniform(-1.0, 1.0, n_samples) for n in self.names}
         exact = self.engine.evaluate(pts)
+        if self.odd:
+            neg = self.engine.evaluate({n: -v for n, v in pts.items()})
+            exact = {k: 0.5 * (v - neg[k]) for k, v in exact.items()}
         approx = self.evaluate(pts)
         return float(max(np.max(np.abs(exact[k] - approx[k])) for k in exact))

@@ -65,13 +65,12 @@ from fleetbase.config import load_table, setting
 from gcs.control.avoidance import AvoidanceParams, blend, build_field, repulsion_components
 from gcs.control.brakes import nearest_obstacle_cells, obstacle_brake_cap, rover_brake_cap
 from gcs.control.detour import DetourParams, local_obstacle_distance, path_blocked, plan_detour
-from gcs.control.follower import RejoinParams, follower_step
-from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
+from gcs.control.follower import RejoinParams
+from gcs.control.formation import FuzzyFormationController
 from gcs.control.gains import DEFAULT_GAINS
 from gcs.control.governor import (GovernorParams, known_obstacle_distance, path_turning, sensed_obstacle_distance,
                                   slot_errors, speed_scale)
 from gcs.control.lawnmower import fillet, formation_swath, lawnmower, sweep_path
-from gcs.control.leader import leader_step
 from gcs.control.polyline import Polyline, points_at, project_each, splice
 from gcs.control.supervisor import (Action, Event, Mode, check_events, escape_end_events, escape_goal_heading,
                                     obstacle_push_share, stall_events, transition)
@@ -518,7 +517,6 @@ class ExploreLoop:
         """(B, R) distance of every rover from its formation slot (0 for the leader)."""
         return slot_errors(self.x, self.y, self.th, *self._off)
 
-
     def _project(self, s_lo, s_hi):
         """Leader's projection on its current path within [s_lo, s_hi] (B,): (s, distance)."""
         return project_each(self.paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1], s_lo, s_hi)
@@ -527,30 +525,6 @@ class ExploreLoop:
         """Leader's projection on its main (mission) path, in a window from where it last was."""
         return project_each(self.main_paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1],
                             self.s_main - 1.0, self.s_main + 3 * self.cfg.lookahead_m + 40.0)
-
-    def _governed_step(self, rx, ry, v_lead):
-        """FuzzyFormationController.step with the leader at speed v_lead (B,) instead of v_d.
-
-        The followers get the leader's actual command as feed-forward and keep the full v_d
-        authority of their fuzzy speed correction (scaling v_d itself would weaken it at low speed)."""
-        c = self.ctrl
-        f, act, st = c.formation, c.formation.actuator, self.state
-        lg = _slice_gains(c.gains)
-        x, y, th = self.x, self.y, self.th
-        delta1, ls = leader_step(x[:, :1], y[:, :1], th[:, :1], rx[:, None], ry[:, None], st.leader, lg,
-                                 c.leader_engine, c._lev, 0.0, act.wheelbase)
-        v1 = np.broadcast_to(np.asarray(v_lead, dtype=float)[:, None], delta1.shape).copy()
-        w1 = act.turn_rate(v1, delta1)
-        v1, w1 = act.limit(v1, w1, self.v[:, :1], self.dt)
-        v2, delta2, wff, fs = follower_step(
-            (x[:, :1], y[:, :1], th[:, :1]), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]),
-            (f.offsets_x[None, 1:], f.offsets_y[None, 1:]), st.follower, lg, c.follower_engine, f.v_d,
-            c._fev, c.rejoin)
-        w2 = wff + act.turn_rate(np.clip(v2, act.min_speed, act.max_speed), delta2)
-        v2, w2 = act.limit(v2, w2, self.v[:, 1:], self.dt)
-        return (np.concatenate([v1, v2], axis=1), np.concatenate([w1, w2], axis=1),
-                FormationState(ls, fs))
-
 
     def _speed_scale(self, ranges, cells) -> np.ndarray:
         """Speed governor inputs (map + live fan, turns ahead, slot errors) -> v_d share per world (B,)."""
@@ -584,7 +558,6 @@ class ExploreLoop:
             for k, (cx, cy) in cells.items():
                 vb = np.minimum(vb, obstacle_brake_cap(self.x, self.y, self.th, cx, cy, stop_m=stop[k], **kw))
         return vb
-
 
     def local_distance(self, b: int, p: DetourParams):
         """Map distance of world b around its leader, as far as a detour with params p can reach."""
@@ -622,7 +595,6 @@ class ExploreLoop:
         for c in changes:
             self.tiles.mark_dirty(c)
         return r_map.reshape(self.B, self.R, -1), changes
-
 
     def _repulsion(self, ranges, mode):
         """Avoidance per tile (own map field and border): repulsion (B, R, 2) capped, and the size of its
@@ -672,9 +644,9 @@ class ExploreLoop:
         cells = self._nearest_cells() if (self.cfg.obstacle_brake or self.governor.slow_speed_m_s > 0) else {}
         if self.governed:
             self.v_scale = self._speed_scale(ranges, cells)
-            v, w, self.state = self._governed_step(rx, ry, self._formation0.v_d * self.v_scale)
-        else:
-            v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt)
+        # the one formation step, the leader at the governed speed (v_scale stays 1 when ungoverned)
+        v, w, self.state = self.ctrl.step(self.t, self.x, self.y, self.th, rx, ry, self.v, self.state, self.dt,
+                                          v_lead=self._formation0.v_d * self.v_scale)
         rep, hard = self._repulsion(ranges, self.mode)
         # the escape ends where its detour rejoins the main path (paths[b] is detour + rest of the mission)
         _, self.mode = transition(self.mode, escape_end_events(self.mode, self.s, self.escape_end))
