@@ -27,7 +27,8 @@ with a load average of ~7, wall-clock ratios of the same code moved by +-20 %
 from run to run): one_step_over_kernel in the JSON line (target: <= 1). Measured before the one
 step, on the same workload: the kernel 1.93 s, closedloop.run 3.39 s per
 generation on the loaded shared machine (closedloop_over_kernel 1.76; 0.41 s
-vs 0.64 s on a quiet one).
+vs 0.64 s on a quiet one). After: one_step_over_kernel 0.75 (0.61 vs 0.81 CPU s,
+best of 5) and 0.84 (0.50 vs 0.59 CPU s, best of 3) in two runs; J equal.
 
     .venv/bin/python bench/tuning.py [--naive-generations 2] [--steps 10]
 """
