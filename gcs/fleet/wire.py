@@ -35,8 +35,3 @@ def iter_setpoints(codecs, sysids, out, stamp_ms: int):
     for i in np.flatnonzero(out.send_mask).tolist():
         yield i, codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
                                     time_boot_ms=stamp_ms)
-
-
-def encode_setpoints(codecs, sysids, out, stamp_ms: int) -> list[tuple[int, bytes]]:
-    """(slot, frame) for every slot in ``out.send_mask``."""
-    return list(iter_setpoints(codecs, sysids, out, stamp_ms))
