@@ -20,7 +20,9 @@ owns sockets, Zenoh, files and the clock, and calls::
 A batch is applied as the fleet applies it in production (``Fleet.on_events``):
 positions of the whole batch vectorised, the last per rover winning; sensor
 reports go into the map with the rover's pose when they arrived, taken from the
-same converted positions (one conversion per GLOBAL_POSITION_INT).
+same converted positions (one conversion per GLOBAL_POSITION_INT); a mission with
+``observe_fan`` (gcs.fleet.explore.ExploreMission) also gets each OBSTACLE_DISTANCE
+of its rover, with the fleet time of that rover's latest position.
 
 :class:`Outgoing` is what to send: per link, lists of frames (each list goes out
 as one write / datagram, as the codec packed it). Setpoints and heartbeats are
@@ -43,7 +45,7 @@ from gcs.fleet.wire import encode_send, iter_setpoints
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
-from protocols.codec import MavCodec
+from protocols.codec import MavCodec, ObstacleDistance
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
 
@@ -168,8 +170,11 @@ class Station:
         self._pending = []
         if passed:
             live, sysids = self.map, self.sysids
+            fan = getattr(self.fleet.mission, "observe_fan", None)  # a mission that uses the live fans
             for link, ev, pose in passed:
                 live.apply(ev, sysids[link], None if pose is None else Pose(*pose))
+                if fan is not None and ev.__class__ is ObstacleDistance and ev.sysid == sysids[link]:
+                    fan(link, ev, float(self.fleet.pose_s[link]))
             passed.clear()
         return Outgoing(self._encode(sends))
 

@@ -9,6 +9,9 @@
               k = 0..count-1 (RoverRange)
     [map]     optional: build the occupancy map T from the rovers' sensor reports (see
               gcs/io/mapservice.py; MapSettings). Without [map] no map is built.
+    [mission] optional: kind = "formation" (default: the scenario's path in formation) or
+              "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
+              MissionSettings)
 
 Each table is a frozen dataclass below: its fields are the keys, with their
 units, meanings and defaults (written there only). Paths are relative to the
@@ -92,6 +95,14 @@ class MapSettings:
             GridSpec(self.area_size, self.cell_size, self.origin_x, self.origin_y)
 
 
+@dataclass(frozen=True)
+class MissionSettings:
+    """The [mission] section. ``explore`` takes its settings from the scenario's [world.explore] and
+    [world.sensors] (gcs.control.explore_config) and needs [map] (its map is the live map)."""
+
+    kind: Literal["formation", "explore"] = "formation"
+
+
 @dataclass(frozen=True, kw_only=True)
 class FleetSection:
     """The [fleet] section. _s: wall-clock seconds unless said otherwise."""
@@ -153,6 +164,7 @@ class RunFile:
     rovers: tuple[RoverTable, ...] = ()
     rover_range: tuple[RoverRange, ...] = ()
     map: MapSettings | None = None
+    mission: MissionSettings = field(default_factory=MissionSettings)
 
 
 @dataclass(frozen=True)
@@ -182,6 +194,7 @@ class RunConfig:
     metres_per_unit: float
     zenoh: ZenohSettings | None
     map: MapSettings | None
+    mission: MissionSettings = field(default_factory=MissionSettings)
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -202,10 +215,13 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
         raise ConfigError(f"{src}: zenoh:// rovers need a [zenoh] section (mode, connect/listen)")
     if f.map is not None and f.map.publish and f.zenoh is None:
         raise ConfigError(f"{src}: key 'map.publish' = true needs a [zenoh] section (or set map.publish = false)")
+    if f.mission.kind == "explore" and f.map is None:
+        raise ConfigError(f"{src}: key 'mission.kind' = \"explore\" needs a [map] section (the mission sweeps "
+                          f"the live map built from the rovers' sensor reports)")
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
-    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map)
+    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission)
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
 

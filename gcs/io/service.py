@@ -82,16 +82,52 @@ def build_fleet(cfg: RunConfig):
                          predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz)
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
     gains = load_gains(cfg.gains) if cfg.gains else None
-    return fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains), sc, entries
+    fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains)
+    if cfg.mission.kind == "explore":
+        fleet.mission = explore_mission(cfg, sc, gains, params)
+    return fleet, sc, entries
+
+
+def explore_mission(cfg: RunConfig, sc, gains, params):
+    """[mission] kind = "explore": the ExploreMission of the scenario's [world.explore] / [world.sensors]
+    (its live map is attached by build_station)."""
+    from dataclasses import replace
+
+    from gcs.control.explore_config import default_area, explore_settings
+    from gcs.control.follower import RejoinParams
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS
+    from gcs.fleet.explore import ExploreMission
+    from gcs.scenario import ScenarioError
+
+    world = sc.world or {}
+    size = world.get("size")
+    if not isinstance(size, (int, float)) or isinstance(size, bool):
+        raise ScenarioError(f"{sc.source}: key 'world.size' missing: {cfg.source} has [mission] kind = \"explore\", "
+                            f"which needs the scenario's [world] (size, explore, sensors)")
+    ex = explore_settings(world, source=str(sc.source), error=ScenarioError)
+    rejoin = RejoinParams()
+    if ex.rejoin_out_m > 0:
+        rejoin = replace(rejoin, radius_out=ex.rejoin_out_m, radius_in=ex.rejoin_in_m)
+    ctl = FuzzyFormationController(sc.formation(), gains or DEFAULT_GAINS, surface=True, rejoin=rejoin)
+    return ExploreMission(controller=ctl, cfg=ex, area=default_area(ex, float(size)), duration_s=params.duration_s,
+                          nominal_dt_s=params.nominal_dt_s, metres_per_unit=cfg.metres_per_unit)
 
 
 def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
     """The station of ``cfg``: one codec per link, the fleet, the map of ``mapsvc`` and,
-    with ``[map] avoid``, avoidance as a stage of the tick."""
+    with ``[map] avoid`` (formation missions), avoidance as a stage of the tick; a mission
+    that sweeps the map (kind explore) gets the live map."""
     from gcs.station import Station
 
     avoid = rebuild_s = None
-    if cfg.map is not None and cfg.map.avoid:
+    mission = fleet.mission
+    if hasattr(mission, "use_map"):  # a mission that sweeps the live map (kind explore: [map] is required)
+        if mapsvc is None:
+            raise ValueError(f"a {mission.kind} mission needs the live map ([map])")
+        mission.use_map(mapsvc.live.map)
+    # an explore mission has its own avoidance stage: [map] avoid is not applied on top of it
+    if cfg.map is not None and cfg.map.avoid and mission.kind == "formation":
         from gcs.control.avoidance import AvoidanceParams
 
         avoid = AvoidanceParams()

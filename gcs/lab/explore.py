@@ -64,6 +64,7 @@ from scipy.spatial import cKDTree
 from fleetbase.config import load_table, setting
 from gcs.control.avoidance import AvoidanceParams, blend, build_field, repulsion_components
 from gcs.control.brakes import nearest_obstacle_cells, obstacle_brake_cap, rover_brake_cap
+from gcs.control.explore_config import EXPLORE_AVOIDANCE, ExploreConfig, SensorConfig, explore_settings
 from gcs.control.detour import DetourParams, local_obstacle_distance, path_blocked, plan_detour
 from gcs.control.follower import RejoinParams, follower_step
 from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
@@ -90,80 +91,15 @@ __all__ = ["ExploreConfig", "SensorConfig", "Polyline", "lawnmower", "formation_
 # --------------------------------------------------------------------------- config
 
 
-@dataclass(frozen=True)
-class SensorConfig:
-    fan_fov_deg: float = 120.0
-    fan_beams: int = 15
-    fan_range_m: float = 15.0
-    fan_noise_m: float = 0.05
-    fan_outlier_prob: float = 0.0
-    detector_radius_m: float = 3.0
-
-    def fan(self) -> DistanceFan:
-        return DistanceFan(fov_rad=math.radians(self.fan_fov_deg), beam_count=self.fan_beams,
-                           max_range_m=self.fan_range_m, noise_std_m=self.fan_noise_m,
-                           outlier_prob=self.fan_outlier_prob)
-
-    def detector(self) -> MineDetector:
-        return MineDetector(radius_m=self.detector_radius_m)
+def fan(s: SensorConfig) -> DistanceFan:
+    """The simulated distance fan of ``[world.sensors]``."""
+    return DistanceFan(fov_rad=math.radians(s.fan_fov_deg), beam_count=s.fan_beams, max_range_m=s.fan_range_m,
+                       noise_std_m=s.fan_noise_m, outlier_prob=s.fan_outlier_prob)
 
 
-@dataclass(frozen=True)
-class ExploreConfig:
-    area: tuple[float, float, float, float] | None = None
-    coverage_target: float = 0.95
-    lane_overlap: float = 0.1
-    lookahead_m: float = 6.0
-    max_time_s: float = 3600.0
-    cell_size_m: float = 1.0
-    rover_radius_m: float = 0.5
-    detour: bool = True
-    detour_seed: int = 1
-    stall_escape: bool = True             # forced GA detour when the leader makes no progress (see GADetour)
-    # sweep path (gcs explore): perimeter lap first, corners filleted (U-turns become semicircles)
-    perimeter: bool = False
-    corner_radius_m: float = 0.0          # 0: sharp corners (the plain lawnmower)
-    # speed governor (0 = off): the formation's v_d is scaled down near known / sensed obstacles,
-    # in turns and while a follower is away from its slot
-    slow_speed_m_s: float = 0.0           # speed within slow_near_m of an obstacle (and the floor)
-    slow_near_m: float = 8.0
-    slow_far_m: float = 20.0              # full v_d beyond this distance
-    turn_speed_m_s: float = 0.0           # speed while the path ahead turns (0 = no turn slow-down)
-    wait_slot_error_m: float = 0.0        # a follower this far from its slot slows the leader (0 = off)
-    # follower rejoin supervisor (line of sight to the slot) beyond rejoin_out_m, fuzzy law again inside
-    # rejoin_in_m; 0 = the controller's default (RejoinParams(), sized for the paper's formation units)
-    rejoin_out_m: float = 0.0
-    rejoin_in_m: float = 0.0
-    # rover-rover braking: no rover drives towards another faster than it can stop short of it
-    # (sqrt(2 a d) on the gap left, a = 80 % of max_accel); the repulsion alone starts 3 m out and a
-    # re-slotting follower at 4-5 m/s cannot stop in that
-    rover_brake: bool = False
-    rover_brake_gap_m: float = 0.5       # gap (between rover outlines) the braking aims to keep
-    # the same braking towards the nearest rock cell and mine cell of the GCS map (a mine first seen by
-    # the detector 6 m ahead of a rover at 6 m/s is inside its stopping distance)
-    obstacle_brake: bool = False
-    obstacle_brake_gap_m: float = 1.0    # gap between the rover's outline and a rock cell's edge / a mine's cell centre
-    sensors: SensorConfig = setting(default_factory=SensorConfig, in_file=False)   # TOML: [world.sensors]
-
-    def __post_init__(self) -> None:
-        if not 0 < self.coverage_target <= 1:
-            raise ValueError(f"coverage_target must be in (0, 1], got {self.coverage_target}")
-        if not 0 <= self.lane_overlap < 1:
-            raise ValueError(f"lane_overlap must be in [0, 1), got {self.lane_overlap}")
-        if (self.rejoin_out_m > 0 or self.rejoin_in_m > 0) and not 0 < self.rejoin_in_m < self.rejoin_out_m:
-            raise ValueError(f"need 0 < rejoin_in_m < rejoin_out_m, got {self.rejoin_in_m}, {self.rejoin_out_m}")
-        for k in ("slow_speed_m_s", "corner_radius_m", "turn_speed_m_s", "wait_slot_error_m"):
-            if not (math.isfinite(getattr(self, k)) and getattr(self, k) >= 0):
-                raise ValueError(f"{k} must be finite and >= 0, got {getattr(self, k)}")
-        if not 0 < self.slow_near_m < self.slow_far_m:
-            raise ValueError(f"need 0 < slow_near_m < slow_far_m, got {self.slow_near_m}, {self.slow_far_m}")
-        for k in ("lookahead_m", "max_time_s", "cell_size_m", "rover_radius_m"):
-            if not (math.isfinite(getattr(self, k)) and getattr(self, k) > 0):
-                raise ValueError(f"{k} must be finite and > 0, got {getattr(self, k)}")
-        if self.area is not None:
-            x0, y0, x1, y1 = self.area
-            if not (x1 > x0 and y1 > y0):
-                raise ValueError(f"area must be [x0, y0, x1, y1] with x1 > x0 and y1 > y0, got {list(self.area)}")
+def detector(s: SensorConfig) -> MineDetector:
+    """The simulated mine detector of ``[world.sensors]``."""
+    return MineDetector(radius_m=s.detector_radius_m)
 
 
 def explore_config(sc: Scenario, rng: np.random.Generator | None = None) -> tuple[World, ExploreConfig]:
@@ -171,15 +107,13 @@ def explore_config(sc: Scenario, rng: np.random.Generator | None = None) -> tupl
     w = dict(sc.world)
     if "size" not in w:
         raise ScenarioError(f"{sc.source}: exploration needs a [world] section with 'size'")
-    ex = w.pop("explore", {})
-    se = w.pop("sensors", {})
-    sens = load_table(SensorConfig, se, where=sc.source, section="world.sensors", error=ScenarioError)
+    cfg = explore_settings(w, source=sc.source, error=ScenarioError)
+    w.pop("explore", None)
+    w.pop("sensors", None)
     try:
-        sens.fan(), sens.detector()
+        fan(cfg.sensors), detector(cfg.sensors)
     except ValueError as e:
         raise ScenarioError(f"{sc.source}: [world.sensors]: {e}") from None
-    cfg = load_table(ExploreConfig, ex, where=sc.source, section="world.explore", error=ScenarioError,
-                     given={"sensors": sens})
     try:
         world = world_from_toml(w, source=sc.source, rng=rng)
     except WorldConfigError as e:
@@ -215,12 +149,6 @@ def tile_worlds(worlds: list[World], gap_m: float) -> tuple[World, np.ndarray, f
 
 # --------------------------------------------------------------------------- the loop
 
-#: Avoidance for metre-scale formations (slots ~6 m apart): influence zones shorter than the
-#: library defaults so that a mine 4 m off the path does not scatter the formation.
-EXPLORE_AVOIDANCE = AvoidanceParams(rock_margin_m=1.0, rock_influence_m=6.0, mine_margin_m=2.0,
-                                    mine_influence_m=6.0, sensor_margin_m=1.0, sensor_influence_m=6.0,
-                                    rover_margin_m=1.5, rover_influence_m=4.0, border_margin_m=1.0,
-                                    border_influence_m=5.0)
 
 
 
@@ -417,8 +345,8 @@ class ExploreLoop:
         self.B, self.R = len(worlds), len(sc.robots)
         self.size = worlds[0].size
         self.worlds = worlds
-        self.fan = cfg.sensors.fan()
-        self.det = cfg.sensors.detector()
+        self.fan = fan(cfg.sensors)
+        self.det = detector(cfg.sensors)
         gap = 3 * self.fan.max_range_m + 10.0
         gap = math.ceil(gap / cfg.cell_size_m) * cfg.cell_size_m
         self.big, self.origin, side = tile_worlds(worlds, gap)
