@@ -303,7 +303,8 @@ def load_world(path: Path) -> World:
     section = doc.get("world")
     if not isinstance(section, dict):
         raise ValueError(f"--world {path}: no [world] table")
-    return world_from_toml(section, source=str(path))
+    # [world.explore] / [world.sensors] of an exploration scenario are the mission's, not the world's
+    return world_from_toml({k: v for k, v in section.items() if k not in ("explore", "sensors")}, source=str(path))
 
 
 def _sensors_from(a: argparse.Namespace, sysids: tuple[int, ...]) -> dict:

@@ -1,0 +1,207 @@
+"""Integration: exploration over the wire. `gcs run` with [mission] kind = "explore" commands three
+simulated rovers (one `python -m sim.rover --world` process) over a Zenoh router on the small mined
+world gcs/data/scenarios/explore_small.toml; the map is built from their MAVLink sensor reports only.
+
+Asserted from what was recorded, against the true world (sim.world):
+
+* the mission ends by itself at the coverage target: the saved map's swept share of the area;
+* zero rock / mine / rover contacts: the rovers' GLOBAL_POSITION_INT in the tlog (every rover's
+  track interpolated onto one time grid for the rover-rover gaps), rover radius from [world.explore];
+* the saved map T against the in-process run's (`gcs explore`'s ExploreLoop, same scenario). Mines:
+  in both maps every true mine whose cell was swept has a mine cell within MINE_TOL_CELLS and no mine
+  cell lies farther from a true mine (the mission stops at 70 % coverage, so a mine may stay unswept
+  in one run); rocks: each map's rock cells lie within one cell (8-neighbourhood) of the other's,
+  share >= ROCK_AGREEMENT both ways (measured 1.00 / 0.89-0.96); swept cells: IoU >= SWEPT_IOU (measured
+  0.85-0.88). The bounds leave room for a different route under load (the wire run's timing is not the
+  in-process run's: 10 Hz ticks on telemetry, sensor reports 4 Hz, GA planning inside the tick).
+
+Every wait has a deadline; every process is ended in finally. Run alone:
+``pytest -m integration tests/test_gcs_explore_integration.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleetbase.ports import free_port
+from gcs.commands.demo import GCS, HOME, stop_process
+from tests.helpers import wait_for
+
+ROOT = Path(__file__).resolve().parents[1]
+SCEN = ROOT / "gcs/data/scenarios/explore_small.toml"
+FACTOR = 4.0
+ROCK_AGREEMENT = 0.75
+SWEPT_IOU = 0.75
+MINE_TOL_CELLS = 1.5
+pytestmark = pytest.mark.integration
+
+
+def in_process_map():
+    """The in-process run (`gcs explore`): its map and result."""
+    from gcs.commands.explore import build
+
+    sc, world, cfg, lp, path, swath = build(SCEN, None, True, True)
+    res = lp.run(cfg.max_time_s)
+    return lp.map, res
+
+
+def sim_command(sc, cfg, fleet: str, ep: str) -> list[str]:
+    s, a = cfg.sensors, sc.actuator
+    cmd = [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--world", str(SCEN),
+           "--fan-fov-deg", str(s.fan_fov_deg), "--fan-beams", str(s.fan_beams), "--fan-range", str(s.fan_range_m),
+           "--fan-noise-std", str(s.fan_noise_m), "--detector-radius", str(s.detector_radius_m),
+           "--max-speed", str(a.max_speed), "--min-speed", str(a.min_speed), "--max-turn-rate", str(a.max_turn_rate),
+           "--max-accel", str(a.max_accel), "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
+           "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
+           "--zenoh-mode", "client", "--zenoh-connect", ep]
+    for i, r in enumerate(sc.robots):
+        x, y, th = r.start
+        cmd += ["--sysid", str(i + 1), f"--start={x},{y},{math.degrees(th)}"]
+    return cmd
+
+
+def tracks_from_tlog(path: Path, n: int):
+    """Per rover (sysid 1..n): (t_s (K,), x, y) world, from the GLOBAL_POSITION_INT the tlog holds."""
+    from gcs.io.tlog import read_tlog
+    from protocols.codec import GlobalPosition, MavCodec
+    from protocols.frames import WorldFrame
+
+    frame = WorldFrame(HOME[0], HOME[1], 0.0, 1.0)
+    codec = MavCodec(system_id=255, component_id=190, accept_targets={1, 2, 3, 255}, datagrams=True)
+    rows = {i: [] for i in range(1, n + 1)}
+    for _, fr in read_tlog(path):
+        for ev in codec.feed(fr):
+            if isinstance(ev, GlobalPosition) and ev.sysid in rows:
+                rows[ev.sysid].append((ev.time_boot_ms / 1000.0, ev.lat_deg, ev.lon_deg))
+    out = []
+    for i in range(1, n + 1):
+        a = np.array(sorted(set(rows[i])))
+        assert len(a) > 100, f"rover {i}: only {len(a)} positions in the tlog"
+        x, y, _ = frame.global_to_world(a[:, 1], a[:, 2], np.zeros(len(a)))
+        out.append((a[:, 0], np.asarray(x), np.asarray(y)))
+    return out
+
+
+def contacts(world, tracks, rover_radius_m: float) -> dict:
+    """Smallest clearances (rock surface, mine, other rover) minus the rover radius over the tracks."""
+    from sim.world import signed_distance
+
+    rr = rover_radius_m
+    x = np.concatenate([t[1] for t in tracks])
+    y = np.concatenate([t[2] for t in tracks])
+    rock = float(np.min(signed_distance(world, x, y))) - rr
+    mine = float(np.min(np.hypot(x[:, None] - world.mines[:, 0], y[:, None] - world.mines[:, 1]))) - rr
+    t0 = max(t[0][0] for t in tracks)
+    t1 = min(t[0][-1] for t in tracks)
+    grid = np.arange(t0, t1, 0.05)
+    gx = np.stack([np.interp(grid, t, tx) for t, tx, _ in tracks])
+    gy = np.stack([np.interp(grid, t, ty) for t, _, ty in tracks])
+    n = len(tracks)
+    d = np.hypot(gx[:, None] - gx[None], gy[:, None] - gy[None]) + np.eye(n)[:, :, None] * 1e9
+    return {"rock": rock, "mine": mine, "rover": float(d.min()) - 2 * rr}
+
+
+def near_share(a, b) -> float:
+    """Share of a's cells within one cell (8-neighbourhood) of a cell of b (1.0 if a has none)."""
+    from scipy.ndimage import binary_dilation
+
+    a, b = a.astype(bool), b.astype(bool)
+    if not a.any():
+        return 1.0
+    return float((a & binary_dilation(b, np.ones((3, 3), bool))).sum() / a.sum())
+
+
+def mine_check(omap, mines):
+    """(found (M,) bool: a mine cell within MINE_TOL_CELLS of each true mine, swept (M,) bool: the mine's
+    cell was swept, false: number of mine cells farther than MINE_TOL_CELLS from every true mine)."""
+    rows, cols = np.nonzero(omap.mine)
+    d = np.hypot(cols[:, None] + 0.5 - mines[:, 0], rows[:, None] + 0.5 - mines[:, 1])   # (cells, M)
+    found = (d <= MINE_TOL_CELLS).any(axis=0)
+    swept = omap.swept[mines[:, 1].astype(int), mines[:, 0].astype(int)].astype(bool)
+    return found, swept, int((d.min(axis=1) > MINE_TOL_CELLS).sum()) if len(d) else 0
+
+
+def iou(a, b) -> float:
+    a, b = a.astype(bool), b.astype(bool)
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
+    from gcs.control.explore_config import explore_settings
+    from gcs.mapping.store import load_map
+    from gcs.scenario import ScenarioError, load_scenario
+    from sim.world import world_from_toml
+
+    sc = load_scenario(SCEN)
+    cfg = explore_settings(sc.world, source=str(SCEN), error=ScenarioError)
+    world = world_from_toml({k: v for k, v in sc.world.items() if k not in ("explore", "sensors")}, source=str(SCEN))
+    ref_map, ref = in_process_map()
+    assert ref.coverage[0] >= cfg.coverage_target and ref.rock_contacts[0] == ref.mine_contacts[0] == 0
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    state, tlog = tmp_path / "map_state.npz", tmp_path / "fleet.tlog"
+    fleet_cfg = tmp_path / "fleet.toml"
+    rovers = "".join(f'[[rovers]]\nrole = "{r.name}"\nurl = "zenoh://tx/{i + 1}"\n' for i, r in enumerate(sc.robots))
+    fleet_cfg.write_text(
+        f'[fleet]\nname = "tx"\nscenario = "{SCEN}"\ntime_factor = {FACTOR}\nduration_s = 600.0\ntlog = "{tlog}"\n'
+        f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
+        f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n[mission]\nkind = "explore"\n'
+        f'[map]\nstate = "{state}"\nsave_every_s = 0.2\npublish = false\n{rovers}')
+    with ExitStack() as stack:
+        def start(name, cmd, **kw):
+            log = stack.enter_context(open(tmp_path / f"{name}.log", "w"))
+            p = subprocess.Popen(cmd, cwd=ROOT, stderr=log, stdout=kw.pop("stdout", log), **kw)
+            stack.callback(stop_process, p)
+            return p
+
+        def logs(name):
+            return (tmp_path / f"{name}.log").read_text()
+
+        router = start("router", [sys.executable, "-m", "gcs.io.router", "--listen", ep], stdout=subprocess.PIPE,
+                       text=True)
+        assert "ready" in router.stdout.readline()
+        sim = start("sim", sim_command(sc, cfg, "tx", ep))
+        gcs = start("gcs", [*GCS, "run", "--config", str(fleet_cfg), "--fresh-map"])
+
+        def finished():
+            assert sim.poll() is None, logs("sim")
+            return gcs.poll() is not None
+        # mission ~170 s fleet time = ~45 s wall at FACTOR 4; generous for a loaded machine
+        wait_for(finished, 240, "`gcs run` to end the exploration by itself", poll_s=0.2)
+        assert gcs.returncode == 0, logs("gcs")
+        assert "exploration done" in logs("gcs"), logs("gcs")[-3000:]
+
+    omap = load_map(state)
+    x0, y0, x1, y1 = cfg.area
+    g = omap.grid
+    cy = g.origin_y_m + (np.arange(g.shape[0]) + 0.5) * g.cell_size_m
+    cx = g.origin_x_m + (np.arange(g.shape[1]) + 0.5) * g.cell_size_m
+    aoi = ((cy[:, None] >= y0) & (cy[:, None] < y1)) & ((cx[None, :] >= x0) & (cx[None, :] < x1))
+    coverage = float(np.count_nonzero(omap.swept[aoi]) / aoi.sum())
+    c = contacts(world, tracks_from_tlog(tlog, len(sc.robots)), cfg.rover_radius_m)
+    rock_w_in_ref = near_share(omap.rock, ref_map.rock)
+    rock_ref_in_w = near_share(ref_map.rock, omap.rock)
+    found, swept, false_mines = mine_check(omap, world.mines)
+    ref_found, ref_swept, ref_false = mine_check(ref_map, world.mines)
+    print(f"over the wire: coverage {coverage:.3f}, min clearances rock {c['rock']:.2f} m, mine {c['mine']:.2f} m, "
+          f"rover gap {c['rover']:.2f} m; mines found {int(found.sum())}/{len(found)} (swept over "
+          f"{int(swept.sum())}), in-process {int(ref_found.sum())} (swept over {int(ref_swept.sum())}); rock cells "
+          f"{int(omap.rock.sum())} (in-process {int(ref_map.rock.sum())}), within 1 cell of the other map's: "
+          f"{rock_w_in_ref:.3f} / {rock_ref_in_w:.3f}; swept IoU {iou(omap.swept, ref_map.swept):.3f}; "
+          f"in-process coverage {ref.coverage[0]:.3f} at {ref.t_end_s:.0f} s")
+    assert coverage >= cfg.coverage_target
+    assert c["rock"] > 0 and c["mine"] > 0 and c["rover"] > 0, c
+    # mines: every true mine a detector swept over is in the map, no mine cell away from a true mine,
+    # in both maps; the ones both runs swept over are found by both
+    assert found[swept].all() and ref_found[ref_swept].all() and false_mines == ref_false == 0
+    assert (found & ref_found)[swept & ref_swept].all() and found.sum() >= 2
+    assert rock_w_in_ref >= ROCK_AGREEMENT and rock_ref_in_w >= ROCK_AGREEMENT
+    assert iou(omap.swept, ref_map.swept) >= SWEPT_IOU
