@@ -254,3 +254,28 @@ def test_explore_settings_errors_name_the_key():
     with pytest.raises(ScenarioError, match=r"world\.explore\.area"):
         explore_settings({"size": 50.0, "explore": {"area": [0, 0, 60, 40]}}, source="s.toml", error=ScenarioError)
     assert explore_settings({"size": 50.0}, source="s.toml") == ExploreConfig()
+
+
+def test_station_hands_each_rovers_obstacle_distance_to_the_mission():
+    """Bytes in: OBSTACLE_DISTANCE of rover 2 on its own link reaches the mission's fan of slot 1 (and
+    the map); the same report from a foreign sysid on that link does not."""
+    from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
+    from gcs.station import Station
+    from protocols.codec import MavCodec
+    from protocols.frames import WorldFrame
+
+    sc, _, m, omap = mission_of()
+    slots = [RoverSlot(n, i + 1, f"mem://{i + 1}") for i, n in enumerate(sc.names)]
+    fleet = fleet_from_scenario(sc, slots, frame=WorldFrame(47.0, 8.0), params=FleetParams())
+    fleet.mission = m
+    station = Station(fleet, [True] * 3, live_map=LiveMap(omap))
+    r2, r9 = MavCodec(system_id=2, component_id=1, datagrams=True), MavCodec(system_id=9, component_id=1, datagrams=True)
+    kw = dict(time_usec=1, ranges_m=[4.0, 6.0, 20.0], angle_offset_deg=-10.0, increment_deg=10.0,
+              min_distance_m=0.2, max_distance_m=15.0)
+    station.receive(1, r9.obstacle_distance(**kw), 1.0)
+    assert m.fans.scans == 0
+    station.receive(1, r2.obstacle_distance(**kw), 1.0)
+    assert m.fans.scans == 1
+    np.testing.assert_allclose(m.fans.ranges[1, :3], [4.0, 6.0, 15.0])      # "nothing" = max range
+    np.testing.assert_allclose(m.fans.angles[1, :3], np.radians([10.0, 0.0, -10.0]))
+    assert station.map.reports == 2
