@@ -184,8 +184,14 @@ def test_closed_loop_small_world_reaches_coverage_without_contacts():
     assert m.coverage >= m.cfg.coverage_target
     assert worst["rock"] > 0 and worst["mine"] > 0 and worst["rover"] > 0, worst
     rows, cols = np.nonzero(omap.mine)
-    for mx, my in world.mines:   # every true mine in the map, within 1.5 cells
-        assert np.any(np.hypot(cols + 0.5 - mx, rows + 0.5 - my) <= 1.5), (mx, my)
+    swept = 0
+    for mx, my in world.mines:   # every true mine the detectors swept over is in the map, within 1.5 cells
+        if omap.swept[int(my), int(mx)]:
+            swept += 1
+            assert np.any(np.hypot(cols + 0.5 - mx, rows + 0.5 - my) <= 1.5), (mx, my)
+    assert swept >= 2
+    d = np.hypot(cols[:, None] + 0.5 - world.mines[:, 0], rows[:, None] + 0.5 - world.mines[:, 1])
+    assert np.all(d.min(axis=1) <= 1.5)          # no mine cell away from a true mine
     assert len(m.detours) + len(m.escapes) >= 1        # the GA detour ran on the live map
 
 

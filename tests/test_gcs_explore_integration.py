@@ -36,29 +36,31 @@ from tests.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "gcs/data/scenarios/explore_small.toml"
+SCEN_300 = ROOT / "gcs/data/scenarios/explore_300.toml"
 FACTOR = 4.0
+FACTOR_300 = 8.0
 ROCK_AGREEMENT = 0.75
 SWEPT_IOU = 0.75
 MINE_TOL_CELLS = 1.5
 pytestmark = pytest.mark.integration
 
 
-def in_process_map():
+def in_process_map(scen: Path):
     """The in-process run (`gcs explore`): its map and result."""
     from gcs.commands.explore import build
 
-    sc, world, cfg, lp, path, swath = build(SCEN, None, True, True)
+    sc, world, cfg, lp, path, swath = build(scen, None, True, True)
     res = lp.run(cfg.max_time_s)
     return lp.map, res
 
 
-def sim_command(sc, cfg, fleet: str, ep: str) -> list[str]:
+def sim_command(sc, cfg, scen: Path, factor: float, fleet: str, ep: str) -> list[str]:
     s, a = cfg.sensors, sc.actuator
-    cmd = [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--world", str(SCEN),
+    cmd = [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--world", str(scen),
            "--fan-fov-deg", str(s.fan_fov_deg), "--fan-beams", str(s.fan_beams), "--fan-range", str(s.fan_range_m),
            "--fan-noise-std", str(s.fan_noise_m), "--detector-radius", str(s.detector_radius_m),
            "--max-speed", str(a.max_speed), "--min-speed", str(a.min_speed), "--max-turn-rate", str(a.max_turn_rate),
-           "--max-accel", str(a.max_accel), "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
+           "--max-accel", str(a.max_accel), "--time-factor", str(factor), "--rate-hz", str(round(10 * factor)),
            "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
            "--zenoh-mode", "client", "--zenoh-connect", ep]
     for i, r in enumerate(sc.robots):
@@ -133,16 +135,18 @@ def iou(a, b) -> float:
     return float((a & b).sum() / max(1, (a | b).sum()))
 
 
-def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
+def run_over_the_wire(tmp_path, scen: Path, factor: float, wait_s: float) -> dict:
+    """In-process reference run, then router + sim + `gcs run` (kind explore) on ``scen``; the
+    measurements of both (see the module doc). Every process is ended before it returns."""
     from gcs.control.explore_config import explore_settings
     from gcs.mapping.store import load_map
     from gcs.scenario import ScenarioError, load_scenario
     from sim.world import world_from_toml
 
-    sc = load_scenario(SCEN)
-    cfg = explore_settings(sc.world, source=str(SCEN), error=ScenarioError)
-    world = world_from_toml({k: v for k, v in sc.world.items() if k not in ("explore", "sensors")}, source=str(SCEN))
-    ref_map, ref = in_process_map()
+    sc = load_scenario(scen)
+    cfg = explore_settings(sc.world, source=str(scen), error=ScenarioError)
+    world = world_from_toml({k: v for k, v in sc.world.items() if k not in ("explore", "sensors")}, source=str(scen))
+    ref_map, ref = in_process_map(scen)
     assert ref.coverage[0] >= cfg.coverage_target and ref.rock_contacts[0] == ref.mine_contacts[0] == 0
 
     port = free_port()
@@ -151,10 +155,10 @@ def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
     fleet_cfg = tmp_path / "fleet.toml"
     rovers = "".join(f'[[rovers]]\nrole = "{r.name}"\nurl = "zenoh://tx/{i + 1}"\n' for i, r in enumerate(sc.robots))
     fleet_cfg.write_text(
-        f'[fleet]\nname = "tx"\nscenario = "{SCEN}"\ntime_factor = {FACTOR}\nduration_s = 600.0\ntlog = "{tlog}"\n'
-        f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
+        f'[fleet]\nname = "tx"\nscenario = "{scen}"\ntime_factor = {factor}\nduration_s = {cfg.max_time_s}\n'
+        f'tlog = "{tlog}"\n[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
         f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n[mission]\nkind = "explore"\n'
-        f'[map]\nstate = "{state}"\nsave_every_s = 0.2\npublish = false\n{rovers}')
+        f'[map]\nstate = "{state}"\nsave_every_s = 0.5\npublish = false\n{rovers}')
     with ExitStack() as stack:
         def start(name, cmd, **kw):
             log = stack.enter_context(open(tmp_path / f"{name}.log", "w"))
@@ -168,14 +172,13 @@ def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
         router = start("router", [sys.executable, "-m", "gcs.io.router", "--listen", ep], stdout=subprocess.PIPE,
                        text=True)
         assert "ready" in router.stdout.readline()
-        sim = start("sim", sim_command(sc, cfg, "tx", ep))
+        sim = start("sim", sim_command(sc, cfg, scen, factor, "tx", ep))
         gcs = start("gcs", [*GCS, "run", "--config", str(fleet_cfg), "--fresh-map"])
 
         def finished():
             assert sim.poll() is None, logs("sim")
             return gcs.poll() is not None
-        # mission ~170 s fleet time = ~45 s wall at FACTOR 4; generous for a loaded machine
-        wait_for(finished, 240, "`gcs run` to end the exploration by itself", poll_s=0.2)
+        wait_for(finished, wait_s, "`gcs run` to end the exploration by itself", poll_s=0.2)
         assert gcs.returncode == 0, logs("gcs")
         assert "exploration done" in logs("gcs"), logs("gcs")[-3000:]
 
@@ -185,23 +188,39 @@ def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
     cy = g.origin_y_m + (np.arange(g.shape[0]) + 0.5) * g.cell_size_m
     cx = g.origin_x_m + (np.arange(g.shape[1]) + 0.5) * g.cell_size_m
     aoi = ((cy[:, None] >= y0) & (cy[:, None] < y1)) & ((cx[None, :] >= x0) & (cx[None, :] < x1))
-    coverage = float(np.count_nonzero(omap.swept[aoi]) / aoi.sum())
-    c = contacts(world, tracks_from_tlog(tlog, len(sc.robots)), cfg.rover_radius_m)
-    rock_w_in_ref = near_share(omap.rock, ref_map.rock)
-    rock_ref_in_w = near_share(ref_map.rock, omap.rock)
-    found, swept, false_mines = mine_check(omap, world.mines)
-    ref_found, ref_swept, ref_false = mine_check(ref_map, world.mines)
-    print(f"over the wire: coverage {coverage:.3f}, min clearances rock {c['rock']:.2f} m, mine {c['mine']:.2f} m, "
+    r = dict(cfg=cfg, coverage=float(np.count_nonzero(omap.swept[aoi]) / aoi.sum()),
+             contacts=contacts(world, tracks_from_tlog(tlog, len(sc.robots)), cfg.rover_radius_m),
+             rock_w_in_ref=near_share(omap.rock, ref_map.rock), rock_ref_in_w=near_share(ref_map.rock, omap.rock),
+             mines=mine_check(omap, world.mines), ref_mines=mine_check(ref_map, world.mines),
+             swept_iou=iou(omap.swept, ref_map.swept))
+    c, (found, swept, _), (ref_found, ref_swept, _) = r["contacts"], r["mines"], r["ref_mines"]
+    print(f"over the wire: coverage {r['coverage']:.3f}, min clearances rock {c['rock']:.2f} m, mine {c['mine']:.2f} m, "
           f"rover gap {c['rover']:.2f} m; mines found {int(found.sum())}/{len(found)} (swept over "
           f"{int(swept.sum())}), in-process {int(ref_found.sum())} (swept over {int(ref_swept.sum())}); rock cells "
           f"{int(omap.rock.sum())} (in-process {int(ref_map.rock.sum())}), within 1 cell of the other map's: "
-          f"{rock_w_in_ref:.3f} / {rock_ref_in_w:.3f}; swept IoU {iou(omap.swept, ref_map.swept):.3f}; "
+          f"{r['rock_w_in_ref']:.3f} / {r['rock_ref_in_w']:.3f}; swept IoU {r['swept_iou']:.3f}; "
           f"in-process coverage {ref.coverage[0]:.3f} at {ref.t_end_s:.0f} s")
-    assert coverage >= cfg.coverage_target
+    return r
+
+
+def check(r: dict, rock_agreement: float, swept_iou: float) -> None:
+    c, (found, swept, false_mines), (ref_found, ref_swept, ref_false) = r["contacts"], r["mines"], r["ref_mines"]
+    assert r["coverage"] >= r["cfg"].coverage_target
     assert c["rock"] > 0 and c["mine"] > 0 and c["rover"] > 0, c
     # mines: every true mine a detector swept over is in the map, no mine cell away from a true mine,
     # in both maps; the ones both runs swept over are found by both
     assert found[swept].all() and ref_found[ref_swept].all() and false_mines == ref_false == 0
     assert (found & ref_found)[swept & ref_swept].all() and found.sum() >= 2
-    assert rock_w_in_ref >= ROCK_AGREEMENT and rock_ref_in_w >= ROCK_AGREEMENT
-    assert iou(omap.swept, ref_map.swept) >= SWEPT_IOU
+    assert r["rock_w_in_ref"] >= rock_agreement and r["rock_ref_in_w"] >= rock_agreement
+    assert r["swept_iou"] >= swept_iou
+
+
+def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
+    # mission ~170 s fleet time = ~45 s wall at FACTOR 4; the wait is generous for a loaded machine
+    check(run_over_the_wire(tmp_path, SCEN, FACTOR, 240.0), ROCK_AGREEMENT, SWEPT_IOU)
+
+
+@pytest.mark.slow
+def test_explore_300_over_the_wire(tmp_path):
+    """The 300 x 300 m world (95 % coverage, ~1100 s of mission) at time factor FACTOR_300."""
+    check(run_over_the_wire(tmp_path, SCEN_300, FACTOR_300, 900.0), ROCK_AGREEMENT, SWEPT_IOU)
