@@ -28,7 +28,8 @@ The controls are pure functions of gcs.control that this harness only wires to t
 its actions with the planner :mod:`~gcs.control.detour`).  They see the GCS map (avoidance fields
 built from the OccupancyMap layers), fan ranges and poses as arrays, never the true world.
 
-TOML (inside the scenario's free-form ``[world]`` section)::
+TOML (inside the scenario's free-form ``[world]`` section; the config classes are in
+:mod:`gcs.control.explore_config`, shared with the mission of `gcs run`, gcs.fleet.explore)::
 
     [world.explore]                       # all optional
     area = [x0, y0, x1, y1]               # area of interest (default: whole world minus 2 m)
@@ -61,11 +62,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from fleetbase.config import load_table, setting
 from gcs.control.avoidance import AvoidanceParams, blend, build_field, repulsion_components
 from gcs.control.brakes import nearest_obstacle_cells, obstacle_brake_cap, rover_brake_cap
-from gcs.control.explore_config import EXPLORE_AVOIDANCE, ExploreConfig, SensorConfig, explore_settings
 from gcs.control.detour import DetourParams, local_obstacle_distance, path_blocked, plan_detour
+from gcs.control.explore_config import EXPLORE_AVOIDANCE, ExploreConfig, SensorConfig, explore_settings
 from gcs.control.follower import RejoinParams, follower_step
 from gcs.control.formation import FormationState, FuzzyFormationController, _slice_gains
 from gcs.control.gains import DEFAULT_GAINS
