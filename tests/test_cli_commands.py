@@ -126,7 +126,7 @@ def test_bundled_names_and_paths():
 
     assert {"paper", "arc", "quadrants", "map_small", "explore"} <= set(names("scenario"))
     assert {"fleet", "tuned", "paper50"} <= set(names("gains"))
-    assert set(names("config")) == {"sim", "sim-map", "ardupilot"}
+    assert set(names("config")) == {"sim", "sim-map", "sim-explore", "ardupilot"}
     assert scenario_path("paper") == data_dir() / "scenarios" / "paper.toml"
     assert scenario_path("paper.toml") == scenario_path("paper")
     assert gains_path("tuned").is_file()
