@@ -16,3 +16,35 @@ def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.01):
             return got
         time.sleep(poll_s)  # polling interval, not a wait for an outcome
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class Processes:
+    """The child processes of one test, each logging to ``log_dir/NAME.log``; every one is stopped
+    (gcs.commands.demo.stop_process: SIGINT, then kill) when ``stack`` closes."""
+
+    def __init__(self, stack, log_dir, cwd) -> None:
+        self.stack, self.log_dir, self.cwd = stack, log_dir, cwd
+
+    def start(self, name: str, cmd, **kw):
+        import subprocess
+
+        from gcs.commands.demo import stop_process
+
+        log = self.stack.enter_context(open(self.log_dir / f"{name}.log", "w"))
+        p = subprocess.Popen(cmd, cwd=self.cwd, stderr=log, stdout=kw.pop("stdout", log), **kw)
+        self.stack.callback(stop_process, p)
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text()
+
+    def router(self, endpoint: str):
+        """A Zenoh router (python -m gcs.io.router) listening on ``endpoint``, once it says it is ready."""
+        import subprocess
+        import sys
+
+        p = self.start("router", [sys.executable, "-m", "gcs.io.router", "--listen", endpoint],
+                       stdout=subprocess.PIPE, text=True)
+        line = p.stdout.readline()
+        assert "ready" in line, f"router on {endpoint}: {line!r}, {self.log('router')}"
+        return p

@@ -22,7 +22,6 @@ Every wait has a deadline; every process is ended in finally. Run alone:
 from __future__ import annotations
 
 import math
-import subprocess
 import sys
 from contextlib import ExitStack
 from pathlib import Path
@@ -31,8 +30,8 @@ import numpy as np
 import pytest
 
 from fleetbase.ports import free_port
-from gcs.commands.demo import GCS, HOME, stop_process
-from tests.helpers import wait_for
+from gcs.commands.demo import GCS, HOME
+from tests.helpers import Processes, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "gcs/data/scenarios/explore_small.toml"
@@ -161,18 +160,11 @@ def run_over_the_wire(tmp_path, scen: Path, factor: float, wait_s: float) -> dic
         f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n[mission]\nkind = "explore"\n'
         f'[map]\nstate = "{state}"\nsave_every_s = 0.5\npublish = false\n{rovers}')
     with ExitStack() as stack:
-        def start(name, cmd, **kw):
-            log = stack.enter_context(open(tmp_path / f"{name}.log", "w"))
-            p = subprocess.Popen(cmd, cwd=ROOT, stderr=log, stdout=kw.pop("stdout", log), **kw)
-            stack.callback(stop_process, p)
-            return p
+        procs = Processes(stack, tmp_path, ROOT)
+        start = procs.start
+        logs = procs.log
 
-        def logs(name):
-            return (tmp_path / f"{name}.log").read_text()
-
-        router = start("router", [sys.executable, "-m", "gcs.io.router", "--listen", ep], stdout=subprocess.PIPE,
-                       text=True)
-        assert "ready" in router.stdout.readline()
+        procs.router(ep)
         sim = start("sim", sim_command(sc, cfg, scen, factor, "tx", ep))
         gcs = start("gcs", [*GCS, "run", "--config", str(fleet_cfg), "--fresh-map"])
 

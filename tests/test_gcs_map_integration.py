@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from fleetbase.ports import free_port
-from tests.helpers import wait_for
+from tests.helpers import Processes, wait_for
 
 from gcs.commands.demo import GAINS, GCS, HOME, stop_process
 from protocols import keys
@@ -57,18 +57,11 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
                    f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
                    f'[map]\nstate = "{state}"\nsave_every_s = 0.2\n{rovers}')
     with ExitStack() as stack:
-        def start(name, cmd, **kw):
-            log = stack.enter_context(open(tmp_path / f"{name}.log", "w"))
-            p = subprocess.Popen(cmd, cwd=ROOT, stderr=log, stdout=kw.pop("stdout", log), **kw)
-            stack.callback(stop_process, p)
-            return p
+        procs = Processes(stack, tmp_path, ROOT)
+        start = procs.start
+        logs = procs.log
 
-        def logs(name):
-            return (tmp_path / f"{name}.log").read_text()
-
-        router = start("router", [sys.executable, "-m", "gcs.io.router", "--listen", ep], stdout=subprocess.PIPE,
-                       text=True)
-        assert "ready" in router.stdout.readline()
+        procs.router(ep)
         start("sim", [sys.executable, "-m", "sim.rover", "--fleet", "tm", "--sysid", "1", "--sysid", "2", "--sysid", "3",
                       "--start=8,30,0", "--start=3,24,0", "--start=3,36,0", "--world", str(SCEN),
                       "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
@@ -151,15 +144,10 @@ def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path):
                    f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
                    f'[map]\npublish = false\navoid = true\navoid_rebuild_s = 0.1\n{rovers}')
     with ExitStack() as stack:
-        def start(name, cmd, **kw):
-            log = stack.enter_context(open(tmp_path / f"{name}.log", "w"))
-            p = subprocess.Popen(cmd, cwd=ROOT, stderr=log, stdout=kw.pop("stdout", log), **kw)
-            stack.callback(stop_process, p)
-            return p
+        procs = Processes(stack, tmp_path, ROOT)
+        start = procs.start
 
-        router = start("router", [sys.executable, "-m", "gcs.io.router", "--listen", ep], stdout=subprocess.PIPE,
-                       text=True)
-        assert "ready" in router.stdout.readline()
+        procs.router(ep)
         start("sim", [sys.executable, "-m", "sim.rover", "--fleet", "ta", "--sysid", "1", "--sysid", "2", "--sysid", "3",
                       "--start=8,30,0", "--start=3,24,0", "--start=3,36,0", "--world", str(SCEN),
                       "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),

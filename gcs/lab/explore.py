@@ -28,31 +28,10 @@ The controls are pure functions of gcs.control that this harness only wires to t
 its actions with the planner :mod:`~gcs.control.detour`).  They see the GCS map (avoidance fields
 built from the OccupancyMap layers), fan ranges and poses as arrays, never the true world.
 
-TOML (inside the scenario's free-form ``[world]`` section; the config classes are in
-:mod:`gcs.control.explore_config`, shared with the mission of `gcs run`, gcs.fleet.explore)::
-
-    [world.explore]                       # all optional
-    area = [x0, y0, x1, y1]               # area of interest (default: whole world minus 2 m)
-    coverage_target = 0.95                # share of AoI cells swept that ends the mission
-    lane_overlap = 0.1                    # lawnmower lanes overlap by this share of the swath
-    lookahead_m = 6.0
-    max_time_s = 3600.0
-    cell_size_m = 1.0
-    rover_radius_m = 0.5
-    detour = true                         # GA detour around known obstacles
-    detour_seed = 1
-
-    [world.sensors]
-    fan_fov_deg = 120.0
-    fan_beams = 15
-    fan_range_m = 15.0
-    fan_noise_m = 0.05
-    fan_outlier_prob = 0.0
-    detector_radius_m = 3.0
-
-Everything else in ``[world]`` is the sim world (:func:`sim.world.world_from_toml`).
+Settings: the scenario's ``[world.explore]`` and ``[world.sensors]`` tables, whose keys, defaults
+and ranges are the fields of :mod:`gcs.control.explore_config` (shared with the explore mission of
+`gcs run`, gcs.fleet.explore). Everything else in ``[world]`` is the sim world (:func:`sim.world.world_from_toml`).
 """
-
 
 from __future__ import annotations
 
