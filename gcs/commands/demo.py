@@ -46,6 +46,12 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         try:
             proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
+            # `gcs run` dumps its threads' stacks on SIGUSR1 (into its log): where it hung, before the kill
+            proc.send_signal(signal.SIGUSR1)
+            try:
+                proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                pass
             proc.kill()
             proc.wait(timeout=timeout_s)
 

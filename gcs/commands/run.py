@@ -10,6 +10,7 @@ With an output directory it writes metrics.json and the figures of
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import logging
 import signal
@@ -69,6 +70,8 @@ def run_command(args) -> int:
     if not logging.getLogger().isEnabledFor(logging.INFO):
         logging.getLogger("gcs").setLevel(logging.INFO)
         logging.getLogger("fleetbase").setLevel(logging.INFO)  # the links' "connected" lines, as before
+    # SIGUSR1 dumps every thread's stack to stderr: how to see where a service that does not stop is stuck
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     stop = threading.Event()
 
     got: list[int] = []
