@@ -103,21 +103,26 @@ def load_role(secrets_dir: str | Path, role: str) -> ZenohSecurity:
                          files["private key"].resolve(), role, password, d.resolve())
 
 
-def session_security(secrets_dir, role: str | None, insecure: bool, *, who: str,
+_warned: set[str] = set()
+
+
+def session_security(secrets_dir, role: str | None, insecure: bool, *, who: str, where: str = "",
                      allow_wildcard_listen: bool = False) -> ZenohSecurity:
     """The policy of a process from its flags/config: ``insecure`` (loud warning), or the
     credentials of ``role`` in ``secrets_dir``. Neither: SecurityError saying what is missing."""
     if insecure:
         if secrets_dir:
-            raise SecurityError(f"{who}: --insecure contradicts --secrets {secrets_dir}")
-        log.warning("INSECURE: %s runs Zenoh WITHOUT TLS, authentication or access control; anyone who reaches "
-                    "its endpoints can command the fleet. Use only for a throwaway local test.", who)
+            raise SecurityError(f"--insecure contradicts --secrets {secrets_dir}")
+        if who not in _warned:  # once per process, however many sessions it opens
+            _warned.add(who)
+            log.warning("INSECURE: %s runs Zenoh WITHOUT TLS, authentication or access control; anyone who reaches "
+                        "its endpoints can command the fleet. Use only for a throwaway local test.", who)
         return ZenohSecurity.plain(allow_wildcard_listen)
     if not secrets_dir:
-        raise SecurityError(f"{who}: no Zenoh credentials: pass --secrets DIR --role ROLE (or [security] secrets_dir "
-                            f"and role in the fleet config); {HOW_TO_CREATE}")
+        raise SecurityError("no Zenoh credentials: pass --secrets DIR --role ROLE (or [security] secrets_dir "
+                            f"and role in the fleet config){where}; {HOW_TO_CREATE}")
     if not role:
-        raise SecurityError(f"{who}: --secrets {secrets_dir} needs --role (gcs, operator, watcher or a rover host)")
+        raise SecurityError(f"--secrets {secrets_dir} needs --role (gcs, operator, watcher or a rover host)")
     sec = load_role(secrets_dir, role)
     return ZenohSecurity(**{**sec.__dict__, "allow_wildcard_listen": allow_wildcard_listen})
 
@@ -189,3 +194,25 @@ def access_control(fleet: str, rover_hosts: dict[str, tuple[int, ...]]) -> dict:
         subjects.append({"id": f"subject-{role}", "cert_common_names": [role], "usernames": [role]})
         policies.append({"id": f"policy-{role}", "rules": [x["id"] for x in mine], "subjects": [f"subject-{role}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+# ---------------------------------------------------------------------------------------------
+# The command-line face of the policy, the same in every process.
+
+
+def add_arguments(p, default_role: str | None = None) -> None:
+    """--secrets DIR, --role ROLE, --insecure and --allow-wildcard-listen on parser ``p``."""
+    g = p.add_argument_group("Zenoh security (secure by default: TLS, mTLS, user/password, router ACL)")
+    g.add_argument("--secrets", metavar="DIR", help="the secrets directory made by `gcs secrets init DIR`")
+    g.add_argument("--role", default=default_role,
+                   help="whose credentials to use from DIR" + (f" (default {default_role})" if default_role else ""))
+    g.add_argument("--insecure", action="store_true",
+                   help="plain tcp, no authentication, no access control: a throwaway local test only")
+    g.add_argument("--allow-wildcard-listen", action="store_true",
+                   help="allow listening on 0.0.0.0 / [::] (every interface); logged loudly")
+
+
+def from_args(a, who: str) -> ZenohSecurity:
+    """The policy for the parsed flags of :func:`add_arguments`."""
+    return session_security(a.secrets, a.role, a.insecure, who=who,
+                            allow_wildcard_listen=getattr(a, "allow_wildcard_listen", False))

@@ -54,6 +54,8 @@ from fleetbase.errors import UserError
 from fleetbase.links import LinkError, UdpLink
 from fleetbase.urls import UdpInUrl, UdpOutUrl, UrlError, parse_url
 from fleetbase.zenoh_fleet import ZenohVehicles
+from fleetbase import zenoh_security
+from fleetbase.zenoh_security import ZenohSecurity
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols.frames import WorldFrame
@@ -99,6 +101,7 @@ class RoverConfig:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_open_timeout_s: float = 10.0
+    zenoh_security: ZenohSecurity | None = None  # None: plain (only with --insecure or --no-zenoh)
     mavlink: UdpOutUrl | UdpInUrl | None = None
     rate_hz: float = 50.0
     time_factor: float = 1.0
@@ -133,11 +136,14 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spacing", type=float, default=5.0, help="spacing of the default start row (world units)")
     z = p.add_argument_group("Zenoh (multicast scouting is always off)")
     z.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
-                   help="e.g. tcp/127.0.0.1:7447; repeat. Default when no --zenoh-* option: tcp/127.0.0.1:7447")
-    z.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448")
-    z.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
+                   help="e.g. tls/127.0.0.1:7447; repeat. Default when no --zenoh-* option: tls/127.0.0.1:7447 "
+                        "(tcp/ with --insecure)")
+    z.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="e.g. tls/127.0.0.1:7448 (peer mode; never a wildcard address unless allowed)")
+    z.add_argument("--zenoh-mode", choices=("peer", "client"), default="client")
     z.add_argument("--zenoh-open-timeout-s", type=float, default=10.0, help="keep retrying zenoh.open() this long")
     z.add_argument("--no-zenoh", action="store_true", help="UDP only")
+    zenoh_security.add_arguments(p)
     p.add_argument("--mavlink", metavar="udpout:HOST:PORT|udpin:HOST:PORT",
                    help="also speak MAVLink over UDP (one socket for all rovers)")
     t = p.add_argument_group("time")
@@ -247,8 +253,9 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
     if a.no_zenoh and not a.mavlink:
         raise ValueError("--no-zenoh without --mavlink leaves the rovers unreachable")
     connect, listen = tuple(a.zenoh_connect), tuple(a.zenoh_listen)
+    security = None if a.no_zenoh else zenoh_security.from_args(a, "python -m sim.rover")
     if not a.no_zenoh and not connect and not listen:
-        connect = ("tcp/127.0.0.1:7447",)
+        connect = (f"{security.scheme}/127.0.0.1:7447",)
     for ep in connect + listen:
         proto, sep, addr = ep.partition("/")
         if not sep or not proto or not addr:
@@ -270,6 +277,7 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         zenoh_mode=None if a.no_zenoh else a.zenoh_mode,
         zenoh_connect=connect,
         zenoh_listen=listen,
+        zenoh_security=security,
         zenoh_open_timeout_s=_positive("--zenoh-open-timeout-s", a.zenoh_open_timeout_s),
         mavlink=parse_mavlink_url(a.mavlink) if a.mavlink else None,
         rate_hz=_positive("--rate-hz", a.rate_hz),
@@ -375,7 +383,8 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
     receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None
     try:
         if cfg.zenoh_mode is not None:
-            session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop)
+            session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop,
+                                 security=cfg.zenoh_security)
             zlink = ZenohVehicles(session, cfg.fleet, cfg.sysids)
         if cfg.mavlink is not None:
             udp = UdpLink(cfg.mavlink)  # one socket for all rovers; its reader thread feeds the inbox

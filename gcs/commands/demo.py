@@ -37,6 +37,8 @@ def register(sub):
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--time-factor", type=float, default=20.0, help="sim seconds per wall second (default 20)")
     p.add_argument("--duration-s", type=float, help="mission length, sim seconds (default: the scenario's)")
+    p.add_argument("--insecure", action="store_true",
+                   help="plain tcp, no TLS, auth or ACL (debugging only; default: throwaway secrets in OUT/secrets)")
     p.set_defaults(func=run_command)
 
 
@@ -73,7 +75,9 @@ def start(stack: ExitStack, cmd: list[str], log_path: Path, **kw) -> subprocess.
     return proc
 
 
-def fleet_config(fleet: str, port: int, sysids, names, factor: float, duration_s: float, out: Path) -> str:
+def fleet_config(fleet: str, port: int, sysids, names, factor: float, duration_s: float, out: Path,
+                 sec: "DemoSecurity | None" = None) -> str:
+    sec = sec or DemoSecurity(None)
     rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "zenoh://{fleet}/{s}"\n' for n, s in zip(names, sysids))
     return f"""# written by gcs demo
 [fleet]
@@ -92,14 +96,49 @@ home_lon_deg = {HOME[1]}
 
 [zenoh]
 mode = "client"
-connect = ["tcp/127.0.0.1:{port}"]
+connect = ["{sec.scheme}/127.0.0.1:{port}"]
+
+{sec.toml}
 {rovers}"""
 
 
-def rover_command(fleet: str, port: int, sc, sysids, factor: float) -> list[str]:
+class DemoSecurity:
+    """How every demo process gets its Zenoh credentials: ``secrets`` (OUT/secrets, made by
+    init) or None (--insecure). Rovers use role "sim" (sysids 1-3), the GCS role "gcs"."""
+
+    ROVER_ROLE = "sim"
+
+    def __init__(self, secrets: Path | None) -> None:
+        self.secrets = secrets
+        self.scheme = "tcp" if secrets is None else "tls"
+
+    @classmethod
+    def init(cls, out: Path, fleet: str, sysids, insecure: bool) -> "DemoSecurity":
+        if insecure:
+            print("gcs demo: WARNING: --insecure: the fleet runs on plain tcp WITHOUT TLS, authentication or "
+                  "access control; anything on this host can command the rovers", file=sys.stderr)
+            return cls(None)
+        from gcs.io.secrets import init_secrets
+
+        secrets = out / "secrets"
+        init_secrets(secrets, fleet, {cls.ROVER_ROLE: tuple(sysids)}, force=True)  # throwaway, every run
+        return cls(secrets)
+
+    def args(self, role: str) -> list[str]:
+        return ["--insecure"] if self.secrets is None else ["--secrets", str(self.secrets), "--role", role]
+
+    @property
+    def toml(self) -> str:
+        if self.secrets is None:
+            return "[security]\ninsecure = true\n"
+        return f'[security]\nsecrets_dir = "{self.secrets}"\nrole = "gcs"\n'
+
+
+def rover_command(fleet: str, port: int, sc, sysids, factor: float, sec: DemoSecurity | None = None) -> list[str]:
     a = sc.actuator
-    cmd = [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--zenoh-mode", "client",
-           "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--time-factor", str(factor),
+    sec = sec or DemoSecurity(None)
+    cmd = [sys.executable, "-m", "sim.rover", "--fleet", fleet, "--zenoh-mode", "client", *sec.args(sec.ROVER_ROLE),
+           "--zenoh-connect", f"{sec.scheme}/127.0.0.1:{port}", "--time-factor", str(factor),
            "--rate-hz", str(round(10 * factor)), "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]),
            "--max-speed", str(a.max_speed), f"--min-speed={a.min_speed}", "--max-turn-rate", str(a.max_turn_rate),
            "--max-accel", str(a.max_accel), "--log-level", "WARNING"]
@@ -128,17 +167,19 @@ def run_command(args) -> int:
     out: Path = args.out.resolve()      # the children share no working directory assumption
     out.mkdir(parents=True, exist_ok=True)
     fleet, port, sysids = "demo", free_port(), [1, 2, 3]
+    sec = DemoSecurity.init(out, fleet, sysids, getattr(args, "insecure", False))
     cfg_path = out / "fleet.toml"
-    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve()))
+    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve(), sec))
     print(f"fleet-gcs demo: {sc.name} scenario over the wire, {duration:.0f} s at x{args.time_factor:g} "
-          f"(~{duration / args.time_factor + 5:.0f} s): Zenoh router on tcp/127.0.0.1:{port}, rovers "
+          f"(~{duration / args.time_factor + 5:.0f} s): Zenoh router on {sec.scheme}/127.0.0.1:{port} "
+          f"({'INSECURE' if sec.secrets is None else 'TLS + auth + ACL, credentials in ' + str(sec.secrets)}), rovers "
           f"{sysids} in one sim process, ground station `gcs run --config {cfg_path}`")
     t_wall = time.monotonic()
     with ExitStack() as stack:
-        router = start(stack, [*GCS, "router", "--listen", f"tcp/127.0.0.1:{port}",
+        router = start(stack, [*GCS, "router", "--listen", f"{sec.scheme}/127.0.0.1:{port}", *sec.args("router"),
                                "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
-        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor), out / "rovers.log")
+        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor, sec), out / "rovers.log")
         gcs = start(stack, [*GCS, "run", "--config", str(cfg_path), "--out", str(out)],
                     out / "gcs.log", stdout=subprocess.PIPE, text=True)
         try:

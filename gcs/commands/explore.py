@@ -16,6 +16,8 @@ import signal
 import time
 from pathlib import Path
 
+from fleetbase import zenoh_security
+
 import numpy as np
 
 log = logging.getLogger("gcs.lab.explore")
@@ -36,6 +38,7 @@ def register(sub):
     p.add_argument("--hold", action="store_true", help="after the mission keep serving the map until SIGINT/SIGTERM")
     p.add_argument("--no-detour", action="store_true", help="repulsion only (no GA detour)")
     p.add_argument("--no-figures", action="store_true")
+    zenoh_security.add_arguments(p, default_role="gcs")
     p.set_defaults(func=run_command)
 
 
@@ -48,6 +51,7 @@ def run_command(a) -> int:
             raise UsageError(f"--{k.replace('_', '-')} must be >= 0, got {v}")
     if a.max_time_s is not None and not a.max_time_s > 0:
         raise UsageError(f"--max-time-s must be > 0, got {a.max_time_s}")
+    security = zenoh_security.from_args(a, "gcs explore") if a.fleet is not None else None
     if a.fleet is not None:
         from protocols import keys
         try:
@@ -128,7 +132,7 @@ def explore(a) -> int:
     try:
         if a.fleet is not None:
             from gcs.io.mapzenoh import MapPublisher
-            pub = MapPublisher(a.fleet, a.connect, a.listen)
+            pub = MapPublisher(a.fleet, a.connect, a.listen, security)
         save_map(state, m)
         wall0 = time.monotonic()
         n = int(round(max_t / sc.dt_s))

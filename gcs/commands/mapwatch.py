@@ -15,20 +15,23 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbase import zenoh_security
+
 
 def register(sub):
     p = sub.add_parser("map", help="map tools")
     s2 = p.add_subparsers(dest="map_command", required=True)
     w = s2.add_parser("watch", help="subscribe to fleet/<F>/map and render it")
     w.add_argument("--fleet", required=True)
-    w.add_argument("--connect", action="append", default=[])
-    w.add_argument("--listen", action="append", default=[])
+    w.add_argument("--connect", action="append", default=[], help="Zenoh endpoint (the router), e.g. tls/127.0.0.1:7447")
+    w.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on (never a wildcard)")
     w.add_argument("--png", type=Path, default=None, help="write a PNG snapshot here on each refresh")
     w.add_argument("--dump", type=Path, default=None, help="write the reconstructed map (npz) on change")
     w.add_argument("--once", action="store_true", help="get the snapshot, render once, exit")
     w.add_argument("--width", type=int, default=80, help="terminal columns for the map")
     w.add_argument("--refresh-s", type=float, default=0.5)
     w.add_argument("--no-term", action="store_true", help="do not draw in the terminal")
+    zenoh_security.add_arguments(w, default_role="watcher")
     w.set_defaults(func=run_command)
 
 
@@ -68,6 +71,7 @@ def run_command(a) -> int:
         keys.validate_fleet(a.fleet)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    security = zenoh_security.from_args(a, "gcs map watch")
     stop = {"flag": False}
 
     def on_signal(signum, frame):
@@ -75,7 +79,7 @@ def run_command(a) -> int:
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
-    sub = MapSubscriber(a.fleet, a.connect, a.listen)
+    sub = MapSubscriber(a.fleet, a.connect, a.listen, security)
     try:
         last_draw, dirty = 0.0, False
         while not stop["flag"]:

@@ -37,7 +37,22 @@ def register(sub):
                    "as JSON here at exit (overrides fleet.stats)")
     p.add_argument("--no-figures", action="store_true", help="metrics.json only")
     p.add_argument("--fresh-map", action="store_true", help="with [map]: ignore the saved map state, start a new map")
+    g = p.add_argument_group("Zenoh security (override the config's [security] table)")
+    g.add_argument("--secrets", type=Path, metavar="DIR", help="secrets directory (`gcs secrets init DIR`)")
+    g.add_argument("--role", help="whose credentials in DIR (default: [security] role, gcs)")
+    g.add_argument("--insecure", action="store_true", help="plain tcp, no auth, no ACL: a throwaway local test only")
     p.set_defaults(func=run_command)
+
+
+def _security_overrides(cfg, args):
+    sec = cfg.security
+    if getattr(args, "insecure", False):
+        sec = replace(sec, insecure=True, secrets_dir=None)
+    if getattr(args, "secrets", None):
+        sec = replace(sec, secrets_dir=args.secrets.resolve(), insecure=False)
+    if getattr(args, "role", None):
+        sec = replace(sec, role=args.role)
+    return replace(cfg, security=sec)
 
 
 def load(args):
@@ -57,6 +72,11 @@ def load(args):
         if cfg.map is None:
             raise UsageError(f"--fresh-map: {args.config} has no [map] section")
         cfg = replace(cfg, map=replace(cfg.map, fresh=True))
+    cfg = _security_overrides(cfg, args)
+    if cfg.zenoh is not None:
+        from gcs.io.config import zenoh_security
+
+        zenoh_security(cfg)  # no credentials and not insecure: refuse to start (exit 2), before anything runs
     return cfg
 
 

@@ -17,7 +17,9 @@ import queue
 import sys
 import time
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+from fleetbase import zenoh_security, zenoh_session
+
+DEFAULT_CONNECT = "tls/127.0.0.1:7447"  #: tcp/ with --insecure
 COLUMNS = ("rover", "sysid", "phase", "link", "mode", "armed", "speed", "pose age s", "drops", "alarms")
 
 
@@ -34,6 +36,7 @@ def register(sub):
     p.add_argument("--json", action="store_true", help="print the raw status JSON, one object per line")
     p.add_argument("--timeout-s", type=float, default=5.0,
                    help="give up (exit 1) when no status arrived within this many seconds (default 5)")
+    zenoh_security.add_arguments(p, default_role="watcher")
     p.set_defaults(func=run_command)
 
 
@@ -78,7 +81,7 @@ def render_table(st: dict) -> str:
 class StatusWatch:
     """A Zenoh subscriber to one fleet's status; samples go from Zenoh's threads to a queue."""
 
-    def __init__(self, fleet: str, mode: str, connect, listen) -> None:
+    def __init__(self, fleet: str, mode: str, connect, listen, security=None) -> None:
         import zenoh
 
         from protocols import keys
@@ -87,7 +90,7 @@ class StatusWatch:
         self.key = keys.status(fleet)
         self.inbox: queue.Queue = queue.Queue()
         self.bad = 0
-        self.session = zenoh.open(zenoh_config(mode, connect, listen))
+        self.session = zenoh.open(zenoh_config(mode, connect, listen, security))
         try:
             self.sub = self.session.declare_subscriber(self.key, lambda s: self.inbox.put(s.payload.to_bytes()))
         except BaseException:
@@ -126,9 +129,11 @@ def run_command(args) -> int:
         raise UsageError(str(e)) from None
     if not args.timeout_s > 0:
         raise UsageError(f"--timeout-s must be > 0, got {args.timeout_s}")
-    connect = args.connect or ([DEFAULT_CONNECT] if args.mode == "client" else [])
+    security = zenoh_security.from_args(args, "gcs status")
+    connect = args.connect or ([DEFAULT_CONNECT.replace("tls/", f"{security.scheme}/")] if args.mode == "client" else [])
+    zenoh_session.check_endpoints(args.listen, connect, security)  # a UserError (exit 2), not "could not open"
     try:
-        watch = StatusWatch(args.fleet, args.mode, connect, args.listen)
+        watch = StatusWatch(args.fleet, args.mode, connect, args.listen, security)
     except Exception as e:  # zenoh.ZError: no router answered (client mode)
         print(f"gcs status: error: could not open a Zenoh session (mode {args.mode}, connect={connect}): {e}",
               file=sys.stderr)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from fleetbase.links import open_link
 from fleetbase.urls import Endpoint
+from fleetbase.zenoh_security import ZenohSecurity
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 
@@ -32,10 +33,11 @@ class BridgeConfig:
     mavlink: Endpoint
     fleet: str
     sysid: int
-    zenoh_mode: str = "peer"
+    zenoh_mode: str = "client"
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_open_timeout_s: float = 10.0
+    zenoh_security: ZenohSecurity | None = None  # None: plain tcp, no auth (the caller chose --insecure)
 
 
 def _src_system(frame: bytes) -> int:
@@ -48,7 +50,8 @@ def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
     counts = {"up_frames": 0, "down_samples": 0, "other_source": 0, "skipped_bytes": 0}
     session = link = token = sub = None
     try:
-        session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop)
+        session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop,
+                             security=cfg.zenoh_security)
         pub = session.declare_publisher(keys.mavlink_up(cfg.fleet, cfg.sysid),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
         link = open_link(cfg.mavlink)

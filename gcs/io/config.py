@@ -3,6 +3,8 @@
     [fleet]   the fleet: its Zenoh name, the scenario, gains, clocks, outputs (FleetSection)
     [frame]   where world (0, 0) is on Earth and metres per world unit (FrameSection)
     [zenoh]   optional: the Zenoh session, mode "peer" | "client", endpoints (ZenohSettings)
+    [security] the Zenoh credentials: secrets_dir (from `gcs secrets init`), role, or
+              insecure = true (loudly); required with [zenoh] (SecuritySettings)
     [[rovers]] role (a scenario robot name), url, sysid (required unless zenoh://F/N)
     [[rover_range]] compact form for big simulated fleets: ``count`` Zenoh rovers
               zenoh://<fleet>/<first_sysid + k> with roles <role_prefix><first_index + k>,
@@ -154,6 +156,27 @@ class RoverRange:
     first_index: int = 1
 
 
+@dataclass(frozen=True)
+class SecuritySettings:
+    """The [security] section: whose Zenoh credentials `gcs run` uses (fleetbase.zenoh_security).
+    Secure by default: a config with [zenoh] needs secrets_dir (or insecure = true, loudly)."""
+
+    secrets_dir: Path | None = None  # relative to the config file; made by `gcs secrets init DIR`
+    role: str = "gcs"
+    insecure: bool = False
+    allow_wildcard_listen: bool = False
+
+
+def zenoh_security(cfg: "RunConfig"):
+    """The Zenoh session policy of ``cfg`` (fleetbase.zenoh_security.ZenohSecurity); SecurityError
+    (a UserError, exit 2) when neither secrets nor insecure is configured."""
+    from fleetbase.zenoh_security import session_security
+
+    s = cfg.security
+    return session_security(s.secrets_dir, s.role, s.insecure, who="gcs run", where=f" ({cfg.source} has [zenoh])",
+                            allow_wildcard_listen=s.allow_wildcard_listen)
+
+
 @dataclass(frozen=True, kw_only=True)
 class RunFile:
     """A whole `gcs run` config file."""
@@ -165,6 +188,7 @@ class RunFile:
     rover_range: tuple[RoverRange, ...] = ()
     map: MapSettings | None = None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    security: SecuritySettings = field(default_factory=SecuritySettings)
 
 
 @dataclass(frozen=True)
@@ -195,6 +219,7 @@ class RunConfig:
     zenoh: ZenohSettings | None
     map: MapSettings | None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    security: SecuritySettings = field(default_factory=SecuritySettings)
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -221,7 +246,7 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
-    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission)
+    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, security=f.security)
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
 

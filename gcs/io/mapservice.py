@@ -83,7 +83,9 @@ class MapService:
             from .mapzenoh import MapPublisher
 
             z = cfg.zenoh
-            self.pub = MapPublisher(cfg.fleet, connect=z.connect or z.listen)
+            from .config import zenoh_security
+
+            self.pub = MapPublisher(cfg.fleet, connect=z.connect or z.listen, security=zenoh_security(cfg))
         log.info("map: %d x %d cells of %g units, origin (%g, %g); state %s; publish %s", grid.n, grid.n,
                  grid.cell_size_m, grid.origin_x_m, grid.origin_y_m, m.state or "(not persisted)",
                  f"fleet/{cfg.fleet}/map" if self.pub else "off")

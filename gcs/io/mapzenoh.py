@@ -30,18 +30,19 @@ from protocols import mapwire as mw
 log = logging.getLogger("gcs.io.mapzenoh")
 
 
-def zenoh_config(connect=(), listen=()):
-    """Peer-mode config for the map publisher and watchers (the project policy)."""
-    return _project_config("peer", connect, listen)
+def zenoh_config(connect=(), listen=(), security=None):
+    """Peer-mode config for the map publisher and watchers (the project policy; ``security``
+    a fleetbase.zenoh_security.ZenohSecurity, None = plain)."""
+    return _project_config("peer", connect, listen, security)
 
 
 class MapPublisher:
-    def __init__(self, fleet: str, connect=(), listen=()) -> None:
+    def __init__(self, fleet: str, connect=(), listen=(), security=None) -> None:
         import zenoh
 
         self._z = zenoh
         self.key = keys.map_key(fleet)
-        self.session = zenoh.open(zenoh_config(connect, listen))
+        self.session = zenoh.open(zenoh_config(connect, listen, security))
         self._queries: queue.Queue = queue.Queue()
         try:
             self.pub = self.session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.DROP)
@@ -102,11 +103,11 @@ class MapSubscriber:
     Call :meth:`poll` from the owning loop; it returns True when the map changed.
     """
 
-    def __init__(self, fleet: str, connect=(), listen=()) -> None:
+    def __init__(self, fleet: str, connect=(), listen=(), security=None) -> None:
         import zenoh
 
         self.key = keys.map_key(fleet)
-        self.session = zenoh.open(zenoh_config(connect, listen))
+        self.session = zenoh.open(zenoh_config(connect, listen, security))
         self.inbox: queue.Queue = queue.Queue()
         self.rover_inbox: queue.Queue = queue.Queue()
         try:

@@ -1,9 +1,12 @@
-"""A Zenoh router in one Python process: ``gcs router --listen tcp/127.0.0.1:7447``.
+"""A Zenoh router in one Python process: ``gcs router --secrets DIR --listen tls/127.0.0.1:7447``.
 
 (``python -m gcs.io.router`` is the same command.)
 
 zenoh-python's session opened with mode "router" is a real router (no zenohd
 needed). Multicast scouting and shared memory are off; endpoints explicit.
+Secure by default: with ``--secrets DIR`` it runs DIR/router.json5 (TLS with
+mutual authentication, user/password, access control by role; made by
+``gcs secrets init DIR``); only ``--insecure`` runs it on plain tcp, loudly.
 Processes going through it should be Zenoh *clients* (a router does not
 forward peer-to-peer traffic). Ends cleanly on SIGINT/SIGTERM (session closed).
 """
@@ -19,14 +22,18 @@ import threading
 log = logging.getLogger("gcs.io.router")
 
 
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_LISTEN = "tls/127.0.0.1:7447"  #: tcp/127.0.0.1:7447 with --insecure
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from fleetbase import zenoh_security
+
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help=f"e.g. {DEFAULT_LISTEN} (repeat); default {DEFAULT_LISTEN}")
+                   help=f"e.g. {DEFAULT_LISTEN} (repeat); default {DEFAULT_LISTEN}. To reach other machines, "
+                        "name one interface address (tls/192.168.1.10:7447), never 0.0.0.0")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to mesh with")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    zenoh_security.add_arguments(p, default_role="router")
 
 
 def check_endpoints(a) -> None:
@@ -46,30 +53,40 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m gcs.io.router", description=__doc__.splitlines()[0])
     add_arguments(p)
     a = p.parse_args(argv)
+    from fleetbase.errors import UserError
+
     try:
         check_endpoints(a)
     except UsageError as e:
         p.error(str(e))
     logging.basicConfig(level=a.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    return serve(a)
+    try:
+        return serve(a)
+    except UserError as e:
+        print(f"python -m gcs.io.router: error: {e}", file=sys.stderr)
+        return e.exit_code
 
 
 def serve(a) -> int:
     """Run the router until SIGINT/SIGTERM; prints ``ready`` once listening. Exit code 1 if it cannot open."""
+    from fleetbase import zenoh_security
     from fleetbase.links import LinkError
     from fleetbase.zenoh_session import open_zenoh
 
+    security = zenoh_security.from_args(a, "gcs router")  # SecurityError: a UserError, exit 2
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
-    listen = a.listen or [DEFAULT_LISTEN]
+    listen = a.listen or [DEFAULT_LISTEN.replace("tls/", f"{security.scheme}/")]
     try:
-        session = open_zenoh("router", a.connect, listen, open_timeout_s=1.0)
+        session = open_zenoh("router", a.connect, listen, open_timeout_s=1.0, security=security)
     except LinkError as exc:
         log.error("%s", exc)
         return 1
     try:
-        log.info("Zenoh router listening on %s", ", ".join(listen))
+        log.info("Zenoh router listening on %s (%s)", ", ".join(listen),
+                 "INSECURE: plain tcp, no auth, no ACL" if security.insecure else
+                 f"TLS + mTLS + usrpwd + ACL from {security.secrets_dir}")
         print("ready", flush=True)
         stop.wait()
         return 0

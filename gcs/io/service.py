@@ -34,7 +34,7 @@ from protocols import keys
 from protocols import profile as P
 from protocols.frames import WorldFrame
 
-from .config import RunConfig
+from .config import RunConfig, zenoh_security
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
 
@@ -183,7 +183,8 @@ class _Shell:
         cfg, entries = self.cfg, self.entries
         if cfg.zenoh is not None:
             z = cfg.zenoh
-            self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop)
+            self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop,
+                                      security=zenoh_security(cfg))
             self.status_pub = self.session.declare_publisher(keys.status(cfg.fleet))
         if cfg.map is not None:
             from .mapservice import MapService
