@@ -55,7 +55,6 @@ from fleetbase.links import LinkError, UdpLink
 from fleetbase.urls import UdpInUrl, UdpOutUrl, UrlError, parse_url
 from fleetbase.zenoh_fleet import ZenohVehicles
 from fleetbase import zenoh_security
-from fleetbase.zenoh_security import ZenohSecurity
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols.frames import WorldFrame
@@ -101,7 +100,10 @@ class RoverConfig:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_open_timeout_s: float = 10.0
-    zenoh_security: ZenohSecurity | None = None  # None: plain (only with --insecure or --no-zenoh)
+    zenoh_secrets: Path | None = None  # --secrets DIR (credentials of --role); checked when the session opens
+    zenoh_role: str | None = None
+    zenoh_insecure: bool = False       # --insecure: plain tcp, no auth (loud)
+    zenoh_allow_wildcard_listen: bool = False
     mavlink: UdpOutUrl | UdpInUrl | None = None
     rate_hz: float = 50.0
     time_factor: float = 1.0
@@ -140,7 +142,8 @@ def _build_parser() -> argparse.ArgumentParser:
                         "(tcp/ with --insecure)")
     z.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="e.g. tls/127.0.0.1:7448 (peer mode; never a wildcard address unless allowed)")
-    z.add_argument("--zenoh-mode", choices=("peer", "client"), default="client")
+    z.add_argument("--zenoh-mode", choices=("peer", "client"),
+                   help="default client (through a router); peer when only --zenoh-listen is given")
     z.add_argument("--zenoh-open-timeout-s", type=float, default=10.0, help="keep retrying zenoh.open() this long")
     z.add_argument("--no-zenoh", action="store_true", help="UDP only")
     zenoh_security.add_arguments(p)
@@ -253,14 +256,14 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
     if a.no_zenoh and not a.mavlink:
         raise ValueError("--no-zenoh without --mavlink leaves the rovers unreachable")
     connect, listen = tuple(a.zenoh_connect), tuple(a.zenoh_listen)
-    security = None if a.no_zenoh else zenoh_security.from_args(a, "python -m sim.rover")
     if not a.no_zenoh and not connect and not listen:
-        connect = (f"{security.scheme}/127.0.0.1:7447",)
+        connect = (f"{'tcp' if a.insecure else 'tls'}/127.0.0.1:7447",)
     for ep in connect + listen:
         proto, sep, addr = ep.partition("/")
         if not sep or not proto or not addr:
             raise ValueError(f"Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
-    if a.zenoh_mode == "client" and not connect:
+    a.zenoh_mode = a.zenoh_mode or ("peer" if listen and not connect else "client")
+    if a.zenoh_mode == "client" and not connect and not a.no_zenoh:
         raise ValueError("--zenoh-mode client needs --zenoh-connect (a router to connect to)")
     if a.duration_s is not None:
         _positive("--duration-s", a.duration_s)
@@ -277,7 +280,10 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         zenoh_mode=None if a.no_zenoh else a.zenoh_mode,
         zenoh_connect=connect,
         zenoh_listen=listen,
-        zenoh_security=security,
+        zenoh_secrets=Path(a.secrets) if a.secrets else None,
+        zenoh_role=a.role,
+        zenoh_insecure=a.insecure,
+        zenoh_allow_wildcard_listen=a.allow_wildcard_listen,
         zenoh_open_timeout_s=_positive("--zenoh-open-timeout-s", a.zenoh_open_timeout_s),
         mavlink=parse_mavlink_url(a.mavlink) if a.mavlink else None,
         rate_hz=_positive("--rate-hz", a.rate_hz),
@@ -378,13 +384,16 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
     def sim_now(wall: float) -> float:
         return t0 + cfg.time_factor * (wall - t0)
 
+    security = None if cfg.zenoh_mode is None else zenoh_security.session_security(
+        cfg.zenoh_secrets, cfg.zenoh_role, cfg.zenoh_insecure, who="python -m sim.rover",
+        allow_wildcard_listen=cfg.zenoh_allow_wildcard_listen)  # neither secrets nor --insecure: exit 2
     fleet, endpoint = build_endpoint(cfg, sim_now(t0))
     session = zlink = udp = None
     receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None
     try:
         if cfg.zenoh_mode is not None:
             session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop,
-                                 security=cfg.zenoh_security)
+                                 security=security)
             zlink = ZenohVehicles(session, cfg.fleet, cfg.sysids)
         if cfg.mavlink is not None:
             udp = UdpLink(cfg.mavlink)  # one socket for all rovers; its reader thread feeds the inbox

@@ -6,6 +6,19 @@ from __future__ import annotations
 
 import time
 
+#: the one place the tests that are not about security turn the Zenoh security off (loudly):
+#: append INSECURE to a process's command line, INSECURE_TOML to a `gcs run` config
+INSECURE = ["--insecure"]
+INSECURE_TOML = "\n[security]\ninsecure = true\n"
+#: the secure fleet of tests/conftest.py's session fixture ``fleet_secrets``: fleet name and rover hosts
+SECURE_FLEET = "sec"
+SECURE_HOSTS = {"sim": (1, 2, 3), "rover-2": (2,)}
+
+
+def secure_args(secrets, role: str) -> list[str]:
+    """The command-line flags of a process using ``role``'s credentials in ``secrets`` (None: INSECURE)."""
+    return INSECURE if secrets is None else ["--secrets", str(secrets), "--role", role]
+
 
 def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.01):
     """Return pred()'s first truthy value; AssertionError naming `what` after timeout_s."""
@@ -38,13 +51,14 @@ class Processes:
     def log(self, name: str) -> str:
         return (self.log_dir / f"{name}.log").read_text()
 
-    def router(self, endpoint: str):
-        """A Zenoh router (python -m gcs.io.router) listening on ``endpoint``, once it says it is ready."""
+    def router(self, endpoint: str, secrets=None):
+        """A Zenoh router (python -m gcs.io.router) listening on ``endpoint``, once it says it is ready;
+        secure with the secrets directory ``secrets`` (then ``endpoint`` is tls/...), else --insecure."""
         import subprocess
         import sys
 
-        p = self.start("router", [sys.executable, "-m", "gcs.io.router", "--listen", endpoint],
-                       stdout=subprocess.PIPE, text=True)
+        p = self.start("router", [sys.executable, "-m", "gcs.io.router", "--listen", endpoint,
+                                  *secure_args(secrets, "router")], stdout=subprocess.PIPE, text=True)
         line = p.stdout.readline()
         assert "ready" in line, f"router on {endpoint}: {line!r}, {self.log('router')}"
         return p

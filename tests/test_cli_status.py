@@ -14,7 +14,7 @@ import pytest
 
 from gcs.commands.status import COLUMNS, render_table, rover_row
 from fleetbase.ports import free_port
-from tests.helpers import wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
@@ -49,7 +49,7 @@ def test_table_has_one_row_per_rover_and_dashes_for_absent_fields():
 def router():
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    p = subprocess.Popen([*GCS, "router", "--listen", ep, "--log-level", "WARNING"], cwd=ROOT,
+    p = subprocess.Popen([*GCS, "router", "--listen", ep, *INSECURE, "--log-level", "WARNING"], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout.readline().strip() == "ready", p.stderr.read()
@@ -102,7 +102,7 @@ def test_status_once_json_and_table_through_a_real_router(router):
     ep, proc = router
     pub = Publisher("zs", ep)
     try:
-        r = subprocess.run([*GCS, "status", "--fleet", "zs", "--connect", ep, "--once", "--json",
+        r = subprocess.run([*GCS, "status", "--fleet", "zs", "--connect", ep, *INSECURE, "--once", "--json",
                             "--timeout-s", "20"], cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr
         lines = r.stdout.strip().splitlines()
@@ -111,7 +111,7 @@ def test_status_once_json_and_table_through_a_real_router(router):
         assert got["schema"] == "fleet-status/1" and got["fleet"] == "zs"
         assert lines[0].encode() in [s.strip() for s in pub.sent]       # the raw payload, unchanged
         assert got == {**_status("zs", got["seq"]), "schema": "fleet-status/1"}
-        t = subprocess.run([*GCS, "status", "--fleet", "zs", "--connect", ep, "--once", "--timeout-s", "20"],
+        t = subprocess.run([*GCS, "status", "--fleet", "zs", "--connect", ep, *INSECURE, "--once", "--timeout-s", "20"],
                            cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert t.returncode == 0, t.stderr
         rows = t.stdout.strip().splitlines()
@@ -127,7 +127,7 @@ def test_status_once_json_and_table_through_a_real_router(router):
 @pytest.mark.integration
 def test_status_without_a_publisher_says_so_and_exits_1(router):
     ep, _ = router
-    r = subprocess.run([*GCS, "status", "--fleet", "nobody", "--connect", ep, "--once", "--timeout-s", "1"],
+    r = subprocess.run([*GCS, "status", "--fleet", "nobody", "--connect", ep, *INSECURE, "--once", "--timeout-s", "1"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 1
     assert "no status on fleet/nobody/status within 1 s" in r.stderr and "Traceback" not in r.stderr
@@ -136,7 +136,7 @@ def test_status_without_a_publisher_says_so_and_exits_1(router):
 
 def test_status_without_a_router_exits_1_in_one_line():
     ep = f"tcp/127.0.0.1:{free_port()}"
-    r = subprocess.run([*GCS, "status", "--connect", ep, "--once", "--timeout-s", "1"], cwd=ROOT,
+    r = subprocess.run([*GCS, "status", "--connect", ep, *INSECURE, "--once", "--timeout-s", "1"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert "could not open a Zenoh session" in r.stderr and ep in r.stderr
@@ -162,21 +162,21 @@ def test_status_of_a_real_gcs_run(router, tmp_path):
     factor = 10.0
     rov = [sys.executable, "-m", "sim.rover", "--fleet", "rs", "--time-factor", str(factor), "--rate-hz", "100",
            "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
-           "--zenoh-mode", "client", "--zenoh-connect", ep]
+           "--zenoh-mode", "client", "--zenoh-connect", ep, *INSECURE]
     for s, r in enumerate(sc.robots, start=1):
         x, y, th = r.start
         rov += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
     cfg = tmp_path / "fleet.toml"
     cfg.write_text(f'[fleet]\nname = "rs"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {factor}\n'
                    f'duration_s = 600.0\n[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
+                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{INSECURE_TOML}'
                    + "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://rs/{i}"\n' for i, n in enumerate(sc.names, 1)))
     procs = []
     try:
         with open(tmp_path / "rovers.log", "w") as rl, open(tmp_path / "gcs.log", "w") as gl:
             procs.append(subprocess.Popen(rov, cwd=ROOT, stderr=rl))
             procs.append(subprocess.Popen([*GCS, "run", "--config", str(cfg)], cwd=ROOT, stderr=gl))
-        watch = subprocess.Popen([*GCS, "status", "--fleet", "rs", "--connect", ep, "--json", "--timeout-s", "60"],
+        watch = subprocess.Popen([*GCS, "status", "--fleet", "rs", "--connect", ep, *INSECURE, "--json", "--timeout-s", "60"],
                                  cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         procs.append(watch)
         seen = []
@@ -194,7 +194,7 @@ def test_status_of_a_real_gcs_run(router, tmp_path):
         assert st["schema"] == "fleet-status/1" and st["fleet"] == "rs"
         assert [r["name"] for r in st["rovers"]] == list(sc.names) and st["mission"]["started"]
         assert all(r["link"] == "up" and r["armed"] and r["pose"] is not None for r in st["rovers"])
-        t = subprocess.run([*GCS, "status", "--fleet", "rs", "--connect", ep, "--once", "--timeout-s", "30"],
+        t = subprocess.run([*GCS, "status", "--fleet", "rs", "--connect", ep, *INSECURE, "--once", "--timeout-s", "30"],
                            cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert t.returncode == 0, t.stderr
         rows = [r.split() for r in t.stdout.strip().splitlines()[2:]]

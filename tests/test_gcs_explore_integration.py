@@ -31,7 +31,7 @@ import pytest
 
 from fleetbase.ports import free_port
 from gcs.commands.demo import GCS, HOME
-from tests.helpers import Processes, wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, Processes, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "gcs/data/scenarios/explore_small.toml"
@@ -62,7 +62,7 @@ def sim_command(sc, cfg, scen: Path, factor: float, fleet: str, ep: str) -> list
            "--max-speed", str(a.max_speed), "--min-speed", str(a.min_speed), "--max-turn-rate", str(a.max_turn_rate),
            "--max-accel", str(a.max_accel), "--time-factor", str(factor), "--rate-hz", str(round(10 * factor)),
            "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
-           "--zenoh-mode", "client", "--zenoh-connect", ep]
+           "--zenoh-mode", "client", "--zenoh-connect", ep, *INSECURE]
     for i, r in enumerate(sc.robots):
         x, y, th = r.start
         cmd += ["--sysid", str(i + 1), f"--start={x},{y},{math.degrees(th)}"]
@@ -157,7 +157,7 @@ def run_over_the_wire(tmp_path, scen: Path, factor: float, wait_s: float) -> dic
     fleet_cfg.write_text(
         f'[fleet]\nname = "tx"\nscenario = "{scen}"\ntime_factor = {factor}\nduration_s = {cfg.max_time_s}\n'
         f'tlog = "{tlog}"\n[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-        f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n[mission]\nkind = "explore"\n'
+        f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{INSECURE_TOML}[mission]\nkind = "explore"\n'
         f'[map]\nstate = "{state}"\nsave_every_s = 0.5\npublish = false\n{rovers}')
     with ExitStack() as stack:
         procs = Processes(stack, tmp_path, ROOT)

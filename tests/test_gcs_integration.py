@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from fleetbase.ports import free_port
-from tests.helpers import wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, wait_for
 
 from gcs.commands.demo import GAINS, GCS, HOME, SCENARIO, stop_process
 from gcs.scenario import load_scenario
@@ -58,7 +58,8 @@ class Rig:
         return p
 
     def router(self):
-        p = self.start("router", [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{self.port}"],
+        p = self.start("router", [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{self.port}",
+                                  *INSECURE],
                        stdout=subprocess.PIPE, text=True)
         assert "ready" in p.stdout.readline()
         return p
@@ -68,7 +69,7 @@ class Rig:
                "--rate-hz", str(round(10 * self.factor)), "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]),
                "--log-level", "WARNING"]
         if zenoh:
-            cmd += ["--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{self.port}"]
+            cmd += ["--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{self.port}", *INSECURE]
         for s in sysids:
             x, y, th = SC.robots[s - 1].start
             cmd += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
@@ -77,7 +78,7 @@ class Rig:
     def gcs(self, urls, duration_s, zenoh=True, out="out"):
         rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "{u}"\nsysid = {i + 1}\n'
                          for i, (n, u) in enumerate(zip(SC.names, urls)))
-        z = f'\n[zenoh]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{self.port}"]\n' if zenoh else ""
+        z = f'\n[zenoh]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{self.port}"]\n' + INSECURE_TOML if zenoh else ""
         cfg = self.tmp / "fleet.toml"
         cfg.write_text(f'[fleet]\nname = "t"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {self.factor}\n'
                        f'duration_s = {duration_s}\ntlog = "{self.tmp / "fleet.tlog"}"\n'
@@ -221,7 +222,7 @@ def test_gcs_commands_rovers_over_udp_directly_and_through_the_bridge(tmp_path):
         rig.rovers("rover1", [1], "--no-zenoh", "--mavlink", f"udpin:127.0.0.1:{p1}", zenoh=False)
         rig.rovers("rover2", [2], "--no-zenoh", "--mavlink", f"udpout:127.0.0.1:{b2}", zenoh=False)
         rig.start("bridge", [*GCS, "bridge", "--mavlink", f"udpin:127.0.0.1:{b2}", "--fleet", "t", "--sysid", "2",
-                             "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{rig.port}"])
+                             "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{rig.port}", *INSECURE])
         rig.rovers("rover3", [3])
         gcs = rig.gcs([f"udp://127.0.0.1:{p1}", "zenoh://t/2", "zenoh://t/3"], 20.0)
         assert finished(gcs, 60) == 0

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from fleetbase.ports import free_port
-from tests.helpers import Processes, wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, Processes, wait_for
 
 from gcs.commands.demo import GAINS, GCS, HOME, stop_process
 from protocols import keys
@@ -54,7 +54,7 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
                      for i, n in enumerate(("leader", "right", "left")))
     cfg.write_text(f'[fleet]\nname = "tm"\nscenario = "{SCEN}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
                    f'duration_s = 200.0\n[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
+                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{INSECURE_TOML}'
                    f'[map]\nstate = "{state}"\nsave_every_s = 0.2\n{rovers}')
     with ExitStack() as stack:
         procs = Processes(stack, tmp_path, ROOT)
@@ -66,7 +66,7 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
                       "--start=8,30,0", "--start=3,24,0", "--start=3,36,0", "--world", str(SCEN),
                       "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
                       "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
-                      "--zenoh-mode", "client", "--zenoh-connect", ep])
+                      "--zenoh-mode", "client", "--zenoh-connect", ep, *INSECURE])
         gcs = start("gcs", [*GCS, "run", "--config", str(cfg)])
         sub = MapSubscriber("tm", connect=[ep])
         stack.callback(sub.close)
@@ -113,7 +113,7 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
 
         def watched():
             assert gcs2.poll() is None, logs("gcs2")
-            r = subprocess.run([*GCS, "map", "watch", "--fleet", "tm", "--connect", ep, "--once", "--dump", str(dump)],
+            r = subprocess.run([*GCS, "map", "watch", "--fleet", "tm", "--connect", ep, *INSECURE, "--once", "--dump", str(dump)],
                                cwd=ROOT, capture_output=True, text=True, timeout=30)
             return r.returncode == 0 and dump.exists()
         wait_for(watched, 30, "`gcs map watch --once` to get the restarted GCS's snapshot")
@@ -141,7 +141,7 @@ def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path):
     cfg.write_text(f'[fleet]\nname = "ta"\nscenario = "{SCEN}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
                    f'duration_s = 200.0\nstatus_rate_hz = 20.0\n'
                    f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n'
+                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{INSECURE_TOML}'
                    f'[map]\npublish = false\navoid = true\navoid_rebuild_s = 0.1\n{rovers}')
     with ExitStack() as stack:
         procs = Processes(stack, tmp_path, ROOT)
@@ -152,7 +152,7 @@ def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path):
                       "--start=8,30,0", "--start=3,24,0", "--start=3,36,0", "--world", str(SCEN),
                       "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
                       "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
-                      "--zenoh-mode", "client", "--zenoh-connect", ep])
+                      "--zenoh-mode", "client", "--zenoh-connect", ep, *INSECURE])
         gcs = start("gcs", [*GCS, "run", "--config", str(cfg)])
         session = open_zenoh("client", [ep], (), 10.0)
         stack.callback(session.close)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fleetbase.ports import free_port
-from tests.helpers import wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, wait_for
 
 from gcs.mapping.store import load_map
 
@@ -85,12 +85,12 @@ def test_watchers_reconstruct_T_and_late_joiner_gets_snapshot(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "out"
-    gcs = start(["explore", "--scenario", str(sc), "--out", str(out), "--fleet", "zt", "--listen", ep,
+    gcs = start(["explore", "--scenario", str(sc), "--out", str(out), "--fleet", "zt", "--listen", ep, *INSECURE,
                  "--time-factor", "20", "--hold", "--no-figures"])
     procs = [gcs]
     try:
         early = tmp_path / "early.npz"
-        procs.append(start(["map", "watch", "--fleet", "zt", "--connect", ep, "--dump", str(early), "--no-term",
+        procs.append(start(["map", "watch", "--fleet", "zt", "--connect", ep, *INSECURE, "--dump", str(early), "--no-term",
                             "--refresh-s", "0.1"]))
         wait_for(lambda: gcs.stdout.readline().startswith("holding") or gcs.poll() is not None, 120, "mission end")
         assert gcs.poll() is None, gcs.stderr.read()
@@ -102,7 +102,7 @@ def test_watchers_reconstruct_T_and_late_joiner_gets_snapshot(tmp_path):
         assert np.array_equal((d["rock"] | d["mine"]), final)
         assert np.array_equal(d["swept"], state.swept)
         late = tmp_path / "late.npz"
-        w2 = start(["map", "watch", "--fleet", "zt", "--connect", ep, "--dump", str(late), "--once"])
+        w2 = start(["map", "watch", "--fleet", "zt", "--connect", ep, *INSECURE, "--dump", str(late), "--once"])
         procs.append(w2)
         assert w2.wait(30) == 0, w2.stderr.read()
         assert "fleet zt seq" in w2.stdout.read()
@@ -127,7 +127,7 @@ def test_sigkill_loses_no_published_cell_and_restart_reloads(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "out"
-    gcs = start(["explore", "--scenario", str(sc), "--out", str(out), "--fleet", "zk", "--listen", ep,
+    gcs = start(["explore", "--scenario", str(sc), "--out", str(out), "--fleet", "zk", "--listen", ep, *INSECURE,
                  "--time-factor", "10", "--no-figures", "--save-every-s", "0.2"])
     seen = []
     s = None

@@ -21,7 +21,7 @@ import pytest
 
 from fleetbase.ports import free_port
 from fleetbase.urls import UdpOutUrl
-from tests.helpers import wait_for
+from tests.helpers import INSECURE, wait_for
 
 from protocols import keys
 from protocols import profile as P
@@ -90,7 +90,7 @@ def test_parse_args_builds_one_validated_config():
                              "--home-lat", "47", "--home-lon", "8", "--mavlink", "udpout:127.0.0.1:14550"])
     assert cfg.sysids == (10, 11, 12) and cfg.starts[2] == (10.0, 0.0, 0.0)
     assert cfg.frame == WorldFrame(home_lat_deg=47.0, home_lon_deg=8.0, metres_per_unit=0.5)
-    assert cfg.zenoh_connect == ("tcp/127.0.0.1:7447",) and cfg.zenoh_mode == "peer"
+    assert cfg.zenoh_connect == ("tls/127.0.0.1:7447",) and cfg.zenoh_mode == "client"  # secure by default
     assert cfg.mavlink == UdpOutUrl("127.0.0.1", 14550)
     assert level == "INFO"
 
@@ -261,7 +261,7 @@ def test_zenoh_liveliness_commands_and_telemetry_and_clean_exit():
                                                              history=True))
         codecs = {s: MavCodec(system_id=255, component_id=190, datagrams=True) for s in (5, 6)}
         with running(rover_cmd("--fleet", fleet, "--sysid", "5", "--sysid", "6", "--zenoh-connect", endpoint,
-                               "--start", "0,0,0", "--start", "10,0,0")) as rover:
+                               "--start", "0,0,0", "--start", "10,0,0", *INSECURE)) as rover:
             seen = set()
 
             def both_alive():

@@ -32,14 +32,17 @@ def run_command(args) -> int:
     from fleetbase.urls import UrlError, ZenohUrl, parse_url
     from protocols import keys
 
+    try:
+        url = parse_url(args.mavlink)
+        if isinstance(url, ZenohUrl):
+            raise UrlError(f"--mavlink {args.mavlink!r}: the bridge needs a MAVLink transport, not zenoh://")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     security = zenoh_security.from_args(args, "gcs bridge")
     connect = tuple(args.zenoh_connect)
     if args.zenoh_mode == "client" and not connect:
         connect = (f"{security.scheme}/127.0.0.1:7447",)
     try:
-        url = parse_url(args.mavlink)
-        if isinstance(url, ZenohUrl):
-            raise UrlError(f"--mavlink {args.mavlink!r}: the bridge needs a MAVLink transport, not zenoh://")
         cfg = BridgeConfig(url, keys.validate_fleet(args.fleet), keys.validate_sysid(args.sysid), args.zenoh_mode,
                            connect, tuple(args.zenoh_listen), args.zenoh_open_timeout_s, security)
     except ValueError as exc:
