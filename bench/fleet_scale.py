@@ -3,6 +3,8 @@
 
     python bench/fleet_scale.py                      # sizes 10,100,500,1000, 15 s of mission each
     python bench/fleet_scale.py --sizes 1000 --mission-s 20
+    python bench/fleet_scale.py --sizes 200 --compare     # insecure vs secure, same run, per size
+    python bench/fleet_scale.py --sizes 1000 --secure     # TLS + mTLS + usrpwd + router ACL only
 
 Per size, as separate process groups: a Zenoh router (python -m gcs.io.router),
 ceil(N / 250) sim processes (python -m sim.rover, one Zenoh fleet each: a
@@ -16,6 +18,13 @@ rovers write setpoint receipts (`--receipts`: sysid, GCS stamp, receive time,
 both on this machine's monotonic clock); latency = receive - stamp for the
 setpoints stamped inside the mission window. CPU of the sims and the router
 comes from /proc/<pid>/stat over the same window.
+
+``--secure``: throwaway secrets (gcs.io.secrets.init_secrets: one rover host
+credential per sim process, one Zenoh fleet each), the router with TLS, mutual
+TLS, user/password and its access control, every process with its role's
+credentials; MAVLink signing as well when the signing key file exists and the
+code supports it (``sim.rover --help`` lists --signing-key). ``--compare`` runs
+every size insecure then secure and adds the secure/insecure ratios.
 
 Prints a table and, last, one JSON line {"results": [...]}. Every process it
 starts is ended (process group SIGTERM, then SIGKILL) in `finally`.
@@ -111,7 +120,10 @@ def fleets(n: int) -> list[tuple[str, int]]:
     return [(f"b{j}", min(PER_PROCESS, n - j * PER_PROCESS)) for j in range(math.ceil(n / PER_PROCESS))]
 
 
-def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path, telemetry_s: float = 0.1) -> str:
+def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path, telemetry_s: float = 0.1,
+             secrets: Path | None = None) -> str:
+    scheme, security = ("tcp", "[security]\ninsecure = true\n") if secrets is None else \
+        ("tls", f'[security]\nsecrets_dir = "{secrets}"\nrole = "gcs"\n')
     parts = [f"""[fleet]
 name = "bench"
 scenario = "{scenario}"
@@ -124,8 +136,9 @@ telemetry_interval_s = {telemetry_s}
 
 [zenoh]
 mode = "client"
-connect = ["tcp/127.0.0.1:{port}"]
+connect = ["{scheme}/127.0.0.1:{port}"]
 
+{security}
 [[rovers]]
 role = "leader"
 url = "zenoh://b0/1"
@@ -166,9 +179,27 @@ def read_receipts(paths, lo_ms: float, hi_ms: float) -> np.ndarray:
     return a[(a[:, 1] >= lo_ms) & (a[:, 1] <= hi_ms)]
 
 
+def make_secrets(d: Path, n: int) -> Path:
+    """One rover host credential per sim process (host = its Zenoh fleet name), ACL over all fleets."""
+    from gcs.io.secrets import init_secrets
+
+    hosts = {fleet: {fleet: tuple(range(1, count + 1))} for fleet, count in fleets(n)}
+    init_secrets(d / "secrets", [f for f, _ in fleets(n)], hosts, force=True)
+    return d / "secrets"
+
+
+def signing_args(secrets: Path | None) -> list[str]:
+    """--signing-key FILE for sims and gcs when the key exists and this checkout's sim.rover takes it."""
+    key = None if secrets is None else secrets / "mavlink-signing.key"
+    if key is None or not key.exists():
+        return []
+    helptext = subprocess.run([sys.executable, "-m", "sim.rover", "--help"], capture_output=True, text=True).stdout
+    return ["--signing-key", str(key)] if "--signing-key" in helptext else []
+
+
 def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float,
-             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0) -> dict:
-    d = work / f"n{n}"
+             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0, secure: bool = False) -> dict:
+    d = work / (f"n{n}" + ("-secure" if secure else ""))
     d.mkdir(parents=True, exist_ok=True)
     slots = formation(n)
     scenario = d / "scenario.toml"
@@ -176,11 +207,15 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     port = free_port()
     stats = d / "gcs-stats.json"
     cfg = d / "fleet.toml"
-    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s))
+    secrets = make_secrets(d, n) if secure else None
+    scheme = "tls" if secure else "tcp"
+    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s, secrets))
+    sign = signing_args(secrets)
     receipts = []
     with ExitStack() as stack:
-        router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
-                               "--log-level", "WARNING"], d / "router.log", stdout=subprocess.PIPE, text=True)
+        router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"{scheme}/127.0.0.1:{port}",
+                               *cred(secrets, "router"), "--log-level", "WARNING"], d / "router.log",
+                       stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
         sims = []
         k = 0
@@ -193,12 +228,13 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
             sim_py = [sys.executable] if not profile else [sys.executable, "-m", "cProfile", "-o",
                                                            str(d / f"sim-{fleet}.prof")]
             sims.append(start(stack, [*nice, *sim_py, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
-                                      *starts, "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{port}",
+                                      *starts, "--zenoh-mode", "client", "--zenoh-connect", f"{scheme}/127.0.0.1:{port}",
+                                      *cred(secrets, fleet), *sign,
                                       "--rate-hz", str(sim_rate_hz), "--receipts", str(rc),
                                       "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
         gcs_log = d / "gcs.log"
         gcs_cmd = GCS if not profile else [sys.executable, "-m", "cProfile", "-o", str(d / "gcs.prof"), "-m", "gcs.cli"]
-        gcs = start(stack, [*gcs_cmd, "run", "--config", str(cfg)], gcs_log)
+        gcs = start(stack, [*gcs_cmd, "run", "--config", str(cfg), *sign], gcs_log)
         t_start = time.monotonic()
         others = {"router": [router], "sims": sims}
         cpu0 = None
@@ -229,7 +265,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     expected = st["ticks"] * n
     ms = st["ms"]
     return {
-        "rovers": n, "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
+        "rovers": n, "secure": secure, "signing": bool(sign), "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
         "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
         "latency_p50_ms": round(float(np.percentile(lat_ms, 50)), 2) if len(lat_ms) else None,
         "latency_p99_ms": round(float(np.percentile(lat_ms, 99)), 2) if len(lat_ms) else None,
@@ -245,6 +281,20 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     }
 
 
+def cred(secrets: Path | None, role: str) -> list[str]:
+    return ["--insecure"] if secrets is None else ["--secrets", str(secrets), "--role", role]
+
+
+def ratios(insecure: dict, secure: dict) -> dict:
+    """secure / insecure for the headline numbers of one size (same run)."""
+    out = {"rovers": insecure["rovers"]}
+    for k in ("achieved_rate_hz", "latency_p50_ms", "latency_p99_ms", "gcs_cpu_percent", "sims_cpu_percent",
+              "router_cpu_percent"):
+        a, b = insecure.get(k), secure.get(k)
+        out[k] = round(b / a, 3) if a and b is not None else None
+    return out
+
+
 def table(results) -> str:
     head = (f"{'rovers':>6} {'procs':>5} {'rate Hz':>7} {'in ms':>6} {'ctl ms':>6} {'enc ms':>6} {'send ms':>7} "
             f"{'stat ms':>7} {'tick p99':>8} {'lat p50':>7} {'lat p99':>7} {'deliv':>6} {'GCS %':>6} "
@@ -255,7 +305,7 @@ def table(results) -> str:
             rows.append(f"{r['rovers']:>6}  FAILED: {r['error']}")
             continue
         m = r["tick_ms_mean"]
-        rows.append(f"{r['rovers']:>6} {r['sim_processes']:>5} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
+        rows.append(f"{r['rovers']:>6}{'s' if r.get('secure') else ' '}{r['sim_processes']:>5} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
                     f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
                     f"{r['tick_ms_p99']['total']:>8.1f} {r['latency_p50_ms']:>7.1f} {r['latency_p99_ms']:>7.1f} "
                     f"{r['setpoints_delivered']:>6.3f} {r['gcs_cpu_percent']:>6.0f} {r['sims_cpu_percent']:>6.0f} "
@@ -277,23 +327,34 @@ def main(argv=None) -> int:
                    help="interval the GCS requests for GLOBAL_POSITION_INT (the tick-rate stream; ATTITUDE, "
                         "LOCAL_POSITION_NED and SYS_STATUS stay at the config default slow_telemetry_interval_s, 1 s)")
     p.add_argument("--profile", action="store_true", help="run gcs run and the sims under cProfile (DIR/nN/gcs.prof, sim-*.prof; slower)")
+    p.add_argument("--secure", action="store_true",
+                   help="TLS + mTLS + user/password + router ACL (and MAVLink signing where supported)")
+    p.add_argument("--compare", action="store_true", help="each size insecure, then secure; prints the ratios")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
     results = []
+    modes = [False, True] if a.compare else [a.secure]
     with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
         work = a.keep or Path(tmp)
-        for n in sizes:
-            print(f"{n} rovers ...", file=sys.stderr, flush=True)
+        for n, secure in ((n, m) for n in sizes for m in modes):
+            print(f"{n} rovers{' (secure)' if secure else ''} ...", file=sys.stderr, flush=True)
             try:
                 results.append(run_size(n, a.mission_s, a.sim_rate_hz, work, a.bringup_s, a.profile,
-                                        a.telemetry_interval_s, a.sim_nice))
+                                        a.telemetry_interval_s, a.sim_nice, secure))
             except RuntimeError as exc:  # reported in the table and the JSON line, the other sizes still run
-                results.append({"rovers": n, "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
+                results.append({"rovers": n, "secure": secure, "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
                                 "latency_p99_ms": None, "gcs_cpu_percent": None})
             print(f"  {json.dumps(results[-1])}", file=sys.stderr, flush=True)
     print(table(results))
-    print(json.dumps({"results": results}))
+    out = {"results": results}
+    if a.compare:
+        pairs = [(results[i], results[i + 1]) for i in range(0, len(results) - 1, 2)]
+        out["secure_vs_insecure"] = [ratios(x, y) for x, y in pairs if "error" not in x and "error" not in y]
+        for r in out["secure_vs_insecure"]:
+            print(f"secure / insecure at {r['rovers']} rovers: " + ", ".join(f"{k} x{v}" for k, v in r.items()
+                                                                            if k != "rovers"))
+    print(json.dumps(out))
     return 0
 
 

@@ -157,7 +157,7 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
     status, map_, cmd = keys.status(fleet), keys.map_key(fleet), cmd_key(fleet)
     everything = f"{keys.ROOT}/{fleet}/**"
     reads = [up, status, map_, keys.map_rovers_key(fleet)]
-    r = lambda flow, msgs, kes: _rule(f"{role}-{flow}-{msgs[0]}", flow, msgs, kes)  # noqa: E731
+    r = lambda flow, msgs, kes: _rule(f"{role}-{fleet}-{flow}-{msgs[0]}", flow, msgs, kes)  # noqa: E731
     if role == "gcs":
         return [r("ingress", ["put"], [down, status, map_, keys.map_rovers_key(fleet)]),
                 r("ingress", ["declare_subscriber"], [up]),
@@ -182,14 +182,19 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
             r("egress", ["put"], own_down), r("egress", _DECLS_EGRESS, [everything])]
 
 
-def access_control(fleet: str, rover_hosts: dict[str, tuple[int, ...]]) -> dict:
-    """The router's ``access_control`` table for ``fleet``: default deny; roles gcs,
-    operator, watcher and every rover host of ``rover_hosts`` (name -> its sysids)."""
-    keys.validate_fleet(fleet)
-    roles = {"gcs": (), "operator": (), "watcher": (), **{h: tuple(s) for h, s in rover_hosts.items()}}
+def access_control(fleets: str | list[str], rover_hosts: dict) -> dict:
+    """The router's ``access_control`` table for ``fleets`` (one name or several): default deny;
+    roles gcs, operator, watcher on every fleet, and every rover host of ``rover_hosts``: name ->
+    its sysids (of the first fleet) or {fleet: sysids}."""
+    fleets = [fleets] if isinstance(fleets, str) else list(fleets)
+    for f in fleets:
+        keys.validate_fleet(f)
+    roles = {"gcs": {f: () for f in fleets}, "operator": {f: () for f in fleets},
+             "watcher": {f: () for f in fleets},
+             **{h: (dict(s) if isinstance(s, dict) else {fleets[0]: tuple(s)}) for h, s in rover_hosts.items()}}
     rules, subjects, policies = [], [], []
-    for role, sysids in roles.items():
-        mine = _role_rules(fleet, role, sysids)
+    for role, per_fleet in roles.items():
+        mine = [rule for f, sysids in per_fleet.items() for rule in _role_rules(f, role, tuple(sysids))]
         rules += mine
         subjects.append({"id": f"subject-{role}", "cert_common_names": [role], "usernames": [role]})
         policies.append({"id": f"policy-{role}", "rules": [x["id"] for x in mine], "subjects": [f"subject-{role}"]})

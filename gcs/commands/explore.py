@@ -51,8 +51,8 @@ def run_command(a) -> int:
             raise UsageError(f"--{k.replace('_', '-')} must be >= 0, got {v}")
     if a.max_time_s is not None and not a.max_time_s > 0:
         raise UsageError(f"--max-time-s must be > 0, got {a.max_time_s}")
-    security = zenoh_security.from_args(a, "gcs explore") if a.fleet is not None else None
     if a.fleet is not None:
+        zenoh_security.from_args(a, "gcs explore")  # no credentials and not --insecure: exit 2 before the mission
         from protocols import keys
         try:
             keys.validate_fleet(a.fleet)
@@ -132,7 +132,7 @@ def explore(a) -> int:
     try:
         if a.fleet is not None:
             from gcs.io.mapzenoh import MapPublisher
-            pub = MapPublisher(a.fleet, a.connect, a.listen, security)
+            pub = MapPublisher(a.fleet, a.connect, a.listen, zenoh_security.from_args(a, "gcs explore"))
         save_map(state, m)
         wall0 = time.monotonic()
         n = int(round(max_t / sc.dt_s))

@@ -23,6 +23,7 @@ import queue
 
 import numpy as np
 
+from fleetbase.zenoh_session import open_zenoh
 from fleetbase.zenoh_session import zenoh_config as _project_config
 from protocols import keys
 from protocols import mapwire as mw
@@ -31,9 +32,20 @@ log = logging.getLogger("gcs.io.mapzenoh")
 
 
 def zenoh_config(connect=(), listen=(), security=None):
-    """Peer-mode config for the map publisher and watchers (the project policy; ``security``
-    a fleetbase.zenoh_security.ZenohSecurity, None = plain)."""
-    return _project_config("peer", connect, listen, security)
+    """Config for the map publisher and watchers (the project policy; ``security`` a
+    fleetbase.zenoh_security.ZenohSecurity, None = plain): a client of the router it connects
+    to, a peer only when it listens itself (a peer that does not listen is reached by no one:
+    a router does not forward between peers)."""
+    return _project_config(_mode(connect, listen), connect, listen, security)
+
+
+def _mode(connect, listen) -> str:
+    return "peer" if listen or not connect else "client"
+
+
+def _open(connect, listen, security):
+    """A session with the policy; a client keeps retrying until its peer or router answers (10 s)."""
+    return open_zenoh(_mode(connect, listen), connect, listen, 10.0, security=security)
 
 
 class MapPublisher:
@@ -42,7 +54,7 @@ class MapPublisher:
 
         self._z = zenoh
         self.key = keys.map_key(fleet)
-        self.session = zenoh.open(zenoh_config(connect, listen, security))
+        self.session = _open(connect, listen, security)
         self._queries: queue.Queue = queue.Queue()
         try:
             self.pub = self.session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.DROP)
@@ -107,7 +119,7 @@ class MapSubscriber:
         import zenoh
 
         self.key = keys.map_key(fleet)
-        self.session = zenoh.open(zenoh_config(connect, listen, security))
+        self.session = _open(connect, listen, security)
         self.inbox: queue.Queue = queue.Queue()
         self.rover_inbox: queue.Queue = queue.Queue()
         try:

@@ -103,7 +103,7 @@ def rover_hosts(rovers: str | None, hosts: list[str]) -> dict[str, tuple[int, ..
     return out or {f"rover-{s}": (s,) for s in (1, 2, 3)}
 
 
-def router_config(fleet: str, hosts: dict[str, tuple[int, ...]], directory: Path) -> str:
+def router_config(fleet, hosts: dict, directory: Path) -> str:
     """DIR/router.json5: what `gcs router --secrets DIR` (or zenohd -c) runs with."""
     d = directory.resolve()
     cfg = {
@@ -128,16 +128,19 @@ def router_config(fleet: str, hosts: dict[str, tuple[int, ...]], directory: Path
     return head + json.dumps(cfg, indent=2) + "\n"
 
 
-def init_secrets(directory: Path, fleet: str, hosts: dict[str, tuple[int, ...]], *, force: bool = False,
+def init_secrets(directory: Path, fleet: str | list[str], hosts: dict, *, force: bool = False,
                  router_addresses=()) -> list[str]:
-    """Write the secrets directory; returns the roles. UserError if it exists and is not empty (without force)."""
+    """Write the secrets directory; returns the roles. UserError if it exists and is not empty (without force).
+    ``fleet``: one fleet name or several (bench: one Zenoh fleet per 250 rovers); ``hosts``: rover host
+    name -> sysids of the first fleet, or {fleet: sysids}."""
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric import ec
 
     from protocols import keys
 
     try:
-        keys.validate_fleet(fleet)
+        for f in [fleet] if isinstance(fleet, str) else fleet:
+            keys.validate_fleet(f)
     except ValueError as exc:
         raise UserError(f"--fleet: {exc}") from None
     if directory.exists() and any(directory.iterdir()) and not force:
@@ -160,8 +163,8 @@ def init_secrets(directory: Path, fleet: str, hosts: dict[str, tuple[int, ...]],
         _write(directory / f"{role}.password", password + "\n")
         users.append(f"{role}:{password}\n")
     _write(directory / zs.ROUTER_USERS_FILE, "".join(users))
-    _write(directory / zs.ROLES_FILE, json.dumps({"fleet": fleet, "rover_hosts": {h: list(s) for h, s in hosts.items()}},
-                                                 indent=2) + "\n")
+    roles_json = {"fleet": fleet, "rover_hosts": {h: s if isinstance(s, dict) else list(s) for h, s in hosts.items()}}
+    _write(directory / zs.ROLES_FILE, json.dumps(roles_json, indent=2) + "\n")
     _write(directory / zs.ROUTER_CONFIG_FILE, router_config(fleet, hosts, directory))
     _write(directory / zs.SIGNING_KEY_FILE, secrets.token_bytes(32).hex() + "\n")
     return roles
