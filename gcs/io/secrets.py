@@ -148,7 +148,8 @@ def init_secrets(directory: Path, fleet: str | list[str], hosts: dict, *, force:
     directory.mkdir(parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
     ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca = _certificate("fleet-gcs CA " + fleet, ca_key, "fleet-gcs CA " + fleet, ca_key, ca=True)
+    ca_name = "fleet-gcs CA " + (fleet if isinstance(fleet, str) else ",".join(fleet))[:40]
+    ca = _certificate(ca_name, ca_key, ca_name, ca_key, ca=True)
     _write(directory / "ca.key", _pem_key(ca_key))
     _write(directory / zs.CA_CERT_FILE, ca.public_bytes(serialization.Encoding.PEM))
     roles = [*zs.FIXED_ROLES, *hosts]
@@ -156,7 +157,7 @@ def init_secrets(directory: Path, fleet: str | list[str], hosts: dict, *, force:
     for role in roles:
         key = ec.generate_private_key(ec.SECP256R1())
         sans = ("127.0.0.1", "localhost", "::1", *router_addresses) if role == "router" else ()
-        cert = _certificate(role, key, "fleet-gcs CA " + fleet, ca_key, ca=False, sans=sans)
+        cert = _certificate(role, key, ca_name, ca_key, ca=False, sans=sans)
         _write(directory / f"{role}.key", _pem_key(key))
         _write(directory / f"{role}.crt", cert.public_bytes(serialization.Encoding.PEM))
         password = secrets.token_urlsafe(24)
