@@ -211,8 +211,14 @@ def test_no_session_without_the_fleets_credentials(secure_fleet, how, tmp_path):
     else:
         other = load_role(secure_fleet.secrets, "watcher")   # a valid CA file, but the key does not match the cert
         sec = dataclasses.replace(gcs, key=other.key)
+    before = len(secure_fleet.procs.log("router"))
     with pytest.raises((LinkError, SecurityError)):
         open_zenoh("client", [ep], (), 1.5, security=sec)
+    # visible in the router's log (zenoh's own lines: the TLS handshake or the login refused); a key that
+    # does not match its certificate fails in the client already (the LinkError above)
+    seen = {"plain tcp": "InvalidContentType", "wrong password": "Invalid password", "other CA": "zenoh_link_tls"}
+    if how in seen:
+        wait_for(lambda: seen[how] in secure_fleet.procs.log("router")[before:], 10, f"the router logging {seen[how]!r}")
 
 
 def _listening(pids: set[int]) -> list[tuple[int, str, str]]:

@@ -88,10 +88,27 @@ def serve(a) -> int:
                  "INSECURE: plain tcp, no auth, no ACL" if security.insecure else
                  f"TLS + mTLS + usrpwd + ACL from {security.secrets_dir}")
         print("ready", flush=True)
+        _zenoh_log_to_stderr()
         stop.wait()
         return 0
     finally:
         session.close()
+
+
+#: zenoh's own log: rejected TLS handshakes (warn), logins accepted or refused (debug of the accept step), clients matching no ACL subject (info)
+ZENOH_LOG = "warn,zenoh_transport::unicast::establishment::accept=debug,zenoh::net::routing::interceptor::access_control=info"
+
+
+def _zenoh_log_to_stderr() -> None:
+    """zenoh writes its log to stdout: after ``ready`` point stdout at stderr (the router's log) and
+    turn it on (RUST_LOG overrides ZENOH_LOG). Nothing else is printed to stdout after ``ready``."""
+    import os
+
+    import zenoh
+
+    sys.stdout.flush()
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    zenoh.init_log_from_env_or(ZENOH_LOG)
 
 
 if __name__ == "__main__":
