@@ -62,12 +62,14 @@ def _endpoints(eps: tuple[str, ...]) -> None:
 class ZenohSettings:
     """The [zenoh] section."""
 
-    mode: Literal["peer", "client"] = "peer"
+    mode: Literal["peer", "client"] | None = None  # default: client with connect, else peer (listen only)
     connect: tuple[str, ...] = setting((), check=_endpoints)
     listen: tuple[str, ...] = setting((), check=_endpoints)
     open_timeout_s: float = setting(10.0, gt=0)
 
     def __post_init__(self) -> None:
+        if self.mode is None:
+            object.__setattr__(self, "mode", "client" if self.connect else "peer")
         if self.mode == "client" and not self.connect:
             raise ValueError('mode = "client" needs zenoh.connect (a router)')
 
