@@ -10,9 +10,16 @@ import time
 #: append INSECURE to a process's command line, INSECURE_TOML to a `gcs run` config
 INSECURE = ["--insecure"]
 INSECURE_TOML = "\n[security]\ninsecure = true\n"
-#: the secure fleet of tests/conftest.py's session fixture ``fleet_secrets``: fleet name and rover hosts
+#: the secure fleets of tests/conftest.py's session fixture ``fleet_secrets`` and their rover hosts:
+#: ``sim`` serves sysids 1-3 of every fleet of SECURE_FLEETS, ``rover-2`` only rover 2 of SECURE_FLEET
 SECURE_FLEET = "sec"
-SECURE_HOSTS = {"sim": (1, 2, 3), "rover-2": (2,)}
+SECURE_FLEETS = (SECURE_FLEET, "ta")
+SECURE_HOSTS = {"sim": {f: (1, 2, 3) for f in SECURE_FLEETS}, "rover-2": {SECURE_FLEET: (2,)}}
+
+
+def secure_toml(secrets, role: str = "gcs") -> str:
+    """The [security] table of a `gcs run` config using ``role``'s credentials (None: INSECURE_TOML)."""
+    return INSECURE_TOML if secrets is None else f'\n[security]\nsecrets_dir = "{secrets}"\nrole = "{role}"\n'
 
 
 def secure_args(secrets, role: str) -> list[str]:

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from fleetbase.ports import free_port
-from tests.helpers import INSECURE, INSECURE_TOML, Processes, wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, Processes, secure_args, secure_toml, wait_for
 
 from gcs.commands.demo import GAINS, GCS, HOME, stop_process
 from protocols import keys
@@ -128,33 +128,35 @@ def test_map_inside_gcs_run_published_and_survives_sigkill(tmp_path):
         assert gcs2.returncode == 0, logs("gcs2")
 
 
-def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path):
+def test_avoid_keeps_the_leader_off_the_mapped_rock(tmp_path, fleet_secrets):
     """[map] avoid = true: the leader, driving straight at the rock, is pushed around it once the rock is in
-    the map (without avoid it drives through: its path is y = 30, the rock's centre line)."""
+    the map (without avoid it drives through: its path is y = 30, the rock's centre line). Secure setup:
+    router with TLS + auth + ACL, sim with the ``sim`` credential, gcs run ``gcs``, this test ``watcher``."""
+    from fleetbase.zenoh_security import load_role
     from fleetbase.zenoh_session import open_zenoh
 
     port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+    ep = f"tls/127.0.0.1:{port}"
     cfg = tmp_path / "fleet.toml"
     rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://ta/{i + 1}"\n'
                      for i, n in enumerate(("leader", "right", "left")))
     cfg.write_text(f'[fleet]\nname = "ta"\nscenario = "{SCEN}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
                    f'duration_s = 200.0\nstatus_rate_hz = 20.0\n'
                    f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{INSECURE_TOML}'
+                   f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{secure_toml(fleet_secrets)}'
                    f'[map]\npublish = false\navoid = true\navoid_rebuild_s = 0.1\n{rovers}')
     with ExitStack() as stack:
         procs = Processes(stack, tmp_path, ROOT)
         start = procs.start
 
-        procs.router(ep)
+        procs.router(ep, fleet_secrets)
         start("sim", [sys.executable, "-m", "sim.rover", "--fleet", "ta", "--sysid", "1", "--sysid", "2", "--sysid", "3",
                       "--start=8,30,0", "--start=3,24,0", "--start=3,36,0", "--world", str(SCEN),
                       "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
                       "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
-                      "--zenoh-mode", "client", "--zenoh-connect", ep, *INSECURE])
+                      "--zenoh-mode", "client", "--zenoh-connect", ep, *secure_args(fleet_secrets, "sim")])
         gcs = start("gcs", [*GCS, "run", "--config", str(cfg)])
-        session = open_zenoh("client", [ep], (), 10.0)
+        session = open_zenoh("client", [ep], (), 10.0, security=load_role(fleet_secrets, "watcher"))
         stack.callback(session.close)
         q: queue.SimpleQueue = queue.SimpleQueue()
         sub = session.declare_subscriber(keys.status("ta"), lambda s: q.put(s.payload.to_bytes()))
