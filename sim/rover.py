@@ -8,7 +8,9 @@ to the outside world:
   one wildcard subscriber on ``fleet/<F>/rover/*/mavlink/down`` whose samples
   wait in a Zenoh FIFO that the main loop drains (every POLL_S while idle). Multicast
   scouting is off; endpoints are explicit (``--zenoh-connect`` /
-  ``--zenoh-listen``);
+  ``--zenoh-listen``); a client of the router by default, secure by default
+  (``--secrets DIR --role HOST``: TLS, mTLS, user/password; the router's ACL
+  lets HOST speak only for its sysids), ``--insecure`` for plain tcp;
 - optionally over plain UDP (``--mavlink udpout:HOST:PORT`` or
   ``udpin:HOST:PORT``), one socket for all rovers, so any MAVLink ground station
   (MAVProxy, QGroundControl, MAVSDK) can talk to them.
