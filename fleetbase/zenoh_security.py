@@ -136,6 +136,27 @@ def read_roles(secrets_dir: str | Path) -> dict:
         raise SecurityError(f"cannot read {path}: {exc}; {HOW_TO_CREATE}") from None
 
 
+def check_rover_host(security: ZenohSecurity, fleet: str, sysids) -> None:
+    """SecurityError when the rover-host role of ``security`` does not serve every sysid of ``sysids``
+    in ``fleet`` (per DIR/roles.json): the router would drop their frames without a word."""
+    if security.insecure or security.secrets_dir is None:
+        return
+    roles = read_roles(security.secrets_dir)
+    hosts = roles.get("rover_hosts", {})
+    if security.role not in hosts:
+        raise SecurityError(f"role {security.role!r} is not a rover host in {security.secrets_dir / ROLES_FILE} "
+                            f"(rover hosts: {', '.join(hosts) or 'none'})")
+    served = hosts[security.role]
+    first = roles.get("fleet")
+    first = first if isinstance(first, str) else (first or [None])[0]
+    mine = set(served.get(fleet, ()) if isinstance(served, dict) else (served if fleet == first else ()))
+    missing = sorted(set(sysids) - mine)
+    if missing:
+        raise SecurityError(f"role {security.role!r} serves sysids {sorted(mine) or 'none'} of fleet {fleet!r}, "
+                            f"not {missing} ({security.secrets_dir / ROLES_FILE}); use that host's role or "
+                            "`gcs secrets init --rover-hosts NAME=SYSIDS`")
+
+
 # ---------------------------------------------------------------------------------------------
 # The router's access control (zenoh ``access_control``): default deny, one subject per role
 # matched by BOTH its certificate common name (mTLS) and its usrpwd user name.

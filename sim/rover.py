@@ -389,6 +389,8 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
     security = None if cfg.zenoh_mode is None else zenoh_security.session_security(
         cfg.zenoh_secrets, cfg.zenoh_role, cfg.zenoh_insecure, who="python -m sim.rover",
         allow_wildcard_listen=cfg.zenoh_allow_wildcard_listen)  # neither secrets nor --insecure: exit 2
+    if security is not None:
+        zenoh_security.check_rover_host(security, cfg.fleet, cfg.sysids)
     fleet, endpoint = build_endpoint(cfg, sim_now(t0))
     session = zlink = udp = None
     receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None

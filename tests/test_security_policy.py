@@ -135,3 +135,18 @@ def test_gcs_run_and_sim_rover_refuse_to_start_without_credentials(tmp_path, cap
     r = subprocess.run([sys.executable, "-m", "sim.rover", "--fleet", "f", "--sysid", "1"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no Zenoh credentials" in r.stderr
+
+
+def test_a_rover_host_credential_names_the_sysids_it_serves(fleet_secrets, capsys):
+    from fleetbase.zenoh_security import check_rover_host
+    from gcs.cli import main
+
+    check_rover_host(load_role(fleet_secrets, "sim"), "sec", (1, 2, 3))
+    check_rover_host(load_role(fleet_secrets, "sim"), "ta", (1, 2, 3))
+    with pytest.raises(SecurityError, match=r"serves sysids \[2\] of fleet 'sec', not \[1\]"):
+        check_rover_host(load_role(fleet_secrets, "rover-2"), "sec", (1, 2))
+    with pytest.raises(SecurityError, match="not a rover host"):
+        check_rover_host(load_role(fleet_secrets, "gcs"), "sec", (1,))
+    assert main(["bridge", "--mavlink", "udpin:127.0.0.1:0", "--fleet", "sec", "--sysid", "3",
+                 "--secrets", str(fleet_secrets), "--role", "rover-2"]) == 2
+    assert "serves sysids [2]" in capsys.readouterr().err

@@ -39,6 +39,7 @@ def run_command(args) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     security = zenoh_security.from_args(args, "gcs bridge")
+    zenoh_security.check_rover_host(security, args.fleet, [args.sysid])
     connect = tuple(args.zenoh_connect)
     if args.zenoh_mode == "client" and not connect:
         connect = (f"{security.scheme}/127.0.0.1:7447",)
