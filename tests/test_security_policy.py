@@ -150,3 +150,13 @@ def test_a_rover_host_credential_names_the_sysids_it_serves(fleet_secrets, capsy
     assert main(["bridge", "--mavlink", "udpin:127.0.0.1:0", "--fleet", "sec", "--sysid", "3",
                  "--secrets", str(fleet_secrets), "--role", "rover-2"]) == 2
     assert "serves sysids [2]" in capsys.readouterr().err
+
+
+def test_gcs_secrets_init_command(tmp_path, capsys):
+    from gcs.cli import main
+
+    d = tmp_path / "s"
+    assert main(["secrets", "init", str(d), "--fleet", "f", "--rover-hosts", "sim=1-3", "--rovers", "4"]) == 0
+    assert json.loads((d / "roles.json").read_text())["rover_hosts"] == {"rover-4": [4], "sim": [1, 2, 3]}
+    assert main(["secrets", "init", str(d)]) == 2 and "--force" in capsys.readouterr().err
+    assert main(["secrets", "init", str(d), "--force", "--fleet", "bad name"]) == 2
