@@ -196,6 +196,17 @@ class Station:
         out.control += self._encode(self.fleet.on_link_down(link, now_s, why))
         return out
 
+    def router_state(self, up: bool, now_s: float, detail: str = "") -> Outgoing:
+        """The Zenoh session reports its router gone (``up`` False: every Zenoh rover
+        LOST at once, one alarm, gcs.fleet.alarms) or back (the alarm clears; the
+        rovers come back by HEARTBEAT)."""
+        out = self.flush()
+        if up:
+            self.fleet.checks.router_back(now_s)
+        else:
+            out.control += self._encode(self.fleet.checks.router_lost(now_s, detail or "router transport closed"))
+        return out
+
     # ---------------------------------------------------------------- outputs
 
     def tick(self, now_s: float, *, drained_s: float | None = None, stamp_ms: int = 0,

@@ -32,6 +32,9 @@ EXPECTED = {
     (Phase.ACTIVE, Input.HEARTBEAT_OTHER): (Action.STOP_COMMANDING, Phase.PAUSED),
     (Phase.PAUSED, Input.HEARTBEAT_GUIDED): (Action.START_COMMANDING, Phase.ACTIVE),
     (Phase.REFUSED, Input.DUPLICATE_CLEARED): (Action.NONE, Phase.WAIT_HEARTBEAT),
+    (Phase.ACTIVE, Input.POSE_STALE): (Action.HOLD_STILL, Phase.STALE),
+    (Phase.STALE, Input.POSE_FRESH): (Action.START_COMMANDING, Phase.ACTIVE),
+    (Phase.STALE, Input.HEARTBEAT_OTHER): (Action.STOP_COMMANDING, Phase.PAUSED),
 }
 
 

@@ -186,9 +186,10 @@ def test_stop_sends_hold_twice_and_link_down_is_lost_at_once():
     assert all(pair.rovers.state_of(s)[0] is P.RoverMode.HOLD for s in (1, 2, 3))
     pair2 = StationPair()
     pair2.run(5.0)
-    pair2.station.feed(1, gpi(2, 1.0, 2.0, 0.0), pair2.t)
+    x1, y1 = float(pair2.fleet.x[1]) + 1.0, float(pair2.fleet.y[1])  # a plausible fix (gcs.fleet.plausibility)
+    pair2.station.feed(1, gpi(2, x1, y1, 0.0), pair2.t)
     pair2.station.link_down(1, pair2.t, "token gone")  # the batch so far first, then lost
-    assert pair2.fleet.phase_of(1) is Phase.LOST and pair2.fleet.x[1] == pytest.approx(1.0, abs=1e-2)
+    assert pair2.fleet.phase_of(1) is Phase.LOST and pair2.fleet.x[1] == pytest.approx(x1, abs=1e-2)
 
 
 def test_a_station_needs_one_link_per_rover_and_a_map_to_avoid():

@@ -3,7 +3,9 @@
     discover by HEARTBEAT -> SET_MESSAGE_INTERVAL for telemetry -> arm -> GUIDED
     -> ACTIVE (setpoints flow); retried on timeout; LOST after the heartbeat
     timeout; REFUSED while the rover's sysid is heard on two links; STOPPED
-    after shutdown (HOLD sent).
+    after shutdown (HOLD sent); STALE while an ACTIVE rover's last accepted
+    position is older than the stale timeout (held with zero setpoints, never
+    commanded from an extrapolated pose; ACTIVE again on a fresh position).
 
 ``transition(phase, input) -> (action, next_phase)`` looks the pair up in
 ``TABLE``. The table is complete (every pair is listed; the test checks every
@@ -32,6 +34,7 @@ class Phase(enum.Enum):
     LOST = "lost"
     REFUSED = "refused (duplicate sysid)"
     STOPPED = "stopped"
+    STALE = "stale (no fresh position: held still)"
 
 
 class Input(enum.Enum):
@@ -46,6 +49,8 @@ class Input(enum.Enum):
     DUPLICATE = "sysid heard on two links"
     DUPLICATE_CLEARED = "sysid heard on one link again"
     STOP = "shutdown"
+    POSE_STALE = "no accepted position within the stale timeout"
+    POSE_FRESH = "fresh accepted position"
 
 
 class Action(enum.Enum):
@@ -58,13 +63,15 @@ class Action(enum.Enum):
     REPORT_LOST = "report lost, stop sending setpoints"
     REFUSE = "report duplicate, refuse to command"
     HOLD = "send DO_SET_MODE HOLD"
+    HOLD_STILL = "send zero setpoints (speed 0, turn rate 0) instead of commanding"
 
 
 #: Phases in which the GCS has a request outstanding (the retry timer runs).
 RETRYING = {Phase.REQUEST_STREAMS: Action.REQUEST_STREAMS, Phase.ARMING: Action.ARM,
             Phase.SET_GUIDED: Action.SET_GUIDED}
 #: Phases in which the heartbeat timeout is supervised.
-SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED, Phase.ACTIVE, Phase.PAUSED})
+SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED, Phase.ACTIVE, Phase.PAUSED,
+                        Phase.STALE})
 
 SAFE = Phase.PAUSED
 
@@ -87,6 +94,10 @@ def _build() -> dict[tuple[Phase, Input], tuple[Action, Phase]]:
     # Operator takes over / hands back.
     t[Phase.ACTIVE, Input.HEARTBEAT_OTHER] = (Action.STOP_COMMANDING, Phase.PAUSED)
     t[Phase.PAUSED, Input.HEARTBEAT_GUIDED] = (Action.START_COMMANDING, Phase.ACTIVE)
+    # Stale telemetry: held still until a fresh position; an operator who takes over pauses it.
+    t[Phase.ACTIVE, Input.POSE_STALE] = (Action.HOLD_STILL, Phase.STALE)
+    t[Phase.STALE, Input.POSE_FRESH] = (Action.START_COMMANDING, Phase.ACTIVE)
+    t[Phase.STALE, Input.HEARTBEAT_OTHER] = (Action.STOP_COMMANDING, Phase.PAUSED)
     # Link loss.
     for ph in SUPERVISED:
         t[ph, Input.LINK_LOST] = (Action.REPORT_LOST, Phase.LOST)

@@ -33,7 +33,9 @@ from protocols import profile as P
 from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, LocalPosition, StatusText, SysStatus
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
+from . import telemetry_checks as checks
 from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
+from .plausibility import PlausibilityParams
 
 log = logging.getLogger("gcs.fleet")
 
@@ -42,6 +44,7 @@ _CODE = {ph: i for i, ph in enumerate(PHASES)}
 _RETRYING_CODES = np.array([_CODE[p] for p in RETRYING])
 _SUPERVISED_CODES = np.array([_CODE[p] for p in SUPERVISED])
 ACTIVE = _CODE[Phase.ACTIVE]
+STALE = _CODE[Phase.STALE]
 REFUSED = _CODE[Phase.REFUSED]
 #: the event types the fleet uses; ``on_events`` passes every other one on (sensor reports)
 FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPosition, CommandAck, StatusText,
@@ -74,8 +77,13 @@ class FleetParams:
     #: mission length (s of the fleet clock); None = until stopped
     duration_s: float | None = None
     nominal_dt_s: float = 0.1
+    #: an ACTIVE rover whose last accepted position is older than this is STALE (held); None: never
+    stale_timeout_s: float | None = 1.0
+    #: a LOST alarm over Zenoh waits this long for the router-lost signal (gcs.fleet.alarms)
+    alarm_grace_s: float = 0.5
 
     def __post_init__(self) -> None:
+        checks.check_stale_timeout(self.stale_timeout_s, self.lost_timeout_s)
         for name in ("lost_timeout_s", "retry_s", "max_prediction_s", "nominal_dt_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -175,7 +183,8 @@ class Fleet:
     """
 
     def __init__(self, slots, *, controller, path, ref_lead: float, v_d: float, limit, frame: WorldFrame,
-                 params: FleetParams = FleetParams(), avoid=None) -> None:
+                 params: FleetParams = FleetParams(), avoid=None,
+                 plausibility: PlausibilityParams | None = None) -> None:
         if not slots:
             raise ValueError("a fleet needs at least one rover")
         ids = [(s.network, s.sysid) for s in slots]
@@ -217,6 +226,8 @@ class Fleet:
         self.recording: list[tuple] = []
         self.record = True
         self._last_tick_s = -math.inf
+        # plausible telemetry, freshness, alarms (gcs.fleet.telemetry_checks)
+        self.checks = checks.TelemetryChecks(self, plausibility or PlausibilityParams())
 
     # --------------------------------------------------------------- helpers
 
@@ -227,12 +238,13 @@ class Fleet:
         s = self.slots[i]
         return f"rover {s.name!r} (sysid {s.sysid}, {s.link})"
 
-    def _apply(self, i: int, inp: Input, now_s: float) -> list[Send]:
+    def _apply(self, i: int, inp: Input, now_s: float, why: str | None = None) -> list[Send]:
         before = self.phase_of(i)
         action, after = transition(before, inp)
         self.phase[i] = _CODE[after]
         if after is not before:
-            log.info("%s: %s -> %s (%s)", self._label(i), before.name, after.name, inp.value)
+            log.info("%s: %s -> %s (%s)", self._label(i), before.name, after.name, why or inp.value)
+            self.checks.on_phase(i, before, after, why or inp.value, now_s)
         sends: list[Send] = []
         if action in (Action.REQUEST_STREAMS, Action.ARM, Action.SET_GUIDED, Action.HOLD):
             sends.append(Send(i, action))
@@ -249,7 +261,6 @@ class Fleet:
             self.retry_due_s[i] = math.inf
         if action is Action.REPORT_LOST:
             self.lost_since_s[i] = now_s
-            log.warning("%s LOST: last HEARTBEAT %.1f s ago", self._label(i), now_s - self.last_heartbeat_s[i])
         elif before is Phase.LOST and after is not Phase.LOST:
             log.warning("%s is back after %.1f s", self._label(i), now_s - self.lost_since_s[i])
             self.lost_since_s[i] = math.nan
@@ -341,17 +352,20 @@ class Fleet:
             if passed is not None and cls not in FLEET_EVENT_TYPES:
                 before = ((float(self.x[slot]), float(self.y[slot]), float(self.th[slot]))
                           if self.have_pose[slot] else None)
-                refs.append((slot, ev, latest.get(slot, -1), before))
-        wanted = sorted({k for _, _, k, _ in refs if k >= 0})
+                refs.append((slot, ev, latest.get(slot, -1), before, now_s - float(self.pose_s[slot])))
+        wanted = sorted({r[2] for r in refs if r[2] >= 0})
         poses = self._positions(pos_slots, pos_evs, pos_t, wanted) if pos_slots else {}
-        for slot, ev, k, before in refs:
+        for slot, ev, k, before, age_s in refs:
             if k < 0:
-                passed.append((slot, ev, before))
+                if self.checks.report_ok(slot, ev, before, before, age_s):
+                    passed.append((slot, ev, before))
                 continue
-            x, y, th, has = poses[k]
+            x, y, th, has, accepted = poses[k]
             if not has:  # that GLOBAL_POSITION_INT had no heading: the heading known before
                 th = before[2] if before is not None else float(self.th[slot])
-            passed.append((slot, ev, (x, y, th)))
+            # placed with the position it came with; checked against the rover's accepted pose
+            if self.checks.report_ok(slot, ev, (x, y), (x, y) if accepted else before, 0.0 if accepted else age_s):
+                passed.append((slot, ev, (x, y, th)))
         return sends
 
     def _positions(self, slots, evs, times, wanted=()) -> dict:
@@ -360,22 +374,27 @@ class Fleet:
         The telemetry plan (protocols.profile): this stream comes at the tick rate
         and its hdg is the heading; ATTITUDE (slow) only stands in while hdg is
         unknown. The turn rate comes from two consecutive headings (ATTITUDE's yaw
-        rate arrives only at the slow rate). Returns ``{k: (x, y, theta, has_heading)}``
-        world, for the indices ``wanted`` into ``evs`` (converted in the same call)."""
+        rate arrives only at the slow rate). Every fix is checked by the position gate
+        (gcs.fleet.plausibility) against the rover's state before the batch; the last
+        accepted one per rover wins, the rejected ones never touch the state.
+        Returns ``{k: (x, y, theta, has_heading, accepted)}`` world, for the indices
+        ``wanted`` into ``evs`` (converted in the same call)."""
         s = np.asarray(slots, dtype=np.intp)
-        keep = np.arange(len(s))
-        if len(s) > 1:  # the last event per rover wins
-            _, first_rev = np.unique(s[::-1], return_index=True)
-            keep = np.sort(len(s) - 1 - first_rev)
-        conv = np.union1d(keep, np.asarray(wanted, dtype=np.intp)) if len(wanted) else keep
-        cevs = [evs[k] for k in conv.tolist()]
-        lat = np.array([e.lat_deg for e in cevs])
-        lon = np.array([e.lon_deg for e in cevs])
-        hdg_all = np.array([math.nan if e.heading_rad is None else e.heading_rad for e in cevs])
+        lat = np.array([e.lat_deg for e in evs])
+        lon = np.array([e.lon_deg for e in evs])
+        hdg_all = np.array([math.nan if e.heading_rad is None else e.heading_rad for e in evs])
         has_all = ~np.isnan(hdg_all)
         xa, ya, tha = (np.atleast_1d(a) for a in self.frame.global_to_world(lat, lon, np.where(has_all, hdg_all, 0.0)))
-        converted = dict(zip(conv.tolist(), zip(xa.tolist(), ya.tolist(), tha.tolist(), has_all.tolist())))
-        at = np.searchsorted(conv, keep)
+        ok = self.checks.positions(s, xa, ya, times)
+        keep = np.flatnonzero(ok)
+        if len(keep) > 1:  # the last accepted event per rover wins
+            _, first_rev = np.unique(s[keep][::-1], return_index=True)
+            keep = keep[np.sort(len(keep) - 1 - first_rev)]
+        converted = {k: (float(xa[k]), float(ya[k]), float(tha[k]), bool(has_all[k]), bool(ok[k]))
+                     for k in wanted}
+        if len(keep) == 0:
+            return converted
+        at = keep
         s = s[keep]
         evs = [evs[k] for k in keep.tolist()]
         times = [times[k] for k in keep.tolist()]
@@ -398,6 +417,7 @@ class Fleet:
         self.v[s] = np.where(ve * np.cos(thi) + vn * np.sin(thi) < 0, -speed, speed)
         self.pose_s[s] = times
         self.have_pose[s] = True
+        self.checks.commit(s, x, y, np.asarray(times, dtype=float))
         return converted
 
     def on_link_down(self, slot: int, now_s: float, why: str) -> list[Send]:
@@ -405,8 +425,7 @@ class Fleet:
         vanished): lost now, without waiting for the heartbeat timeout."""
         if self.phase_of(slot) not in SUPERVISED:
             return []
-        log.warning("%s: %s", self._label(slot), why)
-        return self._apply(slot, Input.LINK_LOST, now_s)
+        return self._apply(slot, Input.LINK_LOST, now_s, why)
 
     def _on_ack(self, i: int, ev: CommandAck, now_s: float) -> list[Send]:
         ph = self.phase_of(i)
@@ -473,7 +492,9 @@ class Fleet:
         lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - self.last_heartbeat_s > t_lost)
                                                           | (now_s - self.last_heartbeat_s > 2 * t_lost))
         for i in np.flatnonzero(lost):
-            sends += self._apply(int(i), Input.LINK_LOST, now_s)
+            sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
+                                 f"(lost_timeout_s {t_lost:g}, fleet clock)")
+        sends += self.checks.supervise(now_s, ref_s)
         # retry timers
         due = np.isin(self.phase, _RETRYING_CODES) & (now_s >= self.retry_due_s)
         for i in np.flatnonzero(due):
@@ -529,13 +550,17 @@ class Fleet:
                 self.counts["nonfinite_setpoints"] += int(bad.sum())
                 v[bad] = 0.0
                 w[bad] = 0.0
+            held = self.phase == STALE  # stale: zero setpoints, never a command from an extrapolated pose
+            if held.any():
+                v[held] = 0.0
+                w[held] = 0.0
             if self.record and not done:
                 self.recording.append((step.t_s, x.copy(), y.copy(), th.copy(), v.copy(), w.copy(), *step.ref_xy))
         self.last_cmd_v = np.where(commandable, v, self.v)
         fwd, yaw_rate = self.frame.command_to_mavlink(v, w)
         fwd = np.clip(np.atleast_1d(fwd), -P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S)
         yaw_rate = np.clip(np.atleast_1d(yaw_rate), -P.SETPOINT_MAX_YAW_RATE_RAD_S, P.SETPOINT_MAX_YAW_RATE_RAD_S)
-        return TickOutput(tuple(sends), commandable, fwd, yaw_rate, done)
+        return TickOutput(tuple(sends), commandable | (self.phase == STALE), fwd, yaw_rate, done)
 
     def stop(self, now_s: float) -> list[Send]:
         """Shutdown: HOLD to every rover we may have armed or steered."""
@@ -587,6 +612,7 @@ class Fleet:
             if link_state is not None and i in link_state:
                 rover["transport"] = link_state[i]
             rovers.append(rover)
+        self.checks.status_rovers(rovers, now_s)
         mt = None if self.mission_start_s is None else now_s - self.mission_start_s
         return {
             "time_s": round(float(now_s), 3),
@@ -596,6 +622,7 @@ class Fleet:
             "duplicates": {(f"{k[0]}/{k[1]}" if k[0] else str(k[1])): [self.slots[j].link for j in v]
                            for k, v in self.duplicates.items()},
             "counts": dict(self.counts),
+            **self.checks.status(now_s),
         }
 
     def trajectory_arrays(self):
@@ -624,14 +651,17 @@ def _mode_name(mode: int) -> str | None:
 
 
 def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetParams, gains=None,
-                        surface: bool = True) -> Fleet:
+                        surface: bool = True, plausibility: PlausibilityParams | None = None) -> Fleet:
     """A Fleet running the fuzzy formation controller of ``scenario`` (slots in
-    the scenario's robot order)."""
+    the scenario's robot order). ``plausibility``: the telemetry checks' limits
+    (default: on, with the scenario's max speed)."""
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import DEFAULT_GAINS
 
     if [s.name for s in slots] != list(scenario.names):
         raise ValueError(f"rover roles {[s.name for s in slots]} must match the scenario's robots {scenario.names}")
     ctl = FuzzyFormationController(scenario.formation(), gains or DEFAULT_GAINS, surface=surface)
+    if plausibility is None:
+        plausibility = PlausibilityParams(max_speed_m_s=scenario.actuator.max_speed * frame.metres_per_unit)
     return Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
-                 limit=scenario.actuator.limit, frame=frame, params=params)
+                 limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
