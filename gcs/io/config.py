@@ -9,6 +9,8 @@
               k = 0..count-1 (RoverRange)
     [map]     optional: build the occupancy map T from the rovers' sensor reports (see
               gcs/io/mapservice.py; MapSettings). Without [map] no map is built.
+    [telemetry] optional: plausibility checks of positions and sensor reports
+              (gcs.fleet.plausibility; TelemetrySettings)
     [mission] optional: kind = "formation" (default: the scenario's path in formation) or
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
               MissionSettings)
@@ -103,6 +105,18 @@ class MissionSettings:
     kind: Literal["formation", "explore"] = "formation"
 
 
+@dataclass(frozen=True)
+class TelemetrySettings:
+    """The [telemetry] section: plausibility checks (gcs.fleet.plausibility). _s: wall seconds."""
+
+    plausibility: bool = True        # false: accept any position / report (debugging only; logged loudly)
+    speed_factor: float = setting(1.5, gt=0)    # x the scenario's [vehicle] max_speed
+    gps_noise_m: float = setting(5.0, ge=0)     # jitter two fixes of a standing rover may show
+    latency_s: float = setting(0.1, ge=0)       # arrival-time jitter allowed per fix
+    anchor_s: float = setting(2.0, gt=0)        # the older reference fix is renewed this often
+    report_margin_m: float = setting(5.0, ge=0)  # beyond the sensor's range from the rover: report rejected
+
+
 @dataclass(frozen=True, kw_only=True)
 class FleetSection:
     """The [fleet] section. _s: wall-clock seconds unless said otherwise."""
@@ -112,6 +126,7 @@ class FleetSection:
     gains: Path | None = None        # None: the fleet's default gains
     tick_rate_hz: float = setting(10.0, gt=0)       # fleet clock
     lost_timeout_s: float = setting(3.0, gt=0)
+    stale_timeout_s: float = setting(1.0, gt=0)     # no accepted position this long: STALE (held); < lost_timeout_s
     retry_s: float = setting(1.0, gt=0)
     time_factor: float = setting(1.0, gt=0)         # fleet-clock seconds per wall second (= the rovers' --time-factor)
     duration_s: float | None = setting(None, gt=0)  # mission length (fleet clock); None: until Ctrl-C
@@ -165,6 +180,7 @@ class RunFile:
     rover_range: tuple[RoverRange, ...] = ()
     map: MapSettings | None = None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
 
 
 @dataclass(frozen=True)
@@ -195,6 +211,8 @@ class RunConfig:
     zenoh: ZenohSettings | None
     map: MapSettings | None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    stale_timeout_s: float = 1.0
+    telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -218,10 +236,16 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     if f.mission.kind == "explore" and f.map is None:
         raise ConfigError(f"{src}: key 'mission.kind' = \"explore\" needs a [map] section (the mission sweeps "
                           f"the live map built from the rovers' sensor reports)")
+    if not f.fleet.stale_timeout_s < f.fleet.lost_timeout_s:
+        raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be below "
+                          f"'fleet.lost_timeout_s' = {f.fleet.lost_timeout_s!r} (a rover goes STALE before LOST)")
+    if not f.fleet.stale_timeout_s > f.fleet.telemetry_interval_s:
+        raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be above "
+                          f"'fleet.telemetry_interval_s' = {f.fleet.telemetry_interval_s!r}")
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
-    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission)
+    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, telemetry=f.telemetry)
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
 

@@ -42,6 +42,7 @@ log = logging.getLogger("gcs.service")
 
 POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
 ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
+ROUTER_UP, ROUTER_DOWN = object(), object()  # inbox markers: the Zenoh session's router (gcs.io.router_watch)
 HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
 ZENOH_POLL_MAX = 4096  # items taken from one Zenoh receiver per input pass
 INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time is not advanced)
@@ -79,13 +80,27 @@ def build_fleet(cfg: RunConfig):
     # lost_timeout_s and retry_s are wall-clock seconds (properties of the link), the core runs on the
     # fleet clock: convert. Tick rate and mission duration are fleet-clock quantities already.
     params = FleetParams(lost_timeout_s=cfg.lost_timeout_s * cfg.time_factor, retry_s=cfg.retry_s * cfg.time_factor, telemetry_intervals_s=intervals,
-                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz)
+                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz,
+                         stale_timeout_s=cfg.stale_timeout_s * cfg.time_factor, alarm_grace_s=0.5 * cfg.time_factor)
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
     gains = load_gains(cfg.gains) if cfg.gains else None
-    fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains)
+    fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains,
+                                plausibility=plausibility_params(cfg, sc))
     if cfg.mission.kind == "explore":
         fleet.mission = explore_mission(cfg, sc, gains, params)
     return fleet, sc, entries
+
+
+def plausibility_params(cfg: RunConfig, sc):
+    """[telemetry] (wall seconds -> fleet clock) with the scenario's max speed and the map's sensor reach."""
+    from gcs.fleet.plausibility import PlausibilityParams
+
+    t, k = cfg.telemetry, cfg.time_factor
+    ranges = {} if cfg.map is None else {"detector_range_m": cfg.map.max_detector_radius_m,
+                                         "fan_range_m": cfg.map.max_range_m}
+    return PlausibilityParams(max_speed_m_s=sc.actuator.max_speed * cfg.metres_per_unit, speed_factor=t.speed_factor,
+                              gps_noise_m=t.gps_noise_m, latency_s=t.latency_s * k, anchor_s=t.anchor_s * k,
+                              report_margin_m=t.report_margin_m, enabled=t.plausibility, **ranges)
 
 
 def explore_mission(cfg: RunConfig, sc, gains, params):
@@ -158,7 +173,7 @@ class _Shell:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
-        self.session = self.status_pub = self.mapsvc = self.station = None
+        self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = None
         self.links: list = []
         self.receivers: list[ZenohFleetReceiver] = []
         self.tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
@@ -185,6 +200,10 @@ class _Shell:
             z = cfg.zenoh
             self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop)
             self.status_pub = self.session.declare_publisher(keys.status(cfg.fleet))
+            from .router_watch import RouterWatch
+
+            self.router_watch = RouterWatch(self.session, lambda up, rx: self.inbox.put(
+                (0, ROUTER_UP if up else ROUTER_DOWN, rx)))
         if cfg.map is not None:
             from .mapservice import MapService
             self.mapsvc = MapService(cfg, self.sc, self.fleet)
@@ -229,6 +248,9 @@ class _Shell:
             return 0
         if data is ABSENT:
             self.send_all(self.station.link_down(i, self.fleet_now(rx), "liveliness token gone"))
+            return 0
+        if data is ROUTER_UP or data is ROUTER_DOWN:
+            self.send_all(self.station.router_state(data is ROUTER_UP, self.fleet_now(rx)))
             return 0
         if self.tlog is not None:
             self.tlog.write(self.splitters[i].split(data), time.time() - (time.monotonic() - rx))
@@ -330,6 +352,8 @@ class _Shell:
             self.publish_status(now)
             self.status_at = None
         if now >= self.next_status:
+            if self.router_watch is not None:
+                self.router_watch.poll()  # older zenoh without transport events only
             self.status_at = now + self.period / 2
             self.next_status = now + 1.0 / self.cfg.status_rate_hz
         if self.mapsvc is not None:
@@ -358,6 +382,9 @@ class _Shell:
             st = self.station.status(self.fleet_now(now_mono),
                                      {i: getattr(link, "state", "") for i, link in enumerate(self.links)})
             map_st = st.pop("map", None)
+            wall0 = time.time() - (self.fleet_now(now_mono) - self.t0) / self.factor  # wall time at fleet time t0
+            for a in st.get("alarms", ()):
+                a["since_wall"] = _iso(wall0 + (a["since_s"] - self.t0) / self.factor)
             st["fleet"] = self.cfg.fleet
             st["time_factor"] = self.factor
             st["tick"] = {"rate_hz": self.cfg.tick_rate_hz, "ticks": self.ticks, "late": self.late_total,
@@ -385,6 +412,8 @@ class _Shell:
             log.exception("while sending HOLD")
         for rc in self.receivers:
             rc.close()
+        if self.router_watch is not None:
+            self.router_watch.close()
         for link in self.links:
             link.close()
         if self.mapsvc is not None:
@@ -408,3 +437,10 @@ class _Shell:
             n = len(self.station.codecs)
             log.info("ticks %d, late (skipped) %d; link counters %s", self.ticks, self.late_total,
                      self.station.counters() if n <= 20 else f"({n} links; see fleet status)")
+
+
+def _iso(wall_s: float) -> str:
+    """UTC wall time, ISO 8601 with milliseconds."""
+    from datetime import datetime, timezone
+
+    return datetime.fromtimestamp(wall_s, timezone.utc).isoformat(timespec="milliseconds")

@@ -1,0 +1,305 @@
+"""Plausible telemetry, freshness and alarms, in memory (gcs.fleet.plausibility,
+gcs.fleet.telemetry_checks, gcs.fleet.alarms): every rule, each shown to fail when
+its check is off. The real-process counterparts are in tests/test_telemetry_faults.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.fleet.alarms import Alarms
+from gcs.fleet.bringup import Phase
+from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
+from gcs.fleet.plausibility import (REASON_DRIFT, REASON_SPEED, REPORT_FAR, REPORT_STALE, PlausibilityParams,
+                                    PositionGate)
+from gcs.io.config import ConfigError, config_from_dict
+from gcs.mapping import GridSpec, OccupancyMap
+from gcs.mapping.live import LiveMap
+from gcs.station import Station
+from protocols import profile as P
+from test_station import FRAME, SC, StationPair, gpi, mine
+
+PARAMS = PlausibilityParams(max_speed_m_s=10.0, speed_factor=1.5, gps_noise_m=5.0, latency_s=0.1, anchor_s=2.0)
+
+
+def _gate(n=1, params=PARAMS):
+    return PositionGate(n, params)
+
+
+def _feed(gate, slot, x, y, t):
+    ok = gate.check([slot], [x], [y], [t])
+    if ok[0]:
+        gate.commit([slot], [x], [y], [t])
+    return bool(ok[0])
+
+
+# ------------------------------------------------------------ the position gate
+
+def test_first_fix_is_accepted_anywhere_then_a_jump_is_rejected_and_counted_per_rover_and_reason():
+    g = _gate(2)
+    assert _feed(g, 0, 1e6, -1e6, 0.0)  # nothing to check a first fix against
+    assert not _feed(g, 0, 1e6 + 200.0, -1e6, 0.1)
+    assert g.rejected[REASON_SPEED].tolist() == [1, 0] and g.rejected[REASON_DRIFT].tolist() == [0, 0]
+    assert g.last_xy[0].tolist() == [1e6, -1e6]  # never entered
+    assert _feed(g, 1, 0.0, 0.0, 0.0) and _feed(g, 1, 1.0, 0.0, 0.1)  # the other rover is not affected
+
+
+def test_driving_at_the_speed_limit_and_gps_jitter_at_standstill_pass():
+    rng = np.random.default_rng(1)
+    g = _gate()
+    t = np.arange(0, 60, 0.1)
+    x = np.where(t < 30, 10.0 * t, 300.0) + rng.uniform(-2.0, 2.0, t.size)  # 10 m/s, then parked; +-2 m jitter
+    y = rng.uniform(-2.0, 2.0, t.size)
+    assert all(_feed(g, 0, xi, yi, ti) for xi, yi, ti in zip(x, y, t))
+    assert g.rejected_total()[0] == 0
+
+
+def test_a_long_gap_allows_what_the_vehicle_could_drive_meanwhile():
+    g = _gate()
+    assert _feed(g, 0, 0.0, 0.0, 0.0)
+    assert not _feed(g, 0, 100.0, 0.0, 1.0)
+    assert _feed(g, 0, 100.0, 0.0, 10.0)  # 10 m/s over 10 s
+
+
+def test_check_is_vectorised_and_judges_each_fix_against_the_state_before_the_batch():
+    g = _gate(3)
+    g.commit([0, 1, 2], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    ok = g.check([0, 1, 2, 0], [1.0, 500.0, 2.0, 800.0], [0.0] * 4, [0.1] * 4)
+    assert ok.tolist() == [True, False, True, False]
+    assert g.rejected[REASON_SPEED].tolist() == [1, 1, 0]
+
+
+def test_disabled_accepts_everything():
+    g = _gate(params=PlausibilityParams(enabled=False))
+    assert _feed(g, 0, 0.0, 0.0, 0.0) and _feed(g, 0, 5000.0, 0.0, 0.1)
+
+
+def test_a_forger_stepping_just_inside_the_allowance_cannot_drag_the_pose():
+    """Greedy forger: each fix as far from the last accepted as the per-fix check allows."""
+    g = _gate()
+    assert _feed(g, 0, 0.0, 0.0, 0.0)
+    t, x = 0.0, 0.0
+    for _ in range(600):  # 60 s at 10 Hz
+        t += 0.1
+        x_try = g.last_xy[0, 0] + 0.999 * float(PARAMS.allowance_m(t - g.last_t[0]))
+        if _feed(g, 0, x_try, 0.0, t):
+            x = x_try
+    bound = PARAMS.drag_bound_m_s() * t + float(PARAMS.allowance_m(PARAMS.anchor_s))
+    assert x <= bound
+    # without the anchor the same forger would have got ~ (1.5 * 10 * 0.2 + 5) / 0.1 = 80 m/s
+    assert x / t < 0.5 * (PARAMS.allowance_m(0.1) / 0.1)
+    assert g.rejected[REASON_DRIFT][0] > 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 0.5), st.floats(-30.0, 30.0), st.floats(-30.0, 30.0)), min_size=2,
+                max_size=120))
+def test_whatever_a_peer_sends_accepted_fixes_stay_within_the_drag_bound(steps):
+    """Property: from the first accepted fix, any later accepted fix lies within
+    drag_bound * elapsed + one window's allowance (the module docstring's bound)."""
+    g = _gate()
+    assert _feed(g, 0, 0.0, 0.0, 0.0)
+    t = 0.0
+    for dt, dx, dy in steps:
+        t += dt
+        x, y = g.last_xy[0] + (dx, dy)
+        if _feed(g, 0, float(x), float(y), t):
+            d = math.hypot(*g.last_xy[0])
+            assert d <= PARAMS.drag_bound_m_s() * t + float(PARAMS.allowance_m(PARAMS.anchor_s)) + 1e-6
+
+
+# ------------------------------------------------------------ through the fleet and station
+
+def _station(live_map=None, plausibility=None, **kw):
+    slots = [RoverSlot(n, s, f"mem://{s}") for n, s in zip(SC.names, (1, 2, 3))]
+    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=FleetParams(**kw), plausibility=plausibility)
+    return Station(fleet, [True] * 3, live_map=live_map)
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_a_fake_position_never_enters_the_fleet_state_and_is_counted_in_status(enabled):
+    st = _station(plausibility=PlausibilityParams(max_speed_m_s=SC.actuator.max_speed, enabled=enabled))
+    st.receive(0, gpi(1, 10.0, 10.0, 0.0), 1.0)
+    st.receive(0, gpi(1, 210.0, 10.0, 0.0), 1.1)  # 200 m in 0.1 s
+    f = st.fleet
+    if not enabled:  # the old behaviour: the fake gets in
+        assert f.x[0] == pytest.approx(210.0, abs=0.01)
+        return
+    assert f.x[0] == pytest.approx(10.0, abs=0.01) and f.pose_s[0] == 1.0
+    s = st.status(1.2)
+    assert s["rovers"][0]["rejected"] == {REASON_SPEED: 1} and "rejected" not in s["rovers"][1]
+    assert s["telemetry"]["rejected"][REASON_SPEED] == 1 and s["telemetry"]["plausibility"] is True
+    assert [a["rover"] for a in s["alarms"]] == ["leader"] and "implausible" in s["alarms"][0]["cause"]
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_a_mine_report_placed_with_a_rejected_position_stays_out_of_the_map(enabled):
+    live = LiveMap(OccupancyMap(GridSpec(300.0)), metres_per_unit=FRAME.metres_per_unit)
+    st = _station(live_map=live, plausibility=PlausibilityParams(enabled=enabled))
+    st.receive(0, gpi(1, 10.5, 10.5, 0.0), 1.0)
+    # a forger's position 200 m away and a scan right after it, in one batch
+    st.receive_batch([(0, gpi(1, 210.5, 10.5, 0.0), 1.1), (0, mine(1), 1.1)])
+    assert bool(live.map.mine[:, 150:].any()) is (not enabled)  # a mine 200 m from the rover
+    if not enabled:
+        return
+    assert live.map.mine.sum() == 0
+    assert st.status(1.2)["rovers"][0]["rejected"] == {REASON_SPEED: 1, REPORT_FAR: 1}
+    st.receive(0, mine(1), 1.2)  # the same scan alone: placed with the accepted pose, near the rover
+    assert live.map.mine[:, :50].sum() == 1
+
+
+def test_a_report_from_a_rover_whose_pose_is_stale_stays_out_of_the_map():
+    live = LiveMap(OccupancyMap(GridSpec(60.0)), metres_per_unit=FRAME.metres_per_unit)
+    st = _station(live_map=live, stale_timeout_s=1.0)
+    st.receive(0, gpi(1, 10.5, 10.5, 0.0), 1.0)
+    st.receive(0, mine(1), 2.5)
+    assert live.map.mine.sum() == 0 and st.fleet.checks.report_rejected[REPORT_STALE][0] == 1
+
+
+# ------------------------------------------------------------ freshness
+
+class _Pair(StationPair):
+    """A StationPair whose rovers' GLOBAL_POSITION_INT stream can be switched off (SET_MESSAGE_INTERVAL)."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.station.fleet.params = FleetParams(duration_s=None, lost_timeout_s=3.0, stale_timeout_s=1.0)
+
+    def stream(self, sysid, on: bool):
+        from protocols.codec import MavCodec
+
+        c = MavCodec(system_id=200, component_id=1)  # "a second client"
+        self.rovers.receive(c.set_message_interval(target_system=sysid, message_id=P.MSG_ID_GLOBAL_POSITION_INT,
+                                                   interval_s=0.1 if on else None), self.t, via=sysid)
+
+
+
+def test_a_rover_whose_position_stream_stops_goes_stale_is_held_and_recovers():
+    pair = _Pair()
+    pair.run(8.0)
+    f = pair.fleet
+    assert [f.phase_of(i) for i in range(3)] == [Phase.ACTIVE] * 3
+    pair.stream(2, False)  # follower 'right'... whichever is slot 1
+    t_off = pair.t
+    while f.phase_of(1) is not Phase.STALE:
+        pair.step()
+        assert pair.t - t_off < 1.0 + 0.3, "not STALE within stale_timeout_s + slack"
+    out = pair.step()
+    assert out.send_mask[1] and out.forward_m_s[1] == 0.0 and out.yaw_rate_rad_s[1] == 0.0  # held still
+    assert out.send_mask[0] and out.send_mask[2]  # a stale follower does not stop the others
+    s = pair.station.status(pair.t)
+    r = s["rovers"][1]
+    assert r["phase"] == "STALE" and "no accepted position" in r["reason"] and r["pose_age_s"] > 1.0
+    assert r["link"] == "up" and any(a["rover"] == SC.names[1] and "STALE" in a["cause"] for a in s["alarms"])
+    pair.stream(2, True)
+    t_on = pair.t
+    while f.phase_of(1) is not Phase.ACTIVE:
+        pair.step()
+        assert pair.t - t_on < 1.0
+    assert not any("STALE" in a["cause"] for a in pair.station.status(pair.t)["alarms"])
+
+
+def test_a_stale_leader_stops_the_formation_like_a_lost_one():
+    pair = _Pair()
+    pair.run(8.0)
+    pair.stream(1, False)
+    for _ in range(15):
+        out = pair.step()
+    assert pair.fleet.phase_of(0) is Phase.STALE
+    assert out.send_mask.all() and not out.forward_m_s.any() and not out.yaw_rate_rad_s.any()
+
+
+def test_without_the_stale_timeout_the_rover_is_commanded_on_an_old_pose():
+    """The old behaviour, so the test above can fail: commanded on an extrapolated pose."""
+    pair = _Pair()
+    pair.station.fleet.params = FleetParams(duration_s=None, lost_timeout_s=3.0, stale_timeout_s=None)
+    pair.run(8.0)
+    pair.stream(2, False)
+    for _ in range(20):
+        out = pair.step()
+    assert pair.fleet.phase_of(1) is Phase.ACTIVE and out.forward_m_s[1] != 0.0
+
+
+def test_stale_timeout_is_validated_against_the_lost_timeout(tmp_path):
+    with pytest.raises(ValueError, match="stale_timeout_s"):
+        FleetParams(lost_timeout_s=1.0, stale_timeout_s=1.0)
+    base = {"fleet": {"name": "f", "scenario": "s.toml", "lost_timeout_s": 3.0, "stale_timeout_s": 3.0},
+            "rovers": [{"role": "leader", "url": "udp://127.0.0.1:14550", "sysid": 1}]}
+    with pytest.raises(ConfigError, match=r"x\.toml: key 'fleet\.stale_timeout_s' = 3\.0 must be below"):
+        config_from_dict(base, tmp_path / "x.toml")
+    base["fleet"]["stale_timeout_s"] = 1.0
+    base["telemetry"] = {"speed_factr": 2.0}
+    with pytest.raises(ConfigError, match="speed_factr"):
+        config_from_dict(base, tmp_path / "x.toml")
+    del base["telemetry"]
+    cfg = config_from_dict(base, tmp_path / "x.toml")
+    assert cfg.stale_timeout_s == 1.0 and cfg.telemetry.plausibility is True
+
+
+# ------------------------------------------------------------ alarms
+
+def _zenoh_station(**kw):
+    slots = [RoverSlot(n, s, f"zenoh://sim/{s}") for n, s in zip(SC.names, (1, 2, 3))]
+    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=FleetParams(alarm_grace_s=0.5, **kw))
+    return Station(fleet, [True] * 3)
+
+
+def _active(st, t):
+    for i in range(3):
+        st.fleet.phase[i] = list(Phase).index(Phase.ACTIVE)
+        st.fleet.last_heartbeat_s[i] = t
+
+
+def test_router_lost_is_one_alarm_not_one_lost_heartbeat_per_rover(caplog):
+    st = _zenoh_station()
+    _active(st, 10.0)
+    for i in range(3):  # liveliness DELETEs arrive first, then the session's transport event
+        st.link_down(i, 10.0, "liveliness token gone")
+    st.router_state(False, 10.001)
+    st.tick(11.0)
+    s = st.status(11.0)
+    assert [(a["rover"], a["since_s"]) for a in s["alarms"]] == [("router", 10.001)]
+    assert "Zenoh router lost" in s["alarms"][0]["cause"]
+    assert [r["phase"] for r in s["rovers"]] == ["LOST"] * 3
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert sum("ALARM" in m for m in warnings) == 1 and not any("no heartbeat" in m.lower() for m in warnings)
+    st.router_state(True, 12.0)
+    assert st.status(12.0)["alarms"] == []
+
+
+def test_all_zenoh_rovers_silent_at_once_without_the_router_signal_is_one_alarm():
+    st = _zenoh_station()
+    _active(st, 10.0)
+    for i in range(3):
+        st.link_down(i, 10.0 + 0.01 * i, "liveliness token gone")
+    st.tick(11.0)
+    al = st.status(11.0)["alarms"]
+    assert len(al) == 1 and "every Zenoh rover" in al[0]["cause"]
+
+
+def test_one_silent_rover_is_its_own_alarm_naming_rover_cause_and_time():
+    st = _zenoh_station()
+    _active(st, 10.0)
+    st.link_down(2, 10.0, "liveliness token gone")
+    st.tick(10.2)
+    assert st.status(10.2)["alarms"] == []  # held back for the grace
+    st.tick(10.6)
+    assert st.status(10.6)["alarms"] == [{"rover": SC.names[2], "cause": "LOST: liveliness token gone",
+                                          "since_s": 10.0}]
+    st.fleet.last_heartbeat_s[1] = 10.0
+    st.tick(13.5)  # heartbeat timeout of rovers 0 and 1: the cause says how long
+    st.tick(14.5)  # after the grace
+    causes = [a["cause"] for a in st.status(14.5)["alarms"]]
+    assert any("no HEARTBEAT for 3.5 s" in c for c in causes)
+
+
+def test_alarms_unit_non_zenoh_rover_is_alarmed_at_once():
+    a = Alarms(["a", "b"], [False, False])
+    a.rover_lost(0, "no HEARTBEAT for 3.1 s", 5.0)
+    assert a.alarms() == [{"rover": "a", "cause": "LOST: no HEARTBEAT for 3.1 s", "since_s": 5.0}]
+    a.rover_back(0, 6.0)
+    assert a.alarms() == []
