@@ -265,6 +265,7 @@ def test_router_lost_is_one_alarm_not_one_lost_heartbeat_per_rover(caplog):
     assert [(a["rover"], a["since_s"]) for a in s["alarms"]] == [("router", 10.001)]
     assert "Zenoh router lost" in s["alarms"][0]["cause"]
     assert [r["phase"] for r in s["rovers"]] == ["LOST"] * 3
+    assert [r["reason"] for r in s["rovers"]] == ["Zenoh router lost"] * 3
     warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert sum("ALARM" in m for m in warnings) == 1 and not any("no heartbeat" in m.lower() for m in warnings)
     st.router_state(True, 12.0)
@@ -303,3 +304,11 @@ def test_alarms_unit_non_zenoh_rover_is_alarmed_at_once():
     assert a.alarms() == [{"rover": "a", "cause": "LOST: no HEARTBEAT for 3.1 s", "since_s": 5.0}]
     a.rover_back(0, 6.0)
     assert a.alarms() == []
+
+
+def test_status_table_lists_the_alarms():
+    from gcs.commands.status import render_table
+
+    txt = render_table({"fleet": "t", "rovers": [], "alarms": [
+        {"rover": "router", "cause": "Zenoh router lost", "since_s": 1.0, "since_wall": "2026-01-01T00:00:00.000+00:00"}]})
+    assert txt.splitlines()[-1] == "ALARM router: Zenoh router lost (since 2026-01-01T00:00:00.000+00:00)"

@@ -72,6 +72,9 @@ def render_table(st: dict) -> str:
     rows = [COLUMNS] + [rover_row(r) for r in st.get("rovers", [])]
     widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows]
+    for a in st.get("alarms") or ():  # fleet alarms (gcs.fleet.alarms): rover, cause, since
+        if isinstance(a, dict):
+            lines.append(f"ALARM {a.get('rover', '?')}: {a.get('cause', '?')} (since {a.get('since_wall') or a.get('since_s')})")
     return "\n".join([head, *lines])
 
 

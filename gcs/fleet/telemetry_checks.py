@@ -135,6 +135,9 @@ class TelemetryChecks:
         """The transport says the Zenoh router is gone: Zenoh rovers LOST, one alarm."""
         f = self.fleet
         self.alarms.router_lost(now_s, detail)
+        for i, z in enumerate(self.alarms.zenoh):
+            if z and f.phase_of(i) is Phase.LOST:  # its liveliness token went first, with the router
+                self.reasons[i] = "Zenoh router lost"
         sends = []
         for i, z in enumerate(self.alarms.zenoh):
             if z and f.phase_of(i) in SUPERVISED:
