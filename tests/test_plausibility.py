@@ -78,21 +78,23 @@ def test_disabled_accepts_everything():
     assert _feed(g, 0, 0.0, 0.0, 0.0) and _feed(g, 0, 5000.0, 0.0, 0.1)
 
 
-def test_a_forger_stepping_just_inside_the_allowance_cannot_drag_the_pose():
-    """Greedy forger: each fix as far from the last accepted as the per-fix check allows."""
+@pytest.mark.parametrize("knows_the_anchor", [False, True])
+def test_a_forger_stepping_just_inside_the_allowance_cannot_drag_the_pose(knows_the_anchor):
+    """Forger: each fix as far as the per-fix check allows (and, knowing the rule, the anchor check)."""
     g = _gate()
     assert _feed(g, 0, 0.0, 0.0, 0.0)
     t, x = 0.0, 0.0
     for _ in range(600):  # 60 s at 10 Hz
         t += 0.1
         x_try = g.last_xy[0, 0] + 0.999 * float(PARAMS.allowance_m(t - g.last_t[0]))
+        if knows_the_anchor:
+            x_try = min(x_try, g.anchor_xy[0, 0] + 0.999 * float(PARAMS.allowance_m(t - g.anchor_t[0])))
         if _feed(g, 0, x_try, 0.0, t):
             x = x_try
-    bound = PARAMS.drag_bound_m_s() * t + float(PARAMS.allowance_m(PARAMS.anchor_s))
-    assert x <= bound
-    # without the anchor the same forger would have got ~ (1.5 * 10 * 0.2 + 5) / 0.1 = 80 m/s
-    assert x / t < 0.5 * (PARAMS.allowance_m(0.1) / 0.1)
-    assert g.rejected[REASON_DRIFT][0] > 0
+    assert x <= PARAMS.drag_bound_m_s() * t + float(PARAMS.allowance_m(PARAMS.anchor_s))
+    # against the last fix alone the same forger gets (1.5 * 10 * 0.2 + 5) / 0.1 = 80 m/s
+    assert x / t < 0.25 * (PARAMS.allowance_m(0.1) / 0.1)
+    assert (g.rejected[REASON_DRIFT][0] > 0) is not knows_the_anchor
 
 
 @settings(max_examples=60, deadline=None)
@@ -312,3 +314,21 @@ def test_status_table_lists_the_alarms():
     txt = render_table({"fleet": "t", "rovers": [], "alarms": [
         {"rover": "router", "cause": "Zenoh router lost", "since_s": 1.0, "since_wall": "2026-01-01T00:00:00.000+00:00"}]})
     assert txt.splitlines()[-1] == "ALARM router: Zenoh router lost (since 2026-01-01T00:00:00.000+00:00)"
+
+
+def test_report_rejection_rules_for_both_sensors():
+    from gcs.fleet.plausibility import REPORT_NO_POSE, report_rejection
+    from protocols.codec import MineDetectorScan, ObstacleDistance
+
+    p = PlausibilityParams(detector_range_m=10.0, fan_range_m=100.0, report_margin_m=5.0)
+    scan = MineDetectorScan(1, 1, 0, 2.0, True, 3.0, 4.0)  # 5 m from the rover
+    assert report_rejection(scan, (0.0, 0.0), (0.0, 0.0), 0.0, 1.0, p) is None
+    assert report_rejection(scan, (10.0, 0.0), (0.0, 0.0), 0.0, 1.0, p) is None  # 10 + 5 <= 10 + 5
+    assert report_rejection(scan, (10.1, 0.0), (0.0, 0.0), 0.0, 1.0, p) == REPORT_FAR
+    assert report_rejection(scan, (0.0, 0.0), (0.0, 0.0), 1.5, 1.0, p) == REPORT_STALE
+    assert report_rejection(scan, (0.0, 0.0), None, 0.0, 1.0, p) == REPORT_NO_POSE
+    fan = ObstacleDistance(1, 1, 0, 0, 12, 0.2, 100.0, 5.0, 0.0, np.full(72, np.inf), np.zeros(72))
+    assert report_rejection(fan, (0.0, 0.0), (0.0, 0.0), 0.0, 1.0, p) is None
+    assert report_rejection(fan, (6.0, 0.0), (0.0, 0.0), 0.0, 1.0, p) == REPORT_FAR
+    assert report_rejection(fan, (600.0, 0.0), (0.0, 0.0), 0.0, 1.0,
+                            PlausibilityParams(enabled=False)) is None

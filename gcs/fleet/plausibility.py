@@ -56,7 +56,7 @@ REASON_DRIFT = "implausible_drift"   # unreachable from the anchor fix (a drag b
 POSITION_REASONS = (REASON_SPEED, REASON_DRIFT)
 REPORT_FAR = "far_from_rover"        # sensor report placed beyond the sensor's range from the accepted pose
 REPORT_STALE = "stale_pose"          # the reporting rover's accepted pose is older than the stale timeout
-REPORT_NO_POSE = "no_accepted_pose"  # came with a rejected first... position, and no accepted pose yet
+REPORT_NO_POSE = "no_accepted_pose"  # came with a rejected position, and the rover has no accepted pose
 REPORT_REASONS = (REPORT_FAR, REPORT_STALE, REPORT_NO_POSE)
 
 
@@ -146,10 +146,6 @@ class PositionGate:
         self.last_xy[s], self.last_t[s] = xy, t
         self.has[s] = True
         self.accepted[s] += 1
-
-    def reset(self, slot: int) -> None:
-        """Forget a rover's history (its next fix is a first fix)."""
-        self.has[slot] = False
 
     def rejected_total(self) -> np.ndarray:
         return sum(self.rejected.values())

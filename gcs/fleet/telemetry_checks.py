@@ -109,7 +109,8 @@ class TelemetryChecks:
                 sends += f._apply(i, Input.POSE_STALE, now_s, why)
             for i in np.flatnonzero(stale & (age <= st)).tolist():
                 sends += f._apply(i, Input.POSE_FRESH, now_s)
-        for i in np.flatnonzero(now_s - self.last_reject_s > 10.0 * f.params.lost_timeout_s).tolist():
+        quiet = np.isfinite(self.last_reject_s) & (now_s - self.last_reject_s > 10.0 * f.params.lost_timeout_s)
+        for i in np.flatnonzero(quiet).tolist():
             self.alarms.clear(f"implausible:{i}", now_s, "no rejection for a while")
             self.last_reject_s[i] = -math.inf
         self.alarms.update(now_s, f.phase == LOST)
