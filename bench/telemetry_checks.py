@@ -71,11 +71,11 @@ def drag(params: PlausibilityParams, seconds: float = 60.0, anchor: bool = True)
     t = 0.0
     while t < seconds:
         t += 0.1
-        x = min(g.last_xy[0, 0] + 0.999 * float(params.allowance_m(t - g.last_t[0])),
-                g.anchor_xy[0, 0] + 0.999 * float(params.allowance_m(t - g.anchor_t[0])))
+        x = min(g.last_x[0] + 0.999 * float(params.allowance_m(t - g.last_t[0])),
+                g.anchor_x[0] + 0.999 * float(params.allowance_m(t - g.anchor_t[0])))
         if g.check([0], [x], [0.0], [t])[0]:
             g.commit([0], [x], [0.0], [t])
-    return float(g.last_xy[0, 0] / t)
+    return float(g.last_x[0] / t)
 
 
 def main(argv=None) -> int:

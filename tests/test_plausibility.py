@@ -44,7 +44,7 @@ def test_first_fix_is_accepted_anywhere_then_a_jump_is_rejected_and_counted_per_
     assert _feed(g, 0, 1e6, -1e6, 0.0)  # nothing to check a first fix against
     assert not _feed(g, 0, 1e6 + 200.0, -1e6, 0.1)
     assert g.rejected[REASON_SPEED].tolist() == [1, 0] and g.rejected[REASON_DRIFT].tolist() == [0, 0]
-    assert g.last_xy[0].tolist() == [1e6, -1e6]  # never entered
+    assert [g.last_x[0], g.last_y[0]] == [1e6, -1e6]  # never entered
     assert _feed(g, 1, 0.0, 0.0, 0.0) and _feed(g, 1, 1.0, 0.0, 0.1)  # the other rover is not affected
 
 
@@ -86,9 +86,9 @@ def test_a_forger_stepping_just_inside_the_allowance_cannot_drag_the_pose(knows_
     t, x = 0.0, 0.0
     for _ in range(600):  # 60 s at 10 Hz
         t += 0.1
-        x_try = g.last_xy[0, 0] + 0.999 * float(PARAMS.allowance_m(t - g.last_t[0]))
+        x_try = g.last_x[0] + 0.999 * float(PARAMS.allowance_m(t - g.last_t[0]))
         if knows_the_anchor:
-            x_try = min(x_try, g.anchor_xy[0, 0] + 0.999 * float(PARAMS.allowance_m(t - g.anchor_t[0])))
+            x_try = min(x_try, g.anchor_x[0] + 0.999 * float(PARAMS.allowance_m(t - g.anchor_t[0])))
         if _feed(g, 0, x_try, 0.0, t):
             x = x_try
     assert x <= PARAMS.drag_bound_m_s() * t + float(PARAMS.allowance_m(PARAMS.anchor_s))
@@ -108,9 +108,9 @@ def test_whatever_a_peer_sends_accepted_fixes_stay_within_the_drag_bound(steps):
     t = 0.0
     for dt, dx, dy in steps:
         t += dt
-        x, y = g.last_xy[0] + (dx, dy)
+        x, y = g.last_x[0] + dx, g.last_y[0] + dy
         if _feed(g, 0, float(x), float(y), t):
-            d = math.hypot(*g.last_xy[0])
+            d = math.hypot(g.last_x[0], g.last_y[0])
             assert d <= PARAMS.drag_bound_m_s() * t + float(PARAMS.allowance_m(PARAMS.anchor_s)) + 1e-6
 
 

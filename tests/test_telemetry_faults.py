@@ -160,6 +160,7 @@ def test_a_forged_leader_position_is_rejected_counted_and_never_becomes_its_pose
     assert st["telemetry"]["rejected"]["implausible_speed"] >= 15
     assert any(a["rover"] == "leader" and "implausible" in a["cause"] and "since_wall" in a for a in st["alarms"])
     assert [r["phase"] for r in st["rovers"]] == ["ACTIVE"] * 3  # the formation carries on with the real leader
+    print(f"forged positions rejected: {lead['rejected']}")
 
 
 def test_a_forged_mine_report_placed_far_from_the_reporter_stays_out_of_the_map(fleet):
@@ -210,14 +211,20 @@ def test_router_lost_is_one_alarm_and_the_fleet_comes_back_when_it_restarts(flee
     log_name = f"gcs{fleet.runs}"
     before = len(fleet.procs.log(log_name).splitlines())
     fleet.router.kill()
+    t_kill = time.monotonic()
     fleet.router.wait(10)
     wait_for(lambda: "Zenoh router lost" in "\n".join(fleet.procs.log(log_name).splitlines()[before:]), 15,
              "the GCS log says router lost")
+    print(f"router lost in the GCS log <= {time.monotonic() - t_kill:.2f} s after the kill")
     time.sleep(1.5 * 2.0)  # a window past the lost timeout (2 s) in which no other alarm may be raised
+    while not fleet.status_q.empty():  # statuses from before the kill
+        fleet.status_q.get_nowait()
     fleet.router = fleet.procs.router(fleet.ep)
+    t_back = time.monotonic()
     fleet.status(lambda st: [r["phase"] for r in st["rovers"]] == ["ACTIVE"] * 3
                  and not any(a["rover"] == "router" or "LOST" in a["cause"] for a in st["alarms"]), 40,
                  "every rover ACTIVE again, the router alarm cleared")
+    print(f"fleet ACTIVE again {time.monotonic() - t_back:.2f} s after the router restart")
     lines = fleet.procs.log(log_name).splitlines()[before:]
     alarms = [ln for ln in lines if "ALARM" in ln]
     assert len(alarms) == 1 and "ALARM router: Zenoh router lost" in alarms[0], alarms

@@ -104,10 +104,8 @@ class PositionGate:
     def __init__(self, n: int, params: PlausibilityParams) -> None:
         self.params = params
         self.has = np.zeros(n, dtype=bool)
-        self.last_xy = np.zeros((n, 2))
-        self.last_t = np.full(n, -math.inf)
-        self.anchor_xy = np.zeros((n, 2))
-        self.anchor_t = np.full(n, -math.inf)
+        self.last_x, self.last_y, self.last_t = np.zeros(n), np.zeros(n), np.full(n, -math.inf)
+        self.anchor_x, self.anchor_y, self.anchor_t = np.zeros(n), np.zeros(n), np.full(n, -math.inf)
         self.rejected = {r: np.zeros(n, dtype=np.int64) for r in POSITION_REASONS}
         self.accepted = np.zeros(n, dtype=np.int64)
 
@@ -116,21 +114,23 @@ class PositionGate:
         against the state before the batch; returns the accepted mask (K,) and
         counts the rejected ones by reason."""
         s = np.asarray(slots, dtype=np.intp)
-        ok = np.ones(len(s), dtype=bool)
+        x, y = np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)
+        ok = np.isfinite(x) & np.isfinite(y)
         if not self.params.enabled or len(s) == 0:
-            return ok
+            return np.ones(len(s), dtype=bool)
         p = self.params
-        xy = np.stack([np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)], axis=1)
         t = np.asarray(t_s, dtype=float)
         known = self.has[s]
-        with np.errstate(invalid="ignore"):
-            d_last = np.hypot(*(xy - self.last_xy[s]).T)
-            d_anchor = np.hypot(*(xy - self.anchor_xy[s]).T)
-            fast = known & ~(d_last <= p.allowance_m(t - self.last_t[s]))
-            drift = known & ~fast & ~(d_anchor <= p.allowance_m(t - self.anchor_t[s]))
-        ok = ~(fast | drift) & np.isfinite(xy).all(axis=1)
-        np.add.at(self.rejected[REASON_SPEED], s[fast], 1)
-        np.add.at(self.rejected[REASON_DRIFT], s[drift], 1)
+        with np.errstate(invalid="ignore"):  # squared distances against squared allowances
+            a = p.allowance_m(t - self.last_t[s])
+            fast = known & ~((x - self.last_x[s]) ** 2 + (y - self.last_y[s]) ** 2 <= a * a)
+            a = p.allowance_m(t - self.anchor_t[s])
+            drift = known & ~fast & ~((x - self.anchor_x[s]) ** 2 + (y - self.anchor_y[s]) ** 2 <= a * a)
+        ok &= ~(fast | drift)
+        if fast.any():
+            np.add.at(self.rejected[REASON_SPEED], s[fast], 1)
+        if drift.any():
+            np.add.at(self.rejected[REASON_DRIFT], s[drift], 1)
         return ok
 
     def commit(self, slots, x_m, y_m, t_s) -> None:
@@ -138,12 +138,11 @@ class PositionGate:
         s = np.asarray(slots, dtype=np.intp)
         if len(s) == 0:
             return
-        xy = np.stack([np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)], axis=1)
-        t = np.asarray(t_s, dtype=float)
+        x, y, t = (np.asarray(v, dtype=float) for v in (x_m, y_m, t_s))
         renew = ~self.has[s] | (t - self.anchor_t[s] >= self.params.anchor_s)
-        self.anchor_xy[s[renew]] = xy[renew]
-        self.anchor_t[s[renew]] = t[renew]
-        self.last_xy[s], self.last_t[s] = xy, t
+        r = s[renew]
+        self.anchor_x[r], self.anchor_y[r], self.anchor_t[r] = x[renew], y[renew], t[renew]
+        self.last_x[s], self.last_y[s], self.last_t[s] = x, y, t
         self.has[s] = True
         self.accepted[s] += 1
 
