@@ -118,7 +118,8 @@ def test_whatever_a_peer_sends_accepted_fixes_stay_within_the_drag_bound(steps):
 
 def _station(live_map=None, plausibility=None, **kw):
     slots = [RoverSlot(n, s, f"mem://{s}") for n, s in zip(SC.names, (1, 2, 3))]
-    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=FleetParams(**kw), plausibility=plausibility)
+    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=FleetParams(**kw), plausibility=plausibility,
+                                surface=False)  # no surface tables to build: these tests do not steer
     return Station(fleet, [True] * 3, live_map=live_map)
 
 
@@ -182,7 +183,7 @@ class _Pair(StationPair):
 
 def test_a_rover_whose_position_stream_stops_goes_stale_is_held_and_recovers():
     pair = _Pair()
-    pair.run(8.0)
+    pair.run(4.0)
     f = pair.fleet
     assert [f.phase_of(i) for i in range(3)] == [Phase.ACTIVE] * 3
     pair.stream(2, False)  # follower 'right'... whichever is slot 1
@@ -207,7 +208,7 @@ def test_a_rover_whose_position_stream_stops_goes_stale_is_held_and_recovers():
 
 def test_a_stale_leader_stops_the_formation_like_a_lost_one():
     pair = _Pair()
-    pair.run(8.0)
+    pair.run(4.0)
     pair.stream(1, False)
     for _ in range(15):
         out = pair.step()
@@ -219,7 +220,7 @@ def test_without_the_stale_timeout_the_rover_is_commanded_on_an_old_pose():
     """The old behaviour, so the test above can fail: commanded on an extrapolated pose."""
     pair = _Pair()
     pair.station.fleet.params = FleetParams(duration_s=None, lost_timeout_s=3.0, stale_timeout_s=None)
-    pair.run(8.0)
+    pair.run(4.0)
     pair.stream(2, False)
     for _ in range(20):
         out = pair.step()
@@ -246,7 +247,7 @@ def test_stale_timeout_is_validated_against_the_lost_timeout(tmp_path):
 
 def _zenoh_station(**kw):
     slots = [RoverSlot(n, s, f"zenoh://sim/{s}") for n, s in zip(SC.names, (1, 2, 3))]
-    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=FleetParams(alarm_grace_s=0.5, **kw))
+    fleet = fleet_from_scenario(SC, slots, frame=FRAME, params=FleetParams(alarm_grace_s=0.5, **kw), surface=False)
     return Station(fleet, [True] * 3)
 
 
