@@ -196,15 +196,16 @@ class Station:
         out.control += self._encode(self.fleet.on_link_down(link, now_s, why))
         return out
 
-    def router_state(self, up: bool, now_s: float, detail: str = "") -> Outgoing:
-        """The Zenoh session reports its router gone (``up`` False: every Zenoh rover
-        LOST at once, one alarm, gcs.fleet.alarms) or back (the alarm clears; the
-        rovers come back by HEARTBEAT)."""
+    def router_state(self, up: bool, now_s: float, detail: str = "", lose_rovers: bool = True) -> Outgoing:
+        """The Zenoh session reports its router gone (``up`` False: one alarm,
+        gcs.fleet.alarms; with ``lose_rovers``, a client session, every Zenoh rover
+        LOST at once) or back (the alarm clears; the rovers come back by HEARTBEAT)."""
         out = self.flush()
         if up:
             self.fleet.checks.router_back(now_s)
         else:
-            out.control += self._encode(self.fleet.checks.router_lost(now_s, detail or "router transport closed"))
+            out.control += self._encode(self.fleet.checks.router_lost(now_s, detail or "router transport closed",
+                                                                       lose_rovers))
         return out
 
     # ---------------------------------------------------------------- outputs

@@ -229,7 +229,7 @@ def test_without_the_stale_timeout_the_rover_is_commanded_on_an_old_pose():
 
 def test_stale_timeout_is_validated_against_the_lost_timeout(tmp_path):
     with pytest.raises(ValueError, match="stale_timeout_s"):
-        FleetParams(lost_timeout_s=1.0, stale_timeout_s=1.0)
+        FleetParams(stale_timeout_s=0.0)
     base = {"fleet": {"name": "f", "scenario": "s.toml", "lost_timeout_s": 3.0, "stale_timeout_s": 3.0},
             "rovers": [{"role": "leader", "url": "udp://127.0.0.1:14550", "sysid": 1}]}
     with pytest.raises(ConfigError, match=r"x\.toml: key 'fleet\.stale_timeout_s' = 3\.0 must be below"):

@@ -85,15 +85,18 @@ class Alarms:
         self._pending.pop(slot, None)
         self.clear(f"lost:{slot}", now_s, "heard again")
 
-    def router_lost(self, now_s: float, detail: str = "the session's router transport closed") -> None:
-        """The Zenoh session reports its router gone: one alarm for every Zenoh rover."""
+    def router_lost(self, now_s: float, detail: str = "the session's router transport closed",
+                    unreachable: bool = True) -> None:
+        """The Zenoh session reports its router gone: one alarm for every Zenoh rover
+        (``unreachable``: a client session, whose rovers are all cut off with it)."""
         n = sum(self.zenoh)
         for slot in [s for s in self._pending]:
             del self._pending[slot]
         for slot, z in enumerate(self.zenoh):
             if z:
                 self.active.pop(f"lost:{slot}", None)
-        self.set(ROUTER, "router", f"Zenoh router lost ({detail}); {n} Zenoh rover(s) unreachable", now_s)
+        self.set(ROUTER, "router", f"Zenoh router lost ({detail})"
+                 + (f"; {n} Zenoh rover(s) unreachable" if unreachable else ""), now_s)
 
     def router_back(self, now_s: float) -> None:
         self.clear(ROUTER, now_s, "router connected again")

@@ -35,12 +35,13 @@ ACTIVE, STALE, LOST = _CODE[Phase.ACTIVE], _CODE[Phase.STALE], _CODE[Phase.LOST]
 
 
 def check_stale_timeout(stale_timeout_s: float | None, lost_timeout_s: float) -> None:
-    """A stale timeout must be > 0 and below the lost timeout (a rover goes STALE before LOST)."""
+    """A stale timeout must be finite and > 0. The fleet config also requires it below the lost
+    timeout (gcs.io.config); in the core a stale timeout at or above it only means the rover is
+    LOST (the stronger state) before it could go STALE, so it is not refused here."""
     if stale_timeout_s is None:
         return
-    if not (math.isfinite(stale_timeout_s) and 0 < stale_timeout_s < lost_timeout_s):
-        raise ValueError(f"stale_timeout_s must be > 0 and < lost_timeout_s ({lost_timeout_s!r}), "
-                         f"got {stale_timeout_s!r}")
+    if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
+        raise ValueError(f"stale_timeout_s must be > 0 (or None), got {stale_timeout_s!r}")
 
 
 class TelemetryChecks:
@@ -132,16 +133,17 @@ class TelemetryChecks:
         if after not in (Phase.STALE, Phase.LOST):
             self.reasons[i] = None
 
-    def router_lost(self, now_s: float, detail: str) -> list:
-        """The transport says the Zenoh router is gone: Zenoh rovers LOST, one alarm."""
+    def router_lost(self, now_s: float, detail: str, lose_rovers: bool = True) -> list:
+        """The transport says the Zenoh router is gone: one alarm; ``lose_rovers`` (a client
+        session, which reaches the rovers only through its router): every Zenoh rover LOST now."""
         f = self.fleet
-        self.alarms.router_lost(now_s, detail)
+        self.alarms.router_lost(now_s, detail, lose_rovers)
         for i, z in enumerate(self.alarms.zenoh):
             if z and f.phase_of(i) is Phase.LOST:  # its liveliness token went first, with the router
                 self.reasons[i] = "Zenoh router lost"
         sends = []
         for i, z in enumerate(self.alarms.zenoh):
-            if z and f.phase_of(i) in SUPERVISED:
+            if lose_rovers and z and f.phase_of(i) in SUPERVISED:
                 sends += f._apply(i, Input.LINK_LOST, now_s, "Zenoh router lost")
         return sends
 

@@ -250,7 +250,8 @@ class _Shell:
             self.send_all(self.station.link_down(i, self.fleet_now(rx), "liveliness token gone"))
             return 0
         if data is ROUTER_UP or data is ROUTER_DOWN:
-            self.send_all(self.station.router_state(data is ROUTER_UP, self.fleet_now(rx)))
+            client = self.cfg.zenoh is not None and self.cfg.zenoh.mode == "client"  # reaches rovers via the router only
+            self.send_all(self.station.router_state(data is ROUTER_UP, self.fleet_now(rx), lose_rovers=client))
             return 0
         if self.tlog is not None:
             self.tlog.write(self.splitters[i].split(data), time.time() - (time.monotonic() - rx))
