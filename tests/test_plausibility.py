@@ -333,3 +333,30 @@ def test_report_rejection_rules_for_both_sensors():
     assert report_rejection(fan, (6.0, 0.0), (0.0, 0.0), 0.0, 1.0, p) == REPORT_FAR
     assert report_rejection(fan, (600.0, 0.0), (0.0, 0.0), 0.0, 1.0,
                             PlausibilityParams(enabled=False)) is None
+
+
+def test_a_rover_not_back_after_the_router_gets_its_own_alarm_and_silence_clears_when_one_is_heard():
+    a = Alarms(["a", "b", "c"], [True, True, True], grace_s=0.5, rejoin_s=3.0)
+    for s in range(3):
+        a.rover_lost(s, "liveliness token gone", 10.0)
+    a.router_lost(10.0)
+    a.update(11.0, [True] * 3)
+    assert [x["rover"] for x in a.alarms()] == ["router"]
+    a.router_back(20.0)
+    a.rover_back(0, 21.0)
+    a.rover_back(1, 21.5)
+    a.update(22.0, [False, False, True])
+    assert a.alarms() == []  # c still has time to come back
+    a.update(23.0, [False, False, True])
+    assert a.alarms() == [{"rover": "c", "cause": "LOST: not heard since the Zenoh router came back",
+                           "since_s": 20.0}]
+    # every rover silent at once, no router signal: one alarm; one is heard again: the others get theirs
+    b = Alarms(["a", "b", "c"], [True, True, True], grace_s=0.5)
+    for s in range(3):
+        b.rover_lost(s, "liveliness token gone", 10.0)
+    b.update(10.6, [True] * 3)
+    assert [x["cause"][:16] for x in b.alarms()] == ["every Zenoh rove"]
+    b.rover_back(0, 12.0)
+    b.update(12.6, [False, True, True])
+    assert [(x["rover"], x["cause"]) for x in b.alarms()] == [
+        ("b", "LOST: not heard since another Zenoh rover was"), ("c", "LOST: not heard since another Zenoh rover was")]

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 log = logging.getLogger("gcs.fleet.alarms")
 
 ROUTER = "zenoh-router"
+SILENT = "zenoh-silent"
 
 
 @dataclass
@@ -37,14 +38,20 @@ class Alarm:
 
 
 class Alarms:
-    """Active alarms by key; rover LOST alarms classified after ``grace_s``."""
+    """Active alarms by key; rover LOST alarms over Zenoh classified after ``grace_s``.
 
-    def __init__(self, names, zenoh_mask, grace_s: float = 0.5) -> None:
+    A rover whose loss is covered by a group alarm (the router, or every Zenoh rover at
+    once) gets no alarm of its own; if it is still LOST ``rejoin_s`` after the group
+    alarm cleared, it gets one ("not heard since ...")."""
+
+    def __init__(self, names, zenoh_mask, grace_s: float = 0.5, rejoin_s: float = 3.0) -> None:
         self.names = list(names)
         self.zenoh = [bool(z) for z in zenoh_mask]
-        self.grace_s = float(grace_s)
+        self.grace_s, self.rejoin_s = float(grace_s), float(rejoin_s)
         self.active: dict[str, Alarm] = {}
-        self._pending: dict[int, tuple[str, float]] = {}  # slot -> (cause, since_s): lost, not yet classified
+        # slot -> (cause, since_s, due_s): LOST, its alarm not raised yet
+        self._pending: dict[int, tuple[str, float, float]] = {}
+        self._grouped: set[int] = set()  # LOST, covered by a group alarm
         self.raised = 0
 
     # ------------------------------------------------------------ generic
@@ -73,50 +80,61 @@ class Alarms:
 
     def rover_lost(self, slot: int, cause: str, now_s: float) -> None:
         """Rover ``slot`` is LOST now because of ``cause``."""
-        if self.zenoh[slot] and ROUTER in self.active:
-            log.info("rover %r lost with the Zenoh router", self.names[slot])
-            return
-        if self.zenoh[slot]:
-            self._pending[slot] = (cause, now_s)
-        else:
+        if not self.zenoh[slot]:
             self.set(f"lost:{slot}", self.names[slot], f"LOST: {cause}", now_s)
+        elif ROUTER in self.active or SILENT in self.active:
+            log.info("rover %r lost with the others (%s)", self.names[slot], cause)
+            self._grouped.add(slot)
+        else:
+            self._pending[slot] = (cause, now_s, now_s + self.grace_s)
 
     def rover_back(self, slot: int, now_s: float) -> None:
         self._pending.pop(slot, None)
+        self._grouped.discard(slot)
         self.clear(f"lost:{slot}", now_s, "heard again")
+        if SILENT in self.active and self.zenoh[slot]:  # the network is there: the others are their own case
+            self.clear(SILENT, now_s, f"{self.names[slot]} heard again")
+            self._ungroup(now_s, "not heard since another Zenoh rover was", self.grace_s)
 
     def router_lost(self, now_s: float, detail: str = "the session's router transport closed",
                     unreachable: bool = True) -> None:
         """The Zenoh session reports its router gone: one alarm for every Zenoh rover
         (``unreachable``: a client session, whose rovers are all cut off with it)."""
         n = sum(self.zenoh)
-        for slot in [s for s in self._pending]:
-            del self._pending[slot]
+        self._grouped.update(self._pending)
+        self._pending.clear()
         for slot, z in enumerate(self.zenoh):
-            if z:
-                self.active.pop(f"lost:{slot}", None)
+            if z and self.active.pop(f"lost:{slot}", None) is not None:
+                self._grouped.add(slot)
         self.set(ROUTER, "router", f"Zenoh router lost ({detail})"
                  + (f"; {n} Zenoh rover(s) unreachable" if unreachable else ""), now_s)
 
     def router_back(self, now_s: float) -> None:
         self.clear(ROUTER, now_s, "router connected again")
-        self.clear("zenoh-silent", now_s, "router connected again")
+        self.clear(SILENT, now_s, "router connected again")
+        self._ungroup(now_s, "not heard since the Zenoh router came back", self.rejoin_s)
+
+    def _ungroup(self, now_s: float, cause: str, wait_s: float) -> None:
+        for slot in self._grouped:
+            self._pending[slot] = (cause, now_s, now_s + wait_s)
+        self._grouped.clear()
 
     def update(self, now_s: float, lost) -> None:
-        """Classify the held-back LOST alarms older than the grace; ``lost`` (R,) bool: LOST now."""
+        """Classify the held-back LOST alarms that are due; ``lost`` (R,) bool: LOST now."""
         if not self._pending:
             return
-        due = [s for s, (_, t) in self._pending.items() if now_s - t >= self.grace_s]
+        due = [s for s, (_, _, t_due) in self._pending.items() if now_s >= t_due]
         if not due:
             return
         zen = [s for s, z in enumerate(self.zenoh) if z]
         if len(zen) > 1 and all(lost[s] for s in zen) and all(s in self._pending for s in zen):
-            first = min(t for _, t in self._pending.values())
+            first = min(t for _, t, _ in self._pending.values())
+            self._grouped.update(self._pending)
             self._pending.clear()
-            self.set("zenoh-silent", "router",
-                     f"every Zenoh rover ({len(zen)}) silent at once: router or network lost?", first)
+            self.set(SILENT, "router", f"every Zenoh rover ({len(zen)}) silent at once: router or network lost?",
+                     first)
             return
         for s in due:
-            cause, t = self._pending.pop(s)
+            cause, t, _ = self._pending.pop(s)
             if lost[s]:
                 self.set(f"lost:{s}", self.names[s], f"LOST: {cause}", t)
