@@ -21,6 +21,7 @@ from gcs.mapping import GridSpec, OccupancyMap
 from gcs.mapping.live import LiveMap
 from gcs.station import Station
 from protocols import profile as P
+import test_station
 from test_station import FRAME, SC, StationPair, gpi, mine
 
 PARAMS = PlausibilityParams(max_speed_m_s=10.0, speed_factor=1.5, gps_noise_m=5.0, latency_s=0.1, anchor_s=2.0)
@@ -360,3 +361,20 @@ def test_a_rover_not_back_after_the_router_gets_its_own_alarm_and_silence_clears
     b.update(12.6, [False, True, True])
     assert [(x["rover"], x["cause"]) for x in b.alarms()] == [
         ("b", "LOST: not heard since another Zenoh rover was"), ("c", "LOST: not heard since another Zenoh rover was")]
+
+
+def test_a_rover_heard_again_after_lost_starts_over_with_a_first_fix():
+    """A restarted rover (sim: back at its start pose) is not held off by the gate."""
+    st = _station()
+    f = st.fleet
+    st.receive(1, gpi(2, 10.0, 10.0, 0.0), 1.0)
+    f.phase[1] = list(Phase).index(Phase.ACTIVE)
+    f.last_heartbeat_s[1] = 1.0
+    st.link_down(1, 1.5, "liveliness token gone")
+    st.receive(1, gpi(2, 500.0, 10.0, 0.0), 2.0)
+    assert f.x[1] == pytest.approx(10.0, abs=0.01)  # still LOST: the gate holds
+    codec = test_station.ROVER[1]
+    st.receive(1, codec.rover_heartbeat(mode=int(P.RoverMode.HOLD), armed=False), 2.1)  # heard again
+    assert f.phase_of(1) is Phase.REQUEST_STREAMS
+    st.receive(1, gpi(2, 500.0, 10.0, 0.0), 2.2)
+    assert f.x[1] == pytest.approx(500.0, abs=0.01)

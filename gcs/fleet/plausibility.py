@@ -29,7 +29,9 @@ The first fix of a rover has nothing to be checked against and is always
 accepted; a forger who is first owns the rover's pose until the real fixes
 are reachable from it (they are rejected meanwhile, counted, and the rover goes
 STALE: held, not commanded). A fix long after the last one is accepted wherever
-the vehicle could have driven in the meantime (a rebooted or carried rover).
+the vehicle could have driven in the meantime; a rover heard again after it was
+LOST starts over with a first fix (it may have rebooted or been moved: the fleet
+core resets its gate, gcs.fleet.telemetry_checks).
 
 A sensor report (:func:`report_reach_m`, :func:`check_reports`) is placed with the
 pose of the position it came with (the latest GLOBAL_POSITION_INT before it in

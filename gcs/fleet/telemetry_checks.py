@@ -130,6 +130,9 @@ class TelemetryChecks:
             self.alarms.rover_lost(i, why, now_s)
         elif before is Phase.LOST:
             self.alarms.rover_back(i, now_s)
+            # heard again after a loss: it may have rebooted or been moved (a restarted sim starts at its
+            # start pose), so its next fix is a first fix, unchecked (docs/telemetry-checks.md)
+            self.gate.has[i] = False
         if after not in (Phase.STALE, Phase.LOST):
             self.reasons[i] = None
 
