@@ -35,7 +35,10 @@ class RouterWatch:
         self.events = 0
         info = session.info
         if hasattr(info, "declare_transport_events_listener"):
-            self._listener = info.declare_transport_events_listener(self._event)
+            try:
+                self._listener = info.declare_transport_events_listener(self._event)
+            except Exception as exc:  # an API that exists but is refused: poll instead
+                log.info("Zenoh transport events unavailable (%s): polling the session's routers", exc)
 
     @property
     def polling(self) -> bool:
