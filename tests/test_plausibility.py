@@ -378,3 +378,40 @@ def test_a_rover_heard_again_after_lost_starts_over_with_a_first_fix():
     assert f.phase_of(1) is Phase.REQUEST_STREAMS
     st.receive(1, gpi(2, 500.0, 10.0, 0.0), 2.2)
     assert f.x[1] == pytest.approx(500.0, abs=0.01)
+
+
+def test_router_watch_turns_the_sessions_transport_events_into_one_change_each():
+    """gcs.io.router_watch against a stand-in session (the real one: tests/test_telemetry_faults.py)."""
+    import zenoh
+
+    from gcs.io.router_watch import RouterWatch
+
+    class Info:
+        routers = ["r1"]
+        cb = None
+
+        def routers_zid(self):
+            return list(self.routers)
+
+        def declare_transport_events_listener(self, cb):
+            Info.cb = cb
+            return type("L", (), {"undeclare": lambda self: None})()
+
+    class Ev:
+        def __init__(self, whatami):
+            self.transport = type("T", (), {"whatami": whatami})()
+
+    info = Info()
+    session = type("S", (), {"info": info})()
+    seen = []
+    w = RouterWatch(session, lambda up, rx: seen.append(up))
+    assert w.up and not w.polling
+    info.routers = []
+    Info.cb(Ev(zenoh.WhatAmI.PEER))  # not a router: ignored
+    assert seen == []
+    Info.cb(Ev(zenoh.WhatAmI.ROUTER))
+    Info.cb(Ev(zenoh.WhatAmI.ROUTER))  # the same state twice: one change
+    info.routers = ["r2"]
+    Info.cb(Ev(zenoh.WhatAmI.ROUTER))
+    assert seen == [False, True]
+    w.close()
