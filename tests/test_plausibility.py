@@ -182,7 +182,7 @@ class _Pair(StationPair):
 
 
 
-def test_a_rover_whose_position_stream_stops_goes_stale_is_held_and_recovers():
+def test_a_rover_whose_position_stream_stops_goes_stale_is_held_and_recovers_and_a_stale_leader_stops_all():
     pair = _Pair()
     pair.run(4.0)
     f = pair.fleet
@@ -205,11 +205,7 @@ def test_a_rover_whose_position_stream_stops_goes_stale_is_held_and_recovers():
         pair.step()
         assert pair.t - t_on < 1.0
     assert not any("STALE" in a["cause"] for a in pair.station.status(pair.t)["alarms"])
-
-
-def test_a_stale_leader_stops_the_formation_like_a_lost_one():
-    pair = _Pair()
-    pair.run(4.0)
+    # a stale leader stops the formation like a lost one: every rover held still
     pair.stream(1, False)
     for _ in range(15):
         out = pair.step()
