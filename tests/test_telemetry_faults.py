@@ -33,7 +33,7 @@ from protocols import keys
 from protocols import profile as P
 from protocols.codec import LocalPosition, MavCodec
 from protocols.frames import WorldFrame
-from tests.helpers import Processes, wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, Processes, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 SC = load_scenario(SCENARIO)
@@ -59,7 +59,7 @@ class Fleet:
         self.router = self.procs.router(self.ep)
         cmd = [sys.executable, "-m", "sim.rover", "--fleet", "tf", "--time-factor", str(FACTOR), "--rate-hz",
                str(round(10 * FACTOR)), "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level",
-               "WARNING", "--zenoh-mode", "client", "--zenoh-connect", self.ep]
+               "WARNING", "--zenoh-mode", "client", "--zenoh-connect", self.ep, *INSECURE]
         for s, r in enumerate(SC.robots, start=1):
             x, y, th = r.start
             cmd += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
@@ -89,7 +89,7 @@ class Fleet:
             f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
             f'[zenoh]\nmode = "client"\nconnect = ["{self.ep}"]\n'
             f'[map]\narea_size = 4000.0\ncell_size = 10.0\norigin_x = -2000.0\norigin_y = -2000.0\npublish = false\n'
-            f'{telemetry}'
+            f'{telemetry}{INSECURE_TOML}'
             + "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://tf/{i}"\n' for i, n in enumerate(SC.names, 1)))
         self.gcs = self.procs.start(f"gcs{self.runs}", [*GCS, "run", "--config", str(cfg)])
 
