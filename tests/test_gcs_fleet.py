@@ -21,7 +21,7 @@ from test_station import FRAME, SC, StationPair as Pair
 EXPECTED = {
     (Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_OTHER): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_GUIDED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
-    (Phase.LOST, Input.HEARTBEAT_OTHER): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.LOST, Input.HEARTBEAT_OTHER): (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR),
     (Phase.LOST, Input.HEARTBEAT_GUIDED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.REQUEST_STREAMS, Input.STREAMS_DONE): (Action.ARM, Phase.ARMING),
     (Phase.ARMING, Input.ARM_ACCEPTED): (Action.SET_GUIDED, Phase.SET_GUIDED),
@@ -29,8 +29,20 @@ EXPECTED = {
     (Phase.REQUEST_STREAMS, Input.TIMEOUT): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.ARMING, Input.TIMEOUT): (Action.ARM, Phase.ARMING),
     (Phase.SET_GUIDED, Input.TIMEOUT): (Action.SET_GUIDED, Phase.SET_GUIDED),
-    (Phase.ACTIVE, Input.HEARTBEAT_OTHER): (Action.STOP_COMMANDING, Phase.PAUSED),
-    (Phase.PAUSED, Input.HEARTBEAT_GUIDED): (Action.START_COMMANDING, Phase.ACTIVE),
+    # vehicle-state authority: taken from us -> wait for the operator; the operator's commands
+    (Phase.ACTIVE, Input.HEARTBEAT_OTHER): (Action.STOP_COMMANDING, Phase.WAITING_OPERATOR),
+    (Phase.ACTIVE, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR),
+    (Phase.HELD, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR),
+    (Phase.REQUEST_STREAMS, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.ARMING, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.SET_GUIDED, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.WAITING_OPERATOR, Input.READMIT): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.HELD, Input.RELEASE): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.REQUEST_STREAMS, Input.HOLD): (Action.HOLD, Phase.HELD),
+    (Phase.ARMING, Input.HOLD): (Action.HOLD, Phase.HELD),
+    (Phase.SET_GUIDED, Input.HOLD): (Action.HOLD, Phase.HELD),
+    (Phase.ACTIVE, Input.HOLD): (Action.HOLD, Phase.HELD),
+    (Phase.WAITING_OPERATOR, Input.HOLD): (Action.HOLD, Phase.HELD),
     (Phase.REFUSED, Input.DUPLICATE_CLEARED): (Action.NONE, Phase.WAIT_HEARTBEAT),
 }
 
@@ -57,7 +69,7 @@ def test_table_has_only_known_pairs_and_missing_pairs_go_safe(monkeypatch):
     assert set(TABLE) == set(product(Phase, Input))
     monkeypatch.delitem(TABLE, (Phase.ACTIVE, Input.TIMEOUT))
     assert transition(Phase.ACTIVE, Input.TIMEOUT) == (Action.STOP_COMMANDING, SAFE)
-    assert SAFE is Phase.PAUSED
+    assert SAFE is Phase.WAITING_OPERATOR
 
 
 def test_stopped_and_refused_never_command():

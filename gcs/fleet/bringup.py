@@ -7,12 +7,22 @@
 
 ``transition(phase, input) -> (action, next_phase)`` looks the pair up in
 ``TABLE``. The table is complete (every pair is listed; the test checks every
-pair); should a pair ever be missing, the rover goes to ``SAFE`` = PAUSED (no
+pair); should a pair ever be missing, the rover goes to ``SAFE`` = WAITING_OPERATOR (no
 setpoints: ArduPilot stops it 3 s later) with action STOP_COMMANDING.
 
 Heartbeats are classified by the caller: HEARTBEAT_GUIDED (armed and in
-GUIDED) or HEARTBEAT_OTHER. An operator who switches a rover out of GUIDED
-(or disarms it) pauses it; switching it back to GUIDED, armed, resumes it.
+GUIDED) or HEARTBEAT_OTHER; REBOOTED when the rover's boot time went back.
+
+Vehicle-state authority (issue 11): a rover that someone else disarms or
+switches out of GUIDED (its RC, another GCS, its own failsafe), or that
+reboots, goes to WAITING_OPERATOR: no setpoints, never re-armed or switched
+back by the GCS, until the operator's READMIT (``gcs ctl readmit``); the
+fleet core feeds READMIT itself when the config says ``rearm = "auto"``. A
+rover back from LOST still armed in GUIDED (a link or router glitch) resumes;
+one back not armed in GUIDED (rebooted, or taken over) waits. The operator's
+HOLD puts a rover in HELD (DO_SET_MODE HOLD, stays armed) until RELEASE.
+READMIT and RELEASE run the whole bring-up again (streams, arm, GUIDED).
+A command whose pair is (NONE, same phase) is refused (gcs.fleet.authority).
 The GCS never fights the operator.
 """
 
@@ -28,7 +38,8 @@ class Phase(enum.Enum):
     ARMING = "arming"
     SET_GUIDED = "switching to GUIDED"
     ACTIVE = "active"
-    PAUSED = "paused (not armed in GUIDED)"
+    WAITING_OPERATOR = "waiting for the operator (not re-armed automatically)"
+    HELD = "held by the operator (HOLD, armed)"
     LOST = "lost"
     REFUSED = "refused (duplicate sysid)"
     STOPPED = "stopped"
@@ -46,6 +57,10 @@ class Input(enum.Enum):
     DUPLICATE = "sysid heard on two links"
     DUPLICATE_CLEARED = "sysid heard on one link again"
     STOP = "shutdown"
+    REBOOTED = "boot time went back (the rover rebooted)"
+    READMIT = "operator: re-admit"
+    HOLD = "operator: hold"
+    RELEASE = "operator: release"
 
 
 class Action(enum.Enum):
@@ -64,9 +79,12 @@ class Action(enum.Enum):
 RETRYING = {Phase.REQUEST_STREAMS: Action.REQUEST_STREAMS, Phase.ARMING: Action.ARM,
             Phase.SET_GUIDED: Action.SET_GUIDED}
 #: Phases in which the heartbeat timeout is supervised.
-SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED, Phase.ACTIVE, Phase.PAUSED})
+SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED, Phase.ACTIVE,
+                        Phase.WAITING_OPERATOR, Phase.HELD})
+#: Phases a rover can be held from (operator HOLD) and the bring-up phases (a reboot restarts them).
+BRINGUP = (Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED)
 
-SAFE = Phase.PAUSED
+SAFE = Phase.WAITING_OPERATOR
 
 
 def _build() -> dict[tuple[Phase, Input], tuple[Action, Phase]]:
@@ -74,19 +92,29 @@ def _build() -> dict[tuple[Phase, Input], tuple[Action, Phase]]:
     # Default: nothing happens.
     for ph, inp in product(Phase, Input):
         t[ph, inp] = (Action.NONE, ph)
-    # Discovery (first time, or after a loss: the rover may have rebooted).
+    # Discovery (first time), or back after a loss: still armed in GUIDED resumes, anything else
+    # (rebooted, taken over) waits for the operator (streams asked once, for the status).
     for ph in (Phase.WAIT_HEARTBEAT, Phase.LOST):
         t[ph, Input.HEARTBEAT_GUIDED] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
-        t[ph, Input.HEARTBEAT_OTHER] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
+    t[Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_OTHER] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
+    t[Phase.LOST, Input.HEARTBEAT_OTHER] = (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR)
     # Bring-up steps, each retried on timeout; a rejection waits for the retry.
     t[Phase.REQUEST_STREAMS, Input.STREAMS_DONE] = (Action.ARM, Phase.ARMING)
     t[Phase.ARMING, Input.ARM_ACCEPTED] = (Action.SET_GUIDED, Phase.SET_GUIDED)
     t[Phase.SET_GUIDED, Input.GUIDED_ACCEPTED] = (Action.START_COMMANDING, Phase.ACTIVE)
     for ph, act in RETRYING.items():
         t[ph, Input.TIMEOUT] = (act, ph)
-    # Operator takes over / hands back.
-    t[Phase.ACTIVE, Input.HEARTBEAT_OTHER] = (Action.STOP_COMMANDING, Phase.PAUSED)
-    t[Phase.PAUSED, Input.HEARTBEAT_GUIDED] = (Action.START_COMMANDING, Phase.ACTIVE)
+    # Someone else disarms it, takes it out of GUIDED, or it reboots: wait for the operator.
+    t[Phase.ACTIVE, Input.HEARTBEAT_OTHER] = (Action.STOP_COMMANDING, Phase.WAITING_OPERATOR)
+    t[Phase.ACTIVE, Input.REBOOTED] = (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR)
+    t[Phase.HELD, Input.REBOOTED] = (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR)
+    for ph in BRINGUP:  # the operator's consent is current: start the bring-up over
+        t[ph, Input.REBOOTED] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
+    # The operator's commands.
+    t[Phase.WAITING_OPERATOR, Input.READMIT] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
+    for ph in (*BRINGUP, Phase.ACTIVE, Phase.WAITING_OPERATOR):
+        t[ph, Input.HOLD] = (Action.HOLD, Phase.HELD)
+    t[Phase.HELD, Input.RELEASE] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
     # Link loss.
     for ph in SUPERVISED:
         t[ph, Input.LINK_LOST] = (Action.REPORT_LOST, Phase.LOST)

@@ -33,7 +33,9 @@ from protocols import profile as P
 from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, LocalPosition, StatusText, SysStatus
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
+from .authority import Authority
 from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
+from .leader_loss import FormationRoles
 
 log = logging.getLogger("gcs.fleet")
 
@@ -74,6 +76,12 @@ class FleetParams:
     #: mission length (s of the fleet clock); None = until stopped
     duration_s: float | None = None
     nominal_dt_s: float = 0.1
+    #: vehicle-state authority (gcs.fleet.authority): "operator" | "auto" re-arming after a rover was
+    #: taken from us; the speed cap (world units/s, None: none) of a rover rejoining the formation
+    rearm: str = "operator"
+    rejoin_speed_max: float | None = None
+    #: what the formation does without its leader (gcs.fleet.leader_loss): "hold" | "promote"
+    on_leader_loss: str = "hold"
 
     def __post_init__(self) -> None:
         for name in ("lost_timeout_s", "retry_s", "max_prediction_s", "nominal_dt_s"):
@@ -127,13 +135,15 @@ class FormationMission:
     kind = "formation"
 
     def __init__(self, *, controller, path, ref_lead: float, v_d: float, limit, duration_s: float | None = None,
-                 nominal_dt_s: float = 0.1) -> None:
+                 nominal_dt_s: float = 0.1, on_leader_loss: str = "hold") -> None:
         self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
         self.limit, self.duration_s, self.nominal_dt_s = limit, duration_s, float(nominal_dt_s)
         self.start_s: float | None = None
         self._s0 = 0.0
         self._ctl_state = controller.initial_state(1) if controller is not None else None
         self._last_ctl_s: float | None = None
+        f = getattr(controller, "formation", None)  # roles and the leader-loss policy (gcs.fleet.leader_loss)
+        self.roles = None if f is None else FormationRoles(len(f.offsets_x), f.offsets_x, f.offsets_y, on_leader_loss)
 
     def step(self, now_s: float, x, y, th, v_prev, commandable) -> MissionStep | None:
         if self.start_s is None and commandable.all():
@@ -147,16 +157,26 @@ class FormationMission:
         done = self.duration_s is not None and t >= self.duration_s
         dt = self.nominal_dt_s if self._last_ctl_s is None else min(max(now_s - self._last_ctl_s, 1e-3), 1.0)
         self._last_ctl_s = now_s
+        order, hold = np.arange(len(x)), not commandable[0]
+        if self.roles is not None:
+            changed, hold = self.roles.update(t, self.path, x, y, th, commandable)
+            order = self.roles.order
+            if changed:  # a follower took over: the reference restarts from its own progress
+                self._s0 = float(self.path.project(x[order[0]], y[order[0]])) + self.ref_lead - self.v_d * t
+                self._ctl_state = self.controller.initial_state(1)
+        if hold:  # leader lost, policy hold: the reference point stands still
+            self._s0 -= self.v_d * dt
         s_ref = np.array([self._s0 + self.v_d * t])
         rx, ry = self.path.point(s_ref)
         rx, ry = np.atleast_1d(rx).astype(float), np.atleast_1d(ry).astype(float)
-        vp = v_prev[None, :]
+        vp = v_prev[order][None, :]
         vc, wc, self._ctl_state = self.controller.step(
-            t, x[None, :], y[None, :], th[None, :], rx, ry, vp, self._ctl_state, dt,
+            t, x[order][None, :], y[order][None, :], th[order][None, :], rx, ry, vp, self._ctl_state, dt,
             np.atleast_1d(self.path.curvature(s_ref)).astype(float))
         vc, wc = self.limit(vc, wc, vp, dt)
-        v, w = np.array(vc[0], dtype=float), np.array(wc[0], dtype=float)
-        if not commandable[0]:
+        v, w = np.empty(len(x)), np.empty(len(x))
+        v[order], w[order] = vc[0], wc[0]
+        if hold:
             v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
             w[:] = 0.0
         return MissionStep(t, v, w, (float(rx[0]), float(ry[0])), done)
@@ -183,7 +203,8 @@ class Fleet:
             raise ValueError(f"two slots expect the same sysid in one sysid space: {ids}")
         self.slots = tuple(slots)
         self.mission = FormationMission(controller=controller, path=path, ref_lead=ref_lead, v_d=v_d, limit=limit,
-                                        duration_s=params.duration_s, nominal_dt_s=params.nominal_dt_s)
+                                        duration_s=params.duration_s, nominal_dt_s=params.nominal_dt_s,
+                                        on_leader_loss=params.on_leader_loss)
         self.frame, self.params, self.avoid = frame, params, avoid
         r = len(slots)
         self.n = r
@@ -206,6 +227,8 @@ class Fleet:
         self.local_ne = np.full((r, 2), math.nan)
         self.last_cmd_v = np.zeros(r)
         self.lost_since_s = np.full(r, math.nan)
+        self.authority = Authority(r, params.rearm, params.rejoin_speed_max)
+        self._rebooted: list[tuple[int, float]] = []  # (slot, time) reboots seen in positions, to apply
         self.last_text: list[str | None] = [None] * r
         self.sys_status: list[dict | None] = [None] * r
         # (network, sysid) -> {slot whose link heard it: last heartbeat time}
@@ -262,6 +285,25 @@ class Fleet:
         elif action is Action.STOP_COMMANDING:
             log.warning("%s is no longer armed in GUIDED (mode %d, armed %s): setpoints paused", self._label(i),
                         self.mode[i], bool(self.armed[i]))
+        if self.authority.on_transition(i, before, inp, after, armed=bool(self.armed[i]), mode_name=_mode_name(
+                int(self.mode[i])), mission_started=self.mission.start_s is not None):
+            log.warning("%s: %s; rearm = \"auto\": re-admitted", self._label(i), self.authority.reason[i])
+            sends += self._apply(i, Input.READMIT, now_s)
+        elif after is Phase.WAITING_OPERATOR and before is not after:
+            log.warning("%s waits for the operator (%s): `gcs ctl readmit %d`", self._label(i),
+                        self.authority.reason[i], self.slots[i].sysid)
+        return sends
+
+    def apply_input(self, slot: int, inp: Input, now_s: float) -> list[Send]:
+        """An operator's input (Input.READMIT / HOLD / RELEASE) to one rover, through the table."""
+        return self._apply(slot, inp, now_s)
+
+    def _apply_reboots(self) -> list[Send]:
+        sends: list[Send] = []
+        for i, t in self._rebooted:
+            log.warning("%s rebooted (boot time went back)", self._label(i))
+            sends += self._apply(i, Input.REBOOTED, t)
+        self._rebooted = []
         return sends
 
     # ---------------------------------------------------------------- events
@@ -288,7 +330,7 @@ class Fleet:
             return self._apply(i, Input.HEARTBEAT_GUIDED if guided else Input.HEARTBEAT_OTHER, now_s)
         if isinstance(ev, GlobalPosition):
             self._positions([i], [ev], [now_s])
-            return []
+            return self._apply_reboots()
         if isinstance(ev, Attitude):
             if not self.gpi_heading[i]:
                 self.th[i] = yaw_ned_to_theta(ev.yaw_rad)
@@ -344,6 +386,7 @@ class Fleet:
                 refs.append((slot, ev, latest.get(slot, -1), before))
         wanted = sorted({k for _, _, k, _ in refs if k >= 0})
         poses = self._positions(pos_slots, pos_evs, pos_t, wanted) if pos_slots else {}
+        sends += self._apply_reboots()
         for slot, ev, k, before in refs:
             if k < 0:
                 passed.append((slot, ev, before))
@@ -383,6 +426,9 @@ class Fleet:
         vn = np.array([e.vn_m_s for e in evs])
         ve = np.array([e.ve_m_s for e in evs])
         boot = np.array([e.time_boot_ms for e in evs], dtype=np.int64)
+        rebooted = self.authority.reboots_in(s, boot)
+        if rebooted.any():
+            self._rebooted += [(int(k), t) for k, t, b in zip(s.tolist(), times, rebooted.tolist()) if b]
         self.x[s], self.y[s] = x, y
         # turn rate from two headings
         dt = ((boot - self.heading_boot_ms[s]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
@@ -524,6 +570,7 @@ class Fleet:
             if self.avoid is not None:  # a stage of the tick, in world units, before conversion to MAVLink
                 v, w = self.avoid(x, y, th, v, w, commandable, now_s)
                 v, w = np.array(v, dtype=float), np.array(w, dtype=float)
+            v = self.authority.cap(v, now_s, commandable)  # a rejoining rover catches up at a capped speed
             bad = ~(np.isfinite(v) & np.isfinite(w))
             if bad.any():
                 self.counts["nonfinite_setpoints"] += int(bad.sum())
@@ -586,6 +633,7 @@ class Fleet:
                 rover["drops"] = link_counters[i]
             if link_state is not None and i in link_state:
                 rover["transport"] = link_state[i]
+            rover |= self.authority.rover_status(i, PHASES[int(self.phase[i])])
             rovers.append(rover)
         mt = None if self.mission_start_s is None else now_s - self.mission_start_s
         return {
@@ -596,7 +644,16 @@ class Fleet:
             "duplicates": {(f"{k[0]}/{k[1]}" if k[0] else str(k[1])): [self.slots[j].link for j in v]
                            for k, v in self.duplicates.items()},
             "counts": dict(self.counts),
+            "authority": self.authority_status(),
         }
+
+    def authority_status(self) -> dict:
+        """Fleet-wide part of the status: the rearm policy and the formation's roles."""
+        roles = getattr(self.mission, "roles", None)
+        st = {"rearm": self.authority.rearm, "rejoin_speed_max": self.authority.rejoin_speed_max}
+        if roles is not None:
+            st |= roles.status([s.name for s in self.slots])
+        return st
 
     def trajectory_arrays(self):
         """The recorded mission as arrays: t (T,), x, y, th, v, w (T, 1, R), ref_x, ref_y (T, 1)."""
