@@ -15,6 +15,7 @@ owns sockets, Zenoh, files and the clock, and calls::
     link_down(link, now_s, why) -> Outgoing   the transport says the rover is gone
     tick(now_s, ...) -> Outgoing           supervisor, control, avoidance, setpoints
     stop(now_s) -> Outgoing                HOLD to every rover (shutdown)
+    command(payload, now_s) -> (Reply, Outgoing)   an operator command (protocols.command)
     status(now_s, link_state) -> dict      fleet-status/1 (without the shell's fields)
 
 A batch is applied as the fleet applies it in production (``Fleet.on_events``):
@@ -222,6 +223,19 @@ class Station:
         for _ in range(copies):
             control += self._encode(sends)
         return Outgoing(control)
+
+    def command(self, payload: bytes, now_s: float):
+        """One operator command (protocols.command request bytes) applied at ``now_s``:
+        ``(reply, Outgoing)``; the reply (protocols.command.Reply) says accepted or refused and why."""
+        from gcs.fleet.authority import apply_command
+        from protocols.command import CommandError, Reply, decode_request
+
+        try:
+            req = decode_request(payload)
+        except CommandError as exc:
+            return Reply(False, str(exc)), Outgoing()
+        reply, sends = apply_command(self.fleet, req, now_s)
+        return reply, Outgoing(self._encode(sends))
 
     def status(self, now_s: float, link_state: dict[int, str] | None = None) -> dict:
         """fleet-status/1 as far as the station knows it (the shell adds fleet name,

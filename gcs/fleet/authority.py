@@ -10,8 +10,10 @@ case :class:`Authority` asks the fleet to feed READMIT at once (the old behaviou
 :class:`Authority` keeps, per rover (arrays (R,)), why it waits (``reason``), reboots seen
 (the boot time of GLOBAL_POSITION_INT going back by more than :data:`REBOOT_MARGIN_MS`), and
 the rejoin speed cap: a rover that becomes ACTIVE again after the mission started is
-``rejoining`` and its commanded speed is capped at ``rejoin_speed_max`` (world units/s) until its
-uncapped command has stayed within the cap for ``rejoin_settle_s`` (it has caught up).
+``rejoining`` and its commanded speed is capped at ``rejoin_speed_max`` (world units/s) until it
+has caught up: its uncapped command stayed within the cap for ``rejoin_settle_s`` after the cap
+first lowered it (the first seconds are the acceleration ramp), or the cap never had to lower it
+in ``REJOIN_UNUSED_S``.
 
 :func:`apply_command` applies one ``protocols.command.Request`` to a fleet: a command is
 refused when the table gives (NONE, same phase) for it, with the phase (and the reason the
@@ -34,6 +36,8 @@ REARM_POLICIES = ("operator", "auto")
 REBOOT_MARGIN_MS = 1000
 #: the rejoin cap ends once the uncapped command stayed within it this long (fleet-clock seconds)
 REJOIN_SETTLE_S = 3.0
+#: a rejoin whose command never exceeded the cap in this long ends (fleet-clock seconds)
+REJOIN_UNUSED_S = 15.0
 _COMMAND_INPUT = {"readmit": Input.READMIT, "hold": Input.HOLD, "release": Input.RELEASE}
 _HINT = {("readmit", Phase.HELD): "; use release", ("release", Phase.WAITING_OPERATOR): "; use readmit"}
 
@@ -59,6 +63,8 @@ class Authority:
         self.reboots = np.zeros(n, dtype=np.int64)
         self.rejoining = np.zeros(n, dtype=bool)
         self.settled_since_s = np.full(n, math.nan)
+        self.rejoin_since_s = np.full(n, math.nan)
+        self.cap_bit = np.zeros(n, dtype=bool)           # the cap lowered this rejoin's command at least once
         self.capped_ticks = np.zeros(n, dtype=np.int64)  # ticks in which the cap lowered the command
 
     def reboots_in(self, slots, boot_ms) -> np.ndarray:
@@ -71,7 +77,7 @@ class Authority:
         return (prev >= 0) & (back > REBOOT_MARGIN_MS) & (back < P.TIME_BOOT_MS_MODULUS // 2)
 
     def on_transition(self, i: int, before: Phase, inp: Input, after: Phase, *, armed: bool, mode_name,
-                      mission_started: bool) -> bool:
+                      mission_started: bool, now_s: float = 0.0) -> bool:
         """Bookkeeping after a transition of rover ``i``; True: feed READMIT now (rearm = "auto")."""
         if inp is Input.REBOOTED:
             self.rebooted[i] = True
@@ -89,6 +95,8 @@ class Authority:
             self.rebooted[i] = False
             self.rejoining[i] = mission_started and self.rejoin_speed_max is not None
             self.settled_since_s[i] = math.nan
+            self.rejoin_since_s[i] = now_s
+            self.cap_bit[i] = False
         return False
 
     def cap(self, v, now_s: float, commandable) -> np.ndarray:
@@ -97,10 +105,14 @@ class Authority:
         if cap is None or not self.rejoining.any():
             return v
         r = self.rejoining & commandable
-        within = r & (np.abs(v) <= cap)
-        self.settled_since_s = np.where(within, np.where(np.isnan(self.settled_since_s), now_s,
-                                                         self.settled_since_s), math.nan)
-        self.rejoining &= ~(within & (now_s - self.settled_since_s >= self.rejoin_settle_s))
+        within = np.abs(v) <= cap
+        self.cap_bit |= r & ~within
+        counting = r & within & self.cap_bit
+        self.settled_since_s = np.where(counting, np.where(np.isnan(self.settled_since_s), now_s,
+                                                           self.settled_since_s), math.nan)
+        done = (counting & (now_s - self.settled_since_s >= self.rejoin_settle_s)) | (
+            r & ~self.cap_bit & (now_s - self.rejoin_since_s >= REJOIN_UNUSED_S))
+        self.rejoining &= ~done
         r = self.rejoining & commandable
         self.capped_ticks += r & ~within
         return np.where(r, np.clip(v, -cap, cap), v)

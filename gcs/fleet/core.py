@@ -286,7 +286,7 @@ class Fleet:
             log.warning("%s is no longer armed in GUIDED (mode %d, armed %s): setpoints paused", self._label(i),
                         self.mode[i], bool(self.armed[i]))
         if self.authority.on_transition(i, before, inp, after, armed=bool(self.armed[i]), mode_name=_mode_name(
-                int(self.mode[i])), mission_started=self.mission.start_s is not None):
+                int(self.mode[i])), mission_started=self.mission.start_s is not None, now_s=now_s):
             log.warning("%s: %s; rearm = \"auto\": re-admitted", self._label(i), self.authority.reason[i])
             sends += self._apply(i, Input.READMIT, now_s)
         elif after is Phase.WAITING_OPERATOR and before is not after:

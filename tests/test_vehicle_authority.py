@@ -1,0 +1,224 @@
+"""Vehicle-state authority and leader loss, in memory (no network): gcs.fleet.authority,
+gcs.fleet.leader_loss, the operator commands through Station.command, against sim's in-memory
+rovers (StationPair, fake clock). Each behaviour is checked against the policy that undoes it
+(rearm = "auto", no rejoin cap, on_leader_loss = "hold"), so every test can fail."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gcs.fleet.authority import REBOOT_MARGIN_MS, Authority, find_rover
+from gcs.fleet.bringup import Phase
+from gcs.fleet.core import RoverSlot, fleet_from_scenario
+from gcs.fleet.leader_loss import FormationRoles, assign_slots, check_policy, slot_positions, successor
+from gcs.station import Station
+from protocols import command as C
+from protocols import profile as P
+from protocols.codec import GlobalPosition, MavCodec
+from test_station import FRAME, SC, StationPair
+
+OTHER_GCS = MavCodec(system_id=200, component_id=190)  # someone else's ground station
+
+
+def pair(**params) -> StationPair:
+    """A StationPair whose fleet has the FleetParams overrides ``params``."""
+    p = StationPair()
+    p.params = replace(p.params, **params)
+    p.station = Station(fleet_from_scenario(SC, p.slots, frame=FRAME, params=p.params), [True] * 3)
+    p.fleet = p.station.fleet
+    return p
+
+
+def cmd(p: StationPair, **req) -> C.Reply:
+    reply, out = p.station.command(json.dumps({"v": 1} | req).encode(), p.t)
+    p.deliver(out)
+    return reply
+
+
+def other_gcs(p: StationPair, sysid: int, frame: bytes) -> None:
+    p.rovers.receive(frame, p.t, via=sysid)
+
+
+# ------------------------------------------------------------ someone else's action
+
+@pytest.mark.parametrize("rearm", ["operator", "auto"])
+def test_disarmed_by_someone_else_waits_for_the_operator_unless_auto(rearm):
+    p = pair(rearm=rearm)
+    p.run(5.0)
+    assert p.fleet.phase_of(1) is Phase.ACTIVE
+    other_gcs(p, 2, OTHER_GCS.arm(target_system=2, arm=False))
+    p.run(p.t + 8.0)  # several retry periods
+    if rearm == "auto":  # the old behaviour: re-armed without asking
+        assert p.fleet.phase_of(1) is Phase.ACTIVE and p.rovers.state_of(2) == (P.RoverMode.GUIDED, True)
+        return
+    assert p.fleet.phase_of(1) is Phase.WAITING_OPERATOR
+    assert p.rovers.state_of(2)[1] is False  # not re-armed
+    r = p.fleet.status(p.t)["rovers"][1]
+    assert (r["phase"], r["reason"]) == ("WAITING_OPERATOR", "disarmed by someone else")
+    assert not p.sent_setpoints or all(s != 1 for s, _ in p.sent_setpoints[-30:])  # no setpoints to it
+    reply = cmd(p, cmd="readmit", rover=2)
+    assert reply.ok, reply
+    p.run(p.t + 3.0)
+    assert p.fleet.phase_of(1) is Phase.ACTIVE and p.rovers.state_of(2) == (P.RoverMode.GUIDED, True)
+
+
+def test_left_guided_reason_names_the_mode_and_release_is_refused():
+    p = pair()
+    p.run(5.0)
+    other_gcs(p, 3, OTHER_GCS.do_set_mode(target_system=3, mode=P.RoverMode.MANUAL))
+    p.run(p.t + 3.0)
+    assert p.fleet.phase_of(2) is Phase.WAITING_OPERATOR
+    assert p.fleet.authority.reason[2] == "left GUIDED (mode MANUAL)"
+    assert p.rovers.state_of(3) == (P.RoverMode.MANUAL, True)  # the GCS did not fight it
+    reply = cmd(p, cmd="release", rover=3)
+    assert not reply.ok and reply.reason == "rover 3 (left) is WAITING_OPERATOR (left GUIDED (mode MANUAL)); use readmit"
+
+
+def gpi(sysid, ms):
+    return GlobalPosition(sysid, 1, ms, 47.0, 8.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("rearm", ["operator", "auto"])
+def test_boot_time_going_back_is_a_reboot(rearm):
+    p = pair(rearm=rearm)
+    p.run(5.0)
+    f = p.fleet
+    ms = int(f.authority.boot_ms[2])
+    assert ms > REBOOT_MARGIN_MS
+    f.on_event(2, gpi(3, ms - REBOOT_MARGIN_MS // 2), p.t)  # a reordered datagram: not a reboot
+    assert f.phase_of(2) is Phase.ACTIVE
+    sends = f.on_event(2, gpi(3, 200), p.t)
+    if rearm == "auto":
+        assert f.phase_of(2) is Phase.REQUEST_STREAMS and f.authority.reboots[2] == 1
+        return
+    assert f.phase_of(2) is Phase.WAITING_OPERATOR and sends  # streams asked again, nothing else
+    assert f.status(p.t)["rovers"][2]["reason"] == "rebooted"
+    # the 32-bit wrap of time_boot_ms is not a reboot
+    a = Authority(1)
+    a.reboots_in([0], [P.TIME_BOOT_MS_MODULUS - 50])
+    assert not a.reboots_in([0], [30]).any()
+    assert a.reboots_in([0], [10]).tolist() == [False] and a.reboots_in([0], [0]).tolist() == [False]
+
+
+def test_back_from_lost_disarmed_waits_still_guided_resumes():
+    p = pair()
+    p.run(5.0)
+    p.deliver(p.station.link_down(2, p.t, "token gone"))
+    p.run(p.t + 1.0)
+    assert p.fleet.phase_of(2) is Phase.ACTIVE  # back armed in GUIDED (a link glitch): resumes
+    p.deliver(p.station.link_down(2, p.t, "token gone"))
+    p.rovers.mode[2], p.rovers.armed[2] = int(P.RoverMode.HOLD), False  # power-cycled meanwhile
+    p.run(p.t + 3.0)
+    assert p.fleet.phase_of(2) is Phase.WAITING_OPERATOR
+    assert p.fleet.authority.reason[2] == "back after LOST, disarmed by someone else"
+
+
+# ------------------------------------------------------------ hold / release, rejoin cap
+
+def test_hold_release_and_the_rejoin_speed_cap():
+    """Hold a follower 20 s while the formation drives on, release it: it catches up at the cap
+    (7 units/s), where without the cap it is commanded up to the vehicle's 10."""
+    top = {}
+    for cap in (None, 7.0):
+        p = pair(rejoin_speed_max=cap)
+        p.run(60.0)
+        assert cmd(p, cmd="hold", rover="left").ok
+        p.run(p.t + 1.0)
+        assert p.fleet.phase_of(2) is Phase.HELD and p.rovers.state_of(3) == (P.RoverMode.HOLD, True)
+        assert not cmd(p, cmd="hold", rover=3).ok
+        p.run(p.t + 20.0)
+        assert p.fleet.phase_of(2) is Phase.HELD
+        p.sent_setpoints.clear()
+        assert cmd(p, cmd="release", rover=3).ok
+        p.run(p.t + 15.0)
+        assert p.fleet.phase_of(2) is Phase.ACTIVE
+        top[cap] = max(ev.vx_m_s for s, ev in p.sent_setpoints if s == 2)
+    assert top[None] > 9.0
+    assert top[7.0] == pytest.approx(7.0, abs=1e-3)
+
+
+def test_commands_refused_with_the_reason():
+    p = pair()
+    p.run(5.0)
+    assert cmd(p, cmd="readmit", rover=9).reason == "no such rover 9"
+    assert cmd(p, cmd="readmit", rover=2).reason == "rover 2 (right) is ACTIVE"
+    assert cmd(p, cmd="release", rover="right").reason == "rover 2 (right) is ACTIVE"
+    assert not cmd(p, cmd="leader-loss", policy="wait").ok
+    p.deliver(p.station.link_down(0, p.t, "token gone"))
+    assert cmd(p, cmd="hold", rover=1).reason == "rover 1 (leader) is LOST"
+    reply, _ = p.station.command(b"{not json", p.t)
+    assert not reply.ok and "not a JSON command" in reply.reason
+    reply, _ = p.station.command(b'{"v": 2, "cmd": "hold", "rover": 1}', p.t)
+    assert not reply.ok and "version 2" in reply.reason
+    with pytest.raises(C.CommandError, match="unknown field"):
+        C.decode_request(b'{"v": 1, "cmd": "hold", "rover": 1, "rovr": 2}')
+    assert C.decode_request(C.encode_request(C.Request("hold", rover=3))) == C.Request("hold", rover=3)
+    assert find_rover(p.slots, "3") == 2 and find_rover(p.slots, "nobody") is None
+
+
+# ------------------------------------------------------------ leader loss
+
+@pytest.mark.parametrize("policy", ["hold", "promote"])
+def test_leader_lost_followers_held_or_one_promoted(policy):
+    p = pair()
+    p.run(120.0)
+    p.alive.discard(1)
+    p.deliver(p.station.link_down(0, p.t, "token gone"))
+    if policy == "promote":
+        assert cmd(p, cmd="leader-loss", policy="promote").reason == "on_leader_loss: hold -> promote"
+    f = p.fleet
+    s0 = f.mission.path.project(f.x[1:], f.y[1:])
+    p.sent_setpoints.clear()
+    p.run(p.t + 20.0)
+    s1 = f.mission.path.project(f.x[1:], f.y[1:])
+    st = f.status(p.t)["authority"]
+    tail = [ev.vx_m_s for s, ev in p.sent_setpoints[-20:] if s in (1, 2)]
+    if policy == "hold":
+        assert st["state"] == "holding" and st["leader"] == "leader"
+        assert max(abs(v) for v in tail) == 0.0 and np.all(np.abs(f.v[1:]) < 0.05)  # stopped (braking ramp)
+        assert np.all(np.abs(s1 - s0) < 20.0)
+        return
+    assert st["state"] == "promoted" and st["leader"] == "right" and st["promotions"] == 1
+    assert st["order"] == ["right", "leader", "left"]  # left keeps its side; the old leader gets the free slot
+    # the fleet continues along the path: the new leader at ~v_d, left falling back to its new slot
+    assert s1[0] - s0[0] > 50.0 and s1[1] - s0[1] > 10.0
+
+
+def test_successor_and_slot_assignment():
+    from gcs.control.path import LinePath
+
+    path = LinePath(0.0, 0.0, 0.0)
+    x, y = np.array([100.0, 0.0, 50.0, -400.0]), np.array([0.0, 10.0, 300.0, 0.0])
+    assert successor(path, (100.0, 0.0), x, y, [1, 2, 3]) == 1  # gap + cross-track: 100 + 10 < 50 + 300 < 500
+    assert successor(path, (100.0, 0.0), x, y, []) is None
+    # a column: the rover behind moves up into the slot the promoted one left
+    sx, sy = slot_positions(0.0, 0.0, 0.0, [-10.0, -20.0], [0.0, 0.0])
+    assert assign_slots([-21.0], [0.0], sx, sy).tolist() == [1]
+    assert assign_slots([-12.0, -19.0], [1.0, 0.0], sx, sy).tolist() == [0, 1]
+    # a V keeps each side
+    sx, sy = slot_positions(0.0, 0.0, 0.0, [-5.0, -5.0], [-3.0, 3.0])
+    assert assign_slots([-5.0], [2.5], sx, sy).tolist() == [1]
+    roles = FormationRoles(3, [0.0, -5.0, -5.0], [0.0, -3.0, 3.0], "promote")
+    changed, hold = roles.update(1.0, path, np.array([10.0, 5.0, 5.0]), np.array([0.0, -3.0, 3.0]), np.zeros(3),
+                                 np.array([False, True, True]))
+    assert changed and not hold and roles.leader in (1, 2) and sorted(roles.order.tolist()) == [0, 1, 2]
+    with pytest.raises(ValueError, match="on_leader_loss"):
+        check_policy("wait")
+
+
+def test_in_process_promote_numbers():
+    """The lab harness behind docs/faults-vehicle.md: with promote the fleet goes on along the
+    path and re-forms; with hold it stands (the numbers themselves are not asserted)."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS
+    from gcs.lab.leader_loss import run
+
+    ctl = FuzzyFormationController(SC.formation(), DEFAULT_GAINS, surface=True)
+    got = {pol: run(SC, ctl, policy=pol, kill_s=300.0, duration_s=600.0) for pol in ("hold", "promote")}
+    assert got["hold"]["leader_progress"] == 0.0
+    assert got["promote"]["leader_progress"] > 1000.0 and got["promote"]["new_leader"] != "leader"
+    assert got["promote"]["reform_s"] is not None
