@@ -21,6 +21,7 @@ COMMANDS = (
     "gcs.commands.heldout",
     "gcs.commands.run",
     "gcs.commands.status",
+    "gcs.commands.ctl",
     "gcs.commands.mapwatch",
     "gcs.commands.router",
     "gcs.commands.bridge",

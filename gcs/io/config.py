@@ -122,6 +122,12 @@ class FleetSection:
     predict: bool = True             # dead-reckon poses to the tick time
     telemetry_interval_s: float = setting(0.1, gt=0)          # GLOBAL_POSITION_INT, which the controller runs on
     slow_telemetry_interval_s: float = setting(1.0, gt=0)     # ATTITUDE, LOCAL_POSITION_NED, SYS_STATUS (status)
+    # vehicle-state authority (gcs/fleet/authority.py): after a rover was disarmed, taken out of GUIDED or
+    # rebooted by someone else, "operator" waits for `gcs ctl readmit`, "auto" re-arms it at once
+    rearm: Literal["operator", "auto"] = "operator"
+    rejoin_speed_max_m_s: float | None = setting(None, gt=0)  # speed cap while rejoining; None: 1.5 x v_d
+    on_leader_loss: Literal["hold", "promote"] = "hold"        # gcs/fleet/leader_loss.py
+    audit_log: Path | None = None    # operator commands (JSON lines); None: commands.jsonl next to tlog / out
 
 
 @dataclass(frozen=True)
@@ -195,6 +201,10 @@ class RunConfig:
     zenoh: ZenohSettings | None
     map: MapSettings | None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    rearm: str = "operator"
+    rejoin_speed_max_m_s: float | None = None
+    on_leader_loss: str = "hold"
+    audit_log: Path | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
 

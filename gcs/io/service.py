@@ -61,6 +61,8 @@ def build_fleet(cfg: RunConfig):
     from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
     from gcs.scenario import load_scenario
 
+    from .operator import authority_params
+
     sc = load_scenario(cfg.scenario)
     by_role = {r.role: r for r in cfg.rovers}
     missing = [n for n in sc.names if n not in by_role]
@@ -79,7 +81,8 @@ def build_fleet(cfg: RunConfig):
     # lost_timeout_s and retry_s are wall-clock seconds (properties of the link), the core runs on the
     # fleet clock: convert. Tick rate and mission duration are fleet-clock quantities already.
     params = FleetParams(lost_timeout_s=cfg.lost_timeout_s * cfg.time_factor, retry_s=cfg.retry_s * cfg.time_factor, telemetry_intervals_s=intervals,
-                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz)
+                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz,
+                         **authority_params(cfg, sc))
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
     gains = load_gains(cfg.gains) if cfg.gains else None
     fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains)
@@ -158,7 +161,7 @@ class _Shell:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
-        self.session = self.status_pub = self.mapsvc = self.station = None
+        self.session = self.status_pub = self.mapsvc = self.station = self.operator = None
         self.links: list = []
         self.receivers: list[ZenohFleetReceiver] = []
         self.tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
@@ -189,6 +192,9 @@ class _Shell:
             from .mapservice import MapService
             self.mapsvc = MapService(cfg, self.sc, self.fleet)
         self.station = build_station(cfg, self.fleet, entries, self.mapsvc)
+        if self.session is not None:  # operator commands on fleet/<name>/cmd (gcs.io.operator)
+            from .operator import OperatorCommands, audit_path
+            self.operator = OperatorCommands(self.session, cfg.fleet, audit_path(cfg))
         by_fleet: dict[str, dict[int, int]] = {}
         for i, e in enumerate(entries):
             if isinstance(e.url, ZenohUrl):
@@ -262,6 +268,8 @@ class _Shell:
             self.handle(*item)
             n_items += 1
         self.flush()
+        if self.operator is not None:  # commands are applied on this thread, between two batches
+            self.operator.serve(self.station, self.fleet_now(time.monotonic()), self.send_all)
         if not backlog:  # everything that arrived before this pass is handled
             self.drained = pass_start
         if n_items:
@@ -364,6 +372,8 @@ class _Shell:
                           "last_ms": self.stats.last_ms()}
             if map_st is not None:
                 st["map"] = map_st | self.mapsvc.io_status()
+            if self.operator is not None:
+                st["commands"] = dict(self.operator.counts)
             payload = keys.encode_status(st)
             del st
         finally:
@@ -385,6 +395,8 @@ class _Shell:
             log.exception("while sending HOLD")
         for rc in self.receivers:
             rc.close()
+        if self.operator is not None:
+            self.operator.close()
         for link in self.links:
             link.close()
         if self.mapsvc is not None:
