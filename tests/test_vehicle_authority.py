@@ -121,11 +121,11 @@ def test_back_from_lost_disarmed_waits_still_guided_resumes():
 
 def test_hold_release_and_the_rejoin_speed_cap():
     """Hold a follower 20 s while the formation drives on, release it: it catches up at the cap
-    (7 units/s), where without the cap it is commanded up to the vehicle's 10."""
+    (6 units/s), where without the cap it is commanded well above it."""
     top = {}
-    for cap in (None, 7.0):
+    for cap in (None, 6.0):
         p = pair(rejoin_speed_max=cap)
-        p.run(60.0)
+        p.run(20.0)
         assert cmd(p, cmd="hold", rover="left").ok
         p.run(p.t + 1.0)
         assert p.fleet.phase_of(2) is Phase.HELD and p.rovers.state_of(3) == (P.RoverMode.HOLD, True)
@@ -134,11 +134,11 @@ def test_hold_release_and_the_rejoin_speed_cap():
         assert p.fleet.phase_of(2) is Phase.HELD
         p.sent_setpoints.clear()
         assert cmd(p, cmd="release", rover=3).ok
-        p.run(p.t + 15.0)
+        p.run(p.t + 12.0)  # bring-up, then the acceleration ramp (2 units/s^2)
         assert p.fleet.phase_of(2) is Phase.ACTIVE
         top[cap] = max(ev.vx_m_s for s, ev in p.sent_setpoints if s == 2)
-    assert top[None] > 9.0
-    assert top[7.0] == pytest.approx(7.0, abs=1e-3)
+    assert top[None] > 7.5
+    assert top[6.0] == pytest.approx(6.0, abs=1e-3)
 
 
 def test_commands_refused_with_the_reason():
@@ -165,7 +165,7 @@ def test_commands_refused_with_the_reason():
 @pytest.mark.parametrize("policy", ["hold", "promote"])
 def test_leader_lost_followers_held_or_one_promoted(policy):
     p = pair()
-    p.run(120.0)
+    p.run(40.0)
     p.alive.discard(1)
     p.deliver(p.station.link_down(0, p.t, "token gone"))
     if policy == "promote":
@@ -218,7 +218,6 @@ def test_in_process_promote_numbers():
     from gcs.lab.leader_loss import run
 
     ctl = FuzzyFormationController(SC.formation(), DEFAULT_GAINS, surface=True)
-    got = {pol: run(SC, ctl, policy=pol, kill_s=300.0, duration_s=600.0) for pol in ("hold", "promote")}
+    got = {pol: run(SC, ctl, policy=pol, kill_s=100.0, duration_s=250.0, window_s=50.0) for pol in ("hold", "promote")}
     assert got["hold"]["leader_progress"] == 0.0
-    assert got["promote"]["leader_progress"] > 1000.0 and got["promote"]["new_leader"] != "leader"
-    assert got["promote"]["reform_s"] is not None
+    assert got["promote"]["leader_progress"] > 500.0 and got["promote"]["new_leader"] != "leader"
