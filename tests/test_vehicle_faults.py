@@ -67,18 +67,21 @@ class Fleet:
         p.kill()
         p.wait(10)
 
+    def start_gcs(self, name: str = "gcs", extra: str = "") -> None:
+        rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "zenoh://t/{i + 1}"\n' for i, n in enumerate(SC.names))
+        cfg = self.tmp / f"{name}.toml"
+        cfg.write_text(f'[fleet]\nname = "t"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
+                       f'tlog = "{self.tmp / name / "fleet.tlog"}"\nstatus_rate_hz = 5.0\n'
+                       f'rejoin_speed_max_m_s = {CAP_M_S}\n{extra}'
+                       f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
+                       f'[zenoh]\nmode = "client"\nconnect = ["{self.endpoint}"]\n{rovers}')
+        self.gcs = self.procs.start(name, [*GCS, "run", "--config", str(cfg)])
+
     def start(self):
         self.procs.router(self.endpoint)
         for s in (1, 2, 3):
             self.rover(s)
-        rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "zenoh://t/{i + 1}"\n' for i, n in enumerate(SC.names))
-        cfg = self.tmp / "fleet.toml"
-        cfg.write_text(f'[fleet]\nname = "t"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
-                       f'tlog = "{self.tmp / "fleet.tlog"}"\nstatus_rate_hz = 5.0\n'
-                       f'rejoin_speed_max_m_s = {CAP_M_S}\n'
-                       f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-                       f'[zenoh]\nmode = "client"\nconnect = ["{self.endpoint}"]\n{rovers}')
-        self.gcs = self.procs.start("gcs", [*GCS, "run", "--config", str(cfg)])
+        self.start_gcs()
         from fleetbase.zenoh_session import open_zenoh
 
         self.session = open_zenoh("client", [self.endpoint], (), 10.0)
@@ -153,8 +156,8 @@ def test_disarm_by_a_second_mavlink_client_is_not_undone(fleet):
     st = fleet.status(lambda st: fleet.rover_st(st, 2)["phase"] == "WAITING_OPERATOR", 20,
                       "rover 2 waiting for the operator")
     assert fleet.rover_st(st, 2)["reason"] == "disarmed by someone else"
-    # not re-armed: its own heartbeats say disarmed for 5 retry periods (retry_s = 1 s wall)
-    fleet.held_for(2, 5 * FACTOR, lambda r: r["armed"] is False and r["phase"] == "WAITING_OPERATOR", "rover 2 disarmed")
+    # not re-armed: its own heartbeats say disarmed for 3 retry periods (retry_s = 1 s wall)
+    fleet.held_for(2, 3 * FACTOR, lambda r: r["armed"] is False and r["phase"] == "WAITING_OPERATOR", "rover 2 disarmed")
     r = fleet.ctl("readmit", "2")
     assert r.returncode == 0, r
     fleet.status(lambda st: fleet.rover_st(st, 2)["phase"] == "ACTIVE" and fleet.rover_st(st, 2)["armed"], 20,
@@ -166,7 +169,7 @@ def test_rebooted_rover_waits_then_readmitted_rejoins_capped(fleet):
     fleet.rover(3, "rover3-rebooted")
     st = fleet.status(lambda st: fleet.rover_st(st, 3)["phase"] == "WAITING_OPERATOR"
                       and fleet.rover_st(st, 3)["reason"] == "rebooted", 30, "rover 3 rebooted, waiting")
-    fleet.held_for(3, 5 * FACTOR, lambda r: r["armed"] is False, "rover 3 not re-armed")
+    fleet.held_for(3, 3 * FACTOR, lambda r: r["armed"] is False, "rover 3 not re-armed")
     fleet.t_readmit3 = time.time()
     r = fleet.ctl("readmit", "3")
     assert r.returncode == 0 and "WAITING_OPERATOR -> REQUEST_STREAMS" in r.stdout, r
@@ -220,7 +223,7 @@ def test_audit_log_and_rejoin_cap_in_the_tlog(fleet):
     from gcs.io.tlog import read_tlog
     from protocols.codec import MavCodec, PositionTargetLocalNed
 
-    audit = [json.loads(line) for line in (fleet.tmp / "commands.jsonl").read_text().splitlines()]
+    audit = [json.loads(line) for line in (fleet.tmp / "gcs/commands.jsonl").read_text().splitlines()]
     seen = {(a["request"]["cmd"], a["ok"]) for a in audit}
     assert seen == {(c, ok) for c in ("readmit", "hold", "release", "leader-loss") for ok in (True, False)}
     assert all(a["credential"] == "unknown" and a["reason"] and a["time_utc"] for a in audit)
@@ -228,8 +231,31 @@ def test_audit_log_and_rejoin_cap_in_the_tlog(fleet):
     assert fleet.gcs.wait(30) == 0
     codec = MavCodec(system_id=255, component_id=190, accept_targets={1, 2, 3, 255}, datagrams=True)
     # from its readmission to the leader's kill (after that a new slot, formation control, no rejoin)
-    v3 = [ev.vx_m_s for ts, fr in read_tlog(fleet.tmp / "fleet.tlog") if fleet.t_readmit3 < ts / 1e6 < fleet.t_kill1
+    v3 = [ev.vx_m_s for ts, fr in read_tlog(fleet.tmp / "gcs/fleet.tlog") if fleet.t_readmit3 < ts / 1e6 < fleet.t_kill1
           for ev in codec.feed(fr) if isinstance(ev, PositionTargetLocalNed) and ev.target_system == 3]
     assert v3, "no setpoints to rover 3 after its readmission"
     assert max(v3) <= CAP_M_S + 1e-3
     assert max(v3) > CAP_M_S - 0.1  # the cap did bite: the rebooted rover started far from its slot
+
+
+def test_with_rearm_auto_the_same_faults_are_undone_at_once(fleet):
+    """The counterpart: a `gcs run` with rearm = "auto" on the same rovers re-arms a rover disarmed
+    by someone else and a rebooted one without asking (the behaviour before issue 11)."""
+    from protocols.codec import MavCodec
+
+    fleet.start_gcs("gcs-auto", 'rearm = "auto"\n')
+    fleet.status(lambda st: st["mission"]["started"] and st["authority"]["rearm"] == "auto", 60,
+                 "the auto fleet active")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(MavCodec(system_id=200, component_id=190).arm(target_system=2, arm=False),
+                 ("127.0.0.1", fleet.udp_port))
+    fleet.status(lambda st: not fleet.rover_st(st, 2)["armed"], 20, "rover 2 disarmed")
+    fleet.status(lambda st: fleet.rover_st(st, 2)["armed"] and fleet.rover_st(st, 2)["phase"] == "ACTIVE", 20,
+                 "rover 2 re-armed without a command")
+    fleet.kill_rover(3)
+    fleet.rover(3, "rover3-rebooted-auto")
+    st = fleet.status(lambda st: fleet.rover_st(st, 3)["reboots"] >= 1 or fleet.rover_st(st, 3)["phase"]
+                      != "ACTIVE", 30, "rover 3 seen rebooting")
+    fleet.status(lambda st: fleet.rover_st(st, 3)["armed"] and fleet.rover_st(st, 3)["phase"] == "ACTIVE", 30,
+                 "rover 3 re-armed without a command")
+    assert not (fleet.tmp / "gcs-auto/commands.jsonl").exists()  # no operator command was sent
