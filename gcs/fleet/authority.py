@@ -117,10 +117,6 @@ class Authority:
         self.capped_ticks += r & ~within
         return np.where(r, np.clip(v, -cap, cap), v)
 
-    def rover_status(self, i: int, phase: Phase) -> dict:
-        return {"reason": self.reason[i] if phase in (Phase.WAITING_OPERATOR, Phase.HELD) else None,
-                "rejoining": bool(self.rejoining[i]), "reboots": int(self.reboots[i])}
-
 
 def _why(before: Phase, inp: Input, armed: bool, mode_name) -> str:
     if inp is not Input.HEARTBEAT_OTHER:

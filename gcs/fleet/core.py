@@ -611,6 +611,8 @@ class Fleet:
         page = np.round(np.where(self.have_pose, now_s - self.pose_s, 0.0), 3).tolist()
         lfin = np.isfinite(self.local_ne).all(axis=1).tolist()
         lne = np.round(np.where(np.isfinite(self.local_ne), self.local_ne, 0.0), 3).tolist()
+        au = self.authority
+        reasons, rejoining, reboots = au.reason, au.rejoining.tolist(), au.reboots.tolist()
         rovers = []
         for i, s in enumerate(self.slots):
             ph = names[i]
@@ -628,12 +630,14 @@ class Fleet:
                 "local_ned_m": lne[i] if lfin[i] else None,
                 "last_statustext": self.last_text[i],
                 "sys_status": self.sys_status[i],
+                "reason": reasons[i] if ph in ("WAITING_OPERATOR", "HELD") else None,  # gcs.fleet.authority
+                "rejoining": rejoining[i],
+                "reboots": reboots[i],
             }
             if link_counters is not None and i in link_counters:
                 rover["drops"] = link_counters[i]
             if link_state is not None and i in link_state:
                 rover["transport"] = link_state[i]
-            rover |= self.authority.rover_status(i, PHASES[int(self.phase[i])])
             rovers.append(rover)
         mt = None if self.mission_start_s is None else now_s - self.mission_start_s
         return {
