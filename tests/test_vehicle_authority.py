@@ -221,3 +221,66 @@ def test_in_process_promote_numbers():
     got = {pol: run(SC, ctl, policy=pol, kill_s=100.0, duration_s=250.0, window_s=50.0) for pol in ("hold", "promote")}
     assert got["hold"]["leader_progress"] == 0.0
     assert got["promote"]["leader_progress"] > 500.0 and got["promote"]["new_leader"] != "leader"
+
+
+# ------------------------------------------------------------ config and the I/O shell's side
+
+def test_config_keys_and_a_cap_that_cannot_catch_up(tmp_path):
+    from gcs.io.config import ConfigError, config_from_dict
+    from gcs.io.service import build_fleet
+
+    base = {"fleet": {"name": "t", "scenario": str(SC.source)},
+            "rovers": [{"role": n, "url": f"udp://127.0.0.1:{14550 + i}", "sysid": i + 1}
+                       for i, n in enumerate(SC.names)]}
+    cfg = config_from_dict(base | {"fleet": base["fleet"] | {"rearm": "auto", "on_leader_loss": "promote",
+                                                             "rejoin_speed_max_m_s": 8.0}}, tmp_path / "f.toml")
+    fleet, _, _ = build_fleet(cfg)
+    assert fleet.authority.rearm == "auto" and fleet.mission.roles.policy == "promote"
+    assert fleet.authority.rejoin_speed_max == 8.0
+    assert build_fleet(config_from_dict(base, tmp_path / "f.toml"))[0].authority.rejoin_speed_max == 1.5 * SC.v_d
+    with pytest.raises(ConfigError, match=r"f.toml: key 'fleet.rejoin_speed_max_m_s' = 4.0 must be above"):
+        build_fleet(config_from_dict(base | {"fleet": base["fleet"] | {"rejoin_speed_max_m_s": 4.0}},
+                                     tmp_path / "f.toml"))
+    with pytest.raises(ConfigError, match="rearm"):
+        config_from_dict(base | {"fleet": base["fleet"] | {"rearm": "always"}}, tmp_path / "f.toml")
+
+
+class _Query:
+    def __init__(self, payload: bytes, attachment=None):
+        import zenoh
+
+        self.payload = zenoh.ZBytes(payload)
+        self.attachment = None if attachment is None else zenoh.ZBytes(attachment)
+        self.replies = []
+
+    def reply(self, key, data):
+        self.replies.append((key, data))
+
+
+class _Session:
+    def declare_queryable(self, key, cb):
+        self.key, self.cb = key, cb
+        return self
+
+
+def test_operator_commands_reply_audit_with_credential_and_survive_a_broken_log(tmp_path):
+    from gcs.io.operator import OperatorCommands
+
+    p = pair()
+    p.run(5.0)
+    ops = OperatorCommands(_Session(), "t", tmp_path / "audit" / "commands.jsonl")
+    q1, q2 = _Query(b'{"v": 1, "cmd": "hold", "rover": 2}', b"operator-7"), _Query(b'{"v": 1, "cmd": "x"}')
+    ops._on_query(q1)
+    ops._on_query(q2)
+    sent = []
+    assert ops.serve(p.station, p.t, sent.append) == 2
+    assert C.decode_reply(q1.replies[0][1]).ok and not C.decode_reply(q2.replies[0][1]).ok
+    assert q1.replies[0][0] == "fleet/t/cmd" and p.fleet.phase_of(1) is Phase.HELD
+    lines = [json.loads(x) for x in (tmp_path / "audit/commands.jsonl").read_text().splitlines()]
+    assert [(a["credential"], a["ok"]) for a in lines] == [("operator-7", True), ("unknown", False)]
+    assert lines[0]["request"] == {"v": 1, "cmd": "hold", "rover": 2}
+    ops.audit = tmp_path  # a directory: the write fails, the command still applies
+    ops._on_query(_Query(b'{"v": 1, "cmd": "release", "rover": 2}'))
+    ops.serve(p.station, p.t, sent.append)
+    assert ops.counts == {"accepted": 2, "refused": 1, "busy": 0, "audit_write_errors": 1}
+    assert p.fleet.phase_of(1) is Phase.REQUEST_STREAMS
