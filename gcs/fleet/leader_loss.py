@@ -87,7 +87,7 @@ class FormationRoles:
         if new is None:
             self.state = "holding"
             return False, True
-        rest = np.array([k for k in followers if k != new] + [lead], dtype=np.intp)
+        rest = np.r_[followers[followers != new], lead].astype(np.intp)
         s_new = float(path.project(x[new], y[new]))
         sx, sy = slot_positions(float(x[new]), float(y[new]), float(np.atleast_1d(path.heading(s_new))[0]),
                                 self.offsets_x[1:], self.offsets_y[1:])
