@@ -5,32 +5,60 @@ rovers (StationPair, fake clock). Each behaviour is checked against the policy t
 
 from __future__ import annotations
 
+import functools
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from gcs.fleet.authority import REBOOT_MARGIN_MS, Authority, find_rover
 from gcs.fleet.bringup import Phase
-from gcs.fleet.core import RoverSlot, fleet_from_scenario
+from gcs.fleet.core import Fleet, FleetParams, RoverSlot
 from gcs.fleet.leader_loss import FormationRoles, assign_slots, check_policy, slot_positions, successor
 from gcs.station import Station
 from protocols import command as C
 from protocols import profile as P
 from protocols.codec import GlobalPosition, MavCodec
+from sim.kinematics import VehicleLimits
+from sim.rover_endpoint import RoverFleet
 from test_station import FRAME, SC, StationPair
 
 OTHER_GCS = MavCodec(system_id=200, component_id=190)  # someone else's ground station
 
 
-def pair(**params) -> StationPair:
-    """A StationPair whose fleet has the FleetParams overrides ``params``."""
-    p = StationPair()
-    p.params = replace(p.params, **params)
-    p.station = Station(fleet_from_scenario(SC, p.slots, frame=FRAME, params=p.params), [True] * 3)
-    p.fleet = p.station.fleet
-    return p
+@functools.cache
+def controller():
+    """One fuzzy formation controller for the module (stateless; its surface tables take seconds)."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS
+
+    return FuzzyFormationController(SC.formation(), DEFAULT_GAINS, surface=True)
+
+
+class Pair(StationPair):
+    """StationPair (test_station) with FleetParams overrides and the module's one controller."""
+
+    def __init__(self, **params) -> None:
+        a = SC.actuator
+        lim = VehicleLimits(min_speed=a.min_speed, max_speed=a.max_speed, max_turn_rate=a.max_turn_rate,
+                            max_accel=a.max_accel)
+        self.t = 0.0
+        self.rovers = RoverFleet([1, 2, 3], np.c_[SC.start_poses()], now_s=0.0, frame=FRAME, limits=lim)
+        self.slots = [RoverSlot(n, s, f"mem://{s}") for n, s in zip(SC.names, (1, 2, 3))]
+        self.params = FleetParams(**params)
+        fleet = Fleet(self.slots, controller=controller(), path=SC.path, ref_lead=SC.ref_lead, v_d=SC.v_d,
+                      limit=SC.actuator.limit, frame=FRAME, params=self.params)
+        self.station = Station(fleet, [True] * 3)
+        self.fleet = fleet
+        self.slot_of = {s.sysid: i for i, s in enumerate(self.slots)}
+        self.alive = {1, 2, 3}
+        self.next_hb_s = 0.0
+        self.sent_setpoints = []
+        self._peek = [MavCodec(system_id=s.sysid, component_id=1, datagrams=True) for s in self.slots]
+
+
+def pair(**params) -> Pair:
+    return Pair(**params)
 
 
 def cmd(p: StationPair, **req) -> C.Reply:
@@ -121,24 +149,23 @@ def test_back_from_lost_disarmed_waits_still_guided_resumes():
 
 def test_hold_release_and_the_rejoin_speed_cap():
     """Hold a follower 20 s while the formation drives on, release it: it catches up at the cap
-    (6 units/s), where without the cap it is commanded well above it."""
-    top = {}
-    for cap in (None, 6.0):
-        p = pair(rejoin_speed_max=cap)
-        p.run(20.0)
-        assert cmd(p, cmd="hold", rover="left").ok
-        p.run(p.t + 1.0)
-        assert p.fleet.phase_of(2) is Phase.HELD and p.rovers.state_of(3) == (P.RoverMode.HOLD, True)
-        assert not cmd(p, cmd="hold", rover=3).ok
-        p.run(p.t + 20.0)
-        assert p.fleet.phase_of(2) is Phase.HELD
-        p.sent_setpoints.clear()
-        assert cmd(p, cmd="release", rover=3).ok
-        p.run(p.t + 12.0)  # bring-up, then the acceleration ramp (2 units/s^2)
-        assert p.fleet.phase_of(2) is Phase.ACTIVE
-        top[cap] = max(ev.vx_m_s for s, ev in p.sent_setpoints if s == 2)
-    assert top[None] > 7.5
-    assert top[6.0] == pytest.approx(6.0, abs=1e-3)
+    (6 units/s); the uncapped command was above it (the cap bit, so without it the rover would go
+    faster: the fleet counts those ticks)."""
+    p = pair(rejoin_speed_max=6.0)
+    p.run(20.0)
+    assert cmd(p, cmd="hold", rover="left").ok
+    p.run(p.t + 1.0)
+    assert p.fleet.phase_of(2) is Phase.HELD and p.rovers.state_of(3) == (P.RoverMode.HOLD, True)
+    assert not cmd(p, cmd="hold", rover=3).ok
+    p.run(p.t + 20.0)
+    assert p.fleet.phase_of(2) is Phase.HELD
+    p.sent_setpoints.clear()
+    assert cmd(p, cmd="release", rover=3).ok
+    p.run(p.t + 12.0)  # bring-up, then the acceleration ramp (2 units/s^2)
+    assert p.fleet.phase_of(2) is Phase.ACTIVE and p.fleet.authority.rejoining[2]
+    assert max(ev.vx_m_s for s, ev in p.sent_setpoints if s == 2) == pytest.approx(6.0, abs=1e-3)
+    assert p.fleet.authority.capped_ticks[2] > 10
+    assert p.fleet.authority.capped_ticks[[0, 1]].tolist() == [0, 0]  # the others never rejoined
 
 
 def test_commands_refused_with_the_reason():
@@ -213,20 +240,19 @@ def test_successor_and_slot_assignment():
 def test_in_process_promote_numbers():
     """The lab harness behind docs/faults-vehicle.md: with promote the fleet goes on along the
     path and re-forms; with hold it stands (the numbers themselves are not asserted)."""
-    from gcs.control.formation import FuzzyFormationController
-    from gcs.control.gains import DEFAULT_GAINS
     from gcs.lab.leader_loss import run
 
-    ctl = FuzzyFormationController(SC.formation(), DEFAULT_GAINS, surface=True)
-    got = {pol: run(SC, ctl, policy=pol, kill_s=100.0, duration_s=250.0, window_s=50.0) for pol in ("hold", "promote")}
+    got = {pol: run(SC, controller(), policy=pol, kill_s=60.0, duration_s=150.0, window_s=30.0)
+           for pol in ("hold", "promote")}
     assert got["hold"]["leader_progress"] == 0.0
-    assert got["promote"]["leader_progress"] > 500.0 and got["promote"]["new_leader"] != "leader"
+    assert got["promote"]["leader_progress"] > 300.0 and got["promote"]["new_leader"] != "leader"
 
 
 # ------------------------------------------------------------ config and the I/O shell's side
 
 def test_config_keys_and_a_cap_that_cannot_catch_up(tmp_path):
     from gcs.io.config import ConfigError, config_from_dict
+    from gcs.io.operator import authority_params
     from gcs.io.service import build_fleet
 
     base = {"fleet": {"name": "t", "scenario": str(SC.source)},
@@ -237,7 +263,8 @@ def test_config_keys_and_a_cap_that_cannot_catch_up(tmp_path):
     fleet, _, _ = build_fleet(cfg)
     assert fleet.authority.rearm == "auto" and fleet.mission.roles.policy == "promote"
     assert fleet.authority.rejoin_speed_max == 8.0
-    assert build_fleet(config_from_dict(base, tmp_path / "f.toml"))[0].authority.rejoin_speed_max == 1.5 * SC.v_d
+    assert authority_params(config_from_dict(base, tmp_path / "f.toml"), SC) == {
+        "rearm": "operator", "rejoin_speed_max": 1.5 * SC.v_d, "on_leader_loss": "hold"}
     with pytest.raises(ConfigError, match=r"f.toml: key 'fleet.rejoin_speed_max_m_s' = 4.0 must be above"):
         build_fleet(config_from_dict(base | {"fleet": base["fleet"] | {"rejoin_speed_max_m_s": 4.0}},
                                      tmp_path / "f.toml"))
