@@ -311,3 +311,12 @@ def test_operator_commands_reply_audit_with_credential_and_survive_a_broken_log(
     ops.serve(p.station, p.t, sent.append)
     assert ops.counts == {"accepted": 2, "refused": 1, "busy": 0, "audit_write_errors": 1}
     assert p.fleet.phase_of(1) is Phase.REQUEST_STREAMS
+
+
+def test_gcs_status_shows_why_a_rover_waits():
+    from gcs.commands.status import render_table
+
+    st = {"fleet": "t", "rovers": [{"name": "left", "sysid": 3, "phase": "WAITING_OPERATOR", "reason": "rebooted"},
+                                   {"name": "right", "sysid": 2, "phase": "ACTIVE", "reason": None}]}
+    rows = render_table(st).splitlines()
+    assert "WAITING_OPERATOR (rebooted)" in rows[2] and rows[3].split()[:3] == ["right", "2", "ACTIVE"]

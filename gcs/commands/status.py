@@ -47,6 +47,12 @@ def _cell(v) -> str:
     return str(v)
 
 
+def _phase(r: dict):
+    """The phase, with the reason a rover waits or is held (gcs.fleet.authority) when there is one."""
+    reason = r.get("reason")
+    return f"{r.get('phase')} ({reason})" if reason else r.get("phase")
+
+
 def rover_row(r: dict) -> tuple[str, ...]:
     """One table row from one rover of a fleet-status/1 payload (absent fields print as '-')."""
     pose = r.get("pose") or {}
@@ -55,7 +61,7 @@ def rover_row(r: dict) -> tuple[str, ...]:
     if isinstance(alarms, (list, tuple)):
         alarms = ",".join(map(str, alarms)) or None
     return tuple(_cell(v) for v in (
-        r.get("name"), r.get("sysid"), r.get("phase"), r.get("link"), r.get("mode_name", r.get("mode")),
+        r.get("name"), r.get("sysid"), _phase(r), r.get("link"), r.get("mode_name", r.get("mode")),
         r.get("armed"), pose.get("v"), pose.get("age_s"),
         drops.get("dropped") if isinstance(drops, dict) else drops, alarms))
 
