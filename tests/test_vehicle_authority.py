@@ -320,3 +320,20 @@ def test_gcs_status_shows_why_a_rover_waits():
                                    {"name": "right", "sysid": 2, "phase": "ACTIVE", "reason": None}]}
     rows = render_table(st).splitlines()
     assert "WAITING_OPERATOR (rebooted)" in rows[2] and rows[3].split()[:3] == ["right", "2", "ACTIVE"]
+
+
+def test_lost_during_bring_up_goes_on_with_it_lost_after_active_waits():
+    """The operator's consent (starting `gcs run`, a readmit) lasts until the rover is ACTIVE."""
+    p = pair()
+    f = p.fleet
+    p.rovers.arming_checks_fail[2] = True  # rover 3 stays in ARMING
+    p.run(3.0)
+    assert f.phase_of(2) is Phase.ARMING
+    p.deliver(p.station.link_down(2, p.t, "token gone"))
+    p.rovers.arming_checks_fail[2] = False
+    p.run(p.t + 4.0)
+    assert f.phase_of(2) is Phase.ACTIVE  # back from LOST disarmed, but never active: bring-up went on
+    p.deliver(p.station.link_down(2, p.t, "token gone"))
+    p.rovers.mode[2], p.rovers.armed[2] = int(P.RoverMode.HOLD), False
+    p.run(p.t + 3.0)
+    assert f.phase_of(2) is Phase.WAITING_OPERATOR  # it had been active: the consent was used

@@ -5,7 +5,9 @@ consent for the first bring-up; after a rover was taken from us (someone else di
 switched its mode, its own failsafe did, it rebooted) the bring-up table
 (gcs.fleet.bringup) puts it in WAITING_OPERATOR and only the operator's READMIT
 (`gcs ctl readmit`) arms it again, unless the fleet config says ``rearm = "auto"``, in which
-case :class:`Authority` asks the fleet to feed READMIT at once (the old behaviour).
+case :class:`Authority` asks the fleet to feed READMIT at once (the old behaviour). The operator's
+consent (``consent``, per rover) lasts until the rover is ACTIVE (or held): a rover lost during
+its bring-up and back not armed in GUIDED goes on with the bring-up instead of waiting.
 
 :class:`Authority` keeps, per rover (arrays (R,)), why it waits (``reason``), reboots seen
 (the boot time of GLOBAL_POSITION_INT going back by more than :data:`REBOOT_MARGIN_MS`), and
@@ -60,6 +62,7 @@ class Authority:
         self.reason: list[str | None] = [None] * n
         self.boot_ms = np.full(n, -1, dtype=np.int64)   # time_boot_ms of the last GLOBAL_POSITION_INT
         self.rebooted = np.zeros(n, dtype=bool)         # a reboot seen since the rover was last ACTIVE
+        self.consent = np.ones(n, dtype=bool)           # the operator's consent to arm it is current
         self.reboots = np.zeros(n, dtype=np.int64)
         self.rejoining = np.zeros(n, dtype=bool)
         self.settled_since_s = np.full(n, math.nan)
@@ -82,15 +85,19 @@ class Authority:
         if inp is Input.REBOOTED:
             self.rebooted[i] = True
             self.reboots[i] += 1
+        elif inp in (Input.READMIT, Input.RELEASE) and after is not before:
+            self.consent[i] = True
         if after is Phase.WAITING_OPERATOR:
             if self.rebooted[i]:
                 self.reason[i] = "rebooted"
             elif before is not Phase.WAITING_OPERATOR:
                 self.reason[i] = _why(before, inp, armed, mode_name)
-            return self.rearm == "auto" and before is not Phase.WAITING_OPERATOR
+            return (self.rearm == "auto" or bool(self.consent[i])) and before is not Phase.WAITING_OPERATOR
         if after is Phase.HELD:
+            self.consent[i] = False
             self.reason[i] = "held by the operator"
         elif after is Phase.ACTIVE and before is not Phase.ACTIVE:
+            self.consent[i] = False  # used: from now on, arming it again takes a new consent
             self.reason[i] = None
             self.rebooted[i] = False
             self.rejoining[i] = mission_started and self.rejoin_speed_max is not None

@@ -21,7 +21,9 @@ fleet core feeds READMIT itself when the config says ``rearm = "auto"``. A
 rover back from LOST still armed in GUIDED (a link or router glitch) resumes;
 one back not armed in GUIDED (rebooted, or taken over) waits. The operator's
 HOLD puts a rover in HELD (DO_SET_MODE HOLD, stays armed) until RELEASE.
-READMIT and RELEASE run the whole bring-up again (streams, arm, GUIDED).
+READMIT and RELEASE run the whole bring-up again (streams, arm, GUIDED). The operator's consent
+lasts until the rover is ACTIVE: the fleet core feeds READMIT itself for a rover lost during
+its bring-up (gcs.fleet.authority.Authority.consent).
 A command whose pair is (NONE, same phase) is refused (gcs.fleet.authority).
 The GCS never fights the operator.
 """

@@ -287,7 +287,9 @@ class Fleet:
                         self.mode[i], bool(self.armed[i]))
         if self.authority.on_transition(i, before, inp, after, armed=bool(self.armed[i]), mode_name=_mode_name(
                 int(self.mode[i])), mission_started=self.mission.start_s is not None, now_s=now_s):
-            log.warning("%s: %s; rearm = \"auto\": re-admitted", self._label(i), self.authority.reason[i])
+            log.warning("%s: %s; %s", self._label(i), self.authority.reason[i], "rearm = \"auto\": re-admitted"
+                        if self.authority.rearm == "auto" else "not active yet since the operator's consent: bring-up "
+                        "goes on")
             sends += self._apply(i, Input.READMIT, now_s)
         elif after is Phase.WAITING_OPERATOR and before is not after:
             log.warning("%s waits for the operator (%s): `gcs ctl readmit %d`", self._label(i),
