@@ -240,10 +240,11 @@ def test_audit_log_and_rejoin_cap_in_the_tlog(fleet):
 
 def test_with_rearm_auto_the_same_faults_are_undone_at_once(fleet):
     """The counterpart: a `gcs run` with rearm = "auto" on the same rovers re-arms a rover disarmed
-    by someone else and a rebooted one without asking (the behaviour before issue 11)."""
+    by someone else and a rebooted one without asking (the behaviour before issue 11); with
+    on_leader_loss = "promote" in its config, killing its leader promotes a follower at once."""
     from protocols.codec import MavCodec
 
-    fleet.start_gcs("gcs-auto", 'rearm = "auto"\n')
+    fleet.start_gcs("gcs-auto", 'rearm = "auto"\non_leader_loss = "promote"\n')
     fleet.status(lambda st: st["mission"]["started"] and st["authority"]["rearm"] == "auto", 60,
                  "the auto fleet active")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -259,3 +260,6 @@ def test_with_rearm_auto_the_same_faults_are_undone_at_once(fleet):
     fleet.status(lambda st: fleet.rover_st(st, 3)["armed"] and fleet.rover_st(st, 3)["phase"] == "ACTIVE", 30,
                  "rover 3 re-armed without a command")
     assert not (fleet.tmp / "gcs-auto/commands.jsonl").exists()  # no operator command was sent
+    fleet.kill_rover(1)
+    st = fleet.status(lambda st: st["authority"]["state"] == "promoted", 20, "a follower promoted from the config")
+    assert st["authority"]["on_leader_loss"] == "promote" and st["authority"]["leader"] != "leader"
