@@ -106,8 +106,14 @@ def test_left_guided_reason_names_the_mode_and_release_is_refused():
     assert not reply.ok and reply.reason == "rover 3 (left) is WAITING_OPERATOR (left GUIDED (mode MANUAL)); use readmit"
 
 
-def gpi(sysid, ms):
-    return GlobalPosition(sysid, 1, ms, 47.0, 8.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+def gpi(sysid, ms, fleet=None):
+    """A GLOBAL_POSITION_INT of ``sysid`` at boot time ``ms``: at the rover's own pose in ``fleet``
+    (a plausible fix: the position gate would drop a jump before the boot time is looked at)."""
+    lat, lon = 47.0, 8.0
+    if fleet is not None:
+        i = fleet.slot_of(sysid) if hasattr(fleet, "slot_of") else sysid - 1
+        lat, lon, _ = fleet.frame.world_to_global(float(fleet.x[i]), float(fleet.y[i]), 0.0)
+    return GlobalPosition(sysid, 1, ms, float(lat), float(lon), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize("rearm", ["operator", "auto"])
@@ -117,9 +123,9 @@ def test_boot_time_going_back_is_a_reboot(rearm):
     f = p.fleet
     ms = int(f.authority.boot_ms[2])
     assert ms > REBOOT_MARGIN_MS
-    f.on_event(2, gpi(3, ms - REBOOT_MARGIN_MS // 2), p.t)  # a reordered datagram: not a reboot
+    f.on_event(2, gpi(3, ms - REBOOT_MARGIN_MS // 2, f), p.t)  # a reordered datagram: not a reboot
     assert f.phase_of(2) is Phase.ACTIVE
-    sends = f.on_event(2, gpi(3, 200), p.t)
+    sends = f.on_event(2, gpi(3, 200, f), p.t)
     if rearm == "auto":
         assert f.phase_of(2) is Phase.REQUEST_STREAMS and f.authority.reboots[2] == 1
         return

@@ -165,12 +165,14 @@ class TelemetryChecks:
     # ------------------------------------------------------------ status
 
     def status_rovers(self, rovers: list[dict], now_s: float) -> None:
-        """Per rover: ``reason`` (STALE / LOST), ``pose_age_s``, ``rejected`` counters (only where nonzero)."""
+        """Per rover: ``reason`` (STALE / LOST; the authority's reason in WAITING_OPERATOR / HELD stays),
+        ``pose_age_s``, ``rejected`` counters (only where nonzero)."""
         f = self.fleet
         age = np.round(np.where(f.have_pose, now_s - f.pose_s, 0.0), 3).tolist()
         have = f.have_pose.tolist()
         for i, r in enumerate(rovers):
-            r["reason"] = self.reasons[i]
+            if r.get("reason") is None:
+                r["reason"] = self.reasons[i]
             r["pose_age_s"] = age[i] if have[i] else None
         totals = self.gate.rejected_total() + sum(self.report_rejected.values())
         for i in np.flatnonzero(totals).tolist():
