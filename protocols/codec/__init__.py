@@ -28,6 +28,10 @@ counter            what was dropped
                    setpoints, latitudes outside +-90 deg, ...
 ``ignored``        a valid frame of a type outside the profile (counted per
                    type in :attr:`MavCodec.ignored_types`)
+``unsigned``       with signing on (``signing``): a frame without a signature
+``bad_signature``  ... a frame not signed with our key
+``replayed``       ... a signed frame whose timestamp is not above its stream's last
+``old_timestamp``  ... a new stream more than a minute behind our timestamp
 ``invalid_beams``  single OBSTACLE_DISTANCE readings (not frames) that are
                    impossible (below min_distance, above max_distance + 1 and
                    not UINT16_MAX); they are decoded as NaN (unknown), the rest
@@ -54,6 +58,7 @@ The package, by concern (every public name is importable from ``protocols.codec`
 ``encode``         packing and the checks every encoder shares, HEARTBEAT
 ``encode_gcs``     what a ground station sends (commands, setpoints)
 ``encode_rover``   what a vehicle sends (telemetry, acks, sensor reports)
+``signing``        MAVLink 2 signing: the signature block, its check, replay protection
 ``mavcodec``       ``MavCodec``: one object with all of the above
 =================  ============================================================
 """
@@ -80,9 +85,11 @@ from .events import (
     SysStatus,
 )
 from .mavcodec import MavCodec
+from .signing import Signing
 
 __all__ = [
     "MavCodec",
+    "Signing",
     "CodecCounters",
     "Heartbeat",
     "GlobalPosition",

@@ -10,6 +10,7 @@ import math
 from protocols.mavlink import fleet_v20 as _d
 
 from .fastpath import declared_order, pack_fast
+from .signing import Signing
 
 def check_id(name: str, value: int) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 255:
@@ -25,28 +26,37 @@ def check_finite(**values: float) -> None:
 
 class Encoder:
     """Packing for the encoders (``GcsEncoder``, ``RoverEncoder``): needs
-    ``self._packer`` (a pymavlink ``MAVLink`` with the codec's ids and sequence)
-    and ``self.fast_path``, both set by ``MavCodec``."""
+    ``self._packer`` (a pymavlink ``MAVLink`` with the codec's ids and sequence),
+    ``self.fast_path`` and ``self.signing``, set by ``MavCodec``."""
 
     _packer: _d.MAVLink
     fast_path: bool
+    signing: Signing | None
 
     def _pack(self, msg) -> bytes:
         mav = self._packer
-        buf = msg.pack(mav)
+        sg = self.signing
+        if sg is not None and sg.sign_outgoing:  # pymavlink signs, with our shared key and timestamp
+            s = mav.signing
+            s.secret_key, s.link_id, s.timestamp, s.sign_outgoing = sg.key, sg.link_id, sg.timestamp, True
+            buf = msg.pack(mav)
+            sg.timestamp = s.timestamp
+        else:
+            mav.signing.sign_outgoing = False
+            buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
         return bytes(buf)
 
     def _pack_fast(self, msgtype, *wire_values) -> bytes:
         """The frame pymavlink's ``msg.pack`` makes, built with struct
         (``fastpath.pack_fast``): for the per-tick frames (setpoint,
-        GLOBAL_POSITION_INT, HEARTBEAT). ``wire_values`` in wire order. Falls
-        back to pymavlink when the packer signs or the fast path is off; tests
+        GLOBAL_POSITION_INT, HEARTBEAT), signed when ``self.signing`` signs.
+        ``wire_values`` in wire order. pymavlink when the fast path is off; tests
         compare the bytes."""
-        mav = self._packer
-        if not self.fast_path or mav.signing.sign_outgoing:
+        if not self.fast_path:
             return self._pack(msgtype(*declared_order(msgtype, wire_values)))
-        return pack_fast(mav, msgtype, wire_values)
+        sg = self.signing
+        return pack_fast(self._packer, msgtype, wire_values, sg if sg is not None and sg.sign_outgoing else None)
 
     def heartbeat(self, *, mav_type: int, autopilot: int, base_mode: int, custom_mode: int, system_status: int) -> bytes:
         return self._pack_fast(_d.MAVLink_heartbeat_message, custom_mode, mav_type, autopilot, base_mode, system_status, 3)

@@ -279,11 +279,16 @@ class CodecCounters:
     invalid_value: int = 0
     ignored: int = 0
     invalid_beams: int = 0
+    unsigned: int = 0          # signing (protocols.codec.signing): no signature where one is required
+    bad_signature: int = 0     # not signed with our key
+    replayed: int = 0          # timestamp not above its stream's last
+    old_timestamp: int = 0     # a new stream more than a minute behind our clock
 
     @property
     def dropped(self) -> int:
         """Frames dropped for any reason other than 'valid but not in profile'."""
-        return self.bad_crc + self.bad_frame + self.truncated + self.unknown_id + self.other_target + self.invalid_value
+        return (self.bad_crc + self.bad_frame + self.truncated + self.unknown_id + self.other_target
+                + self.invalid_value + self.unsigned + self.bad_signature + self.replayed + self.old_timestamp)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)

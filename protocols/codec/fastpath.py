@@ -33,8 +33,8 @@ def _fast_spec(msgtype):
 #: for the frames that make up nearly all traffic at fleet scale (per rover
 #: and tick: GLOBAL_POSITION_INT up, the setpoint down; HEARTBEAT at 1 Hz).
 #: pymavlink's ``parse_char`` costs ~20 us per frame in pure Python; struct +
-#: pymavlink's own CRC ~3 us. Only plain MAVLink 2 frames (incompat_flags 0:
-#: no signing) of messages without arrays or strings; everything else, and any
+#: pymavlink's own CRC ~3 us. Only MAVLink 2 frames (plain, or signed when the
+#: codec checks signatures) of messages without arrays or strings; everything else, and any
 #: frame whose CRC fails, goes through pymavlink unchanged. Same events, same
 #: counters (tests/test_protocols_codec_fast.py checks it against pymavlink).
 FAST_TYPES = (_d.MAVLink_heartbeat_message, _d.MAVLink_global_position_int_message,
@@ -60,44 +60,59 @@ def crc16(buf: bytes) -> int:
 
 
 
-def decode_fast(data: bytes, deliver: Callable, events: list) -> int:
-    """Decode the leading run of plain MAVLink 2 frames of the hot types in
-    ``data``, handing each to ``deliver(mid, msg, src, comp, events)``; return
-    the offset of the first byte it does not handle (a frame start of another
-    type, a signed frame, a bad CRC, a cut frame, junk: pymavlink takes over
-    from there)."""
+def decode_fast(data: bytes, deliver: Callable, events: list, drop: Callable | None = None) -> int:
+    """Decode the leading run of MAVLink 2 frames of the hot types in ``data``,
+    handing each to ``deliver(mid, msg, src, comp, events)``; return the offset
+    of the first byte it does not handle (a frame start of another type, a bad
+    CRC, a cut frame, junk: pymavlink takes over from there).
+
+    ``drop``: None without signing (then only plain frames, incompat_flags 0,
+    are handled here; signed ones go to pymavlink); else the codec's signature
+    check ``drop(frame, src, comp, mid) -> bool`` (True: refused and counted),
+    and plain and signed frames are both handled."""
     i, end_all = 0, len(data)
     fast, crc, unpack = FAST, crc16, UNPACK
-    while i + 12 <= end_all and data[i] == 0xFD and data[i + 2] == 0:  # magic, incompat_flags 0
+    max_flags = 0 if drop is None else 1
+    while i + 12 <= end_all and data[i] == 0xFD and data[i + 2] <= max_flags:  # magic, incompat_flags
         mid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         spec = fast.get(mid)
         if spec is None:
             break
         plen = data[i + 1]
         end = i + 12 + plen
-        if end > end_all:
+        frame_end = end + (13 if data[i + 2] else 0)
+        if frame_end > end_all:
             break
         cls, size, extra = spec
         if crc(data[i + 1 : end - 2] + extra) != data[end - 2] | (data[end - 1] << 8):
             break
+        if drop is not None and drop(data[i:frame_end], data[i + 5], data[i + 6], mid):
+            i = frame_end
+            continue
         payload = data[i + 10 : end - 2]
         if plen < size:
             payload += bytes(size - plen)  # MAVLink 2 trailing-zero truncation
         elif plen > size:
             payload = payload[:size]  # as pymavlink: bytes past the known fields are ignored
         deliver(mid, cls._make(unpack[mid](payload)), data[i + 5], data[i + 6], events)
-        i = end
+        i = frame_end
     return i
 
 
-def pack_fast(mav, msgtype, wire_values) -> bytes:
+def pack_fast(mav, msgtype, wire_values, signing=None) -> bytes:
     """The frame pymavlink's ``msg.pack(mav)`` makes for a fast-path type
     (MAVLink 2, trailing zeros of the payload stripped, at least one byte kept,
-    CRC with crc_extra), built with struct; advances ``mav.seq``. The caller
-    checks that ``mav`` does not sign."""
+    CRC with crc_extra), built with struct; advances ``mav.seq``. With
+    ``signing`` (a ``signing.Signing``), signed with its key and next timestamp,
+    as pymavlink signs with ``mav.signing``."""
     payload = msgtype.unpacker.pack(*wire_values).rstrip(b"\0") or b"\0"
     mid = msgtype.id
-    head = HEADER_V2.pack(0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+    flags = 0 if signing is None else 1
+    head = HEADER_V2.pack(0xFD, len(payload), flags, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF,
+                          mid >> 16)
     mav.seq = (mav.seq + 1) % 256
     body = head + payload
-    return body + CRC.pack(crc16(body[1:] + FAST[mid][2]))
+    frame = body + CRC.pack(crc16(body[1:] + FAST[mid][2]))
+    if signing is None:
+        return frame
+    return frame + signing.signature(frame)

@@ -11,6 +11,7 @@ from .encode import check_id
 from .encode_gcs import GcsEncoder
 from .encode_rover import RoverEncoder
 from .receive import Receiver
+from .signing import Signing
 
 
 class MavCodec(Receiver, GcsEncoder, RoverEncoder):
@@ -25,6 +26,10 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
     datagram, a Zenoh sample). Bytes left over at the end of a call are then a
     truncated frame: counted and discarded, so one bad datagram cannot corrupt
     the next. False for byte streams (TCP, serial), where frames may span calls.
+
+    ``signing``: a ``protocols.codec.signing.Signing`` (one per process, shared by
+    its codecs): every frame sent is signed, every frame received is checked
+    (unsigned / bad signature / replayed / old timestamp: dropped and counted).
     """
 
     def __init__(
@@ -35,6 +40,7 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
         accept_targets: Collection[int] | None = None,
         datagrams: bool = False,
         fast_path: bool = True,
+        signing: Signing | None = None,
     ) -> None:
         if _d.MAVLINK_IGNORE_CRC:
             raise RuntimeError("environment variable MAV_IGNORE_CRC is set: pymavlink would skip CRC checks; unset it")
@@ -54,3 +60,6 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
         #: with struct when they come as plain MAVLink 2 frames (see ``fastpath``);
         #: False: everything through pymavlink (the reference the tests compare with)
         self.fast_path = fast_path
+        #: MAVLink 2 signing (``signing.Signing``, may be shared by several codecs): sign what we
+        #: send, check what we receive (drops counted by reason); None: no signing
+        self.signing = signing

@@ -17,7 +17,8 @@ from .fastpath import decode_fast
 class Receiver:
     """The receiving side of ``MavCodec`` (a mixin): needs ``self._parser`` (a
     robust-parsing pymavlink ``MAVLink``), ``self._n`` and ``self._ignored_types``
-    (Counters), ``self.accept_targets``, ``self.datagrams`` and ``self.fast_path``."""
+    (Counters), ``self.accept_targets``, ``self.datagrams``, ``self.fast_path`` and
+    ``self.signing`` (a ``signing.Signing`` or None)."""
 
     @property
     def counters(self) -> CodecCounters:
@@ -30,7 +31,8 @@ class Receiver:
         get = self._n.get  # .get: Counter[k] of an absent key goes through a Python __missing__
         out = {k: get(k, 0) for k in COUNTER_NAMES}
         out["dropped"] = (out["bad_crc"] + out["bad_frame"] + out["truncated"] + out["unknown_id"]
-                          + out["other_target"] + out["invalid_value"])
+                          + out["other_target"] + out["invalid_value"] + out["unsigned"] + out["bad_signature"]
+                          + out["replayed"] + out["old_timestamp"])
         return out
 
     @property
@@ -38,7 +40,7 @@ class Receiver:
         """``counters.dropped`` without building the snapshot."""
         n = self._n
         return (n["bad_crc"] + n["bad_frame"] + n["truncated"] + n["unknown_id"] + n["other_target"]
-                + n["invalid_value"])
+                + n["invalid_value"] + n["unsigned"] + n["bad_signature"] + n["replayed"] + n["old_timestamp"])
 
     @property
     def ignored_types(self) -> dict[str, int]:
@@ -56,7 +58,8 @@ class Receiver:
         events: list[Event] = []
         data = bytes(data)
         if self.fast_path and not self._parser.buf_len():
-            used = decode_fast(data, self._deliver, events)
+            signing = self.signing
+            used = decode_fast(data, self._deliver, events, None if signing is None else self._signature_drop)
             if used == len(data):
                 return events
             data = data[used:]
@@ -124,7 +127,20 @@ class Receiver:
             n["unknown_id"] += 1
             return
         header = msg.get_header()
-        self._deliver(mid, msg, header.srcSystem, header.srcComponent, events)
+        src, comp = header.srcSystem, header.srcComponent
+        if self.signing is not None and self._signature_drop(msg.get_msgbuf(), src, comp, mid):
+            return
+        self._deliver(mid, msg, src, comp, events)
+
+    def _signature_drop(self, frame, src: int, comp: int, mid: int) -> bool:
+        """True (counted by reason) when ``self.signing`` refuses the whole frame ``frame``."""
+        reason = self.signing.check(frame, src, comp, mid)
+        if reason is None:
+            return False
+        n = self._n
+        n["frames"] += 1
+        n[reason] += 1
+        return True
 
     def _deliver(self, mid: int, msg, src: int, comp: int, events: list[Event]) -> None:
         """A frame with a good CRC, decoded (by pymavlink or the fast path):

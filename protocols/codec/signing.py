@@ -1,0 +1,157 @@
+"""MAVLink 2 message signing, sans-I/O: the signature block we append and the
+check of the one a peer appended, with the replay protection of the MAVLink C
+library (what ArduPilot runs).
+
+A signed frame is a MAVLink 2 frame with ``incompat_flags`` bit 0x01 and 13
+more bytes after its CRC::
+
+    link_id (1) | timestamp (6, little endian, units of 10 us since 2015-01-01 UTC)
+    | signature (6) = first 6 bytes of SHA-256(secret_key (32) + every byte of the
+      frame before the signature: header, payload, CRC, link_id, timestamp)
+
+The bytes are pymavlink's (``MAVLink_message.sign_packet``); the tests check
+both our signatures and our verdicts against pymavlink.
+
+One :class:`Signing` holds a key, our outgoing timestamp and the last timestamp
+seen per incoming stream ``(link_id, sysid, compid)``. A process shares one
+between its codecs (as ArduPilot shares one between its ports), so a frame
+replayed from one link to another is still a replay.
+
+Checking order is the C library's, not pymavlink's: signature first, then the
+timestamp, and only a frame with a good signature moves a stream's timestamp
+(pymavlink records the timestamp of a frame before it looks at the signature,
+so one forged frame with a future timestamp would silence a stream). Verdicts,
+each counted by the codec under this name when the frame is dropped:
+
+=================  ============================================================
+``unsigned``       no signature while one is required
+``bad_signature``  the signature is not the key's (wrong key, altered bytes)
+``replayed``       timestamp not above the last one of its stream
+``old_timestamp``  a new stream whose timestamp is more than a minute behind ours
+=================  ============================================================
+
+Time is a parameter: the shell calls :meth:`Signing.advance` with the wall clock
+(``time.time()``) so our timestamps follow it, never go backwards within a
+process, and are above whatever a previous run of the process sent (restarts are
+not replays). Each frame we sign takes the next timestamp (+1).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import struct
+from collections.abc import Collection
+
+#: incompat_flags bit of a signed frame
+IFLAG_SIGNED = 0x01
+#: bytes after the CRC of a signed frame: link_id, timestamp, signature
+SIGNATURE_BLOCK_LEN = 13
+#: 2015-01-01T00:00:00Z as a Unix time
+EPOCH_2015_S = 1_420_070_400
+#: timestamp units per second (10 us)
+TICKS_PER_S = 100_000
+#: a new stream more than this far behind our timestamp is refused (the C library's 6000 * 1000)
+NEW_STREAM_MAX_AGE = 60 * TICKS_PER_S
+#: what ArduPilot accepts unsigned on any port (SiK radios inject these): RADIO_STATUS, RADIO
+UNSIGNED_ALLOWED_IDS = frozenset({109, 166})
+#: reasons a frame is dropped, as the codec counts them
+DROP_REASONS = ("unsigned", "bad_signature", "replayed", "old_timestamp")
+KEY_LEN = 32
+
+_STAMP = struct.Struct("<BQ")  # link_id + 8 bytes, of which 6 are the timestamp
+_TS_MAX = (1 << 48) - 1
+
+
+def timestamp_at(wall_s: float) -> int:
+    """The signing timestamp of a Unix time (10 us units since 2015-01-01)."""
+    return max(0, int((wall_s - EPOCH_2015_S) * TICKS_PER_S))
+
+
+def parse_key_hex(text: str) -> bytes:
+    """A signing key written as 64 hex digits (one line, surrounding whitespace
+    ignored) -> 32 bytes; ValueError saying what is wrong otherwise."""
+    s = text.strip()
+    if len(s) != 2 * KEY_LEN:
+        raise ValueError(f"expected {2 * KEY_LEN} hex digits (a 32-byte key), got {len(s)} characters")
+    try:
+        key = bytes.fromhex(s)
+    except ValueError:
+        raise ValueError("not hex: expected 64 characters 0-9 a-f") from None
+    return key
+
+
+def key_to_hex(key: bytes) -> str:
+    return check_key(key).hex()
+
+
+def check_key(key: bytes) -> bytes:
+    if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_LEN:
+        raise ValueError(f"a MAVLink signing key is {KEY_LEN} bytes")
+    key = bytes(key)
+    if key == bytes(KEY_LEN):
+        raise ValueError("an all-zero signing key means 'signing off' to ArduPilot; use a random key")
+    return key
+
+
+class Signing:
+    """Signing state of one process (or one link): the key, our link_id and
+    outgoing timestamp, the incoming streams' last timestamps, and the policy.
+
+    ``require``: drop frames without a signature (except the ids in
+    ``allow_unsigned``, by default what ArduPilot lets through unsigned). False:
+    unsigned frames are accepted (migration); signed ones are still checked.
+    ``sign_outgoing``: sign what we send."""
+
+    __slots__ = ("key", "link_id", "timestamp", "require", "sign_outgoing", "allow_unsigned", "streams")
+
+    def __init__(self, key: bytes, *, link_id: int = 0, timestamp: int = 0, require: bool = True,
+                 sign_outgoing: bool = True, allow_unsigned: Collection[int] = UNSIGNED_ALLOWED_IDS) -> None:
+        self.key = check_key(key)
+        if not 0 <= int(link_id) <= 255:
+            raise ValueError(f"link_id must be 0..255, got {link_id!r}")
+        self.link_id = int(link_id)
+        self.timestamp = int(timestamp)
+        self.require = bool(require)
+        self.sign_outgoing = bool(sign_outgoing)
+        self.allow_unsigned = frozenset(allow_unsigned)
+        #: (link_id, sysid, compid) -> last accepted timestamp
+        self.streams: dict[tuple[int, int, int], int] = {}
+
+    def advance(self, wall_s: float) -> None:
+        """Let our timestamp follow the wall clock (never backwards)."""
+        ts = timestamp_at(wall_s)
+        if ts > self.timestamp:
+            self.timestamp = ts
+
+    def signature(self, frame: bytes | bytearray) -> bytes:
+        """The 13-byte block that signs ``frame`` (header with IFLAG_SIGNED set,
+        payload, CRC), with the next timestamp; what pymavlink's sign_packet appends."""
+        ts = self.timestamp
+        self.timestamp = ts + 1
+        block = _STAMP.pack(self.link_id, ts & _TS_MAX)[:7]
+        return block + hashlib.sha256(self.key + frame + block).digest()[:6]
+
+    def check(self, frame: bytes | bytearray, src: int, comp: int, msgid: int) -> str | None:
+        """None when the whole frame ``frame`` (signature block included when
+        its incompat_flags say so) is acceptable, else the reason to drop it
+        (one of DROP_REASONS). A good frame moves its stream's timestamp and ours."""
+        if not frame[2] & IFLAG_SIGNED:
+            if self.require and msgid not in self.allow_unsigned:
+                return "unsigned"
+            return None
+        sig = frame[-6:]
+        if not hmac.compare_digest(hashlib.sha256(self.key + frame[:-6]).digest()[:6], sig):
+            return "bad_signature"
+        ts = int.from_bytes(frame[-12:-6], "little")
+        stream = (frame[-13], src, comp)
+        last = self.streams.get(stream)
+        if last is None:
+            if ts + NEW_STREAM_MAX_AGE < self.timestamp:
+                return "old_timestamp"
+        elif ts <= last:
+            return "replayed"
+        self.streams[stream] = ts
+        if ts > self.timestamp:
+            self.timestamp = ts
+        return None
