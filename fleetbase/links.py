@@ -117,13 +117,28 @@ class _ThreadLink:
 
 
 class UdpLink(_ThreadLink):
-    """``udp://HOST:PORT`` (we send there; replies come back to our port) or
-    ``udpin://HOST:PORT`` (we bind there and answer whoever sent last)."""
+    """``udp://HOST:PORT`` (we send there from a local address, 127.0.0.1 for a
+    loopback HOST unless ``?bind=`` says otherwise; only datagrams from HOST:PORT
+    are taken) or ``udpin://HOST:PORT`` (we bind there and answer our peer).
+
+    ``udpin`` with ``expect_sysid``: the link locks to the first address whose
+    datagram carries a HEARTBEAT of that sysid (signed with ``signing_key`` when
+    given); datagrams from any other address are dropped and counted and never
+    move our sends. A locked peer silent for ``relock_after_s`` (wall) may be
+    replaced by a new one that passes the same test (a rover that restarted on a
+    new port). Without ``expect_sysid`` it answers whoever sent last (a vehicle's
+    behaviour, as the simulated rover's udpin)."""
 
     datagrams = True
 
-    def __init__(self, url: UdpOutUrl | UdpInUrl) -> None:
+    def __init__(self, url: UdpOutUrl | UdpInUrl, *, expect_sysid: int | None = None,
+                 signing_key: bytes | None = None, relock_after_s: float = 3.0) -> None:
         super().__init__(url)
+        self.expect_sysid, self.signing_key, self.relock_after_s = expect_sysid, signing_key, relock_after_s
+        #: datagrams dropped, by reason: from another address than the peer's; before any peer qualified
+        self.counts = {"other_peer": 0, "no_peer_yet": 0, "relocked": 0}
+        self._last_peer_rx = 0.0
+        self._logged: set = set()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.settimeout(0.2)
         try:
@@ -131,8 +146,8 @@ class UdpLink(_ThreadLink):
                 self.sock.bind((url.host, url.port))
                 self.peer = None
             else:
-                self.sock.bind(("0.0.0.0", 0))
                 self.peer = (socket.gethostbyname(url.host), url.port)
+                self.sock.bind((_bind_host(url, self.peer[0]), 0))
         except OSError as exc:
             self.sock.close()
             raise LinkError(f"{url}: {exc}") from None
@@ -142,6 +157,37 @@ class UdpLink(_ThreadLink):
     def local_port(self) -> int:
         return self.sock.getsockname()[1]
 
+    def _accept(self, data: bytes, addr, now: float) -> bool:
+        """Is this datagram from our peer (locking to it if it qualifies)? Counts the rest."""
+        if addr == self.peer:
+            self._last_peer_rx = now
+            return True
+        if isinstance(self.url, UdpOutUrl):
+            return self._drop("other_peer", addr)
+        if self.expect_sysid is None:  # unlocked udpin: answer whoever sent last
+            self.peer = addr
+            return True
+        from protocols.codec.peer import has_heartbeat_of
+
+        vacant = self.peer is None or now - self._last_peer_rx > self.relock_after_s
+        if vacant and has_heartbeat_of(data, self.expect_sysid, self.signing_key):
+            if self.peer is not None:
+                self.counts["relocked"] += 1
+                log.warning("%s: peer %s silent for %.1f s; now locked to %s:%d", self.url, self.peer,
+                            now - self._last_peer_rx, *addr)
+            else:
+                log.info("%s: locked to %s:%d (HEARTBEAT of sysid %d)", self.url, *addr, self.expect_sysid)
+            self.peer, self._last_peer_rx = addr, now
+            return True
+        return self._drop("no_peer_yet" if self.peer is None else "other_peer", addr)
+
+    def _drop(self, reason: str, addr) -> bool:
+        self.counts[reason] += 1
+        if addr not in self._logged and len(self._logged) < 64:
+            self._logged.add(addr)
+            log.warning("%s: datagrams from %s:%d dropped (%s)", self.url, addr[0], addr[1], reason)
+        return False
+
     def _run(self, deliver: Deliver) -> None:
         while not self._stop.is_set():
             try:
@@ -150,10 +196,12 @@ class UdpLink(_ThreadLink):
                 continue
             except OSError:
                 return
-            if isinstance(self.url, UdpInUrl):
-                self.peer = addr
-            self.state = f"peer {addr[0]}:{addr[1]}"
-            deliver(data, time.monotonic())
+            now = time.monotonic()
+            if not self._accept(data, addr, now):
+                continue
+            dropped = self.counts["other_peer"] + self.counts["no_peer_yet"]
+            self.state = f"peer {addr[0]}:{addr[1]}" + (f" (dropped {dropped} from others)" if dropped else "")
+            deliver(data, now)
 
     def send(self, data: bytes) -> None:
         if self.peer is None:
@@ -165,6 +213,16 @@ class UdpLink(_ThreadLink):
 
     def _close_io(self) -> None:
         self.sock.close()
+
+
+def _bind_host(url: UdpOutUrl, dest_ip: str) -> str:
+    if url.bind is not None:
+        return url.bind
+    if dest_ip.startswith("127."):
+        return "127.0.0.1"
+    log.warning("%s: sending from all local addresses (add ?bind=ADDR to choose one); only replies from %s:%d "
+                "are taken", url, dest_ip, url.port)
+    return "0.0.0.0"
 
 
 class TcpLink(_ThreadLink):
@@ -267,14 +325,16 @@ class SerialLink(_ThreadLink):
         self._port.close()
 
 
-def open_link(url: Endpoint, zenoh_session=None):
-    """The link for a parsed URL (not started yet)."""
+def open_link(url: Endpoint, zenoh_session=None, *, expect_sysid: int | None = None,
+              signing_key: bytes | None = None):
+    """The link for a parsed URL (not started yet). ``expect_sysid`` (and
+    ``signing_key``): what a ``udpin://`` link's peer must show to be locked to."""
     if isinstance(url, ZenohUrl):
         if zenoh_session is None:
             raise LinkError(f"{url}: no Zenoh session (configure [zenoh])")
         return ZenohRoverLink(url, zenoh_session)
     if isinstance(url, (UdpOutUrl, UdpInUrl)):
-        return UdpLink(url)
+        return UdpLink(url, expect_sysid=expect_sysid, signing_key=signing_key)
     if isinstance(url, TcpUrl):
         return TcpLink(url)
     if isinstance(url, SerialUrl):

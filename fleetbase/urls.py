@@ -5,8 +5,10 @@ url``), ``gcs bridge --mavlink`` and the simulated rover's ``--mavlink`` all go
 through :func:`parse_url`; each caller then checks which endpoint kinds it can use.
 
     zenoh://<fleet>/<sysid>          the rover's MAVLink keys on the Zenoh key space
-    udp://HOST:PORT                  we send to HOST:PORT (the vehicle listens there)
-    udpin://HOST:PORT                we listen on HOST:PORT (the vehicle sends to us)
+    udp://HOST:PORT[?bind=ADDR]      we send to HOST:PORT (the vehicle listens there), from ADDR
+                                     (default 127.0.0.1 for a loopback HOST); only its replies count
+    udpin://HOST:PORT                we listen on HOST:PORT (the vehicle sends to us; the link locks
+                                     to the first peer whose HEARTBEAT has the rover's sysid)
     tcp://HOST:PORT                  we connect to a TCP server (ArduPilot SITL, a telemetry radio bridge)
     serial:///dev/ttyUSB0?baud=57600 a serial port (telemetry radio, USB)
 
@@ -43,10 +45,12 @@ class ZenohUrl:
 class UdpOutUrl:
     host: str
     port: int
+    #: local address to send from (``?bind=ADDR``); None: 127.0.0.1 for a loopback host, else any
+    bind: str | None = None
     datagrams = True
 
     def __str__(self) -> str:
-        return f"udp://{self.host}:{self.port}"
+        return f"udp://{self.host}:{self.port}" + ("" if self.bind is None else f"?bind={self.bind}")
 
 
 @dataclass(frozen=True)
@@ -142,7 +146,14 @@ def parse_url(url: str) -> Endpoint:
                 raise UrlError(f"connection URL {url!r}: baud must be a positive integer")
         return SerialUrl(device, baud)
     if scheme in ("udp", "udpout"):
-        return UdpOutUrl(*_host_port(url, rest))
+        rest, _, query = rest.partition("?")
+        bind = None
+        if query:
+            q = parse_qs(query, keep_blank_values=True)
+            if set(q) != {"bind"} or not q["bind"][-1]:
+                raise UrlError(f"connection URL {url!r}: unexpected path or query after HOST:PORT (only ?bind=ADDR)")
+            bind = q["bind"][-1]
+        return UdpOutUrl(*_host_port(url, rest), bind)
     if scheme == "udpin":
         return UdpInUrl(*_host_port(url, rest, allow_port0=True))
     return TcpUrl(*_host_port(url, rest))

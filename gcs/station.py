@@ -45,7 +45,7 @@ from gcs.fleet.wire import encode_send, iter_setpoints
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
-from protocols.codec import MavCodec, ObstacleDistance
+from protocols.codec import MavCodec, ObstacleDistance, Signing
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
 
@@ -123,19 +123,23 @@ class Station:
     stream (TCP, serial). ``live_map``: the map sensor reports go into (None: no
     map). ``avoid``: ``gcs.control.avoidance.AvoidanceParams`` to make avoidance
     a stage of the tick (needs ``live_map``), its field rebuilt at most every
-    ``avoid_rebuild_s`` fleet-clock seconds.
+    ``avoid_rebuild_s`` fleet-clock seconds. ``signing``: a
+    ``protocols.codec.Signing`` shared by every link's codec (every frame sent is
+    signed, frames from the rovers checked; see the codec counters).
     """
 
     def __init__(self, fleet: Fleet, datagrams: Sequence[bool], *, live_map: LiveMap | None = None,
                  avoid=None, avoid_rebuild_s: float = 0.5, system_id: int = P.GCS_SYSTEM_ID,
-                 component_id: int = P.GCS_COMPONENT_ID) -> None:
+                 component_id: int = P.GCS_COMPONENT_ID, signing: Signing | None = None) -> None:
         if len(datagrams) != fleet.n:
             raise ValueError(f"one link per rover: {len(datagrams)} links for {fleet.n} rovers")
         if avoid is not None and live_map is None:
             raise ValueError("avoidance from the map needs a map (live_map)")
         self.fleet = fleet
         self.sysids = [s.sysid for s in fleet.slots]
-        self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d))
+        #: MAVLink 2 signing shared by every link (None: off); the shell advances its clock
+        self.signing = signing
+        self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d), signing=signing)
                        for d in datagrams]
         self.map = live_map
         self.avoidance = None

@@ -52,6 +52,7 @@ import numpy as np
 
 from fleetbase.errors import UserError
 from fleetbase.links import LinkError, UdpLink
+from fleetbase.signing_key import load_key_file
 from fleetbase.urls import UdpInUrl, UdpOutUrl, UrlError, parse_url
 from fleetbase.zenoh_fleet import ZenohVehicles
 from fleetbase.zenoh_session import open_zenoh
@@ -114,6 +115,7 @@ class RoverConfig:
     detector_sysids: tuple[int, ...] | None = None  # None = every rover
     obstacle_interval_s: float = DEFAULT_SENSOR_INTERVAL_S
     detector_interval_s: float = DEFAULT_SENSOR_INTERVAL_S
+    signing_key: bytes | None = None  # MAVLink 2 signing as ArduPilot with a key set (--signing-key-file)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -179,6 +181,10 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-detector", action="store_true", help="no rover carries a mine detector")
     s.add_argument("--obstacle-rate-hz", type=float, default=1.0 / DEFAULT_SENSOR_INTERVAL_S)
     s.add_argument("--detector-rate-hz", type=float, default=1.0 / DEFAULT_SENSOR_INTERVAL_S)
+    p.add_argument("--signing-key-file", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex digits on one line): the rovers behave like ArduPilot with "
+                        "that key set: sign what they send, drop unsigned, wrong-key and replayed frames (counted). "
+                        "Without it they accept unsigned frames until a SETUP_SIGNING sets a key")
     p.add_argument("--receipts", type=Path, help="append setpoint receipts (sysid,stamp_ms,rx_s) to this CSV file")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -281,6 +287,7 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         faults=faults,
         seed=a.seed,
         receipts=a.receipts,
+        signing_key=None if a.signing_key_file is None else load_key_file(a.signing_key_file, "--signing-key-file"),
     )
 
 
@@ -347,8 +354,9 @@ def build_endpoint(cfg: RoverConfig, now_s: float) -> tuple[RoverFleet, RoverFle
     sensors when a world is configured."""
     fleet = RoverFleet(
         cfg.sysids, cfg.starts, now_s=now_s, frame=cfg.frame, limits=cfg.limits, faults=cfg.faults,
-        rng=np.random.default_rng(cfg.seed),
+        rng=np.random.default_rng(cfg.seed), signing_key=cfg.signing_key,
     )
+    fleet.advance_signing(time.time())
     if cfg.world is None:
         return fleet, fleet
     sensors = SensorRovers(
@@ -434,8 +442,10 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             if late:
                 overruns += late
             k += 1 + late
-            if receipts_file is not None and now >= next_flush:
-                _write_receipts(receipts_file, fleet)
+            if now >= next_flush:
+                fleet.advance_signing(time.time())
+                if receipts_file is not None:
+                    _write_receipts(receipts_file, fleet)
                 next_flush = now + 1.0
         log.info("stopping: %d tick(s) skipped as late; link counters %s", overruns, fleet.link_counters())
         return EXIT_OK

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocols import profile as P
-from protocols.codec import CommandLong, MavCodec, PositionTargetLocalNed, SetMode
+from protocols.codec import CommandLong, MavCodec, PositionTargetLocalNed, SetMode, SetupSigning, Signing
 from protocols.frames import WorldFrame
 from protocols.keys import validate_sysid
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
@@ -139,6 +139,7 @@ class RoverFleet:
         rng: np.random.Generator | None = None,
         intervals_s: dict[int, float] | None = None,
         max_receipts: int = 1_000_000,
+        signing_key: bytes | None = None,
     ) -> None:
         sysids = [validate_sysid(s) for s in sysids]  # MAVLink: 1..255 per network
         if not sysids:
@@ -158,7 +159,13 @@ class RoverFleet:
         n = len(sysids)
         self.sysids = np.array(sysids, dtype=int)
         self._index = {s: i for i, s in enumerate(sysids)}
-        self._encoders = [MavCodec(system_id=s, component_id=P.AUTOPILOT_COMPONENT_ID) for s in sysids]
+        # MAVLink 2 signing as ArduPilot does it once a key is set: every frame sent is signed, every
+        # frame received must be signed with the key (unsigned / wrong key / replayed: dropped, counted in
+        # link_counters). One Signing per rover (its own key: SETUP_SIGNING sets it) plus one for the shared link.
+        self.signing: list[Signing | None] = [None if signing_key is None else Signing(signing_key) for _ in sysids]
+        self._shared_signing = None if signing_key is None else Signing(signing_key)
+        self._encoders = [MavCodec(system_id=s, component_id=P.AUTOPILOT_COMPONENT_ID, signing=sg)
+                          for s, sg in zip(sysids, self.signing)]
         self._links: dict[int | None, MavCodec] = {}
         self.boot_s = float(now_s)
         self._last_tick_s = float(now_s)
@@ -214,6 +221,12 @@ class RoverFleet:
         """Parser counters per link ("shared" or the sysid of a per-rover link)."""
         return {("shared" if k is None else str(k)): c.counters.as_dict() for k, c in self._links.items()}
 
+    def advance_signing(self, wall_s: float) -> None:
+        """Signing timestamps follow the wall clock (``time.time()``), as ArduPilot's follow GPS time."""
+        for sg in (*self.signing, self._shared_signing):
+            if sg is not None:
+                sg.advance(wall_s)
+
     def drain_receipts(self) -> np.ndarray:
         """Setpoint receipts since the last call: array of shape (K, 3) with
         columns sysid, stamp_ms (GCS time_boot_ms), rx_s (now_s at receipt)."""
@@ -247,10 +260,10 @@ class RoverFleet:
         if codec is None:
             if via is None:
                 codec = MavCodec(system_id=int(self.sysids[0]), component_id=P.AUTOPILOT_COMPONENT_ID,
-                                 accept_targets=set(self._index), datagrams=True)
+                                 accept_targets=set(self._index), datagrams=True, signing=self._shared_signing)
             else:
-                self.index(via)
-                codec = MavCodec(system_id=via, component_id=P.AUTOPILOT_COMPONENT_ID, datagrams=True)
+                codec = MavCodec(system_id=via, component_id=P.AUTOPILOT_COMPONENT_ID, datagrams=True,
+                                 signing=self.signing[self.index(via)])
             self._links[via] = codec
         return codec
 
@@ -258,20 +271,48 @@ class RoverFleet:
         out: list[Outgoing] = []
         for ev in self._link(via).feed(data):
             if isinstance(ev, PositionTargetLocalNed):
-                self._on_setpoint(ev, now_s, out)
+                self._on_setpoint(ev, now_s, out, via)
             elif isinstance(ev, CommandLong):
-                self._on_command(ev, now_s, out)
+                self._on_command(ev, now_s, out, via)
             elif isinstance(ev, SetMode):
-                self._on_set_mode(ev, out)
+                self._on_set_mode(ev, out, via)
+            elif isinstance(ev, SetupSigning):
+                self._on_setup_signing(ev, via)
             else:
                 self.stats[f"ignored_{type(ev).__name__}"] += 1
         return self._emit(out, now_s)
 
-    def _targets(self, target_system: int) -> list[int]:
+    def _targets(self, target_system: int, via: int | None = None) -> list[int]:
+        """The rovers a frame addressed to ``target_system`` acts on. On a rover's own link
+        (``via``) only that rover, broadcast (0) included: a frame on one rover's key never
+        moves another. On the shared link 0 is every rover, as on one radio network."""
+        if via is not None:
+            return [self._index[via]] if target_system in (0, via) else []
         if target_system == 0:
             return list(range(self.n))  # broadcast
         i = self._index.get(target_system)
         return [] if i is None else [i]
+
+    def _on_setup_signing(self, ev: SetupSigning, via: int | None) -> None:
+        """SETUP_SIGNING as ArduPilot handles it: store the key and start signing at once (an
+        all-zero key with timestamp 0 turns signing off). With a key already set the frame got
+        here only if it was signed with that key."""
+        off = ev.initial_timestamp == 0 and not any(ev.secret_key)
+        if not off and not any(ev.secret_key):
+            self.stats["setup_signing_zero_key"] += 1
+            return
+        for i in self._targets(ev.target_system, via):
+            sg = None if off else Signing(ev.secret_key, timestamp=ev.initial_timestamp)
+            self.signing[i] = sg
+            self._encoders[i].signing = sg
+            codec = self._links.get(int(self.sysids[i]))
+            if codec is not None:
+                codec.signing = sg
+            self.stats["signing_off" if off else "signing_set"] += 1
+        if via is None and self._targets(ev.target_system):
+            self._shared_signing = None if off else Signing(ev.secret_key, timestamp=ev.initial_timestamp)
+            if None in self._links:
+                self._links[None].signing = self._shared_signing
 
     def _apply(self, i: int, inp: Input) -> tuple[P.MavResult | None, Action]:
         """Run one input through the transition table for rover index i."""
@@ -290,8 +331,8 @@ class RoverFleet:
         out.append((int(self.sysids[i]), self._encoders[i].command_ack(
             command=command, result=result, target_system=src.sysid, target_component=src.compid)))
 
-    def _on_setpoint(self, ev: PositionTargetLocalNed, now_s: float, out: list[Outgoing]) -> None:
-        for i in self._targets(ev.target_system):
+    def _on_setpoint(self, ev: PositionTargetLocalNed, now_s: float, out: list[Outgoing], via=None) -> None:
+        for i in self._targets(ev.target_system, via):
             if len(self._receipts) < self._max_receipts:
                 self._receipts.append((int(self.sysids[i]), ev.time_boot_ms, now_s))
             if ev.coordinate_frame not in P.SETPOINT_ACCEPTED_FRAMES:
@@ -320,8 +361,8 @@ class RoverFleet:
             self.last_setpoint_stamp_ms[i] = ev.time_boot_ms
             self.stats["setpoint_taken"] += 1
 
-    def _on_command(self, ev: CommandLong, now_s: float, out: list[Outgoing]) -> None:
-        targets = self._targets(ev.target_system)
+    def _on_command(self, ev: CommandLong, now_s: float, out: list[Outgoing], via=None) -> None:
+        targets = self._targets(ev.target_system, via)
         cmd, p = ev.command, ev.params
         for i in targets:
             if cmd == P.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -339,8 +380,8 @@ class RoverFleet:
                 result = P.MavResult.UNSUPPORTED  # incl. MAV_CMD_NAV_SET_YAW_SPEED (213)
             self._ack(i, cmd, result, ev, out)
 
-    def _on_set_mode(self, ev: SetMode, out: list[Outgoing]) -> None:
-        for i in self._targets(ev.target_system):
+    def _on_set_mode(self, ev: SetMode, out: list[Outgoing], via=None) -> None:
+        for i in self._targets(ev.target_system, via):
             result = self._mode_request(i, ev.base_mode, ev.custom_mode)
             self._ack(i, P.SET_MODE_ACK_COMMAND, result, ev, out)
 

@@ -7,7 +7,10 @@ as ``zenoh://<fleet>/<sysid>`` like a simulated rover.
 
 Frames from the vehicle are split (``FrameSplitter``) so every sample holds
 whole frames, as the key space requires. Only frames whose source system is N
-(or any, with ``all_sources``) go up; others are counted.
+go up; others are counted. Down, only frames addressed to N (target_system N,
+or 0 = broadcast, which on N's key means N alone) reach the vehicle; frames
+for other systems are dropped and counted (``other_target``). Frames are
+carried byte for byte, never re-encoded: a signed frame stays signed end to end.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from fleetbase.links import open_link
 from fleetbase.urls import Endpoint
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
+from protocols.codec.peer import target_system_of
 
 from .tlog import FrameSplitter
 
@@ -42,10 +46,19 @@ def _src_system(frame: bytes) -> int:
     return frame[5] if frame[0] == 0xFD else frame[3]
 
 
+def for_vehicle(sample: bytes, sysid: int) -> tuple[list[bytes], int]:
+    """The whole frames of a down-key sample that vehicle ``sysid`` may act on (its own
+    target_system, broadcast 0, or no target), unchanged; and how many were for others."""
+    frames = FrameSplitter(stream=False).split(sample)
+    mine = [f for f in frames if target_system_of(f) in (None, 0, sysid)]
+    return mine, len(frames) - len(mine)
+
+
 def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
     import zenoh
 
-    counts = {"up_frames": 0, "down_samples": 0, "other_source": 0, "skipped_bytes": 0}
+    counts = {"up_frames": 0, "down_samples": 0, "down_frames": 0, "other_source": 0, "other_target": 0,
+              "skipped_bytes": 0}
     session = link = token = sub = None
     try:
         session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop)
@@ -65,7 +78,11 @@ def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
 
         def down(sample) -> None:  # Zenoh thread; socket sends are thread-safe
             counts["down_samples"] += 1
-            link.send(sample.payload.to_bytes())
+            frames, other = for_vehicle(sample.payload.to_bytes(), cfg.sysid)
+            counts["other_target"] += other
+            if frames:
+                counts["down_frames"] += len(frames)
+                link.send(b"".join(frames))
 
         sub = session.declare_subscriber(keys.mavlink_down(cfg.fleet, cfg.sysid), down)
         token = session.liveliness().declare_token(keys.alive(cfg.fleet, cfg.sysid))

@@ -9,6 +9,7 @@
               k = 0..count-1 (RoverRange)
     [map]     optional: build the occupancy map T from the rovers' sensor reports (see
               gcs/io/mapservice.py; MapSettings). Without [map] no map is built.
+    [signing] optional: MAVLink 2 signing with every rover: key_file, require (SigningSettings)
     [mission] optional: kind = "formation" (default: the scenario's path in formation) or
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
               MissionSettings)
@@ -96,6 +97,18 @@ class MapSettings:
 
 
 @dataclass(frozen=True)
+class SigningSettings:
+    """The [signing] section: MAVLink 2 signing (protocols.codec.signing) on every rover link.
+    The GCS signs every frame it sends; with ``require`` it accepts from the rovers only frames
+    signed with the key (unsigned, wrong-key, replayed: dropped, counted per link in the status)."""
+
+    key_file: Path                   # 64 hex digits on one line (`gcs secrets init DIR`: DIR/mavlink-signing.key)
+    require: bool = True             # false: unsigned frames from rovers are accepted too (migration only)
+    link_id: int = setting(0, ge=0, le=255)         # our link id in the signature block
+    key: bytes | None = setting(None, in_file=False)  # the key read from key_file when the config is loaded
+
+
+@dataclass(frozen=True)
 class MissionSettings:
     """The [mission] section. ``explore`` takes its settings from the scenario's [world.explore] and
     [world.sensors] (gcs.control.explore_config) and needs [map] (its map is the live map)."""
@@ -165,6 +178,7 @@ class RunFile:
     rover_range: tuple[RoverRange, ...] = ()
     map: MapSettings | None = None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    signing: SigningSettings | None = None
 
 
 @dataclass(frozen=True)
@@ -195,6 +209,7 @@ class RunConfig:
     zenoh: ZenohSettings | None
     map: MapSettings | None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    signing: SigningSettings | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -221,9 +236,20 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
-    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission)
+    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, signing=_signing(f, src))
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
+
+
+def _signing(f: RunFile, src: str) -> SigningSettings | None:
+    """[signing] with its key read (a missing or malformed key file: one line naming it)."""
+    from dataclasses import replace
+
+    from fleetbase.signing_key import load_key_file
+
+    if f.signing is None:
+        return None
+    return replace(f.signing, key=load_key_file(f.signing.key_file, f"{src}: key 'signing.key_file'"))
 
 
 def _rovers(f: RunFile, src: str) -> tuple[RoverEntry, ...]:

@@ -133,7 +133,20 @@ def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
         avoid = AvoidanceParams()
         rebuild_s = cfg.map.avoid_rebuild_s * cfg.time_factor  # wall seconds in the config; the station: fleet clock
     return Station(fleet, [e.url.datagrams for e in entries], live_map=None if mapsvc is None else mapsvc.live,
-                   avoid=avoid, **({} if rebuild_s is None else {"avoid_rebuild_s": rebuild_s}))
+                   avoid=avoid, signing=station_signing(cfg),
+                   **({} if rebuild_s is None else {"avoid_rebuild_s": rebuild_s}))
+
+
+def station_signing(cfg: RunConfig):
+    """The one Signing of ``cfg``'s [signing] (shared by every link), its clock set to now; None without."""
+    if cfg.signing is None:
+        return None
+    from protocols.codec import Signing
+
+    s = cfg.signing
+    sg = Signing(s.key, link_id=s.link_id, require=s.require)
+    sg.advance(time.time())
+    return sg
 
 
 def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResult:
@@ -196,8 +209,10 @@ class _Shell:
         for fleet_name, slot_of in by_fleet.items():
             self.receivers.append(ZenohFleetReceiver(self.session, fleet_name, slot_of))
         inbox = self.inbox
+        # a udpin link locks to the first peer with the rover's sysid (and our signature when required)
+        key = cfg.signing.key if cfg.signing is not None and cfg.signing.require else None
         for i, e in enumerate(entries):
-            link = open_link(e.url, self.session)
+            link = open_link(e.url, self.session, expect_sysid=e.sysid, signing_key=key)
             self.links.append(link)
             if hasattr(link, "on_presence"):  # Zenoh: the rover's liveliness token vanished -> lost at once
                 link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx))
@@ -311,6 +326,8 @@ class _Shell:
         hb = now >= self.next_hb
         if hb:
             self.next_hb = now + HB_PERIOD_S
+        if self.station.signing is not None:  # signing timestamps follow the wall clock (restarts are not replays)
+            self.station.signing.advance(time.time())
         out = self.station.tick(self.fleet_now(now), drained_s=self.fleet_now(self.drained), heartbeat=hb)
         self.ticks += 1
         c1 = clock()

@@ -81,6 +81,7 @@ from .events import (
     ObstacleDistance,
     PositionTargetLocalNed,
     SetMode,
+    SetupSigning,
     StatusText,
     SysStatus,
 )
@@ -100,6 +101,7 @@ __all__ = [
     "CommandLong",
     "CommandAck",
     "SetMode",
+    "SetupSigning",
     "PositionTargetLocalNed",
     "MineDetectorScan",
     "ObstacleDistance",

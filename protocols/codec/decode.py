@@ -28,6 +28,7 @@ from .events import (
     ObstacleDistance,
     PositionTargetLocalNed,
     SetMode,
+    SetupSigning,
     StatusText,
     SysStatus,
 )
@@ -90,6 +91,11 @@ def _command_ack(m, s, c):
 
 def _set_mode(m, s, c):
     return SetMode(s, c, m.target_system, m.base_mode, m.custom_mode)
+
+
+def _setup_signing(m, s, c):
+    key = bytes(m.secret_key) if not isinstance(m.secret_key, bytes) else m.secret_key
+    return SetupSigning(s, c, m.target_system, m.target_component, key.ljust(32, b"\0"), m.initial_timestamp)
 
 
 def _position_target(m, s, c):
@@ -171,6 +177,7 @@ DECODERS: dict[int, Callable] = {
     _d.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _position_target,
     _d.MAVLINK_MSG_ID_MINE_DETECTOR_SCAN: _mine_scan,
     _d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: _obstacle_distance,
+    _d.MAVLINK_MSG_ID_SETUP_SIGNING: _setup_signing,
 }
 #: Decoders that also count per-item problems (take the codec's counter).
 COUNTING_DECODERS = frozenset({_d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE})

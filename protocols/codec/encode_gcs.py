@@ -60,6 +60,19 @@ class GcsEncoder(Encoder):
             _d.MAVLink_set_mode_message(check_id("target_system", target_system), P.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode))
         )
 
+    def setup_signing(self, *, target_system: int, secret_key: bytes, initial_timestamp: int,
+                      target_component: int = P.AUTOPILOT_COMPONENT_ID) -> bytes:
+        """SETUP_SIGNING (256): give the vehicle ``secret_key`` (32 bytes) and a start
+        timestamp (``signing.timestamp_at(time.time())``). Send it only over a link you trust:
+        the key travels in clear."""
+        if len(secret_key) != 32:
+            raise ValueError(f"secret_key must be 32 bytes, got {len(secret_key)}")
+        if not 0 <= int(initial_timestamp) < 1 << 64:
+            raise ValueError(f"initial_timestamp out of range: {initial_timestamp!r}")
+        return self._pack(_d.MAVLink_setup_signing_message(
+            check_id("target_system", target_system), check_id("target_component", target_component),
+            list(secret_key), int(initial_timestamp)))
+
     def set_message_interval(self, *, target_system: int, message_id: int, interval_s: float | None) -> bytes:
         """MAV_CMD_SET_MESSAGE_INTERVAL (511). ``interval_s`` None disables the stream."""
         if interval_s is None:

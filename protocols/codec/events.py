@@ -130,6 +130,19 @@ class SetMode:
 
 
 @dataclass(frozen=True, slots=True)
+class SetupSigning:
+    """SETUP_SIGNING (256): a new signing key for the target system (all zero with
+    initial_timestamp 0: signing off). ArduPilot takes it on a link it trusts."""
+
+    sysid: int
+    compid: int
+    target_system: int
+    target_component: int
+    secret_key: bytes
+    initial_timestamp: int
+
+
+@dataclass(frozen=True, slots=True)
 class PositionTargetLocalNed:
     """SET_POSITION_TARGET_LOCAL_NED as received (already checked: every field
     the type_mask uses is finite and within the profile's sanity bounds).
@@ -260,6 +273,7 @@ Event = Union[
     PositionTargetLocalNed,
     MineDetectorScan,
     ObstacleDistance,
+    SetupSigning,
 ]
 EVENT_TYPES = Event.__args__  # type: ignore[attr-defined]
 
