@@ -24,6 +24,7 @@ COMMANDS = (
     "gcs.commands.mapwatch",
     "gcs.commands.router",
     "gcs.commands.bridge",
+    "gcs.commands.signing",
 )
 
 

@@ -109,6 +109,16 @@ def rover_command(fleet: str, port: int, sc, sysids, factor: float) -> list[str]
     return cmd
 
 
+def demo_signing_key(out: Path) -> Path:
+    """A throwaway MAVLink signing key for this run (OUT/mavlink-signing.key, mode 0600): the GCS
+    and the simulated rovers sign every frame with it and drop what is not signed with it."""
+    from fleetbase.signing_key import DEFAULT_NAME, write_key_file
+
+    path = out / DEFAULT_NAME
+    write_key_file(path)
+    return path
+
+
 def wait_ready(proc: subprocess.Popen, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     line = proc.stdout.readline() if proc.stdout else ""
@@ -129,7 +139,9 @@ def run_command(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     fleet, port, sysids = "demo", free_port(), [1, 2, 3]
     cfg_path = out / "fleet.toml"
-    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve()))
+    key_file = demo_signing_key(out)
+    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve())
+                        + f'\n[signing]\nkey_file = "{key_file}"\n')
     print(f"fleet-gcs demo: {sc.name} scenario over the wire, {duration:.0f} s at x{args.time_factor:g} "
           f"(~{duration / args.time_factor + 5:.0f} s): Zenoh router on tcp/127.0.0.1:{port}, rovers "
           f"{sysids} in one sim process, ground station `gcs run --config {cfg_path}`")
@@ -138,7 +150,8 @@ def run_command(args) -> int:
         router = start(stack, [*GCS, "router", "--listen", f"tcp/127.0.0.1:{port}",
                                "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
-        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor), out / "rovers.log")
+        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor)
+                       + ["--signing-key-file", str(key_file)], out / "rovers.log")
         gcs = start(stack, [*GCS, "run", "--config", str(cfg_path), "--out", str(out)],
                     out / "gcs.log", stdout=subprocess.PIPE, text=True)
         try:
