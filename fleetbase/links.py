@@ -183,6 +183,9 @@ class UdpLink(_ThreadLink):
 
     def _drop(self, reason: str, addr) -> bool:
         self.counts[reason] += 1
+        if self.peer is None:
+            self.state = f"listening (dropped {self.counts['no_peer_yet']}: no HEARTBEAT of sysid {self.expect_sysid}" \
+                         f"{' signed with our key' if self.signing_key else ''} yet)"
         if addr not in self._logged and len(self._logged) < 64:
             self._logged.add(addr)
             log.warning("%s: datagrams from %s:%d dropped (%s)", self.url, addr[0], addr[1], reason)
