@@ -425,3 +425,5 @@ class _Shell:
             n = len(self.station.codecs)
             log.info("ticks %d, late (skipped) %d; link counters %s", self.ticks, self.late_total,
                      self.station.counters() if n <= 20 else f"({n} links; see fleet status)")
+            if n <= 20:
+                log.info("links: %s", {i: getattr(link, "state", "") for i, link in enumerate(self.links)})
