@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import struct
 from collections.abc import Collection
 
 #: incompat_flags bit of a signed frame
@@ -59,7 +58,6 @@ UNSIGNED_ALLOWED_IDS = frozenset({109, 166})
 DROP_REASONS = ("unsigned", "bad_signature", "replayed", "old_timestamp")
 KEY_LEN = 32
 
-_STAMP = struct.Struct("<BQ")  # link_id + 8 bytes, of which 6 are the timestamp
 _TS_MAX = (1 << 48) - 1
 
 
@@ -103,11 +101,13 @@ class Signing:
     unsigned frames are accepted (migration); signed ones are still checked.
     ``sign_outgoing``: sign what we send."""
 
-    __slots__ = ("key", "link_id", "timestamp", "require", "sign_outgoing", "allow_unsigned", "streams")
+    __slots__ = ("key", "link_id", "timestamp", "require", "sign_outgoing", "allow_unsigned", "streams", "_keyed")
 
     def __init__(self, key: bytes, *, link_id: int = 0, timestamp: int = 0, require: bool = True,
                  sign_outgoing: bool = True, allow_unsigned: Collection[int] = UNSIGNED_ALLOWED_IDS) -> None:
         self.key = check_key(key)
+        # SHA-256 with the key already absorbed: a copy per frame is ~4x cheaper than a new hash object
+        self._keyed = hashlib.sha256(self.key)
         if not 0 <= int(link_id) <= 255:
             raise ValueError(f"link_id must be 0..255, got {link_id!r}")
         self.link_id = int(link_id)
@@ -129,8 +129,11 @@ class Signing:
         payload, CRC), with the next timestamp; what pymavlink's sign_packet appends."""
         ts = self.timestamp
         self.timestamp = ts + 1
-        block = _STAMP.pack(self.link_id, ts & _TS_MAX)[:7]
-        return block + hashlib.sha256(self.key + frame + block).digest()[:6]
+        block = ((ts & _TS_MAX) << 8 | self.link_id).to_bytes(7, "little")
+        h = self._keyed.copy()
+        h.update(frame)
+        h.update(block)
+        return block + h.digest()[:6]
 
     def check(self, frame: bytes | bytearray, src: int, comp: int, msgid: int) -> str | None:
         """None when the whole frame ``frame`` (signature block included when
@@ -140,8 +143,9 @@ class Signing:
             if self.require and msgid not in self.allow_unsigned:
                 return "unsigned"
             return None
-        sig = frame[-6:]
-        if not hmac.compare_digest(hashlib.sha256(self.key + frame[:-6]).digest()[:6], sig):
+        h = self._keyed.copy()
+        h.update(frame[:-6])
+        if not hmac.compare_digest(h.digest()[:6], frame[-6:]):
             return "bad_signature"
         ts = int.from_bytes(frame[-12:-6], "little")
         stream = (frame[-13], src, comp)
