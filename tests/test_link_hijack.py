@@ -11,7 +11,8 @@ import socket
 from fleetbase.links import UdpLink
 from fleetbase.ports import free_port
 from fleetbase.urls import UdpInUrl, UdpOutUrl
-from gcs.io.bridge import for_vehicle
+from gcs.io.bridge import for_vehicle, from_vehicle
+from gcs.io.tlog import FrameSplitter
 from protocols import profile as P
 from protocols.codec import MavCodec, Signing
 from protocols.codec.peer import has_heartbeat_of, target_system_of
@@ -137,3 +138,18 @@ def test_bridge_passes_down_only_its_vehicles_frames_unchanged():
     frames, dropped = for_vehicle(b"".join([mine[0], other[0], mine[1], other[1], mine[2]]), 2)
     assert frames == mine and dropped == 2  # byte for byte: signatures intact
     assert [target_system_of(f) for f in mine + other] == [2, 0, None, 3, 1]
+
+
+def test_bridge_carries_the_vehicles_signed_frames_up_byte_for_byte_even_cut_across_reads():
+    rover = MavCodec(system_id=2, component_id=1, signing=Signing(KEY, timestamp=77))
+    frames = [rover.rover_heartbeat(mode=P.RoverMode.GUIDED, armed=True),
+              rover.global_position_int(time_boot_ms=5, lat_deg=47.0, lon_deg=8.0, alt_m=1.0, relative_alt_m=0.0,
+                                        vn_m_s=0.1, ve_m_s=0.2, vd_m_s=0.0, heading_rad=1.0)]
+    stranger = MavCodec(system_id=9, component_id=1).rover_heartbeat(mode=P.RoverMode.HOLD, armed=False)
+    data = frames[0] + stranger + frames[1]
+    split = FrameSplitter(stream=True)  # a TCP / serial vehicle: reads cut frames anywhere
+    a, n_a = from_vehicle(split, data[:30], 2)
+    b, n_b = from_vehicle(split, data[30:], 2)
+    assert a + b == frames and n_a + n_b == 1
+    gcs = MavCodec(system_id=255, component_id=190, datagrams=True, signing=Signing(KEY))
+    assert len(gcs.feed(b"".join(a + b))) == 2  # still verify at the far end of Zenoh

@@ -46,6 +46,14 @@ def _src_system(frame: bytes) -> int:
     return frame[5] if frame[0] == 0xFD else frame[3]
 
 
+def from_vehicle(splitter: FrameSplitter, data: bytes, sysid: int) -> tuple[list[bytes], int]:
+    """The whole frames of ``data`` (the splitter keeps a cut frame of a stream for the next
+    call) whose source is vehicle ``sysid``, unchanged; and how many came from others."""
+    frames = splitter.split(data)
+    mine = [f for f in frames if _src_system(f) == sysid]
+    return mine, len(frames) - len(mine)
+
+
 def for_vehicle(sample: bytes, sysid: int) -> tuple[list[bytes], int]:
     """The whole frames of a down-key sample that vehicle ``sysid`` may act on (its own
     target_system, broadcast 0, or no target), unchanged; and how many were for others."""
@@ -68,10 +76,9 @@ def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
         splitter = FrameSplitter(stream=not cfg.mavlink.datagrams)
 
         def up(data: bytes, _rx: float) -> None:  # on the link's reader thread only
-            frames = splitter.split(data)
+            mine, other = from_vehicle(splitter, data, cfg.sysid)
             counts["skipped_bytes"] = splitter.skipped_bytes
-            mine = [f for f in frames if _src_system(f) == cfg.sysid]
-            counts["other_source"] += len(frames) - len(mine)
+            counts["other_source"] += other
             if mine:
                 counts["up_frames"] += len(mine)
                 pub.put(b"".join(mine))
