@@ -3,6 +3,7 @@
 
     python bench/fleet_scale.py                      # sizes 10,100,500,1000, 15 s of mission each
     python bench/fleet_scale.py --sizes 1000 --mission-s 20
+    python bench/fleet_scale.py --sizes 1000 --signing both   # MAVLink signing off, then on
 
 Per size, as separate process groups: a Zenoh router (python -m gcs.io.router),
 ceil(N / 250) sim processes (python -m sim.rover, one Zenoh fleet each: a
@@ -142,6 +143,16 @@ url = "zenoh://b0/1"
     return "".join(parts)
 
 
+def signing_key(d: Path) -> Path:
+    """The run's MAVLink signing key (written once per size directory)."""
+    from fleetbase.signing_key import write_key_file
+
+    path = d / "mavlink-signing.key"
+    if not path.exists():
+        write_key_file(path)
+    return path
+
+
 def wait_ready(router: subprocess.Popen, timeout_s: float) -> None:
     """The router prints one line when it listens."""
     deadline = time.monotonic() + timeout_s
@@ -167,8 +178,8 @@ def read_receipts(paths, lo_ms: float, hi_ms: float) -> np.ndarray:
 
 
 def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float,
-             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0) -> dict:
-    d = work / f"n{n}"
+             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0, signing: bool = False) -> dict:
+    d = work / (f"n{n}" + ("-signed" if signing else ""))
     d.mkdir(parents=True, exist_ok=True)
     slots = formation(n)
     scenario = d / "scenario.toml"
@@ -176,7 +187,9 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     port = free_port()
     stats = d / "gcs-stats.json"
     cfg = d / "fleet.toml"
-    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s))
+    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s)
+                   + (f'\n[signing]\nkey_file = "{signing_key(d)}"\n' if signing else ""))
+    sim_signing = ["--signing-key-file", str(signing_key(d))] if signing else []
     receipts = []
     with ExitStack() as stack:
         router = start(stack, [sys.executable, "-m", "gcs.io.router", "--listen", f"tcp/127.0.0.1:{port}",
@@ -195,7 +208,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
             sims.append(start(stack, [*nice, *sim_py, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
                                       *starts, "--zenoh-mode", "client", "--zenoh-connect", f"tcp/127.0.0.1:{port}",
                                       "--rate-hz", str(sim_rate_hz), "--receipts", str(rc),
-                                      "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
+                                      "--log-level", "WARNING", *sim_signing], d / f"sim-{fleet}.log"))
         gcs_log = d / "gcs.log"
         gcs_cmd = GCS if not profile else [sys.executable, "-m", "cProfile", "-o", str(d / "gcs.prof"), "-m", "gcs.cli"]
         gcs = start(stack, [*gcs_cmd, "run", "--config", str(cfg)], gcs_log)
@@ -229,7 +242,8 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     expected = st["ticks"] * n
     ms = st["ms"]
     return {
-        "rovers": n, "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
+        "rovers": n, "signing": signing, "sim_processes": len(sims), "telemetry_interval_s": telemetry_s,
+        "sim_rate_hz": sim_rate_hz,
         "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
         "latency_p50_ms": round(float(np.percentile(lat_ms, 50)), 2) if len(lat_ms) else None,
         "latency_p99_ms": round(float(np.percentile(lat_ms, 99)), 2) if len(lat_ms) else None,
@@ -246,7 +260,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
 
 
 def table(results) -> str:
-    head = (f"{'rovers':>6} {'procs':>5} {'rate Hz':>7} {'in ms':>6} {'ctl ms':>6} {'enc ms':>6} {'send ms':>7} "
+    head = (f"{'rovers':>6} {'sign':>4} {'procs':>5} {'rate Hz':>7} {'in ms':>6} {'ctl ms':>6} {'enc ms':>6} {'send ms':>7} "
             f"{'stat ms':>7} {'tick p99':>8} {'lat p50':>7} {'lat p99':>7} {'deliv':>6} {'GCS %':>6} "
             f"{'sims %':>6} {'rtr %':>6}")
     rows = [head, "-" * len(head)]
@@ -255,7 +269,8 @@ def table(results) -> str:
             rows.append(f"{r['rovers']:>6}  FAILED: {r['error']}")
             continue
         m = r["tick_ms_mean"]
-        rows.append(f"{r['rovers']:>6} {r['sim_processes']:>5} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
+        rows.append(f"{r['rovers']:>6} {'on' if r.get('signing') else 'off':>4} {r['sim_processes']:>5} "
+                    f"{r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
                     f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
                     f"{r['tick_ms_p99']['total']:>8.1f} {r['latency_p50_ms']:>7.1f} {r['latency_p99_ms']:>7.1f} "
                     f"{r['setpoints_delivered']:>6.3f} {r['gcs_cpu_percent']:>6.0f} {r['sims_cpu_percent']:>6.0f} "
@@ -278,16 +293,20 @@ def main(argv=None) -> int:
                         "LOCAL_POSITION_NED and SYS_STATUS stay at the config default slow_telemetry_interval_s, 1 s)")
     p.add_argument("--profile", action="store_true", help="run gcs run and the sims under cProfile (DIR/nN/gcs.prof, sim-*.prof; slower)")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
+    p.add_argument("--signing", choices=("off", "on", "both"), default="off",
+                   help="MAVLink 2 signing on every link (GCS [signing] + sims --signing-key-file); both: off then "
+                        "on per size, in the same run")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
     results = []
     with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
         work = a.keep or Path(tmp)
-        for n in sizes:
-            print(f"{n} rovers ...", file=sys.stderr, flush=True)
+        runs = [(n, sg) for n in sizes for sg in {"off": (False,), "on": (True,), "both": (False, True)}[a.signing]]
+        for n, sg in runs:
+            print(f"{n} rovers{' (signed)' if sg else ''} ...", file=sys.stderr, flush=True)
             try:
                 results.append(run_size(n, a.mission_s, a.sim_rate_hz, work, a.bringup_s, a.profile,
-                                        a.telemetry_interval_s, a.sim_nice))
+                                        a.telemetry_interval_s, a.sim_nice, sg))
             except RuntimeError as exc:  # reported in the table and the JSON line, the other sizes still run
                 results.append({"rovers": n, "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
                                 "latency_p99_ms": None, "gcs_cpu_percent": None})
