@@ -139,8 +139,10 @@ class Station:
         self.sysids = [s.sysid for s in fleet.slots]
         #: MAVLink 2 signing shared by every link (None: off); the shell advances its clock
         self.signing = signing
-        self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d), signing=signing)
-                       for d in datagrams]
+        # one stream space per link: rover N of two Zenoh fleets are two rovers; a rover on two links is
+        # heard on both (the duplicate check); all we send shares one timestamp order
+        self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d), signing=signing,
+                                signing_space=i) for i, d in enumerate(datagrams)]
         self.map = live_map
         self.avoidance = None
         if avoid is not None:

@@ -26,7 +26,12 @@ SET_MODE; takes SET_POSITION_TARGET_LOCAL_NED speed/turn-rate setpoints only in
 GUIDED while armed; stops 3 s after the last one; HEARTBEAT at 1 Hz always,
 GLOBAL_POSITION_INT and ATTITUDE at 4 Hz and SYS_STATUS at 1 Hz by default,
 LOCAL_POSITION_NED only when requested with SET_MESSAGE_INTERVAL (511);
-COMMAND_ACK ACCEPTED / DENIED / UNSUPPORTED / FAILED.
+COMMAND_ACK ACCEPTED / DENIED / UNSUPPORTED / FAILED. Acts only on frames for
+its own sysid: on a rover's own link (``via``) a broadcast (target_system 0)
+moves that rover alone. MAVLink 2 signing as ArduPilot once a key is set
+(``signing_key=`` or SETUP_SIGNING): signs what it sends, drops unsigned,
+wrong-key and replayed frames (counted in ``link_counters()``); the shell
+clocks it with ``advance_signing(wall_s)``.
 
 Latency receipts: every speed/turn-rate setpoint that reaches a rover is
 recorded as (sysid, stamp_ms = the setpoint's time_boot_ms, rx_s = now_s) and

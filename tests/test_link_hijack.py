@@ -127,6 +127,10 @@ def test_heartbeat_check_needs_crc_sysid_and_signature():
     assert not has_heartbeat_of(bytes(bad), 4, KEY) and not has_heartbeat_of(b"\xfd" * 40, 4)
     gcs = MavCodec(system_id=255, component_id=190)
     assert has_heartbeat_of(gcs.arm(target_system=4) + rover_hb(4), 4)  # any frame of the datagram
+    from protocols.mavlink import fleet_v20 as _d
+
+    v1 = bytes(_d.MAVLink_heartbeat_message(10, 3, 0, 0, 4, 3).pack(_d.MAVLink(None, 4, 1), force_mavlink1=True))
+    assert v1[0] == 0xFE and has_heartbeat_of(v1, 4) and not has_heartbeat_of(v1, 4, KEY)
 
 
 def test_bridge_passes_down_only_its_vehicles_frames_unchanged():

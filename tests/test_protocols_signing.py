@@ -210,3 +210,15 @@ def test_key_text_and_bad_keys():
 
 def test_fast_types_are_covered():
     assert {t.id for t in FAST_TYPES} == {0, 33, 84}
+
+
+def test_rover_1_of_two_sysid_spaces_is_two_streams_when_the_codecs_say_so():
+    """One Signing shared by two links (a ground station with rover 1 of Zenoh fleet a and rover 1
+    of fleet b): their interleaved timestamps are no replays; the shared space would call them so."""
+    for spaces, dropped in (((0, 1), 0), ((None, None), 1)):
+        sg = Signing(KEY, timestamp=T0)
+        a, b = (MavCodec(system_id=255, component_id=190, datagrams=True, signing=sg, signing_space=s)
+                for s in spaces)
+        a.feed(_good(T0 + 10, sysid=1))
+        b.feed(_good(T0 + 5, sysid=1))
+        assert b.counters.replayed == dropped

@@ -41,6 +41,7 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
         datagrams: bool = False,
         fast_path: bool = True,
         signing: Signing | None = None,
+        signing_space=None,
     ) -> None:
         if _d.MAVLINK_IGNORE_CRC:
             raise RuntimeError("environment variable MAV_IGNORE_CRC is set: pymavlink would skip CRC checks; unset it")
@@ -63,3 +64,5 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
         #: MAVLink 2 signing (``signing.Signing``, may be shared by several codecs): sign what we
         #: send, check what we receive (drops counted by reason); None: no signing
         self.signing = signing
+        #: the codec's own space of incoming signing streams (``Signing.check``); None: the shared one
+        self.signing_space = signing_space

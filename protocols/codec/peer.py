@@ -18,9 +18,18 @@ _HB_EXTRA = bytes((_d.MAVLink_heartbeat_message.crc_extra,))
 
 
 def has_heartbeat_of(data: bytes, sysid: int, key: bytes | None = None) -> bool:
-    """True when the whole frames at the start of ``data`` include a MAVLink 2
-    HEARTBEAT from ``sysid`` with a good CRC and, with ``key``, a good signature."""
+    """True when the whole frames at the start of ``data`` include a HEARTBEAT
+    from ``sysid`` with a good CRC and, with ``key``, a good signature (MAVLink 2
+    only then; without a key a MAVLink 1 HEARTBEAT counts too)."""
     i, n = 0, len(data)
+    while key is None and i + 8 <= n and data[i] == 0xFE:  # MAVLink 1: no signing
+        end = i + 8 + data[i + 1]
+        if end > n:
+            return False
+        if data[i + 5] == 0 and data[i + 3] == sysid and crc16(data[i + 1 : end - 2] + _HB_EXTRA) == int.from_bytes(
+                data[end - 2 : end], "little"):
+            return True
+        i = end
     while i + 12 <= n and data[i] == 0xFD:
         plen, flags = data[i + 1], data[i + 2]
         end = i + 12 + plen

@@ -18,7 +18,7 @@ class Receiver:
     """The receiving side of ``MavCodec`` (a mixin): needs ``self._parser`` (a
     robust-parsing pymavlink ``MAVLink``), ``self._n`` and ``self._ignored_types``
     (Counters), ``self.accept_targets``, ``self.datagrams``, ``self.fast_path`` and
-    ``self.signing`` (a ``signing.Signing`` or None)."""
+    ``self.signing`` (a ``signing.Signing`` or None) with ``self.signing_space``."""
 
     @property
     def counters(self) -> CodecCounters:
@@ -134,7 +134,7 @@ class Receiver:
 
     def _signature_drop(self, frame, src: int, comp: int, mid: int) -> bool:
         """True (counted by reason) when ``self.signing`` refuses the whole frame ``frame``."""
-        reason = self.signing.check(frame, src, comp, mid)
+        reason = self.signing.check(frame, src, comp, mid, self.signing_space)
         if reason is None:
             return False
         n = self._n

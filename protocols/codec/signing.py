@@ -14,8 +14,11 @@ both our signatures and our verdicts against pymavlink.
 
 One :class:`Signing` holds a key, our outgoing timestamp and the last timestamp
 seen per incoming stream ``(link_id, sysid, compid)``. A process shares one
-between its codecs (as ArduPilot shares one between its ports), so a frame
-replayed from one link to another is still a replay.
+between its codecs (as ArduPilot shares one between its ports): all it sends
+is in one timestamp order. A codec may name its own ``space`` of streams (the
+ground station: one per link), so rover 1 of one Zenoh fleet and rover 1 of
+another (each fleet is a sysid space of its own) are two streams, and a rover
+heard on two links is still heard on both (the duplicate-sysid check).
 
 Checking order is the C library's, not pymavlink's: signature first, then the
 timestamp, and only a frame with a good signature moves a stream's timestamp
@@ -115,8 +118,8 @@ class Signing:
         self.require = bool(require)
         self.sign_outgoing = bool(sign_outgoing)
         self.allow_unsigned = frozenset(allow_unsigned)
-        #: (link_id, sysid, compid) -> last accepted timestamp
-        self.streams: dict[tuple[int, int, int], int] = {}
+        #: (space, link_id, sysid, compid) -> last accepted timestamp
+        self.streams: dict[tuple, int] = {}
 
     def advance(self, wall_s: float) -> None:
         """Let our timestamp follow the wall clock (never backwards)."""
@@ -135,10 +138,11 @@ class Signing:
         h.update(block)
         return block + h.digest()[:6]
 
-    def check(self, frame: bytes | bytearray, src: int, comp: int, msgid: int) -> str | None:
+    def check(self, frame: bytes | bytearray, src: int, comp: int, msgid: int, space=None) -> str | None:
         """None when the whole frame ``frame`` (signature block included when
         its incompat_flags say so) is acceptable, else the reason to drop it
-        (one of DROP_REASONS). A good frame moves its stream's timestamp and ours."""
+        (one of DROP_REASONS). A good frame moves its stream's timestamp (in the
+        codec's stream ``space``) and ours."""
         if not frame[2] & IFLAG_SIGNED:
             if self.require and msgid not in self.allow_unsigned:
                 return "unsigned"
@@ -148,7 +152,7 @@ class Signing:
         if not hmac.compare_digest(h.digest()[:6], frame[-6:]):
             return "bad_signature"
         ts = int.from_bytes(frame[-12:-6], "little")
-        stream = (frame[-13], src, comp)
+        stream = (space, frame[-13], src, comp)
         last = self.streams.get(stream)
         if last is None:
             if ts + NEW_STREAM_MAX_AGE < self.timestamp:
