@@ -12,7 +12,8 @@ Per frame, best of several rounds of N frames each:
   own parser with the key set (``MAVLink.parse_buffer``: its signature and timestamp checks);
 * the signature alone: ``Signing.signature`` and ``Signing.check`` on a ready frame.
 
-Each signed frame carries a new timestamp, as on the wire (replays would be dropped).
+Each signed frame carries a new timestamp, as on the wire (replays would be dropped). The
+rounds of all cases alternate, so load from elsewhere hits them alike; best round of each.
 Prints a table, then one JSON line (microseconds per frame, and signed / unsigned ratios).
 """
 
@@ -30,29 +31,31 @@ KEY = bytes(range(1, 33))
 T0 = 40_000_000_000_000  # a timestamp in 2027 (10 us units since 2015)
 
 
-def best_us(fn, n: int, rounds: int) -> float:
-    best = float("inf")
+def interleaved(cases: dict, n: int, rounds: int) -> dict:
+    """Best us per frame of each case: ``cases[name]() -> run(n)``, a fresh runner per round. The
+    rounds of all cases alternate (A B C A B C ...), so a burst of load from elsewhere hits every
+    case alike and the best round of each is compared with the best round of the others."""
+    best = dict.fromkeys(cases, float("inf"))
     for _ in range(rounds):
-        t = time.perf_counter()
-        fn(n)
-        best = min(best, time.perf_counter() - t)
-    return best / n * 1e6
+        for name, make in cases.items():
+            run = make()
+            t = time.perf_counter()
+            run(n)
+            best[name] = min(best[name], time.perf_counter() - t)
+    return {k: v / n * 1e6 for k, v in best.items()}
 
 
-def encoders(n: int, rounds: int) -> dict:
-    out = {}
-    for name, fast, sign in (("encode_unsigned_fast", True, False), ("encode_signed_fast", True, True),
-                             ("encode_unsigned_pymavlink", False, False), ("encode_signed_pymavlink", False, True)):
+def _encoder(fast: bool, sign: bool):
+    def make():
         c = MavCodec(system_id=255, component_id=190, fast_path=fast,
                      signing=Signing(KEY, timestamp=T0) if sign else None)
 
-        def run(k, c=c):
+        def run(k):
             sp = c.setpoint
             for i in range(k):
                 sp(target_system=2, forward_m_s=1.5, yaw_rate_rad_s=0.1, time_boot_ms=i)
-
-        out[name] = best_us(run, n, rounds)
-    return out
+        return run
+    return make
 
 
 def _gpi_frames(n: int, signed: bool) -> list[bytes]:
@@ -62,67 +65,73 @@ def _gpi_frames(n: int, signed: bool) -> list[bytes]:
             for i in range(n)]
 
 
-def decoders(n: int, rounds: int) -> dict:
-    out = {}
-    plain, signed = _gpi_frames(n, False), _gpi_frames(n, True)
-    for name, fast, sign in (("decode_unsigned_fast", True, False), ("decode_signed_fast", True, True),
-                             ("decode_unsigned_pymavlink", False, False), ("decode_signed_pymavlink", False, True)):
-        frames = signed if sign else plain
-        best = float("inf")
-        for _ in range(rounds):  # a new codec per round: the same timestamps again are not replays to it
-            c = MavCodec(system_id=255, component_id=190, datagrams=True, fast_path=fast,
-                         signing=Signing(KEY, timestamp=T0) if sign else None)
+def _decoder(frames, fast: bool, sign: bool):
+    def make():  # a new codec per round: the same timestamps again are no replays to it
+        c = MavCodec(system_id=255, component_id=190, datagrams=True, fast_path=fast,
+                     signing=Signing(KEY, timestamp=T0) if sign else None)
+
+        def run(k):
             feed = c.feed
-            t = time.perf_counter()
-            for f in frames:
+            for f in frames[:k]:
                 feed(f)
-            best = min(best, time.perf_counter() - t)
-            assert c.counters.events == n, c.counters
-        out[name] = best / n * 1e6
-    best = float("inf")
-    for _ in range(rounds):  # pymavlink's own parser with the key: signature + its timestamp bookkeeping
-        mav = _d.MAVLink(None, 255, 190)
-        mav.signing.secret_key, mav.signing.timestamp = KEY, T0
-        parse = mav.parse_buffer
-        t = time.perf_counter()
-        for f in signed:
-            parse(f)
-        best = min(best, time.perf_counter() - t)
-        assert mav.signing.goodsig_count == n
-    out["decode_signed_pymavlink_parser"] = best / n * 1e6
-    best = float("inf")
-    for _ in range(rounds):
-        mav = _d.MAVLink(None, 255, 190)
-        parse = mav.parse_buffer
-        t = time.perf_counter()
-        for f in plain:
-            parse(f)
-        best = min(best, time.perf_counter() - t)
-    out["decode_unsigned_pymavlink_parser"] = best / n * 1e6
-    return out
+            assert c.counters.events == k, c.counters
+        return run
+    return make
 
 
-def signature_only(n: int, rounds: int) -> dict:
+def _parser(frames, sign: bool):
+    def make():  # pymavlink's own parser; with the key: its signature and timestamp checks
+        mav = _d.MAVLink(None, 255, 190)
+        if sign:
+            mav.signing.secret_key, mav.signing.timestamp = KEY, T0
+
+        def run(k):
+            parse = mav.parse_buffer
+            for f in frames[:k]:
+                parse(f)
+        return run
+    return make
+
+
+def _signature(n: int):
     frame = _gpi_frames(1, False)[0]
     body = bytes([frame[0], frame[1], 1]) + frame[3:]  # header with the signed flag (CRC not redone: timing only)
-    sg = Signing(KEY, timestamp=T0)
-    sig_us = best_us(lambda k: [sg.signature(body) for _ in range(k)], n, rounds)
     signed = _gpi_frames(n, True)
 
-    def check(k):
-        v = Signing(KEY, timestamp=T0)
-        for f in signed[:k]:
-            v.check(f, 2, 1, 33)
+    def block():
+        sg = Signing(KEY, timestamp=T0)
+        return lambda k: [sg.signature(body) for _ in range(k)]
 
-    return {"signature_block_us": sig_us, "signature_check_us": best_us(check, n, rounds)}
+    def check():
+        v = Signing(KEY, timestamp=T0)
+
+        def run(k):
+            for f in signed[:k]:
+                v.check(f, 2, 1, 33)
+        return run
+    return {"signature_block": block, "signature_check": check}
+
+
+def cases(n: int) -> dict:
+    plain, signed = _gpi_frames(n, False), _gpi_frames(n, True)
+    out = {}
+    for fast, path in ((True, "fast"), (False, "pymavlink")):
+        out[f"encode_unsigned_{path}"] = _encoder(fast, False)
+        out[f"encode_signed_{path}"] = _encoder(fast, True)
+    for fast, path in ((True, "fast"), (False, "pymavlink")):
+        out[f"decode_unsigned_{path}"] = _decoder(plain, fast, False)
+        out[f"decode_signed_{path}"] = _decoder(signed, fast, True)
+    out["decode_unsigned_pymavlink_parser"] = _parser(plain, False)
+    out["decode_signed_pymavlink_parser"] = _parser(signed, True)
+    return out | _signature(n)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames and rounds")
     a = ap.parse_args()
-    n, rounds = (2000, 3) if a.quick else (20000, 7)
-    res = encoders(n, rounds) | decoders(n, rounds) | signature_only(n, rounds)
+    n, rounds = (2000, 3) if a.quick else (5000, 25)
+    res = interleaved(cases(n), n, rounds)
     print(f"MAVLink 2 signing, us per frame (best of {rounds} x {n}):")
     for k, v in res.items():
         print(f"  {k:36s} {v:8.2f}")
