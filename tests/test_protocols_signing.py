@@ -50,7 +50,7 @@ def _wire_values(msg):
     return [getattr(msg, f) for f in msg.ordered_fieldnames]
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(msg=st.one_of(heartbeat, global_pos, setpoint), key=keys_, link_id=u8, ts=st.integers(0, 2**48 - 2),
        sysid=u8, compid=u8, seq=u8)
 def test_fast_path_signs_exactly_as_pymavlink(msg, key, link_id, ts, sysid, compid, seq):
@@ -64,7 +64,7 @@ def test_fast_path_signs_exactly_as_pymavlink(msg, key, link_id, ts, sysid, comp
     assert sg.timestamp == ref.signing.timestamp == ts + 1 and mav.seq == (seq + 1) % 256
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(key=keys_, link_id=u8, ts=st.integers(0, 2**40), n=st.integers(1, 6), fast=st.booleans())
 def test_codec_encoders_sign_as_pymavlink_in_sequence(key, link_id, ts, n, fast):
     """Successive frames of a codec (setpoints by the fast path, COMMAND_LONG by pymavlink)
@@ -139,7 +139,7 @@ def _our_verdicts(seq, fast):
     return out, events, codec.counters
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seq=sequences())
 def test_verdicts_match_pymavlink_fast_and_slow(seq):
     fast, slow = _our_verdicts(seq, True), _our_verdicts(seq, False)

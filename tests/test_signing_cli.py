@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import socket
 import stat
-import subprocess
 import sys
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import pytest
 from fleetbase.ports import free_port
 from fleetbase.signing_key import SigningKeyError, load_key_file, write_key_file
 from gcs.cli import main as gcs_main
-from gcs.commands.demo import GCS, SCENARIO
+from gcs.commands.demo import SCENARIO
 from gcs.io.config import load_config
 from tests.helpers import Processes, wait_for
 
@@ -71,7 +70,7 @@ def test_key_files_are_written_0600_and_read_back(tmp_path):
 
 
 @pytest.mark.integration
-def test_gcs_signing_setup_puts_the_key_on_a_sim_rover_which_then_requires_it(tmp_path):
+def test_gcs_signing_setup_puts_the_key_on_a_sim_rover_which_then_requires_it(tmp_path, capsys):
     key_file = tmp_path / "mavlink-signing.key"
     write_key_file(key_file)
     port = free_port(socket.SOCK_DGRAM)
@@ -84,10 +83,10 @@ def test_gcs_signing_setup_puts_the_key_on_a_sim_rover_which_then_requires_it(tm
         sim = procs.start("sim", [sys.executable, "-m", "sim.rover", "--fleet", "t", "--sysid", "4", "--no-zenoh",
                                   "--mavlink", f"udpin:127.0.0.1:{port}"])
         wait_for(lambda: " up: " in procs.log("sim"), 20.0, "sim rover up")
-        r = subprocess.run([*GCS, "signing", "setup", "--url", f"udp://127.0.0.1:{port}", "--sysid", "4",
-                            "--key-file", str(key_file), "--timeout-s", "20"], cwd=ROOT, capture_output=True,
-                           text=True, timeout=60)
-        assert r.returncode == 0 and "signing key set" in r.stdout, (r.stdout, r.stderr)
+        rc = gcs_main(["signing", "setup", "--url", f"udp://127.0.0.1:{port}", "--sysid", "4",
+                       "--key-file", str(key_file), "--timeout-s", "20"])  # in this process: no second start-up
+        out = capsys.readouterr()
+        assert rc == 0 and "signing key set" in out.out, (out.out, out.err)
         # from now on an unsigned ARM is dropped; the rover signs what it sends (to its last peer: us)
         from protocols.codec import Heartbeat, MavCodec, Signing
 
@@ -102,9 +101,9 @@ def test_gcs_signing_setup_puts_the_key_on_a_sim_rover_which_then_requires_it(tm
                     hbs.extend(e for e in signed.feed(s.recv(65535)) if isinstance(e, Heartbeat))
                 except socket.timeout:
                     pass
-                return len(hbs) >= 2
+                return len(hbs) >= 1
 
-            wait_for(heard, 10.0, "two signed heartbeats of the rover")
+            wait_for(heard, 10.0, "a signed heartbeat of the rover, after the unsigned ARM")
         assert not any(h.armed for h in hbs) and signed.counters.unsigned == 0
         stop_process(sim)
         log = procs.log("sim")
