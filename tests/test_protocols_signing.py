@@ -182,6 +182,16 @@ def test_a_forged_frame_never_silences_a_stream_unlike_pymavlink():
     assert [m.get_type() for m in mav.parse_buffer(real)] == ["BAD_DATA"]
 
 
+@pytest.mark.parametrize("seq", [0, 1])
+def test_a_mavlink_1_frame_is_unsigned_whatever_its_sequence_byte(seq):
+    mav = _d.MAVLink(None, 2, 1)
+    mav.seq = seq  # byte 2 of a MAVLink 1 frame: not incompat_flags
+    v1 = bytes(_d.MAVLink_heartbeat_message(10, 3, 0, 0, 4, 3).pack(mav, force_mavlink1=True))
+    codec = MavCodec(system_id=255, component_id=190, datagrams=True, signing=Signing(KEY, timestamp=T0))
+    assert codec.feed(v1) == [] and codec.counters.unsigned == 1
+    assert _pymavlink_verdicts([v1]) == [False]
+
+
 def test_unsigned_frames_pass_when_not_required_but_bad_signatures_never():
     codec = MavCodec(system_id=255, component_id=190, datagrams=True, signing=Signing(KEY, require=False))
     unsigned = bytes(_d.MAVLink_heartbeat_message(10, 3, 0, 0, 4, 3).pack(_d.MAVLink(None, 2, 1)))
@@ -222,3 +232,22 @@ def test_rover_1_of_two_sysid_spaces_is_two_streams_when_the_codecs_say_so():
         a.feed(_good(T0 + 10, sysid=1))
         b.feed(_good(T0 + 5, sysid=1))
         assert b.counters.replayed == dropped
+
+
+def test_a_restarted_sender_is_not_a_replay_because_timestamps_follow_the_wall_clock():
+    """A GCS that restarts half a second later: its timestamps start at the wall clock, above all it
+    sent before (100 frames in the first run), so the rover takes them. A counter from 0 would not."""
+    rover = MavCodec(system_id=2, component_id=1, datagrams=True, signing=Signing(KEY))
+    rover.signing.advance(WALL := 1_765_000_000.0)
+
+    def gcs(start_wall_s):
+        sg = Signing(KEY)
+        if start_wall_s is not None:
+            sg.advance(start_wall_s)
+        return MavCodec(system_id=255, component_id=190, signing=sg)
+
+    first = gcs(WALL)
+    for k in range(100):
+        assert len(rover.feed(first.arm(target_system=2))) == 1
+    assert len(rover.feed(gcs(WALL + 0.5).arm(target_system=2))) == 1
+    assert rover.feed(gcs(None).arm(target_system=2)) == [] and rover.counters.replayed == 1

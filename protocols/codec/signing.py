@@ -143,7 +143,7 @@ class Signing:
         its incompat_flags say so) is acceptable, else the reason to drop it
         (one of DROP_REASONS). A good frame moves its stream's timestamp (in the
         codec's stream ``space``) and ours."""
-        if not frame[2] & IFLAG_SIGNED:
+        if frame[0] != 0xFD or not frame[2] & IFLAG_SIGNED:  # MAVLink 1 (0xFE) is never signed
             if self.require and msgid not in self.allow_unsigned:
                 return "unsigned"
             return None
