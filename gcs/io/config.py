@@ -105,7 +105,8 @@ class SigningSettings:
     key_file: Path                   # 64 hex digits on one line (`gcs secrets init DIR`: DIR/mavlink-signing.key)
     require: bool = True             # false: unsigned frames from rovers are accepted too (migration only)
     link_id: int = setting(0, ge=0, le=255)         # our link id in the signature block
-    key: bytes | None = setting(None, in_file=False)  # the key read from key_file when the config is loaded
+    #: the key read from key_file when the config is loaded (never in a repr: configs get logged)
+    key: bytes | None = field(default=None, repr=False, compare=False, metadata={"in_file": False})
 
 
 @dataclass(frozen=True)
