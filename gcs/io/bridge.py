@@ -72,7 +72,7 @@ def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
         session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop)
         pub = session.declare_publisher(keys.mavlink_up(cfg.fleet, cfg.sysid),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
-        link = open_link(cfg.mavlink)
+        link = open_link(cfg.mavlink, expect_sysid=cfg.sysid)  # udpin: locked to the vehicle's HEARTBEAT
         splitter = FrameSplitter(stream=not cfg.mavlink.datagrams)
 
         def up(data: bytes, _rx: float) -> None:  # on the link's reader thread only
