@@ -10,7 +10,9 @@ Per frame, best of several rounds of N frames each:
 * decode the per-tick GLOBAL_POSITION_INT, one frame per datagram, with ``MavCodec.feed``:
   unsigned and signed (signature, replay check), fast path and pymavlink path, and pymavlink's
   own parser with the key set (``MAVLink.parse_buffer``: its signature and timestamp checks);
-* the signature alone: ``Signing.signature`` and ``Signing.check`` on a ready frame.
+* the signature alone: ``Signing.signature`` and ``Signing.check`` on a ready frame;
+* one tick's positions at the ground station: 1000 rovers, one frame each into its own codec
+  (``fleet_tick_1000_*``, per frame; x 1000 = ms per tick).
 
 Each signed frame carries a new timestamp, as on the wire (replays would be dropped). The
 rounds of all cases alternate, so load from elsewhere hits them alike; best round of each.
@@ -112,6 +114,33 @@ def _signature(n: int):
     return {"signature_block": block, "signature_check": check}
 
 
+def _fleet(n_rovers: int, sign: bool):
+    """One tick's positions at the ground station: a GLOBAL_POSITION_INT from each of ``n_rovers``
+    rovers (sysids 1..250 in four Zenoh fleets), each into its own link's codec, one Signing shared
+    by all (per-link stream spaces), as gcs.station sets them up. Per frame, like the others."""
+    rovers = [MavCodec(system_id=1 + i % 250, component_id=1, signing=Signing(KEY, timestamp=T0) if sign else None)
+              for i in range(n_rovers)]
+    frames = [[r.global_position_int(time_boot_ms=t, lat_deg=47.0, lon_deg=8.0, alt_m=400.0, relative_alt_m=0.0,
+                                     vn_m_s=1.0, ve_m_s=0.5, vd_m_s=0.0, heading_rad=1.0) for r in rovers]
+              for t in range(60)]
+    state = {"round": 0}
+
+    def make():
+        t = state["round"] % len(frames)
+        state["round"] += 1
+        if t == 0:
+            sg = Signing(KEY, timestamp=T0) if sign else None
+            state["codecs"] = [MavCodec(system_id=255, component_id=190, datagrams=True, signing=sg, signing_space=i)
+                               for i in range(n_rovers)]
+        codecs, tick = state["codecs"], frames[t]
+
+        def run(k):
+            for c, f in zip(codecs[:k], tick[:k]):
+                c.feed(f)
+        return run
+    return make
+
+
 def cases(n: int) -> dict:
     plain, signed = _gpi_frames(n, False), _gpi_frames(n, True)
     out = {}
@@ -132,6 +161,8 @@ def main() -> None:
     a = ap.parse_args()
     n, rounds = (2000, 3) if a.quick else (5000, 25)
     res = interleaved(cases(n), n, rounds)
+    res |= interleaved({"fleet_tick_1000_unsigned": _fleet(1000, False), "fleet_tick_1000_signed": _fleet(1000, True)},
+                       1000, 2 * rounds)
     print(f"MAVLink 2 signing, us per frame (best of {rounds} x {n}):")
     for k, v in res.items():
         print(f"  {k:36s} {v:8.2f}")
@@ -139,9 +170,11 @@ def main() -> None:
     res["decode_signed_over_unsigned_fast"] = res["decode_signed_fast"] / res["decode_unsigned_fast"]
     res["decode_signed_pymavlink_parser_over_fast"] = res["decode_signed_pymavlink_parser"] / res["decode_signed_fast"]
     res["encode_signed_pymavlink_over_fast"] = res["encode_signed_pymavlink"] / res["encode_signed_fast"]
+    res["fleet_tick_1000_signed_extra_ms"] = (res["fleet_tick_1000_signed"] - res["fleet_tick_1000_unsigned"]) * 1000 / 1000
     print(f"  signed / unsigned, fast path: encode x{res['encode_signed_over_unsigned_fast']:.2f}, "
           f"decode x{res['decode_signed_over_unsigned_fast']:.2f}; pymavlink's parser (signed) is "
-          f"x{res['decode_signed_pymavlink_parser_over_fast']:.1f} our signed fast decode")
+          f"x{res['decode_signed_pymavlink_parser_over_fast']:.1f} our signed fast decode; 1000 rovers' positions "
+          f"per tick: {res['fleet_tick_1000_unsigned']:.2f} ms unsigned, {res['fleet_tick_1000_signed']:.2f} ms signed")
     print(json.dumps({"bench": "mavlink_signing", "frames": n, "rounds": rounds}
                      | {k: round(v, 3) for k, v in res.items()}))
 
