@@ -4,7 +4,7 @@
     python bench/fleet_scale.py                      # sizes 10,100,500,1000, 15 s of mission each
     python bench/fleet_scale.py --sizes 1000 --mission-s 20
     python bench/fleet_scale.py --sizes 200 --compare     # insecure vs secure, same run, per size
-    python bench/fleet_scale.py --sizes 1000 --secure     # TLS + mTLS + usrpwd + router ACL only
+    python bench/fleet_scale.py --sizes 1000 --secure     # TLS + mTLS + usrpwd + router ACL + signing
 
 Per size, as separate process groups: a Zenoh router (python -m gcs.io.router),
 ceil(N / 250) sim processes (python -m sim.rover, one Zenoh fleet each: a
@@ -22,8 +22,7 @@ comes from /proc/<pid>/stat over the same window.
 ``--secure``: throwaway secrets (gcs.io.secrets.init_secrets: one rover host
 credential per sim process, one Zenoh fleet each), the router with TLS, mutual
 TLS, user/password and its access control, every process with its role's
-credentials; MAVLink signing as well when the signing key file exists and the
-code supports it (``sim.rover --help`` lists --signing-key). ``--compare`` runs
+credentials; and MAVLink 2 signing on every link with the secrets' key. ``--compare`` runs
 every size insecure then secure and adds the secure/insecure ratios.
 
 Prints a table and, last, one JSON line {"results": [...]}. Every process it
@@ -123,7 +122,8 @@ def fleets(n: int) -> list[tuple[str, int]]:
 def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path, telemetry_s: float = 0.1,
              secrets: Path | None = None) -> str:
     scheme, security = ("tcp", "[security]\ninsecure = true\n") if secrets is None else \
-        ("tls", f'[security]\nsecrets_dir = "{secrets}"\nrole = "gcs"\n')
+        ("tls", f'[security]\nsecrets_dir = "{secrets}"\nrole = "gcs"\n'
+                f'[signing]\nkey_file = "{signing_key(secrets)}"\n')
     parts = [f"""[fleet]
 name = "bench"
 scenario = "{scenario}"
@@ -188,13 +188,15 @@ def make_secrets(d: Path, n: int) -> Path:
     return d / "secrets"
 
 
+def signing_key(secrets: Path | None) -> Path | None:
+    """The fleet's MAVLink signing key (made by init_secrets) in a secure run, else None."""
+    return None if secrets is None else secrets / "mavlink-signing.key"
+
+
 def signing_args(secrets: Path | None) -> list[str]:
-    """--signing-key FILE for sims and gcs when the key exists and this checkout's sim.rover takes it."""
-    key = None if secrets is None else secrets / "mavlink-signing.key"
-    if key is None or not key.exists():
-        return []
-    helptext = subprocess.run([sys.executable, "-m", "sim.rover", "--help"], capture_output=True, text=True).stdout
-    return ["--signing-key", str(key)] if "--signing-key" in helptext else []
+    """--signing-key-file FILE for the sims of a secure run (the GCS gets [signing] key_file)."""
+    key = signing_key(secrets)
+    return [] if key is None else ["--signing-key-file", str(key)]
 
 
 def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float,
@@ -328,7 +330,7 @@ def main(argv=None) -> int:
                         "LOCAL_POSITION_NED and SYS_STATUS stay at the config default slow_telemetry_interval_s, 1 s)")
     p.add_argument("--profile", action="store_true", help="run gcs run and the sims under cProfile (DIR/nN/gcs.prof, sim-*.prof; slower)")
     p.add_argument("--secure", action="store_true",
-                   help="TLS + mTLS + user/password + router ACL (and MAVLink signing where supported)")
+                   help="TLS + mTLS + user/password + router ACL + MAVLink signing")
     p.add_argument("--compare", action="store_true", help="each size insecure, then secure; prints the ratios")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)

@@ -26,6 +26,7 @@ COMMANDS = (
     "gcs.commands.router",
     "gcs.commands.bridge",
     "gcs.commands.secrets",
+    "gcs.commands.signing",
 )
 
 

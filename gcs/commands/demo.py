@@ -169,7 +169,11 @@ def run_command(args) -> int:
     fleet, port, sysids = "demo", free_port(), [1, 2, 3]
     sec = DemoSecurity.init(out, fleet, sysids, getattr(args, "insecure", False))
     cfg_path = out / "fleet.toml"
-    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve(), sec))
+    # the fleet's MAVLink signing key, made with the throwaway secrets (none when --insecure)
+    key_file = None if sec.secrets is None else sec.secrets / "mavlink-signing.key"
+    signing = "" if key_file is None else f'\n[signing]\nkey_file = "{key_file}"\n'
+    cfg_path.write_text(fleet_config(fleet, port, sysids, sc.names, args.time_factor, duration, out.resolve(), sec)
+                        + signing)
     print(f"fleet-gcs demo: {sc.name} scenario over the wire, {duration:.0f} s at x{args.time_factor:g} "
           f"(~{duration / args.time_factor + 5:.0f} s): Zenoh router on {sec.scheme}/127.0.0.1:{port} "
           f"({'INSECURE' if sec.secrets is None else 'TLS + auth + ACL, credentials in ' + str(sec.secrets)}), rovers "
@@ -179,7 +183,9 @@ def run_command(args) -> int:
         router = start(stack, [*GCS, "router", "--listen", f"{sec.scheme}/127.0.0.1:{port}", *sec.args("router"),
                                "--log-level", "WARNING"], out / "router.log", stdout=subprocess.PIPE, text=True)
         wait_ready(router, 15.0)
-        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor, sec), out / "rovers.log")
+        signing_args = [] if key_file is None else ["--signing-key-file", str(key_file)]
+        rovers = start(stack, rover_command(fleet, port, sc, sysids, args.time_factor, sec) + signing_args,
+                       out / "rovers.log")
         gcs = start(stack, [*GCS, "run", "--config", str(cfg_path), "--out", str(out)],
                     out / "gcs.log", stdout=subprocess.PIPE, text=True)
         try:

@@ -13,6 +13,7 @@
               gcs/io/mapservice.py; MapSettings). Without [map] no map is built.
     [telemetry] optional: plausibility checks of positions and sensor reports
               (gcs.fleet.plausibility; TelemetrySettings)
+    [signing] optional: MAVLink 2 signing with every rover: key_file, require (SigningSettings)
     [mission] optional: kind = "formation" (default: the scenario's path in formation) or
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
               MissionSettings)
@@ -99,6 +100,19 @@ class MapSettings:
     def __post_init__(self) -> None:
         if self.area_size is not None:
             GridSpec(self.area_size, self.cell_size, self.origin_x, self.origin_y)
+
+
+@dataclass(frozen=True)
+class SigningSettings:
+    """The [signing] section: MAVLink 2 signing (protocols.codec.signing) on every rover link.
+    The GCS signs every frame it sends; with ``require`` it accepts from the rovers only frames
+    signed with the key (unsigned, wrong-key, replayed: dropped, counted per link in the status)."""
+
+    key_file: Path                   # 64 hex digits on one line (`gcs secrets init DIR`: DIR/mavlink-signing.key)
+    require: bool = True             # false: unsigned frames from rovers are accepted too (migration only)
+    link_id: int = setting(0, ge=0, le=255)         # our link id in the signature block
+    #: the key read from key_file when the config is loaded (never in a repr: configs get logged)
+    key: bytes | None = field(default=None, repr=False, compare=False, metadata={"in_file": False})
 
 
 @dataclass(frozen=True)
@@ -213,6 +227,7 @@ class RunFile:
     mission: MissionSettings = field(default_factory=MissionSettings)
     security: SecuritySettings = field(default_factory=SecuritySettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
+    signing: SigningSettings | None = None
 
 
 @dataclass(frozen=True)
@@ -250,6 +265,7 @@ class RunConfig:
     rejoin_speed_max_m_s: float | None = None
     on_leader_loss: str = "hold"
     audit_log: Path | None = None
+    signing: SigningSettings | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -283,9 +299,20 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
     values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, security=f.security,
-                   telemetry=f.telemetry)
+                   telemetry=f.telemetry, signing=_signing(f, src))
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
+
+
+def _signing(f: RunFile, src: str) -> SigningSettings | None:
+    """[signing] with its key read (a missing or malformed key file: one line naming it)."""
+    from dataclasses import replace
+
+    from fleetbase.signing_key import load_key_file
+
+    if f.signing is None:
+        return None
+    return replace(f.signing, key=load_key_file(f.signing.key_file, f"{src}: key 'signing.key_file'"))
 
 
 def _rovers(f: RunFile, src: str) -> tuple[RoverEntry, ...]:

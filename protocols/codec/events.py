@@ -130,6 +130,19 @@ class SetMode:
 
 
 @dataclass(frozen=True, slots=True)
+class SetupSigning:
+    """SETUP_SIGNING (256): a new signing key for the target system (all zero with
+    initial_timestamp 0: signing off). ArduPilot takes it on a link it trusts."""
+
+    sysid: int
+    compid: int
+    target_system: int
+    target_component: int
+    secret_key: bytes
+    initial_timestamp: int
+
+
+@dataclass(frozen=True, slots=True)
 class PositionTargetLocalNed:
     """SET_POSITION_TARGET_LOCAL_NED as received (already checked: every field
     the type_mask uses is finite and within the profile's sanity bounds).
@@ -260,6 +273,7 @@ Event = Union[
     PositionTargetLocalNed,
     MineDetectorScan,
     ObstacleDistance,
+    SetupSigning,
 ]
 EVENT_TYPES = Event.__args__  # type: ignore[attr-defined]
 
@@ -279,11 +293,16 @@ class CodecCounters:
     invalid_value: int = 0
     ignored: int = 0
     invalid_beams: int = 0
+    unsigned: int = 0          # signing (protocols.codec.signing): no signature where one is required
+    bad_signature: int = 0     # not signed with our key
+    replayed: int = 0          # timestamp not above its stream's last
+    old_timestamp: int = 0     # a new stream more than a minute behind our clock
 
     @property
     def dropped(self) -> int:
         """Frames dropped for any reason other than 'valid but not in profile'."""
-        return self.bad_crc + self.bad_frame + self.truncated + self.unknown_id + self.other_target + self.invalid_value
+        return (self.bad_crc + self.bad_frame + self.truncated + self.unknown_id + self.other_target
+                + self.invalid_value + self.unsigned + self.bad_signature + self.replayed + self.old_timestamp)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
