@@ -9,6 +9,7 @@ import pytest
 
 from gcs.fleet.bringup import Phase
 from gcs.fleet.core import fleet_from_scenario
+from gcs.fleet.plausibility import PlausibilityParams
 from gcs.station import Station
 from protocols import profile as P
 from protocols.codec import MavCodec, Signing
@@ -29,7 +30,10 @@ class SignedPair(StationPair):
         self.rovers = RoverFleet(r.sysids.tolist(), list(zip(r.x, r.y, r.theta)), now_s=0.0, frame=FRAME,
                                  limits=r.limits, signing_key=key)
         self.signing = None if key is None else Signing(key)
-        self.station = Station(fleet_from_scenario(SC, self.slots, frame=FRAME, params=self.params),
+        # the position gate off: these tests are about what signing alone stops (an implausible
+        # fake is also stopped by the gate: tests/test_plausibility.py)
+        self.station = Station(fleet_from_scenario(SC, self.slots, frame=FRAME, params=self.params,
+                                                   plausibility=PlausibilityParams(enabled=False)),
                                [True] * len(self.slots), signing=self.signing)
         self.fleet = self.station.fleet
         self.clock()
