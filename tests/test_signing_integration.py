@@ -2,7 +2,9 @@
 `gcs run`, with signing (one key for the GCS and the rovers) and without. A second Zenoh client
 in this test process is the attacker. Signed: every attack frame is dropped by the rovers and
 counted by reason, nothing moves. Unsigned: the same frames take the rovers over (the test can
-fail). In both: a broadcast HOLD on rover 3's key moves rover 3 alone."""
+fail). In both: a broadcast HOLD on rover 3's key moves rover 3 alone. Zenoh runs insecure here
+(no TLS or ACL), the case signing is for: an attacker who got past the Zenoh layer
+(tests/test_security_zenoh.py shows the ACL stopping the same publishers)."""
 
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from gcs.scenario import load_scenario
 from protocols import keys
 from protocols import profile as P
 from protocols.codec import MavCodec, Signing
-from tests.helpers import Processes, wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, Processes, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 SC = load_scenario(SCENARIO)
@@ -54,7 +56,7 @@ class Wire:
         signing = ["--signing-key-file", str(key_file)] if self.signed else []
         cmd = [sys.executable, "-m", "sim.rover", "--fleet", "t", "--zenoh-mode", "client", "--zenoh-connect", ep,
                "--time-factor", str(FACTOR), "--rate-hz", "40", "--home-lat", str(HOME[0]),
-               "--home-lon", str(HOME[1]), "--receipts", str(self.tmp / "receipts.csv"), *signing]
+               "--home-lon", str(HOME[1]), "--receipts", str(self.tmp / "receipts.csv"), *signing, *INSECURE]
         for s, r in zip((1, 2, 3), SC.robots):
             x, y, th = r.start
             cmd += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
@@ -64,7 +66,7 @@ class Wire:
         cfg = self.tmp / "fleet.toml"
         cfg.write_text(f'[fleet]\nname = "t"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
                        f'status_rate_hz = 8.0\n[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-                       f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{sign}{rovers}')
+                       f'[zenoh]\nmode = "client"\nconnect = ["{ep}"]\n{sign}{INSECURE_TOML}{rovers}')
         self.gcs = self.procs.start("gcs", [*GCS, "run", "--config", str(cfg)])
         from fleetbase.zenoh_session import open_zenoh
 
