@@ -176,7 +176,7 @@ def run_command(args) -> int:
                         + signing)
     print(f"fleet-gcs demo: {sc.name} scenario over the wire, {duration:.0f} s at x{args.time_factor:g} "
           f"(~{duration / args.time_factor + 5:.0f} s): Zenoh router on {sec.scheme}/127.0.0.1:{port} "
-          f"({'INSECURE' if sec.secrets is None else 'TLS + auth + ACL, credentials in ' + str(sec.secrets)}), rovers "
+          f"({'INSECURE' if sec.secrets is None else 'TLS + auth + ACL + MAVLink signing, credentials in ' + str(sec.secrets)}), rovers "
           f"{sysids} in one sim process, ground station `gcs run --config {cfg_path}`")
     t_wall = time.monotonic()
     with ExitStack() as stack:

@@ -225,6 +225,11 @@ class _Shell:
             from .mapservice import MapService
             self.mapsvc = MapService(cfg, self.sc, self.fleet)
         self.station = build_station(cfg, self.fleet, entries, self.mapsvc)
+        log.info("security: Zenoh %s; MAVLink signing %s", "none" if cfg.zenoh is None else
+                 "INSECURE (plain tcp, no auth, no ACL)" if cfg.security.insecure else
+                 f"TLS + mTLS + user/password as role {cfg.security.role!r}",
+                 "off" if cfg.signing is None else
+                 "on (" + ("unsigned frames dropped" if cfg.signing.require else "unsigned frames accepted") + ")")
         if self.session is not None:  # operator commands on fleet/<name>/cmd (gcs.io.operator)
             from .operator import OperatorCommands, audit_path
             self.operator = OperatorCommands(self.session, cfg.fleet, audit_path(cfg))
