@@ -303,8 +303,22 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         faults=faults,
         seed=a.seed,
         receipts=a.receipts,
-        signing_key=None if a.signing_key_file is None else load_key_file(a.signing_key_file, "--signing-key-file"),
+        signing_key=_signing_key(a),
     )
+
+
+def _signing_key(a) -> bytes | None:
+    """--signing-key-file, else the key of --secrets DIR (DIR/mavlink-signing.key) when it has one
+    and --insecure is not given: the credentials that secure Zenoh secure MAVLink too."""
+    if a.signing_key_file is not None:
+        return load_key_file(a.signing_key_file, "--signing-key-file")
+    if a.secrets and not a.insecure:
+        from fleetbase.signing_key import DEFAULT_NAME
+
+        path = Path(a.secrets) / DEFAULT_NAME
+        if path.exists():
+            return load_key_file(path, "the signing key of --secrets")
+    return None
 
 
 _SENSOR_FLAGS = ("fan_fov_deg", "fan_beams", "fan_range", "fan_noise_std", "fan_outlier_prob", "no_fan",
@@ -410,10 +424,11 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
         if cfg.mavlink is not None:
             udp = UdpLink(cfg.mavlink)  # one socket for all rovers; its reader thread feeds the inbox
             udp.start(lambda data, rx: inbox.put((None, data, rx)))
-        log.info("%d rover(s) sysid %s fleet %r up: zenoh %s connect=%s listen=%s; udp %s%s; %.0f Hz x%.2f",
-                 len(cfg.sysids), _ids(cfg.sysids), cfg.fleet, cfg.zenoh_mode or "off", list(cfg.zenoh_connect),
-                 list(cfg.zenoh_listen), cfg.mavlink if udp else "off",
-                 f" (local port {udp.local_port})" if udp else "", cfg.rate_hz, cfg.time_factor)
+        log.info("%d rover(s) sysid %s fleet %r up: zenoh %s connect=%s listen=%s; udp %s%s; %.0f Hz x%.2f; "
+                 "MAVLink signing %s", len(cfg.sysids), _ids(cfg.sysids), cfg.fleet, cfg.zenoh_mode or "off",
+                 list(cfg.zenoh_connect), list(cfg.zenoh_listen), cfg.mavlink if udp else "off",
+                 f" (local port {udp.local_port})" if udp else "", cfg.rate_hz, cfg.time_factor,
+                 "off" if cfg.signing_key is None else "on (unsigned frames dropped)")
 
         def send(out) -> None:
             if not out:

@@ -55,6 +55,21 @@ def _security_overrides(cfg, args):
     return replace(cfg, security=sec)
 
 
+def _secrets_signing(cfg):
+    """Without a [signing] table, a secrets directory's MAVLink key (DIR/mavlink-signing.key, made by
+    `gcs secrets init`) turns signing on: the credentials that secure Zenoh secure MAVLink too."""
+    sec = cfg.security
+    if cfg.signing is not None or sec.insecure or sec.secrets_dir is None:
+        return cfg
+    from fleetbase.signing_key import DEFAULT_NAME, load_key_file
+    from gcs.io.config import SigningSettings
+
+    path = Path(sec.secrets_dir) / DEFAULT_NAME
+    if not path.exists():
+        return cfg
+    return replace(cfg, signing=SigningSettings(key_file=path, key=load_key_file(path, "the secrets' signing key")))
+
+
 def load(args):
     from gcs.cli import UsageError
     from gcs.io.config import ConfigError, load_config
@@ -72,7 +87,7 @@ def load(args):
         if cfg.map is None:
             raise UsageError(f"--fresh-map: {args.config} has no [map] section")
         cfg = replace(cfg, map=replace(cfg.map, fresh=True))
-    cfg = _security_overrides(cfg, args)
+    cfg = _secrets_signing(_security_overrides(cfg, args))
     if cfg.zenoh is not None:
         from gcs.io.config import zenoh_security
 
