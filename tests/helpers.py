@@ -5,6 +5,7 @@ deadline (never a fixed sleep for an outcome). Free loopback ports come from
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 #: the one place the tests that are not about security turn the Zenoh security off (loudly):
 #: append INSECURE to a process's command line, INSECURE_TOML to a `gcs run` config
@@ -69,3 +70,60 @@ class Processes:
         line = p.stdout.readline()
         assert "ready" in line, f"router on {endpoint}: {line!r}, {self.log('router')}"
         return p
+
+
+# ------------------------------------------------------------ listening sockets (/proc)
+
+def listening_sockets(pids: set[int]) -> list[tuple[int, str, str]]:
+    """(pid, proto, local address) of every listening TCP and every bound UDP socket of ``pids``."""
+    inode_pid = {}
+    for pid in pids:
+        fd_dir = Path(f"/proc/{pid}/fd")
+        try:
+            for fd in fd_dir.iterdir():
+                target = fd.readlink().as_posix() if fd.is_symlink() else ""
+                if target.startswith("socket:["):
+                    inode_pid[target[8:-1]] = pid
+        except (FileNotFoundError, PermissionError):
+            continue
+    out = []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        for line in Path(f"/proc/net/{proto}").read_text().splitlines()[1:]:
+            f = line.split()
+            local, state, inode = f[1], f[3], f[9]
+            if inode in inode_pid and (proto.startswith("udp") or state == "0A"):
+                out.append((inode_pid[inode], proto, _socket_addr(local)))
+    return out
+
+
+def _socket_addr(hex_addr: str) -> str:
+    import ipaddress
+
+    host, port = hex_addr.split(":")
+    raw = bytes.fromhex(host)
+    if len(raw) == 4:
+        ip = ipaddress.IPv4Address(raw[::-1])
+    else:  # /proc stores IPv6 as four little-endian 32-bit words
+        ip = ipaddress.IPv6Address(b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+        ip = ip.ipv4_mapped or ip
+    return f"{ip}:{int(port, 16)}"
+
+
+def process_tree(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [root]
+    while todo:
+        p = todo.pop()
+        out.add(p)
+        todo += children.get(p, [])
+    return out
+
+
+def not_loopback(socks) -> list:
+    return [s for s in socks if not (s[2].startswith("127.") or s[2].startswith("::1:"))]

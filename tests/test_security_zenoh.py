@@ -28,7 +28,7 @@ from fleetbase.zenoh_session import open_zenoh
 from gcs.commands.demo import GAINS, GCS, HOME, SCENARIO
 from protocols import keys
 from protocols.codec import GlobalPosition, Heartbeat, MavCodec
-from tests.helpers import INSECURE, SECURE_FLEET, Processes, secure_args, wait_for
+from tests.helpers import INSECURE, SECURE_FLEET, Processes, secure_args, wait_for, listening_sockets, not_loopback, process_tree
 
 pytestmark = pytest.mark.integration
 
@@ -221,67 +221,12 @@ def test_no_session_without_the_fleets_credentials(secure_fleet, how, tmp_path):
         wait_for(lambda: seen[how] in secure_fleet.procs.log("router")[before:], 10, f"the router logging {seen[how]!r}")
 
 
-def _listening(pids: set[int]) -> list[tuple[int, str, str]]:
-    """(pid, proto, local address) of every listening TCP and every bound UDP socket of ``pids``."""
-    inode_pid = {}
-    for pid in pids:
-        fd_dir = Path(f"/proc/{pid}/fd")
-        try:
-            for fd in fd_dir.iterdir():
-                target = fd.readlink().as_posix() if fd.is_symlink() else ""
-                if target.startswith("socket:["):
-                    inode_pid[target[8:-1]] = pid
-        except (FileNotFoundError, PermissionError):
-            continue
-    out = []
-    for proto in ("tcp", "tcp6", "udp", "udp6"):
-        for line in Path(f"/proc/net/{proto}").read_text().splitlines()[1:]:
-            f = line.split()
-            local, state, inode = f[1], f[3], f[9]
-            if inode in inode_pid and (proto.startswith("udp") or state == "0A"):
-                out.append((inode_pid[inode], proto, _addr(local)))
-    return out
-
-
-def _addr(hex_addr: str) -> str:
-    import ipaddress
-
-    host, port = hex_addr.split(":")
-    raw = bytes.fromhex(host)
-    if len(raw) == 4:
-        ip = ipaddress.IPv4Address(raw[::-1])
-    else:  # /proc stores IPv6 as four little-endian 32-bit words
-        ip = ipaddress.IPv6Address(b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
-        ip = ip.ipv4_mapped or ip
-    return f"{ip}:{int(port, 16)}"
-
-
-def _tree(root: int) -> set[int]:
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = set(), [root]
-    while todo:
-        p = todo.pop()
-        out.add(p)
-        todo += children.get(p, [])
-    return out
-
-
-def _not_loopback(socks) -> list:
-    return [s for s in socks if not (s[2].startswith("127.") or s[2].startswith("::1:"))]
-
-
 def test_a_running_secure_fleet_listens_on_loopback_only(secure_fleet, tmp_path):
     import os
 
-    socks = _listening(_tree(os.getpid()))
+    socks = listening_sockets(process_tree(os.getpid()))
     assert any(s[2] == secure_fleet.endpoint.split("/", 1)[1] for s in socks), socks  # the router's, seen
-    assert _not_loopback(socks) == []
+    assert not_loopback(socks) == []
     # the check can fail: a wildcard listen is refused by default, and seen when explicitly allowed
     with ExitStack() as stack:
         procs = Processes(stack, tmp_path, ROOT)
@@ -291,5 +236,5 @@ def test_a_running_secure_fleet_listens_on_loopback_only(secure_fleet, tmp_path)
         refused = procs.start("refused", cmd)
         assert refused.wait(timeout=60) == 2 and "wildcard" in procs.log("refused")
         allowed = procs.start("allowed", cmd + ["--allow-wildcard-listen"])
-        wide = wait_for(lambda: _not_loopback(_listening(_tree(allowed.pid))), 30, "the allowed wildcard listener")
+        wide = wait_for(lambda: not_loopback(listening_sockets(process_tree(allowed.pid))), 30, "the allowed wildcard listener")
         assert wide[0][2] == f"0.0.0.0:{port}" and "WILDCARD" in procs.log("allowed")

@@ -10,10 +10,13 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
 import pytest
+
+from tests.helpers import listening_sockets, not_loopback, process_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -98,11 +101,28 @@ def test_tune_two_generations_from_an_empty_directory(installed):
 
 
 def test_demo_from_an_empty_directory(installed):
+    """The demo as a user runs it: secure by default (TLS, auth, ACL, signing), every socket of its
+    processes on loopback (read from /proc while it runs), results written."""
     cwd = installed["cwd"] / "demo"
     cwd.mkdir()
-    r = _run([installed["gcs"], "demo", "--out", "d", "--duration-s", "40", "--time-factor", "20"],
-             cwd=cwd, env=_clean_env(), timeout_s=600)
+    cmd = [installed["gcs"], "demo", "--out", "d", "--duration-s", "40", "--time-factor", "20"]
+    p = subprocess.Popen([str(c) for c in cmd], cwd=cwd, env=_clean_env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    seen: set = set()
+    try:
+        deadline = time.monotonic() + 600
+        while p.poll() is None and time.monotonic() < deadline:
+            seen |= {(proto, addr) for _, proto, addr in listening_sockets(process_tree(p.pid))}
+            time.sleep(0.2)
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, f"{cmd}: exit {p.returncode}\n{out[-3000:]}\n{err[-3000:]}"
+    assert "TLS + auth + ACL + MAVLink signing" in out
+    assert any(proto == "tcp" for proto, _ in seen), seen  # the router's listener was seen: the check can see
+    assert not_loopback([(0, proto, addr) for proto, addr in seen]) == [], seen
     wire = json.loads((cwd / "d" / "metrics.json").read_text())
     assert wire["over_the_wire"]["ticks"] > 0 and set(wire["followers"]) == {"right", "left"}
     assert (cwd / "d" / "inprocess" / "metrics.json").is_file()
-    assert "formation RMS, over the wire vs in-process" in r.stdout
+    assert "formation RMS, over the wire vs in-process" in out
