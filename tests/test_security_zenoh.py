@@ -28,7 +28,8 @@ from fleetbase.zenoh_session import open_zenoh
 from gcs.commands.demo import GAINS, GCS, HOME, SCENARIO
 from protocols import keys
 from protocols.codec import GlobalPosition, Heartbeat, MavCodec
-from tests.helpers import INSECURE, SECURE_FLEET, Processes, secure_args, wait_for, listening_sockets, not_loopback, process_tree
+from tests.helpers import (INSECURE, SECURE_FLEET, Processes, listening_sockets, not_loopback, process_tree,
+                           secure_args, wait_for)
 
 pytestmark = pytest.mark.integration
 
@@ -134,17 +135,33 @@ def insecure_fleet(tmp_path_factory):
         yield f
 
 
+def _signing(f: Fleet):
+    """The fleet's MAVLink signing (the secrets' key, clock at now) in a secure fleet, else None."""
+    if f.secrets is None:
+        return None
+    import time
+
+    from fleetbase.signing_key import DEFAULT_NAME, load_key_file
+    from protocols.codec.signing import Signing
+
+    s = Signing(load_key_file(f.secrets / DEFAULT_NAME, "the secrets' signing key"))
+    s.advance(time.time())
+    return s
+
+
 def _command_rover2(f: Fleet, attacker) -> set[int]:
     """The attacker puts 20 SET_POSITION_TARGET_LOCAL_NED at 9.5 m/s and an ARM on rover 2's down key;
     then a canary setpoint from the legitimate GCS. Returns the attack stamps that reached rover 2."""
-    bad = MavCodec(system_id=77, component_id=190, datagrams=True)
+    # in the secure fleet the frames carry the fleet's MAVLink signature (the attacker stole the key):
+    # what stops them is the router's ACL, not signing (tests/test_signing_integration.py: signing alone)
+    bad = MavCodec(system_id=77, component_id=190, datagrams=True, signing=_signing(f))
     down = keys.mavlink_down(f.fleet, 2)
     for i in range(20):
         attacker.put(down, bad.setpoint(target_system=2, forward_m_s=9.5, yaw_rate_rad_s=0.0,
                                         time_boot_ms=ATTACK_STAMP + i))
     attacker.put(down, bad.arm(target_system=2))
     gcs = f.session("gcs")
-    ok = MavCodec(system_id=255, component_id=190, datagrams=True)
+    ok = MavCodec(system_id=255, component_id=190, datagrams=True, signing=_signing(f))
 
     def canary_in():
         gcs.put(down, ok.setpoint(target_system=2, forward_m_s=0.0, yaw_rate_rad_s=0.0, time_boot_ms=CANARY_STAMP))
