@@ -129,6 +129,14 @@ class SensorRovers:
             out += self._detector_reports(np.flatnonzero(due[:, 1]), self.fleet.time_boot_ms(now_s))
         return out
 
+    def _encoder(self, i: int) -> MavCodec:
+        """Rover ``i``'s sensor encoder, signing as the rover does now (its key may come later, by
+        SETUP_SIGNING: the fleet's per-rover Signing, shared, so timestamps stay monotonic)."""
+        enc = self._encoders[i]
+        signing = getattr(self.fleet, "signing", None)
+        enc.signing = None if signing is None else signing[i]
+        return enc
+
     def _obstacle_reports(self, idx: np.ndarray, now_s: float) -> list[Outgoing]:
         f, fan = self.fleet, self.fan
         r = fan_scan(self.world, fan, f.x[idx], f.y[idx], f.theta[idx], self.rng)
@@ -137,7 +145,7 @@ class SensorRovers:
         off, inc = self._layout
         out = []
         for j, i in enumerate(idx.tolist()):
-            out.append((int(f.sysids[i]), self._encoders[i].obstacle_distance(
+            out.append((int(f.sysids[i]), self._encoder(i).obstacle_distance(
                 time_usec=t_us, ranges_m=r_m[j], angle_offset_deg=off, increment_deg=inc or 1.0,
                 min_distance_m=self._min_m, max_distance_m=self._max_m)))
         self.stats["obstacle_distance"] += len(idx)
@@ -152,7 +160,7 @@ class SensorRovers:
         out = []
         for j, i in enumerate(idx.tolist()):
             hit = bool(detected[j])
-            out.append((int(f.sysids[i]), self._encoders[i].mine_detector_scan(
+            out.append((int(f.sysids[i]), self._encoder(i).mine_detector_scan(
                 time_boot_ms=time_boot_ms, detector_radius_m=radius_m, detected=hit,
                 forward_m=float(fwd[j]) * k if hit else math.nan, right_m=float(right[j]) * k if hit else math.nan)))
         self.stats["mine_detector_scan"] += len(idx)

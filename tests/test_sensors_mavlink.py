@@ -8,6 +8,7 @@ and the positions the rovers report."""
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -253,3 +254,25 @@ def test_layering(module, forbidden):
                          capture_output=True, text=True, check=True)
     mods = json.loads(out.stdout)
     assert not [m for m in mods if m == forbidden or m.startswith(forbidden + ".")]
+
+
+def test_sensor_reports_are_signed_like_the_rest_when_the_rover_has_a_key():
+    """A signing rover signs its OBSTACLE_DISTANCE / MINE_DETECTOR_SCAN too (a GCS that requires
+    signatures would drop them and map nothing); without a key they stay unsigned."""
+    from protocols.codec.signing import Signing
+
+    key = bytes(range(32))
+    for signing_key in (None, key):
+        fleet = RoverFleet([1], [(5.0, 20.0, 0.0)], now_s=0.0, frame=HOME, signing_key=signing_key)
+        fleet.advance_signing(1.8e9)
+        rovers = SensorRovers(fleet, make_world(), fan=DistanceFan(), detector=MineDetector(radius_m=1.5),
+                              detector_sysids=[1])
+        gcs = MavCodec(system_id=255, component_id=190, signing=None if signing_key is None else Signing(key))
+        kinds, t = Counter(), 0.0
+        for _ in range(200):
+            t = round(t + 0.02, 9)
+            for _sysid, frame in rovers.tick(t):
+                signed = frame[0] == 0xFD and frame[2] & 0x01
+                assert bool(signed) == (signing_key is not None)
+                kinds.update(type(e).__name__ for e in gcs.feed(frame))
+        assert kinds["ObstacleDistance"] > 0 and kinds["MineDetectorScan"] > 0, kinds
