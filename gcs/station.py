@@ -16,6 +16,7 @@ owns sockets, Zenoh, files and the clock, and calls::
     tick(now_s, ...) -> Outgoing           supervisor, control, avoidance, setpoints
     stop(now_s) -> Outgoing                HOLD to every rover (shutdown)
     command(payload, now_s) -> (Reply, Outgoing)   an operator command (protocols.command)
+    mission_over(now_s) -> Outgoing        a service's mission ended (gcs.fleet.operations)
     status(now_s, link_state) -> dict      fleet-status/1 (without the shell's fields)
 
 A batch is applied as the fleet applies it in production (``Fleet.on_events``):
@@ -236,18 +237,32 @@ class Station:
             control += self._encode(sends)
         return Outgoing(control)
 
-    def command(self, payload: bytes, now_s: float):
+    def command(self, payload: bytes, now_s: float, resolve=None):
         """One operator command (protocols.command request bytes) applied at ``now_s``:
-        ``(reply, Outgoing)``; the reply (protocols.command.Reply) says accepted or refused and why."""
+        ``(reply, Outgoing)``; the reply (protocols.command.Reply) says accepted or refused and why.
+        ``resolve(request) -> dict``: the shell's reading of files a command names (gains, scenario;
+        gcs.fleet.operations), CommandError to refuse. Mission commands need ``fleet.operations``."""
         from gcs.fleet.authority import apply_command
+        from gcs.fleet.operations import MISSION_COMMANDS, apply_operation
         from protocols.command import CommandError, Reply, decode_request
 
+        req = None
         try:
             req = decode_request(payload)
+            loaded = resolve(req) if resolve is not None else {}
         except CommandError as exc:
-            return Reply(False, str(exc)), Outgoing()
-        reply, sends = apply_command(self.fleet, req, now_s)
+            return Reply(False, str(exc), None if req is None else req.cmd), Outgoing()
+        if req.cmd in MISSION_COMMANDS:
+            reply, sends = apply_operation(self.fleet, getattr(self.fleet, "operations", None), req, now_s, loaded)
+        else:
+            reply, sends = apply_command(self.fleet, req, now_s)
         return reply, Outgoing(self._encode(sends))
+
+    def mission_over(self, now_s: float) -> Outgoing:
+        """A service's mission is done: every rover HOLD then disarm, idle until the next start."""
+        from gcs.fleet.operations import end_mission
+
+        return Outgoing(self._encode(end_mission(self.fleet, self.fleet.operations, now_s)))
 
     def status(self, now_s: float, link_state: dict[int, str] | None = None) -> dict:
         """fleet-status/1 as far as the station knows it (the shell adds fleet name,

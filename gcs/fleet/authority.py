@@ -40,6 +40,7 @@ REBOOT_MARGIN_MS = 1000
 REJOIN_SETTLE_S = 3.0
 #: a rejoin whose command never exceeded the cap in this long ends (fleet-clock seconds)
 REJOIN_UNUSED_S = 15.0
+HELD_BY_OPERATOR = "held by the operator"
 _COMMAND_INPUT = {"readmit": Input.READMIT, "hold": Input.HOLD, "release": Input.RELEASE}
 _HINT = {("readmit", Phase.HELD): "; use release", ("release", Phase.WAITING_OPERATOR): "; use readmit"}
 
@@ -69,6 +70,8 @@ class Authority:
         self.rejoin_since_s = np.full(n, math.nan)
         self.cap_bit = np.zeros(n, dtype=bool)           # the cap lowered this rejoin's command at least once
         self.capped_ticks = np.zeros(n, dtype=np.int64)  # ticks in which the cap lowered the command
+        #: why a rover that becomes HELD is held (gcs.fleet.operations: pause, abort, no mission)
+        self.held_reason = HELD_BY_OPERATOR
 
     def reboots_in(self, slots, boot_ms) -> np.ndarray:
         """Mask (K,) of the rovers ``slots`` whose new ``boot_ms`` went back (modulo the 32-bit wrap)."""
@@ -95,7 +98,7 @@ class Authority:
             return (self.rearm == "auto" or bool(self.consent[i])) and before is not Phase.WAITING_OPERATOR
         if after is Phase.HELD:
             self.consent[i] = False
-            self.reason[i] = "held by the operator"
+            self.reason[i] = self.held_reason
         elif after is Phase.ACTIVE and before is not Phase.ACTIVE:
             self.consent[i] = False  # used: from now on, arming it again takes a new consent
             self.reason[i] = None

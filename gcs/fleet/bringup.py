@@ -81,6 +81,7 @@ class Action(enum.Enum):
     REFUSE = "report duplicate, refuse to command"
     HOLD = "send DO_SET_MODE HOLD"
     HOLD_STILL = "send zero setpoints (speed 0, turn rate 0) instead of commanding"
+    DISARM = "send disarm (the operator's abort; never from the table)"
 
 
 #: Phases in which the GCS has a request outstanding (the retry timer runs).

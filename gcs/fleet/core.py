@@ -251,6 +251,8 @@ class Fleet:
         self._last_tick_s = -math.inf
         # plausible telemetry, freshness, alarms (gcs.fleet.telemetry_checks)
         self.checks = checks.TelemetryChecks(self, plausibility or PlausibilityParams())
+        # no mission (gcs.fleet.operations): the bring-up stops at HELD before arming
+        self.hold_unarmed = False
 
     # --------------------------------------------------------------- helpers
 
@@ -263,6 +265,8 @@ class Fleet:
 
     def _apply(self, i: int, inp: Input, now_s: float, why: str | None = None) -> list[Send]:
         before = self.phase_of(i)
+        if inp is Input.STREAMS_DONE and self.hold_unarmed:  # no mission (gcs.fleet.operations): HELD, not armed
+            inp, why = Input.HOLD, "no mission: held, not armed"
         action, after = transition(before, inp)
         self.phase[i] = _CODE[after]
         if after is not before:

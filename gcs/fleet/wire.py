@@ -25,6 +25,8 @@ def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[i
         return [codec.do_set_mode(target_system=sysid, mode=P.RoverMode.GUIDED)]
     if action is Action.HOLD:
         return [codec.do_set_mode(target_system=sysid, mode=P.RoverMode.HOLD)]
+    if action is Action.DISARM:
+        return [codec.arm(target_system=sysid, arm=False)]
     raise ValueError(f"action {action} has no frames")  # a bug on our side
 
 

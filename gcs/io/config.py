@@ -15,7 +15,8 @@
               (gcs.fleet.plausibility; TelemetrySettings)
     [mission] optional: kind = "formation" (default: the scenario's path in formation) or
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
-              MissionSettings)
+              MissionSettings) or "none" (a service: rovers discovered and HELD, not armed;
+              missions start and end by `gcs ctl start` / `abort`; gcs.fleet.operations)
 
 Each table is a frozen dataclass below: its fields are the keys, with their
 units, meanings and defaults (written there only). Paths are relative to the
@@ -106,7 +107,7 @@ class MissionSettings:
     """The [mission] section. ``explore`` takes its settings from the scenario's [world.explore] and
     [world.sensors] (gcs.control.explore_config) and needs [map] (its map is the live map)."""
 
-    kind: Literal["formation", "explore"] = "formation"
+    kind: Literal["formation", "explore", "none"] = "formation"  # none: a service, missions by `gcs ctl start`
 
 
 @dataclass(frozen=True)

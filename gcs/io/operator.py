@@ -47,6 +47,50 @@ def authority_params(cfg, sc) -> dict:
     return {"rearm": cfg.rearm, "rejoin_speed_max": cap, "on_leader_loss": cfg.on_leader_loss}
 
 
+def attach_operations(cfg, sc, fleet) -> None:
+    """``fleet.operations`` (gcs.fleet.operations.MissionContext) of the config and scenario; with
+    [mission] kind = "none" the fleet starts idle: no mission, rovers HELD before they are armed."""
+    from gcs.fleet.operations import MissionContext, go_idle
+
+    p = fleet.params
+    ctl = fleet.mission.controller
+    fleet.operations = MissionContext(
+        controller=ctl, path=sc.path, ref_lead=sc.ref_lead, v_d=sc.v_d, limit=sc.actuator.limit,
+        min_speed=sc.actuator.min_speed, max_speed=sc.actuator.max_speed, rejoin_speed_max=p.rejoin_speed_max,
+        duration_s=p.duration_s, nominal_dt_s=p.nominal_dt_s, service=cfg.mission.kind == "none")
+    if cfg.mission.kind == "none":
+        go_idle(fleet, fleet.operations)
+
+
+def _bundled(name: str, folder: str) -> Path:
+    """A bundled file (gcs/data/<folder>/<name>.toml) for a bare name, else the path as given."""
+    import gcs
+
+    if "/" not in name and not name.endswith(".toml"):
+        return Path(gcs.__file__).resolve().parent / "data" / folder / f"{name}.toml"
+    return Path(name)
+
+
+def resolve_files(req) -> dict:
+    """What a command names on the service's disk, read here (the station does no I/O): ``gains``
+    -> a Gains, ``start`` with ``scenario`` -> its path and ref_lead. CommandError with the loader's
+    message when the file cannot be read or is not one."""
+    from fleetbase.errors import UserError
+    from protocols.command import CommandError
+
+    try:
+        if req.cmd == "gains":
+            from gcs.control.gains import load_gains
+            return {"gains": load_gains(_bundled(req.gains, "gains"))}
+        if req.cmd == "start" and req.scenario is not None:
+            from gcs.scenario import load_scenario
+            sc = load_scenario(_bundled(req.scenario, "scenarios"))
+            return {"path": sc.path, "ref_lead": sc.ref_lead}
+    except (UserError, OSError, ValueError) as exc:
+        raise CommandError(f"{req.cmd}: {exc}") from None
+    return {}
+
+
 def audit_path(cfg) -> Path:
     if cfg.audit_log is not None:
         return Path(cfg.audit_log)
@@ -81,6 +125,7 @@ class OperatorCommands:
         self.queries: queue.Queue = queue.Queue(maxsize=QUEUE_MAX)
         self.counts = {"accepted": 0, "refused": 0, "busy": 0, "audit_write_errors": 0}
         self._audit_failed = False
+        self.resolve = resolve_files
         self.qbl = session.declare_queryable(self.key, self._on_query)
         log.info("operator commands on %s; audit log %s", self.key, self.audit)
 
@@ -101,7 +146,7 @@ class OperatorCommands:
                 return n
             n += 1
             payload = q.payload.to_bytes() if q.payload is not None else b""
-            reply, out = station.command(payload, now_s)
+            reply, out = station.command(payload, now_s, self.resolve)
             send_all(out)
             self.counts["accepted" if reply.ok else "refused"] += 1
             (log.info if reply.ok else log.warning)("operator command %s: %s: %s", payload[:200],

@@ -89,6 +89,8 @@ def build_fleet(cfg: RunConfig):
     gains = load_gains(cfg.gains) if cfg.gains else None
     fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains,
                                 plausibility=plausibility_params(cfg, sc))
+    from .operator import attach_operations
+    attach_operations(cfg, sc, fleet)  # mission commands; kind "none": a service with no mission yet
     if cfg.mission.kind == "explore":
         fleet.mission = explore_mission(cfg, sc, gains, params)
     return fleet, sc, entries
@@ -331,6 +333,10 @@ class _Shell:
                 continue
             done, late = self.tick(now, due)
             k += 1 + late
+            if done and self.fleet.operations.service:  # a service stays up: rovers held, disarmed
+                log.info("mission over after %.1f s (fleet clock); idle", self.fleet.mission_time_s)
+                self.send_all(self.station.mission_over(self.fleet_now(now)))
+                continue
             if done:
                 log.info("mission over after %.1f s (fleet clock)", self.fleet.mission_time_s)
                 break
