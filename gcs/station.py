@@ -264,10 +264,16 @@ class Station:
 
         return Outgoing(self._encode(end_mission(self.fleet, self.fleet.operations, now_s)))
 
-    def status(self, now_s: float, link_state: dict[int, str] | None = None) -> dict:
+    def status(self, now_s: float, link_state: dict[int, str] | None = None, compact: bool = False) -> dict:
         """fleet-status/1 as far as the station knows it (the shell adds fleet name,
-        time factor, tick timings and the map's I/O counters)."""
-        st = self.fleet.status(now_s, self.counters(), link_state)
+        time factor, tick timings and the map's I/O counters); ``compact``: the rovers
+        column-wise (fleet-status/2, gcs.fleet.status_columns), for a big fleet."""
+        if compact:
+            from gcs.fleet.status_columns import drops_columns, status_compact
+
+            st = status_compact(self.fleet, now_s, drops_columns(self.codecs), link_state)
+        else:
+            st = self.fleet.status(now_s, self.counters(), link_state)
         if self.map is not None:
             st["map"] = self.map.status()
             if self.avoidance is not None:

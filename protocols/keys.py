@@ -21,6 +21,8 @@ Fleet status payload (``fleet-status/1``), UTF-8 JSON object::
 
 Producers may add fields; consumers must ignore fields they do not know and
 reject a payload whose "schema" they do not know (``check_status_schema``).
+``fleet-status/2`` (protocols.status_columns) is the same payload with the rovers column-wise,
+what `gcs run` publishes for a big fleet; ``check_status_schema`` reads both into the form above.
 A breaking change gets a new schema string ("fleet-status/2").
 """
 
@@ -130,24 +132,38 @@ def parse_rover_key(key: str) -> RoverKey:
         raise ValueError(f"bad rover key {key!r}: {exc}") from None
 
 
-def encode_status(payload: dict[str, Any]) -> bytes:
-    """Serialise a fleet status dict; adds/overrides ``"schema"``."""
+def encode_status(payload: dict[str, Any], compact: bool = False) -> bytes:
+    """Serialise a fleet status dict; adds/overrides ``"schema"``. ``compact``: schema
+    fleet-status/2, the rovers column-wise (protocols.status_columns; a big fleet's status)."""
     body = dict(payload)
     body["schema"] = STATUS_SCHEMA
+    if compact:
+        from protocols.status_columns import COMPACT_SCHEMA, rovers_to_columns
+
+        body["schema"] = COMPACT_SCHEMA
+        if not isinstance(body.get("rovers"), dict):  # already columns: gcs.fleet.status_columns
+            body["rovers"] = rovers_to_columns(body.get("rovers", []))
     return json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
 def check_status_schema(payload: bytes | str) -> dict[str, Any]:
-    """Parse a fleet status payload; raise ValueError if it is not JSON or not
-    schema ``fleet-status/1``."""
+    """Parse a fleet status payload; raise ValueError if it is not JSON or not schema
+    ``fleet-status/1`` or ``fleet-status/2``. A fleet-status/2 payload comes back as
+    fleet-status/1 reads it (``rovers`` a list of objects; ``schema`` says which it was)."""
+    from protocols.status_columns import COMPACT_SCHEMA, columns_to_rovers
+
     try:
         obj = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:
         raise ValueError(f"fleet status is not JSON: {exc}") from None
     if not isinstance(obj, dict):
         raise ValueError("fleet status must be a JSON object")
+    if obj.get("schema") == COMPACT_SCHEMA:
+        obj["rovers"] = columns_to_rovers(obj.get("rovers"))
+        return obj
     if obj.get("schema") != STATUS_SCHEMA:
-        raise ValueError(f"unknown fleet status schema {obj.get('schema')!r}, expected {STATUS_SCHEMA!r}")
+        raise ValueError(f"unknown fleet status schema {obj.get('schema')!r}, expected {STATUS_SCHEMA!r} "
+                         f"or {COMPACT_SCHEMA!r}")
     return obj
 
 

@@ -226,7 +226,8 @@ def test_audit_log_and_rejoin_cap_in_the_tlog(fleet):
     audit = [json.loads(line) for line in (fleet.tmp / "gcs/commands.jsonl").read_text().splitlines()]
     seen = {(a["request"]["cmd"], a["ok"]) for a in audit}
     assert seen == {(c, ok) for c in ("readmit", "hold", "release", "leader-loss") for ok in (True, False)}
-    assert all(a["credential"] == "unknown" and a["reason"] and a["time_utc"] for a in audit)
+    # `gcs ctl` says who it is in the query's attachment (client-declared; the ACL enforces roles)
+    assert all(a["credential"].startswith("role=insecure user=") and a["reason"] and a["time_utc"] for a in audit)
     fleet.gcs.send_signal(signal.SIGTERM)
     assert fleet.gcs.wait(30) == 0
     codec = MavCodec(system_id=255, component_id=190, accept_targets={1, 2, 3, 255}, datagrams=True)

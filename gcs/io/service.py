@@ -46,6 +46,8 @@ ROUTER_UP, ROUTER_DOWN = object(), object()  # inbox markers: the Zenoh session'
 HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
 ZENOH_POLL_MAX = 4096  # items taken from one Zenoh receiver per input pass
 INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time is not advanced)
+#: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
+COMPACT_STATUS_ROVERS = 50
 
 
 @dataclass
@@ -395,8 +397,9 @@ class _Shell:
         was_enabled = gc.isenabled()
         gc.disable()
         try:
+            compact = len(self.links) >= COMPACT_STATUS_ROVERS
             st = self.station.status(self.fleet_now(now_mono),
-                                     {i: getattr(link, "state", "") for i, link in enumerate(self.links)})
+                                     {i: getattr(link, "state", "") for i, link in enumerate(self.links)}, compact)
             map_st = st.pop("map", None)
             wall0 = time.time() - (self.fleet_now(now_mono) - self.t0) / self.factor  # wall time at fleet time t0
             for a in st.get("alarms", ()):
@@ -409,7 +412,7 @@ class _Shell:
                 st["map"] = map_st | self.mapsvc.io_status()
             if self.operator is not None:
                 st["commands"] = dict(self.operator.counts)
-            payload = keys.encode_status(st)
+            payload = keys.encode_status(st, compact)
             del st
         finally:
             if was_enabled:

@@ -33,6 +33,10 @@ class Receiver:
                           + out["other_target"] + out["invalid_value"])
         return out
 
+    def counter_items(self):
+        """The nonzero counters as (name, count) pairs (a big fleet's status column-wise)."""
+        return self._n.items()
+
     @property
     def dropped(self) -> int:
         """``counters.dropped`` without building the snapshot."""
