@@ -1,0 +1,67 @@
+"""The operator's mission commands in memory (issue 12 item 1): the contract (protocols.command),
+the slot feasibility rule, and pause / resume / abort of a configured mission on a Station and
+simulated rovers (the mission clock stops and runs again; abort ends the run). Over the wire, as
+a service: tests/test_operator_service.py."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gcs.control.path import ArcPath, LinePath
+from gcs.fleet.bringup import Phase
+from gcs.fleet.operations import MissionContext, slot_speeds
+from protocols import command as C
+from test_station import SC
+from test_vehicle_authority import cmd, pair
+
+
+def test_contract_round_trip_and_refusals():
+    assert C.encode_request(C.Request("pause")) == b'{"v": 1, "cmd": "pause"}'
+    for req in (C.Request("resume"), C.Request("abort"), C.Request("speed", v_d=6.0), C.Request("gains", gains="x"),
+                C.Request("start", path={"kind": "line"}, duration_s=10.0),
+                C.Request("slots", slots={"left": (-1.0, 2.0)})):
+        assert C.decode_request(C.encode_request(req)) == req
+    for payload, why in (('{"v":1,"cmd":"pause","rover":1}', "unknown field"),
+                         ('{"v":1,"cmd":"speed"}', "missing field 'v_d'"),
+                         ('{"v":1,"cmd":"speed","v_d":"fast"}', "'v_d' must be a finite number"),
+                         ('{"v":1,"cmd":"slots","slots":{"left":[1]}}', "slot of 'left' must be [dx, dy]"),
+                         ('{"v":1,"cmd":"start","path":{},"scenario":"arc"}', "not both"),
+                         ('{"v":1,"cmd":"gains","gains":""}', "non-empty string")):
+        with pytest.raises(C.CommandError, match=rf".*{why[:20]}"):
+            C.decode_request(payload)
+
+
+def test_slot_speed_on_the_curvature():
+    assert slot_speeds(LinePath(0, 0, 0), [0, -500], [0, -3000], 5.0)[0] == pytest.approx(5.0)
+    need, j = slot_speeds(ArcPath(0, 2000, 2000, -1.5708), [0, -500, -500], [0, -3000, 300], 5.0)
+    assert j == 1 and need == pytest.approx(5.0 * ((500 / 2000) ** 2 + 2.5 ** 2) ** 0.5)
+
+
+def test_pause_stops_the_clock_resume_runs_it_abort_ends_a_configured_run():
+    p = pair(duration_s=600.0)
+    f = p.fleet
+    f.operations = MissionContext(controller=f.mission.controller, path=SC.path, ref_lead=SC.ref_lead, v_d=SC.v_d,
+                                  limit=SC.actuator.limit, min_speed=SC.actuator.min_speed,
+                                  max_speed=SC.actuator.max_speed, rejoin_speed_max=None, duration_s=600.0,
+                                  nominal_dt_s=0.1, service=False)
+    assert cmd(p, cmd="start").reason == "a formation mission is running (the config's)"
+    p.run(20.0)
+    assert f.mission_start_s is not None
+    r = cmd(p, cmd="pause")
+    assert r.ok and r.reason.startswith("paused: 3 rover(s) HOLD"), r.reason
+    t0 = f.mission_time_s
+    p.run(p.t + 3.0)
+    assert [f.phase_of(i) for i in range(3)] == [Phase.HELD] * 3 and f.armed.all() and (f.mode == 4).all()
+    assert f.mission_time_s == pytest.approx(t0, abs=0.11)
+    assert cmd(p, cmd="resume").ok
+    p.run(p.t + 5.0)
+    assert [f.phase_of(i) for i in range(3)] == [Phase.ACTIVE] * 3
+    assert t0 + 1.0 < f.mission_time_s < t0 + 5.0
+    r = cmd(p, cmd="abort")
+    assert (r.ok, r.reason) == (True, "aborted: 3 rover(s) HOLD and disarmed; mission over")
+    out = p.step()
+    p.run(p.t + 1.0)
+    assert out.done and not f.armed.any()
+    assert json.loads(C.encode_reply(r))["ok"] is True
