@@ -59,7 +59,7 @@ def test_status_payload_is_versioned():
     assert obj["schema"] == "fleet-status/1"
     assert keys.check_status_schema(raw)["fleet"] == "f"
     with pytest.raises(ValueError, match="schema"):
-        keys.check_status_schema(json.dumps({"schema": "fleet-status/2"}))
+        keys.check_status_schema(json.dumps({"schema": "fleet-status/9"}))  # /2: the compact one
     with pytest.raises(ValueError, match="JSON"):
         keys.check_status_schema(b"\xff")
     with pytest.raises(ValueError):
