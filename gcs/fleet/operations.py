@@ -105,6 +105,8 @@ class PausedMission:
         self.resuming = False
 
     def __getattr__(self, name):  # kind, roles, duration_s, controller, path, v_d, observe_fan ...
+        if name == "inner":  # not set yet (copy, pickle): no recursion
+            raise AttributeError(name)
         return getattr(self.inner, name)
 
     @property
@@ -285,7 +287,17 @@ def parse_path(table: dict):
     return sec.path(), float(sec.ref_lead)
 
 
+def _not_formation(fleet, req) -> Reply | None:
+    """A refusal when the mission is not a formation mission (an exploration steers its own slots and speed)."""
+    m = getattr(fleet.mission, "inner", fleet.mission)
+    if isinstance(m, (FormationMission, IdleMission)):
+        return None
+    return Reply(False, f"{req.cmd}: the {m.kind} mission sets its own slots and speed", req.cmd)
+
+
 def _slots(fleet, ctx, req, now_s):
+    if (refused := _not_formation(fleet, req)) is not None:
+        return refused, []
     f = ctx.controller.formation
     ox, oy = np.array(f.offsets_x, dtype=float), np.array(f.offsets_y, dtype=float)
     names = [s.name for s in fleet.slots]
@@ -308,6 +320,8 @@ def _slots(fleet, ctx, req, now_s):
 
 
 def _speed(fleet, ctx, req, now_s):
+    if (refused := _not_formation(fleet, req)) is not None:
+        return refused, []
     v = float(req.v_d)
     if not (v > max(ctx.min_speed, 0.0) and v <= ctx.max_speed):
         return Reply(False, f"speed: v_d {v:g} outside the vehicle's limits ({max(ctx.min_speed, 0.0):g}, "

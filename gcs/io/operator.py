@@ -10,8 +10,10 @@ appends one JSON line to the audit log::
     {"time_utc": "2026-12-15T00:10:02.123Z", "fleet_time_s": 123.4, "credential": "unknown",
      "request": {"v": 1, "cmd": "readmit", "rover": 3}, "ok": true, "reason": "..."}
 
-``credential`` is the query's Zenoh attachment (UTF-8 text; what the security layer puts
-there), "unknown" without one. The log is next to the tlog (else in the output directory,
+``credential`` is the query's Zenoh attachment (UTF-8 text; `gcs ctl` sends ``role=<role>
+user=<login>``), "unknown" without one: client-declared, recorded, never trusted (the router's
+ACL is what lets only the operator role query the key). A query refused at once as busy is
+audited too (``fleet_time_s`` null). The log is next to the tlog (else in the output directory,
 else the working directory) as ``commands.jsonl`` unless ``[fleet] audit_log`` names it. A
 write that fails (disk full, read-only) is logged once and counted; the command still counts.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import threading
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -125,6 +128,7 @@ class OperatorCommands:
         self.queries: queue.Queue = queue.Queue(maxsize=QUEUE_MAX)
         self.counts = {"accepted": 0, "refused": 0, "busy": 0, "audit_write_errors": 0}
         self._audit_failed = False
+        self._audit_lock = threading.Lock()
         self.resolve = resolve_files
         self.qbl = session.declare_queryable(self.key, self._on_query)
         log.info("operator commands on %s; audit log %s", self.key, self.audit)
@@ -134,7 +138,10 @@ class OperatorCommands:
             self.queries.put_nowait(query)
         except queue.Full:
             self.counts["busy"] += 1
-            query.reply(self.key, encode_reply(Reply(False, "busy: too many commands waiting, try again")))
+            reply = Reply(False, "busy: too many commands waiting, try again")
+            query.reply(self.key, encode_reply(reply))
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            self.write_audit(None, _credential(query), payload, reply)
 
     def serve(self, station, now_s: float, send_all) -> int:
         """Apply every waiting command (loop thread): send what it calls for, reply, audit."""
@@ -158,10 +165,15 @@ class OperatorCommands:
             self.write_audit(now_s, _credential(q), payload, reply)
             del q
 
-    def write_audit(self, now_s: float, credential: str, payload: bytes, reply: Reply) -> None:
+    def write_audit(self, now_s: float | None, credential: str, payload: bytes, reply: Reply) -> None:
+        """One line (``now_s`` None: refused on a Zenoh thread, busy); lines never interleave."""
         line = json.dumps({"time_utc": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
-                           "fleet_time_s": round(now_s, 3), "credential": credential,
+                           "fleet_time_s": None if now_s is None else round(now_s, 3), "credential": credential,
                            "request": _request_json(payload), "ok": reply.ok, "reason": reply.reason})
+        with self._audit_lock:
+            self._append(line)
+
+    def _append(self, line: str) -> None:
         try:
             self.audit.parent.mkdir(parents=True, exist_ok=True)
             with open(self.audit, "a") as fh:

@@ -149,7 +149,7 @@ def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
             raise ValueError(f"a {mission.kind} mission needs the live map ([map])")
         mission.use_map(mapsvc.live.map)
     # an explore mission has its own avoidance stage: [map] avoid is not applied on top of it
-    if cfg.map is not None and cfg.map.avoid and mission.kind == "formation":
+    if cfg.map is not None and cfg.map.avoid and mission.kind in ("formation", "none"):  # none: for `start`
         from gcs.control.avoidance import AvoidanceParams
 
         avoid = AvoidanceParams()
