@@ -43,6 +43,9 @@ def test_table_has_one_row_per_rover_and_dashes_for_absent_fields():
     assert right.split() == ["right", "2", "LOST", "lost", "-", "no", "-", "-", "0", "link", "lost"]
     assert len(rover_row({})) == len(COLUMNS) and set(rover_row({})) == {"-"}
     assert "mission not started" in render_table({"fleet": "t", "rovers": []})
+    # the fleet's alarms (gcs run puts them at the top level, by rover name) show in their rover's row
+    st = _status("t", 0) | {"alarms": [{"rover": "leader", "cause": "STALE: no position", "since_s": 1.0}]}
+    assert render_table(st).splitlines()[2].endswith("STALE: no position")
 
 
 @pytest.fixture

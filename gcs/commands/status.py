@@ -56,11 +56,12 @@ def _phase(r: dict):
     return f"{r.get('phase')} ({reason})" if reason else r.get("phase")
 
 
-def rover_row(r: dict) -> tuple[str, ...]:
-    """One table row from one rover of a fleet-status/1 payload (absent fields print as '-')."""
+def rover_row(r: dict, fleet_alarms: dict | None = None) -> tuple[str, ...]:
+    """One table row from one rover of a fleet-status/1 payload (absent fields print as '-');
+    ``fleet_alarms``: rover name -> causes of the payload's fleet alarms, for its alarms cell."""
     pose = r.get("pose") or {}
     drops = r.get("drops")
-    alarms = r.get("alarms")
+    alarms = r.get("alarms") or (fleet_alarms or {}).get(r.get("name"))
     if isinstance(alarms, (list, tuple)):
         alarms = ",".join(map(str, alarms)) or None
     return tuple(_cell(v) for v in (
@@ -78,7 +79,11 @@ def render_table(st: dict) -> str:
     tick = st.get("tick")
     if isinstance(tick, dict):
         head += f"  ticks {tick.get('ticks', '-')} (late {tick.get('late', '-')})"
-    rows = [COLUMNS] + [rover_row(r) for r in st.get("rovers", [])]
+    by_rover: dict = {}
+    for a in st.get("alarms") or ():  # fleet alarms (gcs.fleet.alarms) in their rover's row
+        if isinstance(a, dict):
+            by_rover.setdefault(a.get("rover"), []).append(a.get("cause", "?"))
+    rows = [COLUMNS] + [rover_row(r, by_rover) for r in st.get("rovers", [])]
     widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows]
     for a in st.get("alarms") or ():  # fleet alarms (gcs.fleet.alarms): rover, cause, since
