@@ -65,3 +65,23 @@ def test_pause_stops_the_clock_resume_runs_it_abort_ends_a_configured_run():
     p.run(p.t + 1.0)
     assert out.done and not f.armed.any()
     assert json.loads(C.encode_reply(r))["ok"] is True
+
+
+def test_gcs_ctl_builds_the_requests():
+    from gcs.cli import UsageError, build_parser
+    from gcs.commands.ctl import request_of
+
+    def req(*argv):
+        return C.encode_request(request_of(build_parser().parse_args(["ctl", *argv, "--insecure"]))).decode()
+
+    assert req("pause") == '{"v": 1, "cmd": "pause"}'
+    assert req("abort") == '{"v": 1, "cmd": "abort"}'
+    assert json.loads(req("start", "--scenario", "arc", "--duration-s", "60")) == {
+        "v": 1, "cmd": "start", "scenario": "arc", "duration_s": 60.0}
+    assert json.loads(req("slots", "right=-400,-300", "left=-400,300"))["slots"] == {
+        "right": [-400.0, -300.0], "left": [-400.0, 300.0]}
+    assert json.loads(req("speed", "6")) == {"v": 1, "cmd": "speed", "v_d": 6.0}
+    assert json.loads(req("hold", "3")) == {"v": 1, "cmd": "hold", "rover": 3}
+    for bad in (("pause", "3"), ("speed", "fast"), ("slots", "right"), ("hold", "--scenario", "arc")):
+        with pytest.raises(UsageError):
+            req(*bad)

@@ -87,6 +87,8 @@ def request_of(args):
     from gcs.cli import UsageError
     from protocols.command import Request
 
+    if args.cmd != "start" and (args.scenario, args.path_json, args.duration_s) != (None, None, None):
+        raise UsageError(f"gcs ctl {args.cmd}: --scenario, --path and --duration-s are for start only")
     if args.cmd in PLAIN_COMMANDS:
         if args.arg:
             raise UsageError(f"gcs ctl {args.cmd}: takes no argument (got {' '.join(args.arg)})")
