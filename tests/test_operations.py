@@ -10,7 +10,7 @@ import json
 import pytest
 
 from gcs.control.path import ArcPath, LinePath
-from gcs.fleet.bringup import Phase
+from gcs.fleet.bringup import Input, Phase
 from gcs.fleet.operations import MissionContext, slot_speeds
 from protocols import command as C
 from test_station import SC
@@ -85,3 +85,32 @@ def test_gcs_ctl_builds_the_requests():
     for bad in (("pause", "3"), ("speed", "fast"), ("slots", "right"), ("hold", "--scenario", "arc")):
         with pytest.raises(UsageError):
             req(*bad)
+
+
+def test_a_service_holds_unarmed_starts_aborts_and_starts_again():
+    from gcs.fleet.operations import go_idle
+
+    p = pair()
+    f = p.fleet
+    f.operations = MissionContext(controller=f.mission.controller, path=SC.path, ref_lead=SC.ref_lead, v_d=SC.v_d,
+                                  limit=SC.actuator.limit, min_speed=SC.actuator.min_speed,
+                                  max_speed=SC.actuator.max_speed, rejoin_speed_max=None, duration_s=None,
+                                  nominal_dt_s=0.1, service=True)
+    go_idle(f, f.operations)
+    p.run(5.0)
+    assert [f.phase_of(i) for i in range(3)] == [Phase.HELD] * 3 and not f.armed.any() and (f.mode == 4).all()
+    assert f.authority.reason[0].startswith("no mission")
+    for _ in range(2):  # a mission, aborted, then the next one
+        assert cmd(p, cmd="start").ok
+        p.run(p.t + 10.0)
+        assert f.mission_start_s is not None and f.armed.all() and (f.mode == 15).all()
+        assert cmd(p, cmd="abort").ok
+        out = p.run(p.t + 2.0)
+        assert not out.done and f.mission_start_s is None and not f.armed.any()
+        assert [f.phase_of(i) for i in range(3)] == [Phase.HELD] * 3
+    # a rover heard again armed while the service is idle is disarmed (it is brought to HELD, not armed)
+    f.apply_input(1, Input.LINK_LOST, p.t)
+    f.apply_input(1, Input.HEARTBEAT_GUIDED, p.t)  # back, armed in GUIDED: its bring-up starts over
+    f.armed[1] = True
+    sends = f.apply_input(1, Input.STREAMS_DONE, p.t)
+    assert [s.action.name for s in sends] == ["HOLD", "DISARM"] and f.phase_of(1) is Phase.HELD

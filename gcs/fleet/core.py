@@ -265,7 +265,8 @@ class Fleet:
 
     def _apply(self, i: int, inp: Input, now_s: float, why: str | None = None) -> list[Send]:
         before = self.phase_of(i)
-        if inp is Input.STREAMS_DONE and self.hold_unarmed:  # no mission (gcs.fleet.operations): HELD, not armed
+        idle = inp is Input.STREAMS_DONE and self.hold_unarmed
+        if idle:  # no mission (gcs.fleet.operations): HELD, not armed
             inp, why = Input.HOLD, "no mission: held, not armed"
         action, after = transition(before, inp)
         self.phase[i] = _CODE[after]
@@ -275,6 +276,8 @@ class Fleet:
         sends: list[Send] = []
         if action in (Action.REQUEST_STREAMS, Action.ARM, Action.SET_GUIDED, Action.HOLD):
             sends.append(Send(i, action))
+        if idle and self.armed[i]:  # e.g. back armed after an abort while it was LOST
+            sends.append(Send(i, Action.DISARM))
         if after in RETRYING:
             if action is not Action.NONE:
                 self.retry_due_s[i] = now_s + self.params.retry_s
