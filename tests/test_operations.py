@@ -114,3 +114,16 @@ def test_a_service_holds_unarmed_starts_aborts_and_starts_again():
     f.armed[1] = True
     sends = f.apply_input(1, Input.STREAMS_DONE, p.t)
     assert [s.action.name for s in sends] == ["HOLD", "DISARM"] and f.phase_of(1) is Phase.HELD
+
+
+def test_a_service_config_needs_zenoh(tmp_path):
+    from gcs.io.config import ConfigError, load_config
+
+    rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "udp://127.0.0.1:{14550 + i}"\nsysid = {i + 1}\n'
+                     for i, n in enumerate(SC.names))
+    cfg = tmp_path / "f.toml"
+    cfg.write_text(f'[fleet]\nname = "x"\nscenario = "{SC.source}"\n[mission]\nkind = "none"\n{rovers}')
+    with pytest.raises(ConfigError, match="needs a \\[zenoh\\] section"):
+        load_config(cfg)
+    cfg.write_text(cfg.read_text().replace('kind = "none"', 'kind = "formation"'))
+    assert load_config(cfg).mission.kind == "formation"

@@ -274,6 +274,9 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     if f.mission.kind == "explore" and f.map is None:
         raise ConfigError(f"{src}: key 'mission.kind' = \"explore\" needs a [map] section (the mission sweeps "
                           f"the live map built from the rovers' sensor reports)")
+    if f.mission.kind == "none" and f.zenoh is None:
+        raise ConfigError(f"{src}: key 'mission.kind' = \"none\" needs a [zenoh] section (missions start by "
+                          f"command, on fleet/<name>/cmd)")
     if not f.fleet.stale_timeout_s < f.fleet.lost_timeout_s:
         raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be below "
                           f"'fleet.lost_timeout_s' = {f.fleet.lost_timeout_s!r} (a rover goes STALE before LOST)")
