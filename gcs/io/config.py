@@ -16,7 +16,8 @@
     [signing] optional: MAVLink 2 signing with every rover: key_file, require (SigningSettings)
     [mission] optional: kind = "formation" (default: the scenario's path in formation) or
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
-              MissionSettings)
+              MissionSettings) or "none" (a service: rovers discovered and HELD, not armed;
+              missions start and end by `gcs ctl start` / `abort`; gcs.fleet.operations)
 
 Each table is a frozen dataclass below: its fields are the keys, with their
 units, meanings and defaults (written there only). Paths are relative to the
@@ -120,7 +121,7 @@ class MissionSettings:
     """The [mission] section. ``explore`` takes its settings from the scenario's [world.explore] and
     [world.sensors] (gcs.control.explore_config) and needs [map] (its map is the live map)."""
 
-    kind: Literal["formation", "explore"] = "formation"
+    kind: Literal["formation", "explore", "none"] = "formation"  # none: a service, missions by `gcs ctl start`
 
 
 @dataclass(frozen=True)
@@ -289,6 +290,9 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     if f.mission.kind == "explore" and f.map is None:
         raise ConfigError(f"{src}: key 'mission.kind' = \"explore\" needs a [map] section (the mission sweeps "
                           f"the live map built from the rovers' sensor reports)")
+    if f.mission.kind == "none" and f.zenoh is None:
+        raise ConfigError(f"{src}: key 'mission.kind' = \"none\" needs a [zenoh] section (missions start by "
+                          f"command, on fleet/<name>/cmd)")
     if not f.fleet.stale_timeout_s < f.fleet.lost_timeout_s:
         raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be below "
                           f"'fleet.lost_timeout_s' = {f.fleet.lost_timeout_s!r} (a rover goes STALE before LOST)")

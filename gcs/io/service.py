@@ -46,6 +46,8 @@ ROUTER_UP, ROUTER_DOWN = object(), object()  # inbox markers: the Zenoh session'
 HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
 ZENOH_POLL_MAX = 4096  # items taken from one Zenoh receiver per input pass
 INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time is not advanced)
+#: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
+COMPACT_STATUS_ROVERS = 50
 
 
 @dataclass
@@ -89,6 +91,8 @@ def build_fleet(cfg: RunConfig):
     gains = load_gains(cfg.gains) if cfg.gains else None
     fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains,
                                 plausibility=plausibility_params(cfg, sc))
+    from .operator import attach_operations
+    attach_operations(cfg, sc, fleet)  # mission commands; kind "none": a service with no mission yet
     if cfg.mission.kind == "explore":
         fleet.mission = explore_mission(cfg, sc, gains, params)
     return fleet, sc, entries
@@ -145,7 +149,7 @@ def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
             raise ValueError(f"a {mission.kind} mission needs the live map ([map])")
         mission.use_map(mapsvc.live.map)
     # an explore mission has its own avoidance stage: [map] avoid is not applied on top of it
-    if cfg.map is not None and cfg.map.avoid and mission.kind == "formation":
+    if cfg.map is not None and cfg.map.avoid and mission.kind in ("formation", "none"):  # none: for `start`
         from gcs.control.avoidance import AvoidanceParams
 
         avoid = AvoidanceParams()
@@ -351,6 +355,10 @@ class _Shell:
                 continue
             done, late = self.tick(now, due)
             k += 1 + late
+            if done and self.fleet.operations.service:  # a service stays up: rovers held, disarmed
+                log.info("mission over after %.1f s (fleet clock); idle", self.fleet.mission_time_s)
+                self.send_all(self.station.mission_over(self.fleet_now(now)))
+                continue
             if done:
                 log.info("mission over after %.1f s (fleet clock)", self.fleet.mission_time_s)
                 break
@@ -411,8 +419,9 @@ class _Shell:
         was_enabled = gc.isenabled()
         gc.disable()
         try:
+            compact = len(self.links) >= COMPACT_STATUS_ROVERS
             st = self.station.status(self.fleet_now(now_mono),
-                                     {i: getattr(link, "state", "") for i, link in enumerate(self.links)})
+                                     {i: getattr(link, "state", "") for i, link in enumerate(self.links)}, compact)
             map_st = st.pop("map", None)
             wall0 = time.time() - (self.fleet_now(now_mono) - self.t0) / self.factor  # wall time at fleet time t0
             for a in st.get("alarms", ()):
@@ -425,7 +434,7 @@ class _Shell:
                 st["map"] = map_st | self.mapsvc.io_status()
             if self.operator is not None:
                 st["commands"] = dict(self.operator.counts)
-            payload = keys.encode_status(st)
+            payload = keys.encode_status(st, compact)
             del st
         finally:
             if was_enabled:

@@ -35,6 +35,10 @@ class Receiver:
                           + out["replayed"] + out["old_timestamp"])
         return out
 
+    def counter_items(self):
+        """The nonzero counters as (name, count) pairs (a big fleet's status column-wise)."""
+        return self._n.items()
+
     @property
     def dropped(self) -> int:
         """``counters.dropped`` without building the snapshot."""
