@@ -236,7 +236,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
                                       "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
         gcs_log = d / "gcs.log"
         gcs_cmd = GCS if not profile else [sys.executable, "-m", "cProfile", "-o", str(d / "gcs.prof"), "-m", "gcs.cli"]
-        gcs = start(stack, [*gcs_cmd, "run", "--config", str(cfg), *sign], gcs_log)
+        gcs = start(stack, [*gcs_cmd, "run", "--config", str(cfg)], gcs_log)  # [signing] in its config
         t_start = time.monotonic()
         others = {"router": [router], "sims": sims}
         cpu0 = None
