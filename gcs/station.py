@@ -123,12 +123,14 @@ class Station:
     stream (TCP, serial). ``live_map``: the map sensor reports go into (None: no
     map). ``avoid``: ``gcs.control.avoidance.AvoidanceParams`` to make avoidance
     a stage of the tick (needs ``live_map``), its field rebuilt at most every
-    ``avoid_rebuild_s`` fleet-clock seconds.
+    ``avoid_rebuild_s`` fleet-clock seconds. ``guard``: the shell's fault boundary
+    (``gcs.io.guard.Guard``): map updates run behind it as part ``map.update``, so a
+    failing map never ends fleet control (None: they raise).
     """
 
     def __init__(self, fleet: Fleet, datagrams: Sequence[bool], *, live_map: LiveMap | None = None,
                  avoid=None, avoid_rebuild_s: float = 0.5, system_id: int = P.GCS_SYSTEM_ID,
-                 component_id: int = P.GCS_COMPONENT_ID) -> None:
+                 component_id: int = P.GCS_COMPONENT_ID, guard=None) -> None:
         if len(datagrams) != fleet.n:
             raise ValueError(f"one link per rover: {len(datagrams)} links for {fleet.n} rovers")
         if avoid is not None and live_map is None:
@@ -138,6 +140,7 @@ class Station:
         self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d))
                        for d in datagrams]
         self.map = live_map
+        self.guard = guard
         self.avoidance = None
         if avoid is not None:
             self.avoidance = MapAvoidance(live_map, avoid, avoid_rebuild_s)
@@ -171,8 +174,12 @@ class Station:
         if passed:
             live, sysids = self.map, self.sysids
             fan = getattr(self.fleet.mission, "observe_fan", None)  # a mission that uses the live fans
+            guard = self.guard
             for link, ev, pose in passed:
-                live.apply(ev, sysids[link], None if pose is None else Pose(*pose))
+                if guard is None:
+                    live.apply(ev, sysids[link], None if pose is None else Pose(*pose))
+                else:
+                    guard.call("map.update", live.apply, ev, sysids[link], None if pose is None else Pose(*pose))
                 if fan is not None and ev.__class__ is ObstacleDistance and ev.sysid == sysids[link]:
                     fan(link, ev, float(self.fleet.pose_s[link]))
             passed.clear()

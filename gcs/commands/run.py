@@ -65,6 +65,7 @@ def run_command(args) -> int:
     from gcs.io.config import ConfigError
     from fleetbase.links import LinkError
     from gcs.io.service import run_service
+    from gcs.io.shutdown import StopSignals
 
     cfg = load(args)
     if not logging.getLogger().isEnabledFor(logging.INFO):
@@ -73,28 +74,17 @@ def run_command(args) -> int:
     # SIGUSR1 dumps every thread's stack to stderr: how to see where a service that does not stop is stuck
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     stop = threading.Event()
-
-    got: list[int] = []
-
-    def on_signal(signum, _frame):
-        # Only set the flag here. Logging from a signal handler can raise (a reentrant
-        # write to stderr when the signal lands inside another log call), which then
-        # skipped stop.set() and left the service running after SIGTERM.
-        stop.set()
-        got.append(signum)
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        result = run_service(cfg, stop, on_stop=lambda: got and log.info(
-            "signal %s: stopping (rovers to HOLD first)", signal.Signals(got[0]).name))
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from None
-    except LinkError as exc:
-        print(f"gcs run: error: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    # SIGINT / SIGTERM set `stop` from a thread (also while the loop is blocked in native code) and arm a
+    # watchdog that exits with the stacks if closing takes longer than [limits] stop_grace_s (gcs.io.shutdown)
+    with StopSignals(stop, cfg.limits.stop_grace_s) as sigs:
+        try:
+            result = run_service(cfg, stop, on_stop=lambda: sigs.got and log.info(
+                "signal %s: stopping (rovers to HOLD first)", signal.Signals(sigs.got[0]).name))
+        except ConfigError as exc:
+            raise UsageError(str(exc)) from None
+        except LinkError as exc:
+            print(f"gcs run: error: {exc}", file=sys.stderr)
+            return 1
     if cfg.out is not None:
         m = write_results(result, cfg, cfg.out, figures=not args.no_figures)
         if m is not None:

@@ -34,6 +34,7 @@ from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, Loc
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
 from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
+from .recording import DEFAULT_CAPACITY, Recording
 
 log = logging.getLogger("gcs.fleet")
 
@@ -74,6 +75,8 @@ class FleetParams:
     #: mission length (s of the fleet clock); None = until stopped
     duration_s: float | None = None
     nominal_dt_s: float = 0.1
+    #: ticks the mission recording ring keeps (gcs.fleet.recording; the service sizes it from [limits])
+    record_ticks: int = DEFAULT_CAPACITY
 
     def __post_init__(self) -> None:
         for name in ("lost_timeout_s", "retry_s", "max_prediction_s", "nominal_dt_s"):
@@ -213,8 +216,8 @@ class Fleet:
         self._foreign_logged: set[tuple[int, int]] = set()
         self.duplicates: dict[tuple[str, int], tuple[int, ...]] = {}  # (network, sysid) -> slots whose links carry it
         self.counts = {"events": 0, "foreign_sysid": 0, "nonfinite_setpoints": 0, "rejected": 0, "ticks": 0}
-        # what was commanded in the mission, tick by tick (see trajectory_arrays)
-        self.recording: list[tuple] = []
+        # what was commanded in the mission, tick by tick, the last params.record_ticks (see trajectory_arrays)
+        self.recording = Recording(params.record_ticks)
         self.record = True
         self._last_tick_s = -math.inf
 
@@ -530,7 +533,7 @@ class Fleet:
                 v[bad] = 0.0
                 w[bad] = 0.0
             if self.record and not done:
-                self.recording.append((step.t_s, x.copy(), y.copy(), th.copy(), v.copy(), w.copy(), *step.ref_xy))
+                self.recording.append(step.t_s, x, y, th, v, w, *step.ref_xy)
         self.last_cmd_v = np.where(commandable, v, self.v)
         fwd, yaw_rate = self.frame.command_to_mavlink(v, w)
         fwd = np.clip(np.atleast_1d(fwd), -P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S)
@@ -599,13 +602,10 @@ class Fleet:
         }
 
     def trajectory_arrays(self):
-        """The recorded mission as arrays: t (T,), x, y, th, v, w (T, 1, R), ref_x, ref_y (T, 1)."""
-        if not self.recording:
-            raise ValueError("nothing recorded: the mission never started")
-        cols = list(zip(*self.recording))
-        t = np.array(cols[0])
-        arr = [np.array(c)[:, None, :] for c in cols[1:6]]
-        return (t, *arr, np.array(cols[6])[:, None], np.array(cols[7])[:, None])
+        """The recorded mission (its last ``params.record_ticks`` ticks) as arrays: t (T,), x, y, th, v, w
+        (T, 1, R), ref_x, ref_y (T, 1)."""
+        t, x, y, th, v, w, rx, ry = self.recording.arrays()
+        return (t, *(a[:, None, :] for a in (x, y, th, v, w)), rx[:, None], ry[:, None])
 
 
 def _result_name(result: int) -> str:

@@ -12,6 +12,7 @@
     [mission] optional: kind = "formation" (default: the scenario's path in formation) or
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
               MissionSettings)
+    [limits]  optional: memory / disk bounds and fault retry (gcs/io/limits.py, LimitsSettings)
 
 Each table is a frozen dataclass below: its fields are the keys, with their
 units, meanings and defaults (written there only). Paths are relative to the
@@ -34,6 +35,8 @@ from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from fleetbase.urls import Endpoint, UrlError, ZenohUrl, parse_url
 from gcs.mapping.grid import GridSpec
 from protocols import keys
+
+from .limits import LimitsSettings
 
 
 class ConfigError(InvalidConfigError):
@@ -165,6 +168,7 @@ class RunFile:
     rover_range: tuple[RoverRange, ...] = ()
     map: MapSettings | None = None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    limits: LimitsSettings = field(default_factory=LimitsSettings)
 
 
 @dataclass(frozen=True)
@@ -195,6 +199,7 @@ class RunConfig:
     zenoh: ZenohSettings | None
     map: MapSettings | None
     mission: MissionSettings = field(default_factory=MissionSettings)
+    limits: LimitsSettings = field(default_factory=LimitsSettings)
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -221,7 +226,7 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
-    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission)
+    values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, limits=f.limits)
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
 

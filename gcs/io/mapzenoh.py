@@ -23,6 +23,7 @@ import queue
 
 import numpy as np
 
+from fleetbase.queues import BoundedQueue
 from fleetbase.zenoh_session import zenoh_config as _project_config
 from protocols import keys
 from protocols import mapwire as mw
@@ -36,13 +37,16 @@ def zenoh_config(connect=(), listen=()):
 
 
 class MapPublisher:
-    def __init__(self, fleet: str, connect=(), listen=()) -> None:
+    """``queries_max``: snapshot queries waiting for the owner's loop; more are dropped (counted in
+    ``queries_dropped``; the querier's get times out and it asks again)."""
+
+    def __init__(self, fleet: str, connect=(), listen=(), queries_max: int = 64) -> None:
         import zenoh
 
         self._z = zenoh
         self.key = keys.map_key(fleet)
         self.session = zenoh.open(zenoh_config(connect, listen))
-        self._queries: queue.Queue = queue.Queue()
+        self._queries = BoundedQueue(queries_max, on_drop=lambda q: q.drop())
         try:
             self.pub = self.session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.DROP)
             self.rovers = self.session.declare_publisher(keys.map_rovers_key(fleet),
@@ -54,6 +58,10 @@ class MapPublisher:
         self.deltas_published = 0
         self.snapshots_served = 0
 
+    @property
+    def queries_dropped(self) -> int:
+        return self._queries.dropped
+
     def publish_delta(self, data: bytes) -> None:
         self.pub.put(data)
         self.deltas_published += 1
@@ -63,7 +71,7 @@ class MapPublisher:
             {"name": n, "x_m": float(a), "y_m": float(b), "heading_rad": float(c)} for n, a, b, c in zip(names, x, y, th)]))
 
     def has_queries(self) -> bool:
-        return not self._queries.empty()
+        return self._queries.qsize() > 0
 
     def serve_queries(self, snapshot_fn, timeout_s: float = 0.0) -> int:
         """Reply to every waiting query with one snapshot (built once). Blocks up to timeout_s for the first."""
@@ -102,13 +110,14 @@ class MapSubscriber:
     Call :meth:`poll` from the owning loop; it returns True when the map changed.
     """
 
-    def __init__(self, fleet: str, connect=(), listen=()) -> None:
+    def __init__(self, fleet: str, connect=(), listen=(), inbox_max: int = 4096) -> None:
         import zenoh
 
         self.key = keys.map_key(fleet)
         self.session = zenoh.open(zenoh_config(connect, listen))
-        self.inbox: queue.Queue = queue.Queue()
-        self.rover_inbox: queue.Queue = queue.Queue()
+        # bounded: a watcher that falls behind drops deltas (counted) and heals from the seq gap by a snapshot
+        self.inbox = BoundedQueue(inbox_max)
+        self.rover_inbox = BoundedQueue(64)
         try:
             self.sub = self.session.declare_subscriber(self.key, lambda s: self.inbox.put(s.payload.to_bytes()))
             self.rsub = self.session.declare_subscriber(keys.map_rovers_key(fleet),

@@ -18,6 +18,7 @@ are stamped with ``int(time.monotonic() * 1000)`` (wall, see protocols/README.md
 from __future__ import annotations
 
 import gc
+import json
 import logging
 import queue
 import threading
@@ -34,7 +35,11 @@ from protocols import keys
 from protocols import profile as P
 from protocols.frames import WorldFrame
 
-from .config import RunConfig
+from fleetbase.queues import BoundedQueue
+
+from .config import ConfigError, RunConfig
+from .guard import Guard
+from .limits import MIB, recording_ticks
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
 
@@ -66,8 +71,6 @@ def build_fleet(cfg: RunConfig):
     missing = [n for n in sc.names if n not in by_role]
     extra = [r for r in by_role if r not in sc.names]
     if missing or extra:
-        from gcs.io.config import ConfigError
-
         raise ConfigError(f"{cfg.source}: [[rovers]] roles must be the scenario's robots {sc.names}; "
                           f"missing {missing}, unknown {extra}")
     entries = [by_role[n] for n in sc.names]
@@ -79,7 +82,8 @@ def build_fleet(cfg: RunConfig):
     # lost_timeout_s and retry_s are wall-clock seconds (properties of the link), the core runs on the
     # fleet clock: convert. Tick rate and mission duration are fleet-clock quantities already.
     params = FleetParams(lost_timeout_s=cfg.lost_timeout_s * cfg.time_factor, retry_s=cfg.retry_s * cfg.time_factor, telemetry_intervals_s=intervals,
-                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz)
+                         predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz,
+                         record_ticks=recording_ticks(cfg.limits, len(entries)))
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
     gains = load_gains(cfg.gains) if cfg.gains else None
     fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains)
@@ -114,7 +118,7 @@ def explore_mission(cfg: RunConfig, sc, gains, params):
                           nominal_dt_s=params.nominal_dt_s, metres_per_unit=cfg.metres_per_unit)
 
 
-def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
+def build_station(cfg: RunConfig, fleet, entries, mapsvc=None, guard=None):
     """The station of ``cfg``: one codec per link, the fleet, the map of ``mapsvc`` and,
     with ``[map] avoid`` (formation missions), avoidance as a stage of the tick; a mission
     that sweeps the map (kind explore) gets the live map."""
@@ -133,7 +137,7 @@ def build_station(cfg: RunConfig, fleet, entries, mapsvc=None):
         avoid = AvoidanceParams()
         rebuild_s = cfg.map.avoid_rebuild_s * cfg.time_factor  # wall seconds in the config; the station: fleet clock
     return Station(fleet, [e.url.datagrams for e in entries], live_map=None if mapsvc is None else mapsvc.live,
-                   avoid=avoid, **({} if rebuild_s is None else {"avoid_rebuild_s": rebuild_s}))
+                   avoid=avoid, guard=guard, **({} if rebuild_s is None else {"avoid_rebuild_s": rebuild_s}))
 
 
 def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResult:
@@ -155,13 +159,16 @@ class _Shell:
     def __init__(self, cfg: RunConfig, stop: threading.Event) -> None:
         self.cfg, self.stop = cfg, stop
         self.fleet, self.sc, self.entries = build_fleet(cfg)
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        lim = cfg.limits
+        # the boundary the optional parts (map, tlog, status) run behind (gcs.io.guard)
+        self.guard = Guard(retry_min_s=lim.retry_min_s, retry_max_s=lim.retry_max_s)
+        self.inbox = BoundedQueue(lim.inbox_max)
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
         self.session = self.status_pub = self.mapsvc = self.station = None
         self.links: list = []
         self.receivers: list[ZenohFleetReceiver] = []
-        self.tlog = TlogWriter(cfg.tlog) if cfg.tlog else None
+        self.tlog = open_tlog(cfg, self.guard) if cfg.tlog else None
         self.splitters = [FrameSplitter(stream=not e.url.datagrams) for e in self.entries]
         self.ticks = self.late_total = 0
         self.stats = LoopStats()
@@ -181,14 +188,14 @@ class _Shell:
 
     def open(self) -> None:
         cfg, entries = self.cfg, self.entries
+        if cfg.map is not None:  # first: a bad map state or an unwritable map directory is refused before the network
+            from .mapservice import MapService
+            self.mapsvc = MapService(cfg, self.sc, self.fleet, guard=self.guard)
         if cfg.zenoh is not None:
             z = cfg.zenoh
             self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop)
             self.status_pub = self.session.declare_publisher(keys.status(cfg.fleet))
-        if cfg.map is not None:
-            from .mapservice import MapService
-            self.mapsvc = MapService(cfg, self.sc, self.fleet)
-        self.station = build_station(cfg, self.fleet, entries, self.mapsvc)
+        self.station = build_station(cfg, self.fleet, entries, self.mapsvc, guard=self.guard)
         by_fleet: dict[str, dict[int, int]] = {}
         for i, e in enumerate(entries):
             if isinstance(e.url, ZenohUrl):
@@ -200,7 +207,8 @@ class _Shell:
             link = open_link(e.url, self.session)
             self.links.append(link)
             if hasattr(link, "on_presence"):  # Zenoh: the rover's liveliness token vanished -> lost at once
-                link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx))
+                link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx),
+                                                                       essential=True)
             if isinstance(e.url, ZenohUrl):
                 link.start(None)  # received by the fleet's receiver
             else:
@@ -333,7 +341,7 @@ class _Shell:
             self.status_at = now + self.period / 2
             self.next_status = now + 1.0 / self.cfg.status_rate_hz
         if self.mapsvc is not None:
-            self.mapsvc.poll(now, self.fleet_now(now))
+            self.guard.call("map", self.mapsvc.poll, now, self.fleet_now(now))
         c4 = clock()
         in_mission = self.fleet.mission_start_s is not None
         self.stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3 + self.status_s,
@@ -345,8 +353,10 @@ class _Shell:
         return out.done, late
 
     def publish_status(self, now_mono: float) -> None:
-        if self.status_pub is None:
-            return
+        if self.status_pub is not None:
+            self.guard.call("status", self._publish_status, now_mono)
+
+    def _publish_status(self, now_mono: float) -> None:
         # The status of a big fleet is tens of thousands of short-lived dicts, lists and floats, all freed
         # by reference counting right after encoding, so the cyclic collector is paused while it is built:
         # otherwise the build sets off collections, now and then a full one over the whole heap (offline,
@@ -364,6 +374,8 @@ class _Shell:
                           "last_ms": self.stats.last_ms()}
             if map_st is not None:
                 st["map"] = map_st | self.mapsvc.io_status()
+            st["faults"] = self.guard.status()
+            st["bounds"] = self.bounds()
             payload = keys.encode_status(st)
             del st
         finally:
@@ -371,40 +383,136 @@ class _Shell:
                 gc.enable()
         self.status_pub.put(payload)
 
+    def bounds(self) -> dict:
+        """The bounded queues and buffers: sizes, high water marks, what each dropped."""
+        b = {"inbox": self.inbox.status(), "recording": self.fleet.recording.status()}
+        if self.mapsvc is not None and self.mapsvc.pub is not None:
+            b["map_queries"] = self.mapsvc.pub._queries.status()
+        if self.tlog is not None:
+            b["tlog"] = self.tlog.status()
+        return b
+
     # ------------------------------------------------------------ shutdown
 
     def close(self) -> None:
-        """Rovers to HOLD first (twice: datagrams may be lost), then close everything."""
-        try:
-            if self.links:
-                out = self.station.stop(self.fleet_now(time.monotonic()))
-                self.send_all(out)
-                log.info("sent HOLD to %d rover(s)", len({i for i, _ in out.control}))
-                self.publish_status(time.monotonic())
-        except Exception:  # never let shutdown reporting skip the closing below
-            log.exception("while sending HOLD")
+        """Rovers to HOLD first: each send on its own, before anything that can fail (disk, map,
+        status); confirmed from their heartbeats (up to [limits] hold_confirm_s); then the rest is
+        closed, each step behind the fault boundary."""
+        hold = self._send_hold()
+        self._confirm_hold(hold)
+        g = self.guard
+        if hold:
+            if self.tlog is not None:
+                g.call("tlog", self._tlog_frames, hold)
+            self.publish_status(time.monotonic())
         for rc in self.receivers:
-            rc.close()
+            g.call("close", rc.close, always=True)
         for link in self.links:
-            link.close()
+            g.call("close", link.close, always=True)
         if self.mapsvc is not None:
-            try:
-                self.mapsvc.close()  # last save + publish
-            except Exception:
-                log.exception("while closing the map")
+            g.call("map", self.mapsvc.close, always=True)  # last save + publish
         if self.session is not None:
             if self.status_pub is not None:
-                self.status_pub.undeclare()
-            self.session.close()
+                g.call("close", self.status_pub.undeclare, always=True)
+            g.call("close", self.session.close, always=True)
         if self.tlog is not None:
-            self.tlog.close()
-            log.info("wrote %d frames to %s", self.tlog.frames, self.tlog.path)
+            g.call("tlog", self.tlog.close, always=True)
+            st = self.tlog.status()
+            log.info("wrote %d frames to %s (%d rotations; %d lost in %d gaps)", st["frames"], self.tlog.path,
+                     st["rotations"], st["frames_lost"], st["gaps_total"] + (1 if st["paused"] else 0))
         self.stats.close(time.monotonic())
         cfg = self.cfg
-        if cfg.stats is not None:
-            self.stats.write(cfg.stats, {"rovers": len(self.entries), "tick_rate_hz": cfg.tick_rate_hz})
+        if cfg.stats is not None and g.call("stats", self.stats.write, cfg.stats,
+                                            {"rovers": len(self.entries), "tick_rate_hz": cfg.tick_rate_hz},
+                                            default=False, always=True) is not False:
             log.info("wrote loop timings to %s", cfg.stats)
         if self.station is not None:
             n = len(self.station.codecs)
             log.info("ticks %d, late (skipped) %d; link counters %s", self.ticks, self.late_total,
                      self.station.counters() if n <= 20 else f"({n} links; see fleet status)")
+        if g.outages_total or g.alarms():
+            log.warning("faults in this run: %s", json.dumps(g.status()))
+
+    def _send_hold(self) -> dict[int, list[list[bytes]]]:
+        """HOLD (two copies) to every rover we may have armed or steered; each send guarded on its own."""
+        if not self.links or self.station is None:
+            return {}
+        try:
+            out = self.station.stop(self.fleet_now(time.monotonic()))
+        except Exception:  # a bug; never let it skip the closing
+            log.exception("while building the HOLD commands")
+            return {}
+        hold: dict[int, list[list[bytes]]] = {}
+        failed = 0
+        for i, frames in out.control:
+            hold.setdefault(i, []).append(frames)
+            try:
+                self.links[i].send(b"".join(frames))
+            except Exception as exc:  # noqa: BLE001 - one rover's link must not keep HOLD from the others
+                failed += 1
+                self.guard.failed("hold", exc)
+        log.info("sent HOLD to %d rover(s)%s", len(hold), f" ({failed} sends failed)" if failed else "")
+        return hold
+
+    def _confirm_hold(self, hold: dict) -> None:
+        """Read telemetry until every rover sent HOLD reports mode HOLD in its heartbeat, or
+        hold_confirm_s passes; half-way, HOLD again to those that have not."""
+        wait_s = self.cfg.limits.hold_confirm_s
+        if not hold or wait_s <= 0:
+            return
+        try:
+            fleet, slots = self.fleet, np.array(sorted(hold))
+            t0 = time.monotonic()
+            start = fleet.last_heartbeat_s[slots].copy()
+            resent = False
+            while True:
+                now = time.monotonic()
+                fresh = fleet.last_heartbeat_s[slots] > start
+                ok = fresh & (fleet.mode[slots] == int(P.RoverMode.HOLD))
+                if ok.all() or now - t0 >= wait_s:
+                    break
+                if not resent and now - t0 >= wait_s / 2:
+                    resent = True
+                    for i in slots[~ok].tolist():
+                        self.guard.call("hold", self.links[i].send, b"".join(hold[i][0]))
+                self._drain_inputs(min(t0 + wait_s, now + 0.02))
+            missing = [self.fleet.slots[i].name for i in slots[~ok].tolist()]
+            log.info("HOLD confirmed by %d of %d rover(s) from their heartbeats in %.2f s%s", int(ok.sum()),
+                     len(slots), time.monotonic() - t0, f"; not confirmed: {', '.join(missing[:20])}" if missing else "")
+        except Exception:  # noqa: BLE001 - confirming is a report; closing must go on
+            log.exception("while confirming HOLD")
+
+    def _drain_inputs(self, until: float) -> None:
+        """What arrived (the fleet is STOPPED: it only updates its telemetry), until ``until`` at most."""
+        for rc in self.receivers:
+            rc.poll(self.handle, ZENOH_POLL_MAX)
+        try:
+            item = self.inbox.get(timeout=max(0.0, min(until - time.monotonic(), POLL_S if self.receivers else 0.02)))
+        except queue.Empty:
+            pass
+        else:
+            self.handle(*item)
+        self.flush()
+
+    def _tlog_frames(self, hold: dict) -> None:
+        t = time.time()
+        for copies in hold.values():
+            for frames in copies:
+                self.tlog.write(frames, t)
+
+
+def open_tlog(cfg: RunConfig, guard: Guard) -> TlogWriter:
+    """The .tlog of ``cfg`` (rotating, capped; its faults raise the ``tlog`` alarm); a tlog that cannot
+    be opened at start is a ConfigError (one line, exit 2): an operator is there to fix it."""
+    lim = cfg.limits
+
+    def fault(exc):
+        guard.failed("tlog", exc)
+
+    try:
+        return TlogWriter(cfg.tlog, segment_bytes=int(lim.tlog_segment_mib * MIB), total_bytes=int(lim.tlog_total_mib * MIB),
+                          retry_s=lim.retry_min_s, retry_max_s=lim.retry_max_s, on_fault=fault,
+                          on_resume=lambda: guard.recovered("tlog"))
+    except OSError as exc:
+        raise ConfigError(f"{cfg.tlog}: cannot write the tlog ({exc.strerror or exc}); make {cfg.tlog.parent} "
+                          f"writable or set another [fleet] tlog in {cfg.source}") from None

@@ -84,32 +84,80 @@ def save_map(path: str | os.PathLike, m: OccupancyMap) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+#: layer -> (dtype, allowed values or None for the dtype's whole range)
+LAYERS = {"rock": (np.uint8, (0, 1)), "mine": (np.uint8, (0, 1)), "swept": (np.uint8, (0, 1)),
+          "rock_hits": (np.uint16, None), "free_passes": (np.uint16, None)}
+
+
 def load_map(path: str | os.PathLike, params: MapParams | None = None) -> OccupancyMap:
-    """Reload a state file written by :func:`save_map`."""
+    """Reload a state file written by :func:`save_map`, every field validated: a file that does not
+    read (truncated, a flipped byte: zip / zlib / CRC errors) or holds a wrong shape, dtype or value
+    raises MapStoreError naming the file and what is wrong."""
     try:
         with np.load(path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as e:
-        raise MapStoreError(f"{path}: cannot read map state: {e}") from None
+    except FileNotFoundError:
+        raise MapStoreError(f"{path}: map state not found") from None
+    except Exception as e:  # noqa: BLE001 - zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError...
+        raise MapStoreError(f"{path}: cannot read map state ({type(e).__name__}: {e}): the file is damaged "
+                            f"or not a map state") from None
     need = {"format", "area_size_m", "cell_size_m", "origin", "seq", "rock", "mine", "swept"}
     missing = need - set(d)
     if missing:
         raise MapStoreError(f"{path}: map state lacks {sorted(missing)}")
-    if int(d["format"]) != STATE_FORMAT:
-        raise MapStoreError(f"{path}: map state format {int(d['format'])}, expected {STATE_FORMAT}")
-    g = GridSpec(float(d["area_size_m"]), float(d["cell_size_m"]), float(d["origin"][0]), float(d["origin"][1]))
+    fmt = _scalar(path, d, "format", np.integer)
+    if fmt != STATE_FORMAT:
+        raise MapStoreError(f"{path}: map state format {fmt}, expected {STATE_FORMAT}")
+    origin = d["origin"]
+    if origin.shape != (2,) or origin.dtype.kind != "f" or not np.isfinite(origin).all():
+        raise MapStoreError(f"{path}: 'origin' must be 2 finite floats, got {origin.dtype} {origin.shape}")
+    try:
+        g = GridSpec(_scalar(path, d, "area_size_m", np.floating), _scalar(path, d, "cell_size_m", np.floating),
+                     float(origin[0]), float(origin[1]))
+    except ValueError as e:
+        raise MapStoreError(f"{path}: bad grid in map state: {e}") from None
+    seq = _scalar(path, d, "seq", np.integer)
+    if seq < 0:
+        raise MapStoreError(f"{path}: 'seq' = {seq}, must be >= 0")
     m = OccupancyMap(g, params)
-    for k in ("rock", "mine", "swept", "rock_hits", "free_passes"):
+    for k, (dtype, allowed) in LAYERS.items():
         if k not in d:
             continue
-        if d[k].shape != g.shape:
-            raise MapStoreError(f"{path}: layer {k} has shape {d[k].shape}, grid is {g.shape}")
-        getattr(m, k)[...] = d[k]
-    m.seq = int(d["seq"])
+        a = d[k]
+        if a.shape != g.shape:
+            raise MapStoreError(f"{path}: layer {k} has shape {a.shape}, grid is {g.shape}")
+        if a.dtype != dtype:
+            raise MapStoreError(f"{path}: layer {k} has dtype {a.dtype}, expected {np.dtype(dtype)}")
+        if allowed is not None:
+            bad = ~np.isin(a, allowed)
+            if bad.any():
+                r, c = np.argwhere(bad)[0]
+                raise MapStoreError(f"{path}: layer {k} holds {a[r, c]} at row {r}, col {c} ({int(bad.sum())} "
+                                    f"cells outside {list(allowed)})")
+        getattr(m, k)[...] = a
+    m.seq = seq
     for name in ("rejected", "ignored"):
         if f"{name}_keys" in d:
-            getattr(m, name).update(dict(zip(d[f"{name}_keys"].tolist(), d[f"{name}_counts"].tolist())))
+            getattr(m, name).update(_counter(path, d, name))
     return m
+
+
+def _scalar(path, d: dict, key: str, kind):
+    a = d[key]
+    if a.shape != () or not np.issubdtype(a.dtype, kind):
+        raise MapStoreError(f"{path}: '{key}' must be one {kind.__name__}, got {a.dtype} {a.shape}")
+    v = a.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        raise MapStoreError(f"{path}: '{key}' = {v}, must be finite")
+    return v
+
+
+def _counter(path, d: dict, name: str) -> dict:
+    keys, counts = d[f"{name}_keys"], d.get(f"{name}_counts")
+    if (counts is None or keys.ndim != 1 or counts.shape != keys.shape or keys.dtype.kind != "U"
+            or not np.issubdtype(counts.dtype, np.integer) or (counts < 0).any()):
+        raise MapStoreError(f"{path}: '{name}_keys' / '{name}_counts' must be two 1-D arrays of names and counts >= 0")
+    return dict(zip(keys.tolist(), counts.tolist()))
 
 
 def export_npy(path: str | os.PathLike, m: OccupancyMap) -> None:
