@@ -52,6 +52,7 @@ import numpy as np
 
 from fleetbase.errors import UserError
 from fleetbase.links import LinkError, UdpLink
+from fleetbase.queues import BoundedQueue
 from fleetbase.urls import UdpInUrl, UdpOutUrl, UrlError, parse_url
 from fleetbase.zenoh_fleet import ZenohVehicles
 from fleetbase.zenoh_session import open_zenoh
@@ -66,6 +67,7 @@ from sim.world import World, world_from_toml
 log = logging.getLogger("sim.rover")
 
 POLL_S = 0.001  # with Zenoh: how often the idle loop looks at the down-key FIFO
+INBOX_MAX = 65536  # datagrams waiting for the loop (UDP); more are dropped and counted
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1
@@ -364,7 +366,7 @@ def build_endpoint(cfg: RoverConfig, now_s: float) -> tuple[RoverFleet, RoverFle
 
 def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
-    inbox: queue.Queue = queue.Queue()
+    inbox = BoundedQueue(INBOX_MAX)  # the UDP reader's datagrams; a stalled loop drops (counted), never grows
     t0 = time.monotonic()
 
     def sim_now(wall: float) -> float:
@@ -437,7 +439,8 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             if receipts_file is not None and now >= next_flush:
                 _write_receipts(receipts_file, fleet)
                 next_flush = now + 1.0
-        log.info("stopping: %d tick(s) skipped as late; link counters %s", overruns, fleet.link_counters())
+        log.info("stopping: %d tick(s) skipped as late; link counters %s; inbox dropped %d", overruns,
+                 fleet.link_counters(), inbox.dropped)
         return EXIT_OK
     finally:
         if receipts_file is not None:

@@ -123,6 +123,8 @@ def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
         "ticks": result.ticks, "late_ticks": result.late_ticks, "interrupted": result.interrupted,
         "rovers": {r["name"]: {"sysid": r["sysid"], "url": r["url"], "final_phase": r["phase"]} for r in st["rovers"]},
         "counts": st["counts"],
+        # a bounded ring ([limits] recording_mib): with dropped > 0 the metrics cover its last `ticks` only
+        "recording": fleet.recording.status(),
     }
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
     if figures:

@@ -72,7 +72,10 @@ def render_table(st: dict) -> str:
     rows = [COLUMNS] + [rover_row(r) for r in st.get("rovers", [])]
     widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows]
-    return "\n".join([head, *lines])
+    faults = st.get("faults") if isinstance(st.get("faults"), dict) else {}
+    alarms = [f"ALARM {a.get('part')}: {a.get('cause')} (for {_cell(a.get('for_s'))} s, {a.get('errors')} errors)"
+              for a in faults.get("alarms", []) if isinstance(a, dict)]  # the GCS's own parts (gcs.io.guard)
+    return "\n".join([head, *alarms, *lines])
 
 
 class StatusWatch:
@@ -81,11 +84,12 @@ class StatusWatch:
     def __init__(self, fleet: str, mode: str, connect, listen) -> None:
         import zenoh
 
-        from protocols import keys
+        from fleetbase.queues import BoundedQueue
         from fleetbase.zenoh_session import zenoh_config
+        from protocols import keys
 
         self.key = keys.status(fleet)
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox = BoundedQueue(256)  # a watcher that falls behind drops old statuses (counted), never grows
         self.bad = 0
         self.session = zenoh.open(zenoh_config(mode, connect, listen))
         try:

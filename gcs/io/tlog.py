@@ -206,8 +206,10 @@ class TlogWriter:
                 while done < len(data):
                     done += os.write(self._fd, data[done:])
             except OSError as exc:
-                return done, exc
-        return done, None
+                err = exc.with_traceback(None)  # its frames would keep a view of the buffer alive
+            else:
+                err = None
+        return done, err
 
     def _drop_buffer(self) -> None:
         self.frames_lost += self._buf_frames
