@@ -291,7 +291,8 @@ def test_tlog_disk_full_control_continues_and_hold_reaches_every_rover(fleet, tm
         setpoints_keep_coming(fleet, gcs)
         stop_and_check_hold(fleet, gcs, "gcs-tlog")
         from gcs.io.tlog import read_tlog
-        assert len(read_tlog(mnt / "fleet.tlog")) > 0  # what was written before the disk filled still reads
+        files = sorted(mnt.glob("fleet*.tlog"))  # the current file and the segment that ended at the gap
+        assert sum(len(read_tlog(p)) for p in files) > 0  # what was written before the disk filled still reads
         log = fleet["procs"].log("gcs-tlog")
         assert "HOLD confirmed by 3 of 3" in log, log
 

@@ -12,6 +12,9 @@ without the section.
     retry_max_s = 30.0         # doubling up to this (wall-clock seconds)
     hold_confirm_s = 2.0       # at shutdown, after HOLD: wait this long at most for the rovers' heartbeats to show it
     stop_grace_s = 8.0         # after SIGINT / SIGTERM: a process still running this long logs its stacks, exits 3
+    stats_samples = 20000      # per-tick loop timings kept for --stats (the last ones; 33 min at 10 Hz)
+    zenoh_fifo = 65536         # MAVLink samples waiting in Zenoh per rover fleet (back-pressure when full, no drops);
+                               # each may pin its receive batch: an overloaded loop holds up to ~this many buffers
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ class LimitsSettings:
     retry_max_s: float = setting(30.0, gt=0)
     hold_confirm_s: float = setting(2.0, ge=0)
     stop_grace_s: float = setting(8.0, gt=0)
+    stats_samples: int = setting(20000, ge=100)
+    zenoh_fifo: int = setting(65536, ge=256)
 
     def __post_init__(self) -> None:
         if self.retry_max_s < self.retry_min_s:

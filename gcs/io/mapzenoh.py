@@ -62,6 +62,10 @@ class MapPublisher:
     def queries_dropped(self) -> int:
         return self._queries.dropped
 
+    def queries_status(self) -> dict:
+        """The bounded query queue: max, waiting, high water, dropped."""
+        return self._queries.status()
+
     def publish_delta(self, data: bytes) -> None:
         self.pub.put(data)
         self.deltas_published += 1

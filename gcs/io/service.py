@@ -171,7 +171,7 @@ class _Shell:
         self.tlog = open_tlog(cfg, self.guard) if cfg.tlog else None
         self.splitters = [FrameSplitter(stream=not e.url.datagrams) for e in self.entries]
         self.ticks = self.late_total = 0
-        self.stats = LoopStats()
+        self.stats = LoopStats(max_samples=lim.stats_samples)
         self.period = 1.0 / (cfg.tick_rate_hz * self.factor)  # wall seconds per tick
         self.next_hb = self.next_status = self.t0
         # The status is published half a period after the tick that found it due, not right after the
@@ -201,7 +201,7 @@ class _Shell:
             if isinstance(e.url, ZenohUrl):
                 by_fleet.setdefault(e.url.fleet, {})[e.sysid] = i
         for fleet_name, slot_of in by_fleet.items():
-            self.receivers.append(ZenohFleetReceiver(self.session, fleet_name, slot_of))
+            self.receivers.append(ZenohFleetReceiver(self.session, fleet_name, slot_of, capacity=cfg.limits.zenoh_fifo))
         inbox = self.inbox
         for i, e in enumerate(entries):
             link = open_link(e.url, self.session)
@@ -387,7 +387,7 @@ class _Shell:
         """The bounded queues and buffers: sizes, high water marks, what each dropped."""
         b = {"inbox": self.inbox.status(), "recording": self.fleet.recording.status()}
         if self.mapsvc is not None and self.mapsvc.pub is not None:
-            b["map_queries"] = self.mapsvc.pub._queries.status()
+            b["map_queries"] = self.mapsvc.pub.queries_status()
         if self.tlog is not None:
             b["tlog"] = self.tlog.status()
         return b
