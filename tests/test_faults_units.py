@@ -266,3 +266,30 @@ def test_load_map_reads_its_own_files(tmp_path):
     from gcs.mapping.store import load_map
 
     assert load_map(state(tmp_path)).seq == 4
+
+
+STUCK = """
+import os, sys, threading
+sys.path.insert(0, {root!r})
+from gcs.io.shutdown import StopSignals
+stop = threading.Event()
+r, w = os.pipe()
+with StopSignals(stop, grace_s=0.5):
+    print("ready", flush=True)
+    os.read(r, 1)  # blocks: after SIGTERM's handler it is retried (PEP 475), the loop never sees `stop`
+"""
+
+
+def test_a_process_stuck_after_sigterm_dumps_its_stacks_and_exits_3():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.Popen([sys.executable, "-c", textwrap.dedent(STUCK.format(root=root))], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 3, err
+    assert "still running 0.5 s after SIGTERM" in err and "in <module>" in err  # the stuck line's stack
