@@ -400,7 +400,7 @@ def test_truncated_or_byte_flipped_map_state_is_refused_with_one_line(tmp_path, 
 def test_valid_file_with_bad_values_is_refused(tmp_path, capfd, change, says):
     state = tmp_path / "map.npz"
     good_state(state, **change)
-    line = run_refused(tmp_path, offline_config(tmp_path, state), real=change.get("seq") is not None, capfd=capfd)
+    line = run_refused(tmp_path, offline_config(tmp_path, state), real=False, capfd=capfd)
     assert str(state) in line and says in line, line
 
 

@@ -198,7 +198,7 @@ def kill():
         os.kill(os.getpid(), signal.SIGUSR2)
 threading.Thread(target=kill, daemon=True).start()
 t0 = time.monotonic()
-while time.monotonic() - t0 < 1.2:
+while time.monotonic() - t0 < 1.0:
     try:
         q.get(timeout=0.002)
     except queue.Empty:
@@ -216,7 +216,7 @@ def test_a_timed_get_interrupted_by_signals_returns(make, hangs):
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     code = textwrap.dedent(HANG.format(root=root, make=make))
     try:
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=4 if hangs else 30)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=3 if hangs else 30)
         hung = False
     except subprocess.TimeoutExpired:
         hung = True

@@ -9,6 +9,12 @@ sending) runs on the loop thread. The loop is deadline-based: tick k is due at
 t0 + k * period (wall), late ticks are skipped, never bursted; between ticks it
 waits on the queue, so telemetry is applied as it arrives.
 
+Faults: the optional parts (map I/O and updates, tlog, status) run behind one boundary
+(gcs.io.guard: logged once per kind, counted, an alarm in status ``faults``, retried with
+backoff); they never end the loop. Shutdown sends HOLD to every rover first, each send on its
+own, confirms it from the heartbeats, then closes the rest (docs/faults.md). Queues and buffers
+are bounded by [limits] (gcs.io.limits; status ``bounds``).
+
 Fleet clock: ``now_s = t0 + time_factor * (monotonic - t0)``. All fleet timings
 (tick rate, lost timeout, retries, mission time) are in fleet-clock seconds,
 which is what simulated rovers run by with the same --time-factor. Setpoints
