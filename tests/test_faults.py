@@ -315,22 +315,14 @@ def test_exception_in_the_map_service_fleet_control_continues(fleet, tmp_path):
 # ------------------------------------------------------------------ refused at start (no fleet needed)
 
 
-def run_refused(tmp_path, cfg: Path, *args, real: bool = True, capfd=None) -> str:
-    """`gcs run` refuses to start: exit code 2 and one error line, no traceback. ``real``: as its own
-    process; else the same command line through gcs.cli.main in this process (cheaper)."""
-    if real:
-        r = subprocess.run([*GCS, "run", "--config", str(cfg), *args], cwd=ROOT, capture_output=True, text=True,
-                           timeout=60)
-        code, err = r.returncode, r.stderr
-    else:
-        from gcs.cli import main
-
-        capfd.readouterr()
-        code = main(["run", "--config", str(cfg), *args])
-        err = capfd.readouterr().err
-    assert code == 2, (code, err)
-    lines = [ln for ln in err.splitlines() if ln.strip() and " INFO " not in ln]  # the run's own log
-    assert len(lines) == 1 and lines[0].startswith("gcs run: error: ") and "Traceback" not in err, err
+def run_refused(tmp_path, cfg: Path, *args) -> str:
+    """`gcs run` refuses to start: exit code 2 and one error line, no traceback (a process with a
+    deadline: the old code started the service on a bad file and ran on)."""
+    r = subprocess.run([*GCS, "run", "--config", str(cfg), *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and " INFO " not in ln]  # the run's own log
+    assert len(lines) == 1 and lines[0].startswith("gcs run: error: ") and "Traceback" not in r.stderr, r.stderr
     return lines[0]
 
 
@@ -362,7 +354,7 @@ def good_state(path: Path, **change):
             np.savez_compressed(f, **d)
 
 
-def test_map_dir_read_only_at_start_is_refused_with_one_line(tmp_path, capfd):
+def test_map_dir_read_only_at_start_is_refused_with_one_line(tmp_path):
     d = tmp_path / "ro"
     d.mkdir()
     good_state(d / "map.npz")
@@ -371,12 +363,12 @@ def test_map_dir_read_only_at_start_is_refused_with_one_line(tmp_path, capfd):
         cfg = offline_config(tmp_path, d / "map.npz")
         line = run_refused(tmp_path, cfg)
         assert str(d / "map.npz") in line and "Read-only" in line
-        line = run_refused(tmp_path, cfg, "--fresh-map", real=False, capfd=capfd)
+        line = run_refused(tmp_path, cfg, "--fresh-map")
         assert "cannot move" in line and "Read-only" in line
         assert sorted(p.name for p in d.iterdir()) == ["map.npz"]  # nothing lost, nothing half-written
 
 
-def test_truncated_or_byte_flipped_map_state_is_refused_with_one_line(tmp_path, capfd):
+def test_truncated_or_byte_flipped_map_state_is_refused_with_one_line(tmp_path):
     state = tmp_path / "map.npz"
     good_state(state)
     blob = state.read_bytes()
@@ -387,7 +379,7 @@ def test_truncated_or_byte_flipped_map_state_is_refused_with_one_line(tmp_path, 
     flipped = bytearray(blob)
     flipped[len(blob) // 3] ^= 0xFF  # inside the compressed layers
     state.write_bytes(bytes(flipped))
-    line = run_refused(tmp_path, cfg, real=False, capfd=capfd)
+    line = run_refused(tmp_path, cfg)
     assert str(state) in line and "damaged" in line and "--fresh-map" in line
 
 
@@ -397,10 +389,10 @@ def test_truncated_or_byte_flipped_map_state_is_refused_with_one_line(tmp_path, 
     ({"mine": np.zeros((100, 100), np.float64)}, "layer mine has dtype float64"),
     ({"swept": np.zeros((50, 100), np.uint8)}, "layer swept has shape (50, 100)"),
 ])
-def test_valid_file_with_bad_values_is_refused(tmp_path, capfd, change, says):
+def test_valid_file_with_bad_values_is_refused(tmp_path, change, says):
     state = tmp_path / "map.npz"
     good_state(state, **change)
-    line = run_refused(tmp_path, offline_config(tmp_path, state), real=False, capfd=capfd)
+    line = run_refused(tmp_path, offline_config(tmp_path, state))
     assert str(state) in line and says in line, line
 
 
