@@ -127,12 +127,14 @@ class Station:
     a stage of the tick (needs ``live_map``), its field rebuilt at most every
     ``avoid_rebuild_s`` fleet-clock seconds. ``signing``: a
     ``protocols.codec.Signing`` shared by every link's codec (every frame sent is
-    signed, frames from the rovers checked; see the codec counters).
+    signed, frames from the rovers checked; see the codec counters). ``guard``: the shell's fault boundary
+    (``gcs.io.guard.Guard``): map updates run behind it as part ``map.update``, so a
+    failing map never ends fleet control (None: they raise).
     """
 
     def __init__(self, fleet: Fleet, datagrams: Sequence[bool], *, live_map: LiveMap | None = None,
                  avoid=None, avoid_rebuild_s: float = 0.5, system_id: int = P.GCS_SYSTEM_ID,
-                 component_id: int = P.GCS_COMPONENT_ID, signing: Signing | None = None) -> None:
+                 component_id: int = P.GCS_COMPONENT_ID, signing: Signing | None = None, guard=None) -> None:
         if len(datagrams) != fleet.n:
             raise ValueError(f"one link per rover: {len(datagrams)} links for {fleet.n} rovers")
         if avoid is not None and live_map is None:
@@ -146,6 +148,7 @@ class Station:
         self.codecs = [MavCodec(system_id=system_id, component_id=component_id, datagrams=bool(d), signing=signing,
                                 signing_space=i) for i, d in enumerate(datagrams)]
         self.map = live_map
+        self.guard = guard
         self.avoidance = None
         if avoid is not None:
             self.avoidance = MapAvoidance(live_map, avoid, avoid_rebuild_s)
@@ -179,8 +182,12 @@ class Station:
         if passed:
             live, sysids = self.map, self.sysids
             fan = getattr(self.fleet.mission, "observe_fan", None)  # a mission that uses the live fans
+            guard = self.guard
             for link, ev, pose in passed:
-                live.apply(ev, sysids[link], None if pose is None else Pose(*pose))
+                if guard is None:
+                    live.apply(ev, sysids[link], None if pose is None else Pose(*pose))
+                else:
+                    guard.call("map.update", live.apply, ev, sysids[link], None if pose is None else Pose(*pose))
                 if fan is not None and ev.__class__ is ObstacleDistance and ev.sysid == sysids[link]:
                     fan(link, ev, float(self.fleet.pose_s[link]))
             passed.clear()

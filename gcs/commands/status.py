@@ -89,7 +89,10 @@ def render_table(st: dict) -> str:
     for a in st.get("alarms") or ():  # fleet alarms (gcs.fleet.alarms): rover, cause, since
         if isinstance(a, dict):
             lines.append(f"ALARM {a.get('rover', '?')}: {a.get('cause', '?')} (since {a.get('since_wall') or a.get('since_s')})")
-    return "\n".join([head, *lines])
+    faults = st.get("faults") if isinstance(st.get("faults"), dict) else {}
+    alarms = [f"ALARM {a.get('part')}: {a.get('cause')} (for {_cell(a.get('for_s'))} s, {a.get('errors')} errors)"
+              for a in faults.get("alarms", []) if isinstance(a, dict)]  # the GCS's own parts (gcs.io.guard)
+    return "\n".join([head, *alarms, *lines])
 
 
 class StatusWatch:
@@ -98,11 +101,12 @@ class StatusWatch:
     def __init__(self, fleet: str, mode: str, connect, listen, security=None) -> None:
         import zenoh
 
-        from protocols import keys
+        from fleetbase.queues import BoundedQueue
         from fleetbase.zenoh_session import zenoh_config
+        from protocols import keys
 
         self.key = keys.status(fleet)
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox = BoundedQueue(256)  # a watcher that falls behind drops old statuses (counted), never grows
         self.bad = 0
         self.session = zenoh.open(zenoh_config(mode, connect, listen, security))
         try:

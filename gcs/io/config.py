@@ -18,6 +18,7 @@
               "explore" (sweep the scenario's [world.explore] area on the live map; needs [map];
               MissionSettings) or "none" (a service: rovers discovered and HELD, not armed;
               missions start and end by `gcs ctl start` / `abort`; gcs.fleet.operations)
+    [limits]  optional: memory / disk bounds and fault retry (gcs/io/limits.py, LimitsSettings)
 
 Each table is a frozen dataclass below: its fields are the keys, with their
 units, meanings and defaults (written there only). Paths are relative to the
@@ -40,6 +41,8 @@ from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from fleetbase.urls import Endpoint, UrlError, ZenohUrl, parse_url
 from gcs.mapping.grid import GridSpec
 from protocols import keys
+
+from .limits import LimitsSettings
 
 
 class ConfigError(InvalidConfigError):
@@ -229,6 +232,7 @@ class RunFile:
     security: SecuritySettings = field(default_factory=SecuritySettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
     signing: SigningSettings | None = None
+    limits: LimitsSettings = field(default_factory=LimitsSettings)
 
 
 @dataclass(frozen=True)
@@ -267,6 +271,7 @@ class RunConfig:
     on_leader_loss: str = "hold"
     audit_log: Path | None = None
     signing: SigningSettings | None = None
+    limits: LimitsSettings = field(default_factory=LimitsSettings)
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -303,7 +308,7 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
     values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, security=f.security,
-                   telemetry=f.telemetry, signing=_signing(f, src))
+                   telemetry=f.telemetry, signing=_signing(f, src), limits=f.limits)
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
 

@@ -23,6 +23,7 @@ import queue
 
 import numpy as np
 
+from fleetbase.queues import BoundedQueue
 from fleetbase.zenoh_session import open_zenoh
 from fleetbase.zenoh_session import zenoh_config as _project_config
 from protocols import keys
@@ -49,13 +50,16 @@ def _open(connect, listen, security):
 
 
 class MapPublisher:
-    def __init__(self, fleet: str, connect=(), listen=(), security=None) -> None:
+    """``queries_max``: snapshot queries waiting for the owner's loop; more are dropped (counted in
+    ``queries_dropped``; the querier's get times out and it asks again)."""
+
+    def __init__(self, fleet: str, connect=(), listen=(), security=None, queries_max: int = 64) -> None:
         import zenoh
 
         self._z = zenoh
         self.key = keys.map_key(fleet)
         self.session = _open(connect, listen, security)
-        self._queries: queue.Queue = queue.Queue()
+        self._queries = BoundedQueue(queries_max, on_drop=lambda q: q.drop())
         try:
             self.pub = self.session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.DROP)
             self.rovers = self.session.declare_publisher(keys.map_rovers_key(fleet),
@@ -67,6 +71,14 @@ class MapPublisher:
         self.deltas_published = 0
         self.snapshots_served = 0
 
+    @property
+    def queries_dropped(self) -> int:
+        return self._queries.dropped
+
+    def queries_status(self) -> dict:
+        """The bounded query queue: max, waiting, high water, dropped."""
+        return self._queries.status()
+
     def publish_delta(self, data: bytes) -> None:
         self.pub.put(data)
         self.deltas_published += 1
@@ -76,7 +88,7 @@ class MapPublisher:
             {"name": n, "x_m": float(a), "y_m": float(b), "heading_rad": float(c)} for n, a, b, c in zip(names, x, y, th)]))
 
     def has_queries(self) -> bool:
-        return not self._queries.empty()
+        return self._queries.qsize() > 0
 
     def serve_queries(self, snapshot_fn, timeout_s: float = 0.0) -> int:
         """Reply to every waiting query with one snapshot (built once). Blocks up to timeout_s for the first."""
@@ -115,13 +127,12 @@ class MapSubscriber:
     Call :meth:`poll` from the owning loop; it returns True when the map changed.
     """
 
-    def __init__(self, fleet: str, connect=(), listen=(), security=None) -> None:
-        import zenoh
-
+    def __init__(self, fleet: str, connect=(), listen=(), security=None, inbox_max: int = 4096) -> None:
         self.key = keys.map_key(fleet)
         self.session = _open(connect, listen, security)
-        self.inbox: queue.Queue = queue.Queue()
-        self.rover_inbox: queue.Queue = queue.Queue()
+        # bounded: a watcher that falls behind drops deltas (counted) and heals from the seq gap by a snapshot
+        self.inbox = BoundedQueue(inbox_max)
+        self.rover_inbox = BoundedQueue(64)
         try:
             self.sub = self.session.declare_subscriber(self.key, lambda s: self.inbox.put(s.payload.to_bytes()))
             self.rsub = self.session.declare_subscriber(keys.map_rovers_key(fleet),
