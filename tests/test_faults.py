@@ -33,7 +33,7 @@ from gcs.commands.demo import GAINS, GCS, HOME, stop_process
 from protocols import keys
 from protocols import profile as P
 from protocols.codec import Heartbeat, MavCodec, PositionTargetLocalNed
-from tests.helpers import Processes, wait_for
+from tests.helpers import INSECURE, INSECURE_TOML, Processes, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 FACTOR = 5.0
@@ -142,7 +142,7 @@ def fleet(tmp_path_factory):
                             "--start=8,200,0", "--start=3,194,0", "--start=3,206,0", "--world", str(scen),
                             "--time-factor", str(FACTOR), "--rate-hz", str(round(10 * FACTOR)),
                             "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--log-level", "WARNING",
-                            "--zenoh-mode", "client", "--zenoh-connect", ep])
+                            "--zenoh-mode", "client", "--zenoh-connect", ep, *INSECURE])
         session = open_zenoh("client", [ep], (), 10.0)
         stack.callback(session.close)
         side = RoverSide(session)
@@ -159,7 +159,7 @@ def config(tmp: Path, fl, *, state: Path | None = None, tlog: Path | None = None
         f'[fleet]\nname = "{FLEET}"\nscenario = "{fl["scenario"]}"\ngains = "{GAINS}"\ntime_factor = {FACTOR}\n'
         f'status_rate_hz = 5.0\n' + (f'tlog = "{tlog}"\n' if tlog else "") +
         f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-        f'[zenoh]\nmode = "client"\nconnect = ["{fl["ep"]}"]\n'
+        f'[zenoh]\nmode = "client"\nconnect = ["{fl["ep"]}"]\n{INSECURE_TOML}'
         f'[map]\ncell_size = 4.0\nsave_every_s = 0.1\npublish = {"true" if publish else "false"}\n'
         + (f'state = "{state}"\n' if state else "") +
         f'[limits]\nretry_min_s = 0.2\nretry_max_s = 0.5\n{extra}\n{rovers}')
@@ -321,7 +321,8 @@ def run_refused(tmp_path, cfg: Path, *args) -> str:
     r = subprocess.run([*GCS, "run", "--config", str(cfg), *args], cwd=ROOT, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2, (r.returncode, r.stderr)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and " INFO " not in ln]  # the run's own log
+    # the run's own log, and the INSECURE warning these test configs ask for, are not the error
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and " INFO " not in ln and " INSECURE: " not in ln]
     assert len(lines) == 1 and lines[0].startswith("gcs run: error: ") and "Traceback" not in r.stderr, r.stderr
     return lines[0]
 
@@ -333,7 +334,7 @@ def offline_config(tmp_path, state: Path) -> Path:
     rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://{FLEET}/{s}"\n' for n, s in zip(NAMES, SYSIDS))
     cfg = tmp_path / "fleet.toml"
     cfg.write_text(f'[fleet]\nname = "{FLEET}"\nscenario = "{scen}"\n[zenoh]\nmode = "peer"\n'
-                   f'listen = ["tcp/127.0.0.1:{free_port()}"]\n[map]\ncell_size = 4.0\npublish = false\n'
+                   f'listen = ["tcp/127.0.0.1:{free_port()}"]\n{INSECURE_TOML}[map]\ncell_size = 4.0\npublish = false\n'
                    f'state = "{state}"\n{rovers}')
     return cfg
 
