@@ -22,6 +22,7 @@ COMMANDS = (
     "gcs.commands.run",
     "gcs.commands.status",
     "gcs.commands.ctl",
+    "gcs.commands.web",
     "gcs.commands.mapwatch",
     "gcs.commands.router",
     "gcs.commands.bridge",

@@ -1,0 +1,1 @@
+"""The web station's page (static/, package data) and what it shows (view.StationView, no I/O)."""
