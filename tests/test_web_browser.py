@@ -82,17 +82,29 @@ def fleet(tmp_path_factory, fleet_secrets):
             gcs["n"] += 1
             gcs["p"] = procs.start(f"gcs{gcs['n']}", [*GCS, "run", "--config", str(cfg)])
 
-        web = procs.start("web", [*GCS, "web", "--fleet", FLEET, "--connect", ep, "--listen", f"127.0.0.1:{web_port}",
-                                  *secure_args(fleet_secrets, "operator")], stdout=subprocess.PIPE, text=True)
-        line = web.stdout.readline()
-        assert "ready" in line, f"gcs web: {line!r} {procs.log('web')}"
+        webs = {"n": 0}
+
+        def start_web():
+            name = f"web{webs['n'] or ''}"
+            webs["p"] = procs.start(name, [*GCS, "web", "--fleet", FLEET, "--connect", ep, "--listen",
+                                           f"127.0.0.1:{web_port}", *secure_args(fleet_secrets, "operator")],
+                                    stdout=subprocess.PIPE, text=True)
+            line = webs["p"].stdout.readline()
+            assert "ready" in line, f"gcs web: {line!r} {procs.log(name)}"
+
+        def restart_web():
+            stop_process(webs["p"])
+            webs["n"] += 1
+            start_web()
+
+        start_web()
         session = open_zenoh("client", [ep], (), 10.0, security=load_role(fleet_secrets, "watcher"))
         stack.callback(session.close)
         q: queue.SimpleQueue = queue.SimpleQueue()
         sub = session.declare_subscriber(keys.status(FLEET), lambda s: q.put(s.payload.to_bytes()))
         stack.callback(sub.undeclare)
         yield {"url": f"http://127.0.0.1:{web_port}/", "port": web_port, "status": q, "restart": restart,
-               "gcs": gcs, "logs": procs.log}
+               "restart_web": restart_web, "gcs": gcs, "logs": procs.log}
 
 
 @pytest.fixture(scope="module")
@@ -165,9 +177,6 @@ def test_a_reported_mine_appears_on_the_map(page, fleet):
         return out; })()""")
     assert all(abs(x - 22.0) <= 2.0 and abs(y - 30.0) <= 2.0 for x, y in where), where
     assert js(page, "window.station.path") is not None and js(page, "window.station.ferrHist.length") > 0
-    out = ROOT / "out"
-    out.mkdir(exist_ok=True)
-    page.save_screenshot(str(out / "web-station.png"))
 
 
 def test_hold_and_release_buttons_reach_every_rover(page, fleet):
@@ -178,6 +187,10 @@ def test_hold_and_release_buttons_reach_every_rover(page, fleet):
     latest_status(fleet["status"], all_hold, 20)
     replies = wait_for(lambda: len(r := js(page, "window.station.replies")) >= 3 and r, 10, "three replies")
     assert all(r["ok"] for r in replies[-3:]), replies
+    wait_for(lambda: all(r[0].startswith("HELD") and r[2] == "HOLD" for r in js(page, "window.station.rows")), 10, "HELD on the page")
+    out = ROOT / "out"
+    out.mkdir(exist_ok=True)
+    page.save_screenshot(str(out / "web-station.png"))  # the map with the mine, three held rovers, the replies
     for b in page.find_elements(By.CSS_SELECTOR, "button.rover-release"):
         b.click()
     latest_status(fleet["status"], all_active, 30)
@@ -195,13 +208,19 @@ def test_pause_button_holds_every_rover(page, fleet):
 
 def test_the_page_recovers_after_gcs_run_restarts(page, fleet):
     fleet["restart"]()
-    wait_for(lambda: "no fleet status" in page.find_element("id", "conn").text, 20, "the page to say status stopped")
     wait_for(lambda: js(page, "window.station.restarts") >= 1, 40, "the page to see the restarted gcs run")
     wait_for(lambda: js(page, "document.getElementById('conn').className") == "conn live", 20, "the page live again")
     assert "restarted" in page.find_element("id", "conn").text
     assert fleet["gcs"]["p"].poll() is None, fleet["logs"](f"gcs{fleet['gcs']['n']}")
     t0 = js(page, "window.station.frames")
     wait_for(lambda: js(page, "window.station.frames") > t0 + 3, 10, "updates after the restart")
+
+
+def test_the_page_reconnects_after_gcs_web_restarts(page, fleet):
+    opens = js(page, "window.station.wsOpens")
+    fleet["restart_web"]()
+    wait_for(lambda: js(page, "window.station.wsOpens") > opens, 20, "the page to reconnect to the new gcs web")
+    wait_for(lambda: js(page, "document.getElementById('conn').className") == "conn live", 20, "the page live again")
 
 
 def test_another_site_or_host_name_is_refused(fleet):

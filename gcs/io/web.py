@@ -302,6 +302,8 @@ async def serve(station: WebStation, stop: asyncio.Event) -> None:
             await stop.wait()
         finally:
             pump.cancel()
+            for c in list(station.clients):  # else the server waits for every open page at shutdown
+                await c.ws.close(code=1001, message=b"gcs web is shutting down")
     finally:
         await runner.cleanup()
         station.close()

@@ -244,7 +244,7 @@ function drawPlot() {
   const c = $("plot"), g = c.getContext("2d"), h = S.ferrHist;
   g.clearRect(0, 0, c.width, c.height);
   if (!h.length) return;
-  const t1 = h[h.length - 1].t, t0 = t1 - PLOT_S, followers = [];
+  const t1 = h[h.length - 1].t, t0 = Math.max(t1 - PLOT_S, h[0].t), span = Math.max(t1 - t0, 1), followers = [];
   h[h.length - 1].e.forEach((v, i) => { if (S.formation && i !== S.formation.leader) followers.push(i); });
   const series = followers.length <= MAX_LINES
     ? followers.map((i) => ({name: S.names[i], color: COLORS[i % COLORS.length], f: (e) => e[i]}))
@@ -252,10 +252,10 @@ function drawPlot() {
        {name: "median", color: "#3a66d6", f: (e) => stat(e, 0.5)}];
   let ymax = 1;
   for (const p of h) for (const s of series) { const v = s.f(p.e); if (v != null && v > ymax) ymax = v; }
-  const X = (t) => 34 + (t - t0) / PLOT_S * (c.width - 44), Y = (v) => c.height - 16 - v / ymax * (c.height - 26);
+  const X = (t) => 34 + (t - t0) / span * (c.width - 44), Y = (v) => c.height - 16 - v / ymax * (c.height - 26);
   g.strokeStyle = "#c8ccd4"; g.fillStyle = "#444"; g.font = "10px system-ui"; g.lineWidth = 1;
   g.beginPath(); g.moveTo(34, 8); g.lineTo(34, c.height - 16); g.lineTo(c.width - 10, c.height - 16); g.stroke();
-  g.fillText(ymax.toFixed(1), 2, 14); g.fillText("0", 22, c.height - 16); g.fillText(`last ${PLOT_S} s`, c.width - 70, c.height - 3);
+  g.fillText(ymax.toFixed(1), 2, 14); g.fillText("0", 22, c.height - 16); g.fillText(`last ${span.toFixed(0)} s (fleet clock)`, c.width - 130, c.height - 3);
   series.forEach((s, k) => {
     g.strokeStyle = s.color; g.lineWidth = 1.5; g.beginPath();
     let pen = false;
@@ -278,7 +278,7 @@ function buildTable() {
     const tr = body.insertRow();
     tr.dataset.slot = i;
     for (let k = 0; k < 10; k++) tr.insertCell();
-    tr.cells[0].textContent = name; tr.cells[1].textContent = S.sysids[i]; tr.cells[9].className = "alarms";
+    tr.cells[0].textContent = name; tr.cells[1].textContent = S.sysids[i]; tr.cells[9].className = "alarms"; tr.cells[2].className = "phase";
     const td = tr.insertCell();
     for (const what of ["hold", "release"]) {
       const b = document.createElement("button");

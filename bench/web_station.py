@@ -1,0 +1,170 @@
+"""The web station (`gcs web`) with 1000 rovers and three browsers: its CPU and the bytes it pushes.
+
+    .venv/bin/python bench/web_station.py [--rovers 1000] [--clients 3] [--seconds 20] [--status-hz 2]
+
+The source is synthetic (said so in the output): this process publishes, on a local insecure
+router, a fleet-status/1 payload of N moving rovers (every field `gcs run` puts there, formation
+errors included) at --status-hz and a MAPWIRE delta of 20 swept cells at 5 Hz (after a snapshot
+served from the map queryable). `gcs web --insecure` runs as its own process, and --clients
+WebSocket clients in this process read every frame. Measured over --seconds after a warm-up:
+`gcs web`'s CPU (user + system, /proc), the bytes per second each client receives, and, as the
+same-run baseline, the bytes per second of the raw status JSON a page would get if it were
+forwarded every time (the ratio is what the compact frames save). Ends with one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fleetbase.ports import free_port  # noqa: E402
+from protocols import keys  # noqa: E402
+from protocols import mapwire as mw  # noqa: E402
+
+FLEET = "bweb"
+GRID = 300
+
+
+def synthetic_status(n: int, t: float, rng) -> dict:
+    x = np.arange(n) % 40 * 7.0 + t
+    y = np.arange(n) // 40 * 7.0 + np.sin(t + np.arange(n))
+    rovers = [{"sysid": i % 250 + 1, "name": f"r{i}", "slot": i, "url": f"zenoh://{FLEET}/{i % 250 + 1}",
+               "phase": "ACTIVE", "link": "up", "heartbeat_age_s": round(float(rng.uniform(0, 1)), 3), "mode": 15,
+               "mode_name": "GUIDED", "armed": True,
+               "pose": {"x": round(float(x[i]), 3), "y": round(float(y[i]), 3), "theta_deg": round(float(rng.uniform(-180, 180)), 2),
+                        "v": round(float(rng.uniform(1.8, 2.2)), 3), "age_s": round(float(rng.uniform(0, 0.2)), 3)},
+               "local_ned_m": [round(float(y[i]), 3), round(float(x[i]), 3)], "last_statustext": None, "sys_status": None,
+               "reason": None, "rejoining": False, "reboots": 0, "pose_age_s": round(float(rng.uniform(0, 0.2)), 3),
+               "drops": {"dropped": 0, "bad_crc": 0, "unknown": 0}} for i in range(n)]
+    err = [None] + np.round(rng.uniform(0, 2, n - 1), 3).tolist()
+    return {"time_s": round(t, 3), "mission": {"started": True, "t_s": round(t, 3), "duration_s": None},
+            "rovers": rovers, "alarms": [], "fleet": FLEET,
+            "formation": {"leader": 0, "order": list(range(n)), "offsets": [[0.0] * n, [0.0] * n], "error": err,
+                          "path": [np.linspace(0, 300, 49).round(2).tolist(), [150.0] * 49]}}
+
+
+def cpu_s(pid: int) -> float:
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def clients(url: str, n: int, seconds: float, warmup: float) -> list[int]:
+    import aiohttp
+
+    counts = [0] * n
+    measuring = asyncio.Event()
+
+    async def one(k: int):
+        async with aiohttp.ClientSession() as s, s.ws_connect(url) as ws:
+            async for msg in ws:
+                if measuring.is_set():
+                    counts[k] += len(msg.data)
+
+    tasks = [asyncio.create_task(one(k)) for k in range(n)]
+    await asyncio.sleep(warmup)
+    measuring.set()
+    await asyncio.sleep(seconds)
+    for t in tasks:
+        t.cancel()
+    return counts
+
+
+def main() -> None:
+    import zenoh
+
+    from fleetbase.zenoh_session import open_zenoh
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rovers", type=int, default=1000)
+    ap.add_argument("--clients", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--status-hz", type=float, default=2.0)
+    a = ap.parse_args()
+    ep, http_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    py = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
+    procs = [subprocess.Popen([sys.executable, "-m", "gcs.io.router", "--listen", ep, "--insecure"], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)]
+    try:
+        procs[0].stdout.readline()
+        session = open_zenoh("client", [ep], (), 10.0)
+        rng = np.random.default_rng(1)
+        z = np.zeros((GRID, GRID), dtype=np.uint8)
+        snap = mw.encode_snapshot(0, 1.0, 0.0, 0.0, z, z, z)
+        qbl = session.declare_queryable(keys.map_key(FLEET), lambda q: q.reply(keys.map_key(FLEET), snap))
+        status_pub = session.declare_publisher(keys.status(FLEET))
+        map_pub = session.declare_publisher(keys.map_key(FLEET), congestion_control=zenoh.CongestionControl.DROP)
+        web = subprocess.Popen([*py, "web", "--fleet", FLEET, "--connect", ep, "--listen", f"127.0.0.1:{http_port}",
+                                "--insecure"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        procs.append(web)
+        assert "ready" in web.stdout.readline()
+        stop = False
+        raw_bytes = [0, 0.0]
+
+        def publish():
+            t0, seq, k = time.monotonic(), 0, 0
+            next_status = next_map = t0
+            cells = rng.permutation(GRID * GRID)
+            while not stop:
+                now = time.monotonic()
+                if now >= next_status:
+                    payload = keys.encode_status(synthetic_status(a.rovers, now - t0, rng))
+                    status_pub.put(payload)
+                    raw_bytes[0] += len(payload)
+                    next_status += 1.0 / a.status_hz
+                if now >= next_map:
+                    seq += 1
+                    c = cells[k:k + 20]
+                    k += 20
+                    map_pub.put(mw.encode_delta(seq, (GRID, GRID), c // GRID, c % GRID, np.full(len(c), 4)))
+                    next_map += 0.2
+                time.sleep(0.005)
+
+        import threading
+        th = threading.Thread(target=publish, daemon=True)
+        th.start()
+        warmup = 3.0
+        c0 = [None]
+
+        async def run():
+            task = asyncio.create_task(clients(f"http://127.0.0.1:{http_port}/ws", a.clients, a.seconds, warmup))
+            await asyncio.sleep(warmup)
+            c0[0] = (cpu_s(web.pid), time.monotonic(), raw_bytes[0])
+            counts = await task
+            return counts, (cpu_s(web.pid), time.monotonic(), raw_bytes[0])
+
+        counts, c1 = asyncio.run(run())
+        stop = True
+        th.join(2)
+        wall = c1[1] - c0[0][1]
+        raw_per_s = (c1[2] - c0[0][2]) / wall
+        per_client = [c / a.seconds for c in counts]
+        print(json.dumps({"bench": "web_station", "source": "synthetic status + map publisher (this process)",
+                          "rovers": a.rovers, "clients": a.clients, "status_hz": a.status_hz, "seconds": a.seconds,
+                          "web_cpu_percent": round(100 * (c1[0] - c0[0][0]) / wall, 1),
+                          "bytes_per_s_per_client": [round(b) for b in per_client],
+                          "raw_status_bytes_per_s": round(raw_per_s),
+                          "ratio_pushed_to_raw_status": round(float(np.mean(per_client)) / raw_per_s, 3)}))
+        qbl.undeclare()
+        session.close()
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+if __name__ == "__main__":
+    main()
