@@ -252,14 +252,14 @@ class Station:
     def status(self, now_s: float, link_state: dict[int, str] | None = None) -> dict:
         """fleet-status/1 as far as the station knows it (the shell adds fleet name,
         time factor, tick timings and the map's I/O counters)."""
-        from gcs.fleet.formation_status import formation_status
-
         st = self.fleet.status(now_s, self.counters(), link_state)
-        st["formation"] = formation_status(self.fleet)  # slots, errors, path near the leader (for gcs web)
         if self.map is not None:
             st["map"] = self.map.status()
             if self.avoidance is not None:
                 st["map"]["avoid_field_builds"] = self.avoidance.field_builds
+        from gcs.fleet.formation_status import formation_status
+
+        st["formation"] = formation_status(self.fleet)  # slots, errors, path near the leader (for gcs web)
         return st
 
     def counters(self) -> dict[int, dict]:

@@ -11,7 +11,7 @@ const COMMANDS = {
   hold: (rover) => ({cmd: "hold", rover}),
   release: (rover) => ({cmd: "release", rover}),
   readmit: (rover) => ({cmd: "readmit", rover}),
-  speed: (speed_m_s) => ({cmd: "speed", speed_m_s}),
+  speed: (v_d) => ({cmd: "speed", v_d}),          // the formation speed, world units/s
   slots: (slots) => ({cmd: "slots", slots}),   // {follower name: [dx, dy]} (x ahead, y left; world units)
 };
 const TRAIL = 120, PLOT_S = 120, MAX_LINES = 10;
