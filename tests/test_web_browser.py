@@ -15,6 +15,7 @@ Run alone: ``pytest -m integration tests/test_web_browser.py``.
 from __future__ import annotations
 
 import http.client
+import json
 import queue
 import shutil
 import subprocess
@@ -104,7 +105,8 @@ def fleet(tmp_path_factory, fleet_secrets):
         sub = session.declare_subscriber(keys.status(FLEET), lambda s: q.put(s.payload.to_bytes()))
         stack.callback(sub.undeclare)
         yield {"url": f"http://127.0.0.1:{web_port}/", "port": web_port, "status": q, "restart": restart,
-               "restart_web": restart_web, "gcs": gcs, "logs": procs.log}
+               "restart_web": restart_web, "gcs": gcs,
+               "audit": tmp / "commands.jsonl", "logs": procs.log}
 
 
 @pytest.fixture(scope="module")
@@ -187,6 +189,10 @@ def test_hold_and_release_buttons_reach_every_rover(page, fleet):
     latest_status(fleet["status"], all_hold, 20)
     replies = wait_for(lambda: len(r := js(page, "window.station.replies")) >= 3 and r, 10, "three replies")
     assert all(r["ok"] for r in replies[-3:]), replies
+    audit = [json.loads(line) for line in fleet["audit"].read_text().splitlines()]
+    held = [a for a in audit if a["request"].get("cmd") == "hold"]
+    assert sorted(a["request"]["rover"] for a in held) == [1, 2, 3] and all(a["ok"] for a in held)
+    assert all("role=operator" in a["credential"] and "via=gcs-web" in a["credential"] for a in held), held
     wait_for(lambda: all(r[0].startswith("HELD") and r[2] == "HOLD" for r in js(page, "window.station.rows")), 10, "HELD on the page")
     out = ROOT / "out"
     out.mkdir(exist_ok=True)

@@ -147,3 +147,18 @@ def test_static_files_are_package_data():
     assert {"index.html", "app.js", "style.css"} <= set(files)
     html = files["index.html"][0].decode()
     assert "http://" not in html and "https://" not in html  # no CDN: every asset from this server
+
+
+def test_a_read_only_station_refuses_commands_itself():
+    import asyncio
+
+    from gcs.io.web import WebStation
+
+    class NoSession:
+        def get(self, *a, **k):
+            raise AssertionError("a read-only station must not query the command key")
+
+    st = WebStation(NoSession(), StationView("f", read_only=True, role="watcher"), host="127.0.0.1", port=1,
+                    role="watcher")
+    reply = asyncio.run(st.command({"cmd": "pause"}))
+    assert not reply["ok"] and "read-only" in reply["reason"] and "watcher" in reply["reason"]

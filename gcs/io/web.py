@@ -10,7 +10,9 @@ serving one page (gcs/web/static). The state and the frames are gcs.web.view.Sta
   whole state again.
 * A browser's command ``{"t": "cmd", "id": N, "req": {"cmd": "pause"}}`` goes, as the request
   ``{"v": 1, "cmd": "pause"}`` (protocols.command), to the ``fleet/<F>/cmd`` queryable of
-  `gcs run` as a Zenoh query with the attachment ``gcs-web:<role>``; the reply comes back as
+  `gcs run` as a Zenoh query with the attachment ``role=<role> user=<login> via=gcs-web
+  page=<browser address>`` (the audit log's credential: what this client says; the router's
+  ACL enforces the role); the reply comes back as
   ``{"t": "reply", "id": N, "ok": ..., "reason": ...}``. A read-only station (not the operator
   role) refuses commands itself.
 * Browsers: only requests whose Host is one this server listens as (DNS rebinding), and WebSocket
@@ -69,6 +71,15 @@ def command_payload(req) -> bytes:
     return payload
 
 
+def _user() -> str:
+    import getpass
+
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):
+        return "unknown"
+
+
 class Junk:
     """Peer junk by reason, each reason logged once."""
 
@@ -104,6 +115,7 @@ class WebStation:
         self.frames_sent = 0
         self._snapshot_task: asyncio.Task | None = None
         self._subs: list = []
+        self.credential = f"role={role or 'insecure'} user={_user()}"  # what the audit log records (as gcs ctl)
 
     # ------------------------------------------------------------------ Zenoh side
 
@@ -152,11 +164,11 @@ class WebStation:
             return self.junk("bad map snapshot", exc)
         self.view.on_map(msg)
 
-    def _query_command(self, payload: bytes) -> dict:  # a worker thread
+    def _query_command(self, payload: bytes, attachment: str) -> dict:  # a worker thread
         from protocols.command import CommandError, decode_reply
 
-        for reply in self.session.get(command_key(self.view.fleet), payload=payload,
-                                      attachment=f"gcs-web:{self.role or 'insecure'}", timeout=COMMAND_TIMEOUT_S):
+        for reply in self.session.get(command_key(self.view.fleet), payload=payload, attachment=attachment,
+                                      timeout=COMMAND_TIMEOUT_S):
             ok = getattr(reply, "ok", None)
             if ok is None:
                 continue
@@ -169,7 +181,7 @@ class WebStation:
         return {"ok": False, "reason": f"no reply from `gcs run` within {COMMAND_TIMEOUT_S:g} s (is it running for "
                                       f"fleet {self.view.fleet!r}?)"}
 
-    async def command(self, req) -> dict:
+    async def command(self, req, peer: str = "?") -> dict:
         if self.view.read_only:
             return {"ok": False, "reason": f"this web station is read-only (role {self.role!r}): only the operator "
                                            f"role sends commands"}
@@ -177,8 +189,8 @@ class WebStation:
             payload = command_payload(req)
         except ValueError as exc:
             return {"ok": False, "reason": str(exc)}
-        log.info("command from the page: %s", payload.decode())
-        return await asyncio.to_thread(self._query_command, payload)
+        log.info("command from the page at %s: %s", peer, payload.decode())
+        return await asyncio.to_thread(self._query_command, payload, f"{self.credential} via=gcs-web page={peer}")
 
     # ------------------------------------------------------------------ browsers' side
 
@@ -279,7 +291,7 @@ class WebStation:
                 raise ValueError("not a command message")
         except ValueError as exc:
             return self.junk("a bad message from a page", exc)
-        reply = await self.command(m.get("req"))
+        reply = await self.command(m.get("req"), client.peer)
         if not client.ws.closed:
             await client.ws.send_str(json.dumps({"t": "reply", "id": m.get("id"), "req": m.get("req"), **reply}))
 
