@@ -8,8 +8,10 @@ errors included) at --status-hz and a MAPWIRE delta of 20 swept cells at 5 Hz (a
 served from the map queryable). `gcs web --insecure` runs as its own process, and --clients
 WebSocket clients in this process read every frame. Measured over --seconds after a warm-up:
 `gcs web`'s CPU (user + system, /proc), the bytes per second each client receives, and, as the
-same-run baseline, the bytes per second of the raw status JSON a page would get if it were
-forwarded every time (the ratio is what the compact frames save). Ends with one JSON line.
+same-run baseline, the bytes per second of the fleet-status/1 JSON a page would get if the status
+were forwarded every time (the ratio is what the compact frames save). Where the compact
+fleet-status/2 exists (what `gcs run` publishes for 50+ rovers) that is what is published, and
+its rate is reported too. Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from protocols import keys  # noqa: E402
 from protocols import mapwire as mw  # noqa: E402
 
 FLEET = "bweb"
+#: publish the compact fleet-status/2 where protocols.keys has it (what `gcs run` sends for 50+ rovers)
+COMPACT = "compact" in keys.encode_status.__code__.co_varnames
 GRID = 300
 
 
@@ -109,7 +113,7 @@ def main() -> None:
         procs.append(web)
         assert "ready" in web.stdout.readline()
         stop = False
-        raw_bytes = [0, 0.0]
+        raw_bytes = [0, 0]  # fleet-status/1 bytes, bytes published
 
         def publish():
             t0, seq, k = time.monotonic(), 0, 0
@@ -118,9 +122,12 @@ def main() -> None:
             while not stop:
                 now = time.monotonic()
                 if now >= next_status:
-                    payload = keys.encode_status(synthetic_status(a.rovers, now - t0, rng))
+                    st = synthetic_status(a.rovers, now - t0, rng)
+                    full = keys.encode_status(st)
+                    payload = keys.encode_status(st, compact=True) if COMPACT else full
                     status_pub.put(payload)
-                    raw_bytes[0] += len(payload)
+                    raw_bytes[0] += len(full)
+                    raw_bytes[1] += len(payload)
                     next_status += 1.0 / a.status_hz
                 if now >= next_map:
                     seq += 1
@@ -139,21 +146,24 @@ def main() -> None:
         async def run():
             task = asyncio.create_task(clients(f"http://127.0.0.1:{http_port}/ws", a.clients, a.seconds, warmup))
             await asyncio.sleep(warmup)
-            c0[0] = (cpu_s(web.pid), time.monotonic(), raw_bytes[0])
+            c0[0] = (cpu_s(web.pid), time.monotonic(), *raw_bytes)
             counts = await task
-            return counts, (cpu_s(web.pid), time.monotonic(), raw_bytes[0])
+            return counts, (cpu_s(web.pid), time.monotonic(), *raw_bytes)
 
         counts, c1 = asyncio.run(run())
         stop = True
         th.join(2)
         wall = c1[1] - c0[0][1]
         raw_per_s = (c1[2] - c0[0][2]) / wall
+        published_per_s = (c1[3] - c0[0][3]) / wall
         per_client = [c / a.seconds for c in counts]
         print(json.dumps({"bench": "web_station", "source": "synthetic status + map publisher (this process)",
                           "rovers": a.rovers, "clients": a.clients, "status_hz": a.status_hz, "seconds": a.seconds,
                           "web_cpu_percent": round(100 * (c1[0] - c0[0][0]) / wall, 1),
                           "bytes_per_s_per_client": [round(b) for b in per_client],
                           "raw_status_bytes_per_s": round(raw_per_s),
+                          "status_schema_published": "fleet-status/2" if COMPACT else "fleet-status/1",
+                          "status_bytes_per_s_published": round(published_per_s),
                           "ratio_pushed_to_raw_status": round(float(np.mean(per_client)) / raw_per_s, 3)}))
         qbl.undeclare()
         session.close()
