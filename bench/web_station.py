@@ -1,12 +1,13 @@
 """The web station (`gcs web`) with 1000 rovers and three browsers: its CPU and the bytes it pushes.
 
-    .venv/bin/python bench/web_station.py [--rovers 1000] [--clients 3] [--seconds 20] [--status-hz 2]
+    .venv/bin/python bench/web_station.py [--rovers 1000] [--clients 3] [--seconds 20] [--status-hz 2] [--browsers]
 
 The source is synthetic (said so in the output): this process publishes, on a local insecure
 router, a fleet-status/1 payload of N moving rovers (every field `gcs run` puts there, formation
 errors included) at --status-hz and a MAPWIRE delta of 20 swept cells at 5 Hz (after a snapshot
 served from the map queryable). `gcs web --insecure` runs as its own process, and --clients
-WebSocket clients in this process read every frame. Measured over --seconds after a warm-up:
+WebSocket clients in this process read every frame (--browsers: headless Chromium pages of the
+real page instead, which also report the frames they handled and their script time per second). Measured over --seconds after a warm-up:
 `gcs web`'s CPU (user + system, /proc), the bytes per second each client receives, and, as the
 same-run baseline, the bytes per second of the fleet-status/1 JSON a page would get if the status
 were forwarded every time (the ratio is what the compact frames save). Where the compact
@@ -84,6 +85,30 @@ async def clients(url: str, n: int, seconds: float, warmup: float) -> list[int]:
     return counts
 
 
+def chromium_pages(url: str, n: int, profile_root: Path):
+    """n headless Chromium pages on url (Debian's chromium + chromium-driver, as tests/test_web_browser.py)."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    drivers = []
+    for k in range(n):
+        opts = webdriver.ChromeOptions()
+        opts.binary_location = "/usr/bin/chromium"
+        for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                     "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                     f"--user-data-dir={profile_root / f'p{k}'}", "--window-size=1400,900"):
+            opts.add_argument(flag)
+        d = webdriver.Chrome(service=Service(executable_path="/usr/bin/chromedriver"), options=opts)
+        d.get(url)
+        drivers.append(d)
+    return drivers
+
+
+def page_counters(drivers) -> list[dict]:
+    return [d.execute_script("const s = window.station; return {bytes: s.bytes, frames: s.frames, "
+                             "handle_ms: s.handleMs, draw_ms: s.drawMs, draws: s.draws};") for d in drivers]
+
+
 def main() -> None:
     import zenoh
 
@@ -94,6 +119,8 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--status-hz", type=float, default=2.0)
+    ap.add_argument("--browsers", action="store_true",
+                    help="the clients are headless Chromium pages (also: their frames and JS time per second)")
     a = ap.parse_args()
     ep, http_port = f"tcp/127.0.0.1:{free_port()}", free_port()
     py = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
@@ -150,13 +177,33 @@ def main() -> None:
             counts = await task
             return counts, (cpu_s(web.pid), time.monotonic(), *raw_bytes)
 
-        counts, c1 = asyncio.run(run())
+        pages = {}
+        if a.browsers:
+            import tempfile
+
+            tmp = Path(tempfile.mkdtemp(prefix="bench-web-"))
+            drivers = chromium_pages(f"http://127.0.0.1:{http_port}/", a.clients, tmp)
+            try:
+                time.sleep(warmup)
+                p0, c0[0] = page_counters(drivers), (cpu_s(web.pid), time.monotonic(), *raw_bytes)
+                time.sleep(a.seconds)
+                p1, c1 = page_counters(drivers), (cpu_s(web.pid), time.monotonic(), *raw_bytes)
+            finally:
+                for d in drivers:
+                    d.quit()
+            counts = [b["bytes"] - q["bytes"] for q, b in zip(p0, p1)]
+            span = c1[1] - c0[0][1]
+            pages = {"page_frames_per_s": [round((b["frames"] - q["frames"]) / span, 2) for q, b in zip(p0, p1)],
+                     "page_handle_ms_per_s": [round((b["handle_ms"] - q["handle_ms"]) / span, 1) for q, b in zip(p0, p1)],
+                     "page_draw_ms_per_s": [round((b["draw_ms"] - q["draw_ms"]) / span, 1) for q, b in zip(p0, p1)]}
+        else:
+            counts, c1 = asyncio.run(run())
         stop = True
         th.join(2)
         wall = c1[1] - c0[0][1]
         raw_per_s = (c1[2] - c0[0][2]) / wall
         published_per_s = (c1[3] - c0[0][3]) / wall
-        per_client = [c / a.seconds for c in counts]
+        per_client = [c / wall for c in counts]
         print(json.dumps({"bench": "web_station", "source": "synthetic status + map publisher (this process)",
                           "rovers": a.rovers, "clients": a.clients, "status_hz": a.status_hz, "seconds": a.seconds,
                           "web_cpu_percent": round(100 * (c1[0] - c0[0][0]) / wall, 1),
@@ -164,7 +211,8 @@ def main() -> None:
                           "raw_status_bytes_per_s": round(raw_per_s),
                           "status_schema_published": "fleet-status/2" if COMPACT else "fleet-status/1",
                           "status_bytes_per_s_published": round(published_per_s),
-                          "ratio_pushed_to_raw_status": round(float(np.mean(per_client)) / raw_per_s, 3)}))
+                          "ratio_pushed_to_raw_status": round(float(np.mean(per_client)) / raw_per_s, 3),
+                          "clients_are": "chromium pages" if a.browsers else "aiohttp websocket clients", **pages}))
         qbl.undeclare()
         session.close()
     finally:

@@ -20,7 +20,8 @@ const COLORS = ["#3a66d6", "#d2691e", "#2e8b57", "#8a2be2", "#c71585", "#008b8b"
 const S = window.station = {
   fleet: null, readOnly: false, role: "", names: [], sysids: [], rows: [], x: [], y: [], th: [], v: [], poseAge: [],
   ferr: null, formation: null, path: null, alarms: [], mission: null, map: null, trails: [], ferrHist: [],
-  restarts: 0, statusAge: null, frameAt: 0, connected: false, frames: 0, replies: [], wsOpens: 0,
+  restarts: 0, statusAge: null, frameAt: 0, connected: false, frames: 0, replies: [], wsOpens: 0, bytes: 0,
+  handleMs: 0, drawMs: 0, draws: 0,
   // for tests and the curious: rover positions and the mine cells the page holds
   poses() { return this.names.map((n, i) => ({name: n, x: this.x[i], y: this.y[i], th: this.th[i]})); },
   mineCells() { return this.map ? this.map.counts.mine : 0; },
@@ -34,7 +35,12 @@ const pending = new Map();
 function connect() {
   ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
   ws.onopen = () => { S.connected = true; S.wsOpens += 1; backoffMs = 250; banner(); };
-  ws.onmessage = (ev) => { const m = JSON.parse(ev.data); m.t === "reply" ? onReply(m) : onFrame(m); };
+  ws.onmessage = (ev) => {
+    S.bytes += ev.data.length;
+    const t0 = performance.now(), m = JSON.parse(ev.data);
+    m.t === "reply" ? onReply(m) : onFrame(m);
+    S.handleMs += performance.now() - t0;
+  };
   ws.onclose = () => {
     S.connected = false; ws = null; banner();
     setTimeout(connect, backoffMs); backoffMs = Math.min(backoffMs * 2, 4000);
@@ -76,7 +82,10 @@ function onFrame(m) {
   for (const k of ["formation", "path", "alarms", "mission"]) if (m[k] !== undefined) S[k] = m[k];
   if (m.map !== undefined) setMap(m.map);
   if (m.cells) applyCells(m.cells[0], m.cells[1]);
-  renderTable(); renderAlarms(); renderMission(); renderSlotEditor(); banner();
+  if (m.t === "full" || m.rows || m.x) renderTable();
+  if (m.t === "full" || m.alarms) renderAlarms();
+  if (m.t === "full" || m.formation) renderSlotEditor();
+  renderMission(); banner();
   dirty = true;
 }
 
@@ -98,7 +107,9 @@ function pushFerr(t, e) {
   if (t == null || !e) return;
   const h = S.ferrHist;
   if (h.length && t < h[h.length - 1].t) h.length = 0;  // gcs run restarted: its clock started over
-  h.push({t, e});
+  const lead = S.formation ? S.formation.leader : 0, fe = e.filter((v, i) => i !== lead && v != null).sort((a, b) => a - b);
+  const q = (x) => (fe.length ? fe[Math.min(fe.length - 1, Math.floor(x * (fe.length - 1)))] : null);
+  h.push({t, e: e.length - 1 <= MAX_LINES ? e : null, q: [q(1), q(0.9), q(0.5)]});  // a big fleet: quantiles only
   while (h.length && h[0].t < t - PLOT_S) h.shift();
 }
 
@@ -159,7 +170,7 @@ function draw() {
   requestAnimationFrame(draw);
   if (!dirty) return;
   dirty = false;
-  const c = $("map"), g = c.getContext("2d");
+  const t0 = performance.now(), c = $("map"), g = c.getContext("2d");
   if (view.auto) fit(c);
   const X = (x) => (x - view.cx) * view.scale + c.width / 2, Y = (y) => c.height / 2 - (y - view.cy) * view.scale;
   g.clearRect(0, 0, c.width, c.height);
@@ -170,6 +181,7 @@ function draw() {
   drawRovers(g, X, Y);
   $("scale").textContent = `  1 unit = ${view.scale.toFixed(2)} px`;
   drawPlot();
+  S.drawMs += performance.now() - t0; S.draws += 1;
 }
 
 function drawMap(g, X, Y) {
@@ -192,11 +204,18 @@ function drawPath(g, X, Y) {
 
 function drawTrails(g, X, Y) {
   g.lineWidth = 1;
-  S.trails.forEach((t, i) => {
-    if (t.length < 2) return;
-    g.strokeStyle = COLORS[i % COLORS.length] + "88";
-    g.beginPath(); t.forEach(([x, y], k) => (k ? g.lineTo(X(x), Y(y)) : g.moveTo(X(x), Y(y)))); g.stroke();
-  });
+  const keep = S.names.length > 200 ? 20 : TRAIL;  // a big fleet: short trails
+  for (let c = 0; c < COLORS.length; c++) {  // one path per colour: a few strokes, not one per rover
+    g.strokeStyle = COLORS[c] + "88"; g.beginPath();
+    for (let i = c; i < S.trails.length; i += COLORS.length) {
+      const t = S.trails[i];
+      for (let k = Math.max(0, t.length - keep); k < t.length; k++) {
+        const x = X(t[k][0]), y = Y(t[k][1]);
+        k === Math.max(0, t.length - keep) ? g.moveTo(x, y) : g.lineTo(x, y);
+      }
+    }
+    g.stroke();
+  }
 }
 
 function slotXY() {
@@ -223,6 +242,7 @@ function drawSlots(g, X, Y) {
 }
 
 function drawRovers(g, X, Y) {
+  if (S.names.length > 200) return drawManyRovers(g, X, Y);
   const labels = S.names.length <= 30, lead = S.formation ? S.formation.leader : 0;
   g.font = "11px system-ui";
   for (let i = 0; i < S.names.length; i++) {
@@ -240,18 +260,40 @@ function drawRovers(g, X, Y) {
   }
 }
 
+function drawManyRovers(g, X, Y) {  // a big fleet: small triangles, one path per fill colour
+  const groups = new Map();
+  for (let i = 0; i < S.names.length; i++) {
+    if (S.x[i] == null) continue;
+    const phase = (S.rows[i] || [])[0] || "";
+    const col = phase.startsWith("ACTIVE") ? COLORS[i % COLORS.length] : phase.startsWith("HELD") ? "#e69500" : "#888";
+    (groups.get(col) || groups.set(col, []).get(col)).push(i);
+  }
+  for (const [col, idx] of groups) {
+    g.fillStyle = col; g.beginPath();
+    for (const i of idx) {
+      const x = X(S.x[i]), y = Y(S.y[i]), th = -(S.th[i] || 0) * Math.PI / 180, r = 4;
+      g.moveTo(x + r * Math.cos(th), y + r * Math.sin(th));
+      g.lineTo(x + r * Math.cos(th + 2.5), y + r * Math.sin(th + 2.5));
+      g.lineTo(x + r * Math.cos(th - 2.5), y + r * Math.sin(th - 2.5));
+      g.closePath();
+    }
+    g.fill();
+  }
+}
+
 function drawPlot() {
   const c = $("plot"), g = c.getContext("2d"), h = S.ferrHist;
   g.clearRect(0, 0, c.width, c.height);
   if (!h.length) return;
   const t1 = h[h.length - 1].t, t0 = Math.max(t1 - PLOT_S, h[0].t), span = Math.max(t1 - t0, 1), followers = [];
-  h[h.length - 1].e.forEach((v, i) => { if (S.formation && i !== S.formation.leader) followers.push(i); });
-  const series = followers.length <= MAX_LINES
+  (h[h.length - 1].e || []).forEach((v, i) => { if (S.formation && i !== S.formation.leader) followers.push(i); });
+  const big = !h[h.length - 1].e;
+  const series = !big
     ? followers.map((i) => ({name: S.names[i], color: COLORS[i % COLORS.length], f: (e) => e[i]}))
-    : [{name: "max", color: "#a32020", f: (e) => stat(e, 1)}, {name: "p90", color: "#d2691e", f: (e) => stat(e, 0.9)},
-       {name: "median", color: "#3a66d6", f: (e) => stat(e, 0.5)}];
+    : [{name: "max", color: "#a32020", f: (e, p) => p.q[0]}, {name: "p90", color: "#d2691e", f: (e, p) => p.q[1]},
+       {name: "median", color: "#3a66d6", f: (e, p) => p.q[2]}];
   let ymax = 1;
-  for (const p of h) for (const s of series) { const v = s.f(p.e); if (v != null && v > ymax) ymax = v; }
+  for (const p of h) for (const s of series) { const v = p.e || big ? s.f(p.e || [], p) : null; if (v != null && v > ymax) ymax = v; }
   const X = (t) => 34 + (t - t0) / span * (c.width - 44), Y = (v) => c.height - 16 - v / ymax * (c.height - 26);
   g.strokeStyle = "#c8ccd4"; g.fillStyle = "#444"; g.font = "10px system-ui"; g.lineWidth = 1;
   g.beginPath(); g.moveTo(34, 8); g.lineTo(34, c.height - 16); g.lineTo(c.width - 10, c.height - 16); g.stroke();
@@ -259,14 +301,9 @@ function drawPlot() {
   series.forEach((s, k) => {
     g.strokeStyle = s.color; g.lineWidth = 1.5; g.beginPath();
     let pen = false;
-    for (const p of h) { const v = s.f(p.e); if (v == null) { pen = false; continue; } pen ? g.lineTo(X(p.t), Y(v)) : g.moveTo(X(p.t), Y(v)); pen = true; }
+    for (const p of h) { const v = p.e || big ? s.f(p.e || [], p) : null; if (v == null) { pen = false; continue; } pen ? g.lineTo(X(p.t), Y(v)) : g.moveTo(X(p.t), Y(v)); pen = true; }
     g.stroke(); g.fillStyle = s.color; g.fillText(s.name, 44 + k * 70, 12);
   });
-}
-
-function stat(e, q) {
-  const v = e.filter((x) => x != null).sort((a, b) => a - b);
-  return v.length ? v[Math.min(v.length - 1, Math.floor(q * (v.length - 1)))] : null;
 }
 
 // ------------------------------------------------------------------ table, alarms, editor
@@ -290,7 +327,7 @@ function buildTable() {
   setReadOnly();
 }
 
-const cell = (v) => (v == null ? "-" : typeof v === "boolean" ? (v ? "yes" : "no") : typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toFixed(2)) : String(v));
+const cell = (v) => (v == null ? "-" : typeof v === "boolean" ? (v ? "yes" : "no") : typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toFixed(1)) : String(v));
 
 function renderTable() {
   const body = $("fleet").tBodies[0];
@@ -299,8 +336,9 @@ function renderTable() {
     if (!tr) continue;
     const [phase, link, mode, armed, drops, alarm] = S.rows[i] || [];
     const vals = [phase, link, mode, armed, S.v[i], (S.poseAge || [])[i], drops, alarm || ""];
-    vals.forEach((v, k) => { const t = cell(v); if (tr.cells[k + 2].textContent !== t) tr.cells[k + 2].textContent = t; });
-    tr.classList.toggle("alarm", Boolean(alarm));
+    const seen = tr.texts || (tr.texts = []);  // what the cells show: no DOM reads
+    vals.forEach((v, k) => { const t = cell(v); if (seen[k] !== t) { seen[k] = t; tr.cells[k + 2].textContent = t; } });
+    if (tr.alarmed !== Boolean(alarm)) { tr.alarmed = Boolean(alarm); tr.classList.toggle("alarm", tr.alarmed); }
   }
 }
 
