@@ -7,7 +7,8 @@ router, a fleet-status/1 payload of N moving rovers (every field `gcs run` puts 
 errors included) at --status-hz and a MAPWIRE delta of 20 swept cells at 5 Hz (after a snapshot
 served from the map queryable). `gcs web --insecure` runs as its own process, and --clients
 WebSocket clients in this process read every frame (--browsers: headless Chromium pages of the
-real page instead, which also report the frames they handled and their script time per second). Measured over --seconds after a warm-up:
+real page instead, which also report the frames they handled and their script time per second;
+the first page's screenshot goes to out/web-station-bench.png). Measured over --seconds after a warm-up:
 `gcs web`'s CPU (user + system, /proc), the bytes per second each client receives, and, as the
 same-run baseline, the bytes per second of the fleet-status/1 JSON a page would get if the status
 were forwarded every time (the ratio is what the compact frames save). Where the compact
@@ -188,6 +189,8 @@ def main() -> None:
                 p0, c0[0] = page_counters(drivers), (cpu_s(web.pid), time.monotonic(), *raw_bytes)
                 time.sleep(a.seconds)
                 p1, c1 = page_counters(drivers), (cpu_s(web.pid), time.monotonic(), *raw_bytes)
+                (ROOT / "out").mkdir(exist_ok=True)
+                drivers[0].save_screenshot(str(ROOT / "out" / "web-station-bench.png"))
             finally:
                 for d in drivers:
                     d.quit()

@@ -235,7 +235,7 @@ function drawSlots(g, X, Y) {
   g.strokeStyle = "#8a2be2"; g.lineWidth = 1.5;
   for (const s of slotXY()) {
     g.beginPath(); g.arc(X(s.x), Y(s.y), 5, 0, 2 * Math.PI); g.stroke();
-    if (S.x[s.rover] != null) {
+    if (S.x[s.rover] != null && S.names.length <= 200) {  // a big fleet: the circles only
       g.setLineDash([2, 3]); g.beginPath(); g.moveTo(X(s.x), Y(s.y)); g.lineTo(X(S.x[s.rover]), Y(S.y[s.rover])); g.stroke(); g.setLineDash([]);
     }
   }
@@ -351,7 +351,8 @@ function renderAlarms() {
 
 function renderMission() {
   const m = S.mission;
-  $("mission").textContent = !m ? "" : m.t_s == null ? "mission not started" : `mission ${m.t_s.toFixed(1)} / ${(m.duration_s || 0).toFixed(0)} s`;
+  $("mission").textContent = !m ? "" : m.t_s == null ? "mission not started"
+    : `mission ${m.t_s.toFixed(1)}` + (m.duration_s ? ` / ${m.duration_s.toFixed(0)} s` : " s");
 }
 
 function renderSlotEditor() {
