@@ -16,7 +16,7 @@ from gcs.cli import COMMANDS, build_parser, main
 ROOT = Path(__file__).resolve().parents[1]
 GCS = [sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main(sys.argv[1:]))"]
 SUBCOMMANDS = ("simulate", "demo", "explore", "explore-cases", "tune", "heldout", "run", "status", "map", "map watch",
-               "router", "bridge", "secrets", "secrets init", "ctl")
+               "router", "bridge", "secrets", "secrets init", "ctl", "web")
 
 
 def _gcs(*args, cwd=ROOT, timeout=300):

@@ -115,6 +115,7 @@ class WebStation:
         self.frames_sent = 0
         self._snapshot_task: asyncio.Task | None = None
         self._subs: list = []
+        self._tasks: set[asyncio.Task] = set()
         self.credential = f"role={role or 'insecure'} user={_user()}"  # what the audit log records (as gcs ctl)
 
     # ------------------------------------------------------------------ Zenoh side
@@ -272,8 +273,10 @@ class WebStation:
         sender = asyncio.create_task(self._send_loop(client))
         try:
             async for msg in ws:
-                if msg.type == WSMsgType.TEXT:
-                    asyncio.create_task(self._on_page_message(client, msg.data))
+                if msg.type == WSMsgType.TEXT:  # commands run concurrently; kept until done
+                    task = asyncio.create_task(self._on_page_message(client, msg.data))
+                    self._tasks.add(task)
+                    task.add_done_callback(self._tasks.discard)
         finally:
             self.clients.discard(client)
             sender.cancel()
