@@ -232,8 +232,11 @@ def test_the_page_reconnects_after_gcs_web_restarts(page, fleet):
 def test_another_site_or_host_name_is_refused(fleet):
     def get(path, headers):
         c = http.client.HTTPConnection("127.0.0.1", fleet["port"], timeout=5)
-        c.request("GET", path, headers=headers)
-        return c.getresponse().status
+        try:
+            c.request("GET", path, headers=headers)
+            return c.getresponse().status
+        finally:
+            c.close()
 
     ws = {"Connection": "Upgrade", "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
           "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ=="}

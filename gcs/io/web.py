@@ -265,7 +265,8 @@ class WebStation:
         if origin is not None and origin.split("://", 1)[-1] not in self.hosts:
             self.junk("a WebSocket from another site's page", origin)
             return web.Response(status=403, text="WebSocket from another origin refused\n")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_COMMAND_BYTES * 2)
+        # timeout: how long a close waits for the peer's close frame (a dead peer must not hold up a shutdown)
+        ws = web.WebSocketResponse(heartbeat=10.0, timeout=2.0, max_msg_size=MAX_COMMAND_BYTES * 2)
         await ws.prepare(request)
         client = Client(ws, request.remote or "?")
         await ws.send_str(json.dumps(self.view.full(time.monotonic()), separators=(",", ":"), allow_nan=False))
@@ -317,8 +318,9 @@ async def serve(station: WebStation, stop: asyncio.Event) -> None:
             await stop.wait()
         finally:
             pump.cancel()
-            for c in list(station.clients):  # else the server waits for every open page at shutdown
-                await c.ws.close(code=1001, message=b"gcs web is shutting down")
+            # else the server waits for every open page at shutdown
+            await asyncio.gather(*(c.ws.close(code=1001, message=b"gcs web is shutting down")
+                                   for c in list(station.clients)), return_exceptions=True)
     finally:
         await runner.cleanup()
         station.close()
