@@ -7,8 +7,9 @@ The page loads and shows the three rovers; their markers move between two reads 
 the mine the leader reports appears in the page's map; the Hold buttons put each rover in HOLD and
 Release takes them back (checked from fleet status over Zenoh, not from the page); Pause puts every
 rover in HOLD (skipped while `gcs run` does not know ``pause``: it lands with the operator-commands
-branch); after `gcs run` is restarted the page says so and is live again; requests from another
-site's page or for another host name are refused. A screenshot goes to out/web-station.png.
+branch); after `gcs run` (then `gcs web`) is restarted the page says so and is live again; requests
+from another site's page or for another host name are refused; a `gcs web --role watcher` page is
+read-only. A screenshot goes to out/web-station.png.
 Run alone: ``pytest -m integration tests/test_web_browser.py``.
 """
 
@@ -85,13 +86,13 @@ def fleet(tmp_path_factory, fleet_secrets):
 
         webs = {"n": 0}
 
-        def start_web():
-            name = f"web{webs['n'] or ''}"
-            webs["p"] = procs.start(name, [*GCS, "web", "--fleet", FLEET, "--connect", ep, "--listen",
-                                           f"127.0.0.1:{web_port}", *secure_args(fleet_secrets, "operator")],
-                                    stdout=subprocess.PIPE, text=True)
-            line = webs["p"].stdout.readline()
+        def start_web(name=None, port=web_port, role="operator"):
+            name = name or f"web{webs['n'] or ''}"
+            p = procs.start(name, [*GCS, "web", "--fleet", FLEET, "--connect", ep, "--listen", f"127.0.0.1:{port}",
+                                   *secure_args(fleet_secrets, role)], stdout=subprocess.PIPE, text=True)
+            line = p.stdout.readline()
             assert "ready" in line, f"gcs web: {line!r} {procs.log(name)}"
+            webs["p" if role == "operator" else name] = p
 
         def restart_web():
             stop_process(webs["p"])
@@ -104,7 +105,12 @@ def fleet(tmp_path_factory, fleet_secrets):
         q: queue.SimpleQueue = queue.SimpleQueue()
         sub = session.declare_subscriber(keys.status(FLEET), lambda s: q.put(s.payload.to_bytes()))
         stack.callback(sub.undeclare)
-        yield {"url": f"http://127.0.0.1:{web_port}/", "port": web_port, "status": q, "restart": restart,
+        def watcher_station():
+            port = free_port()
+            start_web("web-watcher", port, "watcher")
+            return f"http://127.0.0.1:{port}/"
+
+        yield {"url": f"http://127.0.0.1:{web_port}/", "watcher_station": watcher_station, "port": web_port, "status": q, "restart": restart,
                "restart_web": restart_web, "gcs": gcs,
                "audit": tmp / "commands.jsonl", "logs": procs.log}
 
@@ -245,3 +251,17 @@ def test_another_site_or_host_name_is_refused(fleet):
     assert get("/ws", {**ws, "Host": host, "Origin": f"http://{host}"}) == 101  # the page's own origin
     assert get("/ws", {**ws, "Host": host, "Origin": "http://evil.example"}) == 403
     assert get("/", {"Host": "evil.example:80"}) == 421
+
+
+def test_a_watcher_station_is_read_only(page, fleet):
+    """The same page from `gcs web --role watcher`: the fleet is there, every button is off, and a
+    command sent anyway is refused by the station itself (the router would not forward it either)."""
+    page.get(fleet["watcher_station"]())
+    wait_for(lambda: js(page, "window.station.names.length") == 3, 20, "three rovers on the watcher's page")
+    assert js(page, "window.station.readOnly") is True
+    assert page.find_element("id", "readonly").is_displayed()
+    buttons = page.find_elements("css selector", "#controls button, button.rover-hold, button.rover-release")
+    assert len(buttons) == 9 and not any(b.is_enabled() for b in buttons)
+    page.execute_script("send({cmd: 'pause'});")
+    reply = wait_for(lambda: (r := js(page, "window.station.replies")) and r[-1], 10, "the refusal")
+    assert not reply["ok"] and "read-only" in reply["reason"], reply
