@@ -291,6 +291,9 @@ class Station:
             st["map"] = self.map.status()
             if self.avoidance is not None:
                 st["map"]["avoid_field_builds"] = self.avoidance.field_builds
+        from gcs.fleet.formation_status import formation_status
+
+        st["formation"] = formation_status(self.fleet)  # slots, errors, path near the leader (for gcs web)
         return st
 
     def counters(self) -> dict[int, dict]:
