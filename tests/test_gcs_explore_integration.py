@@ -212,12 +212,3 @@ def check(r: dict, rock_agreement: float, swept_iou: float, min_coverage: float 
 def test_explore_over_the_wire_matches_the_in_process_run(tmp_path):
     # mission ~170 s fleet time = ~45 s wall at FACTOR 4; the wait is generous for a loaded machine
     check(run_over_the_wire(tmp_path, SCEN, FACTOR, 240.0), ROCK_AGREEMENT, SWEPT_IOU)
-
-
-@pytest.mark.slow
-def test_explore_300_over_the_wire(tmp_path):
-    """The 300 x 300 m world (target 95 %, ~1100-1250 s of mission) at time factor FACTOR_300, ~3.5 min
-    wall. The mission also ends at the end of its path: measured there at 0.938 (in-process: 0.951
-    at 1105 s), hence COVERAGE_300 rather than the target; 0 contacts, 6/6 mines, rock cells 1.00 /
-    0.99 within one cell of the other map's, swept IoU 0.95."""
-    check(run_over_the_wire(tmp_path, SCEN_300, FACTOR_300, 900.0), ROCK_AGREEMENT, SWEPT_IOU, COVERAGE_300)

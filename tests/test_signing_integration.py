@@ -160,7 +160,10 @@ def test_attacks_over_zenoh(wire):
     seen = wire.watch(2.0)
     manual = any(_rover(st, 1)["mode"] == int(P.RoverMode.MANUAL) for st in seen)
     if wire.signed:
-        assert not leader_disarmed and stale < 1.5 and not manual, stale
+        gcs_log = wire.procs.log("gcs")[-3000:]
+        assert not leader_disarmed, f"leader disarmed by a dropped attack?\n{gcs_log}"
+        assert stale < 1.5, f"rover 3's pose {stale} s old\n{gcs_log}"
+        assert not manual, f"leader in MANUAL by a dropped attack?\n{gcs_log}"
     else:
         assert leader_disarmed and stale > 1.5 and manual, stale
     # 5) HOLD with target_system 0 on rover 3's key (signed with the fleet's key where signing is on:

@@ -40,7 +40,7 @@ SC = load_scenario(SCENARIO)
 FRAME = WorldFrame(HOME[0], HOME[1])
 FACTOR = 2.0
 STALE_S = 0.5  # wall seconds (config)
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.faults]
 
 
 class Fleet:

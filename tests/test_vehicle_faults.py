@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SC = load_scenario(SCENARIO)
 FACTOR = 5.0
 CAP_M_S = 7.0
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.faults]
 
 
 class Fleet:
