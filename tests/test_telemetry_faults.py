@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import queue
 import sys
+import threading
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -234,13 +235,30 @@ def test_router_lost_is_one_alarm_and_the_fleet_comes_back_when_it_restarts(flee
 def test_with_the_checks_off_the_same_forgeries_get_in(fleet):
     fleet.run_gcs('[telemetry]\nplausibility = false\n')
     fleet.all_active()
+    fx, fy = attack(fleet, with_mine=True, n=20, period_s=0.005)
     fleet.status_q = fleet.subscribe(keys.status("tf"))  # only statuses from now on
-    fx, fy = attack(fleet, with_mine=True, n=200, period_s=0.005)  # 1 s at 200 Hz: most statuses see it
+    # the real leader keeps reporting too: forge on (200 Hz) until a status shows the forged pose,
+    # rather than hoping one of the few statuses inside a short burst catches it
+    done = threading.Event()
+
+    def forge():
+        k = 20
+        while not done.is_set():
+            fleet.put_up(1, forged_position(fx, fy, 1000 * k) + forged_mine())
+            k += 1
+            time.sleep(0.005)  # the forger's stream rate, not a wait for an outcome
+
+    forger = threading.Thread(target=forge, daemon=True)
+    forger.start()
 
     def forged_pose(st):
         p = st["rovers"][0]["pose"]
         return p is not None and math.hypot(p["x"] - fx, p["y"] - fy) < 30.0
 
-    st = fleet.status(forged_pose, 10, "the forged leader pose in the fleet state")
-    assert st["telemetry"]["plausibility"] is False and st["telemetry"]["rejected"]["implausible_speed"] == 0
-    fleet.status(lambda st: st["map"]["mine_cells"] > 0, 10, "the forged mine in the map")
+    try:
+        st = fleet.status(forged_pose, 15, "the forged leader pose in the fleet state")
+        assert st["telemetry"]["plausibility"] is False and st["telemetry"]["rejected"]["implausible_speed"] == 0
+        fleet.status(lambda st: st["map"]["mine_cells"] > 0, 10, "the forged mine in the map")
+    finally:
+        done.set()
+        forger.join(5)
