@@ -133,9 +133,8 @@ def test_set_message_interval_turns_off_the_position_stream(fleet):
         assert off == (fleet.mode == "unsigned")
 
 
+@pytest.mark.parametrize("fleet", ["signed"], indirect=True)  # the attacks above took the unsigned one over
 def test_the_signed_fleet_still_drives_after_those_attacks(fleet):
-    if fleet.mode == "unsigned":
-        pytest.skip("the attacks above took the unsigned fleet over")
     taken = fleet.rovers.stats["setpoint_taken"]
     fleet.run(fleet.t + 2.0)
     assert fleet.rovers.stats["setpoint_taken"] >= taken + 30  # 3 rovers x 10 Hz x 2 s, give or take
@@ -143,9 +142,8 @@ def test_the_signed_fleet_still_drives_after_those_attacks(fleet):
     assert fleet.rovers.stats["setpoint_taken"] > 0 and all(c["events"] > 0 for c in fleet.station.counters().values())
 
 
+@pytest.mark.parametrize("fleet", ["signed"], indirect=True)  # replay protection needs signing
 def test_a_captured_signed_frame_replayed_is_dropped(fleet):
-    if fleet.mode == "unsigned":
-        pytest.skip("replay protection needs signing")
     frame = next(f for slot, fs in fleet.station.stop(fleet.t) for f in fs if slot == 1)  # a signed HOLD
     fleet.attack(2, [frame])  # once: a real GCS frame, taken
     assert fleet.rovers.state_of(2)[0] == P.RoverMode.HOLD
