@@ -6,8 +6,7 @@ the leader's path), `gcs run` with [map] publish, and `gcs web` with the operato
 The page loads and shows the three rovers; their markers move between two reads of the page's state;
 the mine the leader reports appears in the page's map; the Hold buttons put each rover in HOLD and
 Release takes them back (checked from fleet status over Zenoh, not from the page); Pause puts every
-rover in HOLD (skipped while `gcs run` does not know ``pause``: it lands with the operator-commands
-branch); after `gcs run` (then `gcs web`) is restarted the page says so and is live again; requests
+rover in HOLD (checked the same way); after `gcs run` (then `gcs web`) is restarted the page says so and is live again; requests
 from another site's page or for another host name are refused; a `gcs web --role watcher` page is
 read-only. A screenshot goes to out/web-station.png.
 Run alone: ``pytest -m integration tests/test_web_browser.py``.
@@ -212,8 +211,6 @@ def test_pause_button_holds_every_rover(page, fleet):
     n = len(js(page, "window.station.replies"))
     page.find_element("id", "pause").click()
     reply = wait_for(lambda: len(r := js(page, "window.station.replies")) > n and r[-1], 10, "the reply to pause")
-    if not reply["ok"] and "unknown command" in reply["reason"]:
-        pytest.skip(f"`gcs run` does not know pause yet ({reply['reason']})")
     assert reply["ok"], reply
     latest_status(fleet["status"], all_hold, 20)
 
