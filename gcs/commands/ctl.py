@@ -30,7 +30,7 @@ import sys
 
 from fleetbase import zenoh_security
 
-DEFAULT_CONNECT = "tls/127.0.0.1:7447"
+from gcs.commands.zenoh_client import add_session_arguments, default_connect
 ROVER_COMMANDS = ("readmit", "hold", "release")
 PLAIN_COMMANDS = ("pause", "resume", "abort", "start")
 
@@ -46,12 +46,7 @@ def register(sub):
     p.add_argument("--scenario", help="start: the path of this scenario (bundled name or file on the service)")
     p.add_argument("--path", dest="path_json", metavar="JSON", help="start: the path, a scenario [path] table as JSON")
     p.add_argument("--duration-s", type=float, help="start: the mission's duration (fleet-clock seconds)")
-    p.add_argument("--fleet", default="sim", help="fleet name (the config's fleet.name; default sim)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"Zenoh endpoint to connect to (repeat; default {DEFAULT_CONNECT})")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
-    p.add_argument("--mode", choices=("client", "peer"), default="client",
-                   help="Zenoh session mode (default client: through a router)")
+    add_session_arguments(p)
     p.add_argument("--timeout-s", type=float, default=5.0, help="wait this long for the reply (default 5)")
     zenoh_security.add_arguments(p, default_role="operator")
     p.set_defaults(func=run_command)
@@ -130,7 +125,7 @@ def open_session(args):
     from fleetbase.zenoh_session import check_endpoints, open_zenoh
 
     security = zenoh_security.from_args(args, "gcs ctl")
-    connect = args.connect or ([DEFAULT_CONNECT.replace("tls/", f"{security.scheme}/")] if args.mode == "client" else [])
+    connect = args.connect or default_connect(security, args.mode == "client")
     check_endpoints(args.listen, connect, security)  # a UserError (exit 2), not "could not open"
     return open_zenoh(args.mode, connect, args.listen, min(args.timeout_s, 10.0), security=security)
 

@@ -19,19 +19,14 @@ import time
 
 from fleetbase import zenoh_security, zenoh_session
 
-DEFAULT_CONNECT = "tls/127.0.0.1:7447"  #: tcp/ with --insecure
+from gcs.commands.zenoh_client import add_session_arguments, default_connect
 COLUMNS = ("rover", "sysid", "phase", "link", "mode", "armed", "speed", "pose age s", "drops", "alarms")
 
 
 def register(sub):
     p = sub.add_parser("status", help="watch the fleet status `gcs run` publishes on Zenoh (live table, --once, --json)",
                        description=__doc__.split("`: ", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--fleet", default="sim", help="fleet name (the config's fleet.name; default sim)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"Zenoh endpoint to connect to (repeat; default {DEFAULT_CONNECT})")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
-    p.add_argument("--mode", choices=("client", "peer"), default="client",
-                   help="Zenoh session mode (default client: through a router)")
+    add_session_arguments(p)
     p.add_argument("--once", action="store_true", help="print the first status received, then exit")
     p.add_argument("--json", action="store_true", help="print the raw status JSON, one object per line")
     p.add_argument("--timeout-s", type=float, default=5.0,
@@ -148,7 +143,7 @@ def run_command(args) -> int:
     if not args.timeout_s > 0:
         raise UsageError(f"--timeout-s must be > 0, got {args.timeout_s}")
     security = zenoh_security.from_args(args, "gcs status")
-    connect = args.connect or ([DEFAULT_CONNECT.replace("tls/", f"{security.scheme}/")] if args.mode == "client" else [])
+    connect = args.connect or default_connect(security, args.mode == "client")
     zenoh_session.check_endpoints(args.listen, connect, security)  # a UserError (exit 2), not "could not open"
     try:
         watch = StatusWatch(args.fleet, args.mode, connect, args.listen, security)

@@ -21,7 +21,7 @@ import sys
 
 from fleetbase import zenoh_security
 
-DEFAULT_CONNECT = "tls/127.0.0.1:7447"  #: tcp/ with --insecure
+from gcs.commands.zenoh_client import DEFAULT_CONNECT, default_connect
 DEFAULT_LISTEN = "127.0.0.1:8080"
 log = logging.getLogger("gcs.web")
 
@@ -80,7 +80,7 @@ def run_command(args) -> int:
         raise UsageError(f"--rate-hz must be in (0, 30], got {args.rate_hz}")
     host, port = parse_listen(args.listen, args.allow_remote)
     security = zenoh_security.from_args(args, "gcs web")
-    connect = args.connect or [DEFAULT_CONNECT.replace("tls/", f"{security.scheme}/")]
+    connect = args.connect or default_connect(security)
     check_endpoints([], connect, security)
     role = "" if security.insecure else (args.role or "")
     read_only = not security.insecure and role != "operator"
