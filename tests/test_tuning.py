@@ -176,3 +176,22 @@ def test_committed_tuned_gains_load_and_round_trip(tmp_path):
     p = tmp_path / "again.toml"
     p.write_text(dump_gains(g, {"source": "round trip"}))
     np.testing.assert_array_equal(load_gains(p).as_vector(), g.as_vector())
+
+
+#: Best gains and J of a short GA (seed 3, 4 generations x 6, itae) on the paper + arc set
+#: (paper_arc_cases(3, 20 s, 1 jitter)), recorded before the GA was sped up: every optimisation
+#: of the batch must give the same GA result for the same seed.
+RECORDED_GA_SEED3 = (
+    [0.0029801670176723416, 0.9734602747664127, 0.04856111151134878, 0.01569930010171684, 0.02409231943398525,
+     0.029258146994545403, 4.713096651818313, 0.7356933865282459, 0.030346007662471197, 0.7069650956556235],
+    79855.64261100384,
+)
+
+
+def test_ga_result_for_a_seed_is_the_recorded_one(template):
+    from gcs.tuning.sets import paper_arc_cases
+
+    cs = paper_arc_cases(seed=3, horizon_s=20.0, n_jitter=1)
+    r = tune(cs, generations=4, population=6, criterion="itae", seed=3, controller=template)
+    np.testing.assert_allclose(r.best_gains.as_vector(), RECORDED_GA_SEED3[0], rtol=0, atol=0)
+    assert r.best_J == pytest.approx(RECORDED_GA_SEED3[1], rel=1e-9)

@@ -35,8 +35,12 @@ def load(names, directory: Path | None = None):
             for n in names}
 
 
-def training_cases(seed: int, horizon_s: float = DEFAULT_HORIZON_S, n_jitter: int = DEFAULT_JITTER) -> CaseSet:
+def paper_arc_cases(seed: int, horizon_s: float = DEFAULT_HORIZON_S, n_jitter: int = DEFAULT_JITTER) -> CaseSet:
+    """The original training set: the paper line and the ccw arc, three robots, v_d = 5."""
     return case_set(load(TRAIN_SCENARIOS), seed, n_jitter, horizon_s)
+
+
+training_cases = paper_arc_cases
 
 
 def heldout_cases() -> list[CaseSet]:
