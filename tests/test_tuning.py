@@ -19,7 +19,7 @@ from gcs.lab.fitness import (
     plain_objective,
 )
 from gcs.tuning.ga import tune
-from gcs.tuning.sets import load, training_cases
+from gcs.tuning.sets import load, paper_arc_cases, training_cases
 
 ROOT = Path(__file__).resolve().parents[1]
 FLEET = load_gains(ROOT / "deploy" / "gains" / "fleet.toml")
@@ -28,7 +28,7 @@ FLEET = load_gains(ROOT / "deploy" / "gains" / "fleet.toml")
 @pytest.fixture(scope="module")
 def cases() -> CaseSet:
     # The training set's structure (paper + arc, file starts + seeded jitter) on a short horizon.
-    return training_cases(seed=1, horizon_s=15.0, n_jitter=1)
+    return paper_arc_cases(seed=1, horizon_s=15.0, n_jitter=1)
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +94,7 @@ def test_jittered_starts_are_seeded():
 
 
 def _tiny(seed, template, **kw):
-    cs = training_cases(seed=seed, horizon_s=5.0, n_jitter=1)
+    cs = paper_arc_cases(seed=seed, horizon_s=5.0, n_jitter=1)
     return tune(cs, generations=3, population=4, criterion="itae", seed=seed, controller=template, **kw)
 
 
@@ -114,7 +114,7 @@ def test_ga_result_is_consistent_and_inside_the_bounds(template):
     lo, hi = bounds_arrays()
     v = r.best_gains.as_vector()
     assert np.all(v >= lo) and np.all(v <= hi)
-    cs = training_cases(seed=3, horizon_s=5.0, n_jitter=1)
+    cs = paper_arc_cases(seed=3, horizon_s=5.0, n_jitter=1)
     assert batch_objective(cs, [v], "itae", controller=template)[0] == pytest.approx(r.best_J, rel=1e-12)
 
 

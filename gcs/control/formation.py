@@ -34,9 +34,9 @@ RULES_DIR = Path(__file__).resolve().parent / "rules"
 
 @dataclass(frozen=True)
 class Formation:
-    offsets_x: np.ndarray  # (R,), offsets_x[0] == 0 (leader)
+    offsets_x: np.ndarray  # (R,), offsets_x[0] == 0 (leader); or (B, R): one formation per batch row
     offsets_y: np.ndarray
-    v_d: float
+    v_d: float  # or a (B, 1) column: one speed per batch row
     actuator: ActuatorModel
 
 
@@ -126,7 +126,8 @@ class FuzzyFormationController:
     @formation.setter
     def formation(self, f: Formation) -> None:
         self._formation = f
-        self._slots = (f.offsets_x[None, 1:], f.offsets_y[None, 1:])  # the followers' slots, (1, F) each
+        # the followers' slots, (1, F) each, or (B, F) when the offsets are per formation (B, R)
+        self._slots = (np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:])
 
     @property
     def gains(self) -> Gains:
@@ -138,7 +139,7 @@ class FuzzyFormationController:
         self._columns = _slice_gains(g)
 
     def initial_state(self, batch: int) -> FormationState:
-        r = len(self.formation.offsets_x)
+        r = np.shape(self.formation.offsets_x)[-1]
         return FormationState(LeaderState.initial((batch, 1)), FollowerState.initial((batch, r - 1)))
 
     def step(self, now_s, x, y, th, ref_x, ref_y, v_prev, state: FormationState, dt_s: float, ref_curvature=None,
@@ -216,7 +217,7 @@ class BaselineFormationController:
         v1, w1 = act.limit(v1, w1, v_prev[:, :1], dt_s)
         if x.shape[1] == 1:
             return v1, w1, None
-        dx, dy = f.offsets_x[None, 1:], f.offsets_y[None, 1:]
+        dx, dy = np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:]
         x1, y1, th1 = x[:, :1], y[:, :1], th[:, :1]
         c, s = np.cos(th1), np.sin(th1)
         slot_x = x1 + dx * c - dy * s

@@ -32,12 +32,13 @@ def references(sc: Scenario, s0: np.ndarray, n_steps: int):
 
 
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
-        record: bool = True) -> Trajectory:
+        record: bool = True, v0=None) -> Trajectory:
     """Simulate ``controller`` on scenario ``sc``.
 
     start: optional (x, y, th) arrays of shape (B, R) (default: the scenario's
-    start poses for every formation). Returns the full trajectory (only the
-    last step with record=False).
+    start poses for every formation); v0: optional speeds (B, R) the robots
+    already have at the start (default: at rest). Returns the full trajectory
+    (only the last step with record=False).
     """
     dt = sc.dt_s
     n = int(round((duration_s or sc.duration_s) / dt))
@@ -52,7 +53,7 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     r = x.shape[1]
     lim = vehicle_limits(sc)
     state = controller.initial_state(batch)
-    v_prev = np.zeros((batch, r))
+    v_prev = np.zeros((batch, r)) if v0 is None else np.array(v0, dtype=float)
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
     rx, ry, kappa = references(sc, s0, n)
     T = n + 1 if record else 1

@@ -6,7 +6,7 @@ Criterion J of one gain set on one scenario (to be minimised):
 
 where C is IAE, ISE, ITAE or ITSE (:func:`gcs.metrics.integrals`) over the run,
 e_ct the leader's cross-track error to the desired path and d_i the distance
-of follower i to its slot (:func:`gcs.metrics.formation_distance`, eq. 8).
+of follower i to its slot (:func:`slot_distance`, eq. 8).
 Both errors are in world units, so one unit of leader cross-track error counts
 as much as one unit of formation error (W_LEADER = W_FOLLOWERS = 1). The
 fitness of a gain set over a scenario set is the mean of J over the
@@ -14,10 +14,14 @@ scenarios; pygad maximises, so the GA's fitness is -J.
 
 Batching: B = S x P formations (S scenarios x P gain sets) are simulated in
 ONE :func:`gcs.lab.closedloop.run` call. Row r = s * P + p carries scenario s's
-start poses and path and gain set p. Scenarios with different paths (the
-straight paper line and the arc) share a run through :class:`RowPaths`, which
-dispatches every path query to the path of each row. All scenarios of a set
-must have the same robots (offsets), speed, time step and vehicle.
+start poses, path, speed and formation and gain set p. Scenarios with different
+paths (lines, arcs of either direction) share a run through :class:`RowPaths`,
+which dispatches every path query to the path of each row; different speeds
+and formations (shapes, 3 to 7 robots) through :class:`BatchScenario`: v_d and
+the slot offsets per row, smaller formations padded to the largest one with
+copies of their last follower (same slot, same start: an exact duplicate that
+the criteria leave out). All scenarios of a set must share the time step and
+the vehicle.
 """
 
 from __future__ import annotations
@@ -28,9 +32,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from gcs.lab.closedloop import run
-from gcs.control.formation import FuzzyFormationController
+from gcs.control.formation import Formation, FuzzyFormationController
 from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, Gains
-from gcs.metrics import formation_distance, integrals
+from gcs.metrics import integrals, slot_positions
 from gcs.scenario import Scenario
 
 CRITERIA = ("iae", "ise", "itae", "itse")
@@ -49,8 +53,11 @@ class Case:
 
 @dataclass(frozen=True)
 class CaseSet:
+    """``moving_start``: every robot starts at the speed its slot needs (else at rest)."""
+
     cases: tuple[Case, ...]
     duration_s: float
+    moving_start: bool = False
 
     def __post_init__(self):
         if not self.cases:
@@ -58,11 +65,8 @@ class CaseSet:
         a = self.cases[0].scenario
         for c in self.cases[1:]:
             s = c.scenario
-            if (s.dt_s, s.v_d, s.actuator, s.ref_lead) != (a.dt_s, a.v_d, a.actuator, a.ref_lead) or not (
-                np.array_equal(s.formation().offsets_x, a.formation().offsets_x)
-                and np.array_equal(s.formation().offsets_y, a.formation().offsets_y)
-            ):
-                raise ValueError(f"case {c.label!r}: scenarios of one set must share robots, v_d, dt and vehicle")
+            if (s.dt_s, s.actuator) != (a.dt_s, a.actuator):
+                raise ValueError(f"case {c.label!r}: scenarios of one set must share dt and vehicle")
 
 
 class RowPaths:
@@ -114,8 +118,34 @@ def gains_matrix(solutions) -> Gains:
     return Gains.from_vector(sol)
 
 
+@dataclass(frozen=True)
+class BatchScenario:
+    """What :func:`gcs.lab.closedloop.run` reads of a Scenario, for a batch of B rows:
+    per-row paths (:class:`RowPaths`), speeds v_d (B,), ref_lead (B,) and padded
+    slot offsets (B, R); ``real`` (B, R) marks the robots that are not padding."""
+
+    dt_s: float
+    duration_s: float
+    v_d: np.ndarray
+    ref_lead: np.ndarray
+    path: RowPaths
+    actuator: object
+    offsets_x: np.ndarray
+    offsets_y: np.ndarray
+    real: np.ndarray
+    names: tuple[str, ...]
+
+    def formation(self) -> Formation:
+        return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator)
+
+
+def _pad(a: np.ndarray, r: int) -> np.ndarray:
+    """(R0,) -> (r,): the last entry repeated (a padded follower duplicates the last one)."""
+    return np.concatenate([a, np.repeat(a[-1:], r - len(a))])
+
+
 def batch_scenario(cases: CaseSet, p: int):
-    """The scenario the batched run uses (per-row paths) and the start poses (B, R)."""
+    """The scenario the batched run uses (per-row paths, speeds, formations) and the start poses (B, R)."""
     paths, rows = [], []
     for c in cases.cases:
         k = next((i for i, q in enumerate(paths) if q == c.scenario.path), None)
@@ -123,8 +153,21 @@ def batch_scenario(cases: CaseSet, p: int):
             paths.append(c.scenario.path)
             k = len(paths) - 1
         rows += [k] * p
-    sc = replace(cases.cases[0].scenario, path=RowPaths(paths, rows))
-    start = tuple(np.repeat(np.stack([c.start[i] for c in cases.cases]), p, axis=0) for i in range(3))
+    r = max(len(c.scenario.robots) for c in cases.cases)
+
+    def per_row(values):
+        return np.repeat(np.stack(values), p, axis=0)
+
+    fs = [c.scenario.formation() for c in cases.cases]
+    first = cases.cases[0].scenario
+    names = max((tuple(c.scenario.names) for c in cases.cases), key=len)
+    sc = BatchScenario(
+        dt_s=first.dt_s, duration_s=cases.duration_s, v_d=per_row([c.scenario.v_d for c in cases.cases]),
+        ref_lead=per_row([c.scenario.ref_lead for c in cases.cases]), path=RowPaths(paths, rows),
+        actuator=first.actuator, offsets_x=per_row([_pad(f.offsets_x, r) for f in fs]),
+        offsets_y=per_row([_pad(f.offsets_y, r) for f in fs]),
+        real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names)
+    start = tuple(per_row([_pad(c.start[i], r) for c in cases.cases]) for i in range(3))
     return sc, start
 
 
@@ -146,8 +189,21 @@ def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controlle
         controller = FuzzyFormationController(sc.formation(), rowg, surface=surface)
     else:
         controller = _with_gains(controller, rowg)
-    traj = run(sc, controller, start=start, duration_s=cases.duration_s, record=True)
+        controller.formation = sc.formation()
+    v0 = start_speeds(sc, start) if cases.moving_start else None
+    traj = run(sc, controller, start=start, duration_s=cases.duration_s, record=True, v0=v0)
     return traj, sc, p
+
+
+def start_speeds(sc, start) -> np.ndarray:
+    """(B, R) speeds of the slots at the start: the leader v_d, follower slot (Dx, Dy) of a leader
+    turning at omega = v_d * curvature: hypot(v_d - omega Dy, omega Dx)."""
+    s0 = sc.path.project(start[0][:, 0], start[1][:, 0])
+    v = np.broadcast_to(np.asarray(sc.v_d, float), s0.shape)[:, None]
+    w = v * sc.path.curvature(s0)[:, None]
+    f = sc.formation()
+    ox, oy = np.atleast_2d(f.offsets_x), np.atleast_2d(f.offsets_y)
+    return np.hypot(v - w * oy, w * ox)
 
 
 def _with_gains(controller, gains):
@@ -160,15 +216,33 @@ def _with_gains(controller, gains):
     return c
 
 
+def slot_distance(traj, sc) -> np.ndarray:
+    """Distance of each robot to its slot (T, B, R) (column 0, the leader, is 0); ``sc`` a
+    Scenario (offsets (R,)) or a BatchScenario (offsets per row, (B, R))."""
+    f = sc.formation()
+    sx, sy = slot_positions(traj.x[:, :, :1], traj.y[:, :, :1], traj.th[:, :, :1],
+                            np.asarray(f.offsets_x)[None], np.asarray(f.offsets_y)[None])
+    return np.hypot(traj.x - sx, traj.y - sy)
+
+
+def follower_mean(values: np.ndarray, sc) -> np.ndarray:
+    """Mean over the real followers of (..., B, F) values (padding left out)."""
+    real = getattr(sc, "real", None)
+    if real is None or real.all():
+        return values.mean(axis=-1)
+    m = real[:, 1:]
+    return np.where(m, values, 0.0).sum(axis=-1) / m.sum(axis=-1)
+
+
 def criteria_from_traj(traj, sc, criterion: str) -> dict[str, np.ndarray]:
     """Per row (B,): J, leader part, follower part, formation RMS (second half)."""
     check_criterion(criterion)
     ct = sc.path.cross_track(traj.x[:, :, 0], traj.y[:, :, 0])  # (T, B)
-    dist = formation_distance(traj, sc.formation())[:, :, 1:]  # (T, B, F)
+    dist = slot_distance(traj, sc)[:, :, 1:]  # (T, B, F)
     lead = integrals(traj.t, ct)[criterion]
-    foll = integrals(traj.t, dist)[criterion].mean(axis=-1)
+    foll = follower_mean(integrals(traj.t, dist)[criterion], sc)
     half = len(traj.t) // 2
-    rms = np.sqrt(np.mean(dist[half:] ** 2, axis=0)).mean(axis=-1)
+    rms = follower_mean(np.sqrt(np.mean(dist[half:] ** 2, axis=0)), sc)
     return {"J": W_LEADER * lead + W_FOLLOWERS * foll, "leader": lead, "followers": foll, "formation_rms": rms}
 
 
@@ -194,6 +268,7 @@ def plain_objective(cases: CaseSet, gains: Gains, criterion: str, surface: bool 
             ctrl = FuzzyFormationController(c.scenario.formation(), gains, surface=surface)
         else:
             ctrl = _with_gains(template, gains)
+            ctrl.formation = c.scenario.formation()
         traj = run(c.scenario, ctrl, start=tuple(a[None, :] for a in c.start), duration_s=cases.duration_s)
         vals.append(float(criteria_from_traj(traj, c.scenario, criterion)["J"][0]))
     return float(np.mean(vals))

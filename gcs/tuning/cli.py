@@ -78,7 +78,7 @@ def _jitter(s: str) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from gcs.lab.fitness import CRITERIA
-    from gcs.tuning.sets import DEFAULT_HORIZON_S, DEFAULT_JITTER
+    from gcs.tuning.sets import DEFAULT_HORIZON_S, DEFAULT_JITTER, GENERAL_HORIZON_S
 
     p.add_argument("--generations", type=_positive_int, default=50, help="generations (default 50)")
     p.add_argument("--population", type=_population, default=20, help="solutions per population (default 20)")
@@ -87,10 +87,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="gains TOML to write")
     p.add_argument("--compare", type=_compare, default=None, metavar="G1,G2,...",
                    help="also tabulate the best gains after these generation counts (Table III)")
-    p.add_argument("--horizon", type=_horizon, default=DEFAULT_HORIZON_S,
-                   help=f"training run length in seconds (default {DEFAULT_HORIZON_S:g})")
-    p.add_argument("--jitter", type=_jitter, default=DEFAULT_JITTER,
-                   help=f"seeded extra start poses per training scenario (default {DEFAULT_JITTER})")
+    p.add_argument("--set", dest="training_set", choices=("general", "paper-arc"), default="general",
+                   help="training set: general (gcs.tuning.sets.TRAIN_SPECS: both directions, lines and arcs, "
+                   "20-90 %% of max speed, V / column / line abreast, 3-7 rovers; default) or paper-arc (the "
+                   "paper line and the ccw arc, three robots)")
+    p.add_argument("--horizon", type=_horizon, default=None,
+                   help=f"training run length in seconds (default {GENERAL_HORIZON_S:g} general, "
+                   f"{DEFAULT_HORIZON_S:g} paper-arc)")
+    p.add_argument("--jitter", type=_jitter, default=None,
+                   help=f"seeded start poses per training case (general: sets of near-slot starts, default 1, "
+                   f"0 counts as 1) or extra ones per scenario (paper-arc, default {DEFAULT_JITTER})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -106,14 +112,13 @@ def run_command(args) -> int:
     from gcs.tuning import report
     from gcs.lab.fitness import batch_objective
     from gcs.tuning.ga import tune
-    from gcs.tuning.sets import training_cases
 
     t0 = time.perf_counter()
     out: Path = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     compare = args.compare or ()
     total = max((args.generations,) + tuple(compare))
-    cases = training_cases(args.seed, args.horizon, args.jitter)
+    cases = chosen_cases(args)
     bar = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -144,7 +149,8 @@ def run_command(args) -> int:
         "generations": int(min(args.generations, done)),
         "population": args.population,
         "seed": args.seed,
-        "horizon_s": float(args.horizon),
+        "training_set": args.training_set,
+        "horizon_s": float(cases.duration_s),
         "training_cases": ", ".join(c.label for c in cases.cases),
         "interrupted": int(res.interrupted),
     }
@@ -169,6 +175,16 @@ def run_command(args) -> int:
         print(f"gcs tune: interrupted after generation {done}; kept the best gains so far", file=sys.stderr)
         return 130
     return 0
+
+
+def chosen_cases(args):
+    """The training CaseSet of ``--set``, ``--horizon``, ``--jitter``, ``--seed``."""
+    from gcs.tuning import sets
+
+    if args.training_set == "paper-arc":
+        return sets.paper_arc_cases(args.seed, args.horizon or sets.DEFAULT_HORIZON_S,
+                                    sets.DEFAULT_JITTER if args.jitter is None else args.jitter)
+    return sets.training_cases(args.seed, args.horizon or sets.GENERAL_HORIZON_S, max(1, args.jitter or 1))
 
 
 def _template(cases):

@@ -1,0 +1,117 @@
+"""Generated scenarios for tuning and evaluation: formation shapes, paths, speeds (pure).
+
+A case here is (shape, rovers, v_d, path): the path a straight line or an arc of
+``radius_m`` turning ``ccw`` or ``cw``, all starting at the origin heading +x,
+the vehicle of the shipped scenarios (max speed 10, max turn rate 0.5 rad/s).
+
+Shapes (slot offsets in the leader's body frame, x ahead, y left; follower j = 1, 2, ...,
+k = (j + 1) // 2, odd j on the right, even j on the left; ``spacing`` units):
+
+* ``v``:        (-k * spacing, +-0.6 k * spacing)   (the paper's V is spacing 500)
+* ``column``:   (-j * spacing, 0)
+* ``line``:     (0, +-k * spacing)                   (line abreast)
+* ``echelon``:  (-j * spacing, -0.6 j * spacing)    (all on the right; held-out only)
+* ``wide_v``:   (-0.6 k * spacing, +-k * spacing)   (held-out only)
+
+:func:`feasibility` says before any run whether every slot can be held on the
+path: on an arc the slot (Dx, Dy) of a leader at (v, omega = +-v / R) moves at
+hypot(v - omega Dy, omega Dx); infeasible when that exceeds the vehicle's
+max_speed, when omega exceeds max_turn_rate, or when the slot lies beyond the
+arc's centre (v - omega Dy <= 0: it would have to drive backwards).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs.control.actuator import ActuatorModel
+from gcs.control.path import ArcPath, LinePath
+from gcs.scenario import Robot, Scenario
+
+SHAPES = ("v", "column", "line", "echelon", "wide_v")
+DEFAULT_SPACING = 400.0
+VEHICLE = ActuatorModel(wheelbase=2.0, max_steer_rad=math.radians(35.0), min_speed=0.0, max_speed=10.0,
+                        max_turn_rate=0.5, max_accel=2.0)
+DT_S = 0.1
+REF_LEAD = 150.0
+
+
+@dataclass(frozen=True)
+class CaseSpec:
+    shape: str
+    rovers: int
+    v_d: float
+    radius_m: float | None  # None: a straight line
+    ccw: bool = True
+
+    @property
+    def label(self) -> str:
+        path = "line" if self.radius_m is None else f"R{self.radius_m:g}{'ccw' if self.ccw else 'cw'}"
+        return f"{self.shape}{self.rovers}-v{self.v_d:g}-{path}"
+
+
+def shape_offsets(shape: str, rovers: int, spacing: float = DEFAULT_SPACING) -> tuple[np.ndarray, np.ndarray]:
+    """Slot offsets (R,) each, the leader's (0, 0) first."""
+    if shape not in SHAPES:
+        raise ValueError(f"unknown formation shape {shape!r} (choose from {', '.join(SHAPES)})")
+    if not 2 <= rovers <= 64:
+        raise ValueError(f"a formation needs 2 to 64 rovers, got {rovers}")
+    j = np.arange(1, rovers, dtype=float)
+    k = (j + 1) // 2
+    side = np.where(j % 2 == 1, -1.0, 1.0)
+    dx, dy = {
+        "v": (-k, 0.6 * side * k),
+        "column": (-j, 0.0 * j),
+        "line": (0.0 * j, side * k),
+        "echelon": (-j, -0.6 * j),
+        "wide_v": (-0.6 * k, side * k),
+    }[shape]
+    return np.concatenate([[0.0], spacing * dx]), np.concatenate([[0.0], spacing * dy])
+
+
+def make_path(radius_m: float | None, ccw: bool = True):
+    if radius_m is None:
+        return LinePath(0.0, 0.0, 0.0)
+    sign = 1.0 if ccw else -1.0
+    return ArcPath(0.0, sign * radius_m, radius_m, -sign * math.pi / 2, ccw)
+
+
+def make_scenario(spec: CaseSpec, duration_s: float, spacing: float = DEFAULT_SPACING) -> Scenario:
+    """The scenario of a case: every robot starts at its slot of a leader at the origin heading +x."""
+    ox, oy = shape_offsets(spec.shape, spec.rovers, spacing)
+    robots = tuple(Robot("leader" if i == 0 else f"f{i}", (float(x), float(y)), (float(x), float(y), 0.0))
+                   for i, (x, y) in enumerate(zip(ox, oy)))
+    return Scenario(name=spec.label, source=f"<generated {spec.label}>", duration_s=duration_s, dt_s=DT_S,
+                    v_d=spec.v_d, seed=0, start_jitter=0.0, path=make_path(spec.radius_m, spec.ccw),
+                    ref_lead=REF_LEAD, actuator=VEHICLE, robots=robots)
+
+
+def slot_speeds(spec: CaseSpec, spacing: float = DEFAULT_SPACING) -> np.ndarray:
+    """Speed each follower's slot needs on the case's path (F,)."""
+    ox, oy = shape_offsets(spec.shape, spec.rovers, spacing)
+    w = 0.0 if spec.radius_m is None else (1.0 if spec.ccw else -1.0) * spec.v_d / spec.radius_m
+    return np.hypot(spec.v_d - w * oy[1:], w * ox[1:])
+
+
+def feasibility(spec: CaseSpec, actuator: ActuatorModel = VEHICLE, spacing: float = DEFAULT_SPACING) -> str:
+    """'' when every slot can be held, else the reason (naming the slot)."""
+    if spec.v_d > actuator.max_speed:
+        return f"v_d {spec.v_d:g} > max_speed {actuator.max_speed:g}"
+    if spec.radius_m is None:
+        return ""
+    w = spec.v_d / spec.radius_m
+    if w > actuator.max_turn_rate:
+        return f"turn rate {w:.3g} rad/s > max {actuator.max_turn_rate:g}"
+    ox, oy = shape_offsets(spec.shape, spec.rovers, spacing)
+    sign = 1.0 if spec.ccw else -1.0
+    along = spec.v_d - sign * w * oy[1:]
+    speeds = slot_speeds(spec, spacing)
+    for i in range(len(speeds)):
+        if along[i] <= 0.0:
+            return f"slot f{i + 1} beyond the arc centre"
+        if speeds[i] > actuator.max_speed:
+            return f"slot f{i + 1} needs {speeds[i]:.3g} > max_speed {actuator.max_speed:g}"
+    return ""
