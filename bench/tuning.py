@@ -1,36 +1,22 @@
-"""Seconds per GA generation: batched fitness vs. the straightforward per-solution one.
+"""GA 50 x 20 on the shipped training set, against the per-individual loop in the same run.
 
-Both run pygad with the same settings on the same shortened workload (the
-paper scenario's start poses, a few seconds of simulated time, a small
-population) in this one process, side by side:
+Default run (issue 15 item 4):
 
-* batched: what `gcs tune` does — every new solution of a generation x every
-  case in ONE vectorised gcs.lab.closedloop.run of the one formation step
-  (gcs.control.formation.FuzzyFormationController, surface tables),
-  fitness_batch_size = population;
-* naive: the way a user would write it first — pygad calls the fitness once
-  per solution, which runs gcs.lab.closedloop.run for that one solution with the
-  fuzzy inference done by scikit-fuzzy's ControlSystemSimulation, one
-  compute() per rover and per fuzzy evaluation (gcs.control.skfuzzy_ref).
+* ``ga_50x20_s``: wall seconds of what `gcs tune --generations 50 --population 20` does
+  (gcs.tuning.ga.tune on gcs.tuning.sets.training_cases(seed), building the surface tables
+  included), ``ga_50x20_cpu_s`` the same in CPU seconds of this process (on an idle machine the
+  two agree; on the shared one the wall time is what the other jobs leave), ``tables_s`` the
+  part spent building the surface tables;
+* reference: the same GA for ``--reference-generations`` generations with the per-individual
+  loop (pygad calls the fitness once per solution, one gcs.lab.closedloop.run per solution and
+  per case: gcs.lab.fitness.plain_objective), against the batched GA's seconds per generation
+  (every new solution x every case in ONE closedloop.run), both in CPU seconds:
+  ``batched_over_reference``; the two give the same J on the same solutions (checked, printed).
 
-Prints a few lines, then one JSON line with batched_s_per_generation,
-naive_s_per_generation and speedup. A second, informational measurement runs
-the batched fitness on the real `gcs tune` training set (6 cases, 120 s).
+Ends with one JSON line. ``--legacy`` runs the older comparisons instead (scikit-fuzzy one point at
+a time, and the frozen fused kernel on the paper + arc set), documented in :func:`legacy`.
 
-A third compares, on that training set (6 cases x population 20 by default),
-GA seconds per generation of the batched closedloop.run with the one formation
-step and of the fused kernel the GA used before it (gone from gcs; a frozen
-copy, bench/fused_kernel_baseline.py, is the baseline), on the same surface
-tables, run alternately ``--repeats`` times (best of each kept), timed in
-CPU seconds of this process (time.process_time: on the shared 2-core machine,
-with a load average of ~7, wall-clock ratios of the same code moved by +-20 %
-from run to run): one_step_over_kernel in the JSON line (target: <= 1). Measured before the one
-step, on the same workload: the kernel 1.93 s, closedloop.run 3.39 s per
-generation on the loaded shared machine (closedloop_over_kernel 1.76; 0.41 s
-vs 0.64 s on a quiet one). After: one_step_over_kernel 0.75 (0.61 vs 0.81 CPU s,
-best of 5) and 0.84 (0.50 vs 0.59 CPU s, best of 3) in two runs; J equal.
-
-    .venv/bin/python bench/tuning.py [--naive-generations 2] [--steps 10]
+    .venv/bin/python bench/tuning.py [--reference-generations 2] [--seed 1]
 """
 
 from __future__ import annotations
@@ -108,9 +94,9 @@ def compare_one_step_kernel(seed: int, population: int, generations: int, repeat
 
     from gcs.control.formation import FuzzyFormationController
     from gcs.lab.fitness import batch_objective
-    from gcs.tuning.sets import training_cases
+    from gcs.tuning.sets import paper_arc_cases
 
-    full = training_cases(seed)
+    full = paper_arc_cases(seed)
     template = FuzzyFormationController(full.cases[0].scenario.formation(), surface=True)
     kernel = FusedKernel(template)
     paths = {
@@ -133,12 +119,24 @@ def initial_population_rows(seed: int, population: int) -> np.ndarray:
     return initial_population(np.random.default_rng(seed), population)
 
 
-def main(argv=None) -> int:
+def legacy(argv=None) -> int:
+    """The older comparisons (paper + arc set):
+
+    * batched: every new solution of a generation x every case in ONE vectorised
+      gcs.lab.closedloop.run of the one formation step (surface tables);
+    * naive: pygad calls the fitness once per solution, which runs closedloop.run for that one
+      solution with the fuzzy inference done by scikit-fuzzy, one compute() per rover and per
+      fuzzy evaluation (gcs.control.skfuzzy_ref);
+    * the one step vs the fused kernel the GA used before it (bench/fused_kernel_baseline.py) in
+      CPU seconds: one_step_over_kernel 0.75 and 0.84 in two runs when it was introduced.
+
+        .venv/bin/python bench/tuning.py --legacy [--naive-generations 2] [--steps 10]
+    """
     from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import Gains
     from gcs.lab.fitness import batch_objective, case_set, criteria_from_traj
-    from gcs.tuning.sets import load, training_cases
+    from gcs.tuning.sets import load, paper_arc_cases as training_cases
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=10, help="simulated control steps per case (0.1 s each)")
@@ -207,6 +205,66 @@ def main(argv=None) -> int:
                       "kernel_s_per_generation": round(cmp["kernel"], 4),
                       "one_step_over_kernel": round(cmp["one_step"] / cmp["kernel"], 3),
                       "one_step_vs_kernel_J_max_rel_diff": agree}))
+    return 0
+
+
+def reference_fitness(cases, crit, template):
+    """pygad fitness of one solution, the per-individual way (one closedloop.run per case)."""
+    from gcs.control.gains import Gains
+    from gcs.lab.fitness import plain_objective
+
+    return lambda ga, sol, idx: -plain_objective(cases, Gains.from_vector(np.asarray(sol, float)), crit,
+                                                 template=template)
+
+
+def main(argv=None) -> int:
+    import os
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--legacy", action="store_true", help="the older comparisons (see legacy())")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--generations", type=int, default=50)
+    ap.add_argument("--population", type=int, default=20)
+    ap.add_argument("--reference-generations", type=int, default=2, help="0: skip the per-individual loop")
+    args, rest = ap.parse_known_args(argv)
+    if args.legacy:
+        return legacy(rest)
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.lab.fitness import batch_objective
+    from gcs.tuning.ga import tune
+    from gcs.tuning.sets import training_cases
+
+    crit = "itae"
+    load0 = os.getloadavg()[0]
+    w0, c0 = time.perf_counter(), time.process_time()
+    cases = training_cases(args.seed)
+    template = FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True)
+    tables_s = time.process_time() - c0
+    res = tune(cases, args.generations, args.population, crit, args.seed, controller=template)
+    ga_s, ga_cpu = time.perf_counter() - w0, time.process_time() - c0
+    n_rovers = sum(len(c.scenario.robots) for c in cases.cases)
+    print(f"training set: {len(cases.cases)} cases ({n_rovers} rovers), {cases.duration_s:g} s each: "
+          + ", ".join(c.label for c in cases.cases))
+    print(f"GA {args.generations} x {args.population}: {ga_s:.2f} s wall, {ga_cpu:.2f} CPU s "
+          f"(surface tables {tables_s:.2f} CPU s), best J {res.best_J:.6g}, load average {load0:.1f}")
+    batched_gen = (ga_cpu - tables_s) / (args.generations + 1)
+    ref_gen = rel = None
+    if args.reference_generations > 0:
+        ref_gen, ref_ga = ga_seconds_per_generation(reference_fitness(cases, crit, template), None, args.population,
+                                                    args.reference_generations, args.seed, time.process_time)
+        pop = ref_ga.population[:3]
+        a = np.array([-reference_fitness(cases, crit, template)(None, s, 0) for s in pop])
+        b = batch_objective(cases, pop, crit, controller=template)
+        rel = float(np.max(np.abs(a - b) / np.abs(a)))
+        print(f"per-individual loop: {ref_gen:.3f} CPU s/generation vs batched {batched_gen:.3f} "
+              f"({ref_gen / batched_gen:.1f}x); J agreement on 3 solutions {rel:.1e} relative")
+    print(json.dumps({"ga_50x20_s": round(ga_s, 2), "ga_50x20_cpu_s": round(ga_cpu, 2), "tables_cpu_s": round(tables_s, 2),
+                      "generations": args.generations, "population": args.population, "cases": len(cases.cases),
+                      "horizon_s": cases.duration_s, "best_J": res.best_J,
+                      "batched_cpu_s_per_generation": round(batched_gen, 4),
+                      "reference_cpu_s_per_generation": None if ref_gen is None else round(ref_gen, 4),
+                      "batched_over_reference": None if ref_gen is None else round(batched_gen / ref_gen, 4),
+                      "J_max_rel_diff": rel, "load_average_1min": round(load0, 2)}))
     return 0
 
 

@@ -88,7 +88,8 @@ def test_simulate_default_scenario_from_an_empty_directory(installed):
 def test_tune_two_generations_from_an_empty_directory(installed):
     cwd = installed["cwd"] / "tune"
     cwd.mkdir()
-    r = _run([installed["gcs"], "tune", "--set", "paper-arc", "--generations", "2", "--population", "4", "--jitter", "0",
+    r = _run([installed["gcs"], "tune", "--set", "paper-arc", "--generations", "2", "--population", "4",
+              "--jitter", "0",
               "--horizon", "30", "--no-progress", "--out", "g.toml"], cwd=cwd, env=_clean_env())
     assert "after 2 generations" in r.stdout
     assert (cwd / "g_convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

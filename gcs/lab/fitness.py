@@ -269,7 +269,9 @@ def plain_objective(cases: CaseSet, gains: Gains, criterion: str, surface: bool 
         else:
             ctrl = _with_gains(template, gains)
             ctrl.formation = c.scenario.formation()
-        traj = run(c.scenario, ctrl, start=tuple(a[None, :] for a in c.start), duration_s=cases.duration_s)
+        start = tuple(a[None, :] for a in c.start)
+        v0 = start_speeds(c.scenario, start) if cases.moving_start else None
+        traj = run(c.scenario, ctrl, start=start, duration_s=cases.duration_s, v0=v0)
         vals.append(float(criteria_from_traj(traj, c.scenario, criterion)["J"][0]))
     return float(np.mean(vals))
 

@@ -57,7 +57,7 @@ TRAIN_SPECS = (
     CaseSpec("line", 3, 7.0, 6000.0, False),
     CaseSpec("line", 6, 3.0, 3000.0, True),
 )
-GENERAL_HORIZON_S = 20.0
+GENERAL_HORIZON_S = 16.0
 #: start poses near the slots, every robot already at its slot's speed (CaseSet.moving_start): the GA
 #: tunes the fuzzy law near the slot (the rejoin supervisor handles far starts); the leader up to 40
 #: units off the path, followers within 40 units of their slots, headings +-15 deg.
