@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from gcs.lab.fitness import (
     bounds_arrays,
     case_set,
     check_criterion,
+    gains_matrix,
     plain_objective,
 )
 from gcs.tuning.ga import tune
@@ -195,3 +197,90 @@ def test_ga_result_for_a_seed_is_the_recorded_one(template):
     r = tune(cs, generations=4, population=6, criterion="itae", seed=3, controller=template)
     np.testing.assert_allclose(r.best_gains.as_vector(), RECORDED_GA_SEED3[0], rtol=0, atol=0)
     assert r.best_J == pytest.approx(RECORDED_GA_SEED3[1], rel=1e-9)
+
+
+# ---------------------------------------------------------------- the general sets, the batch, the grid
+
+from gcs.tuning import cases as gcases  # noqa: E402
+from gcs.tuning import grid, sets  # noqa: E402
+
+MIXED = (gcases.CaseSpec("v", 3, 2.0, None), gcases.CaseSpec("column", 5, 7.0, 2000.0, False),
+         gcases.CaseSpec("line", 4, 4.0, 3000.0, True))
+
+
+def test_mixed_sizes_speeds_and_paths_in_one_batch_equal_one_run_per_case(template):
+    # Padding (smaller formations filled with copies of their last follower) and per-row speeds and
+    # paths change nothing: the batch gives each case's own J, from rest or from a moving start.
+    for moving in (False, True):
+        cs = sets.general_cases(MIXED, seed=4, duration_s=4.0)
+        cs = CaseSet(cs.cases, cs.duration_s, moving_start=moving)
+        known = [TABLE_III[50], FLEET]
+        batched = batch_objective(cs, np.stack([g.as_vector() for g in known]), "itae", controller=template)
+        plain = [plain_objective(cs, g, "itae", template=template) for g in known]
+        np.testing.assert_allclose(batched, plain, rtol=1e-12)
+
+
+def test_padding_is_left_out_of_the_criteria(template):
+    # The same case alone and next to a larger formation (so padded): the same J.
+    small = sets.general_cases(MIXED[:1], seed=4, duration_s=4.0)
+    mixed = sets.general_cases(MIXED[:2], seed=4, duration_s=4.0)
+    sol = [FLEET.as_vector()]
+    from gcs.lab.fitness import criteria_from_traj, simulate_cases
+
+    traj, sc, p = simulate_cases(mixed, gains_matrix(sol), controller=template)
+    assert sc.real.tolist()[0] == [True] * 3 + [False] * 2
+    j_mixed = criteria_from_traj(traj, sc, "itae")["J"][0]
+    assert j_mixed == pytest.approx(batch_objective(small, sol, "itae", controller=template)[0], rel=1e-12)
+    # counting the padded copies would weigh the duplicated follower three times: a different J
+    dist_all = criteria_from_traj(traj, replace(sc, real=np.ones_like(sc.real)), "itae")["J"][0]
+    assert dist_all != pytest.approx(j_mixed, rel=1e-6)
+
+
+def test_training_set_spans_directions_curvatures_speeds_shapes_and_sizes():
+    specs = sets.TRAIN_SPECS
+    vmax = gcases.VEHICLE.max_speed
+    assert {s.ccw for s in specs if s.radius_m} == {True, False} and any(s.radius_m is None for s in specs)
+    assert len({s.radius_m for s in specs if s.radius_m}) >= 3
+    assert min(s.v_d for s in specs) <= 0.2 * vmax and max(s.v_d for s in specs) >= 0.9 * vmax
+    assert {s.shape for s in specs} == {"v", "column", "line"}
+    assert min(s.rovers for s in specs) == 3 and max(s.rovers for s in specs) == 7
+    assert all(gcases.feasibility(s) == "" for s in specs)
+
+
+def test_heldout_set_is_larger_and_disjoint_from_training():
+    tr, ho = sets.TRAIN_SPECS, sets.heldout_specs()
+    assert len(ho) > len(tr)
+    for attr in ("shape", "v_d", "radius_m"):
+        assert not {getattr(s, attr) for s in tr} & {getattr(s, attr) for s in ho}, attr
+    assert {s.ccw for s in ho} == {True, False} and {s.rovers for s in ho} == {3, 4, 5, 6, 7}
+    assert all(gcases.feasibility(s) == "" for s in ho)
+    starts_tr = {c.label.split("#")[1] for c in sets.training_cases(1, 2.0).cases}
+    starts_ho = {c.label.split("#")[1] for c in sets.general_heldout_cases(2.0).cases}
+    assert not starts_tr & starts_ho
+
+
+def test_feasibility_flags_the_issue_arc_of_radius_300():
+    # Issue 13: on an arc of radius 300 the paper's V (spacing 500: (-500, +-300)) at v_d 5 needs
+    # 13 units/s on the outer slot against a max speed of 10.
+    paper_v = gcases.CaseSpec("v", 3, 5.0, 300.0, True)
+    assert gcases.slot_speeds(paper_v, spacing=500.0)[0] == pytest.approx(13.02, abs=0.01)
+    assert gcases.feasibility(paper_v, spacing=500.0) == "slot f1 needs 13 > max_speed 10"
+    assert gcases.feasibility(gcases.CaseSpec("v", 3, 5.0, 3000.0, True), spacing=500.0) == ""
+    assert "max_speed" in gcases.feasibility(gcases.CaseSpec("v", 3, 11.0, None))
+    with pytest.raises(ValueError, match="unknown formation shape 'x'"):
+        gcases.shape_offsets("x", 3)
+
+
+def test_scenario_grid_reports_every_case_and_flags_infeasible_ones(template):
+    specs = [gcases.CaseSpec("line", 3, 8.5, 1000.0, True), gcases.CaseSpec("v", 5, 2.2, None)]
+    rows = grid.run_grid(specs, 6.0, template=template)
+    assert [r["infeasible"] != "" for r in rows] == [True, False]
+    for r in rows:
+        for ctrl in ("fuzzy", "baseline"):
+            m = r[ctrl]
+            assert m["rms_pct"] >= m["rms_mean_pct"] > 0 and m["worst_pct"] >= m["rms_pct"]
+            assert 100 < m["min_gap"] < 1000  # padded copies (gap 0) are not rovers
+    s = grid.summary(rows)
+    assert (s["cases"], s["feasible"], s["infeasible"]) == (2, 1, 1)
+    md = grid.markdown(rows)
+    assert "| line3-v8.5-R1000ccw | slot f" in md and "infeasible |" in md

@@ -15,9 +15,10 @@ k = (j + 1) // 2, odd j on the right, even j on the left; ``spacing`` units):
 
 :func:`feasibility` says before any run whether every slot can be held on the
 path: on an arc the slot (Dx, Dy) of a leader at (v, omega = +-v / R) moves at
-hypot(v - omega Dy, omega Dx); infeasible when that exceeds the vehicle's
-max_speed, when omega exceeds max_turn_rate, or when the slot lies beyond the
-arc's centre (v - omega Dy <= 0: it would have to drive backwards).
+hypot(v - omega Dy, omega Dx) on a circle of radius v_slot / omega about the arc's
+centre; infeasible when that speed exceeds the vehicle's max_speed, when omega
+exceeds max_turn_rate, or when that radius is below the vehicle's minimum turn
+radius (wheelbase / tan(max_steer)).
 """
 
 from __future__ import annotations
@@ -105,13 +106,10 @@ def feasibility(spec: CaseSpec, actuator: ActuatorModel = VEHICLE, spacing: floa
     w = spec.v_d / spec.radius_m
     if w > actuator.max_turn_rate:
         return f"turn rate {w:.3g} rad/s > max {actuator.max_turn_rate:g}"
-    ox, oy = shape_offsets(spec.shape, spec.rovers, spacing)
-    sign = 1.0 if spec.ccw else -1.0
-    along = spec.v_d - sign * w * oy[1:]
     speeds = slot_speeds(spec, spacing)
-    for i in range(len(speeds)):
-        if along[i] <= 0.0:
-            return f"slot f{i + 1} beyond the arc centre"
-        if speeds[i] > actuator.max_speed:
-            return f"slot f{i + 1} needs {speeds[i]:.3g} > max_speed {actuator.max_speed:g}"
+    for i, v in enumerate(speeds):
+        if v > actuator.max_speed:
+            return f"slot f{i + 1} needs {v:.3g} > max_speed {actuator.max_speed:g}"
+        if actuator.wheelbase * w > math.tan(actuator.max_steer_rad) * v:  # turn radius v / w too tight
+            return f"slot f{i + 1} needs a turn radius {v / w:.3g} below the vehicle's minimum"
     return ""

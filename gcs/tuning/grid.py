@@ -18,6 +18,7 @@ poses, at rest. Per case and controller:
 
 from __future__ import annotations
 
+import copy
 import itertools
 import numpy as np
 
@@ -87,12 +88,17 @@ def metrics(traj, sc) -> dict[str, np.ndarray]:
 
 
 def run_grid(specs, duration_s: float, gains: Gains = DEFAULT_GAINS, surface: bool = True,
-             seed: int = GRID_SEED) -> list[dict]:
-    """One row per spec: its feasibility and the metrics of the fuzzy controller and the baseline."""
+             seed: int = GRID_SEED, template: FuzzyFormationController | None = None) -> list[dict]:
+    """One row per spec: its feasibility and the metrics of the fuzzy controller and the baseline.
+    ``template``: a FuzzyFormationController whose engines / tables are reused (``surface`` is then its)."""
     cases = grid_cases(specs, duration_s, seed)
     sc, start = batch_scenario(cases, 1)
     f = sc.formation()
-    fuzzy = FuzzyFormationController(f, gains, surface=surface)
+    if template is None:
+        fuzzy = FuzzyFormationController(f, gains, surface=surface)
+    else:
+        fuzzy = copy.copy(template)
+        fuzzy.gains, fuzzy.formation = gains, f
     out = {}
     for name, ctrl in (("fuzzy", fuzzy), ("baseline", BaselineFormationController(f))):
         traj = run(sc, ctrl, start=start, duration_s=duration_s)
