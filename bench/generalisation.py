@@ -96,7 +96,8 @@ def main(argv=None) -> int:
     print(text)
     print(json.dumps({"seconds": round(time.perf_counter() - t0, 1), "training_cases": len(train.cases),
                       "heldout_cases": len(held.cases),
-                      "heldout": {n: {k: v for k, v in s.items() if k != "per_case_rms_pct"} for n, s in res_held.items()}}))
+                      "heldout": {n: {k: v for k, v in s.items() if k != "per_case_rms_pct"}
+                                  for n, s in res_held.items()}}))
     return 0
 
 

@@ -67,7 +67,8 @@ def main(argv=None) -> int:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     print(f"wrote {args.out}: {note}")
     print(json.dumps({**s, "gains": gname, "surface": not args.exact, "duration_s": args.duration,
-                      "wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "load_average_1min": round(os.getloadavg()[0], 2)}))
+                      "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
+                      "load_average_1min": round(os.getloadavg()[0], 2)}))
     return 0
 
 

@@ -229,6 +229,8 @@ def main(argv=None) -> int:
     args, rest = ap.parse_known_args(argv)
     if args.legacy:
         return legacy(rest)
+    if rest:
+        ap.error(f"unrecognized arguments: {' '.join(rest)} (the --steps ... options need --legacy)")
     from gcs.control.formation import FuzzyFormationController
     from gcs.lab.fitness import batch_objective
     from gcs.tuning.ga import tune
@@ -258,7 +260,9 @@ def main(argv=None) -> int:
         rel = float(np.max(np.abs(a - b) / np.abs(a)))
         print(f"per-individual loop: {ref_gen:.3f} CPU s/generation vs batched {batched_gen:.3f} "
               f"({ref_gen / batched_gen:.1f}x); J agreement on 3 solutions {rel:.1e} relative")
-    print(json.dumps({"ga_50x20_s": round(ga_s, 2), "ga_50x20_cpu_s": round(ga_cpu, 2), "tables_cpu_s": round(tables_s, 2),
+    size = f"{args.generations}x{args.population}"  # ga_50x20_s by default
+    print(json.dumps({f"ga_{size}_s": round(ga_s, 2), f"ga_{size}_cpu_s": round(ga_cpu, 2),
+                      "tables_cpu_s": round(tables_s, 2),
                       "generations": args.generations, "population": args.population, "cases": len(cases.cases),
                       "horizon_s": cases.duration_s, "best_J": res.best_J,
                       "batched_cpu_s_per_generation": round(batched_gen, 4),
