@@ -54,6 +54,27 @@ def table(res: dict, label: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def reading(res: dict) -> str:
+    """One generated paragraph: which gain set generalises best, and whether the 2 % target holds."""
+    best = min(res, key=lambda n: res[n]["rms_pct_mean"])
+    worst_case = max(res, key=lambda n: res[n]["rms_pct_worst"])
+    b = res[best]
+    held = "holds" if b["under_2pct"] == b["cases"] else "does not hold"
+    return (f"Reading: on the held-out set {best} has the lowest mean RMS ({b['rms_pct_mean']:.2f} % of slot, "
+            f"worst case {b['rms_pct_worst']:.2f} %); the 2 % target {held} ({b['under_2pct']} / {b['cases']} "
+            f"cases). The largest single miss is {worst_case}'s ({res[worst_case]['rms_pct_worst']:.1f} %).\n")
+
+
+def gains_table(sets: dict) -> str:
+    from gcs.control.gains import GAIN_NAMES
+
+    lines = ["", "The gain sets:", "", "| gains | " + " | ".join(GAIN_NAMES) + " |",
+             "|---|" + "---|" * len(GAIN_NAMES)]
+    for n, g in sets.items():
+        lines.append(f"| {n} | " + " | ".join(f"{float(getattr(g, k)):.4g}" for k in GAIN_NAMES) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     from gcs.control.gains import dump_gains, load_gains
     from gcs.data import scenario_path  # noqa: F401  (package data resolves)
@@ -91,7 +112,8 @@ def main(argv=None) -> int:
             + ", ".join(c.label.split('#')[0] for c in held.cases) + ".\n\n"
             "RMS: distance of the worst follower of a case to its slot over the second half of the run, % of its "
             "slot distance; mean and worst over the cases.\n\n"
-            + table(res_train, "training") + "\n" + table(res_held, "held-out"))
+            + table(res_train, "training") + "\n" + table(res_held, "held-out") + "\n" + reading(res_held)
+            + gains_table(sets))
     args.out.write_text(text)
     print(text)
     print(json.dumps({"seconds": round(time.perf_counter() - t0, 1), "training_cases": len(train.cases),

@@ -32,8 +32,8 @@ def evaluate(gain_sets: dict[str, Gains], criterion: str, case_sets: list[CaseSe
     for cs in case_sets:
         traj, sc, p = simulate_cases(cs, Gains.from_vector(vec), surface=surface)
         m = criteria_from_traj(traj, sc, criterion)
-        f = sc.formation()
-        slot = np.hypot(f.offsets_x[1:], f.offsets_y[1:]).mean()
+        f = sc.formation()  # offsets per batch row (B, R)
+        slot = np.hypot(np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:]).mean()
         for s, case in enumerate(cs.cases):
             cases_out.append(case.label)
             for i, n in enumerate(names):
