@@ -8,7 +8,9 @@ the CLI turns that into a one-line message and exit code 2.
                 kind = "arc":  center = [x, y], radius, start_angle_deg, direction = "ccw"|"cw"
                 ref_lead: initial distance of the reference point ahead of the
                 leader's projection on the path (units)
-    [vehicle]   wheelbase, max_steer_deg, min_speed, max_speed, max_turn_rate, max_accel
+    [vehicle]   wheelbase, max_steer_deg, min_speed, max_speed, max_turn_rate, max_accel,
+                plant = "unicycle" (ideal, default) | "ardupilot" (firmware-like, sim/plant.py),
+                plant_metres_per_unit (metres per world unit, for the ardupilot plant's SI parameters)
     [leader]    name, start = [x, y, heading_deg]
     [[followers]] name, offset = [Dx, Dy] (leader body frame), start = [x, y, heading_deg]
     [world]     optional, free-form: read by the mapping/exploration code
@@ -56,6 +58,8 @@ class Scenario:
     actuator: ActuatorModel
     robots: tuple[Robot, ...]  # robots[0] is the leader
     world: dict = field(default_factory=dict, compare=False)
+    plant: str = "unicycle"              # the in-process plant: "unicycle" | "ardupilot" (sim/plant.py)
+    plant_metres_per_unit: float = 1.0
 
     @property
     def names(self) -> list[str]:
@@ -142,6 +146,8 @@ class VehicleSection:
     max_speed: float = 10.0
     max_turn_rate: float = 0.5
     max_accel: float = 2.0
+    plant: Literal["unicycle", "ardupilot"] = "unicycle"  # the simulated plant (sim/plant.py)
+    plant_metres_per_unit: float = setting(gt=0, default=1.0)  # metres per unit, for the ardupilot plant
 
     def __post_init__(self) -> None:
         self.actuator()                  # ActuatorModel's checks, named [vehicle]
@@ -203,5 +209,6 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     return Scenario(
         name=sc.name, source=source, duration_s=sc.duration_s, dt_s=sc.dt_s, v_d=sc.v_d, seed=sc.seed,
         start_jitter=sc.start_jitter, path=f.path.path(), ref_lead=f.path.ref_lead, actuator=f.vehicle.actuator(),
-        robots=tuple(robots), world=f.world,
+        robots=tuple(robots), world=f.world, plant=f.vehicle.plant,
+        plant_metres_per_unit=f.vehicle.plant_metres_per_unit,
     )

@@ -1,7 +1,8 @@
 """In-process closed loop: formation controllers + the vectorised unicycle simulator.
 
 This harness is where the controller (gcs.control) meets the plant model
-(sim.kinematics); the two packages never import each other. Time advances by
+(sim.kinematics, or with the scenario's ``vehicle.plant = "ardupilot"`` the firmware-like
+plant of sim.plant); the two packages never import each other. Time advances by
 a fixed step; poses are arrays of shape (B, R) — B independent formations
 (B > 1 when the GA evaluates a whole population at once).
 """
@@ -13,12 +14,21 @@ import numpy as np
 from gcs.scenario import Scenario
 from gcs.trajectory import Trajectory
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
+from sim.plant import Plant
 
 
 def vehicle_limits(sc: Scenario) -> VehicleLimits:
     a = sc.actuator
     return VehicleLimits(min_speed=a.min_speed, max_speed=a.max_speed, max_turn_rate=a.max_turn_rate,
                          max_accel=a.max_accel)
+
+
+def plant_for(sc: Scenario, shape, dt_s: float) -> Plant | None:
+    """The scenario's plant for rovers of ``shape``; None for the ideal unicycle (the loop then runs
+    limit_command + unicycle_step itself, exactly as before the plant option existed)."""
+    if sc.plant == "unicycle":
+        return None
+    return Plant(sc.plant, shape, vehicle_limits(sc), dt_s=dt_s, metres_per_unit=sc.plant_metres_per_unit)
 
 
 def references(sc: Scenario, s0: np.ndarray, n_steps: int):
@@ -51,6 +61,7 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
         batch = x.shape[0]
     r = x.shape[1]
     lim = vehicle_limits(sc)
+    plant = plant_for(sc, (batch, r), dt)
     state = controller.initial_state(batch)
     v_prev = np.zeros((batch, r))
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
@@ -65,7 +76,10 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
         i = k if record else 0
         ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
         if k < n:
-            x, y, th = unicycle_step(x, y, th, v, w, dt)
+            if plant is None:
+                x, y, th = unicycle_step(x, y, th, v, w, dt)
+            else:  # the firmware-like plant: v, w (recorded) are the commands, its motion lags them
+                x, y, th, _, _ = plant.step(x, y, th, v, w, dt)
             v_prev = v
     refs_x, refs_y = (rx, ry) if record else (rx[-1:], ry[-1:])
     return Trajectory(np.arange(T) * dt, ox, oy, oth, ov, ow, refs_x, refs_y, tuple(sc.names))
