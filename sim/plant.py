@@ -116,10 +116,9 @@ def initial_state(shape, params: ArduPilotParams, dt_s: float) -> PlantState:
 
 
 def _delayed(st: PlantState, t_s: float, delay_s: float):
-    """The setpoint in force at t_s - delay_s (zero before the first one)."""
-    idx = int(np.searchsorted(st.hist_t, t_s - delay_s + 1e-12, side="right")) - 1
-    if idx < 0:
-        return st.hist_v[0] * 0.0, st.hist_w[0] * 0.0
+    """The setpoint in force at t_s - delay_s: the newest one sent by then (the line starts with zeros at
+    -inf; if steps were shorter than the line was sized for, the oldest one kept)."""
+    idx = max(0, int(np.searchsorted(st.hist_t, t_s - delay_s + 1e-12, side="right")) - 1)
     return st.hist_v[idx], st.hist_w[idx]
 
 

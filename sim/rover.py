@@ -63,6 +63,7 @@ from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols.frames import WorldFrame
 from sim.kinematics import VehicleLimits
+from sim.plant import PLANTS
 from sim.rover_endpoint import Faults, RoverFleet, parse_starts
 from sim.rover_sensors import DEFAULT_SENSOR_INTERVAL_S, SensorRovers
 from sim.sensors import DistanceFan, MineDetector
@@ -125,6 +126,7 @@ class RoverConfig:
     obstacle_interval_s: float = DEFAULT_SENSOR_INTERVAL_S
     detector_interval_s: float = DEFAULT_SENSOR_INTERVAL_S
     signing_key: bytes | None = None  # MAVLink 2 signing as ArduPilot with a key set (--signing-key-file)
+    plant: str = "unicycle"            # --plant: "unicycle" (ideal) | "ardupilot" (sim/plant.py)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -170,6 +172,10 @@ def _build_parser() -> argparse.ArgumentParser:
     v.add_argument("--min-speed", type=float, default=d.min_speed, help="negative allows reversing")
     v.add_argument("--max-turn-rate", type=float, default=d.max_turn_rate, help="rad/s")
     v.add_argument("--max-accel", type=float, default=d.max_accel)
+    v.add_argument("--plant", choices=PLANTS, default="unicycle",
+                   help="unicycle: the command is the motion (within the limits above); ardupilot: ArduPilot "
+                        "Rover's speed and turn-rate loops and its SITL vehicle (sim/plant.py, SI parameters "
+                        "mapped by --metres-per-unit; the limits above are then the firmware's own)")
     f = p.add_argument_group("faults (for tests)")
     f.add_argument("--fault-rx-loss", type=float, default=0.0, help="probability to drop an incoming datagram")
     f.add_argument("--fault-tx-loss", type=float, default=0.0, help="probability to drop an outgoing frame")
@@ -306,6 +312,7 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         seed=a.seed,
         receipts=a.receipts,
         signing_key=_signing_key(a),
+        plant=a.plant,
     )
 
 
@@ -386,7 +393,7 @@ def build_endpoint(cfg: RoverConfig, now_s: float) -> tuple[RoverFleet, RoverFle
     sensors when a world is configured."""
     fleet = RoverFleet(
         cfg.sysids, cfg.starts, now_s=now_s, frame=cfg.frame, limits=cfg.limits, faults=cfg.faults,
-        rng=np.random.default_rng(cfg.seed), signing_key=cfg.signing_key,
+        rng=np.random.default_rng(cfg.seed), signing_key=cfg.signing_key, plant=cfg.plant,
     )
     fleet.advance_signing(time.time())
     if cfg.world is None:

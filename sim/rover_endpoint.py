@@ -55,6 +55,7 @@ from protocols.codec import CommandLong, MavCodec, PositionTargetLocalNed, SetMo
 from protocols.frames import WorldFrame
 from protocols.keys import validate_sysid
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
+from sim.plant import Plant
 from sim.rover_modes import MODE_INPUTS, Action, Input, transition
 
 Outgoing = tuple[int, bytes]
@@ -145,6 +146,7 @@ class RoverFleet:
         intervals_s: dict[int, float] | None = None,
         max_receipts: int = 1_000_000,
         signing_key: bytes | None = None,
+        plant: str = "unicycle",
     ) -> None:
         sysids = [validate_sysid(s) for s in sysids]  # MAVLink: 1..255 per network
         if not sysids:
@@ -179,6 +181,9 @@ class RoverFleet:
         self.origin_x, self.origin_y = self.x.copy(), self.y.copy()
         self.v = np.zeros(n)
         self.omega = np.zeros(n)
+        # "unicycle": limit_command + unicycle_step below; "ardupilot": sim/plant.py's firmware-like loops
+        self.plant = None if plant == "unicycle" else Plant(plant, (n,), self.limits, dt_s=0.005,
+                                                             metres_per_unit=self.frame.metres_per_unit)
         # mode / arming / target
         self.mode = np.full(n, int(P.RoverMode.HOLD), dtype=int)
         self.armed = np.zeros(n, dtype=bool)
@@ -443,6 +448,10 @@ class RoverFleet:
         driving = self.has_target & self.armed & (self.mode == int(P.RoverMode.GUIDED))
         v_cmd = np.where(driving, self.target_v, 0.0)
         w_cmd = np.where(driving, self.target_omega, 0.0)
+        if self.plant is not None:
+            self.x, self.y, self.theta, self.v, self.omega = self.plant.step(self.x, self.y, self.theta, v_cmd,
+                                                                             w_cmd, dt)
+            return
         self.v, self.omega = limit_command(v_cmd, w_cmd, self.v, self.limits, dt)
         self.x, self.y, self.theta = unicycle_step(self.x, self.y, self.theta, self.v, self.omega, dt)
 
