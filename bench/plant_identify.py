@@ -33,6 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sim.kinematics import VehicleLimits, limit_command  # noqa: E402
 from sim.plant import ArduPilotParams, ardupilot_step, initial_state  # noqa: E402
 
 RATE_HZ = 10.0
@@ -247,24 +248,50 @@ def compare(log: dict, params: ArduPilotParams) -> list[dict]:
     return out
 
 
-def figure(log: dict, params: ArduPilotParams, path: Path, unicycle: bool = True) -> None:
+def program_log(dt_s: float = 1.0 / RATE_HZ) -> dict:
+    """PROGRAM's setpoints as sent at RATE_HZ, without telemetry (the model alone)."""
+    t = np.arange(0.0, program_length_s(), dt_s)
+    return {"cmd_t": t, "cmd_v": np.array([command_at(x)[0] for x in t]),
+            "cmd_w": np.array([command_at(x)[1] for x in t])}
+
+
+def _unicycle_speed(log: dict, accel_m_s2: float, dt_s: float = 0.02):
+    """The ideal unicycle with the scenario's acceleration limit (sim.kinematics.limit_command)."""
+    t = np.arange(0.0, log["cmd_t"][-1] + 1.0, dt_s)
+    idx = np.maximum(np.searchsorted(log["cmd_t"], t, side="right") - 1, 0)
+    lim = VehicleLimits(max_speed=5.0, max_turn_rate=2.0, max_accel=accel_m_s2)
+    v, out = np.zeros(1), np.empty_like(t)
+    for i, k in enumerate(idx):
+        v, _ = limit_command(log["cmd_v"][k:k + 1], 0.0, v, lim, dt_s)
+        out[i] = v[0]
+    return t, out
+
+
+def figure(log: dict, params: ArduPilotParams, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     t, v, w = simulate(log, params)
+    measured = "tel_t" in log
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
-    a1.step(log["cmd_t"], log["cmd_v"], where="post", color="0.6", lw=1, label="setpoint (= ideal unicycle)")
-    a1.plot(log["tel_t"], log["tel_v"], color="C0", lw=1.5, label="SITL (LOCAL_POSITION_NED along yaw)")
+    a1.step(log["cmd_t"], log["cmd_v"], where="post", color="0.6", lw=1, label="setpoint")
+    tu, vu = _unicycle_speed(log, params.accel_max_m_s2)
+    a1.plot(tu, vu, color="C2", lw=1, label=f"ideal unicycle, max_accel {params.accel_max_m_s2:g} m/s^2")
+    if measured:
+        a1.plot(log["tel_t"], log["tel_v"], color="C0", lw=1.5, label="SITL (LOCAL_POSITION_NED along yaw)")
     a1.plot(t, v, color="C3", lw=1.2, ls="--", label=f"sim/plant.py ardupilot (delay {params.delay_s:.2f} s)")
     a1.set_ylabel("forward speed [m/s]")
     a1.legend(loc="upper left", fontsize=8)
-    a2.step(log["cmd_t"], log["cmd_w"], where="post", color="0.6", lw=1, label="setpoint")
-    a2.plot(log["tel_t"], log["tel_w"], color="C0", lw=1.5, label="SITL (ATTITUDE.yawspeed, CCW +)")
+    a2.step(log["cmd_t"], log["cmd_w"], where="post", color="0.6", lw=1, label="setpoint (= ideal unicycle)")
+    if measured:
+        a2.plot(log["tel_t"], log["tel_w"], color="C0", lw=1.5, label="SITL (ATTITUDE.yawspeed, CCW +)")
     a2.plot(t, w, color="C3", lw=1.2, ls="--", label="sim/plant.py ardupilot")
     a2.set_ylabel("turn rate [rad/s]")
     a2.set_xlabel("time since the first setpoint [s]")
     a2.legend(loc="lower left", fontsize=8)
-    fig.suptitle("ArduPilot Rover SITL vs the firmware-like plant: GUIDED BODY_NED 0x5C7 setpoints at 10 Hz")
+    fig.suptitle("ArduPilot Rover SITL vs the firmware-like plant: GUIDED BODY_NED 0x5C7 setpoints at 10 Hz"
+                 if measured else "The firmware-like plant (ArduPilot Rover 4.8 source + SITL model parameters; "
+                 "no SITL run yet)\nGUIDED BODY_NED 0x5C7 setpoints at 10 Hz")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -274,10 +301,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--instance", type=int, default=10, help="SITL instance (-I): TCP 5760+10*N")
     ap.add_argument("--from-log", type=Path, help="refit a saved log instead of running SITL")
+    ap.add_argument("--model-only", action="store_true", help="no SITL: the model's step responses alone")
     ap.add_argument("--log", type=Path, default=ROOT / "out/plant_identify/log.npz")
     ap.add_argument("--png", type=Path, default=ROOT / "docs/plant-steps.png")
     a = ap.parse_args(argv)
     up_s = None
+    if a.model_only:
+        p = ArduPilotParams()
+        figure(program_log(), p, a.png)
+        t, v, w = simulate(program_log(), p, dt_s=0.1)
+        steps = [{"step": n, "model": step_metrics(t, v if q == "v" else w, t0, y0, y1, win)}
+                 for n, t0, q, y0, y1, win in STEPS]
+        print(json.dumps({"bench": "plant_identify", "model_only": True, "delay_s": p.delay_s, "steps": steps}))
+        return 0
     if a.from_log:
         log = dict(np.load(a.from_log))
     else:

@@ -47,7 +47,7 @@ class ArduPilotParams:
     """Firmware parameters (stock Rover defaults + Tools/autotest/default_params/rover.parm) and the
     SITL rover model (libraries/SITL/SIM_Rover.h). SI units."""
 
-    delay_s: float = 0.0                 # setpoint -> controller latency (fitted, docs/plant.md)
+    delay_s: float = 0.1                 # setpoint -> motion latency of the GCS loop (docs/plant.md)
     speed_max_m_s: float = 5.0           # WP_SPEED (rover.parm): GUIDED clips the setpoint's speed to it
     accel_max_m_s2: float = 1.0          # ATC_ACCEL_MAX
     decel_max_m_s2: float = 0.0          # ATC_DECEL_MAX (0: ATC_ACCEL_MAX)
@@ -62,6 +62,7 @@ class ArduPilotParams:
     steer_p: float = 0.2                 # ATC_STR_RAT_P
     steer_i: float = 0.2                 # ATC_STR_RAT_I
     steer_imax: float = 1.0              # ATC_STR_RAT_IMAX
+    stop_speed_m_s: float = 0.1          # ATC_STOP_SPEED: below it a zero setpoint is "stopped"
     speed_scale_base_m_s: float = 1.0    # MOT_SPD_SCA_BASE
     steer_speed_min_m_s: float = 1.0     # AR_ATTCONTROL_STEER_SPEED_MIN (lateral-accel limit)
     sim_max_speed_m_s: float = 20.0      # SIM_Rover.h max_speed
@@ -102,6 +103,7 @@ class PlantState:
     w_des: np.ndarray
     z_v: np.ndarray
     z_w: np.ndarray
+    stopped: np.ndarray  # bool: the stop controller holds the throttle at 0
     hist_t: np.ndarray   # (K,)
     hist_v: np.ndarray   # (K, *shape)
     hist_w: np.ndarray   # (K, *shape)
@@ -112,7 +114,8 @@ def initial_state(shape, params: ArduPilotParams, dt_s: float) -> PlantState:
     shape = tuple(np.atleast_1d(shape)) if not isinstance(shape, tuple) else shape
     k = int(math.ceil(params.delay_s / dt_s)) + 2
     z = np.zeros(shape)
-    return PlantState(0.0, z, z, z, z, z, z, np.full(k, -math.inf), np.zeros((k,) + shape), np.zeros((k,) + shape))
+    return PlantState(0.0, z, z, z, z, z, z, np.ones(shape, dtype=bool), np.full(k, -math.inf),
+                      np.zeros((k,) + shape), np.zeros((k,) + shape))
 
 
 def _delayed(st: PlantState, t_s: float, delay_s: float):
@@ -122,17 +125,22 @@ def _delayed(st: PlantState, t_s: float, delay_s: float):
     return st.hist_v[idx], st.hist_w[idx]
 
 
-def _speed_loop(p: ArduPilotParams, v_cmd, v, v_des, z_v, h):
-    """One sub-step of the speed controller and the SITL longitudinal model; returns (v, v_des, z_v)."""
+def _speed_loop(p: ArduPilotParams, v_cmd, v, v_des, z_v, stopped, h):
+    """One sub-step of the speed controller (the stop controller for a zero setpoint) and the SITL
+    longitudinal model; returns (v, v_des, z_v, stopped)."""
     decel = p.decel_max_m_s2 if p.decel_max_m_s2 > 0 else p.accel_max_m_s2
     dv = np.where(np.abs(v_cmd) < np.abs(v_des), decel, p.accel_max_m_s2) * h
     v_des = np.minimum(np.maximum(v_cmd, v_des - dv), v_des + dv)
+    zero = v_cmd == 0.0
+    stopped = zero & (stopped | ((v_des == 0.0) & (np.abs(v) <= p.stop_speed_m_s)))
     e = v_des - v
     thr_raw = p.cruise_throttle / p.cruise_speed_m_s * v_des + p.speed_p * e + z_v
     thr = np.minimum(np.maximum(thr_raw, -1.0), 1.0)
     z_v = np.where(thr == thr_raw, np.minimum(np.maximum(z_v + p.speed_i * e * h, -1.0), 1.0), z_v)
+    thr = np.where(stopped, 0.0, thr)    # stopped: throttle 0, I-term reset (get_throttle_out_stop)
+    z_v = np.where(stopped, 0.0, z_v)
     a = p.sim_max_accel_m_s2 * (thr * p.sim_max_speed_m_s - v) / p.sim_max_speed_m_s
-    return v + a * h, v_des, z_v
+    return v + a * h, v_des, z_v, stopped
 
 
 def _steer_loop(p: ArduPilotParams, w_cmd, v, w, w_des, z_w, h):
@@ -169,15 +177,16 @@ def ardupilot_step(x, y, th, v_cmd, w_cmd, st: PlantState, p: ArduPilotParams, d
     st = replace(st, hist_t=hist_t, hist_v=hist_v, hist_w=hist_w)
     n = max(1, int(math.ceil(dt_s / p.substep_s - 1e-9)))
     h = dt_s / n
-    v, w, v_des, w_des, z_v, z_w = st.v, st.w, st.v_des, st.w_des, st.z_v, st.z_w
+    v, w, v_des, w_des, z_v, z_w, stopped = st.v, st.w, st.v_des, st.w_des, st.z_v, st.z_w, st.stopped
     x, y, th = (np.asarray(a, dtype=float) for a in (x, y, th))
     for i in range(n):
         vk, wk = _delayed(st, st.t_s + i * h, p.delay_s)
         w, w_des, z_w = _steer_loop(p, wk, v, w, w_des, z_w, h)
-        v_new, v_des, z_v = _speed_loop(p, vk, v, v_des, z_v, h)
+        v_new, v_des, z_v, stopped = _speed_loop(p, vk, v, v_des, z_v, stopped, h)
         x, y, th = unicycle_step(x, y, th, 0.5 * (v + v_new) / m, w, h)
         v = v_new
-    return x, y, th, replace(st, t_s=st.t_s + dt_s, v=v, w=w, v_des=v_des, w_des=w_des, z_v=z_v, z_w=z_w)
+    return x, y, th, replace(st, t_s=st.t_s + dt_s, v=v, w=w, v_des=v_des, w_des=w_des, z_v=z_v, z_w=z_w,
+                             stopped=stopped)
 
 
 class Plant:

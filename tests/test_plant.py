@@ -25,25 +25,19 @@ from sim.plant import ArduPilotParams, Plant, ardupilot_step, check_plant, initi
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from plant_identify import STEPS, command_at, program_length_s, simulate, step_metrics  # noqa: E402
+from plant_identify import STEPS, program_log, simulate, step_metrics  # noqa: E402
 
 # docs/plant.md, "Step responses" (model, dt 0.1 s): dead time to 10 %, 10-90 % rise, overshoot %, final
 DOCUMENTED = {
-    "speed 1->2": (0.4, 0.9, 28.9, 2.00),
-    "turn 0->+0.3": (0.1, 0.1, -2.9, 0.289),
-    "turn 0->+0.8": (0.1, 0.3, -4.2, 0.759),
+    "speed 1->2": (0.5, 0.9, 28.9, 2.00),
+    "turn 0->+0.3": (0.2, 0.1, -3.0, 0.289),
+    "turn 0->+0.8": (0.2, 0.3, -4.3, 0.759),
 }
-
-
-def _program_log(dt_s=0.1):
-    t = np.arange(0.0, program_length_s(), dt_s)
-    return {"cmd_t": t, "cmd_v": np.array([command_at(x)[0] for x in t]),
-            "cmd_w": np.array([command_at(x)[1] for x in t])}
 
 
 @pytest.fixture(scope="module")
 def model_response():
-    return simulate(_program_log(), ArduPilotParams(), dt_s=0.1)
+    return simulate(program_log(), ArduPilotParams(), dt_s=0.1)
 
 
 @pytest.mark.parametrize("name", sorted(DOCUMENTED))
@@ -69,7 +63,7 @@ def _drive(p, v_cmd, w_cmd, n, dt=0.02, shape=(1,)):
 
 
 def test_limits_accel_ramp_wp_speed_and_full_lock():
-    p = ArduPilotParams()
+    p = ArduPilotParams(delay_s=0.0)
     (v_des, v, w), _ = _drive(p, 9.0, 5.0, 600)  # 12 s: beyond WP_SPEED 5 m/s, far beyond any turn rate
     assert np.max(np.diff(v_des[:, 0])) <= p.accel_max_m_s2 * 0.02 + 1e-12  # ATC_ACCEL_MAX ramp
     assert np.max(v_des) == pytest.approx(p.speed_max_m_s)                 # clipped to WP_SPEED
@@ -81,7 +75,7 @@ def test_limits_accel_ramp_wp_speed_and_full_lock():
 
 
 def test_input_delay_shifts_the_response():
-    p0, p3 = ArduPilotParams(), ArduPilotParams(delay_s=0.3)
+    p0, p3 = ArduPilotParams(delay_s=0.0), ArduPilotParams(delay_s=0.3)
     (_, v0, _), _ = _drive(p0, 1.0, 0.0, 200)
     (_, v3, _), _ = _drive(p3, 1.0, 0.0, 200)
     np.testing.assert_allclose(v3[15:], v0[:-15], atol=1e-12)
@@ -170,8 +164,9 @@ def test_todays_controller_weaves_against_the_firmware_like_plant(weave):
     ideal, _ = weave["unicycle"]
     firm, tr = weave["ardupilot"]
     assert all(f["formation_rms_pct_of_slot"] < 3.0 for f in ideal["followers"].values())
-    worst = max(f["formation_rms_pct_of_slot"] for f in firm["followers"].values())
-    assert worst > 15.0
+    pct = {k: f["formation_rms_pct_of_slot"] for k, f in firm["followers"].items()}
+    assert max(pct.values()) > 15.0                                   # a weave of the size
+    assert all(pct[k] > 4 * f["formation_rms_pct_of_slot"] for k, f in ideal["followers"].items())
     half = len(tr.t) // 2
     v_m_s = tr.v[half:, 0, 1:] / 80.0
     assert np.min(v_m_s) < 0.6 and np.max(v_m_s) > 2.5  # the speed command cycles over most of its range
