@@ -4,6 +4,8 @@ with sim/plant.py's "ardupilot" model.
     FLEET_SITL_BIN=/path/to/ardurover python bench/plant_identify.py --instance 10 \\
         --png docs/plant-steps.png --log out/plant_identify/log.npz
     python bench/plant_identify.py --from-log out/plant_identify/log.npz --png docs/plant-steps.png
+    python bench/plant_identify.py --model-only     # no SITL: the model's steps (docs/plant-steps.png)
+    python bench/plant_identify.py --weave 0 0.1 0.2  # no SITL: issue 9's x80 weave, ideal vs firmware-like
 
 One SITL rover (instance -I<N>, MAVLink on TCP 5760+10N, stock rover.parm) is started in a scratch
 directory, put in GUIDED and armed (both retried until the EKF accepts them), then driven with
@@ -297,15 +299,67 @@ def figure(log: dict, params: ArduPilotParams, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def x80_scenario(plant: str, duration_s: float = 150.0, s: float = 80.0) -> dict:
+    """Issue 9's run in paper-sized units (x s, metres_per_unit 1/s): a line at 1.5 m/s, slots
+    (-6, -+4) m, wheelbase 0.65 m, 3 m/s, 1 rad/s, 1 m/s^2, homes 10 m apart."""
+    return {"scenario": {"name": "x80", "duration_s": duration_s, "dt_s": 0.1, "v_d": 1.5 * s},
+            "path": {"kind": "line", "start": [0.0, 0.0], "heading_deg": 0.0},
+            "vehicle": {"wheelbase": 0.65 * s, "max_speed": 3.0 * s, "max_turn_rate": 1.0, "max_accel": 1.0 * s,
+                        "plant": plant, "plant_metres_per_unit": 1 / s},
+            "leader": {"start": [0.0, 0.0, 0.0]},
+            "followers": [{"name": "right", "offset": [-6 * s, -4 * s], "start": [0.0, -10 * s, 0.0]},
+                          {"name": "left", "offset": [-6 * s, 4 * s], "start": [0.0, 10 * s, 0.0]}]}
+
+
+def weave(delays, s: float = 80.0) -> list[dict]:
+    """Today's controller (deploy/gains/fleet.toml) on x80_scenario with the ideal unicycle and with
+    the firmware-like plant at each delay: formation RMS / max over the second half, in metres and %
+    of the slot, and the followers' speed command range and dominant period."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import load_gains
+    from gcs.lab import closedloop
+    from gcs.metrics import summarize
+    from gcs.scenario import scenario_from_dict
+    from sim.plant import Plant
+
+    gains = load_gains(ROOT / "deploy/gains/fleet.toml")
+    rows = []
+    for plant, d in [("unicycle", None)] + [("ardupilot", float(x)) for x in delays]:
+        sc = scenario_from_dict(x80_scenario(plant, s=s))
+        if d is not None:  # the same plant as closedloop.plant_for, with this delay
+            closedloop.plant_for = lambda sc_, shape, dt, d=d: Plant(
+                "ardupilot", shape, closedloop.vehicle_limits(sc_), dt_s=dt, params=ArduPilotParams(delay_s=d),
+                metres_per_unit=sc_.plant_metres_per_unit)
+        tr = closedloop.run(sc, FuzzyFormationController(sc.formation(), gains))
+        m, half = summarize(tr, sc), len(tr.t) // 2
+        row = {"plant": plant, "delay_s": d}
+        for i, name in enumerate(tr.names[1:], start=1):
+            v = tr.v[half:, 0, i] / s
+            spec = np.abs(np.fft.rfft(v - v.mean()))
+            k = int(np.argmax(spec[1:])) + 1
+            f = m["followers"][name]
+            row[name] = {"rms_m": round(f["formation_rms"] / s, 3), "rms_pct": round(f["formation_rms_pct_of_slot"], 1),
+                         "max_m": round(f["formation_max"] / s, 2), "v_cmd_m_s": [round(v.min(), 2), round(v.max(), 2)],
+                         "period_s": round(1 / np.fft.rfftfreq(len(v), sc.dt_s)[k], 1)}
+        print(row, flush=True)
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--instance", type=int, default=10, help="SITL instance (-I): TCP 5760+10*N")
     ap.add_argument("--from-log", type=Path, help="refit a saved log instead of running SITL")
     ap.add_argument("--model-only", action="store_true", help="no SITL: the model's step responses alone")
+    ap.add_argument("--weave", type=float, nargs="*", metavar="DELAY_S",
+                    help="no SITL: issue 9's x80 formation with the ideal and the firmware-like plant at these delays")
     ap.add_argument("--log", type=Path, default=ROOT / "out/plant_identify/log.npz")
     ap.add_argument("--png", type=Path, default=ROOT / "docs/plant-steps.png")
     a = ap.parse_args(argv)
     up_s = None
+    if a.weave is not None:
+        print(json.dumps({"bench": "plant_weave", "rows": weave(a.weave or [ArduPilotParams().delay_s])}))
+        return 0
     if a.model_only:
         p = ArduPilotParams()
         figure(program_log(), p, a.png)

@@ -25,7 +25,7 @@ from sim.plant import ArduPilotParams, Plant, ardupilot_step, check_plant, initi
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from plant_identify import STEPS, program_log, simulate, step_metrics  # noqa: E402
+from plant_identify import STEPS, program_log, simulate, step_metrics, x80_scenario  # noqa: E402
 
 # docs/plant.md, "Step responses" (model, dt 0.1 s): dead time to 10 %, 10-90 % rise, overshoot %, final
 DOCUMENTED = {
@@ -125,17 +125,8 @@ def test_unicycle_plant_is_the_ideal_unicycle_bit_for_bit():
         check_plant("bicycle")
 
 
-def _x80(plant: str, duration_s=150.0) -> dict:
-    """Issue 9's run in paper-sized units (x80, metres_per_unit 0.0125): a line at 1.5 m/s, slots
-    (-6, -+4) m, wheelbase 0.65 m, 3 m/s, 1 rad/s, 1 m/s^2, homes 10 m apart."""
-    s = 80.0
-    return {"scenario": {"name": "x80", "duration_s": duration_s, "dt_s": 0.1, "v_d": 1.5 * s},
-            "path": {"kind": "line", "start": [0.0, 0.0], "heading_deg": 0.0},
-            "vehicle": {"wheelbase": 0.65 * s, "max_speed": 3.0 * s, "max_turn_rate": 1.0, "max_accel": 1.0 * s,
-                        "plant": plant, "plant_metres_per_unit": 1 / s},
-            "leader": {"start": [0.0, 0.0, 0.0]},
-            "followers": [{"name": "right", "offset": [-6 * s, -4 * s], "start": [0.0, -10 * s, 0.0]},
-                          {"name": "left", "offset": [-6 * s, 4 * s], "start": [0.0, 10 * s, 0.0]}]}
+def _x80(plant: str) -> dict:
+    return x80_scenario(plant)
 
 
 def test_scenario_plant_key_is_checked():
