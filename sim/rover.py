@@ -174,8 +174,8 @@ def _build_parser() -> argparse.ArgumentParser:
     v.add_argument("--max-accel", type=float, default=d.max_accel)
     v.add_argument("--plant", choices=PLANTS, default="unicycle",
                    help="unicycle: the command is the motion (within the limits above); ardupilot: ArduPilot "
-                        "Rover's speed and turn-rate loops and its SITL vehicle (sim/plant.py, SI parameters "
-                        "mapped by --metres-per-unit; the limits above are then the firmware's own)")
+                        "Rover's speed and turn-rate loops and its SITL vehicle with stock parameters "
+                        "(sim/plant.py, SI, mapped by --metres-per-unit; the limits above are not used)")
     f = p.add_argument_group("faults (for tests)")
     f.add_argument("--fault-rx-loss", type=float, default=0.0, help="probability to drop an incoming datagram")
     f.add_argument("--fault-tx-loss", type=float, default=0.0, help="probability to drop an outgoing frame")

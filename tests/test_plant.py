@@ -176,3 +176,27 @@ def test_sim_rover_endpoint_runs_the_plant():
         assert p.fleet.state_of(1) == (P.RoverMode.GUIDED, True)
     assert speeds["unicycle"] == pytest.approx(2.0)
     assert 0.2 < speeds["ardupilot"] < 1.2  # ATC_ACCEL_MAX 1 m/s^2 and the speed PI: ~0.6 m/s after 1 s
+
+
+def test_sim_rover_process_takes_the_plant_option():
+    from sim.rover import build_endpoint, parse_args
+
+    cfg, _ = parse_args(["--fleet", "sim", "--count", "2", "--insecure", "--plant", "ardupilot",
+                         "--metres-per-unit", "0.0125"])
+    fleet, _ = build_endpoint(cfg, 0.0)
+    assert fleet.plant.name == "ardupilot" and fleet.plant.metres_per_unit == 0.0125
+    cfg, _ = parse_args(["--fleet", "sim", "--count", "2", "--insecure"])
+    assert build_endpoint(cfg, 0.0)[0].plant is None  # the ideal unicycle unless asked
+    with pytest.raises(SystemExit):
+        parse_args(["--fleet", "sim", "--count", "2", "--insecure", "--plant", "bicycle"])
+
+
+def test_closed_loop_batches_formations_through_the_plant():
+    """The GA evaluates B formations in one run: each row must be the B = 1 run."""
+    sc = scenario_from_dict(x80_scenario("ardupilot", duration_s=10.0))
+    gains = load_gains(ROOT / "deploy/gains/fleet.toml")
+    one = closedloop.run(sc, FuzzyFormationController(sc.formation(), gains))
+    two = closedloop.run(sc, FuzzyFormationController(sc.formation(), gains), batch=2)
+    for b in range(2):
+        np.testing.assert_allclose(two.x[:, b], one.x[:, 0], atol=1e-9)
+        np.testing.assert_allclose(two.v[:, b], one.v[:, 0], atol=1e-9)
