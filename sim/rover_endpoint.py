@@ -55,7 +55,7 @@ from protocols.codec import CommandLong, MavCodec, PositionTargetLocalNed, SetMo
 from protocols.frames import WorldFrame
 from protocols.keys import validate_sysid
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
-from sim.plant import Plant
+from sim.plant import ArduPilotParams, Plant
 from sim.rover_modes import MODE_INPUTS, Action, Input, transition
 
 Outgoing = tuple[int, bytes]
@@ -181,8 +181,10 @@ class RoverFleet:
         self.origin_x, self.origin_y = self.x.copy(), self.y.copy()
         self.v = np.zeros(n)
         self.omega = np.zeros(n)
-        # "unicycle": limit_command + unicycle_step below; "ardupilot": sim/plant.py's firmware-like loops
+        # "unicycle": limit_command + unicycle_step below; "ardupilot": sim/plant.py's firmware-like loops,
+        # without its delay_s (the in-process loop's stand-in for the latency this link really has)
         self.plant = None if plant == "unicycle" else Plant(plant, (n,), self.limits, dt_s=0.005,
+                                                             params=ArduPilotParams(delay_s=0.0),
                                                              metres_per_unit=self.frame.metres_per_unit)
         # mode / arming / target
         self.mode = np.full(n, int(P.RoverMode.HOLD), dtype=int)
