@@ -45,6 +45,8 @@ class ZenohRoverLink:
         self.present: bool | None = None  # from the rover's liveliness token
         #: called (on a Zenoh thread) with False when the rover's token disappears
         self.on_presence: Callable[[bool, float], None] | None = None
+        #: attached to every sample sent (a hot-standby GCS's fencing token, fleetbase.fence); None: none
+        self.attachment: bytes | None = None
 
     def start(self, deliver: Deliver | None) -> None:
         """Publish on the down key; with ``deliver``, subscribe to the up key with a
@@ -71,7 +73,10 @@ class ZenohRoverLink:
 
     def send(self, data: bytes) -> None:
         if self._pub is not None:
-            self._pub.put(data)
+            if self.attachment is None:
+                self._pub.put(data)
+            else:
+                self._pub.put(data, attachment=self.attachment)
 
     @property
     def state(self) -> str:

@@ -22,6 +22,8 @@ from collections.abc import Callable, Iterable
 
 from protocols import keys
 
+from .fence import Fence
+
 FIFO_CAPACITY = 1 << 16
 
 
@@ -44,11 +46,13 @@ class _KeyFifo:
         self._slot_of_key = dict(slot_of_key)
         self.unknown = 0  # samples on keys of the wildcard that are not ours
         self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        #: optional fencing (fleetbase.fence.Fence): samples it refuses are dropped, counted there
+        self.fence = None
 
     def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
         """Hand up to ``limit`` waiting samples to ``handle(slot, data, rx_monotonic_s)``;
-        returns how many were taken (the unknown ones included)."""
-        sub, slots, n = self._sub, self._slot_of_key, 0
+        returns how many were taken (the unknown and fenced ones included)."""
+        sub, slots, n, fence = self._sub, self._slot_of_key, 0, self.fence
         if sub is None:
             return 0
         while n < limit:
@@ -60,6 +64,10 @@ class _KeyFifo:
             if slot is None:
                 self.unknown += 1
                 continue
+            if fence is not None:
+                att = sample.attachment
+                if not fence.accept(slot, None if att is None else att.to_bytes()):
+                    continue
             handle(slot, sample.payload.to_bytes(), time.monotonic())
         return n
 
@@ -83,7 +91,8 @@ class ZenohVehicles:
     per rover a publisher (congestion control BLOCK) on its up key and a
     liveliness token; one FIFO subscriber on the fleet's down keys, whose
     ``poll`` hands ``(sysid, data, rx)``. Down samples for rovers of the fleet
-    hosted elsewhere are counted in ``foreign``."""
+    hosted elsewhere are counted in ``foreign``; samples of a ground station that lost
+    its fencing epoch are dropped and counted in ``fence.counts`` (fleetbase.fence)."""
 
     def __init__(self, session, fleet: str, sysids: Iterable[int], capacity: int = FIFO_CAPACITY) -> None:
         import zenoh
@@ -92,6 +101,7 @@ class ZenohVehicles:
         self._pubs: dict = {}
         self._tokens: list = []
         self._fifo: _KeyFifo | None = None
+        self.fence: Fence | None = None
         try:
             for sysid in sysids:
                 self._pubs[sysid] = session.declare_publisher(
@@ -99,6 +109,7 @@ class ZenohVehicles:
                 self._tokens.append(session.liveliness().declare_token(keys.alive(fleet, sysid)))
             self._fifo = _KeyFifo(session, keys.all_mavlink_down(fleet),
                                   {keys.mavlink_down(fleet, s): s for s in sysids}, capacity)
+            self._fifo.fence = self.fence = Fence()  # a hot-standby GCS pair's epochs (fleetbase.fence)
         except BaseException:
             self.close()
             raise

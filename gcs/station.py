@@ -18,6 +18,8 @@ owns sockets, Zenoh, files and the clock, and calls::
     command(payload, now_s) -> (Reply, Outgoing)   an operator command (protocols.command)
     mission_over(now_s) -> Outgoing        a service's mission ended (gcs.fleet.operations)
     status(now_s, link_state) -> dict      fleet-status/1 (without the shell's fields)
+    export_mission(now_s, epoch) -> dict   the mission state (gcs.fleet.mission_state)
+    import_mission(state, now_s, advance_s) resume that mission at the same progress
 
 A batch is applied as the fleet applies it in production (``Fleet.on_events``):
 positions of the whole batch vectorised, the last per rover winning; sensor
@@ -295,6 +297,19 @@ class Station:
 
         st["formation"] = formation_status(self.fleet)  # slots, errors, path near the leader (for gcs web)
         return st
+
+    def export_mission(self, now_s: float, epoch: int = 0) -> dict:
+        """The mission state at ``now_s`` (progress, phases, authority, roles; gcs.fleet.mission_state)."""
+        from gcs.fleet.mission_state import export_state
+
+        return export_state(self.fleet, now_s, epoch)
+
+    def import_mission(self, state: dict, now_s: float, advance_s: float = 0.0) -> None:
+        """Resume the mission of an exported ``state`` at ``now_s``, ``advance_s`` fleet seconds on
+        (MissionStateError if it is not this fleet's)."""
+        from gcs.fleet.mission_state import import_state
+
+        import_state(self.fleet, state, now_s, advance_s)
 
     def counters(self) -> dict[int, dict]:
         """Per link: the codec's counts of the peer's junk (plain dicts)."""

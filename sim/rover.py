@@ -488,6 +488,8 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
                 next_flush = now + 1.0
         log.info("stopping: %d tick(s) skipped as late; link counters %s; inbox dropped %d", overruns,
                  fleet.link_counters(), inbox.dropped)
+        log.info("setpoint timeouts %d; fence %s", fleet.stats["in_SETPOINT_TIMEOUT"],
+                 None if zlink is None or zlink.fence is None else zlink.fence.counts)
         return EXIT_OK
     finally:
         if receipts_file is not None:

@@ -156,6 +156,22 @@ class FormationMission:
         f = getattr(controller, "formation", None)  # roles and the leader-loss policy (gcs.fleet.leader_loss)
         self.roles = None if f is None else FormationRoles(len(f.offsets_x), f.offsets_x, f.offsets_y, on_leader_loss)
 
+    def progress(self, now_s: float) -> dict:
+        """Where the mission is at ``now_s`` (gcs.fleet.mission_state): mission time ``t_s``
+        (None: not started) and the reference point's arc length ``s_ref`` along the path."""
+        if self.start_s is None:
+            return {"t_s": None, "s_ref": None}
+        t = now_s - self.start_s
+        return {"t_s": t, "s_ref": self._s0 + self.v_d * t}
+
+    def resume(self, t_s: float, s_ref: float, now_s: float) -> None:
+        """Continue a mission exported by :meth:`progress`: mission time ``t_s`` and arc length
+        ``s_ref`` at ``now_s`` (the controller's memory of the previous errors starts afresh)."""
+        self.start_s = now_s - float(t_s)
+        self._s0 = float(s_ref) - self.v_d * float(t_s)
+        self._last_ctl_s = None
+        self._ctl_state = self.controller.initial_state(1) if self.controller is not None else None
+
     def step(self, now_s: float, x, y, th, v_prev, commandable) -> MissionStep | None:
         if self.start_s is None and commandable.all():
             self.start_s = now_s
