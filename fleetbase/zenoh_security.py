@@ -179,12 +179,14 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
     everything = f"{keys.ROOT}/{fleet}/**"
     reads = [up, status, map_, keys.map_rovers_key(fleet)]
     r = lambda flow, msgs, kes: _rule(f"{role}-{fleet}-{flow}-{msgs[0]}", flow, msgs, kes)  # noqa: E731
-    if role == "gcs":
-        return [r("ingress", ["put"], [down, status, map_, keys.map_rovers_key(fleet)]),
-                r("ingress", ["declare_subscriber"], [up]),
-                r("ingress", ["declare_liveliness_subscriber", "liveliness_query"], [alive]),
+    if role == "gcs":  # gcs_all: a hot-standby pair's tokens and mission state (gcs.io.standby)
+        pair = keys.gcs_all(fleet)
+        return [r("ingress", ["put"], [down, status, map_, keys.map_rovers_key(fleet), pair]),
+                r("ingress", ["declare_subscriber"], [up, pair]),
+                r("ingress", ["declare_liveliness_subscriber", "liveliness_query"], [alive, pair]),
+                r("ingress", ["liveliness_token"], [pair]),
                 r("ingress", ["declare_queryable", "reply"], [cmd, map_]),
-                r("egress", ["put"], [up]), r("egress", ["query"], [cmd, map_]),
+                r("egress", ["put"], [up, pair]), r("egress", ["query"], [cmd, map_]),
                 r("egress", _DECLS_EGRESS + ["reply"], [everything])]
     if role == "operator":
         return [r("ingress", ["declare_subscriber"], [everything]), r("ingress", ["query"], [cmd, map_]),

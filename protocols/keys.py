@@ -86,6 +86,23 @@ def status(fleet: str) -> str:
     return f"{ROOT}/{validate_fleet(fleet)}/status"
 
 
+def gcs_all(fleet: str) -> str:
+    """Everything a hot-standby ground-station pair says to each other (gcs.io.standby)."""
+    return f"{ROOT}/{validate_fleet(fleet)}/gcs/**"
+
+
+def gcs_active(fleet: str, epoch: int | None = None, instance: str | None = None) -> str:
+    """The liveliness token of the active ground station: ``.../gcs/active/<epoch>/<instance>``;
+    without arguments the wildcard the standby watches."""
+    base = f"{ROOT}/{validate_fleet(fleet)}/gcs/active"
+    return f"{base}/*/*" if epoch is None else f"{base}/{int(epoch)}/{instance}"
+
+
+def gcs_state(fleet: str) -> str:
+    """The active ground station's mission state (gcs.fleet.mission_state, JSON mission-state/1)."""
+    return f"{ROOT}/{validate_fleet(fleet)}/gcs/state"
+
+
 def map_key(fleet: str) -> str:
     return f"{ROOT}/{validate_fleet(fleet)}/map"
 

@@ -19,6 +19,8 @@
               MissionSettings) or "none" (a service: rovers discovered and HELD, not armed;
               missions start and end by `gcs ctl start` / `abort`; gcs.fleet.operations)
     [limits]  optional: memory / disk bounds and fault retry (gcs/io/limits.py, LimitsSettings)
+    [standby] optional: hot standby, two `gcs run` with this config, one active (gcs/io/standby.py;
+              StandbySettings)
 
 Each table is a frozen dataclass below: its fields are the keys, with their
 units, meanings and defaults (written there only). Paths are relative to the
@@ -139,6 +141,17 @@ class TelemetrySettings:
     report_margin_m: float = setting(5.0, ge=0)  # beyond the sensor's range from the rover: report rejected
 
 
+@dataclass(frozen=True)
+class StandbySettings:
+    """The [standby] section: one of the `gcs run` with this config is active, the others follow
+    (gcs/io/standby.py, docs/standby.md). _s: wall seconds. Needs [zenoh] and zenoh:// rovers."""
+
+    takeover_s: float = setting(1.0, gt=0, lt=3.0)   # silence of the active before a standby takes over (< 3 s)
+    state: Path | None = None        # the mission state file (this host's; atomic writes); None: not persisted
+    publish_every_s: float = setting(0.1, gt=0)     # mission state on fleet/<name>/gcs/state (and the file)
+    instance: str | None = None      # this ground station's name (unique per host); None: hostname-pid
+
+
 @dataclass(frozen=True, kw_only=True)
 class FleetSection:
     """The [fleet] section. _s: wall-clock seconds unless said otherwise."""
@@ -233,6 +246,7 @@ class RunFile:
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
     signing: SigningSettings | None = None
     limits: LimitsSettings = field(default_factory=LimitsSettings)
+    standby: StandbySettings | None = None
 
 
 @dataclass(frozen=True)
@@ -272,6 +286,7 @@ class RunConfig:
     audit_log: Path | None = None
     signing: SigningSettings | None = None
     limits: LimitsSettings = field(default_factory=LimitsSettings)
+    standby: StandbySettings | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
 
@@ -304,13 +319,29 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     if not f.fleet.stale_timeout_s > f.fleet.telemetry_interval_s:
         raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be above "
                           f"'fleet.telemetry_interval_s' = {f.fleet.telemetry_interval_s!r}")
+    _check_standby(f, rovers, src)
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}
     values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, security=f.security,
-                   telemetry=f.telemetry, signing=_signing(f, src), limits=f.limits)
+                   telemetry=f.telemetry, signing=_signing(f, src), limits=f.limits, standby=f.standby)
     values |= {k: v for k, v in overrides.items() if v is not None}
     return RunConfig(**values)
+
+
+def _check_standby(f: RunFile, rovers, src: str) -> None:
+    """[standby] needs Zenoh rovers (the fence is on the Zenoh vehicle side) and, for now, a formation
+    mission without [map] (the map is not handed over yet)."""
+    if f.standby is None:
+        return
+    if f.zenoh is None or not all(isinstance(r.url, ZenohUrl) for r in rovers):
+        raise ConfigError(f"{src}: [standby] needs [zenoh] and zenoh:// rovers only (the fencing epoch travels "
+                          f"with the Zenoh samples; put other rovers on Zenoh with `gcs bridge`)")
+    if f.mission.kind != "formation" or f.map is not None:
+        raise ConfigError(f"{src}: [standby] supports [mission] kind = \"formation\" without [map] only (yet)")
+    inst = f.standby.instance
+    if inst is not None and (not inst or any(c.isspace() or c in "/*$?#" for c in inst)):
+        raise ConfigError(f"{src}: key 'standby.instance' = {inst!r}: one word without / * $ ? #")
 
 
 def _signing(f: RunFile, src: str) -> SigningSettings | None:

@@ -206,6 +206,7 @@ class _Shell:
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
         self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = self.operator = None
+        self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
         self.receivers: list[ZenohFleetReceiver] = []
         self.tlog = open_tlog(cfg, self.guard) if cfg.tlog else None
@@ -246,9 +247,8 @@ class _Shell:
                  f"TLS + mTLS + user/password as role {cfg.security.role!r}",
                  "off" if cfg.signing is None else
                  "on (" + ("unsigned frames dropped" if cfg.signing.require else "unsigned frames accepted") + ")")
-        if self.session is not None:  # operator commands on fleet/<name>/cmd (gcs.io.operator)
-            from .operator import OperatorCommands, audit_path
-            self.operator = OperatorCommands(self.session, cfg.fleet, audit_path(cfg))
+        if self.session is not None and cfg.standby is None:  # operator commands on fleet/<name>/cmd (gcs.io.operator)
+            self.on_role(True)
         by_fleet: dict[str, dict[int, int]] = {}
         for i, e in enumerate(entries):
             if isinstance(e.url, ZenohUrl):
@@ -272,6 +272,18 @@ class _Shell:
                  cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries[:20])
                  + (f", ... ({len(entries) - 20} more)" if len(entries) > 20 else ""), cfg.tick_rate_hz,
                  self.factor, cfg.lost_timeout_s)
+        if cfg.standby is not None:  # hot standby: active or following (gcs.io.standby)
+            from .standby import Standby
+            self.standby = Standby(self.session, cfg, self)
+
+    def on_role(self, active: bool) -> None:
+        """Active: serve operator commands; standby: not (gcs.io.standby calls this on a change)."""
+        if active and self.operator is None:
+            from .operator import OperatorCommands, audit_path
+            self.operator = OperatorCommands(self.session, self.cfg.fleet, audit_path(self.cfg))
+        elif not active and self.operator is not None:
+            self.guard.call("close", self.operator.close, always=True)
+            self.operator = None
 
     def send(self, i: int, frames: list[bytes]) -> None:
         if not frames:
@@ -281,6 +293,8 @@ class _Shell:
             self.tlog.write(frames, time.time())
 
     def send_all(self, out) -> None:
+        if self.standby is not None and not self.standby.active:
+            return  # a standby says nothing to the rovers
         for i, frames in out:
             self.send(i, frames)
 
@@ -379,6 +393,8 @@ class _Shell:
     def tick(self, now: float, due: float) -> tuple[bool, int]:
         """One tick at wall time ``now``: control, setpoints, heartbeats (1 Hz wall), status
         scheduling, map I/O, timings. Returns (mission over, ticks skipped as late)."""
+        if self.standby is not None and not self.standby.poll(now):
+            return False, int((now - due) / self.period)  # standby: telemetry only, no tick
         clock = time.perf_counter
         c0 = clock()
         hb = now >= self.next_hb
@@ -411,6 +427,8 @@ class _Shell:
             self.next_status = now + 1.0 / self.cfg.status_rate_hz
         if self.mapsvc is not None:
             self.guard.call("map", self.mapsvc.poll, now, self.fleet_now(now))
+        if self.standby is not None:
+            self.guard.call("standby", self.standby.after_tick, now)
         c4 = clock()
         in_mission = self.fleet.mission_start_s is not None
         self.stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3 + self.status_s,
@@ -422,7 +440,7 @@ class _Shell:
         return out.done, late
 
     def publish_status(self, now_mono: float) -> None:
-        if self.status_pub is not None:
+        if self.status_pub is not None and (self.standby is None or self.standby.active):
             self.guard.call("status", self._publish_status, now_mono)
 
     def _publish_status(self, now_mono: float) -> None:
@@ -451,6 +469,8 @@ class _Shell:
                 st["commands"] = dict(self.operator.counts)
             st["faults"] = self.guard.status()
             st["bounds"] = self.bounds()
+            if self.standby is not None:
+                st["standby"] = self.standby.status()
             payload = keys.encode_status(st, compact)
             del st
         finally:
@@ -473,9 +493,12 @@ class _Shell:
         """Rovers to HOLD first: each send on its own, before anything that can fail (disk, map,
         status); confirmed from their heartbeats (up to [limits] hold_confirm_s); then the rest is
         closed, each step behind the fault boundary."""
-        hold = self._send_hold()
+        standby = self.standby is not None and not self.standby.active
+        hold = {} if standby else self._send_hold()  # a standby never steered the rovers
         self._confirm_hold(hold)
         g = self.guard
+        if self.standby is not None:
+            g.call("close", self.standby.close, always=True)
         if hold:
             if self.tlog is not None:
                 g.call("tlog", self._tlog_frames, hold)
