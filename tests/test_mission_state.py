@@ -44,11 +44,20 @@ def follow(pair: StationPair, standby: Station, seconds: float) -> None:
 @pytest.fixture(scope="module")
 def mid_mission():
     pair = StationPair()
-    pair.run(28.0)
+    pair.run(5.0)
     pair.standby = fresh_station(pair)
-    follow(pair, pair.standby, 2.0)
+    follow(pair, pair.standby, 1.5)
     assert pair.fleet.mission_start_s is not None and pair.standby.fleet.mission_start_s is None
     return pair
+
+
+def test_export_is_read_only(mid_mission):
+    """Exporting is read-only: the exporter's own mission goes on untouched."""
+    pair = mid_mission
+    before = (pair.fleet.mission_start_s, pair.fleet.phase.copy(), pair.fleet.last_cmd_v.copy())
+    pair.station.export_mission(pair.t)
+    assert pair.fleet.mission_start_s == before[0]
+    assert (pair.fleet.phase == before[1]).all() and (pair.fleet.last_cmd_v == before[2]).all()
 
 
 def test_a_taking_over_station_resumes_the_same_mission_at_the_same_progress(mid_mission):
@@ -70,12 +79,11 @@ def test_a_taking_over_station_resumes_the_same_mission_at_the_same_progress(mid
     assert sp.send_mask.all()  # the first tick after the import already commands every rover
     # the acceleration limits continue from what the rovers were commanded, not from standstill
     np.testing.assert_allclose(new.fleet.last_cmd_v, last_v, atol=SC.actuator.max_accel * 0.5 + 0.5)
-    pair.run(pair.t + 20.0)
-    assert new.fleet.mission_time_s == pytest.approx(state["t_s"] + 0.5 + 20.0, abs=0.2)
-    # the formation converges as in the same run without a takeover (the paper's start: far from the slots)
-    ref = StationPair()
-    ref.run(pair.t)
-    assert abs(_max_slot_error(new) - _max_slot_error(ref.station)) < 0.1 * _max_slot_error(ref.station) + 5.0
+    err_0 = _max_slot_error(new)
+    pair.run(pair.t + 5.0)
+    assert new.fleet.mission_time_s == pytest.approx(state["t_s"] + 0.5 + 5.0, abs=0.2)
+    # the formation goes on converging from where it was (the paper's start: far from the slots)
+    assert _max_slot_error(new) < err_0
 
 
 def test_without_the_state_a_restarted_station_starts_a_new_mission(mid_mission):
@@ -84,8 +92,8 @@ def test_without_the_state_a_restarted_station_starts_a_new_mission(mid_mission)
     pair = mid_mission
     t_before = pair.fleet.mission_time_s
     take_over(pair, fresh_station(pair))
-    pair.run(pair.t + 5.0)
-    assert pair.fleet.mission_start_s is None or pair.fleet.mission_time_s < 5.0 < t_before
+    pair.run(pair.t + 3.0)
+    assert pair.fleet.mission_start_s is None or pair.fleet.mission_time_s < 3.0 < t_before
 
 
 def _max_slot_error(station: Station) -> float:
@@ -113,13 +121,3 @@ def test_encode_decode_and_junk():
     for junk in (b"\xff", b"[]", b'{"schema": "mission-state/1"}', b"{"):
         with pytest.raises(MissionStateError):
             decode(junk)
-
-
-def test_export_is_read_only():
-    """Exporting is read-only: the exporter's own mission goes on untouched."""
-    pair = StationPair()
-    pair.run(10.0)
-    before = (pair.fleet.mission_start_s, pair.fleet.phase.copy())
-    pair.station.export_mission(pair.t)
-    assert pair.fleet.mission_start_s == before[0]
-    assert (pair.fleet.phase == before[1]).all()

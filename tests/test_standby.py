@@ -212,7 +212,8 @@ def bed(tmp_path_factory, fleet_secrets):
     with ExitStack() as stack:
         b = Bed(tmp, fleet_secrets, stack, ep, {"a": ep, "b": ep})
         b.procs.router(ep, fleet_secrets)
-        b.rovers()
+        b.rover_proc = b.rovers()
+        b.active = None  # the active ground station a test leaves behind (the next one goes on from it)
         yield b
 
 
@@ -230,30 +231,100 @@ def test_sigkill_of_the_active_the_standby_takes_over_before_any_rover_stops(bed
     wait_for(lambda: st.active("gcs-a"), 30.0, "gcs-a active in the mission")
     b = bed.gcs("b")
     wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 20.0, "gcs-b up as standby")
-    time.sleep(3.0)  # noqa: the mission runs on (a measurement window, not a wait for an outcome)
+    time.sleep(2.0)  # noqa: the mission runs on (a measurement window, not a wait for an outcome)
     assert "takes over" not in bed.procs.log("gcs-b-0")  # an active exists: b stays standby
     t_kill1 = _kill(a)
     t1, st1 = wait_for(lambda: st.active("gcs-b", t_kill1), 10.0, "gcs-b active after the SIGKILL of gcs-a")
-    time.sleep(3.0)  # noqa: measurement window after the takeover
+    time.sleep(2.0)  # noqa: measurement window after the takeover
     a2 = bed.gcs("a", run=1)  # the ex-active returns: as standby
     wait_for(lambda: "waiting" in bed.procs.log("gcs-a-1"), 20.0, "gcs-a back")
-    time.sleep(2.0)  # noqa: longer than takeover_s: it would have taken over by now
+    time.sleep(1.5)  # noqa: longer than takeover_s: it would have taken over by now
     assert "takes over" not in bed.procs.log("gcs-a-1")
     t_kill2 = _kill(b)
     t2, st2 = wait_for(lambda: st.active("gcs-a", t_kill2), 10.0, "gcs-a active again after the SIGKILL of gcs-b")
-    time.sleep(3.0)  # noqa: measurement window
-    t_end = time.monotonic()
-    del a2
+    time.sleep(2.0)  # noqa: measurement window
+    bed.active = a2
     # the mission went on: same mission time line, not a new mission
     assert st2["mission"]["t_s"] > st1["mission"]["t_s"] > 3.0
     wait_for(lambda: bed.receipts.exists() and bed.receipts.stat().st_size > 0, 5.0, "receipts")
     time.sleep(1.2)  # noqa: the rovers flush their receipts every second
     gaps1 = receipt_gaps(bed.receipts, t_kill1 - 2.0, t1 + 2.0)
     gaps2 = receipt_gaps(bed.receipts, t_kill2 - 2.0, t2 + 2.0)
-    rms = {"before": st.rms(t_kill1 - 3.0, t_kill1), "takeover1": st.rms(t_kill1, t_kill1 + 3.0),
-           "takeover2": st.rms(t_kill2, t_kill2 + 3.0)}
+    rms = {"before": st.rms(t_kill1 - 2.0, t_kill1), "takeover1": st.rms(t_kill1, t_kill1 + 2.0),
+           "takeover2": st.rms(t_kill2, t_kill2 + 2.0)}
     result = {"takeover1_s": round(t1 - t_kill1, 3), "takeover2_s": round(t2 - t_kill2, 3),
-              "max_gap1_s": gaps1, "max_gap2_s": gaps2, "rms": rms, "end": t_end}
+              "max_gap1_s": gaps1, "max_gap2_s": gaps2, "rms": rms}
     print("standby:", json.dumps(result))
     assert max(gaps1.values()) < TIMEOUT_S and max(gaps2.values()) < TIMEOUT_S, result
     assert "target not received" not in bed.procs.log("gcs-b-0") + bed.procs.log("gcs-a-1"), result
+
+
+@pytest.mark.integration
+def test_a_hung_active_is_replaced_fenced_off_and_steps_down(bed):
+    """SIGSTOP of the active (hung, or cut off: its token stays until the router's lease ends):
+    the standby takes over after takeover_s of silence, with a newer epoch; on SIGCONT the old
+    active still believes it is active and sends with its old epoch until it hears the new
+    one: the rovers drop those samples (fence, counted: next test), it steps down."""
+    a = bed.active
+    assert a is not None and a.poll() is None, "needs the active left by the SIGKILL test"
+    st = Statuses(bed.watch_status())
+    bed.b_proc = bed.gcs("b", run=1)
+    wait_for(lambda: "waiting" in bed.procs.log("gcs-b-1"), 20.0, "gcs-b up as standby")
+    time.sleep(2.0)  # noqa: measurement window before the fault
+    t_stop = time.monotonic()
+    a.send_signal(signal.SIGSTOP)
+    try:
+        t1, _ = wait_for(lambda: st.active("gcs-b", t_stop), 10.0, "gcs-b active while gcs-a hangs")
+        time.sleep(2.0)  # noqa: measurement window after the takeover
+    finally:
+        a.send_signal(signal.SIGCONT)
+    wait_for(lambda: "steps down" in bed.procs.log("gcs-a-1"), 10.0, "gcs-a stepping down after SIGCONT")
+    # a partitioned old active that never hears the new one goes on sending with its old epoch: put
+    # such samples ourselves (what they carry does not matter: the fence drops them before decoding)
+    from fleetbase.fence import encode_token as token
+    from protocols import keys
+
+    z = bed.zenoh("gcs")
+    bed.stale_put = [(s, token(1, "gcs-partitioned")) for s in (1, 2, 3)]
+    for sysid, tok in bed.stale_put:
+        z.put(keys.mavlink_down(FLEET, sysid), b"stale", attachment=tok)
+    time.sleep(1.5)  # noqa: the returned ex-active stays standby meanwhile
+    assert "takes over" not in bed.procs.log("gcs-a-1").split("steps down", 1)[1]
+    gaps = receipt_gaps(bed.receipts, t_stop - 2.0, t1 + 2.0)
+    result = {"takeover_s": round(t1 - t_stop, 3), "max_gap_s": gaps, "rms_before": st.rms(t_stop - 2.0, t_stop),
+              "rms_takeover": st.rms(t_stop, t_stop + 2.0)}
+    print("standby hang:", json.dumps(result))
+    assert max(gaps.values()) < TIMEOUT_S, result
+    bed.standby_of_b = a
+
+
+@pytest.mark.integration
+def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
+    """Both ground stations SIGKILLed; one restarted alone resumes the same mission from its state
+    file (kept current while it was standby), not a new one. Then the rovers' own counters over the
+    whole module: the only setpoint timeouts are the three of this deliberate outage of both, and
+    the fence dropped the hung active's samples of the previous test."""
+    from gcs.commands.demo import stop_process
+
+    st = Statuses(bed.watch_status())
+    wait_for(lambda: st.active("gcs-b"), 10.0, "gcs-b active")
+    t_before = max(s["mission"]["t_s"] for _, s in st.drain() if s["mission"]["t_s"] is not None)
+    _kill(bed.standby_of_b)
+    t_kill = _kill(bed.b_proc)
+    bed.gcs("a", run=2)
+    t1, st1 = wait_for(lambda: st.active("gcs-a", t_kill), 30.0, "gcs-a active after the restart")
+    log = bed.procs.log("gcs-a-2")
+    assert "from the state file" in log, log[-2000:]
+    assert st1["mission"]["t_s"] > t_before  # the same mission, on from where it was
+    time.sleep(0.5)  # noqa: a status or two
+    stop_process(bed.rover_proc)  # SIGTERM: the rovers log their counters
+    rlog = bed.procs.log("rovers")
+    m = re.search(r"setpoint timeouts (\d+); fence (\{.*\})", rlog)
+    assert m, rlog[-2000:]
+    fence = json.loads(m.group(2).replace("'", '"'))
+    result = {"restart_to_active_s": round(t1 - t_kill, 3), "t_s_before": t_before, "t_s_after": st1["mission"]["t_s"],
+              "rover_setpoint_timeouts": int(m.group(1)), "fence": fence}
+    print("standby restart:", json.dumps(result))
+    assert int(m.group(1)) == 3, result  # one per rover, in this outage of both; none at any takeover
+    # every rover followed each of the four takeovers; the stale samples put in the hang test were dropped
+    assert fence["epoch_changes"] >= 3 * 4 and fence["stale_epoch"] >= len(bed.stale_put), result

@@ -118,6 +118,7 @@ class Standby:
         self._token = None
         self.counts = {"states_in": 0, "states_out": 0, "states_bad": 0, "saves": 0, "save_failures": 0}
         self._next_pub = 0.0
+        self._mirrored: dict | None = None  # the last state of another ground station saved to our file
         saved = self._load_file()
         if saved is not None:
             self.election.max_epoch = max(self.election.max_epoch, int(saved.get("epoch", 0)))
@@ -172,6 +173,12 @@ class Standby:
             self._take_over(latest, now_mono)
         elif change == STANDBY:
             self._step_down()
+        elif not self.active and latest is not None and latest is not self._mirrored and now_mono >= self._next_pub:
+            # a standby keeps the file current too: restarted alone, it resumes the newest mission state
+            self._next_pub = now_mono + self.settings.publish_every_s
+            self._mirrored = latest
+            if self.settings.state is not None:
+                self.shell.guard.call("standby.save", self._save, encode(latest, latest["wall_s"], latest["instance"]))
         return self.active
 
     def after_tick(self, now_mono: float) -> None:
