@@ -328,3 +328,36 @@ def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
     assert int(m.group(1)) == 3, result  # one per rover, in this outage of both; none at any takeover
     # every rover followed each of the four takeovers; the stale samples put in the hang test were dropped
     assert fence["epoch_changes"] >= 3 * 4 and fence["stale_epoch"] >= len(bed.stale_put), result
+
+
+# ------------------------------------------------------------------ the [standby] table
+
+def _cfg(tmp_path, extra: str, rovers: str = 'url = "zenoh://sec/1"'):
+    from gcs.io.config import load_config
+
+    (tmp_path / "standby.toml").write_text(SCENARIO)
+    p = tmp_path / "fleet.toml"
+    one = "".join(f'\n[[rovers]]\nrole = "{r}"\nurl = "zenoh://sec/{i + 1}"\n' for i, r in enumerate(("right", "left"), 1))
+    p.write_text(f'[fleet]\nname = "sec"\nscenario = "standby.toml"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n'
+                 f'[security]\ninsecure = true\n{extra}\n[[rovers]]\nrole = "leader"\n{rovers}\n{one}')
+    return load_config(p)
+
+
+@pytest.mark.parametrize("extra, rovers, message", [
+    ("[standby]\ntakeover_s = 3.0", None, "standby.takeover_s"),
+    ("[standby]\ninstance = \"a/b\"", None, "standby.instance"),
+    ("[standby]\ntakeover = 1.0", None, "standby.takeover"),
+    ("[standby]", 'url = "udp://127.0.0.1:14550"\nsysid = 1', "zenoh:// rovers only"),
+    ("[standby]\n[map]\ncell_size = 1.0\narea_size = 100.0\npublish = false", None, "without \\[map\\]"),
+])
+def test_standby_config_errors_name_the_key(tmp_path, extra, rovers, message):
+    from gcs.io.config import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        _cfg(tmp_path, extra, *(() if rovers is None else (rovers,)))
+
+
+def test_standby_config_defaults(tmp_path):
+    cfg = _cfg(tmp_path, '[standby]\nstate = "s.json"')
+    assert cfg.standby.takeover_s == 1.0 and cfg.standby.state == tmp_path / "s.json"
+    assert _cfg(tmp_path, "").standby is None
