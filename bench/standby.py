@@ -1,0 +1,134 @@
+"""Hot standby, measured over many takeovers: how long the rovers go without a setpoint.
+
+    python bench/standby.py                      # 4 SIGKILL + 4 hang (SIGSTOP) takeovers, ~2.5 min
+    python bench/standby.py --cycles 2 --kind kill
+
+The bed of tests/test_standby.py (tests/standby_bed.py: a secured Zenoh router, three simulated
+rovers, two `gcs run` with one config and [standby] takeover_s), on an arc so the formation
+error is not trivially zero. Each cycle: a baseline window of --window-s, then the fault on the
+active ground station: ``kill`` (SIGKILL; the killed one is restarted and comes back as standby)
+or ``hang`` (SIGSTOP until the other has taken over, then SIGCONT: it must step down). Measured
+per takeover: the fault -> first status of the new active, the longest gap between two setpoints
+each rover accepted (its receipts) around it, the formation RMS (slot error, world units) in the
+window after the fault against the same run's baseline windows. At the end the rovers' own
+counters: setpoint timeouts (3 s without a setpoint: the rover stops) and fence drops. Prints one
+JSON line last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import signal
+import sys
+import tempfile
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from fleetbase.ports import free_port  # noqa: E402
+from gcs.commands.demo import stop_process  # noqa: E402
+from gcs.io.secrets import init_secrets  # noqa: E402
+from tests.helpers import wait_for  # noqa: E402
+from tests.standby_bed import FLEET, SCENARIO, Bed, Statuses, kill, receipt_gaps  # noqa: E402
+
+ARC = SCENARIO.replace('kind = "line"\nstart = [0.0, 0.0]\nheading_deg = 0.0',
+                       'kind = "arc"\ncenter = [0.0, 300.0]\nradius = 300.0\nstart_angle_deg = -90.0\ndirection = "ccw"')
+
+
+def one_takeover(bed: Bed, st: Statuses, procs: dict, logs: dict, active: str, kind: str, window_s: float,
+                 n: int) -> dict:
+    """The fault ``kind`` on ``active``; returns the measurements and leaves two ground stations up."""
+    other = "b" if active == "a" else "a"
+    downs = bed.procs.log(logs[active]).count("steps down")
+    time.sleep(window_s)  # baseline window
+    t0 = time.monotonic()
+    if kind == "kill":
+        kill(procs[active])
+    else:
+        procs[active].send_signal(signal.SIGSTOP)
+    try:
+        t1, _ = wait_for(lambda: st.active(f"gcs-{other}", t0), 15.0, f"gcs-{other} active")
+        time.sleep(window_s)  # window after the fault
+    finally:
+        if kind == "hang":
+            procs[active].send_signal(signal.SIGCONT)
+    if kind == "kill":
+        procs[active] = bed.gcs(active, run=n)
+        logs[active] = log = f"gcs-{active}-{n}"
+        wait_for(lambda: "waiting" in bed.procs.log(log), 30.0, f"{log} back as standby")
+    else:
+        log = logs[active]
+        wait_for(lambda: bed.procs.log(log).count("steps down") > downs, 15.0, f"{log} steps down")
+    time.sleep(1.5)
+    return {"kind": kind, "takeover_s": t1 - t0, "gap_s": max(receipt_gaps(bed.receipts, t0 - 1.0, t1 + 1.0).values()),
+            "rms_before": st.rms(t0 - window_s, t0), "rms_after": st.rms(t0, t0 + window_s), "next": other}
+
+
+def run(a, work: Path) -> dict:
+    secrets = work / "secrets"
+    init_secrets(secrets, [FLEET], {"sim": (1, 2, 3)})
+    ep = f"tls/127.0.0.1:{free_port()}"
+    with ExitStack() as stack:
+        bed = Bed(work, secrets, stack, ep, {"a": ep, "b": ep}, scenario=ARC, takeover_s=a.takeover_s)
+        logs = {"a": "gcs-a-0", "b": "gcs-b-0"}
+        bed.procs.router(ep, secrets)
+        rovers = bed.rovers()
+        st = Statuses(bed.watch_status())
+        procs = {"a": bed.gcs("a")}
+        wait_for(lambda: st.active("gcs-a"), 60.0, "gcs-a active")
+        procs["b"] = bed.gcs("b")
+        wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 30.0, "gcs-b standby")
+        kinds = ["kill", "hang"] if a.kind == "both" else [a.kind]
+        active, out, n = "a", [], 0
+        for _ in range(a.cycles):
+            for kind in kinds:
+                n += 1
+                r = one_takeover(bed, st, procs, logs, active, kind, a.window_s, n)
+                active = r.pop("next")
+                out.append(r)
+                print(f"{kind:4s} takeover {r['takeover_s']:.3f} s, max setpoint gap {r['gap_s']:.3f} s, "
+                      f"RMS {r['rms_before']:.3f} -> {r['rms_after']:.3f}", file=sys.stderr)
+        time.sleep(1.2)
+        stop_process(rovers)
+        m = re.search(r"setpoint timeouts (\d+); fence (\{.*\})", bed.procs.log("rovers"))
+        timeouts, fence = (int(m.group(1)), json.loads(m.group(2).replace("'", '"'))) if m else (None, None)
+    res = {"bench": "standby", "takeover_s_cfg": a.takeover_s, "rover_setpoint_timeout_s": 3.0,
+           "rover_setpoint_timeouts": timeouts, "fence": fence}
+    for kind in kinds:
+        rs = [r for r in out if r["kind"] == kind]
+        before = float(np.nanmean([r["rms_before"] for r in rs]))
+        after = float(np.nanmean([r["rms_after"] for r in rs]))
+        res[kind] = {"n": len(rs), "takeover_s_median": round(float(np.median([r["takeover_s"] for r in rs])), 3),
+                     "takeover_s_max": round(max(r["takeover_s"] for r in rs), 3),
+                     "max_setpoint_gap_s": round(max(r["gap_s"] for r in rs), 3),
+                     "rms_baseline": round(before, 4), "rms_takeover": round(after, 4),
+                     "rms_ratio": round(after / before, 3) if before > 0 else None}
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--cycles", type=int, default=4)
+    p.add_argument("--kind", choices=("kill", "hang", "both"), default="both")
+    p.add_argument("--takeover-s", type=float, default=1.0)
+    p.add_argument("--window-s", type=float, default=3.0)
+    p.add_argument("--work", type=Path, default=None, help="keep logs here (default: a temporary directory)")
+    a = p.parse_args(argv)
+    if a.work is not None:
+        a.work.mkdir(parents=True, exist_ok=True)
+        res = run(a, a.work)
+    else:
+        with tempfile.TemporaryDirectory(prefix="standby-") as d:
+            res = run(a, Path(d))
+    print(json.dumps(res))
+    return 0 if res["rover_setpoint_timeouts"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
