@@ -141,12 +141,18 @@ def test_a_hung_active_is_replaced_fenced_off_and_steps_down(bed):
               "rms_takeover": st.rms(t_stop, t_stop + 2.0)}
     print("standby hang:", json.dumps(result))
     assert max(gaps.values()) < TIMEOUT_S, result
-    bed.standby_of_b = a
+    from gcs.commands.demo import stop_process
+
+    stop_process(a)  # a standby stopped cleanly (SIGTERM) leaves the rovers to the active: no HOLD from it
+    log = bed.procs.log("gcs-a-1")
+    assert "sent HOLD" not in log.split("steps down", 1)[1], log[-1500:]
+    assert st.active("gcs-b", time.monotonic() - 0.5) or wait_for(lambda: st.active("gcs-b", time.monotonic() - 0.5),
+                                                                   5.0, "gcs-b still active")
 
 
 @pytest.mark.integration
 def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
-    """Both ground stations SIGKILLed; one restarted alone resumes the same mission from its state
+    """Both ground stations gone (the standby stopped, now the active SIGKILLed); one restarted alone resumes the same mission from its state
     file (kept current while it was standby), not a new one. Then the rovers' own counters over the
     whole module: the only setpoint timeouts are the three of this deliberate outage of both, and
     the fence dropped the hung active's samples of the previous test."""
@@ -155,7 +161,6 @@ def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
     st = Statuses(bed.watch_status())
     wait_for(lambda: st.active("gcs-b"), 10.0, "gcs-b active")
     t_before = max(s["mission"]["t_s"] for _, s in st.drain() if s["mission"]["t_s"] is not None)
-    kill(bed.standby_of_b)
     t_kill = kill(bed.b_proc)
     bed.gcs("a", run=2)
     t1, st1 = wait_for(lambda: st.active("gcs-a", t_kill), 30.0, "gcs-a active after the restart")
@@ -178,13 +183,13 @@ def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
 
 # ------------------------------------------------------------------ the [standby] table
 
-def _cfg(tmp_path, extra: str, rovers: str = 'url = "zenoh://sec/1"'):
+def _cfg(tmp_path, extra: str, rovers: str = 'url = "zenoh://sec/1"', fleet: str = ""):
     from gcs.io.config import load_config
 
     (tmp_path / "standby.toml").write_text(SCENARIO)
     p = tmp_path / "fleet.toml"
     one = "".join(f'\n[[rovers]]\nrole = "{r}"\nurl = "zenoh://sec/{i + 1}"\n' for i, r in enumerate(("right", "left"), 1))
-    p.write_text(f'[fleet]\nname = "sec"\nscenario = "standby.toml"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n'
+    p.write_text(f'[fleet]\nname = "sec"\nscenario = "standby.toml"\n{fleet}\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n'
                  f'[security]\ninsecure = true\n{extra}\n[[rovers]]\nrole = "leader"\n{rovers}\n{one}')
     return load_config(p)
 
@@ -201,6 +206,13 @@ def test_standby_config_errors_name_the_key(tmp_path, extra, rovers, message):
 
     with pytest.raises(ConfigError, match=message):
         _cfg(tmp_path, extra, *(() if rovers is None else (rovers,)))
+
+
+def test_standby_takeover_must_beat_the_rovers_timeout_on_the_fleet_clock(tmp_path):
+    from gcs.io.config import ConfigError
+
+    with pytest.raises(ConfigError, match="time_factor"):
+        _cfg(tmp_path, "[standby]\ntakeover_s = 0.5", fleet="time_factor = 10.0")
 
 
 def test_standby_config_defaults(tmp_path):

@@ -339,6 +339,9 @@ def _check_standby(f: RunFile, rovers, src: str) -> None:
                           f"with the Zenoh samples; put other rovers on Zenoh with `gcs bridge`)")
     if f.mission.kind != "formation" or f.map is not None:
         raise ConfigError(f"{src}: [standby] supports [mission] kind = \"formation\" without [map] only (yet)")
+    if f.standby.takeover_s * f.fleet.time_factor >= 3.0:
+        raise ConfigError(f"{src}: key 'standby.takeover_s' = {f.standby.takeover_s!r} x fleet.time_factor "
+                          f"{f.fleet.time_factor!r} must stay below the rovers' 3 s setpoint timeout (fleet clock)")
     inst = f.standby.instance
     if inst is not None and (not inst or any(c.isspace() or c in "/*$?#" for c in inst)):
         raise ConfigError(f"{src}: key 'standby.instance' = {inst!r}: one word without / * $ ? #")
