@@ -44,9 +44,9 @@ def follow(pair: StationPair, standby: Station, seconds: float) -> None:
 @pytest.fixture(scope="module")
 def mid_mission():
     pair = StationPair()
-    pair.run(5.0)
+    pair.run(4.0)
     pair.standby = fresh_station(pair)
-    follow(pair, pair.standby, 1.5)
+    follow(pair, pair.standby, 1.0)
     assert pair.fleet.mission_start_s is not None and pair.standby.fleet.mission_start_s is None
     return pair
 

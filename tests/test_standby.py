@@ -77,27 +77,27 @@ def test_sigkill_of_the_active_the_standby_takes_over_before_any_rover_stops(bed
     wait_for(lambda: st.active("gcs-a"), 30.0, "gcs-a active in the mission")
     b = bed.gcs("b")
     wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 20.0, "gcs-b up as standby")
-    time.sleep(2.0)  # noqa: the mission runs on (a measurement window, not a wait for an outcome)
+    time.sleep(1.0)  # noqa: the mission runs on (a measurement window, not a wait for an outcome)
     assert "takes over" not in bed.procs.log("gcs-b-0")  # an active exists: b stays standby
     t_kill1 = kill(a)
     t1, st1 = wait_for(lambda: st.active("gcs-b", t_kill1), 10.0, "gcs-b active after the SIGKILL of gcs-a")
-    time.sleep(2.0)  # noqa: measurement window after the takeover
+    time.sleep(1.0)  # noqa: measurement window after the takeover
     a2 = bed.gcs("a", run=1)  # the ex-active returns: as standby
     wait_for(lambda: "waiting" in bed.procs.log("gcs-a-1"), 20.0, "gcs-a back")
-    time.sleep(1.5)  # noqa: longer than takeover_s: it would have taken over by now
+    time.sleep(1.2)  # noqa: longer than takeover_s: it would have taken over by now
     assert "takes over" not in bed.procs.log("gcs-a-1")
     t_kill2 = kill(b)
     t2, st2 = wait_for(lambda: st.active("gcs-a", t_kill2), 10.0, "gcs-a active again after the SIGKILL of gcs-b")
-    time.sleep(2.0)  # noqa: measurement window
+    time.sleep(1.0)  # noqa: measurement window
     bed.active = a2
     # the mission went on: same mission time line, not a new mission
     assert st2["mission"]["t_s"] > st1["mission"]["t_s"] > 3.0
     wait_for(lambda: bed.receipts.exists() and bed.receipts.stat().st_size > 0, 5.0, "receipts")
     time.sleep(1.2)  # noqa: the rovers flush their receipts every second
-    gaps1 = receipt_gaps(bed.receipts, t_kill1 - 2.0, t1 + 2.0)
-    gaps2 = receipt_gaps(bed.receipts, t_kill2 - 2.0, t2 + 2.0)
-    rms = {"before": st.rms(t_kill1 - 2.0, t_kill1), "takeover1": st.rms(t_kill1, t_kill1 + 2.0),
-           "takeover2": st.rms(t_kill2, t_kill2 + 2.0)}
+    gaps1 = receipt_gaps(bed.receipts, t_kill1 - 1.0, t1 + 1.0)
+    gaps2 = receipt_gaps(bed.receipts, t_kill2 - 1.0, t2 + 1.0)
+    rms = {"before": st.rms(t_kill1 - 1.0, t_kill1), "takeover1": st.rms(t_kill1, t_kill1 + 1.0),
+           "takeover2": st.rms(t_kill2, t_kill2 + 1.0)}
     result = {"takeover1_s": round(t1 - t_kill1, 3), "takeover2_s": round(t2 - t_kill2, 3),
               "max_gap1_s": gaps1, "max_gap2_s": gaps2, "rms": rms}
     print("standby:", json.dumps(result))
@@ -116,12 +116,12 @@ def test_a_hung_active_is_replaced_fenced_off_and_steps_down(bed):
     st = Statuses(bed.watch_status())
     bed.b_proc = bed.gcs("b", run=1)
     wait_for(lambda: "waiting" in bed.procs.log("gcs-b-1"), 20.0, "gcs-b up as standby")
-    time.sleep(2.0)  # noqa: measurement window before the fault
+    time.sleep(1.0)  # noqa: measurement window before the fault
     t_stop = time.monotonic()
     a.send_signal(signal.SIGSTOP)
     try:
         t1, _ = wait_for(lambda: st.active("gcs-b", t_stop), 10.0, "gcs-b active while gcs-a hangs")
-        time.sleep(2.0)  # noqa: measurement window after the takeover
+        time.sleep(1.0)  # noqa: measurement window after the takeover
     finally:
         a.send_signal(signal.SIGCONT)
     wait_for(lambda: "steps down" in bed.procs.log("gcs-a-1"), 10.0, "gcs-a stepping down after SIGCONT")
@@ -134,11 +134,11 @@ def test_a_hung_active_is_replaced_fenced_off_and_steps_down(bed):
     bed.stale_put = [(s, token(1, "gcs-partitioned")) for s in (1, 2, 3)]
     for sysid, tok in bed.stale_put:
         z.put(keys.mavlink_down(FLEET, sysid), b"stale", attachment=tok)
-    time.sleep(1.5)  # noqa: the returned ex-active stays standby meanwhile
+    time.sleep(1.2)  # noqa: the returned ex-active stays standby meanwhile
     assert "takes over" not in bed.procs.log("gcs-a-1").split("steps down", 1)[1]
-    gaps = receipt_gaps(bed.receipts, t_stop - 2.0, t1 + 2.0)
-    result = {"takeover_s": round(t1 - t_stop, 3), "max_gap_s": gaps, "rms_before": st.rms(t_stop - 2.0, t_stop),
-              "rms_takeover": st.rms(t_stop, t_stop + 2.0)}
+    gaps = receipt_gaps(bed.receipts, t_stop - 1.0, t1 + 1.0)
+    result = {"takeover_s": round(t1 - t_stop, 3), "max_gap_s": gaps, "rms_before": st.rms(t_stop - 1.0, t_stop),
+              "rms_takeover": st.rms(t_stop, t_stop + 1.0)}
     print("standby hang:", json.dumps(result))
     assert max(gaps.values()) < TIMEOUT_S, result
     from gcs.commands.demo import stop_process

@@ -20,6 +20,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from fleetbase.fence import Fence
 from fleetbase.links import open_link
 from fleetbase.urls import Endpoint
 from fleetbase.zenoh_security import ZenohSecurity
@@ -68,7 +69,7 @@ def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
     import zenoh
 
     counts = {"up_frames": 0, "down_samples": 0, "down_frames": 0, "other_source": 0, "other_target": 0,
-              "skipped_bytes": 0}
+              "skipped_bytes": 0, "fenced": 0}
     session = link = token = sub = None
     try:
         session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop,
@@ -86,8 +87,14 @@ def run_bridge(cfg: BridgeConfig, stop: threading.Event) -> dict:
                 counts["up_frames"] += len(mine)
                 pub.put(b"".join(mine))
 
+        fence = Fence()  # a hot-standby GCS pair: only the newest epoch reaches the vehicle (fleetbase.fence)
+
         def down(sample) -> None:  # Zenoh thread; socket sends are thread-safe
             counts["down_samples"] += 1
+            att = sample.attachment
+            if not fence.accept(cfg.sysid, None if att is None else att.to_bytes()):
+                counts["fenced"] += 1
+                return
             frames, other = for_vehicle(sample.payload.to_bytes(), cfg.sysid)
             counts["other_target"] += other
             if frames:
