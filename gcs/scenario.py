@@ -6,6 +6,12 @@ the CLI turns that into a one-line message and exit code 2.
     [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units)
     [path]      kind = "line": start = [x, y], heading_deg
                 kind = "arc":  center = [x, y], radius, start_angle_deg, direction = "ccw"|"cw"
+                kind = "segments": start = [x, y], heading_deg, [[path.segments]] kind = "line", length
+                                   | kind = "arc", radius, turn_deg (> 0 left, < 0 right), joined end to end
+                kind = "waypoints": points = [[x, y], ...] (world units) or latlon = [[lat, lon], ...] with
+                                   home = [lat, lon] (world (0, 0)) and metres_per_unit; the corners are
+                                   filleted with arcs of fillet_radius (default: the smallest radius on which
+                                   every slot stays within the vehicle limits at v_d)
                 ref_lead: initial distance of the reference point ahead of the
                 leader's projection on the path (units)
     [vehicle]   wheelbase, max_steer_deg, min_speed, max_speed, max_turn_rate, max_accel
@@ -14,10 +20,15 @@ the CLI turns that into a one-line message and exit code 2.
     [world]     optional, free-form: read by the mapping/exploration code
 
 The tables are the dataclasses below (defaults there only); fleetbase.config checks them.
+Absurd values are refused with the key and the file: more than MAX_STEPS steps, coordinates and lengths
+beyond MAX_COORD, speeds beyond MAX_SPEED, v_d above max_speed; a path on which some slot cannot be held
+at any speed is refused naming the segment and the slot (gcs.control.speed_plan), and where a slot needs
+a slower formation the scenario carries the speed plan (``Scenario.speed_plan``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +39,12 @@ import numpy as np
 from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from gcs.control.actuator import ActuatorModel
 from gcs.control.formation import Formation
-from gcs.control.path import ArcPath, LinePath
+from gcs.control.path import ArcPath, LinePath, PathGeometryError, SegmentPath, waypoint_path
+from gcs.control.speed_plan import InfeasiblePath, SpeedPlan, VehicleBounds, min_feasible_radius, plan_speed
+
+MAX_STEPS = 2_000_000        #: duration_s / dt_s above this is refused (the recorded trajectory would not fit)
+MAX_COORD = 1e7              #: |coordinates|, lengths and radii (units) above this are refused
+MAX_SPEED = 1e4              #: speeds (units/s) above this are refused
 
 
 class ScenarioError(InvalidConfigError):
@@ -56,6 +72,7 @@ class Scenario:
     actuator: ActuatorModel
     robots: tuple[Robot, ...]  # robots[0] is the leader
     world: dict = field(default_factory=dict, compare=False)
+    speed_plan: SpeedPlan | None = field(default=None, compare=False)  # None: v_d all along
 
     @property
     def names(self) -> list[str]:
@@ -90,19 +107,22 @@ class ScenarioSection:
 
     name: str
     duration_s: float = setting(gt=0)
-    dt_s: float = setting(gt=0)
-    v_d: float = setting(gt=0)
-    seed: int = 0
-    start_jitter: float = 0.0            # units: start positions drawn +- this around the given ones
+    dt_s: float = setting(ge=1e-4)
+    v_d: float = setting(gt=0, le=MAX_SPEED)
+    seed: int = setting(0, ge=0, lt=2**63)
+    start_jitter: float = setting(0.0, ge=0, le=MAX_COORD)  # units: start positions drawn +- this around the given ones
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
             raise ValueError(f"duration_s must be > dt_s, got {self.duration_s:g} <= {self.dt_s:g}")
+        if self.duration_s / self.dt_s > MAX_STEPS:
+            raise ValueError(f"duration_s / dt_s = {self.duration_s / self.dt_s:.3g} steps, above the limit of "
+                             f"{MAX_STEPS:,} (shorten duration_s or lengthen dt_s)")
 
 
 @dataclass(frozen=True, kw_only=True)
 class _PathSection:
-    ref_lead: float = 150.0              # units ahead of the leader's projection on the path, at the start
+    ref_lead: float = setting(150.0, gt=0, le=MAX_COORD)  # units ahead of the leader's projection, at the start
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,10 +130,10 @@ class LinePathSection(_PathSection):
     """[path] kind = "line"."""
 
     kind: Literal["line"]
-    start: tuple[float, float] = (0.0, 0.0)
+    start: tuple[float, float] = setting((0.0, 0.0), ge=-MAX_COORD, le=MAX_COORD)
     heading_deg: float = 0.0
 
-    def path(self) -> LinePath:
+    def path(self, auto_radius=None) -> LinePath:
         return LinePath(self.start[0], self.start[1], math.radians(self.heading_deg))
 
 
@@ -122,26 +142,105 @@ class ArcPathSection(_PathSection):
     """[path] kind = "arc"."""
 
     kind: Literal["arc"]
-    radius: float = setting(gt=0)
-    center: tuple[float, float] = (0.0, 0.0)
+    radius: float = setting(gt=0, le=MAX_COORD)
+    center: tuple[float, float] = setting((0.0, 0.0), ge=-MAX_COORD, le=MAX_COORD)
     start_angle_deg: float = 0.0
     direction: Literal["ccw", "cw"] = "ccw"
 
-    def path(self) -> ArcPath:
+    def path(self, auto_radius=None) -> ArcPath:
         return ArcPath(self.center[0], self.center[1], self.radius, math.radians(self.start_angle_deg),
                        self.direction == "ccw")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LineSegmentSection:
+    """[[path.segments]] kind = "line"."""
+
+    kind: Literal["line"]
+    length: float = setting(gt=0, le=MAX_COORD)
+
+    def piece(self) -> tuple[float, float]:
+        return self.length, 0.0
+
+
+def _nonzero(v: float) -> None:
+    if v == 0 or abs(v) > 36000:
+        raise ValueError(f"must be non-zero and within +-36000 deg, got {v:g}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArcSegmentSection:
+    """[[path.segments]] kind = "arc": turn_deg > 0 turns left (ccw), < 0 right."""
+
+    kind: Literal["arc"]
+    radius: float = setting(gt=0, le=MAX_COORD)
+    turn_deg: float = setting(check=_nonzero)
+
+    def piece(self) -> tuple[float, float]:
+        return self.radius * math.radians(abs(self.turn_deg)), math.copysign(1.0 / self.radius, self.turn_deg)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SegmentsPathSection(_PathSection):
+    """[path] kind = "segments": line and arc segments joined end to end from a start pose."""
+
+    kind: Literal["segments"]
+    start: tuple[float, float] = setting((0.0, 0.0), ge=-MAX_COORD, le=MAX_COORD)
+    heading_deg: float = 0.0
+    segments: tuple[LineSegmentSection | ArcSegmentSection, ...]
+
+    def __post_init__(self) -> None:
+        if not self.segments:
+            raise ValueError("segments must hold at least one [[path.segments]] table")
+
+    def path(self, auto_radius=None) -> SegmentPath:
+        return SegmentPath.build(self.start, math.radians(self.heading_deg), [g.piece() for g in self.segments])
+
+
+@dataclass(frozen=True, kw_only=True)
+class WaypointsPathSection(_PathSection):
+    """[path] kind = "waypoints": a polyline with filleted corners, in world units or lat/lon."""
+
+    kind: Literal["waypoints"]
+    points: tuple[tuple[float, float], ...] = setting((), ge=-MAX_COORD, le=MAX_COORD)   # world units
+    latlon: tuple[tuple[float, float], ...] = setting((), ge=-180.0, le=180.0)          # degrees
+    home: tuple[float, float] | None = setting(None, ge=-180.0, le=180.0)  # lat, lon of world (0, 0)
+    metres_per_unit: float = setting(1.0, gt=0, le=1e6)
+    fillet_radius: float | None = setting(None, gt=0, le=MAX_COORD)  # None: from the limits (module doc)
+
+    def __post_init__(self) -> None:
+        if bool(self.points) == bool(self.latlon):
+            raise ValueError("give the waypoints as exactly one of points (world units) or latlon (degrees)")
+        if self.latlon and self.home is None:
+            raise ValueError("latlon waypoints need home = [lat, lon] (the world origin)")
+        if len(self.points or self.latlon) < 2:
+            raise ValueError("a waypoint path needs at least 2 waypoints")
+
+    def world_points(self):
+        if self.points:
+            return np.array(self.points, dtype=float)
+        from protocols.frames import WorldFrame
+
+        wf = WorldFrame(self.home[0], self.home[1], 0.0, self.metres_per_unit)
+        north, east = wf.latlon_to_ned(*np.array(self.latlon, dtype=float).T)
+        x, y, _ = wf.ned_to_world(north, east, 0.0)
+        return np.column_stack([x, y])
+
+    def path(self, auto_radius=None) -> SegmentPath:
+        r = self.fillet_radius if self.fillet_radius is not None else auto_radius()
+        return waypoint_path(self.world_points(), r)
 
 
 @dataclass(frozen=True, kw_only=True)
 class VehicleSection:
     """[vehicle] (units, units/s, rad/s, units/s^2)"""
 
-    wheelbase: float = 2.0
-    max_steer_deg: float = 35.0
-    min_speed: float = 0.0
-    max_speed: float = 10.0
-    max_turn_rate: float = 0.5
-    max_accel: float = 2.0
+    wheelbase: float = setting(2.0, le=MAX_COORD)
+    max_steer_deg: float = setting(35.0, lt=90)
+    min_speed: float = setting(0.0, ge=0, le=MAX_SPEED)
+    max_speed: float = setting(10.0, le=MAX_SPEED)
+    max_turn_rate: float = setting(0.5, le=1e3)
+    max_accel: float = setting(2.0, le=1e6)
 
     def __post_init__(self) -> None:
         self.actuator()                  # ActuatorModel's checks, named [vehicle]
@@ -157,7 +256,7 @@ class LeaderSection:
     """[leader]"""
 
     name: str = "leader"
-    start: tuple[float, float, float]    # x, y, heading_deg
+    start: tuple[float, float, float] = setting(ge=-MAX_COORD, le=MAX_COORD)   # x, y, heading_deg
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -165,8 +264,8 @@ class FollowerSection:
     """[[followers]]"""
 
     name: str | None = None              # None: follower<k>, k = 1, 2, ... in file order
-    offset: tuple[float, float]          # Dx, Dy in the leader's body frame
-    start: tuple[float, float, float]    # x, y, heading_deg
+    offset: tuple[float, float] = setting(ge=-MAX_COORD, le=MAX_COORD)         # Dx, Dy in the leader's body frame
+    start: tuple[float, float, float] = setting(ge=-MAX_COORD, le=MAX_COORD)   # x, y, heading_deg
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -174,7 +273,7 @@ class ScenarioFile:
     """A whole scenario file; [world] is free-form (read by the mapping / exploration code)."""
 
     scenario: ScenarioSection
-    path: LinePathSection | ArcPathSection
+    path: LinePathSection | ArcPathSection | SegmentsPathSection | WaypointsPathSection
     vehicle: VehicleSection = field(default_factory=VehicleSection)
     leader: LeaderSection
     followers: tuple[FollowerSection, ...] = ()
@@ -200,8 +299,32 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     if len(set(names)) != len(names):
         raise ScenarioError(f"{source}: robot names must be unique, got {names}")
     sc = f.scenario
-    return Scenario(
+    if sc.v_d > f.vehicle.max_speed:
+        raise ScenarioError(f"{source}: key 'scenario.v_d' = {sc.v_d:g} is above the vehicle's max_speed "
+                            f"{f.vehicle.max_speed:g} (key 'vehicle.max_speed')")
+    act = f.vehicle.actuator()
+    ox, oy = [r.offset[0] for r in robots], [r.offset[1] for r in robots]
+    try:
+        path = f.path.path(lambda: min_feasible_radius(ox, oy, sc.v_d, VehicleBounds.of(act)))
+    except PathGeometryError as exc:
+        raise ScenarioError(f"{source}: [path]: {exc}") from None
+    scn = Scenario(
         name=sc.name, source=source, duration_s=sc.duration_s, dt_s=sc.dt_s, v_d=sc.v_d, seed=sc.seed,
-        start_jitter=sc.start_jitter, path=f.path.path(), ref_lead=f.path.ref_lead, actuator=f.vehicle.actuator(),
+        start_jitter=sc.start_jitter, path=path, ref_lead=f.path.ref_lead, actuator=act,
         robots=tuple(robots), world=f.world,
     )
+    plan = mission_speed_plan(scn)
+    return scn if plan.constant else dataclasses.replace(scn, speed_plan=plan)
+
+
+def mission_speed_plan(sc: Scenario, duration_s: float | None = None) -> SpeedPlan:
+    """The speed plan over the stretch the leader covers in ``duration_s`` (default the scenario's) from
+    its start; ScenarioError naming the segment and the slot where no speed can hold a slot."""
+    x, y, _ = sc.robots[0].start
+    s0 = float(sc.path.project(x, y))
+    span = sc.v_d * (duration_s or sc.duration_s) + sc.ref_lead
+    try:
+        return plan_speed(sc.path, [r.offset[0] for r in sc.robots], [r.offset[1] for r in sc.robots], sc.names,
+                          sc.v_d, VehicleBounds.of(sc.actuator), s0 - sc.ref_lead, s0 + span)
+    except InfeasiblePath as exc:
+        raise ScenarioError(f"{sc.source}: [path] infeasible: {exc}") from None

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gcs.control.path import reference_curvature
 from gcs.scenario import Scenario
 from gcs.trajectory import Trajectory
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
@@ -23,12 +24,20 @@ def vehicle_limits(sc: Scenario) -> VehicleLimits:
 
 def references(sc: Scenario, s0: np.ndarray, n_steps: int):
     """Reference points of every step, computed before the loop (they do not depend on the state):
-    rx, ry (n_steps + 1, B) and the path curvature there, None on a straight path."""
+    rx, ry (n_steps + 1, B), the feed-forward curvature there (None on a straight path) and the leader's
+    planned speed (n_steps + 1, B) (None: v_d all along; with a speed plan the reference moves at the
+    planned speed of the point ref_lead behind it, gcs.control.speed_plan)."""
     t = np.arange(n_steps + 1)[:, None] * sc.dt_s
-    s_ref = s0[None, :] + sc.v_d * t
+    v_lead = None
+    if sc.speed_plan is None:
+        s_ref = s0[None, :] + sc.v_d * t
+    else:
+        s_lead = np.column_stack([sc.speed_plan.advance(b - sc.ref_lead, t[:, 0]) for b in s0])
+        s_ref = s_lead + sc.ref_lead
+        v_lead = sc.speed_plan.speed(s_lead)
     rx, ry = sc.path.point(s_ref)
-    kappa = sc.path.curvature(s_ref)
-    return rx, ry, (kappa if np.any(kappa) else None)
+    kappa = reference_curvature(sc.path, s_ref, sc.ref_lead)
+    return rx, ry, (kappa if np.any(kappa) else None), v_lead
 
 
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
@@ -54,13 +63,14 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     state = controller.initial_state(batch)
     v_prev = np.zeros((batch, r))
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
-    rx, ry, kappa = references(sc, s0, n)
+    rx, ry, kappa, v_lead = references(sc, s0, n)
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
     ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))
     for k in range(n + 1):
+        planned = () if v_lead is None else (v_lead[k],)  # the speed plan's leader speed, when there is one
         v, w, state = controller.step(k * dt, x, y, th, rx[k], ry[k], v_prev, state, dt,
-                                      None if kappa is None else kappa[k])
+                                      None if kappa is None else kappa[k], *planned)
         v, w = limit_command(v, w, v_prev, lim, dt)
         i = k if record else 0
         ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
