@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import math
+
 import numpy as np
 
 from gcs.control.angles import from_body
@@ -76,3 +79,23 @@ def summarize(traj, scenario, b: int = 0) -> dict:
         "followers": followers,
         "duration_s": float(traj.t[-1]),
     }
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float (NaN, +-inf) as None, numpy scalars as Python numbers."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def dumps(metrics: dict) -> str:
+    """metrics.json text: standard JSON only (no ``NaN`` / ``Infinity``: those become null)."""
+    return json.dumps(json_safe(metrics), indent=2, allow_nan=False) + "\n"

@@ -216,10 +216,10 @@ def reference(sc, duration: float, out: Path) -> dict:
     from gcs.lab.closedloop import run
     from gcs.control.formation import FuzzyFormationController
     from gcs.control.gains import load_gains
-    from gcs.metrics import summarize
+    from gcs.metrics import dumps, summarize
 
     m = summarize(run(sc, FuzzyFormationController(sc.formation(), load_gains(GAINS), surface=True),
                       duration_s=duration), sc)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    (out / "metrics.json").write_text(dumps(m))
     return m

@@ -11,7 +11,6 @@ With an output directory it writes metrics.json and the figures of
 from __future__ import annotations
 
 import faulthandler
-import json
 import logging
 import signal
 import sys
@@ -138,7 +137,7 @@ def trajectory(fleet):
 
 def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
     """metrics.json (+ figures) from the telemetry the GCS received."""
-    from gcs.metrics import summarize
+    from gcs.metrics import dumps, summarize
 
     fleet, sc = result.fleet, result.scenario
     out.mkdir(parents=True, exist_ok=True)
@@ -161,7 +160,7 @@ def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
         # a bounded ring ([limits] recording_mib): with dropped > 0 the metrics cover its last `ticks` only
         "recording": fleet.recording.status(),
     }
-    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    (out / "metrics.json").write_text(dumps(m))
     if figures:
         from gcs.lab import figures as fig
         from gcs.control.formation import RULES_DIR

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -32,7 +31,7 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
     from gcs.lab.closedloop import run
     from gcs.control.formation import BaselineFormationController, FuzzyFormationController
     from gcs.control.gains import DEFAULT_GAINS, load_gains
-    from gcs.metrics import summarize
+    from gcs.metrics import dumps, summarize
     from gcs.scenario import load_scenario
 
     sc = load_scenario(scenario_path)
@@ -51,9 +50,11 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
     metrics = dict(results[main])
     metrics["controller"] = main
     metrics["scenario"] = str(scenario_path)
+    if sc.speed_plan is not None:
+        metrics["speed_plan"] = sc.speed_plan.summary()
     if main == "fuzzy" and "baseline" in results:
         metrics["baseline"] = results["baseline"]
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "metrics.json").write_text(dumps(metrics))
     if figures:
         from gcs.lab import figures as fig
         from gcs.control.fuzzy import load_rulebase
@@ -66,9 +67,16 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
             extra = {"baseline leader": (bt.x[:, 0, 0], bt.y[:, 0, 0], "k:")}
         fig.trajectories(tr, sc, out / "trajectories.png", f"Tracking paths, {main} controller ({sc.name})",
                          extra=extra)
-        fig.velocities(tr, out / "velocities.png", f"Forward velocities, {main} controller ({sc.name})", v_d=sc.v_d)
+        fig.velocities(tr, out / "velocities.png", f"Forward velocities, {main} controller ({sc.name})", v_d=sc.v_d,
+                       planned=None if sc.speed_plan is None else _planned_leader_speed(sc, tr))
         fig.control_surfaces(load_rulebase(RULES_DIR / "leader.toml"), load_rulebase(RULES_DIR / "follower.toml"), out)
     return metrics
+
+
+def _planned_leader_speed(sc, tr):
+    """The speed plan's leader speed at each recorded step (the reference moves at it, ref_lead ahead)."""
+    s_lead = sc.speed_plan.advance(sc.ref_s0() - sc.ref_lead, tr.t)
+    return sc.speed_plan.speed(s_lead)
 
 
 def run_command(args) -> int:
@@ -86,6 +94,9 @@ def _print_summary(m: dict, out: Path):
               f"IAE {r['leader']['cross_track_iae']:.0f}; {fol}")
 
     print(f"scenario {m['scenario']}")
+    for st in (m.get("speed_plan") or {}).get("stretches", ()):
+        print(f"  speed plan: {st['segment']}, s {st['s_from']:.0f}..{st['s_to']:.0f}: slot {st['slot']} would need "
+              f"{st['slot_speed_at_v_d']:.3g} units/s at v_d; formation slowed to {st['v_min']:.3g}")
     line(m["controller"], m)
     if "baseline" in m:
         line("baseline", m["baseline"])

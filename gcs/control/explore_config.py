@@ -120,6 +120,14 @@ def explore_settings(world: dict, *, source: str,
     cfg = load_table(ExploreConfig, world.get("explore", {}), where=source, section="world.explore", error=error,
                      given={"sensors": sens})
     size = world.get("size")
+    if isinstance(size, (int, float)) and not isinstance(size, bool) and size > 0:
+        from gcs.mapping.grid import MAX_CELLS
+
+        n = math.ceil(size / cfg.cell_size_m - 1e-9)
+        if n * n > MAX_CELLS:
+            raise error(f"{source}: key 'world.explore.cell_size_m' = {cfg.cell_size_m:g} on the {size:g} m world "
+                        f"(key 'world.size') gives {n} x {n} cells, more than {MAX_CELLS:,}: the map could not be "
+                        "allocated")
     if cfg.area is not None and isinstance(size, (int, float)):
         x0, y0, x1, y1 = cfg.area
         if x0 < 0 or y0 < 0 or x1 > size or y1 > size:

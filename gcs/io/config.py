@@ -310,7 +310,15 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     values |= dict(source=src, rovers=rovers, zenoh=f.zenoh, map=f.map, mission=f.mission, security=f.security,
                    telemetry=f.telemetry, signing=_signing(f, src), limits=f.limits)
     values |= {k: v for k, v in overrides.items() if v is not None}
+    wall_hz = values["tick_rate_hz"] * values["time_factor"]
+    if wall_hz > MAX_WALL_TICK_HZ:
+        raise ConfigError(f"{src}: key 'fleet.tick_rate_hz' = {values['tick_rate_hz']:g} at 'fleet.time_factor' = "
+                          f"{values['time_factor']:g} asks for {wall_hz:g} ticks per wall second, more than the loop "
+                          f"can meet ({MAX_WALL_TICK_HZ:g})")
     return RunConfig(**values)
+
+
+MAX_WALL_TICK_HZ = 1000.0  #: ticks per wall second (tick_rate_hz x time_factor) above this are refused
 
 
 def _signing(f: RunFile, src: str) -> SigningSettings | None:

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 def trajectories(traj, scenario, path: Path, title: str = "", b: int = 0, extra=None):
     fig, ax = plt.subplots(figsize=(9, 6))
     s = np.linspace(scenario.path.project(traj.x[0, b, 0], traj.y[0, b, 0]) - 200,
-                    scenario.ref_s0() + scenario.v_d * traj.t[-1], 400)
+                    scenario.ref_s0() + scenario.v_d * traj.t[-1], 2000)
     px, py = scenario.path.point(s)
     ax.plot(px, py, "k--", lw=1, label="desired path")
     for i, name in enumerate(traj.names):
@@ -37,12 +37,15 @@ def trajectories(traj, scenario, path: Path, title: str = "", b: int = 0, extra=
     plt.close(fig)
 
 
-def velocities(traj, path: Path, title: str = "", b: int = 0, v_d: float | None = None):
+def velocities(traj, path: Path, title: str = "", b: int = 0, v_d: float | None = None, planned=None):
+    """``planned``: the speed plan's leader speed per step (T,), drawn dashed when given."""
     fig, ax = plt.subplots(figsize=(9, 4))
     for i, name in enumerate(traj.names):
         ax.plot(traj.t, traj.v[:, b, i], lw=1.2, label=name)
     if v_d is not None:
         ax.axhline(v_d, color="k", ls="--", lw=0.8, label="v_d")
+    if planned is not None:
+        ax.plot(traj.t, planned, color="k", ls="-.", lw=1.0, label="planned leader speed")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("forward speed [units/s]")
     ax.set_title(title or "Forward velocities")

@@ -19,6 +19,9 @@ import numpy as np
 __all__ = ["GridSpec"]
 
 
+MAX_CELLS = 1 << 26    #: 8192 x 8192 cells; a bigger grid is refused (its layers would not fit in memory)
+
+
 @dataclass(frozen=True)
 class GridSpec:
     area_size_m: float
@@ -35,6 +38,10 @@ class GridSpec:
             raise ValueError("GridSpec origin must be finite")
         if self.n > 65536:
             raise ValueError(f"GridSpec: {self.n} cells per side is more than 65536")
+        if self.n * self.n > MAX_CELLS:
+            raise ValueError(f"GridSpec: {self.n} x {self.n} cells (area_size / cell_size = "
+                             f"{self.area_size_m:g} / {self.cell_size_m:g}) is more than {MAX_CELLS:,} cells: the map "
+                             "layers could not be allocated")
 
     @property
     def n(self) -> int:
