@@ -155,6 +155,10 @@ class SegmentPath:
         h = self.heading(s)
         return -(np.asarray(x) - px) * np.sin(h) + (np.asarray(y) - py) * np.cos(h)
 
+    def distance_to(self, x, y):
+        """Distance from points to the closest path point (vectorised)."""
+        return self._nearest(x, y)[1]
+
     def _nearest(self, x, y):
         """(s, distance) of the closest point, over every segment (clamped to it; the first and last
         segments extend beyond the ends)."""

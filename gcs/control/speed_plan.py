@@ -9,7 +9,8 @@ on a path of curvature k / hypot(1 - k Dy, k Dx). Along the path (sampled every 
 leader's arc length) each slot is checked against the vehicle limits:
 
 * speed: v_slot <= max_speed and v_slot >= min_speed, turn rate: v * |k| <= max_turn_rate -- these give
-  a band [v_lo(s), v_hi(s)] for the formation speed v;
+  a band [v_lo(s), v_hi(s)] for the formation speed v (v_hi keeps HEADROOM = 80 % of max_speed and
+  max_turn_rate, so that a follower has speed left to correct its slot error);
 * steering: the slot's path curvature needs atan(wheelbase * k_slot) <= max_steer -- no speed helps.
 
 The planned speed is min(v_d, v_hi) lowered further so that it changes by at most the acceleration limit
@@ -29,6 +30,8 @@ import numpy as np
 __all__ = ["InfeasiblePath", "SpeedPlan", "VehicleBounds", "plan_speed", "segment_name", "slot_factors"]
 
 MAX_SAMPLES = 200_000   #: the path is sampled at most this often (the step grows on very long missions)
+HEADROOM = 0.8          #: the plan keeps every slot within this share of max_speed and max_turn_rate: the
+                        #: rest is the followers' authority to correct their slot error
 
 
 class InfeasiblePath(ValueError):
@@ -127,14 +130,15 @@ def segment_name(path, s: float) -> str:
     return f"the arc (r={r:g})" if r is not None else "the line"
 
 
-def _bands(kappa, offsets_x, offsets_y, v_d: float, lim: VehicleBounds):
-    """(f (M, R), v_lo (M,), v_hi (M,), steering-infeasible (M, R))."""
+def _bands(kappa, offsets_x, offsets_y, v_d: float, lim: VehicleBounds, headroom: float = 1.0):
+    """(f (M, R), v_lo (M,), v_hi (M,), steering-infeasible (M, R)); v_hi keeps ``headroom`` of the limits."""
     f = slot_factors(kappa, offsets_x, offsets_y)
     k = np.abs(np.asarray(kappa, dtype=float))
     with np.errstate(divide="ignore", invalid="ignore"):
         k_slot = np.where(f > 0, k[:, None] / f, np.inf)
-        hi = np.minimum(v_d, np.min(np.where(f > 0, lim.max_speed / f, np.inf), axis=1))
+        hi = np.min(np.where(f > 0, lim.max_speed / f, np.inf), axis=1)
         hi = np.minimum(hi, np.where(k > 0, lim.max_turn_rate / k, np.inf))
+        hi = np.minimum(v_d, headroom * hi)
         lo = np.max(np.where(f > 0, lim.min_speed / f, np.where(lim.min_speed > 0, np.inf, 0.0)), axis=1)
     steer_bad = np.arctan(lim.wheelbase * k_slot) > lim.max_steer_rad + 1e-12
     return f, lo, hi, steer_bad
@@ -161,7 +165,7 @@ def plan_speed(path, offsets_x, offsets_y, slot_names, v_d: float, lim: VehicleB
     n = int(min(MAX_SAMPLES, math.ceil(span / step_m))) + 1
     s = np.linspace(float(s_from), float(s_from) + span, n)
     kappa = np.broadcast_to(np.asarray(path.curvature(s), dtype=float), s.shape)
-    f, lo, hi, steer_bad = _bands(kappa, offsets_x, offsets_y, v_d, lim)
+    f, lo, hi, steer_bad = _bands(kappa, offsets_x, offsets_y, v_d, lim, HEADROOM)
     names = list(slot_names)
     if steer_bad.any():
         i, j = np.argwhere(steer_bad)[0]
@@ -174,7 +178,7 @@ def plan_speed(path, offsets_x, offsets_y, slot_names, v_d: float, lim: VehicleB
     if np.any(hi < v_d):
         v = _accel_limit(hi, float(s[1] - s[0]), lim.max_accel / max(float(f.max()), 1.0))
         _check_band(path, s, lo, v, f, names, offsets_x, offsets_y, kappa, lim, " once slowed within max_accel")
-    return SpeedPlan(s, v, float(v_d), _stretches(path, s, v, v_d, f, names))
+    return SpeedPlan(s, v, float(v_d), _stretches(path, s, v, v_d, f, names, hi < v_d - 1e-9))
 
 
 def _check_band(path, s, lo, hi, f, names, dx, dy, kappa, lim, why: str) -> None:
@@ -190,7 +194,9 @@ def _check_band(path, s, lo, hi, f, names, dx, dy, kappa, lim, why: str) -> None
         f"<= {hi[i]:.3g} (max_speed {lim.max_speed:g}, turn rate {turn:.3g} vs max_turn_rate {lim.max_turn_rate:g})")
 
 
-def _stretches(path, s, v, v_d: float, f, names) -> tuple[Stretch, ...]:
+def _stretches(path, s, v, v_d: float, f, names, limited) -> tuple[Stretch, ...]:
+    """The slow stretches (ramps included), each named by the segments that limit it (``limited``: where
+    v_d itself does not fit) and the slot that needs the most speed there."""
     slow = v < v_d - 1e-9
     if not slow.any():
         return ()
@@ -199,17 +205,22 @@ def _stretches(path, s, v, v_d: float, f, names) -> tuple[Stretch, ...]:
     for a, b in zip(edges[::2], edges[1::2]):
         i = a + int(np.argmin(v[a:b]))
         j = int(np.argmax(f[i]))
-        out.append(Stretch(float(s[a]), float(s[b - 1]), segment_name(path, s[i]), names[j],
-                           float(v_d * f[i, j]), float(v[i])))
+        idx = a + np.flatnonzero(limited[a:b])
+        segs = list(dict.fromkeys(segment_name(path, s[k]) for k in (idx[::max(1, len(idx) // 50)] if len(idx) else [i])))
+        if len(idx):
+            last = segment_name(path, s[idx[-1]])
+            segs += [] if last in segs else [last]
+        seg = segs[0] if len(segs) == 1 else f"{segs[0]} to {segs[-1]}"
+        out.append(Stretch(float(s[a]), float(s[b - 1]), seg, names[j], float(v_d * f[i, j]), float(v[i])))
     return tuple(out)
 
 
 def min_feasible_radius(offsets_x, offsets_y, v_d: float, lim: VehicleBounds) -> float:
-    """The smallest radius of an arc, turning either way, on which every slot holds at v_d (no slow-down):
-    the fillet radius a waypoint route gets by default. Bisection on a log scale."""
+    """The smallest radius of an arc, turning either way, on which the plan keeps v_d (every slot within
+    HEADROOM of the limits): the fillet radius a waypoint route gets by default. Bisection on a log scale."""
     def ok(r: float) -> bool:
         k = np.array([1.0 / r, -1.0 / r])
-        f, lo, hi, steer_bad = _bands(k, offsets_x, offsets_y, v_d, lim)
+        f, lo, hi, steer_bad = _bands(k, offsets_x, offsets_y, v_d, lim, HEADROOM)
         return bool(not steer_bad.any() and np.all(hi >= v_d - 1e-12) and np.all(lo <= hi))
 
     lo_r, hi_r = 1e-3, 1e8

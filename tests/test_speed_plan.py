@@ -1,0 +1,125 @@
+"""Feasibility and speed planning (gcs.control.speed_plan): the issue's arc of radius 300, whose outer
+slot needs 13 units/s against max_speed 10 at v_d = 5, is flagged and the planned profile keeps every
+slot within the limits; where no speed helps the scenario is refused naming the segment and the slot."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from gcs.control.path import SegmentPath
+from gcs.control.speed_plan import (HEADROOM, InfeasiblePath, VehicleBounds, min_feasible_radius, plan_speed,
+                                    slot_factors)
+from gcs.data import data_dir
+from gcs.scenario import ScenarioError, scenario_from_dict
+
+ARC = (data_dir() / "scenarios" / "arc.toml").read_text()
+
+
+def arc300(**vehicle) -> dict:
+    d = tomllib.loads(ARC)
+    d["path"].update(center=[0.0, 300.0], radius=300.0)
+    d["vehicle"].update(vehicle)
+    return d
+
+
+def _slot_speeds(sc, s, v):
+    f = slot_factors(sc.path.curvature(s), [r.offset[0] for r in sc.robots], [r.offset[1] for r in sc.robots])
+    return v[:, None] * f
+
+
+def test_the_arc_of_radius_300_is_flagged_and_the_plan_keeps_every_slot_within_the_limits():
+    sc = scenario_from_dict(arc300(), "arc300")
+    a = sc.actuator
+    s = np.linspace(0.0, 2000.0, 201)
+    # without a plan (the old behaviour: v_d all along) the outer slot needs 13 units/s > max_speed 10
+    at_v_d = _slot_speeds(sc, s, np.full_like(s, sc.v_d))
+    assert at_v_d[:, 1].max() == pytest.approx(13.017, abs=1e-3) and at_v_d.max() > a.max_speed
+    plan = sc.speed_plan
+    assert plan is not None and len(plan.stretches) == 1
+    st = plan.stretches[0]
+    assert st.slot == "right" and st.segment == "the arc (r=300)"
+    assert st.slot_speed_at_v_d == pytest.approx(13.017, abs=1e-3)
+    planned = _slot_speeds(sc, s, plan.speed(s))
+    assert planned.max() <= HEADROOM * a.max_speed + 1e-9
+    assert np.all(plan.speed(s) * abs(1 / 300) <= HEADROOM * a.max_turn_rate + 1e-12)
+    assert plan.speed(s).min() == pytest.approx(HEADROOM * a.max_speed / (13.017 / 5), rel=1e-3)
+
+
+def test_the_baseline_holds_the_outer_slot_with_the_plan_and_loses_it_without():
+    """Closed loop (the cheap classical baseline, 500 s): with the plan the outer slot is held; at v_d
+    (the plan dropped) the follower saturates at max_speed and falls behind."""
+    from gcs.control.formation import BaselineFormationController
+    from gcs.lab.closedloop import run
+    from gcs.metrics import summarize
+
+    d = arc300()
+    d["scenario"]["duration_s"] = 500.0
+    sc = scenario_from_dict(d, "arc300")
+    rms = {}
+    for name, s in (("planned", sc), ("v_d", dataclasses.replace(sc, speed_plan=None))):
+        m = summarize(run(s, BaselineFormationController(s.formation())), s)
+        rms[name] = m["followers"]["right"]["formation_rms_pct_of_slot"]
+    assert rms["planned"] < 2.0 < 20.0 < rms["v_d"], rms
+
+
+def test_the_plan_ramps_within_the_acceleration_limit_and_advance_integrates_it():
+    path = SegmentPath.build((0.0, 0.0), 0.0, [(1000.0, 0.0), (600.0, 1 / 300), (1000.0, 0.0)])
+    lim = VehicleBounds(0.0, 10.0, 0.5, 0.05, 2.0, math.radians(35))
+    dx, dy = [0.0, -500.0, -500.0], [0.0, -300.0, 300.0]
+    plan = plan_speed(path, dx, dy, ["leader", "right", "left"], 5.0, lim, 0.0, 2600.0)
+    v, s = plan.v, plan.s
+    assert v[0] == 5.0 and v[-1] == 5.0 and v.min() < 4.0
+    fmax = slot_factors(path.curvature(s), dx, dy).max()
+    accel = np.diff(v**2) / (2 * np.diff(s))             # dv/dt = v dv/ds
+    assert np.abs(accel).max() <= lim.max_accel / fmax + 1e-9
+    assert s[np.argmax(v < 5.0 - 1e-9)] < 1000.0          # slows before the arc begins
+    t = np.linspace(0.0, 600.0, 6001)                     # explicit Euler of ds/dt = v(s)
+    se = np.empty_like(t)
+    se[0] = 100.0
+    for k in range(1, len(t)):
+        se[k] = se[k - 1] + plan.speed(se[k - 1]) * (t[k] - t[k - 1])
+    np.testing.assert_allclose(plan.advance(100.0, t), se, atol=0.5)
+
+
+def test_a_turn_no_speed_can_make_is_refused_naming_the_segment_and_the_slot():
+    # min_speed 2 but max_turn_rate 0.005 on radius 300: the formation must go <= 1.5
+    with pytest.raises(ScenarioError, match=r"arc300: \[path\] infeasible: the arc \(r=300\) at s = -?\d+: slot "
+                                            r"\w+ .*min_speed 2.*max_turn_rate 0.005"):
+        scenario_from_dict(arc300(min_speed=2.0, max_turn_rate=0.005), "arc300")
+    d = arc300()
+    d["followers"][1]["offset"] = [0.0, 300.0]             # a slot at the arc's centre would spin in place
+    with pytest.raises(ScenarioError, match=r"the arc \(r=300\) .*slot left \(0, 300\) .*steering"):
+        scenario_from_dict(d, "arc300")
+    with pytest.raises(InfeasiblePath, match="above the vehicle max_speed"):
+        plan_speed(SegmentPath.build((0, 0), 0, [(10.0, 0.0)]), [0.0], [0.0], ["l"], 11.0,
+                   VehicleBounds(0.0, 10.0, 0.5, 2.0, 2.0, 0.6), 0.0, 10.0)
+
+
+def test_gcs_simulate_refuses_an_infeasible_path_in_one_line(tmp_path):
+    text = ARC.replace("radius = 2000.0", "radius = 300.0").replace("center = [0.0, 2000.0]", "center = [0.0, 300.0]")
+    text = text.replace("min_speed = 0.0", "min_speed = 2.0").replace("max_turn_rate = 0.5", "max_turn_rate = 0.005")
+    f = tmp_path / "tight.toml"
+    f.write_text(text)
+    r = subprocess.run([sys.executable, "-c", "import sys; from gcs.cli import main; sys.exit(main())", "simulate",
+                        "--scenario", str(f), "--out", str(tmp_path / "o"), "--no-figures"],
+                       capture_output=True, text=True, timeout=120)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "tight.toml" in lines[0] and "the arc (r=300)" in lines[0] and "slot " in lines[0]
+
+
+def test_the_default_fillet_radius_is_the_smallest_the_plan_keeps_v_d_on():
+    lim = VehicleBounds(0.0, 10.0, 0.5, 2.0, 2.0, math.radians(35))
+    dx, dy = [0.0, -500.0, -500.0], [0.0, -300.0, 300.0]
+    r = min_feasible_radius(dx, dy, 5.0, lim)
+    for radius, slowed in ((r, False), (0.98 * r, True)):
+        path = SegmentPath.build((0.0, 0.0), 0.0, [(500.0, 0.0), (radius * math.pi / 2, -1 / radius)])
+        plan = plan_speed(path, dx, dy, ["leader", "right", "left"], 5.0, lim, 0.0, 500.0 + radius * 1.5)
+        assert (not plan.constant) == slowed, radius
