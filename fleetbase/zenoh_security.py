@@ -162,6 +162,11 @@ def check_rover_host(security: ZenohSecurity, fleet: str, sysids) -> None:
 # matched by BOTH its certificate common name (mTLS) and its usrpwd user name.
 
 _DECLS_EGRESS = ["declare_subscriber", "declare_queryable", "liveliness_token", "declare_liveliness_subscriber"]
+#: what one router of a multi-site mesh exchanges with another (every message type on the fleet's
+#: keys): router peers are trusted as a whole (the router credential: mTLS + usrpwd), each one
+#: applies the role rules to the clients connected to it
+ROUTER_PEER_MESSAGES = ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
+                        "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
 
 
 def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict:
@@ -179,6 +184,9 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
     everything = f"{keys.ROOT}/{fleet}/**"
     reads = [up, status, map_, keys.map_rovers_key(fleet)]
     r = lambda flow, msgs, kes: _rule(f"{role}-{fleet}-{flow}-{msgs[0]}", flow, msgs, kes)  # noqa: E731
+    if role == "router":  # a peer router of the mesh: it enforces this ACL on its own clients
+        return [_rule(f"router-{fleet}-{flow}", flow, ROUTER_PEER_MESSAGES, [everything])
+                for flow in ("ingress", "egress")]
     if role == "gcs":
         return [r("ingress", ["put"], [down, status, map_, keys.map_rovers_key(fleet)]),
                 r("ingress", ["declare_subscriber"], [up]),
@@ -205,19 +213,22 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
 
 def access_control(fleets: str | list[str], rover_hosts: dict) -> dict:
     """The router's ``access_control`` table for ``fleets`` (one name or several): default deny;
-    roles gcs, operator, watcher on every fleet, and every rover host of ``rover_hosts``: name ->
+    roles router (a peer router of a multi-site mesh), gcs, operator, watcher on every fleet, and every rover host of ``rover_hosts``: name ->
     its sysids (of the first fleet) or {fleet: sysids}."""
     fleets = [fleets] if isinstance(fleets, str) else list(fleets)
     for f in fleets:
         keys.validate_fleet(f)
-    roles = {"gcs": {f: () for f in fleets}, "operator": {f: () for f in fleets},
+    roles = {"router": {f: () for f in fleets}, "gcs": {f: () for f in fleets}, "operator": {f: () for f in fleets},
              "watcher": {f: () for f in fleets},
              **{h: (dict(s) if isinstance(s, dict) else {fleets[0]: tuple(s)}) for h, s in rover_hosts.items()}}
     rules, subjects, policies = [], [], []
     for role, per_fleet in roles.items():
         mine = [rule for f, sysids in per_fleet.items() for rule in _role_rules(f, role, tuple(sysids))]
         rules += mine
-        subjects.append({"id": f"subject-{role}", "cert_common_names": [role], "usernames": [role]})
+        subject = {"id": f"subject-{role}", "cert_common_names": [role], "usernames": [role]}
+        if role == "router":  # a router's link to a peer it connected to carries no user name (usrpwd
+            del subject["usernames"]  # authenticates the connecting side only): the CA-signed certificate
+        subjects.append(subject)
         policies.append({"id": f"policy-{role}", "rules": [x["id"] for x in mine], "subjects": [f"subject-{role}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 

@@ -25,6 +25,7 @@ import json
 import logging
 import threading
 import time
+from dataclasses import dataclass
 
 from fleetbase.links import LinkError
 from fleetbase.zenoh_security import ROUTER_CONFIG_FILE, ROUTER_USERS_FILE, SecurityError, ZenohSecurity
@@ -81,10 +82,34 @@ def _apply_security(c, mode: str, security: ZenohSecurity) -> None:
         _insert(c, "transport/auth/usrpwd/dictionary_file", str(security.secrets_dir / ROUTER_USERS_FILE))
 
 
-def zenoh_config(mode: str, connect=(), listen=(), security: ZenohSecurity | None = None):
+@dataclass(frozen=True)
+class LinkTuning:
+    """How fast a session notices a dead link and dials again (zenoh's ``transport/link/tx/lease``,
+    ``keep_alive`` = keep-alives per lease, ``connect/retry``). zenoh's defaults (10 s lease, retry up
+    to 4 s apart) suit one host; a multi-site router mesh uses :data:`MESH_TUNING`."""
+
+    lease_ms: int = 1500
+    keep_alive: int = 6
+    retry_init_ms: int = 250
+    retry_max_ms: int = 1000
+
+    def apply(self, c) -> None:
+        _insert(c, "transport/link/tx/lease", int(self.lease_ms))
+        _insert(c, "transport/link/tx/keep_alive", int(self.keep_alive))
+        _insert(c, "connect/retry", {"period_init_ms": int(self.retry_init_ms), "period_max_ms": int(self.retry_max_ms),
+                                     "period_increase_factor": 2.0})
+
+
+#: a cut router-to-router link noticed within 1.5 s (keep-alive every 250 ms), redialled every <= 1 s
+MESH_TUNING = LinkTuning()
+
+
+def zenoh_config(mode: str, connect=(), listen=(), security: ZenohSecurity | None = None,
+                 tuning: LinkTuning | None = None):
     """zenoh.Config in ``mode`` ("peer", "client", "router") with the project's policy.
     ``security`` None is the plain (insecure) policy: the process entry points decide
-    (``fleetbase.zenoh_security.session_security``), secure by default."""
+    (``fleetbase.zenoh_security.session_security``), secure by default. ``tuning``: lease,
+    keep-alive and redial periods (None: zenoh's defaults)."""
     import zenoh
 
     security = security or ZenohSecurity.plain()
@@ -104,16 +129,18 @@ def zenoh_config(mode: str, connect=(), listen=(), security: ZenohSecurity | Non
     _insert(c, "listen/endpoints", list(listen))  # also when empty: a peer would listen on tcp/[::]:0
     if not security.insecure:
         _apply_security(c, mode, security)
+    if tuning is not None:
+        tuning.apply(c)
     return c
 
 
 def open_zenoh(mode: str, connect=(), listen=(), open_timeout_s: float = 10.0, stop: threading.Event | None = None,
-               security: ZenohSecurity | None = None):
+               security: ZenohSecurity | None = None, tuning: LinkTuning | None = None):
     """Open a session with the project's policy; in client mode keep retrying
     until a router answers, ``open_timeout_s`` passes (LinkError) or ``stop`` is set."""
     import zenoh
 
-    config = zenoh_config(mode, connect, listen, security)
+    config = zenoh_config(mode, connect, listen, security, tuning)
     deadline = time.monotonic() + open_timeout_s
     while True:
         try:
@@ -123,4 +150,4 @@ def open_zenoh(mode: str, connect=(), listen=(), open_timeout_s: float = 10.0, s
                 raise LinkError(f"could not open a Zenoh session (mode {mode}, connect={list(connect)}, "
                                 f"listen={list(listen)}): {exc}") from None
             time.sleep(0.2)
-            config = zenoh_config(mode, connect, listen, security)  # zenoh.open consumes its config
+            config = zenoh_config(mode, connect, listen, security, tuning)  # zenoh.open consumes its config

@@ -32,6 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"e.g. {DEFAULT_LISTEN} (repeat); default {DEFAULT_LISTEN}. To reach other machines, "
                         "name one interface address (tls/192.168.1.10:7447), never 0.0.0.0")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to mesh with")
+    p.add_argument("--lease-ms", type=int, default=None, metavar="MS",
+                   help="transport lease: a silent (cut) link is closed after MS without traffic, keep-alives "
+                        "every MS/6, peers redialled every <= 1 s (zenoh default: 10000 ms, redial <= 4 s); "
+                        "a router mesh across sites uses 1500 (docs/multihost.md)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     zenoh_security.add_arguments(p, default_role="router")
 
@@ -44,6 +48,8 @@ def check_endpoints(a) -> None:
         proto, sep, addr = ep.partition("/")
         if not sep or not proto or not addr:
             raise UsageError(f"Zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+    if getattr(a, "lease_ms", None) is not None and not 200 <= a.lease_ms <= 600_000:
+        raise UsageError(f"--lease-ms {a.lease_ms}: expected 200..600000 ms")
 
 
 def main(argv=None) -> int:
@@ -79,7 +85,7 @@ def serve(a) -> int:
         signal.signal(s, lambda *_: stop.set())
     listen = a.listen or [DEFAULT_LISTEN.replace("tls/", f"{security.scheme}/")]
     try:
-        session = open_zenoh("router", a.connect, listen, open_timeout_s=1.0, security=security)
+        session = open_zenoh("router", a.connect, listen, open_timeout_s=1.0, security=security, tuning=_tuning(a))
     except LinkError as exc:
         log.error("%s", exc)
         return 1
@@ -93,6 +99,15 @@ def serve(a) -> int:
         return 0
     finally:
         session.close()
+
+
+def _tuning(a):
+    """The lease / keep-alive / redial tuning of ``--lease-ms`` (None: zenoh's defaults)."""
+    from fleetbase.zenoh_session import MESH_TUNING, LinkTuning
+
+    ms = getattr(a, "lease_ms", None)
+    return None if ms is None else LinkTuning(ms, MESH_TUNING.keep_alive, MESH_TUNING.retry_init_ms,
+                                              MESH_TUNING.retry_max_ms)
 
 
 #: zenoh's own log: rejected TLS handshakes (warn), logins accepted or refused (debug of the accept step), clients matching no ACL subject (info)
