@@ -254,9 +254,10 @@ class Mesh:
     Every process is a client of its site's router on 127.0.0.1. ``loopback=True``: every site in the
     ``gcs`` namespace on 127.0.0.1 (ports 7447, 7457, 7467): the same run without a network."""
 
-    def __init__(self, bed: Bed, procs, secrets, tmp, *, delay=None, loopback: bool = False) -> None:
+    def __init__(self, bed: Bed, procs, secrets, tmp, *, delay=None, loopback: bool = False,
+                 lease_ms: int | None = LEASE_MS) -> None:
         self.bed, self.procs, self.secrets, self.tmp = bed, procs, secrets, tmp
-        self.delay, self.loopback = delay, loopback
+        self.delay, self.loopback, self.lease_ms = delay, loopback, lease_ms
         self.where = {h: ("gcs", "127.0.0.1", PORT + 10 * i) if loopback else (h, bed.addr[h], PORT)
                       for i, h in enumerate(HOSTS)}
         self.scenario = tmp / "netns.toml"
@@ -281,7 +282,8 @@ class Mesh:
             connect += ["--connect", f"tls/{paddr}:{RELAY_PORT if self.delay and host == 'rovers' else pport}"]
         listen = ["--listen", f"tls/{addr}:{port}"] + ([] if addr == "127.0.0.1" else ["--listen", self.local(host)])
         p = self.run(host, f"router-{host}", [sys.executable, "-m", "gcs.io.router", *listen, *connect,
-                                              "--lease-ms", LEASE_MS, "--secrets", self.secrets, "--log-level", "WARNING"],
+                                              *(["--lease-ms", self.lease_ms] if self.lease_ms else []),
+                                              "--secrets", self.secrets, "--log-level", "WARNING"],
                      stdout=subprocess.PIPE, text=True)
         self._ready(p, f"router-{host}")
         return p
@@ -353,6 +355,85 @@ class Mesh:
         """The followers' formation errors (world units) in the watcher's statuses between t0 and t1."""
         return [e for st in self.watch_probe.since(t0, "status") if st["t"] <= t1
                 for e in (st["error"] or []) if e is not None]
+
+
+    # ------------------------------------------------------------------ the faults, measured
+
+    def wait_formation(self, timeout_s: float, what: str) -> float:
+        """Wait until :meth:`in_formation` holds from now on; the time it did."""
+        t = time.monotonic()
+        _wait(lambda: self.in_formation(t), timeout_s, what)
+        return time.monotonic()
+
+    def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 30.0) -> dict:
+        """Cut the rover site's link for ``cut_s``, repair it; seconds after the cut until the rovers
+        decelerated / stood still / the GCS reported STALE / LOST, after the repair until the
+        formation ran again; the map state the GCS had at the cut (``cells_at_cut``)."""
+        self.wait_formation(20, "formation before the cut")
+        cells = load_cells(self.map_state)
+        t_cut = time.monotonic()
+        self.bed.cut("rovers")
+        try:
+            _wait(lambda: time.monotonic() >= t_cut + cut_s, cut_s + 1, "the end of the cut")
+        finally:
+            self.bed.repair("rovers")
+        t_rep = time.monotonic()
+        resumed = self.wait_formation(resume_timeout_s, "the formation running again after the repair")
+        out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep}
+        last_sp = max((e["t"] for e in self.rover_probe.since(t_cut - 1.0, "sp") if e["t"] < t_cut), default=t_cut)
+        cruise = [e["v"] for e in self.rover_probe.since(t_cut - 1.0, "pos") if e["t"] < t_cut]
+        slowing = self._speed_below(t_cut, 0.95 * min(cruise)) if cruise else None
+        out["slowing_after_last_setpoint_s"] = None if slowing is None else slowing - last_sp
+        for name, t in (("decelerating_s", self._speed_below(t_cut, 0.8)), ("stopped_s", self._speed_below(t_cut, 0.05)),
+                        ("stale_s", self._phase_since(t_cut, ("STALE", "LOST"))), ("lost_s", self._phase_since(t_cut, ("LOST",)))):
+            out[name] = None if t is None or t > t_rep else t - t_cut
+        return out
+
+    def kill_router(self, host: str = "rovers") -> dict:
+        """SIGKILL the site's router, start it again: seconds until the GCS reported the loss, and
+        from the restart until the formation ran again."""
+        import signal
+
+        self.wait_formation(20, "formation before the router kill")
+        old = self.routers[host]
+        t_kill = time.monotonic()
+        os.kill(old.pid, signal.SIGKILL)
+        old.wait(10)
+        lost = _wait(lambda: self._phase_since(t_kill, ("STALE", "LOST")), 10, "the GCS reporting the loss")
+        self.routers[host] = self.router(host)
+        t_up = time.monotonic()
+        resumed = self.wait_formation(30, "the formation running again after the router restart")
+        return {"loss_reported_s": lost - t_kill, "restart_s": t_up - t_kill, "resumed_s": resumed - t_up}
+
+    def _speed_below(self, t0: float, v_m_s: float):
+        """When every rover had reported a speed below ``v_m_s`` since ``t0`` (None: not all did)."""
+        first = {}
+        for e in self.rover_probe.since(t0, "pos"):
+            if e["v"] < v_m_s:
+                first.setdefault(e["s"], e["t"])
+        return max(first.values()) if len(first) == len(SYSIDS) else None
+
+    def _phase_since(self, t0: float, phases):
+        """The first status since ``t0`` with a rover in one of ``phases``."""
+        self.status()  # gcs run still alive
+        return next((st["t"] for st in self.watch_probe.since(t0, "status") if set(st["phase"]) & set(phases)), None)
+
+
+def _wait(pred, timeout_s: float, what: str):
+    from tests.helpers import wait_for
+
+    return wait_for(pred, timeout_s, what)
+
+
+def load_cells(path) -> dict | None:
+    """The rock / mine / swept layers (bool) of a map state or a `gcs map watch --dump` file."""
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k].astype(bool) for k in ("rock", "mine", "swept")}
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
 
 
 # ---------------------------------------------------------------------- delay relay
@@ -460,6 +541,8 @@ def probe(a) -> int:
                                                    lambda x, _s=s, _c=down: on_down(_s, _c, x)))
     if a.status:
         subs.append(session.declare_subscriber(keys.status(a.fleet), on_status))
+    for key in a.count_key:
+        subs.append(session.declare_subscriber(key, lambda x, _k=key: out({"k": "sample", "key": _k})))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -467,6 +550,26 @@ def probe(a) -> int:
     stop.wait()
     for s in subs:
         s.undeclare()
+    session.close()
+    return 0
+
+
+def put(a) -> int:
+    """Put a small payload on ``a.key`` every 0.1 s until SIGTERM; prints ``ready`` once open."""
+    import signal
+    import threading
+
+    from fleetbase.zenoh_security import session_security
+    from fleetbase.zenoh_session import open_zenoh
+
+    session = open_zenoh("client", a.connect, (), 20.0, security=session_security(a.secrets, a.role, a.secrets is None,
+                                                                                     who="netns put"))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print("ready", flush=True)
+    while not stop.wait(0.1):
+        session.put(a.key, b"{}")
     session.close()
     return 0
 
@@ -491,9 +594,17 @@ def main(argv=None) -> int:
     q.add_argument("--sysid", type=int, action="append", default=[])
     q.add_argument("--setpoints", action="store_true")
     q.add_argument("--status", action="store_true")
+    q.add_argument("--count-key", action="append", default=[], help="print a line for every sample on this key")
     q.add_argument("--secrets")
     q.add_argument("--role", default="operator")
+    u = sub.add_parser("put", help="put PAYLOAD on KEY every 0.1 s until stopped")
+    u.add_argument("--connect", action="append", required=True)
+    u.add_argument("--key", required=True)
+    u.add_argument("--secrets")
+    u.add_argument("--role", default="gcs")
     a = p.parse_args(argv)
+    if a.cmd == "put":
+        return put(a)
     if a.cmd == "relay":
         try:
             asyncio.run(relay(a.listen, a.target, a.delay_ms, a.jitter_ms, a.seed))

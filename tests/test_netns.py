@@ -19,8 +19,6 @@ runs). Needs root for the namespaces (skipped with the reason otherwise); run al
 from __future__ import annotations
 
 import asyncio
-import os
-import signal
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -67,19 +65,51 @@ def test_the_mesh_carries_the_fleet_across_three_sites(mesh):
     assert mesh.watch_probe.since(t0, "status")
 
 
-def test_without_the_router_subject_no_router_link_carries_anything():
-    """The ACL before the mesh: a peer router matches no subject and gets the default deny (the same
-    table minus the router subject), so the fix above is what makes the mesh work."""
+def test_without_the_router_subject_nothing_crosses_a_router_link(mesh, tmp_path):
+    """The ACL as it was before the mesh (no subject for peer routers: default deny) on two routers in
+    the watch namespace: a status put at one never reaches a watcher at the other, while the mesh
+    above carries it (test_the_mesh_carries_the_fleet_across_three_sites)."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
     from fleetbase.zenoh_security import access_control
+    from protocols import keys
 
     acl = access_control(netns.FLEET, {"sim": netns.SYSIDS})
     router = [s for s in acl["subjects"] if s["cert_common_names"] == ["router"]]
     assert router == [{"id": "subject-router", "cert_common_names": ["router"]}]  # no user name on a dialled link
-    policy = next(p for p in acl["policies"] if p["subjects"] == ["subject-router"])
-    rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
-    assert {f for r in rules for f in r["flows"]} == {"ingress", "egress"}
-    assert all({"put", "declare_subscriber", "liveliness_token", "query", "reply"} <= set(r["messages"])
-               for r in rules)
+    old = tmp_path / "secrets"
+    shutil.copytree(mesh.secrets, old)
+    cfg = json.loads("".join(line for line in (old / "router.json5").read_text().splitlines(True)
+                             if not line.startswith("//")))
+    cfg["access_control"]["subjects"] = [s for s in acl["subjects"] if s["id"] != "subject-router"]
+    cfg["access_control"]["policies"] = [p for p in acl["policies"] if p["subjects"] != ["subject-router"]]
+    (old / "router.json5").write_text(json.dumps(cfg))
+    py, run = sys.executable, lambda name, cmd: mesh.procs.start(name, mesh.bed.exec("watch", cmd),
+                                                                  stdout=subprocess.PIPE, text=True)
+    got = {}
+    for i, (name, secrets) in enumerate((("new", mesh.secrets), ("old", old))):
+        pa, pb = 7601 + 2 * i, 7602 + 2 * i
+        sec = lambda role: ["--secrets", secrets, "--role", role]  # noqa: E731
+        for router, args in ((f"{name}-a", ["--listen", f"tls/127.0.0.1:{pa}"]),
+                             (f"{name}-b", ["--listen", f"tls/127.0.0.1:{pb}", "--connect", f"tls/127.0.0.1:{pa}"])):
+            assert "ready" in run(router, [py, "-m", "gcs.io.router", *args, "--secrets", secrets]).stdout.readline()
+        probe = netns.Probe(run(f"{name}-probe", [py, "-m", "tests.netns", "probe", "--fleet", netns.FLEET,
+                                                  "--connect", f"tls/127.0.0.1:{pb}", "--count-key",
+                                                  keys.status(netns.FLEET), *sec("watcher")]))
+        wait_for(lambda: probe.last("ready"), 20, f"the probe at router {name}-b")
+        put = run(f"{name}-put", [py, "-m", "tests.netns", "put", "--connect", f"tls/127.0.0.1:{pa}", "--key",
+                                  keys.status(netns.FLEET), *sec("gcs")])
+        assert "ready" in put.stdout.readline()
+        t = time.monotonic()
+        if name == "new":
+            wait_for(lambda: probe.since(t, "sample"), 10, "a put crossing the router link with the router subject")
+        else:
+            time.sleep(3.0)  # puts every 0.1 s for 3 s: the window in which nothing may arrive
+        got[name] = len(probe.since(t, "sample"))
+    assert got["new"] > 0 and got["old"] == 0, got
 
 
 def test_relay_delays_each_direction_by_50_ms_with_jitter():
@@ -139,64 +169,69 @@ def test_five_percent_loss_on_the_rover_link_keeps_the_formation(mesh):
 def test_rover_link_cut_for_6_s(mesh):
     """Cut: rovers stop (their own 3 s timeout), the GCS reports the loss; repair: formation resumes;
     no map cell the GCS had before the cut is missing at the watcher."""
-    t = time.monotonic()
-    wait_for(lambda: mesh.in_formation(t), 20, "formation before the cut")
-    cells_before = _cells(mesh.map_state)
-    t_cut = time.monotonic()
-    mesh.bed.cut("rovers")
-    try:
-        stopped = wait_for(lambda: _all_stopped_since(mesh, t_cut), CUT_S, "every rover stopped during the cut")
-        lost = wait_for(lambda: _lost_reported_since(mesh, t_cut), CUT_S, "the GCS reporting the loss")
-        wait_for(lambda: time.monotonic() >= t_cut + CUT_S, CUT_S + 1, "the end of the cut")
-    finally:
-        mesh.bed.repair("rovers")
-    t_rep = time.monotonic()
-    wait_for(lambda: mesh.in_formation(t_rep), 30, "the formation running again after the repair")
-    resumed = time.monotonic()
-    report("cut 6 s: rovers stopped after / GCS reported loss after / formation again after repair (s)",
-           (round(stopped - t_cut, 2), round(lost - t_cut, 2), round(resumed - t_rep, 2)))
-    watched = wait_for(lambda: _cells(mesh.map_dump), 10, "the watcher's map")
-    for layer, cells in cells_before.items():
+    r = mesh.cut_and_repair(CUT_S)
+    report("cut 6 s: rovers decelerating / standing / GCS STALE / LOST after the cut; formation after the repair (s)",
+           {k: None if v is None else round(v, 2) for k, v in r.items() if k != "cells_at_cut"})
+    assert r["stopped_s"] is not None, "the rovers did not stop during the cut"
+    assert r["stale_s"] is not None and r["lost_s"] is not None, "the GCS did not report the loss during the cut"
+    before = r["cells_at_cut"]
+    assert before is not None and before["swept"].any(), "the GCS had mapped nothing before the cut"
+    watched = wait_for(lambda: netns.load_cells(mesh.map_dump), 10, "the watcher's map")
+    for layer, cells in before.items():
         missing = cells & ~watched[layer]
         assert not missing.any(), f"{int(missing.sum())} {layer} cells the GCS had before the cut are not at the watcher"
-    assert cells_before["swept"].any(), "the GCS had mapped nothing before the cut: the check checks nothing"
 
 
 def test_rover_site_router_killed_and_restarted(mesh):
-    t = time.monotonic()
-    wait_for(lambda: mesh.in_formation(t), 20, "formation before the router kill")
-    old = mesh.routers["rovers"]
-    t_kill = time.monotonic()
-    os.kill(old.pid, signal.SIGKILL)
-    old.wait(10)
-    lost = wait_for(lambda: _lost_reported_since(mesh, t_kill), 10, "the GCS reporting the loss")
-    mesh.routers["rovers"] = mesh.router("rovers")
-    t_up = time.monotonic()
-    wait_for(lambda: mesh.in_formation(t_up), 30, "the formation running again after the router restart")
-    report("rover router SIGKILL: loss reported after / formation again after restart (s)",
-           (round(lost - t_kill, 2), round(time.monotonic() - t_up, 2)))
+    r = mesh.kill_router("rovers")
+    report("rover router SIGKILL: loss reported / router restarted after the kill; formation after the restart (s)",
+           {k: round(v, 2) for k, v in r.items()})
 
 
-def _all_stopped_since(mesh, t0: float):
-    """The time every rover has reported ~0 speed since ``t0`` (their positions, from the rover site)."""
-    first = {}
-    for e in mesh.rover_probe.since(t0, "pos"):
-        if e["v"] < 0.05:
-            first.setdefault(e["s"], e["t"])
-    return max(first.values()) if len(first) == len(netns.SYSIDS) else None
+# ------------------------------------------------------------ the deployment files (no root needed)
+
+DEPLOY = ROOT / "deploy"
 
 
-def _lost_reported_since(mesh, t0: float):
-    for st in mesh.watch_probe.since(t0, "status"):
-        if any(p in ("LOST", "STALE") for p in st["phase"]) or "lost" in st["link"]:
-            return st["t"]
-    mesh.status()  # gcs run still alive
-    return None
+def _env(path: Path) -> dict:
+    return dict(line.split("=", 1) for line in path.read_text().splitlines() if line and not line.startswith("#"))
 
 
-def _cells(path: Path) -> dict | None:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k].astype(bool) for k in ("rock", "mine", "swept")}
-    except (OSError, ValueError, KeyError, EOFError):
-        return None
+def test_site_router_files_form_a_full_mesh_with_the_tuned_lease():
+    """Every site's router args parse as `gcs router` flags, listen on loopback and its site address,
+    dial every other site's address, and set the 1.5 s lease."""
+    import argparse
+    import shlex
+
+    from gcs.io.router import add_arguments, check_endpoints
+
+    sites = _env(DEPLOY / "multihost/sites.env")
+    addr = {s: sites[f"{s.upper()}_ADDR"] for s in ("rovers", "gcs", "watch")}
+    for site in addr:
+        p = argparse.ArgumentParser()
+        add_arguments(p)
+        env = _env(DEPLOY / f"multihost/router-{site}.env")
+        a = p.parse_args(["--secrets", env["SECRETS"], *shlex.split(env["ROUTER_ARGS"])])
+        check_endpoints(a)
+        assert a.lease_ms == netns.LEASE_MS
+        assert set(a.listen) == {"tls/127.0.0.1:7447", f"tls/{addr[site]}:7447"}, site
+        assert set(a.connect) == {f"tls/{addr[o]}:7447" for o in addr if o != site}, site
+
+
+def test_systemd_units_run_the_commands_with_their_env_files(fleet_secrets, tmp_path):
+    units = {p.name: p.read_text() for p in (DEPLOY / "systemd").glob("*.service")}
+    assert set(units) == {"fleet-router@.service", "fleet-gcs.service", "fleet-bridge@.service"}
+    for name, text in units.items():
+        exec_start = next(line for line in text.splitlines() if line.startswith("ExecStart="))
+        assert exec_start.split()[1] in ("router", "run", "bridge"), exec_start
+        assert "[Install]" in text and "Restart=" in text and "User=fleet-gcs" in text, name
+    assert "EnvironmentFile=/etc/fleet-gcs/router-%i.env" in units["fleet-router@.service"]
+    assert "--secrets ${SECRETS} $ROUTER_ARGS" in units["fleet-router@.service"]
+    # the ground station's config loads once the paths point at a real secrets directory
+    from gcs.io.config import load_config
+
+    text = (DEPLOY / "multihost/fleet-multihost.toml").read_text().replace("/etc/fleet-gcs/secrets", str(fleet_secrets))
+    (tmp_path / "fleet.toml").write_text(text)
+    cfg = load_config(tmp_path / "fleet.toml")
+    assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ("tls/127.0.0.1:7447",)
+    assert cfg.security.role == "gcs" and len(cfg.rovers) == 3
