@@ -367,8 +367,11 @@ class Mesh:
 
     def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 30.0) -> dict:
         """Cut the rover site's link for ``cut_s``, repair it; seconds after the cut until the rovers
-        decelerated / stood still / the GCS reported STALE / LOST, after the repair until the
-        formation ran again; the map state the GCS had at the cut (``cells_at_cut``)."""
+        slowed (after their last setpoint) / decelerated / stood still / the GCS reported STALE / LOST,
+        after the repair until the formation ran again; the longest gap between two statuses at the
+        watcher; the map state the GCS had at the cut (``cells_at_cut``)."""
+        import numpy as np
+
         self.wait_formation(20, "formation before the cut")
         cells = load_cells(self.map_state)
         t_cut = time.monotonic()
@@ -384,6 +387,8 @@ class Mesh:
         cruise = [e["v"] for e in self.rover_probe.since(t_cut - 1.0, "pos") if e["t"] < t_cut]
         slowing = self._speed_below(t_cut, 0.95 * min(cruise)) if cruise else None
         out["slowing_after_last_setpoint_s"] = None if slowing is None else slowing - last_sp
+        ts = [st["t"] for st in self.watch_probe.since(t_cut - 0.5, "status") if st["t"] <= t_rep]
+        out["status_gap_max_s"] = float(np.max(np.diff(ts))) if len(ts) > 1 else None
         for name, t in (("decelerating_s", self._speed_below(t_cut, 0.8)), ("stopped_s", self._speed_below(t_cut, 0.05)),
                         ("stale_s", self._phase_since(t_cut, ("STALE", "LOST"))), ("lost_s", self._phase_since(t_cut, ("LOST",)))):
             out[name] = None if t is None or t > t_rep else t - t_cut

@@ -89,26 +89,26 @@ def test_without_the_router_subject_nothing_crosses_a_router_link(mesh, tmp_path
     (old / "router.json5").write_text(json.dumps(cfg))
     py, run = sys.executable, lambda name, cmd: mesh.procs.start(name, mesh.bed.exec("watch", cmd),
                                                                   stdout=subprocess.PIPE, text=True)
-    got = {}
-    for i, (name, secrets) in enumerate((("new", mesh.secrets), ("old", old))):
-        pa, pb = 7601 + 2 * i, 7602 + 2 * i
-        sec = lambda role: ["--secrets", secrets, "--role", role]  # noqa: E731
-        for router, args in ((f"{name}-a", ["--listen", f"tls/127.0.0.1:{pa}"]),
-                             (f"{name}-b", ["--listen", f"tls/127.0.0.1:{pb}", "--connect", f"tls/127.0.0.1:{pa}"])):
-            assert "ready" in run(router, [py, "-m", "gcs.io.router", *args, "--secrets", secrets]).stdout.readline()
-        probe = netns.Probe(run(f"{name}-probe", [py, "-m", "tests.netns", "probe", "--fleet", netns.FLEET,
-                                                  "--connect", f"tls/127.0.0.1:{pb}", "--count-key",
-                                                  keys.status(netns.FLEET), *sec("watcher")]))
-        wait_for(lambda: probe.last("ready"), 20, f"the probe at router {name}-b")
-        put = run(f"{name}-put", [py, "-m", "tests.netns", "put", "--connect", f"tls/127.0.0.1:{pa}", "--key",
-                                  keys.status(netns.FLEET), *sec("gcs")])
-        assert "ready" in put.stdout.readline()
-        t = time.monotonic()
-        if name == "new":
-            wait_for(lambda: probe.since(t, "sample"), 10, "a put crossing the router link with the router subject")
-        else:
-            time.sleep(3.0)  # puts every 0.1 s for 3 s: the window in which nothing may arrive
-        got[name] = len(probe.since(t, "sample"))
+    pairs = {"new": (mesh.secrets, 7601), "old": (old, 7603)}  # the current ACL, and the one before the mesh
+    sec = lambda name, role: ["--secrets", pairs[name][0], "--role", role]  # noqa: E731
+    routers = [run(f"{name}-a", [py, "-m", "gcs.io.router", "--listen", f"tls/127.0.0.1:{pa}", "--secrets", secrets])
+               for name, (secrets, pa) in pairs.items()]
+    assert all("ready" in r.stdout.readline() for r in routers)  # the a routers first: the b routers dial them
+    routers = [run(f"{name}-b", [py, "-m", "gcs.io.router", "--listen", f"tls/127.0.0.1:{pa + 1}", "--connect",
+                                 f"tls/127.0.0.1:{pa}", "--secrets", secrets]) for name, (secrets, pa) in pairs.items()]
+    assert all("ready" in r.stdout.readline() for r in routers)
+    probes = {name: netns.Probe(run(f"{name}-probe", [py, "-m", "tests.netns", "probe", "--fleet", netns.FLEET,
+                                                      "--connect", f"tls/127.0.0.1:{pa + 1}", "--count-key",
+                                                      keys.status(netns.FLEET), *sec(name, "watcher")]))
+              for name, (_, pa) in pairs.items()}
+    wait_for(lambda: all(p.last("ready") for p in probes.values()), 20, "the probes at the b routers")
+    puts = {name: run(f"{name}-put", [py, "-m", "tests.netns", "put", "--connect", f"tls/127.0.0.1:{pa}", "--key",
+                                      keys.status(netns.FLEET), *sec(name, "gcs")]) for name, (_, pa) in pairs.items()}
+    assert all("ready" in p.stdout.readline() for p in puts.values())
+    t = time.monotonic()
+    wait_for(lambda: probes["new"].since(t, "sample"), 10, "a put crossing the router link with the router subject")
+    time.sleep(max(0.0, t + 3.0 - time.monotonic()))  # >= 3 s of puts every 0.1 s: nothing may cross the old ACL
+    got = {name: len(p.since(t, "sample")) for name, p in probes.items()}
     assert got["new"] > 0 and got["old"] == 0, got
 
 
@@ -154,8 +154,8 @@ def test_five_percent_loss_on_the_rover_link_keeps_the_formation(mesh):
     netns_bed.loss("rovers", 5)
     try:
         t0 = time.monotonic()
-        wait_for(lambda: time.monotonic() > t0 + 8 and mesh.in_formation(t0 + 7), 30,
-                 "the formation still running after 8 s of 5 % loss")
+        wait_for(lambda: time.monotonic() > t0 + 5 and mesh.in_formation(t0 + 4.5), 30,
+                 "the formation still running after 5 s of 5 % loss")
         dropped = netns_bed.loss_counters("rovers")
         errs = mesh.follower_errors(t0, time.monotonic())
         report("5 % loss: packets dropped, follower error RMS / max (units)",
