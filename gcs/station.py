@@ -310,7 +310,7 @@ class Station:
         return [(s.slot, encode_send(self.codecs[s.slot], self.sysids[s.slot], s.action, iv)) for s in sends]
 
     def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
-        for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms):
+        for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):
             yield i, [frame]
         if heartbeat:
             for i, codec in enumerate(self.codecs):

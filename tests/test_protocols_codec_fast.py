@@ -1,5 +1,6 @@
 """The codec's fast path (struct + pymavlink's CRC for HEARTBEAT,
-GLOBAL_POSITION_INT, SET_POSITION_TARGET_LOCAL_NED) against the pymavlink
+GLOBAL_POSITION_INT, SET_POSITION_TARGET_LOCAL_NED, ATTITUDE, LOCAL_POSITION_NED,
+SYS_STATUS; the whole tick's setpoints from one array) against the pymavlink
 parser: random valid frames of those types (and others, signed ones, truncated
 payloads) interleaved with junk, fed as datagrams and as a byte stream, must
 give identical events and identical counters."""
@@ -30,8 +31,13 @@ global_pos = st.builds(_d.MAVLink_global_position_int_message, u32, i32, i32, i3
 setpoint = st.builds(
     _d.MAVLink_set_position_target_local_ned_message, u32, small, u8, u8,
     st.one_of(u16, st.just(P.SPEED_TURN_RATE_TYPE_MASK)), f32, f32, f32, f32, f32, f32, f32, f32, f32, f32, f32)
+attitude = st.builds(_d.MAVLink_attitude_message, u32, f32, f32, f32, f32, f32, f32)
+local_pos = st.builds(_d.MAVLink_local_position_ned_message, u32, f32, f32, f32, f32, f32, f32)
+sys_status = st.builds(_d.MAVLink_sys_status_message, u32, u32, u32, u16, u16, i16, st.integers(-128, 127), u16, u16,
+                       u16, u16, u16, u16, st.one_of(st.just(0), u32), st.one_of(st.just(0), u32),
+                       st.one_of(st.just(0), u32))
 others = st.one_of(
-    st.builds(_d.MAVLink_attitude_message, u32, f32, f32, f32, f32, f32, f32),
+    attitude, local_pos, sys_status,
     st.builds(_d.MAVLink_command_long_message, small, u8, u16, u8, f32, f32, f32, f32, f32, f32, f32),
     st.builds(_d.MAVLink_param_request_list_message, small, u8),
 )
@@ -134,6 +140,61 @@ def test_fast_encoding_is_byte_identical_to_pymavlink(n, sysid, ms, fwd, yr, lat
             out.append(r.rover_heartbeat(mode=mode, armed=armed))
             out.append(r.global_position_int(time_boot_ms=ms, lat_deg=lat, lon_deg=lon, alt_m=alt, relative_alt_m=0.0,
                                              vn_m_s=v[0], ve_m_s=v[1], vd_m_s=v[2], heading_rad=hdg))
+            out.append(r.attitude(time_boot_ms=ms, roll_rad=v[0], pitch_rad=0.0, yaw_rad=v[1], roll_rate_rad_s=0.0,
+                                  pitch_rate_rad_s=v[2], yaw_rate_rad_s=yr))
+            out.append(r.local_position_ned(time_boot_ms=ms, north_m=v[0], east_m=v[1], down_m=0.0, vn_m_s=v[2],
+                                            ve_m_s=0.0, vd_m_s=fwd))
+            out.append(r.sys_status(voltage_v=abs(alt) % 60, battery_remaining_pct=int(abs(fwd)) % 101,
+                                    errors_comm=sysid * n))
         return out
 
     assert frames(True) == frames(False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 40), seed=st.integers(0, 2**32 - 1), ms=st.integers(0, 2**40), signed=st.booleans(),
+       link_id=u8)
+def test_batch_setpoints_are_the_codecs_frames(n, seed, ms, signed, link_id):
+    """The whole tick's setpoints from one array (protocols.codec.batch) are, byte for byte and in
+    sequence, what each codec's setpoint() makes (signed with one shared Signing or not)."""
+    import numpy as np
+
+    from protocols.codec import Signing
+    from protocols.codec.batch import pack_setpoints
+
+    rng = np.random.default_rng(seed)
+    seqs = rng.integers(0, 256, n).tolist()
+    fwd = rng.uniform(-P.SETPOINT_MAX_SPEED_M_S, P.SETPOINT_MAX_SPEED_M_S, n)
+    fwd[rng.random(n) < 0.2] = 0.0
+    yr = rng.uniform(-P.SETPOINT_MAX_YAW_RATE_RAD_S, P.SETPOINT_MAX_YAW_RATE_RAD_S, n)
+    targets = rng.integers(0, 256, n).tolist()
+
+    def station():
+        sg = Signing(bytes(range(32)), link_id=link_id, timestamp=ms) if signed else None
+        codecs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=True, signing=sg)
+                  for _ in range(n)]
+        for c, s in zip(codecs, seqs):
+            c._packer.seq = s
+        return codecs, sg
+
+    ref, sg_ref = station()
+    want = [c.setpoint(target_system=t, forward_m_s=float(f), yaw_rate_rad_s=float(y), time_boot_ms=ms)
+            for c, t, f, y in zip(ref, targets, fwd, yr)]
+    got_codecs, sg_got = station()
+    assert pack_setpoints(got_codecs, targets, fwd, yr, ms) == want
+    assert [c._packer.seq for c in got_codecs] == [c._packer.seq for c in ref]
+    if signed:
+        assert sg_got.timestamp == sg_ref.timestamp
+
+
+def test_batch_setpoints_refuse_what_the_codec_refuses():
+    import numpy as np
+    import pytest
+
+    from protocols.codec.batch import pack_setpoints
+
+    codecs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID) for _ in range(3)]
+    for bad in ([0.0, np.nan, 0.0], [0.0, P.SETPOINT_MAX_SPEED_M_S + 1, 0.0]):
+        with pytest.raises(ValueError):
+            pack_setpoints(codecs, [1, 2, 3], np.array(bad), np.zeros(3), 0)
+    assert [c._packer.seq for c in codecs] == [0, 0, 0]  # nothing advanced

@@ -35,6 +35,10 @@ setpoint = st.builds(_d.MAVLink_set_position_target_local_ned_message, u32, st.j
                      st.just(P.SPEED_TURN_RATE_TYPE_MASK), f32, f32, f32, st.floats(-5, 5, width=32),
                      f32, f32, f32, f32, f32, f32, st.floats(-1, 1, width=32))
 attitude = st.builds(_d.MAVLink_attitude_message, u32, f32, f32, f32, f32, f32, f32)
+local_pos = st.builds(_d.MAVLink_local_position_ned_message, u32, f32, f32, f32, f32, f32, f32)
+u16 = st.integers(0, 65535)
+sys_status = st.builds(_d.MAVLink_sys_status_message, u32, u32, u32, u16, u16, i16, st.integers(-128, 127), u16, u16,
+                       u16, u16, u16, u16)
 messages = st.one_of(heartbeat, global_pos, setpoint, attitude)
 
 
@@ -51,7 +55,7 @@ def _wire_values(msg):
 
 
 @settings(max_examples=150, deadline=None)
-@given(msg=st.one_of(heartbeat, global_pos, setpoint), key=keys_, link_id=u8, ts=st.integers(0, 2**48 - 2),
+@given(msg=st.one_of(heartbeat, global_pos, setpoint, attitude, local_pos, sys_status), key=keys_, link_id=u8, ts=st.integers(0, 2**48 - 2),
        sysid=u8, compid=u8, seq=u8)
 def test_fast_path_signs_exactly_as_pymavlink(msg, key, link_id, ts, sysid, compid, seq):
     ref = _signer(key, sysid, compid, link_id, ts, seq)
@@ -219,7 +223,7 @@ def test_key_text_and_bad_keys():
 
 
 def test_fast_types_are_covered():
-    assert {t.id for t in FAST_TYPES} == {0, 33, 84}
+    assert {t.id for t in FAST_TYPES} == {0, 33, 84, 30, 32, 1}  # each in test_fast_path_signs_exactly_as_pymavlink
 
 
 def test_rover_1_of_two_sysid_spaces_is_two_streams_when_the_codecs_say_so():

@@ -10,6 +10,7 @@ import numpy as np
 
 from protocols import profile as P
 from protocols.codec import MavCodec
+from protocols.codec.batch import pack_setpoints
 
 from .bringup import Action
 
@@ -30,10 +31,19 @@ def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[i
     raise ValueError(f"action {action} has no frames")  # a bug on our side
 
 
-def iter_setpoints(codecs, sysids, out, stamp_ms: int):
-    """Yield (slot, frame) for every slot in ``out.send_mask``, one at a time
-    (the shell sends each before the next is encoded)."""
+def iter_setpoints(codecs, sysids, out, stamp_ms: int, signing=None):
+    """Yield (slot, frame) for every slot in ``out.send_mask``: the frames of the
+    whole tick built at once from the setpoint arrays (``protocols.codec.batch``),
+    when every codec of the station speaks with the fast path and the station's
+    ``signing``; else one at a time (the reference, ``MavCodec.setpoint``)."""
+    idx = np.flatnonzero(out.send_mask).tolist()
+    sel = [codecs[i] for i in idx]
+    if all(c.fast_path and c.signing is signing for c in sel):
+        frames = pack_setpoints(sel, [sysids[i] for i in idx], out.forward_m_s[idx], out.yaw_rate_rad_s[idx],
+                                stamp_ms)
+        yield from zip(idx, frames)
+        return
     fwd, yr = out.forward_m_s.tolist(), out.yaw_rate_rad_s.tolist()
-    for i in np.flatnonzero(out.send_mask).tolist():
+    for i in idx:
         yield i, codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
                                     time_boot_ms=stamp_ms)

@@ -71,10 +71,9 @@ class RoverEncoder(Encoder):
         vn_m_s: float, ve_m_s: float, vd_m_s: float,
     ) -> bytes:
         check_finite(north_m=north_m, east_m=east_m, down_m=down_m, vn_m_s=vn_m_s, ve_m_s=ve_m_s, vd_m_s=vd_m_s)
-        return self._pack(
-            _d.MAVLink_local_position_ned_message(
-                int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s
-            )
+        return self._pack_fast(
+            _d.MAVLink_local_position_ned_message,
+            int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, north_m, east_m, down_m, vn_m_s, ve_m_s, vd_m_s,
         )
 
     def attitude(
@@ -83,11 +82,10 @@ class RoverEncoder(Encoder):
     ) -> bytes:
         check_finite(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad, roll_rate_rad_s=roll_rate_rad_s,
                       pitch_rate_rad_s=pitch_rate_rad_s, yaw_rate_rad_s=yaw_rate_rad_s)
-        return self._pack(
-            _d.MAVLink_attitude_message(
-                int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, roll_rad, pitch_rad, yaw_rad,
-                roll_rate_rad_s, pitch_rate_rad_s, yaw_rate_rad_s,
-            )
+        return self._pack_fast(
+            _d.MAVLink_attitude_message,
+            int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS, roll_rad, pitch_rad, yaw_rad,
+            roll_rate_rad_s, pitch_rate_rad_s, yaw_rate_rad_s,
         )
 
     def sys_status(
@@ -96,11 +94,11 @@ class RoverEncoder(Encoder):
     ) -> bytes:
         voltage = 65535 if voltage_v is None else int(round(voltage_v * 1000))
         remaining = -1 if battery_remaining_pct is None else int(battery_remaining_pct)
-        return self._pack(
-            _d.MAVLink_sys_status_message(
-                0, 0, 0, int(round(load_pct * 10)), voltage, -1, remaining,
-                int(round(drop_rate_comm_pct * 100)), int(errors_comm), 0, 0, 0, 0,
-            )
+        # wire order: the uint32s, the uint16s / int16, battery_remaining (int8), the extensions
+        return self._pack_fast(
+            _d.MAVLink_sys_status_message,
+            0, 0, 0, int(round(load_pct * 10)), voltage, -1, int(round(drop_rate_comm_pct * 100)), int(errors_comm),
+            0, 0, 0, 0, remaining, 0, 0, 0,
         )
 
     def statustext(self, *, severity: int, text: str) -> bytes:

@@ -1,5 +1,5 @@
 """The fast path: HEARTBEAT, GLOBAL_POSITION_INT and SET_POSITION_TARGET_LOCAL_NED
-as plain MAVLink 2 frames decoded and packed with struct and pymavlink's own
+(and the slow status streams ATTITUDE, LOCAL_POSITION_NED, SYS_STATUS) as plain MAVLink 2 frames decoded and packed with struct and pymavlink's own
 CRC instead of pymavlink's per-byte parser and message objects. Same events,
 same counters, same bytes (tests/test_protocols_codec_fast.py checks it
 against pymavlink)."""
@@ -38,7 +38,10 @@ def _fast_spec(msgtype):
 #: frame whose CRC fails, goes through pymavlink unchanged. Same events, same
 #: counters (tests/test_protocols_codec_fast.py checks it against pymavlink).
 FAST_TYPES = (_d.MAVLink_heartbeat_message, _d.MAVLink_global_position_int_message,
-              _d.MAVLink_set_position_target_local_ned_message)
+              _d.MAVLink_set_position_target_local_ned_message,
+              # the slow (1 Hz) status streams: at 1000 rovers ~300 frames per tick, ~3x dearer each through
+              # pymavlink (parse and pack) than the tick-rate ones here, on both ends
+              _d.MAVLink_attitude_message, _d.MAVLink_local_position_ned_message, _d.MAVLink_sys_status_message)
 FAST: dict[int, tuple] = {t.id: _fast_spec(t) for t in FAST_TYPES}
 UNPACK: dict[int, Callable] = {t.id: t.unpacker.unpack for t in FAST_TYPES}
 assert all(sum(t.lengths) == len(t.lengths) for t in FAST_TYPES)  # no arrays: wire tuple = fields

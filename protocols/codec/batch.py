@@ -1,0 +1,101 @@
+"""Whole-fleet codec operations with numpy: the per-tick setpoints of every
+rover as frames built from one array, and the CRC of many frames at once.
+
+At 1000 rovers the tick's setpoints cost ~10 us each built one by one
+(``GcsEncoder.setpoint``: checks, struct, CRC, header, per call). Here the
+fleet's setpoints are one structured array (header + payload per row), the CRC
+is computed column by column over all rows (O(frame bytes) numpy calls, not
+O(rovers) Python calls), and the rows are cut into bytes. Same bytes as
+``MavCodec.setpoint`` (tests/test_protocols_codec_fast.py checks it), each
+codec's sequence number advanced, signed with the shared ``Signing`` when the
+codecs sign.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from protocols import profile as P
+from protocols.mavlink import fleet_v20 as _d
+
+_SP = _d.MAVLink_set_position_target_local_ned_message
+
+#: header (magic .. msgid) + payload of SET_POSITION_TARGET_LOCAL_NED, wire order, little endian
+SETPOINT_ROW = np.dtype([
+    ("magic", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"), ("sysid", "u1"),
+    ("compid", "u1"), ("msgid", "<u2"), ("msgid_hi", "u1"),
+    ("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4"),
+    ("afx", "<f4"), ("afy", "<f4"), ("afz", "<f4"), ("yaw", "<f4"), ("yaw_rate", "<f4"), ("type_mask", "<u2"),
+    ("target_system", "u1"), ("target_component", "u1"), ("coordinate_frame", "u1"),
+    ("crc", "<u2"),
+])
+assert SETPOINT_ROW.itemsize == 10 + _SP.unpacker.size + 2 == 65
+# the payload's last byte (coordinate_frame, BODY_NED = 8) is never zero: no trailing-zero truncation,
+# every setpoint frame has the full 53-byte payload
+assert P.MAV_FRAME_BODY_NED != 0
+
+
+def crc16_rows(rows: np.ndarray, extra: int) -> np.ndarray:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of every row of the uint8 array ``rows``
+    (N, L), followed by the byte ``extra`` (the message's crc_extra): (N,) uint16.
+    One pass per column over all rows."""
+    crc = np.full(rows.shape[0], 0xFFFF, dtype=np.uint32)
+    cols = rows.astype(np.uint32, copy=False)
+    for j in range(rows.shape[1] + 1):
+        b = cols[:, j] if j < rows.shape[1] else np.uint32(extra)
+        tmp = (b ^ crc) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc.astype(np.uint16)
+
+
+def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
+                   time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID) -> list[bytes]:
+    """One speed + turn-rate setpoint per codec (``codecs[k]`` to ``targets[k]``),
+    the frames ``codecs[k].setpoint(target_system=targets[k], forward_m_s=forward_m_s[k],
+    yaw_rate_rad_s=yaw_rate_rad_s[k], time_boot_ms=time_boot_ms)`` would return, in
+    order, each codec's sequence number advanced. The codecs share their source
+    identity's signing (one ``Signing`` or none, as a station's do). A value out of
+    range is a bug on our side: ValueError, nothing advanced."""
+    n = len(codecs)
+    if n == 0:
+        return []
+    fwd = np.asarray(forward_m_s, dtype=float)
+    yr = np.asarray(yaw_rate_rad_s, dtype=float)
+    if not (np.isfinite(fwd).all() and np.isfinite(yr).all()):
+        raise ValueError("forward_m_s and yaw_rate_rad_s must be finite")
+    if (np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S).any():
+        raise ValueError(f"forward_m_s {fwd[np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S][0]} beyond "
+                         f"+-{P.SETPOINT_MAX_SPEED_M_S}")
+    if (np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S).any():
+        raise ValueError(f"yaw_rate_rad_s {yr[np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S][0]} beyond "
+                         f"+-{P.SETPOINT_MAX_YAW_RATE_RAD_S}")
+    tgt = np.asarray(targets, dtype=np.int64)
+    if ((tgt < 0) | (tgt > 255)).any() or not 0 <= int(target_component) <= 255:
+        raise ValueError("target_system / target_component must be 0..255")
+    first = codecs[0]
+    sg = first.signing
+    signing = sg if sg is not None and sg.sign_outgoing and first.fast_path else None
+    packers = [c._packer for c in codecs]
+    a = np.zeros(n, dtype=SETPOINT_ROW)
+    a["magic"], a["len"], a["incompat"] = 0xFD, _SP.unpacker.size, 0 if signing is None else 1
+    a["seq"] = [m.seq for m in packers]
+    a["sysid"], a["compid"] = first.system_id, first.component_id
+    a["msgid"], a["msgid_hi"] = _SP.id & 0xFFFF, _SP.id >> 16
+    a["time_boot_ms"] = int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS
+    a["vx"], a["yaw_rate"] = fwd, yr
+    a["type_mask"], a["target_system"], a["target_component"] = P.SPEED_TURN_RATE_TYPE_MASK, tgt, target_component
+    a["coordinate_frame"] = P.MAV_FRAME_BODY_NED
+    raw = a.view(np.uint8).reshape(n, SETPOINT_ROW.itemsize)
+    a["crc"] = crc16_rows(raw[:, 1:63], _SP.crc_extra)
+    for m in packers:
+        m.seq = (m.seq + 1) % 256
+    buf = a.tobytes()
+    size = SETPOINT_ROW.itemsize
+    frames = [buf[k : k + size] for k in range(0, n * size, size)]
+    if signing is not None:
+        sign = signing.signature
+        frames = [f + sign(f) for f in frames]
+    return frames
