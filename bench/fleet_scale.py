@@ -203,6 +203,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
              profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0, secure: bool = False) -> dict:
     d = work / (f"n{n}" + ("-secure" if secure else ""))
     d.mkdir(parents=True, exist_ok=True)
+    load_before = round(os.getloadavg()[0], 2)  # how busy the machine was (shared: say so with the numbers)
     slots = formation(n)
     scenario = d / "scenario.toml"
     scenario.write_text(scenario_toml(slots))
@@ -266,6 +267,11 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     lat_ms = 1000.0 * r[:, 2] - r[:, 1]
     expected = st["ticks"] * n
     ms = st["ms"]
+    per_tick = np.array(st.get("per_tick") or np.zeros((0, 7)), dtype=float).reshape(-1, 7)
+    # the GCS's own part of a setpoint's latency: from the stamp (after control) to the put of the tick's
+    # last frame (encode + send of that tick); the rest is Zenoh, the router and the sims' scheduling
+    gcs_out_ms = per_tick[:, 3] + per_tick[:, 4]
+    cpu_s = st["cpu_percent"] / 100.0 * st["wall_s"]
     return {
         "rovers": n, "secure": secure, "signing": bool(sign), "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
         "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
@@ -273,6 +279,11 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         "latency_p99_ms": round(float(np.percentile(lat_ms, 99)), 2) if len(lat_ms) else None,
         "latency_max_ms": round(float(lat_ms.max()), 2) if len(lat_ms) else None,
         "gcs_cpu_percent": round(st["cpu_percent"], 1),
+        # GCS process CPU (all threads, Zenoh's included) over the mission window / (rovers x ticks)
+        "gcs_us_per_rover_tick": round(1e6 * cpu_s / expected, 2) if expected else None,
+        "gcs_out_p50_ms": round(float(np.percentile(gcs_out_ms, 50)), 2) if len(gcs_out_ms) else None,
+        "gcs_out_p99_ms": round(float(np.percentile(gcs_out_ms, 99)), 2) if len(gcs_out_ms) else None,
+        "load_avg_1m_before": load_before,
         "sims_cpu_percent": round(cpu_pct["sims"], 1), "router_cpu_percent": round(cpu_pct["router"], 1),
         "ticks": st["ticks"], "late_ticks": st["late_ticks"],
         "setpoints_delivered": round(len(r) / expected, 4) if expected else None,
@@ -280,6 +291,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         "tick_ms_mean": {k: v["mean"] for k, v in ms.items()},
         "tick_ms_p99": {k: v["p99"] for k, v in ms.items()},
         "mission_s": round(st["wall_s"], 2),
+        "_lat_ms": lat_ms, "_per_tick": per_tick,  # for --plot, not in the JSON line
     }
 
 
@@ -290,7 +302,7 @@ def cred(secrets: Path | None, role: str) -> list[str]:
 def ratios(insecure: dict, secure: dict) -> dict:
     """secure / insecure for the headline numbers of one size (same run)."""
     out = {"rovers": insecure["rovers"]}
-    for k in ("achieved_rate_hz", "latency_p50_ms", "latency_p99_ms", "gcs_cpu_percent", "sims_cpu_percent",
+    for k in ("achieved_rate_hz", "latency_p50_ms", "latency_p99_ms", "gcs_cpu_percent", "gcs_us_per_rover_tick", "sims_cpu_percent",
               "router_cpu_percent"):
         a, b = insecure.get(k), secure.get(k)
         out[k] = round(b / a, 3) if a and b is not None else None
@@ -300,7 +312,7 @@ def ratios(insecure: dict, secure: dict) -> dict:
 def table(results) -> str:
     head = (f"{'rovers':>6} {'procs':>5} {'rate Hz':>7} {'in ms':>6} {'ctl ms':>6} {'enc ms':>6} {'send ms':>7} "
             f"{'stat ms':>7} {'tick p99':>8} {'lat p50':>7} {'lat p99':>7} {'deliv':>6} {'GCS %':>6} "
-            f"{'sims %':>6} {'rtr %':>6}")
+            f"{'sims %':>6} {'rtr %':>6} {'us/rt':>6}")
     rows = [head, "-" * len(head)]
     for r in results:
         if "error" in r:
@@ -311,11 +323,64 @@ def table(results) -> str:
                     f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
                     f"{r['tick_ms_p99']['total']:>8.1f} {r['latency_p50_ms']:>7.1f} {r['latency_p99_ms']:>7.1f} "
                     f"{r['setpoints_delivered']:>6.3f} {r['gcs_cpu_percent']:>6.0f} {r['sims_cpu_percent']:>6.0f} "
-                    f"{r['router_cpu_percent']:>6.0f}")
+                    f"{r['router_cpu_percent']:>6.0f} {r['gcs_us_per_rover_tick']:>6.1f}")
     rows.append("in/ctl/enc/send/stat: mean ms per tick spent on inputs (parse + ingest since the previous tick), "
                 "control (fleet.tick), encoding, sending, status; tick p99: their sum; lat: setpoint receive - GCS "
-                "stamp (ms); deliv: receipts / (ticks x rovers); CPU % of one core over the mission window")
+                "stamp (ms); deliv: receipts / (ticks x rovers); CPU % of one core over the mission window; us/rt: GCS CPU "
+                "microseconds per rover per tick")
     return "\n".join(rows)
+
+
+def public(r: dict) -> dict:
+    """A result without the arrays kept for the figures."""
+    return {k: v for k, v in r.items() if not k.startswith("_")}
+
+
+def plot(results, out: Path) -> list[Path]:
+    """Latency CDF per fleet size (and mode) and the mean tick-time breakdown, as PNGs in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in results if "error" not in r and len(r.get("_lat_ms", ()))]
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for r in ok:
+        lat = np.sort(r["_lat_ms"])
+        ax.plot(lat, np.arange(1, len(lat) + 1) / len(lat),
+                label=f"{r['rovers']} rovers{' secure' if r['secure'] else ''} (p99 {r['latency_p99_ms']:.0f} ms)")
+    ax.axvline(50, color="grey", ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("setpoint latency, GCS stamp -> rover receive (ms, log)")
+    ax.set_ylabel("fraction of setpoints")
+    ax.set_title("bench/fleet_scale.py: setpoint latency CDF")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    cdf = out / "scale-latency-cdf.png"
+    fig.savefig(cdf, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    parts = ("inputs", "control", "encode", "send", "status")
+    labels = [f"{r['rovers']}{' s' if r['secure'] else ''}" for r in ok]
+    bottom = np.zeros(len(ok))
+    for p in parts:
+        v = np.array([r["tick_ms_mean"][p] for r in ok])
+        ax.bar(labels, v, bottom=bottom, label=p)
+        bottom += v
+    for k, r in enumerate(ok):
+        ax.text(k, bottom[k], f"{r['gcs_us_per_rover_tick']:.1f} us/rover", ha="center", va="bottom", fontsize=8)
+    ax.axhline(100, color="grey", ls=":", lw=1)
+    ax.set_xlabel("rovers (s: TLS + auth + signing)")
+    ax.set_ylabel("GCS loop time per 100 ms tick (ms, mean)")
+    ax.set_title("bench/fleet_scale.py: where the GCS tick goes")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    bars = out / "scale-tick-breakdown.png"
+    fig.savefig(bars, dpi=110)
+    plt.close(fig)
+    return [cdf, bars]
 
 
 def main(argv=None) -> int:
@@ -332,6 +397,7 @@ def main(argv=None) -> int:
     p.add_argument("--secure", action="store_true",
                    help="TLS + mTLS + user/password + router ACL + MAVLink signing")
     p.add_argument("--compare", action="store_true", help="each size insecure, then secure; prints the ratios")
+    p.add_argument("--plot", type=Path, help="write the latency CDF and tick breakdown PNGs into this directory")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
@@ -347,8 +413,12 @@ def main(argv=None) -> int:
             except RuntimeError as exc:  # reported in the table and the JSON line, the other sizes still run
                 results.append({"rovers": n, "secure": secure, "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
                                 "latency_p99_ms": None, "gcs_cpu_percent": None})
-            print(f"  {json.dumps(results[-1])}", file=sys.stderr, flush=True)
+            print(f"  {json.dumps(public(results[-1]))}", file=sys.stderr, flush=True)
     print(table(results))
+    if a.plot is not None:
+        for f in plot(results, a.plot):
+            print(f"wrote {f}", file=sys.stderr)
+    results = [public(r) for r in results]
     out = {"results": results}
     if a.compare:
         pairs = [(results[i], results[i + 1]) for i in range(0, len(results) - 1, 2)]

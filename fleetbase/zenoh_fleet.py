@@ -63,6 +63,28 @@ class _KeyFifo:
             handle(slot, sample.payload.to_bytes(), time.monotonic())
         return n
 
+    def take(self, limit: int) -> tuple[list[int], list[bytes]]:
+        """Up to ``limit`` waiting samples at once, as (slots, payloads) in arrival order
+        (the unknown ones counted and left out); the caller stamps the batch with one
+        receive time. The loop's hot path: no Python call per sample beyond Zenoh's own."""
+        sub, slots = self._sub, self._slot_of_key
+        got_slots: list[int] = []
+        got: list[bytes] = []
+        if sub is None:
+            return got_slots, got
+        recv = sub.try_recv
+        for _ in range(limit):
+            sample = recv()
+            if sample is None:
+                break
+            slot = slots.get(str(sample.key_expr))
+            if slot is None:
+                self.unknown += 1
+                continue
+            got_slots.append(slot)
+            got.append(sample.payload.to_bytes())
+        return got_slots, got
+
     def close(self) -> None:
         _undeclare(self._sub)
         self._sub = None

@@ -9,6 +9,7 @@ seam for other mission kinds and operator commands), the live map
 owns sockets, Zenoh, files and the clock, and calls::
 
     feed(link, data, now_s) -> events      decode, buffer (any number of times)
+    feed_batch(links, datas, now_s)        feed many datagrams, positions decoded together
     flush() -> Outgoing                    apply the buffered batch
     receive(link, data, now_s) -> Outgoing feed + flush (a batch of one)
     receive_batch(items) -> Outgoing       feed each (link, data, now_s) + flush
@@ -48,6 +49,7 @@ from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
 from protocols.codec import MavCodec, ObstacleDistance, Signing
+from protocols.codec.batch import feed_many
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
 
@@ -170,6 +172,17 @@ class Station:
         if evs:
             self._pending.extend((link, ev, now_s) for ev in evs)
         return len(evs)
+
+    def feed_batch(self, links: Sequence[int], datas: Sequence[bytes], now_s: float) -> int:
+        """:meth:`feed` for many datagrams that arrived by ``now_s``, in order: the
+        GLOBAL_POSITION_INT samples decoded together (``protocols.codec.batch.feed_many``:
+        same events, same counters). Returns the number of events."""
+        pending, n = self._pending, 0
+        for link, evs in zip(links, feed_many(self.codecs, links, datas)):
+            if evs:
+                n += len(evs)
+                pending.extend((link, ev, now_s) for ev in evs)
+        return n
 
     def flush(self) -> Outgoing:
         """Apply the buffered batch: fleet state (positions vectorised), then the

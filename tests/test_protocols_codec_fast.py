@@ -198,3 +198,58 @@ def test_batch_setpoints_refuse_what_the_codec_refuses():
         with pytest.raises(ValueError):
             pack_setpoints(codecs, [1, 2, 3], np.array(bad), np.zeros(3), 0)
     assert [c._packer.seq for c in codecs] == [0, 0, 0]  # nothing advanced
+
+
+KEY = bytes(range(1, 33))
+
+
+@st.composite
+def position_sample(draw):
+    """Mostly one GLOBAL_POSITION_INT frame per sample (what a big fleet sends), plain or signed
+    (with the receiver's key or another), now and then corrupted, cut, joined to another frame,
+    or any other sample of the equivalence streams above."""
+    if draw(st.integers(0, 5)) == 0:
+        return b"".join(draw(st.lists(st.one_of(frame(), junk), min_size=1, max_size=3)))
+    msg = draw(global_pos)
+    mav = _d.MAVLink(None, draw(small), draw(u8))
+    mav.seq = draw(u8)
+    if draw(st.booleans()):
+        mav.signing.secret_key = KEY if draw(st.integers(0, 4)) else bytes(32)
+        mav.signing.link_id = draw(st.integers(0, 1))
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = draw(st.integers(1, 2**40))
+    data = bytes(msg.pack(mav))
+    kind = draw(st.integers(0, 11))
+    if kind == 0:
+        k = draw(st.integers(0, len(data) - 1))
+        data = data[:k] + bytes([data[k] ^ draw(st.integers(1, 255))]) + data[k + 1:]
+    elif kind == 1:
+        data = data[: draw(st.integers(0, len(data) - 1))]
+    elif kind == 2:
+        data += draw(frame())
+    return data
+
+
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(samples=st.lists(st.tuples(st.integers(0, 2), position_sample()), max_size=16), signing=st.booleans(),
+       require=st.booleans())
+def test_feed_many_matches_the_codecs_one_by_one(samples, signing, require):
+    """A whole inbox at once (protocols.codec.batch.feed_many, the positions decoded with numpy)
+    gives the events and counters of feeding each sample to its codec in turn, with the fast
+    path and through pymavlink, signed links included."""
+    from protocols.codec import Signing
+    from protocols.codec.batch import feed_many
+
+    def codecs(fast):
+        sg = Signing(KEY, timestamp=1, require=require) if signing else None
+        return [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, accept_targets={1, 2, 255},
+                         datagrams=True, fast_path=fast, signing=sg, signing_space=i) for i in range(3)]
+
+    links, datas = [s[0] for s in samples], [s[1] for s in samples]
+    results = []
+    for fast, batch in ((False, False), (True, False), (True, True)):
+        cs = codecs(fast)
+        evs = feed_many(cs, links, datas) if batch else [cs[i].feed(d) for i, d in zip(links, datas)]
+        results.append(([[repr(e) for e in x] for x in evs], [c.counters for c in cs],
+                        [c.ignored_types for c in cs]))
+    assert results[2] == results[0] == results[1]

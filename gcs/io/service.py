@@ -301,6 +301,20 @@ class _Shell:
             self.tlog.write(self.splitters[i].split(data), time.time() - (time.monotonic() - rx))
         return self.station.feed(i, data, self.fleet_now(rx))
 
+    def take_zenoh(self, rc: ZenohFleetReceiver) -> int:
+        """What waits in one fleet's Zenoh FIFO, as one batch stamped with one receive time
+        (Station.feed_batch: the positions decoded together); returns the number of samples."""
+        links, datas = rc.take(ZENOH_POLL_MAX)
+        if not links:
+            return 0
+        rx = time.monotonic()
+        if self.tlog is not None:
+            wall = time.time()
+            for i, data in zip(links, datas):
+                self.tlog.write(self.splitters[i].split(data), wall)
+        self.station.feed_batch(links, datas, self.fleet_now(rx))
+        return len(links)
+
     def flush(self) -> None:
         """Apply the batch handled so far (positions vectorised) and send what it calls for."""
         self.send_all(self.station.flush())
@@ -315,7 +329,7 @@ class _Shell:
         pass_start = time.monotonic()
         backlog = False
         for rc in self.receivers:
-            got = rc.poll(self.handle, ZENOH_POLL_MAX)
+            got = self.take_zenoh(rc)
             n_items += got
             backlog |= got >= ZENOH_POLL_MAX
         while True:

@@ -99,3 +99,106 @@ def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.nda
         sign = signing.signature
         frames = [f + sign(f) for f in frames]
     return frames
+
+
+# ------------------------------------------------------------------ receiving
+
+_GP = _d.MAVLink_global_position_int_message
+_GP_ROW = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("alt", "<i4"), ("relative_alt", "<i4"),
+                    ("vx", "<i2"), ("vy", "<i2"), ("vz", "<i2"), ("hdg", "<u2")])
+assert _GP_ROW.itemsize == _GP.unpacker.size == 28
+
+
+def _crc_step(crc: np.ndarray, b: np.ndarray) -> np.ndarray:
+    tmp = (b ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+def _positions(datas: Sequence[bytes]):
+    """The samples of ``datas`` that are exactly one MAVLink 2 GLOBAL_POSITION_INT frame
+    (plain, or signed: the signature is checked later, frame by frame) with a good CRC
+    and a position in range: (mask, signed, decoded columns as lists). Anything else
+    (other types, several frames, junk, bad CRC, values the decoder refuses) is left to
+    the codec's own path, which counts it."""
+    n = len(datas)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    if buf.size == 0:
+        return np.zeros(n, bool), None, None
+    starts = np.zeros(n, dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    last = buf.size - 1
+
+    def at(off):
+        return buf[np.minimum(starts + off, last)].astype(np.uint32)
+
+    plen, inc = at(1), at(2)
+    signed = inc == 1
+    ok = ((lens >= 12) & (at(0) == 0xFD) & (inc <= 1) & (at(7) == _GP.id) & (at(8) == 0) & (at(9) == 0)
+          & (plen >= 1) & (plen <= _GP_ROW.itemsize) & (lens == 12 + plen + 13 * signed))
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return ok, None, None
+    s, pl = starts[idx], plen[idx].astype(np.int64)
+    width = 9 + _GP_ROW.itemsize
+    # header bytes 1..9 and the payload of every frame, one row each, zero past each frame's payload
+    cols = np.arange(width)
+    m = buf[np.minimum(s[:, None] + 1 + cols, last)]
+    m[cols >= 9 + pl[:, None]] = 0
+    crc = np.full(idx.size, 0xFFFF, dtype=np.uint32)
+    short = bool((pl < _GP_ROW.itemsize).any())
+    for j, col in enumerate(m.T.astype(np.uint32)):  # as long as each frame's payload is
+        nxt = _crc_step(crc, col)
+        crc = nxt if j < 9 + 1 or not short else np.where(j < 9 + pl, nxt, crc)
+    crc = _crc_step(crc, np.uint32(_GP.crc_extra))
+    got = buf[s + 10 + pl].astype(np.uint32) | (buf[s + 11 + pl].astype(np.uint32) << 8)
+    v = np.ascontiguousarray(m[:, 9:]).view(_GP_ROW).reshape(-1)
+    good = (crc == got) & (v["lat"] >= -900_000_000) & (v["lat"] <= 900_000_000) \
+        & (v["lon"] >= -1_800_000_000) & (v["lon"] <= 1_800_000_000)
+    ok[idx[~good]] = False
+    v, s = v[good], s[good]
+    hdg = v["hdg"]
+    heading = (np.radians(hdg / 100.0) % (2 * np.pi)).tolist()
+    for k in np.flatnonzero((hdg == 65535) | (hdg > 36000)).tolist():
+        heading[k] = None
+    cols_out = (buf[s + 5].tolist(), buf[s + 6].tolist(), v["time_boot_ms"].tolist(), (v["lat"] / 1e7).tolist(),
+                (v["lon"] / 1e7).tolist(), (v["alt"] / 1000.0).tolist(), (v["relative_alt"] / 1000.0).tolist(),
+                (v["vx"] / 100.0).tolist(), (v["vy"] / 100.0).tolist(), (v["vz"] / 100.0).tolist(), heading)
+    return ok, signed, cols_out
+
+
+def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes]) -> list[list]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
+    events and the same counters, for a whole inbox of datagrams at once: the samples
+    that are one GLOBAL_POSITION_INT frame each (nearly all of a big fleet's traffic)
+    are checked and decoded with numpy over the concatenated bytes (CRC column-wise,
+    fields from one structured view), signed ones checked frame by frame in arrival
+    order; every other sample goes through the codec's ``feed``."""
+    from .events import GlobalPosition
+
+    ok, signed, cols = _positions(datas)
+    out: list[list] = []
+    if cols is None:
+        return [codecs[link].feed(data) for link, data in zip(links, datas)]
+    rows = zip(*cols)
+    mid = _GP.id
+    make = GlobalPosition
+    for link, data, fast, sig in zip(links, datas, ok.tolist(), signed.tolist()):
+        codec = codecs[link]
+        if not fast:
+            out.append(codec.feed(data))
+            continue
+        row = next(rows)
+        sg = codec.signing
+        if not (codec.datagrams and codec.fast_path) or codec._parser.buf_len() or (sig and sg is None):
+            out.append(codec.feed(data))  # the codec's own path (pymavlink checks signed frames without a key)
+            continue
+        if sg is not None and codec._signature_drop(data, row[0], row[1], mid):
+            out.append([])
+            continue
+        n = codec._n
+        n["frames"] += 1
+        n["events"] += 1
+        out.append([make(*row)])
+    return out
