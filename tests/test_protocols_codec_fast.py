@@ -249,7 +249,7 @@ def test_feed_many_matches_the_codecs_one_by_one(samples, signing, require):
     results = []
     for fast, batch in ((False, False), (True, False), (True, True)):
         cs = codecs(fast)
-        evs = feed_many(cs, links, datas) if batch else [cs[i].feed(d) for i, d in zip(links, datas)]
+        evs = feed_many(cs, links, datas, min_batch=1) if batch else [cs[i].feed(d) for i, d in zip(links, datas)]
         results.append(([[repr(e) for e in x] for x in evs], [c.counters for c in cs],
                         [c.ignored_types for c in cs]))
     assert results[2] == results[0] == results[1]

@@ -168,15 +168,22 @@ def _positions(datas: Sequence[bytes]):
     return ok, signed, cols_out
 
 
-def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes]) -> list[list]:
+#: fewer samples than this: one by one (the numpy pass costs about as much as ~10 frames)
+BATCH_MIN = 16
+
+
+def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
     """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
     events and the same counters, for a whole inbox of datagrams at once: the samples
     that are one GLOBAL_POSITION_INT frame each (nearly all of a big fleet's traffic)
     are checked and decoded with numpy over the concatenated bytes (CRC column-wise,
     fields from one structured view), signed ones checked frame by frame in arrival
-    order; every other sample goes through the codec's ``feed``."""
+    order; every other sample goes through the codec's ``feed``. Fewer than ``min_batch``
+    samples: all one by one."""
     from .events import GlobalPosition
 
+    if len(datas) < min_batch:
+        return [codecs[link].feed(data) for link, data in zip(links, datas)]
     ok, signed, cols = _positions(datas)
     out: list[list] = []
     if cols is None:
@@ -191,7 +198,8 @@ def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes]) ->
             continue
         row = next(rows)
         sg = codec.signing
-        if not (codec.datagrams and codec.fast_path) or codec._parser.buf_len() or (sig and sg is None):
+        # (a datagram codec never holds bytes between two feeds: Receiver.feed drops a cut frame's rest)
+        if not (codec.datagrams and codec.fast_path) or (sig and sg is None):
             out.append(codec.feed(data))  # the codec's own path (pymavlink checks signed frames without a key)
             continue
         if sg is not None and codec._signature_drop(data, row[0], row[1], mid):
