@@ -1,0 +1,212 @@
+"""Whole-fleet codec operations with numpy: the per-tick setpoints of every
+rover as frames built from one array, and the CRC of many frames at once.
+
+At 1000 rovers the tick's setpoints cost ~10 us each built one by one
+(``GcsEncoder.setpoint``: checks, struct, CRC, header, per call). Here the
+fleet's setpoints are one structured array (header + payload per row), the CRC
+is computed column by column over all rows (O(frame bytes) numpy calls, not
+O(rovers) Python calls), and the rows are cut into bytes. Same bytes as
+``MavCodec.setpoint`` (tests/test_protocols_codec_fast.py checks it), each
+codec's sequence number advanced, signed with the shared ``Signing`` when the
+codecs sign.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from protocols import profile as P
+from protocols.mavlink import fleet_v20 as _d
+
+_SP = _d.MAVLink_set_position_target_local_ned_message
+
+#: header (magic .. msgid) + payload of SET_POSITION_TARGET_LOCAL_NED, wire order, little endian
+SETPOINT_ROW = np.dtype([
+    ("magic", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"), ("sysid", "u1"),
+    ("compid", "u1"), ("msgid", "<u2"), ("msgid_hi", "u1"),
+    ("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4"),
+    ("afx", "<f4"), ("afy", "<f4"), ("afz", "<f4"), ("yaw", "<f4"), ("yaw_rate", "<f4"), ("type_mask", "<u2"),
+    ("target_system", "u1"), ("target_component", "u1"), ("coordinate_frame", "u1"),
+    ("crc", "<u2"),
+])
+assert SETPOINT_ROW.itemsize == 10 + _SP.unpacker.size + 2 == 65
+# the payload's last byte (coordinate_frame, BODY_NED = 8) is never zero: no trailing-zero truncation,
+# every setpoint frame has the full 53-byte payload
+assert P.MAV_FRAME_BODY_NED != 0
+
+
+def crc16_rows(rows: np.ndarray, extra: int) -> np.ndarray:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of every row of the uint8 array ``rows``
+    (N, L), followed by the byte ``extra`` (the message's crc_extra): (N,) uint16.
+    One pass per column over all rows."""
+    crc = np.full(rows.shape[0], 0xFFFF, dtype=np.uint32)
+    cols = rows.astype(np.uint32, copy=False)
+    for j in range(rows.shape[1] + 1):
+        b = cols[:, j] if j < rows.shape[1] else np.uint32(extra)
+        tmp = (b ^ crc) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc.astype(np.uint16)
+
+
+def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
+                   time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID) -> list[bytes]:
+    """One speed + turn-rate setpoint per codec (``codecs[k]`` to ``targets[k]``),
+    the frames ``codecs[k].setpoint(target_system=targets[k], forward_m_s=forward_m_s[k],
+    yaw_rate_rad_s=yaw_rate_rad_s[k], time_boot_ms=time_boot_ms)`` would return, in
+    order, each codec's sequence number advanced. The codecs share their source
+    identity's signing (one ``Signing`` or none, as a station's do). A value out of
+    range is a bug on our side: ValueError, nothing advanced."""
+    n = len(codecs)
+    if n == 0:
+        return []
+    fwd = np.asarray(forward_m_s, dtype=float)
+    yr = np.asarray(yaw_rate_rad_s, dtype=float)
+    if not (np.isfinite(fwd).all() and np.isfinite(yr).all()):
+        raise ValueError("forward_m_s and yaw_rate_rad_s must be finite")
+    if (np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S).any():
+        raise ValueError(f"forward_m_s {fwd[np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S][0]} beyond "
+                         f"+-{P.SETPOINT_MAX_SPEED_M_S}")
+    if (np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S).any():
+        raise ValueError(f"yaw_rate_rad_s {yr[np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S][0]} beyond "
+                         f"+-{P.SETPOINT_MAX_YAW_RATE_RAD_S}")
+    tgt = np.asarray(targets, dtype=np.int64)
+    if ((tgt < 0) | (tgt > 255)).any() or not 0 <= int(target_component) <= 255:
+        raise ValueError("target_system / target_component must be 0..255")
+    first = codecs[0]
+    sg = first.signing
+    signing = sg if sg is not None and sg.sign_outgoing and first.fast_path else None
+    packers = [c._packer for c in codecs]
+    a = np.zeros(n, dtype=SETPOINT_ROW)
+    a["magic"], a["len"], a["incompat"] = 0xFD, _SP.unpacker.size, 0 if signing is None else 1
+    a["seq"] = [m.seq for m in packers]
+    a["sysid"], a["compid"] = first.system_id, first.component_id
+    a["msgid"], a["msgid_hi"] = _SP.id & 0xFFFF, _SP.id >> 16
+    a["time_boot_ms"] = int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS
+    a["vx"], a["yaw_rate"] = fwd, yr
+    a["type_mask"], a["target_system"], a["target_component"] = P.SPEED_TURN_RATE_TYPE_MASK, tgt, target_component
+    a["coordinate_frame"] = P.MAV_FRAME_BODY_NED
+    raw = a.view(np.uint8).reshape(n, SETPOINT_ROW.itemsize)
+    a["crc"] = crc16_rows(raw[:, 1:63], _SP.crc_extra)
+    for m in packers:
+        m.seq = (m.seq + 1) % 256
+    buf = a.tobytes()
+    size = SETPOINT_ROW.itemsize
+    frames = [buf[k : k + size] for k in range(0, n * size, size)]
+    if signing is not None:
+        sign = signing.signature
+        frames = [f + sign(f) for f in frames]
+    return frames
+
+
+# ------------------------------------------------------------------ receiving
+
+_GP = _d.MAVLink_global_position_int_message
+_GP_ROW = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("alt", "<i4"), ("relative_alt", "<i4"),
+                    ("vx", "<i2"), ("vy", "<i2"), ("vz", "<i2"), ("hdg", "<u2")])
+assert _GP_ROW.itemsize == _GP.unpacker.size == 28
+
+
+def _crc_step(crc: np.ndarray, b: np.ndarray) -> np.ndarray:
+    tmp = (b ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+def _positions(datas: Sequence[bytes]):
+    """The samples of ``datas`` that are exactly one MAVLink 2 GLOBAL_POSITION_INT frame
+    (plain, or signed: the signature is checked later, frame by frame) with a good CRC
+    and a position in range: (mask, signed, decoded columns as lists). Anything else
+    (other types, several frames, junk, bad CRC, values the decoder refuses) is left to
+    the codec's own path, which counts it."""
+    n = len(datas)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    if buf.size == 0:
+        return np.zeros(n, bool), None, None
+    starts = np.zeros(n, dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    last = buf.size - 1
+
+    def at(off):
+        return buf[np.minimum(starts + off, last)].astype(np.uint32)
+
+    plen, inc = at(1), at(2)
+    signed = inc == 1
+    ok = ((lens >= 12) & (at(0) == 0xFD) & (inc <= 1) & (at(7) == _GP.id) & (at(8) == 0) & (at(9) == 0)
+          & (plen >= 1) & (plen <= _GP_ROW.itemsize) & (lens == 12 + plen + 13 * signed))
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return ok, None, None
+    s, pl = starts[idx], plen[idx].astype(np.int64)
+    width = 9 + _GP_ROW.itemsize
+    # header bytes 1..9 and the payload of every frame, one row each, zero past each frame's payload
+    cols = np.arange(width)
+    m = buf[np.minimum(s[:, None] + 1 + cols, last)]
+    m[cols >= 9 + pl[:, None]] = 0
+    crc = np.full(idx.size, 0xFFFF, dtype=np.uint32)
+    short = bool((pl < _GP_ROW.itemsize).any())
+    for j, col in enumerate(m.T.astype(np.uint32)):  # as long as each frame's payload is
+        nxt = _crc_step(crc, col)
+        crc = nxt if j < 9 + 1 or not short else np.where(j < 9 + pl, nxt, crc)
+    crc = _crc_step(crc, np.uint32(_GP.crc_extra))
+    got = buf[s + 10 + pl].astype(np.uint32) | (buf[s + 11 + pl].astype(np.uint32) << 8)
+    v = np.ascontiguousarray(m[:, 9:]).view(_GP_ROW).reshape(-1)
+    good = (crc == got) & (v["lat"] >= -900_000_000) & (v["lat"] <= 900_000_000) \
+        & (v["lon"] >= -1_800_000_000) & (v["lon"] <= 1_800_000_000)
+    ok[idx[~good]] = False
+    v, s = v[good], s[good]
+    hdg = v["hdg"]
+    heading = (np.radians(hdg / 100.0) % (2 * np.pi)).tolist()
+    for k in np.flatnonzero((hdg == 65535) | (hdg > 36000)).tolist():
+        heading[k] = None
+    cols_out = (buf[s + 5].tolist(), buf[s + 6].tolist(), v["time_boot_ms"].tolist(), (v["lat"] / 1e7).tolist(),
+                (v["lon"] / 1e7).tolist(), (v["alt"] / 1000.0).tolist(), (v["relative_alt"] / 1000.0).tolist(),
+                (v["vx"] / 100.0).tolist(), (v["vy"] / 100.0).tolist(), (v["vz"] / 100.0).tolist(), heading)
+    return ok, signed, cols_out
+
+
+#: fewer samples than this: one by one (the numpy pass costs about as much as ~10 frames)
+BATCH_MIN = 16
+
+
+def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
+    events and the same counters, for a whole inbox of datagrams at once: the samples
+    that are one GLOBAL_POSITION_INT frame each (nearly all of a big fleet's traffic)
+    are checked and decoded with numpy over the concatenated bytes (CRC column-wise,
+    fields from one structured view), signed ones checked frame by frame in arrival
+    order; every other sample goes through the codec's ``feed``. Fewer than ``min_batch``
+    samples: all one by one."""
+    from .events import GlobalPosition
+
+    if len(datas) < min_batch:
+        return [codecs[link].feed(data) for link, data in zip(links, datas)]
+    ok, signed, cols = _positions(datas)
+    out: list[list] = []
+    if cols is None:
+        return [codecs[link].feed(data) for link, data in zip(links, datas)]
+    rows = zip(*cols)
+    mid = _GP.id
+    make = GlobalPosition
+    for link, data, fast, sig in zip(links, datas, ok.tolist(), signed.tolist()):
+        codec = codecs[link]
+        if not fast:
+            out.append(codec.feed(data))
+            continue
+        row = next(rows)
+        sg = codec.signing
+        # (a datagram codec never holds bytes between two feeds: Receiver.feed drops a cut frame's rest)
+        if not (codec.datagrams and codec.fast_path) or (sig and sg is None):
+            out.append(codec.feed(data))  # the codec's own path (pymavlink checks signed frames without a key)
+            continue
+        if sg is not None and codec._signature_drop(data, row[0], row[1], mid):
+            out.append([])
+            continue
+        n = codec._n
+        n["frames"] += 1
+        n["events"] += 1
+        out.append([make(*row)])
+    return out
