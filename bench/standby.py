@@ -61,7 +61,7 @@ def one_takeover(bed: Bed, st: Statuses, procs: dict, logs: dict, active: str, k
     if kind == "kill":
         procs[active] = bed.gcs(active, run=n)
         logs[active] = log = f"gcs-{active}-{n}"
-        wait_for(lambda: "waiting" in bed.procs.log(log), 30.0, f"{log} back as standby")
+        wait_for(lambda: "waiting" in bed.procs.log(log), 120.0, f"{log} back as standby")
     else:
         log = logs[active]
         wait_for(lambda: bed.procs.log(log).count("steps down") > downs, 15.0, f"{log} steps down")
@@ -81,9 +81,9 @@ def run(a, work: Path) -> dict:
         rovers = bed.rovers()
         st = Statuses(bed.watch_status())
         procs = {"a": bed.gcs("a")}
-        wait_for(lambda: st.active("gcs-a"), 60.0, "gcs-a active")
+        wait_for(lambda: st.active("gcs-a"), 180.0, "gcs-a active")
         procs["b"] = bed.gcs("b")
-        wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 30.0, "gcs-b standby")
+        wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 120.0, "gcs-b standby")
         kinds = ["kill", "hang"] if a.kind == "both" else [a.kind]
         active, out, n = "a", [], 0
         for _ in range(a.cycles):

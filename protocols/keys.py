@@ -98,6 +98,11 @@ def gcs_active(fleet: str, epoch: int | None = None, instance: str | None = None
     return f"{base}/*/*" if epoch is None else f"{base}/{int(epoch)}/{instance}"
 
 
+def gcs_member(fleet: str, instance: str | None = None) -> str:
+    """A ground station's member token (active or standby); without ``instance`` the wildcard."""
+    return f"{ROOT}/{validate_fleet(fleet)}/gcs/member/{instance or '*'}"
+
+
 def gcs_state(fleet: str) -> str:
     """The active ground station's mission state (gcs.fleet.mission_state, JSON mission-state/1)."""
     return f"{ROOT}/{validate_fleet(fleet)}/gcs/state"

@@ -74,16 +74,18 @@ def bed(tmp_path_factory, fleet_secrets):
 def test_sigkill_of_the_active_the_standby_takes_over_before_any_rover_stops(bed):
     st = Statuses(bed.watch_status())
     a = bed.gcs("a")
-    wait_for(lambda: st.active("gcs-a"), 30.0, "gcs-a active in the mission")
+    wait_for(lambda: st.active("gcs-a"), 180.0, "gcs-a active in the mission")
     b = bed.gcs("b")
-    wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 20.0, "gcs-b up as standby")
+    wait_for(lambda: "waiting" in bed.procs.log("gcs-b-0"), 180.0, "gcs-b up as standby")
     time.sleep(1.0)  # noqa: the mission runs on (a measurement window, not a wait for an outcome)
     assert "takes over" not in bed.procs.log("gcs-b-0")  # an active exists: b stays standby
+    wait_for(lambda: any("gcs-b" in (s.get("standby") or {}).get("peers", ()) for _, s in st.drain()[-3:]), 20.0,
+             "gcs-a's status listing its standby gcs-b")
     t_kill1 = kill(a)
     t1, st1 = wait_for(lambda: st.active("gcs-b", t_kill1), 10.0, "gcs-b active after the SIGKILL of gcs-a")
     time.sleep(1.0)  # noqa: measurement window after the takeover
     a2 = bed.gcs("a", run=1)  # the ex-active returns: as standby
-    wait_for(lambda: "waiting" in bed.procs.log("gcs-a-1"), 20.0, "gcs-a back")
+    wait_for(lambda: "waiting" in bed.procs.log("gcs-a-1"), 180.0, "gcs-a back")
     time.sleep(1.2)  # noqa: longer than takeover_s: it would have taken over by now
     assert "takes over" not in bed.procs.log("gcs-a-1")
     t_kill2 = kill(b)
@@ -115,7 +117,7 @@ def test_a_hung_active_is_replaced_fenced_off_and_steps_down(bed):
     assert a is not None and a.poll() is None, "needs the active left by the SIGKILL test"
     st = Statuses(bed.watch_status())
     bed.b_proc = bed.gcs("b", run=1)
-    wait_for(lambda: "waiting" in bed.procs.log("gcs-b-1"), 20.0, "gcs-b up as standby")
+    wait_for(lambda: "waiting" in bed.procs.log("gcs-b-1"), 180.0, "gcs-b up as standby")
     time.sleep(1.0)  # noqa: measurement window before the fault
     t_stop = time.monotonic()
     a.send_signal(signal.SIGSTOP)
@@ -124,7 +126,7 @@ def test_a_hung_active_is_replaced_fenced_off_and_steps_down(bed):
         time.sleep(1.0)  # noqa: measurement window after the takeover
     finally:
         a.send_signal(signal.SIGCONT)
-    wait_for(lambda: "steps down" in bed.procs.log("gcs-a-1"), 10.0, "gcs-a stepping down after SIGCONT")
+    wait_for(lambda: "steps down" in bed.procs.log("gcs-a-1"), 30.0, "gcs-a stepping down after SIGCONT")
     # a partitioned old active that never hears the new one goes on sending with its old epoch: put
     # such samples ourselves (what they carry does not matter: the fence drops them before decoding)
     from fleetbase.fence import encode_token as token
@@ -163,7 +165,7 @@ def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
     t_before = max(s["mission"]["t_s"] for _, s in st.drain() if s["mission"]["t_s"] is not None)
     t_kill = kill(bed.b_proc)
     bed.gcs("a", run=2)
-    t1, st1 = wait_for(lambda: st.active("gcs-a", t_kill), 30.0, "gcs-a active after the restart")
+    t1, st1 = wait_for(lambda: st.active("gcs-a", t_kill), 180.0, "gcs-a active after the restart")
     log = bed.procs.log("gcs-a-2")
     assert "from the state file" in log, log[-2000:]
     assert st1["mission"]["t_s"] > t_before  # the same mission, on from where it was

@@ -148,7 +148,8 @@ class StandbySettings:
 
     takeover_s: float = setting(1.0, gt=0, lt=3.0)   # silence of the active before a standby takes over (< 3 s)
     state: Path | None = None        # the mission state file (this host's; atomic writes); None: not persisted
-    publish_every_s: float = setting(0.1, gt=0)     # mission state on fleet/<name>/gcs/state (and the file)
+    publish_every_s: float = setting(0.1, gt=0)     # mission state on fleet/<name>/gcs/state
+    save_every_s: float = setting(0.5, gt=0)        # ... and to the state file (fsync'ed)
     instance: str | None = None      # this ground station's name (unique per host); None: hostname-pid
 
 

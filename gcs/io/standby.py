@@ -6,8 +6,9 @@ is excluded at the actuators by construction, whatever the election believes:
 
 - The active ground station holds a liveliness token ``fleet/<F>/gcs/active/<epoch>/<name>``
   and publishes the mission state (gcs.fleet.mission_state) on ``fleet/<F>/gcs/state``
-  every ``publish_every_s``, saving it to ``[standby] state`` first (atomic writes, as
-  the map store does). Every sample it puts on a rover's down key carries the token
+  every ``publish_every_s``; every ``save_every_s`` it saves it to ``[standby] state`` first
+  (atomic writes, as the map store does). Every ground station also holds a member token
+  ``fleet/<F>/gcs/member/<name>``: the active's status lists the standbys it can see. Every sample it puts on a rover's down key carries the token
   ``(epoch, name)`` as its Zenoh attachment.
 - A standby decodes the rovers' telemetry like the active (its fleet state stays current)
   but sends nothing: no setpoints, no bring-up, no HOLD at exit, no status, no command
@@ -117,7 +118,7 @@ class Standby:
         self._latest_rx = 0.0
         self._token = None
         self.counts = {"states_in": 0, "states_out": 0, "states_bad": 0, "saves": 0, "save_failures": 0}
-        self._next_pub = 0.0
+        self._next_pub = self._next_save = 0.0
         self._mirrored: dict | None = None  # the last state of another ground station saved to our file
         saved = self._load_file()
         if saved is not None:
@@ -125,6 +126,10 @@ class Standby:
         self._pub = session.declare_publisher(keys.gcs_state(cfg.fleet))
         self._sub = session.declare_subscriber(keys.gcs_state(cfg.fleet), self._on_state)
         self._live = session.liveliness().declare_subscriber(keys.gcs_active(cfg.fleet), self._on_token, history=True)
+        self.members: set[str] = set()  # the other ground stations' member tokens (the standbys of an active)
+        self._member = session.liveliness().declare_token(keys.gcs_member(cfg.fleet, self.instance))
+        self._members = session.liveliness().declare_subscriber(keys.gcs_member(cfg.fleet), self._on_member,
+                                                                history=True)
         log.info("standby %r: waiting %.2f s for an active ground station of fleet %r", self.instance, s.takeover_s,
                  cfg.fleet)
 
@@ -144,6 +149,14 @@ class Standby:
             return
         with self._lock:
             self.election.token(epoch, inst, sample.kind == zenoh.SampleKind.PUT)
+
+    def _on_member(self, sample) -> None:
+        import zenoh
+
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if name != self.instance:
+            with self._lock:
+                (self.members.add if sample.kind == zenoh.SampleKind.PUT else self.members.discard)(name)
 
     def _on_state(self, sample) -> None:
         rx = time.monotonic()
@@ -173,9 +186,9 @@ class Standby:
             self._take_over(latest, now_mono)
         elif change == STANDBY:
             self._step_down()
-        elif not self.active and latest is not None and latest is not self._mirrored and now_mono >= self._next_pub:
+        elif not self.active and latest is not None and latest is not self._mirrored and now_mono >= self._next_save:
             # a standby keeps the file current too: restarted alone, it resumes the newest mission state
-            self._next_pub = now_mono + self.settings.publish_every_s
+            self._next_save = now_mono + self.settings.save_every_s
             self._mirrored = latest
             if self.settings.state is not None:
                 self.shell.guard.call("standby.save", self._save, encode(latest, latest["wall_s"], latest["instance"]))
@@ -189,7 +202,8 @@ class Standby:
         sh = self.shell
         st = sh.station.export_mission(sh.fleet_now(now_mono), self.election.epoch)
         data = encode(st, time.time(), self.instance)
-        if self.settings.state is not None:
+        if self.settings.state is not None and now_mono >= self._next_save:
+            self._next_save = now_mono + self.settings.save_every_s
             sh.guard.call("standby.save", self._save, data)
         self._pub.put(data)
         self.counts["states_out"] += 1
@@ -198,16 +212,16 @@ class Standby:
         e = self.election
         with self._lock:
             return {"instance": self.instance, "role": e.role, "epoch": e.epoch if self.active else None,
-                    "takeovers": e.takeovers, "stepdowns": e.stepdowns, **self.counts}
+                    "peers": sorted(self.members), "takeovers": e.takeovers, "stepdowns": e.stepdowns, **self.counts}
 
     def close(self) -> None:
-        for d in (self._token, self._live, self._sub, self._pub):
+        for d in (self._token, self._live, self._sub, self._pub, self._member, self._members):
             if d is not None:
                 try:
                     d.undeclare()
                 except Exception:  # noqa: BLE001 - the session may be closed already
                     pass
-        self._token = self._live = self._sub = self._pub = None
+        self._token = self._live = self._sub = self._pub = self._member = self._members = None
 
     # ------------------------------------------------------------ transitions
 
