@@ -227,8 +227,13 @@ class WaypointsPathSection(_PathSection):
         return np.column_stack([x, y])
 
     def path(self, auto_radius=None) -> SegmentPath:
+        pts = self.world_points()
+        far = np.flatnonzero(np.abs(pts).max(axis=1) > MAX_COORD)
+        if len(far):
+            raise PathGeometryError(f"waypoint {far[0] + 1} is {np.abs(pts[far[0]]).max():.3g} units from the world "
+                                    f"origin, beyond {MAX_COORD:g} (check home / metres_per_unit)")
         r = self.fillet_radius if self.fillet_radius is not None else auto_radius()
-        return waypoint_path(self.world_points(), r)
+        return waypoint_path(pts, r)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -322,9 +327,48 @@ def mission_speed_plan(sc: Scenario, duration_s: float | None = None) -> SpeedPl
     its start; ScenarioError naming the segment and the slot where no speed can hold a slot."""
     x, y, _ = sc.robots[0].start
     s0 = float(sc.path.project(x, y))
-    span = sc.v_d * (duration_s or sc.duration_s) + sc.ref_lead
+    s_from, s_to = s0 - sc.ref_lead, s0 + sc.v_d * (duration_s or sc.duration_s) + sc.ref_lead
+    if isinstance(sc.path, SegmentPath):   # a path with an end: all of it (a mission may run longer)
+        s_from, s_to = min(s_from, 0.0), max(s_to, sc.path.length + sc.ref_lead)
     try:
         return plan_speed(sc.path, [r.offset[0] for r in sc.robots], [r.offset[1] for r in sc.robots], sc.names,
-                          sc.v_d, VehicleBounds.of(sc.actuator), s0 - sc.ref_lead, s0 + span)
+                          sc.v_d, VehicleBounds.of(sc.actuator), s_from, s_to)
     except InfeasiblePath as exc:
         raise ScenarioError(f"{sc.source}: [path] infeasible: {exc}") from None
+
+
+_PATH_KINDS = {"line": LinePathSection, "arc": ArcPathSection, "segments": SegmentsPathSection,
+               "waypoints": WaypointsPathSection}
+
+
+def path_section(table, where: str, section: str = "path", error: type[InvalidConfigError] = ScenarioError):
+    """A [path] table (any kind) validated on its own, e.g. a fleet config's [mission.path]."""
+    if not isinstance(table, dict):
+        raise error(f"{where}: [{section}] must be a table, got {table!r}")
+    kind = table.get("kind")
+    if kind not in _PATH_KINDS:
+        raise error(f"{where}: key '{section}.kind' must be one of {', '.join(map(repr, _PATH_KINDS))}, got {kind!r}")
+    return load_table(_PATH_KINDS[kind], table, where=where, section=section, error=error)
+
+
+def homed(table, home: tuple[float, float] | None, metres_per_unit: float = 1.0):
+    """A [path] table of latlon waypoints without its own home given ``home`` (a fleet config's [frame])."""
+    if isinstance(table, dict) and table.get("kind") == "waypoints" and "latlon" in table and "home" not in table \
+            and home is not None:
+        return table | {"home": list(home), "metres_per_unit": metres_per_unit}
+    return table
+
+
+def with_path(sc: Scenario, table: dict, where: str, section: str = "mission.path",
+              home: tuple[float, float] | None = None, metres_per_unit: float = 1.0) -> Scenario:
+    """``sc`` following the path of ``table`` (a [path] table) instead of its own, with its speed plan;
+    latlon waypoints without a home take ``home`` / ``metres_per_unit`` (a fleet config's [frame])."""
+    sec = path_section(homed(table, home, metres_per_unit), where, section)
+    ox, oy = [r.offset[0] for r in sc.robots], [r.offset[1] for r in sc.robots]
+    try:
+        path = sec.path(lambda: min_feasible_radius(ox, oy, sc.v_d, VehicleBounds.of(sc.actuator)))
+    except PathGeometryError as exc:
+        raise ScenarioError(f"{where}: [{section}]: {exc}") from None
+    out = dataclasses.replace(sc, path=path, ref_lead=sec.ref_lead, source=where, speed_plan=None)
+    plan = mission_speed_plan(out)
+    return out if plan.constant else dataclasses.replace(out, speed_plan=plan)

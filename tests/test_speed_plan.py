@@ -123,3 +123,24 @@ def test_the_default_fillet_radius_is_the_smallest_the_plan_keeps_v_d_on():
         path = SegmentPath.build((0.0, 0.0), 0.0, [(500.0, 0.0), (radius * math.pi / 2, -1 / radius)])
         plan = plan_speed(path, dx, dy, ["leader", "right", "left"], 5.0, lim, 0.0, 500.0 + radius * 1.5)
         assert (not plan.constant) == slowed, radius
+
+
+def test_the_mission_of_gcs_run_moves_its_reference_at_the_planned_speed():
+    """gcs.fleet.core.FormationMission (what `gcs run` steps each tick) follows the scenario's speed plan:
+    its reference advances as SpeedPlan.advance says (and at v_d without the plan)."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.fleet.core import FormationMission
+
+    sc = scenario_from_dict(arc300(), "arc300")
+    x, y, th = (np.asarray(a, dtype=float) for a in sc.start_poses())
+    ref = {}
+    for name, plan in (("planned", sc.speed_plan), ("v_d", None)):
+        m = FormationMission(controller=FuzzyFormationController(sc.formation(), surface=False), path=sc.path,
+                             ref_lead=sc.ref_lead, v_d=sc.v_d, limit=sc.actuator.limit, speed_plan=plan)
+        ref[name] = [m.step(k * 0.1, x, y, th, np.zeros(3), np.ones(3, bool)).ref_xy for k in range(151)]
+    s = sc.path.project(*np.array(ref["planned"]).T)
+    want = sc.speed_plan.advance(sc.ref_s0() - sc.ref_lead, np.arange(151) * 0.1) + sc.ref_lead
+    np.testing.assert_allclose(s, want, atol=0.05)
+    s_vd = sc.path.project(*np.array(ref["v_d"]).T)
+    np.testing.assert_allclose(s_vd, sc.ref_s0() + sc.v_d * np.arange(151) * 0.1, atol=1e-6)
+    assert s_vd[-1] - s[-1] > 20.0                               # 15 s at 3.1 instead of 5 units/s

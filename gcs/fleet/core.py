@@ -31,6 +31,7 @@ import numpy as np
 
 from protocols import profile as P
 from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, LocalPosition, StatusText, SysStatus
+from gcs.control.path import reference_curvature
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
 from . import telemetry_checks as checks
@@ -146,8 +147,9 @@ class FormationMission:
     kind = "formation"
 
     def __init__(self, *, controller, path, ref_lead: float, v_d: float, limit, duration_s: float | None = None,
-                 nominal_dt_s: float = 0.1, on_leader_loss: str = "hold") -> None:
+                 nominal_dt_s: float = 0.1, on_leader_loss: str = "hold", speed_plan=None) -> None:
         self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
+        self.speed_plan, self._lag = speed_plan, 0.0  # gcs.control.speed_plan; _lag: behind v_d (units)
         self.limit, self.duration_s, self.nominal_dt_s = limit, duration_s, float(nominal_dt_s)
         self.start_s: float | None = None
         self._s0 = 0.0
@@ -168,7 +170,7 @@ class FormationMission:
         done = self.duration_s is not None and t >= self.duration_s
         dt = self.nominal_dt_s if self._last_ctl_s is None else min(max(now_s - self._last_ctl_s, 1e-3), 1.0)
         self._last_ctl_s = now_s
-        order, hold = np.arange(len(x)), not commandable[0]
+        order, hold, changed = np.arange(len(x)), not commandable[0], False
         if self.roles is not None:
             changed, hold = self.roles.update(t, self.path, x, y, th, commandable)
             order = self.roles.order
@@ -177,13 +179,15 @@ class FormationMission:
                 self._ctl_state = self.controller.initial_state(1)
         if hold:  # leader lost, policy hold: the reference point stands still
             self._s0 -= self.v_d * dt
-        s_ref = np.array([self._s0 + self.v_d * t])
+        s_ref, v_lead = np.array([self._s0 + self.v_d * t]), None
+        if self.speed_plan is not None:
+            s_ref, v_lead = self._planned_reference(t, dt, hold, changed)
         rx, ry = self.path.point(s_ref)
         rx, ry = np.atleast_1d(rx).astype(float), np.atleast_1d(ry).astype(float)
         vp = v_prev[order][None, :]
         vc, wc, self._ctl_state = self.controller.step(
             t, x[order][None, :], y[order][None, :], th[order][None, :], rx, ry, vp, self._ctl_state, dt,
-            np.atleast_1d(self.path.curvature(s_ref)).astype(float))
+            np.atleast_1d(reference_curvature(self.path, s_ref, self.ref_lead)).astype(float), v_lead)
         vc, wc = self.limit(vc, wc, vp, dt)
         v, w = np.empty(len(x)), np.empty(len(x))
         v[order], w[order] = vc[0], wc[0]
@@ -191,6 +195,17 @@ class FormationMission:
             v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
             w[:] = 0.0
         return MissionStep(t, v, w, (float(rx[0]), float(ry[0])), done)
+
+    def _planned_reference(self, t: float, dt: float, hold: bool, changed: bool):
+        """The reference of a speed plan: ``_lag`` behind where v_d would have it, the lag growing by
+        (v_d - planned speed) * dt (not while holding; reset when a follower takes over the lead)."""
+        if changed:
+            self._lag = 0.0
+        s = self._s0 + self.v_d * t - self._lag
+        v = float(self.speed_plan.speed(s - self.ref_lead))
+        if not hold:
+            self._lag += (self.v_d - v) * dt
+        return np.array([s]), np.array([v])
 
 
 class Fleet:
@@ -733,5 +748,7 @@ def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetPara
     ctl = FuzzyFormationController(scenario.formation(), gains or DEFAULT_GAINS, surface=surface)
     if plausibility is None:
         plausibility = PlausibilityParams(max_speed_m_s=scenario.actuator.max_speed * frame.metres_per_unit)
-    return Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
-                 limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
+    fleet = Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
+                  limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
+    fleet.mission.speed_plan = getattr(scenario, "speed_plan", None)  # the formation slows where a slot needs it
+    return fleet

@@ -276,15 +276,18 @@ def _start(fleet, ctx, req, now_s, loaded):
 
 def parse_path(table: dict):
     """(path, ref_lead) of a scenario ``[path]`` table given in a request; ScenarioError if it is not one."""
-    from fleetbase.config import load_table
-    from gcs.scenario import ArcPathSection, LinePathSection, ScenarioError
+    from gcs.control.path import PathGeometryError
+    from gcs.scenario import ScenarioError, path_section
 
-    kind = table.get("kind")
-    cls = {"line": LinePathSection, "arc": ArcPathSection}.get(kind)
-    if cls is None:
-        raise ScenarioError(f"start: path kind must be \"line\" or \"arc\", got {kind!r}")
-    sec = load_table(cls, table, where="start request", section="path", error=ScenarioError)
-    return sec.path(), float(sec.ref_lead)
+    sec = path_section(table, "start request", "path")
+
+    def no_default():
+        raise ScenarioError("start request: key 'path.fillet_radius' is needed in a start request")
+
+    try:
+        return sec.path(no_default), float(sec.ref_lead)
+    except PathGeometryError as exc:
+        raise ScenarioError(f"start request: [path]: {exc}") from None
 
 
 def _not_formation(fleet, req) -> Reply | None:

@@ -125,6 +125,9 @@ class MissionSettings:
     [world.sensors] (gcs.control.explore_config) and needs [map] (its map is the live map)."""
 
     kind: Literal["formation", "explore", "none"] = "formation"  # none: a service, missions by `gcs ctl start`
+    # a formation's path instead of the scenario's: a scenario [path] table (kinds line, arc, segments,
+    # waypoints; latlon waypoints default to the [frame] home); checked at load (gcs.scenario.path_section)
+    path: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -304,6 +307,11 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
     if not f.fleet.stale_timeout_s > f.fleet.telemetry_interval_s:
         raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be above "
                           f"'fleet.telemetry_interval_s' = {f.fleet.telemetry_interval_s!r}")
+    if f.mission.path is not None:
+        from gcs.scenario import homed, path_section
+
+        home = (f.frame.home_lat_deg, f.frame.home_lon_deg)
+        path_section(homed(f.mission.path, home, f.frame.metres_per_unit), src, "mission.path", error=ConfigError)
     values = {fd.name: getattr(f.fleet, fd.name) for fd in fields(FleetSection)}
     values["fleet"] = values.pop("name")
     values |= {fd.name: getattr(f.frame, fd.name) for fd in fields(FrameSection)}

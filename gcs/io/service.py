@@ -73,11 +73,14 @@ class RunResult:
 def build_fleet(cfg: RunConfig):
     from gcs.control.gains import load_gains
     from gcs.fleet.core import FleetParams, RoverSlot, fleet_from_scenario
-    from gcs.scenario import load_scenario
+    from gcs.scenario import load_scenario, with_path
 
     from .operator import authority_params
 
     sc = load_scenario(cfg.scenario)
+    if cfg.mission.path is not None:  # [mission.path]: the formation's path instead of the scenario's
+        sc = with_path(sc, cfg.mission.path, cfg.source, home=(cfg.home_lat_deg, cfg.home_lon_deg),
+                       metres_per_unit=cfg.metres_per_unit)
     by_role = {r.role: r for r in cfg.rovers}
     missing = [n for n in sc.names if n not in by_role]
     extra = [r for r in by_role if r not in sc.names]
