@@ -6,14 +6,15 @@ status probe and `gcs map watch`, all in real time (time factor 1):
 1. loopback: every site in one namespace on 127.0.0.1 (no delay, no loss): the baseline;
 2. the bed: the rover site's links through a relay adding 50 +- 10 ms each way, nftables dropping
    5 % of its packets each way: formation RMS against (1) over the same window; then, loss off,
-   the rover link cut for 6 s (stop, loss reported, resume, map kept) and the rover site's router
-   SIGKILLed and restarted;
+   the rover link cut for 6 s (stop, loss reported, resume, map kept), the operators' link cut for
+   6 s (the watcher's map complete again after the repair), the rover site's router SIGKILLed and
+   restarted;
 3. with ``--compare-lease``: the cut again with zenoh's default 10 s lease instead of 1.5 s.
 
 Formation RMS: the followers' distances to their slots as `gcs run` computes them (fleet status
 ``formation.error``, 5 Hz at the watcher), over ``--seconds`` after ``--settle-s``. Needs root.
 
-    python bench/multihost.py [--seconds 30] [--compare-lease]      (~3 min; ~4 min with the lease run)
+    python bench/multihost.py [--seconds 30] [--cuts 6 12] [--compare-lease]   (~3 min; ~5 with both)
 """
 
 from __future__ import annotations
@@ -63,27 +64,35 @@ def _run(tmp: Path, name: str, a, *, loopback=False, delay=None, loss=0, lease_m
         if loss:
             out["packets_dropped"] = bed.loss_counters("rovers")
             bed.clear_loss("rovers")
-        if faults:
-            cut = mesh.cut_and_repair(6.0)
-            cells, watched = cut.pop("cells_at_cut"), None
-            for _ in range(50):
-                watched = netns.load_cells(mesh.map_dump)
-                if watched is not None:
-                    break
-                time.sleep(0.2)
-            out["cut"] = {k: None if v is None else round(v, 2) for k, v in cut.items()}
-            out["cut"]["cells_at_cut"] = int(sum(c.sum() for c in cells.values())) if cells else None
-            out["cut"]["cells_lost_at_watcher"] = (None if cells is None or watched is None else
-                                                   int(sum((cells[k] & ~watched[k]).sum() for k in cells)))
+        for cut_s in (a.cuts if faults else ()):
+            out[f"cut_{cut_s:g}s"] = _cut(mesh, cut_s)
         if faults and not loopback and lease_ms:
+            out["watch_cut"] = {k: round(v, 2) for k, v in mesh.cut_watcher(6.0).items()}
             out["router_kill"] = {k: round(v, 2) for k, v in mesh.kill_router("rovers").items()}
         return out
+
+
+def _cut(mesh, cut_s: float) -> dict:
+    """The rover link cut for ``cut_s`` (Mesh.cut_and_repair), plus the map cells lost at the watcher."""
+    cut = mesh.cut_and_repair(cut_s)
+    cells, watched = cut.pop("cells_at_cut"), None
+    for _ in range(50):
+        watched = netns.load_cells(mesh.map_dump)
+        if watched is not None:
+            break
+        time.sleep(0.2)
+    out = {k: None if v is None else round(v, 2) for k, v in cut.items()}
+    out["cells_at_cut"] = int(sum(c.sum() for c in cells.values())) if cells else None
+    out["cells_lost_at_watcher"] = (None if cells is None or watched is None else
+                                    int(sum((cells[k] & ~watched[k]).sum() for k in cells)))
+    return out
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=30.0, help="formation RMS window per run")
     p.add_argument("--settle-s", type=float, default=5.0)
+    p.add_argument("--cuts", type=float, nargs="+", default=[6.0], help="rover link cuts (s) in each bed run")
     p.add_argument("--compare-lease", action="store_true", help="also cut the link with zenoh's default lease")
     a = p.parse_args(argv)
     reason = netns.skip_reason()

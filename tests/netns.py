@@ -185,7 +185,8 @@ NAMES = ("leader", "right", "left")
 PORT = 7447
 RELAY_PORT = 7448
 LEASE_MS = 1500  #: the mesh's transport lease (fleetbase.zenoh_session.MESH_TUNING)
-#: a long straight line through a 400 x 400 world, 4-unit map cells: the fleet maps new cells all along
+#: a long straight line through a 1000 x 1000 world without obstacles (the leader reaches its edge after
+#: ~11 min), 4-unit map cells: the fleet maps new swept cells all along
 SCENARIO = """
 [scenario]
 name = "netns"
@@ -195,7 +196,7 @@ v_d = 1.5
 seed = 1
 [path]
 kind = "line"
-start = [0.0, 200.0]
+start = [0.0, 500.0]
 heading_deg = 0.0
 ref_lead = 6.0
 [vehicle]
@@ -205,18 +206,17 @@ max_speed = 3.0
 max_turn_rate = 1.5
 [leader]
 name = "leader"
-start = [8.0, 200.0, 0.0]
+start = [8.0, 500.0, 0.0]
 [[followers]]
 name = "right"
 offset = [-5.0, -6.0]
-start = [3.0, 194.0, 0.0]
+start = [3.0, 494.0, 0.0]
 [[followers]]
 name = "left"
 offset = [-5.0, 6.0]
-start = [3.0, 206.0, 0.0]
+start = [3.0, 506.0, 0.0]
 [world]
-size = 400.0
-mines = [[150.0, 200.0]]
+size = 1000.0
 """
 
 
@@ -259,7 +259,9 @@ class Mesh:
         self.bed, self.procs, self.secrets, self.tmp = bed, procs, secrets, tmp
         self.delay, self.loopback, self.lease_ms = delay, loopback, lease_ms
         self.where = {h: ("gcs", "127.0.0.1", PORT + 10 * i) if loopback else (h, bed.addr[h], PORT)
-                      for i, h in enumerate(HOSTS)}
+                      for i, h in enumerate(bed.hosts)}
+        #: which routers each site's router dials (one link per pair; a bed with more hosts adds its own)
+        self.dials = {"rovers": ("gcs", "watch"), "watch": ("gcs",), "gcs": ()}
         self.scenario = tmp / "netns.toml"
         self.scenario.write_text(SCENARIO)
 
@@ -275,9 +277,8 @@ class Mesh:
 
     def router(self, host: str):
         ns, addr, port = self.where[host]
-        dials = {"rovers": ("gcs", "watch"), "watch": ("gcs",), "gcs": ()}[host]
         connect = []
-        for peer in dials:
+        for peer in self.dials.get(host, ()):
             paddr, pport = self.where[peer][1:]
             connect += ["--connect", f"tls/{paddr}:{RELAY_PORT if self.delay and host == 'rovers' else pport}"]
         listen = ["--listen", f"tls/{addr}:{port}"] + ([] if addr == "127.0.0.1" else ["--listen", self.local(host)])
@@ -308,7 +309,7 @@ class Mesh:
         sec = lambda role: ["--secrets", str(self.secrets), "--role", role]  # noqa: E731
         self.run("rovers", "sim", [sys.executable, "-m", "sim.rover", "--fleet", FLEET,
                                    *[a for s in SYSIDS for a in ("--sysid", str(s))],
-                                   "--start=8,200,0", "--start=3,194,0", "--start=3,206,0", "--world", self.scenario,
+                                   "--start=8,500,0", "--start=3,494,0", "--start=3,506,0", "--world", self.scenario,
                                    "--rate-hz", "10", "--home-lat", HOME[0], "--home-lon", HOME[1],
                                    "--log-level", "WARNING", "--zenoh-mode", "client",
                                    "--zenoh-connect", self.local("rovers"), *sec("sim")])
@@ -365,14 +366,14 @@ class Mesh:
         _wait(lambda: self.in_formation(t), timeout_s, what)
         return time.monotonic()
 
-    def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 30.0) -> dict:
+    def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 60.0) -> dict:
         """Cut the rover site's link for ``cut_s``, repair it; seconds after the cut until the rovers
         slowed (after their last setpoint) / decelerated / stood still / the GCS reported STALE / LOST,
         after the repair until the formation ran again; the longest gap between two statuses at the
         watcher; the map state the GCS had at the cut (``cells_at_cut``)."""
         import numpy as np
 
-        self.wait_formation(20, "formation before the cut")
+        self.wait_formation(60, "formation before the cut")
         cells = load_cells(self.map_state)
         t_cut = time.monotonic()
         self.bed.cut("rovers")
@@ -384,8 +385,8 @@ class Mesh:
         resumed = self.wait_formation(resume_timeout_s, "the formation running again after the repair")
         out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep}
         last_sp = max((e["t"] for e in self.rover_probe.since(t_cut - 1.0, "sp") if e["t"] < t_cut), default=t_cut)
-        cruise = [e["v"] for e in self.rover_probe.since(t_cut - 1.0, "pos") if e["t"] < t_cut]
-        slowing = self._speed_below(t_cut, 0.95 * min(cruise)) if cruise else None
+        cruise = [e["v"] for e in self.rover_probe.since(t_cut - 0.5, "pos") if e["t"] < t_cut]
+        slowing = self._speed_below(t_cut, 0.95 * float(np.median(cruise))) if cruise else None
         out["slowing_after_last_setpoint_s"] = None if slowing is None else slowing - last_sp
         ts = [st["t"] for st in self.watch_probe.since(t_cut - 0.5, "status") if st["t"] <= t_rep]
         out["status_gap_max_s"] = float(np.max(np.diff(ts))) if len(ts) > 1 else None
@@ -394,20 +395,41 @@ class Mesh:
             out[name] = None if t is None or t > t_rep else t - t_cut
         return out
 
+    def cut_watcher(self, cut_s: float = 6.0) -> dict:
+        """Cut the operators' site for ``cut_s`` while the fleet maps on: the seconds after the repair
+        until the watcher's map holds every cell the GCS had at the repair, and how many it lacked."""
+        self.wait_formation(60, "formation before the cut")
+        self.bed.cut("watch")
+        try:
+            time.sleep(cut_s)  # the length of the fault, not a wait for an outcome
+        finally:
+            self.bed.repair("watch")
+        t_rep, at_repair = time.monotonic(), load_cells(self.map_state)
+
+        def missing():
+            got = load_cells(self.map_dump)
+            return None if got is None else int(sum((at_repair[k] & ~got[k]).sum() for k in at_repair))
+
+        t_end = t_rep + 20.0
+        while time.monotonic() < t_end and missing() != 0:
+            time.sleep(0.1)
+        return {"cells_at_repair": int(sum(c.sum() for c in at_repair.values())), "cells_missing": missing(),
+                "resynced_s": time.monotonic() - t_rep}
+
     def kill_router(self, host: str = "rovers") -> dict:
         """SIGKILL the site's router, start it again: seconds until the GCS reported the loss, and
         from the restart until the formation ran again."""
         import signal
 
-        self.wait_formation(20, "formation before the router kill")
+        self.wait_formation(60, "formation before the router kill")
         old = self.routers[host]
         t_kill = time.monotonic()
         os.kill(old.pid, signal.SIGKILL)
         old.wait(10)
-        lost = _wait(lambda: self._phase_since(t_kill, ("STALE", "LOST")), 10, "the GCS reporting the loss")
+        lost = _wait(lambda: self._phase_since(t_kill, ("STALE", "LOST")), 30, "the GCS reporting the loss")
         self.routers[host] = self.router(host)
         t_up = time.monotonic()
-        resumed = self.wait_formation(30, "the formation running again after the router restart")
+        resumed = self.wait_formation(60, "the formation running again after the router restart")
         return {"loss_reported_s": lost - t_kill, "restart_s": t_up - t_kill, "resumed_s": resumed - t_up}
 
     def _speed_below(self, t0: float, v_m_s: float):

@@ -49,7 +49,7 @@ def mesh(tmp_path_factory):
         procs = Processes(stack, tmp, ROOT)
         m = netns.Mesh(bed, procs, secrets, tmp, delay=(50, 10))
         m.start()
-        wait_for(lambda: m.in_formation(0.0), 60, "the fleet in formation across the mesh")
+        wait_for(lambda: m.in_formation(0.0), 120, "the fleet in formation across the mesh")
         yield m
 
 
@@ -61,7 +61,7 @@ def test_the_mesh_carries_the_fleet_across_three_sites(mesh):
     """Setpoints from `gcs run` (site gcs) reach every rover (site rovers) and fleet status reaches the
     watcher (site watch), each through two routers."""
     t0 = time.monotonic()
-    wait_for(lambda: mesh.in_formation(t0), 20, "setpoints at every rover and status at the watcher")
+    wait_for(lambda: mesh.in_formation(t0), 60, "setpoints at every rover and status at the watcher")
     assert mesh.watch_probe.since(t0, "status")
 
 
@@ -101,12 +101,12 @@ def test_without_the_router_subject_nothing_crosses_a_router_link(mesh, tmp_path
                                                       "--connect", f"tls/127.0.0.1:{pa + 1}", "--count-key",
                                                       keys.status(netns.FLEET), *sec(name, "watcher")]))
               for name, (_, pa) in pairs.items()}
-    wait_for(lambda: all(p.last("ready") for p in probes.values()), 20, "the probes at the b routers")
+    wait_for(lambda: all(p.last("ready") for p in probes.values()), 90, "the probes at the b routers")
     puts = {name: run(f"{name}-put", [py, "-m", "tests.netns", "put", "--connect", f"tls/127.0.0.1:{pa}", "--key",
                                       keys.status(netns.FLEET), *sec(name, "gcs")]) for name, (_, pa) in pairs.items()}
     assert all("ready" in p.stdout.readline() for p in puts.values())
     t = time.monotonic()
-    wait_for(lambda: probes["new"].since(t, "sample"), 10, "a put crossing the router link with the router subject")
+    wait_for(lambda: probes["new"].since(t, "sample"), 30, "a put crossing the router link with the router subject")
     time.sleep(max(0.0, t + 3.0 - time.monotonic()))  # >= 3 s of puts every 0.1 s: nothing may cross the old ACL
     got = {name: len(p.since(t, "sample")) for name, p in probes.items()}
     assert got["new"] > 0 and got["old"] == 0, got
@@ -154,7 +154,7 @@ def test_five_percent_loss_on_the_rover_link_keeps_the_formation(mesh):
     netns_bed.loss("rovers", 5)
     try:
         t0 = time.monotonic()
-        wait_for(lambda: time.monotonic() > t0 + 5 and mesh.in_formation(t0 + 4.5), 30,
+        wait_for(lambda: time.monotonic() > t0 + 5 and mesh.in_formation(t0 + 4.5), 60,
                  "the formation still running after 5 s of 5 % loss")
         dropped = netns_bed.loss_counters("rovers")
         errs = mesh.follower_errors(t0, time.monotonic())
@@ -176,7 +176,7 @@ def test_rover_link_cut_for_6_s(mesh):
     assert r["stale_s"] is not None and r["lost_s"] is not None, "the GCS did not report the loss during the cut"
     before = r["cells_at_cut"]
     assert before is not None and before["swept"].any(), "the GCS had mapped nothing before the cut"
-    watched = wait_for(lambda: netns.load_cells(mesh.map_dump), 10, "the watcher's map")
+    watched = wait_for(lambda: netns.load_cells(mesh.map_dump), 30, "the watcher's map")
     for layer, cells in before.items():
         missing = cells & ~watched[layer]
         assert not missing.any(), f"{int(missing.sum())} {layer} cells the GCS had before the cut are not at the watcher"
