@@ -271,7 +271,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     # the GCS's own part of a setpoint's latency: from the stamp (after control) to the put of the tick's
     # last frame (encode + send of that tick); the rest is Zenoh, the router and the sims' scheduling
     gcs_out_ms = per_tick[:, 3] + per_tick[:, 4]
-    cpu_s = st["cpu_percent"] / 100.0 * st["wall_s"]
+    gcs_cpu_s = st["cpu_percent"] / 100.0 * st["wall_s"]
     return {
         "rovers": n, "secure": secure, "signing": bool(sign), "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
         "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
@@ -280,7 +280,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         "latency_max_ms": round(float(lat_ms.max()), 2) if len(lat_ms) else None,
         "gcs_cpu_percent": round(st["cpu_percent"], 1),
         # GCS process CPU (all threads, Zenoh's included) over the mission window / (rovers x ticks)
-        "gcs_us_per_rover_tick": round(1e6 * cpu_s / expected, 2) if expected else None,
+        "gcs_us_per_rover_tick": round(1e6 * gcs_cpu_s / expected, 2) if expected else None,
         "gcs_out_p50_ms": round(float(np.percentile(gcs_out_ms, 50)), 2) if len(gcs_out_ms) else None,
         "gcs_out_p99_ms": round(float(np.percentile(gcs_out_ms, 99)), 2) if len(gcs_out_ms) else None,
         "load_avg_1m_before": load_before,

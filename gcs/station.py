@@ -173,16 +173,22 @@ class Station:
             self._pending.extend((link, ev, now_s) for ev in evs)
         return len(evs)
 
-    def feed_batch(self, links: Sequence[int], datas: Sequence[bytes], now_s: float) -> int:
-        """:meth:`feed` for many datagrams that arrived by ``now_s``, in order: the
-        GLOBAL_POSITION_INT samples decoded together (``protocols.codec.batch.feed_many``:
-        same events, same counters). Returns the number of events."""
+    def feed_batch(self, links: Sequence[int], datas: Sequence[bytes], now_s: float | Sequence[float]) -> int:
+        """:meth:`feed` for many datagrams in arrival order, that arrived at ``now_s`` (one
+        time for all, or one per datagram): the GLOBAL_POSITION_INT samples decoded together
+        (``protocols.codec.batch.feed_many``: same events, same counters). Returns the number of events."""
         pending, n = self._pending, 0
-        for link, evs in zip(links, feed_many(self.codecs, links, datas)):
+        times = [now_s] * len(links) if isinstance(now_s, (int, float)) else now_s
+        for link, evs, t in zip(links, feed_many(self.codecs, links, datas), times):
             if evs:
                 n += len(evs)
-                pending.extend((link, ev, now_s) for ev in evs)
+                pending.extend((link, ev, t) for ev in evs)
         return n
+
+    @property
+    def has_pending(self) -> bool:
+        """Events fed but not applied yet (see :meth:`flush`)."""
+        return bool(self._pending)
 
     def flush(self) -> Outgoing:
         """Apply the buffered batch: fleet state (positions vectorised), then the

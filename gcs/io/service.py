@@ -57,6 +57,11 @@ ROUTER_UP, ROUTER_DOWN = object(), object()  # inbox markers: the Zenoh session'
 HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
 ZENOH_POLL_MAX = 4096  # items taken from one Zenoh receiver per input pass
 INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time is not advanced)
+#: inputs are applied (Station.flush) at most this often between ticks, and always before a tick: a
+#: batch costs a fixed ~1 ms of numpy passes (decode, position gate) plus its per-event part, and the
+#: loop's passes come every few ms (1000 rovers: ~50 per tick, offline 20-sample batches cost 6x per
+#: event what one 1000-sample batch does)
+FLUSH_S = 0.01
 #: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
 COMPACT_STATUS_ROVERS = 50
 
@@ -220,6 +225,11 @@ class _Shell:
         self.status_at = None  # monotonic time the pending status is published at (None: none pending)
         self.status_s = 0.0  # time spent publishing since the previous tick (counted in the next tick's "status")
         self.drained = self.t0  # monotonic time up to which every frame that arrived has been handled
+        # Zenoh samples taken but not decoded yet (feed_taken), with their fleet receive times
+        self.taken_links: list[int] = []
+        self.taken_datas: list[bytes] = []
+        self.taken_now: list[float] = []
+        self.next_flush = self.t0  # monotonic time the next coalesced flush is due at
 
     def fleet_now(self, mono: float) -> float:
         return self.t0 + self.factor * (mono - self.t0)
@@ -302,8 +312,8 @@ class _Shell:
         return self.station.feed(i, data, self.fleet_now(rx))
 
     def take_zenoh(self, rc: ZenohFleetReceiver) -> int:
-        """What waits in one fleet's Zenoh FIFO, as one batch stamped with one receive time
-        (Station.feed_batch: the positions decoded together); returns the number of samples."""
+        """What waits in one fleet's Zenoh FIFO, stamped with one receive time, into the
+        accumulated batch (decoded by ``feed_taken``); returns the number of samples."""
         links, datas = rc.take(ZENOH_POLL_MAX)
         if not links:
             return 0
@@ -312,12 +322,23 @@ class _Shell:
             wall = time.time()
             for i, data in zip(links, datas):
                 self.tlog.write(self.splitters[i].split(data), wall)
-        self.station.feed_batch(links, datas, self.fleet_now(rx))
+        now_s = self.fleet_now(rx)
+        self.taken_links += links
+        self.taken_datas += datas
+        self.taken_now += [now_s] * len(links)
         return len(links)
+
+    def feed_taken(self) -> None:
+        """Decode the Zenoh samples taken so far as one batch (Station.feed_batch: positions together)."""
+        if self.taken_links:
+            self.station.feed_batch(self.taken_links, self.taken_datas, self.taken_now)
+            self.taken_links, self.taken_datas, self.taken_now = [], [], []
 
     def flush(self) -> None:
         """Apply the batch handled so far (positions vectorised) and send what it calls for."""
+        self.feed_taken()
         self.send_all(self.station.flush())
+        self.next_flush = time.monotonic() + FLUSH_S
 
     def inputs(self, now: float, due: float) -> None:
         """Between ticks: everything that has arrived, in one batch (bounded); if nothing
@@ -340,10 +361,14 @@ class _Shell:
                 item = self.inbox.get_nowait()
             except queue.Empty:
                 break
+            self.feed_taken()  # in arrival order: the Zenoh samples taken before this item first
             self.handle(*item)
             n_items += 1
-        self.flush()
-        if self.operator is not None:  # commands are applied on this thread, between two batches
+        waiting = n_items or self.taken_links or self.station.has_pending
+        command = self.operator is not None and not self.operator.queries.empty()
+        if waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S):
+            self.flush()  # coalesced: each batch has a fixed cost (numpy passes), applied at most every FLUSH_S
+        if command:  # commands are applied on this thread, between two batches
             self.operator.serve(self.station, self.fleet_now(time.monotonic()), self.send_all)
         if not backlog:  # everything that arrived before this pass is handled
             self.drained = pass_start
@@ -357,6 +382,7 @@ class _Shell:
                 self.drained = time.monotonic()
             return
         c0 = clock()
+        self.feed_taken()
         n_ev = self.handle(*item)
         self.flush()
         self.stats.add_inputs(clock() - c0, n_ev)
@@ -394,6 +420,10 @@ class _Shell:
         """One tick at wall time ``now``: control, setpoints, heartbeats (1 Hz wall), status
         scheduling, map I/O, timings. Returns (mission over, ticks skipped as late)."""
         clock = time.perf_counter
+        if self.taken_links or self.station.has_pending:  # what arrived is applied before control
+            c_in, n_ev0 = clock(), self.fleet.counts["events"]
+            self.flush()
+            self.stats.add_inputs(clock() - c_in, self.fleet.counts["events"] - n_ev0)
         c0 = clock()
         hb = now >= self.next_hb
         if hb:
@@ -579,6 +609,7 @@ class _Shell:
 
     def _drain_inputs(self, until: float) -> None:
         """What arrived (the fleet is STOPPED: it only updates its telemetry), until ``until`` at most."""
+        self.feed_taken()
         for rc in self.receivers:
             rc.poll(self.handle, ZENOH_POLL_MAX)
         try:
