@@ -8,7 +8,9 @@ same run: decoding one tick's inbox (one GLOBAL_POSITION_INT sample per rover, a
 Baselines: ``MavCodec.feed`` per sample (the struct fast path) and through pymavlink
 (``fast_path=False``); ``MavCodec.setpoint`` per rover. Batched:
 ``protocols.codec.batch.feed_many`` and ``pack_setpoints``. CPU time
-(``time.process_time``), median per round; prints one JSON line with the ratios.
+(``time.process_time``), median per round. Unsigned runs also apply one tick's positions
+in batches of 1000, 100 and 20 (Station.feed_batch + flush): the fixed cost per batch that
+`gcs run` now coalesces (FLUSH_S). Prints one JSON line with the ratios.
 """
 
 from __future__ import annotations
@@ -74,6 +76,31 @@ def measure(n: int, rounds: int, signed: bool) -> dict:
             "ratio_encode_batch_over_per_rover": round(us["encode_batch"] / us["encode_per_rover"], 3)}
 
 
+def batch_sizes(n: int, rounds: int, sizes=(1000, 100, 20)) -> dict:
+    """CPU ms to decode and apply one tick's n positions (Station.feed_batch + flush, the
+    1000-rover station of bench/status_cost.py) in batches of k: the fixed cost per batch."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from status_cost import make_station
+
+    st = make_station(n)
+    data, links = inbox(n, None), list(range(n))
+    times: dict[int, list[float]] = {k: [] for k in sizes}
+    for r in range(rounds):
+        for k in sizes:
+            now = 100.0 + 0.1 * (r * len(sizes) + sizes.index(k))  # every fix a new one for the gate
+            t0 = time.process_time()
+            for a in range(0, n, k):
+                st.feed_batch(links[a:a + k], data[a:a + k], now)
+                st.flush()
+            times[k].append(time.process_time() - t0)
+    ms = {str(k): round(1e3 * float(np.median(v)), 2) for k, v in times.items()}
+    return {"apply_ms_by_batch_size": ms,
+            "ratio_batches_of_20_over_one": round(ms["20"] / ms[str(sizes[0])], 2)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rovers", type=int, default=1000)
@@ -81,6 +108,8 @@ def main() -> None:
     ap.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every link")
     a = ap.parse_args()
     res = measure(a.rovers, a.rounds, a.signed)
+    if not a.signed:
+        res |= batch_sizes(a.rovers, max(3, a.rounds // 3))
     print(json.dumps({"bench": "codec_batch", "rovers": a.rovers, "rounds": a.rounds, "signed": a.signed, **res}))
 
 
