@@ -134,6 +134,9 @@ class BatchScenario:
     offsets_y: np.ndarray
     real: np.ndarray
     names: tuple[str, ...]
+    plant: str = "unicycle"            # one plant for the whole batch (sim/plant.py), as the cases' scenarios
+    plant_metres_per_unit: float = 1.0
+    speed_plan: None = None            # the batch runs every row at its constant v_d (no per-row speed plan)
 
     def formation(self) -> Formation:
         return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator)
@@ -166,9 +169,19 @@ def batch_scenario(cases: CaseSet, p: int):
         ref_lead=per_row([c.scenario.ref_lead for c in cases.cases]), path=RowPaths(paths, rows),
         actuator=first.actuator, offsets_x=per_row([_pad(f.offsets_x, r) for f in fs]),
         offsets_y=per_row([_pad(f.offsets_y, r) for f in fs]),
-        real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names)
+        real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names,
+        **_batch_plant(cases))
     start = tuple(per_row([_pad(c.start[i], r) for c in cases.cases]) for i in range(3))
     return sc, start
+
+
+def _batch_plant(cases: CaseSet) -> dict:
+    """The cases' one plant (a batch steps every row through the same plant model)."""
+    plants = {(c.scenario.plant, c.scenario.plant_metres_per_unit) for c in cases.cases}
+    if len(plants) != 1:
+        raise ValueError(f"a case set mixes plants {sorted(plants)}: batch them separately")
+    (plant, mpu), = plants
+    return dict(plant=plant, plant_metres_per_unit=mpu)
 
 
 def _gain_rows(gains: Gains) -> np.ndarray:
