@@ -104,24 +104,42 @@ def _command(m, cmd_id: int, *params, timeout_s: float = 1.0) -> int | None:
     return None if ack is None else ack.result
 
 
+def _mode(m, timeout_s: float = 3.0) -> int | None:
+    """The vehicle's custom mode from its next HEARTBEAT."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if hb is not None and hb.get_srcSystem() == 1 and hb.type == 10:
+            return hb.custom_mode
+    return None
+
+
+def _intervals(m) -> int:
+    """ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT as fast as Rover accepts (it refuses rates
+    above its scheduler's limit: "Requested rate ... too fast"). Returns the interval in us."""
+    for us in (20000, 40000, 50000, 100000):
+        if all(_command(m, 511, msg_id, us) == 0 for msg_id in (30, 32, 33)):
+            return us
+    raise SystemExit("SET_MESSAGE_INTERVAL refused even at 10 Hz")
+
+
 def bring_up(m, deadline_s: float) -> float:
-    """Message intervals, GUIDED (custom mode 15), arm: retried until accepted. Returns the seconds taken."""
+    """Arm (retried while the EKF settles), then GUIDED (custom mode 15) until the HEARTBEAT shows it,
+    message intervals. Returns the seconds taken."""
     t0 = time.monotonic()
-    for msg_id in (30, 32, 33):  # ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT at 50 Hz
-        _command(m, 511, msg_id, 20000)
-    while _command(m, 176, 1, 15) != 0:  # MAV_CMD_DO_SET_MODE
-        if time.monotonic() > deadline_s:
-            raise SystemExit("GUIDED refused until the deadline")
-        time.sleep(1.0)
     while _command(m, 400, 1) != 0:  # MAV_CMD_COMPONENT_ARM_DISARM
         if time.monotonic() > deadline_s:
             raise SystemExit("arming refused until the deadline")
         time.sleep(1.0)
+    while _command(m, 176, 1, 15) != 0 or _mode(m) != 15:  # MAV_CMD_DO_SET_MODE
+        if time.monotonic() > deadline_s:
+            raise SystemExit("GUIDED refused until the deadline")
+        time.sleep(1.0)
     while m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1.0) is None:
+        _intervals(m)
         if time.monotonic() > deadline_s:
             raise SystemExit("no LOCAL_POSITION_NED until the deadline")
-    for msg_id in (30, 32, 33):
-        _command(m, 511, msg_id, 20000)
+    print(f"telemetry interval {_intervals(m)} us", flush=True)
     return time.monotonic() - t0
 
 

@@ -47,7 +47,7 @@ class ArduPilotParams:
     """Firmware parameters (stock Rover defaults + Tools/autotest/default_params/rover.parm) and the
     SITL rover model (libraries/SITL/SIM_Rover.h). SI units."""
 
-    delay_s: float = 0.1                 # the GCS loop's latency, for in-process loops (docs/plant.md)
+    delay_s: float = 0.06                # setpoint -> telemetry latency fitted against SITL (docs/plant.md)
     speed_max_m_s: float = 5.0           # WP_SPEED (rover.parm): GUIDED clips the setpoint's speed to it
     accel_max_m_s2: float = 1.0          # ATC_ACCEL_MAX
     decel_max_m_s2: float = 0.0          # ATC_DECEL_MAX (0: ATC_ACCEL_MAX)

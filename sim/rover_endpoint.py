@@ -182,9 +182,9 @@ class RoverFleet:
         self.v = np.zeros(n)
         self.omega = np.zeros(n)
         # "unicycle": limit_command + unicycle_step below; "ardupilot": sim/plant.py's firmware-like loops,
-        # without its delay_s (the in-process loop's stand-in for the latency this link really has)
+        # with the firmware's own latency: the SITL fit's 0.06 s less the 25 Hz telemetry's mean age
         self.plant = None if plant == "unicycle" else Plant(plant, (n,), self.limits, dt_s=0.005,
-                                                             params=ArduPilotParams(delay_s=0.0),
+                                                             params=ArduPilotParams(delay_s=0.04),
                                                              metres_per_unit=self.frame.metres_per_unit)
         # mode / arming / target
         self.mode = np.full(n, int(P.RoverMode.HOLD), dtype=int)

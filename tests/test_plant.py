@@ -27,28 +27,30 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 from plant_identify import STEPS, program_log, simulate, step_metrics, x80_scenario  # noqa: E402
 
-# docs/plant.md, "Step responses" (model, dt 0.1 s): dead time to 10 %, 10-90 % rise, overshoot %, final
-DOCUMENTED = {
-    "speed 1->2": (0.5, 0.9, 28.9, 2.00),
-    "turn 0->+0.3": (0.2, 0.1, -3.0, 0.289),
-    "turn 0->+0.8": (0.2, 0.3, -4.3, 0.759),
+# docs/plant.md, "Identification": SITL's measured step responses (bench/plant_identify.py, 04:05 UTC run,
+# docs/plant-sitl-log.npz): dead time to 10 %, 10-90 % rise, overshoot %, value at the end of the window
+SITL_MEASURED = {
+    "speed 0->1": (0.47, 0.84, 29.1, 1.00),
+    "speed 1->2": (0.43, 0.88, 29.5, 2.00),
+    "turn 0->+0.3": (0.11, 0.12, -0.9, 0.289),
+    "turn 0->+0.8": (0.16, 0.32, -4.9, 0.755),
 }
 
 
 @pytest.fixture(scope="module")
 def model_response():
-    return simulate(program_log(), ArduPilotParams(), dt_s=0.1)
+    return simulate(program_log(), ArduPilotParams(), dt_s=0.02)
 
 
-@pytest.mark.parametrize("name", sorted(DOCUMENTED))
-def test_step_responses_meet_the_documented_numbers(model_response, name):
+@pytest.mark.parametrize("name", sorted(SITL_MEASURED))
+def test_step_responses_meet_the_fitted_sitl_numbers(model_response, name):
     t, v, w = model_response
     _, t0, q, a, b, win = next(s for s in STEPS if s[0] == name)
     m = step_metrics(t, v if q == "v" else w, t0, a, b, win)
-    dead, rise, over, final = DOCUMENTED[name]
-    assert m["dead_s"] == pytest.approx(dead, abs=0.051)
-    assert m["rise_10_90_s"] == pytest.approx(rise, abs=0.051)
-    assert m["overshoot_pct"] == pytest.approx(over, abs=1.0)
+    dead, rise, over, final = SITL_MEASURED[name]
+    assert m["dead_s"] == pytest.approx(dead, abs=0.06)
+    assert m["rise_10_90_s"] == pytest.approx(rise, abs=0.05)
+    assert m["overshoot_pct"] == pytest.approx(over, abs=2.5)
     assert m["final"] == pytest.approx(final, abs=0.01)
 
 
@@ -152,12 +154,12 @@ def weave():
 def test_todays_controller_weaves_against_the_firmware_like_plant(weave):
     """Issue 9: in-process (ideal unicycle) 1.2 / 1.5 % of the slot, against SITL 31-32 % with the speed
     command cycling 0.25..3 m/s. The firmware-like plant must show the weave the ideal one hides."""
+    # (the ideal row is the failing case: the same assertions on it fail)
     ideal, _ = weave["unicycle"]
     firm, tr = weave["ardupilot"]
     assert all(f["formation_rms_pct_of_slot"] < 3.0 for f in ideal["followers"].values())
-    pct = {k: f["formation_rms_pct_of_slot"] for k, f in firm["followers"].items()}
-    assert max(pct.values()) > 15.0                                   # a weave of the issue's size
-    assert all(pct[k] > 4 * f["formation_rms_pct_of_slot"] for k, f in ideal["followers"].items())
+    # with the SITL-fitted plant both followers weave, as against SITL (docs/plant.md: 29 % each)
+    assert all(f["formation_rms_pct_of_slot"] > 15.0 for f in firm["followers"].values())
     half = len(tr.t) // 2
     v_m_s = tr.v[half:, 0, 1:] / 80.0
     assert np.min(v_m_s) < 0.6 and np.max(v_m_s) > 2.5  # the speed command cycles over most of its range
