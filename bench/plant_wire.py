@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from fleetbase.ports import free_port  # noqa: E402
 from gcs.commands.demo import GCS, HOME, stop_process  # noqa: E402
 from plant_identify import weave, x80_scenario  # noqa: E402
+from sim.plant import ArduPilotParams  # noqa: E402
 
 import socket  # noqa: E402
 
@@ -92,7 +93,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="plant_wire_") as t:
         wire = run(a.plant, a.time_factor, a.duration_s, Path(t))
     print(wire, flush=True)
-    inproc = weave([]) if a.plant == "unicycle" else weave([0.1])
+    inproc = weave([]) if a.plant == "unicycle" else weave([ArduPilotParams().delay_s])
     wire["in_process"] = {k: v for k, v in inproc[-1].items() if k in ("right", "left")}
     print(json.dumps({"bench": "plant_wire", **wire}))
     return 0
