@@ -59,7 +59,7 @@ ZENOH_POLL_MAX = 4096  # items taken from one Zenoh receiver per input pass
 INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time is not advanced)
 #: inputs are applied (Station.flush) at most this often between ticks, and always before a tick: a
 #: batch costs a fixed ~1 ms of numpy passes (decode, position gate) plus its per-event part, and the
-#: loop's passes come every few ms (1000 rovers: ~50 per tick; offline, 20-sample batches cost ~7x per
+#: loop's passes come every few ms (up to ~50 per tick; offline, 20-sample batches cost ~7x per
 #: event what one 1000-sample batch does)
 FLUSH_S = 0.01
 #: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
