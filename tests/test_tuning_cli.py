@@ -65,3 +65,16 @@ def test_register_adds_the_tune_subcommand():
     cli.register(p.add_subparsers(dest="command"))
     args = p.parse_args(["tune", "--out", "x.toml", "--compare", "80,30,50"])
     assert args.func is cli.run_command and args.compare == (30, 50, 80) and args.generations == 50
+
+
+def test_set_option_chooses_the_general_or_the_paper_arc_training_set():
+    p = argparse.ArgumentParser(prog="gcs")
+    cli.register(p.add_subparsers(dest="command"))
+    general = cli.chosen_cases(p.parse_args(["tune", "--out", "x.toml"]))
+    assert len(general.cases) == 6 and general.duration_s == 16.0 and general.moving_start
+    assert {len(c.scenario.robots) for c in general.cases} >= {3, 7}
+    twice = cli.chosen_cases(p.parse_args(["tune", "--out", "x.toml", "--jitter", "2", "--horizon", "5"]))
+    assert len(twice.cases) == 12 and twice.duration_s == 5.0
+    paper = cli.chosen_cases(p.parse_args(["tune", "--set", "paper-arc", "--out", "x.toml"]))
+    assert [c.label for c in paper.cases] == ["paper", "paper#1.0", "paper#1.1", "arc", "arc#1.0", "arc#1.1"]
+    assert paper.duration_s == 120.0 and not paper.moving_start
