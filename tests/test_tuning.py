@@ -284,3 +284,19 @@ def test_scenario_grid_reports_every_case_and_flags_infeasible_ones(template):
     assert (s["cases"], s["feasible"], s["infeasible"]) == (2, 1, 1)
     md = grid.markdown(rows)
     assert "| line3-v8.5-R1000ccw | slot f" in md and "infeasible |" in md
+
+
+#: The same kind of record on the general training set (seed 2, 3 x 4, 4 s): later speed work on the
+#: batch (mixed formations, per-row speeds, moving starts) must keep it.
+RECORDED_GENERAL_GA_SEED2 = (
+    [0.3145, 0.5110659735695771, 0.0019, 0.03877819712363448, 0.0022, 0.04621084482534121, 0.9653091566061256,
+     0.69375884220223, 0.12715997170127746, 0.1045435584329415],
+    395.51479810724896,
+)
+
+
+def test_ga_result_on_the_general_set_for_a_seed_is_the_recorded_one(template):
+    r = tune(sets.training_cases(seed=2, horizon_s=4.0), generations=3, population=4, criterion="itae", seed=2,
+             controller=template)
+    np.testing.assert_allclose(r.best_gains.as_vector(), RECORDED_GENERAL_GA_SEED2[0], rtol=0, atol=0)
+    assert r.best_J == pytest.approx(RECORDED_GENERAL_GA_SEED2[1], rel=1e-9)
