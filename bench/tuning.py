@@ -11,7 +11,11 @@ Default run (issue 15 item 4):
   loop (pygad calls the fitness once per solution, one gcs.lab.closedloop.run per solution and
   per case: gcs.lab.fitness.plain_objective), against the batched GA's seconds per generation
   (every new solution x every case in ONE closedloop.run), both in CPU seconds:
-  ``batched_over_reference``; the two give the same J on the same solutions (checked, printed).
+  ``batched_over_reference``; the two give the same J on the same solutions (checked, printed);
+* the old workload: ``--old-generations`` generations of the same batched GA on the old training
+  set (paper + arc, 6 cases x 120 s, what took 24.3 s in the README's run on an idle machine), in
+  CPU seconds of this run: ``ga_50x20_s_at_readme_machine`` = 24.3 s x (new total / old total), an
+  estimate of the wall time on that idle machine that does not depend on this run's load.
 
 Ends with one JSON line. ``--legacy`` runs the older comparisons instead (scikit-fuzzy one point at
 a time, and the frozen fused kernel on the paper + arc set), documented in :func:`legacy`.
@@ -226,6 +230,8 @@ def main(argv=None) -> int:
     ap.add_argument("--generations", type=int, default=50)
     ap.add_argument("--population", type=int, default=20)
     ap.add_argument("--reference-generations", type=int, default=2, help="0: skip the per-individual loop")
+    ap.add_argument("--old-generations", type=int, default=5,
+                    help="generations of the old GA workload (paper-arc set, 120 s) timed alongside; 0: skip")
     args, rest = ap.parse_known_args(argv)
     if args.legacy:
         return legacy(rest)
@@ -260,6 +266,7 @@ def main(argv=None) -> int:
         rel = float(np.max(np.abs(a - b) / np.abs(a)))
         print(f"per-individual loop: {ref_gen:.3f} CPU s/generation vs batched {batched_gen:.3f} "
               f"({ref_gen / batched_gen:.1f}x); J agreement on 3 solutions {rel:.1e} relative")
+    old = old_workload(args, crit, template, batched_gen, tables_s) if args.old_generations > 0 else {}
     size = f"{args.generations}x{args.population}"  # ga_50x20_s by default
     print(json.dumps({f"ga_{size}_s": round(ga_s, 2), f"ga_{size}_cpu_s": round(ga_cpu, 2),
                       "tables_cpu_s": round(tables_s, 2),
@@ -268,8 +275,34 @@ def main(argv=None) -> int:
                       "batched_cpu_s_per_generation": round(batched_gen, 4),
                       "reference_cpu_s_per_generation": None if ref_gen is None else round(ref_gen, 4),
                       "batched_over_reference": None if ref_gen is None else round(batched_gen / ref_gen, 4),
-                      "J_max_rel_diff": rel, "load_average_1min": round(load0, 2)}))
+                      "J_max_rel_diff": rel, "load_average_1min": round(load0, 2), **old}))
     return 0
+
+
+#: `gcs tune --generations 50 --population 20` on the old training set (paper + arc, 120 s), the
+#: README's run on the idle machine (issue 15).
+OLD_README_S = 24.3
+
+
+def old_workload(args, crit, template, batched_gen: float, tables_s: float) -> dict:
+    """CPU s per generation of the old training set (paper + arc, 6 cases x 120 s) in this run, and
+    what the new GA would take where the old one took OLD_README_S (same ratio, tables included)."""
+    from gcs.lab.fitness import batch_objective
+    from gcs.tuning.sets import paper_arc_cases
+
+    cases = paper_arc_cases(args.seed)
+
+    def fit(ga, sol, idx):
+        return list(-batch_objective(cases, np.atleast_2d(sol), crit, controller=template))
+
+    old_gen, _ga = ga_seconds_per_generation(fit, args.population, args.population, args.old_generations, args.seed,
+                                             time.process_time)
+    n = args.generations + 1
+    ratio = (batched_gen * n + tables_s) / (old_gen * n + tables_s)
+    print(f"old training set (paper + arc, 120 s): {old_gen:.3f} CPU s/generation vs {batched_gen:.3f}; the new GA "
+          f"50 x 20 at the README's {OLD_README_S} s for the old one: {OLD_README_S * ratio:.1f} s")
+    return {"old_set_cpu_s_per_generation": round(old_gen, 4), "new_over_old_total": round(ratio, 4),
+            "ga_50x20_s_at_readme_machine": round(OLD_README_S * ratio, 2)}
 
 
 if __name__ == "__main__":
