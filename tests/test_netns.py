@@ -235,3 +235,20 @@ def test_systemd_units_run_the_commands_with_their_env_files(fleet_secrets, tmp_
     cfg = load_config(tmp_path / "fleet.toml")
     assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ("tls/127.0.0.1:7447",)
     assert cfg.security.role == "gcs" and len(cfg.rovers) == 3
+
+
+def test_lease_ms_tunes_lease_keep_alive_and_redial_and_only_when_asked():
+    import argparse
+    import json
+
+    from fleetbase.zenoh_session import zenoh_config
+    from gcs.io.router import _tuning, add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    tuned = zenoh_config("router", (), ("tcp/127.0.0.1:7447",), None, _tuning(p.parse_args(["--lease-ms", "1500"])))
+    assert json.loads(tuned.get_json("transport/link/tx/lease")) == 1500
+    assert json.loads(tuned.get_json("transport/link/tx/keep_alive")) == 6
+    assert json.loads(tuned.get_json("connect/retry"))["period_max_ms"] == 1000
+    default = zenoh_config("router", (), ("tcp/127.0.0.1:7447",), None, _tuning(p.parse_args([])))
+    assert json.loads(default.get_json("transport/link/tx/lease")) == 10000  # zenoh's own default
