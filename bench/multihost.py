@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     p.add_argument("--cuts", type=float, nargs="+", default=[6.0], help="rover link cuts (s) in each bed run")
     p.add_argument("--compare-lease", action="store_true", help="also cut the link with zenoh's default lease")
     a = p.parse_args(argv)
-    reason = netns.skip_reason()
+    reason = netns.skip_reason() or netns.ensure_nft()
     if reason:
         print(json.dumps({"bench": "multihost", "skipped": reason}))
         return 0

@@ -159,7 +159,8 @@ def check_rover_host(security: ZenohSecurity, fleet: str, sysids) -> None:
 
 # ---------------------------------------------------------------------------------------------
 # The router's access control (zenoh ``access_control``): default deny, one subject per role
-# matched by BOTH its certificate common name (mTLS) and its usrpwd user name.
+# matched by BOTH its certificate common name (mTLS) and its usrpwd user name (peer routers: the
+# common name only, see access_control).
 
 _DECLS_EGRESS = ["declare_subscriber", "declare_queryable", "liveliness_token", "declare_liveliness_subscriber"]
 #: what one router of a multi-site mesh exchanges with another (every message type on the fleet's
@@ -213,8 +214,8 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
 
 def access_control(fleets: str | list[str], rover_hosts: dict) -> dict:
     """The router's ``access_control`` table for ``fleets`` (one name or several): default deny;
-    roles router (a peer router of a multi-site mesh), gcs, operator, watcher on every fleet, and every rover host of ``rover_hosts``: name ->
-    its sysids (of the first fleet) or {fleet: sysids}."""
+    roles router (a peer router of a multi-site mesh), gcs, operator, watcher on every fleet, and
+    every rover host of ``rover_hosts``: name -> its sysids (of the first fleet) or {fleet: sysids}."""
     fleets = [fleets] if isinstance(fleets, str) else list(fleets)
     for f in fleets:
         keys.validate_fleet(f)

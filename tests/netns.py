@@ -390,8 +390,10 @@ class Mesh:
         out["slowing_after_last_setpoint_s"] = None if slowing is None else slowing - last_sp
         ts = [st["t"] for st in self.watch_probe.since(t_cut - 0.5, "status") if st["t"] <= t_rep]
         out["status_gap_max_s"] = float(np.max(np.diff(ts))) if len(ts) > 1 else None
-        for name, t in (("decelerating_s", self._speed_below(t_cut, 0.8)), ("stopped_s", self._speed_below(t_cut, 0.05)),
-                        ("stale_s", self._phase_since(t_cut, ("STALE", "LOST"))), ("lost_s", self._phase_since(t_cut, ("LOST",)))):
+        for name, t in (("decelerating_s", self._speed_below(t_cut, 0.8)),
+                        ("stopped_s", self._speed_below(t_cut, 0.05)),
+                        ("stale_s", self._phase_since(t_cut, ("STALE", "LOST"))),
+                        ("lost_s", self._phase_since(t_cut, ("LOST",)))):
             out[name] = None if t is None or t > t_rep else t - t_cut
         return out
 

@@ -150,6 +150,9 @@ def test_relay_delays_each_direction_by_50_ms_with_jitter():
 
 
 def test_five_percent_loss_on_the_rover_link_keeps_the_formation(mesh):
+    reason = netns.ensure_nft()  # Debian's nftables, installed with apt-get when missing
+    if reason:
+        pytest.skip(reason)
     netns_bed = mesh.bed
     netns_bed.loss("rovers", 5)
     try:
@@ -179,7 +182,7 @@ def test_rover_link_cut_for_6_s(mesh):
     watched = wait_for(lambda: netns.load_cells(mesh.map_dump), 30, "the watcher's map")
     for layer, cells in before.items():
         missing = cells & ~watched[layer]
-        assert not missing.any(), f"{int(missing.sum())} {layer} cells the GCS had before the cut are not at the watcher"
+        assert not missing.any(), f"{int(missing.sum())} {layer} cells the GCS had at the cut are not at the watcher"
 
 
 def test_rover_site_router_killed_and_restarted(mesh):
