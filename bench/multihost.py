@@ -33,7 +33,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests import netns  # noqa: E402
-from tests.helpers import Processes  # noqa: E402
 
 
 def _rms(errors) -> float | None:
@@ -41,15 +40,11 @@ def _rms(errors) -> float | None:
 
 
 def _run(tmp: Path, name: str, a, *, loopback=False, delay=None, loss=0, lease_ms=netns.LEASE_MS, faults=True) -> dict:
-    from gcs.io.secrets import init_secrets
-
     d = tmp / name
     d.mkdir()
     with ExitStack() as stack:
-        bed = stack.enter_context(netns.Bed())
-        secrets = d / "secrets"
-        init_secrets(secrets, netns.FLEET, {"sim": netns.SYSIDS}, router_addresses=tuple(bed.addr.values()))
-        mesh = netns.Mesh(bed, Processes(stack, d, ROOT), secrets, d, delay=delay, loopback=loopback, lease_ms=lease_ms)
+        bed, procs, secrets = netns.bed_with_secrets(stack, d)
+        mesh = netns.Mesh(bed, procs, secrets, d, delay=delay, loopback=loopback, lease_ms=lease_ms)
         t_start = time.monotonic()
         mesh.start()
         mesh.wait_formation(90, "the fleet in formation")

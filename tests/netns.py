@@ -36,6 +36,7 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 PREFIX = "fgbed"
 HOSTS = ("rovers", "gcs", "watch")
@@ -175,6 +176,25 @@ class Bed:
 
     def clear_loss(self, host: str) -> None:
         _run(["ip", "netns", "exec", self.ns[host], "nft", "delete", "table", "inet", "fgloss"], check=False)
+
+
+def bed_with_secrets(stack, tmp, hosts=HOSTS, fleet: str | None = None, rover_hosts=None):
+    """For a test fixture: a :class:`Bed` entered on ``stack`` (an ExitStack), a
+    ``tests.helpers.Processes`` logging to ``tmp`` and stopped before the bed goes, and a secrets
+    directory whose router certificate names every host's address. Skips (pytest) with the reason
+    when no bed can be built here. Returns (bed, procs, secrets)."""
+    import pytest
+
+    from gcs.io.secrets import init_secrets
+    from tests.helpers import Processes
+
+    reason = skip_reason()
+    if reason:
+        pytest.skip(reason)
+    bed = stack.enter_context(Bed(hosts))
+    secrets = tmp / "secrets"
+    init_secrets(secrets, fleet or FLEET, rover_hosts or {"sim": SYSIDS}, router_addresses=tuple(bed.addr.values()))
+    return bed, Processes(stack, tmp, Path(__file__).resolve().parents[1]), secrets
 
 
 # ---------------------------------------------------------------------- a fleet on the bed
