@@ -80,6 +80,7 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
 
 TIMEOUT_TEXT = "target not received last 3secs, stopping"
 ACC_IGNORE_TEXT = "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask"
+NO_POSITION_TEXT = "PreArm: Need Position Estimate"  # Rover AP_Arming_Rover::gps_checks
 _MODE_BY_NUMBER = {int(m): inp for inp, m in MODE_INPUTS.items()}
 _IN_KEY = {inp: f"in_{inp.name}" for inp in Input}  # stats keys (Enum.name is a slow property)
 _MODE_ENUM = {int(m): m for m in P.RoverMode}
@@ -183,6 +184,9 @@ class RoverFleet:
         self.mode = np.full(n, int(P.RoverMode.HOLD), dtype=int)
         self.armed = np.zeros(n, dtype=bool)
         self.arming_checks_fail = np.zeros(n, dtype=bool)  # fault knob: make ARM fail
+        # the EKF has a position (knob; False as ArduPilot while its EKF settles): GUIDED refused while
+        # armed, arming in GUIDED refused with "PreArm: Need Position Estimate" (sim/rover_modes.py)
+        self.position_ok = np.ones(n, dtype=bool)
         self.has_target = np.zeros(n, dtype=bool)
         self.target_v = np.zeros(n)  # world units/s
         self.target_omega = np.zeros(n)  # rad/s CCW
@@ -372,7 +376,12 @@ class RoverFleet:
         for i in targets:
             if cmd == P.MAV_CMD_COMPONENT_ARM_DISARM:
                 if p[0] == 1.0:
-                    result = self._apply(i, Input.ARM_CHECKS_FAIL if self.arming_checks_fail[i] else Input.ARM)[0]
+                    no_pos = not self.position_ok[i] and int(self.mode[i]) == int(P.RoverMode.GUIDED)
+                    if no_pos and not self.armed[i]:
+                        out.append((int(self.sysids[i]), self._encoders[i].statustext(
+                            severity=P.MAV_SEVERITY_WARNING, text=NO_POSITION_TEXT)))
+                    fail = self.arming_checks_fail[i] or no_pos
+                    result = self._apply(i, Input.ARM_CHECKS_FAIL if fail else Input.ARM)[0]
                 elif p[0] == 0.0:
                     result = self._apply(i, Input.DISARM)[0]
                 else:
@@ -396,7 +405,10 @@ class RoverFleet:
         if not int(base_mode) & P.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return self._apply(i, Input.MODE_NOT_CUSTOM)[0]
         number = int(custom_mode) if float(custom_mode).is_integer() else -1
-        return self._apply(i, _MODE_BY_NUMBER.get(number, Input.MODE_UNKNOWN))[0]
+        inp = _MODE_BY_NUMBER.get(number, Input.MODE_UNKNOWN)
+        if inp is Input.MODE_GUIDED and not self.position_ok[i]:
+            inp = Input.MODE_GUIDED_NO_POSITION
+        return self._apply(i, inp)[0]
 
     def _set_interval(self, i: int, msg_id: float, interval_us: float, now_s: float) -> P.MavResult:
         if not (math.isfinite(msg_id) and math.isfinite(interval_us)) or not float(msg_id).is_integer():

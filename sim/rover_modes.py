@@ -19,7 +19,11 @@ Behaviour modelled on ArduPilot Rover (see protocols/profile.py for sources):
   ignored (setpoints are never acknowledged);
 - requesting the current mode is an ACCEPTED no-op (Rover::set_mode returns
   early), so a GCS may repeat GUIDED without losing its target;
-- leaving GUIDED, disarming and the 3 s setpoint timeout drop the target (STOP).
+- leaving GUIDED, disarming and the 3 s setpoint timeout drop the target (STOP);
+- without a position estimate (the endpoint's ``position_ok`` knob: ArduPilot's EKF still
+  settling) GUIDED is FAILED while armed (Rover's Mode::enter checks the position only when
+  armed) and taken while disarmed; arming in GUIDED then fails its pre-arm checks
+  (ARM_CHECKS_FAIL, "PreArm: Need Position Estimate").
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ class Input(enum.Enum):
     MODE_MANUAL = "mode MANUAL"
     MODE_HOLD = "mode HOLD"
     MODE_GUIDED = "mode GUIDED"
+    MODE_GUIDED_NO_POSITION = "mode GUIDED without a position estimate"
     MODE_AUTO = "mode AUTO"
     MODE_RTL = "mode RTL"
     MODE_UNKNOWN = "unknown mode number"
@@ -93,6 +98,10 @@ def _build() -> dict[tuple[State, Input], tuple[MavResult | None, State, Action]
                 t[s, inp] = (MavResult.ACCEPTED, (target, armed), Action.STOP)
             else:
                 t[s, inp] = (MavResult.FAILED, s, Action.NONE)
+        if armed and mode != RoverMode.GUIDED:  # Mode::enter: position required only when armed
+            t[s, Input.MODE_GUIDED_NO_POSITION] = (MavResult.FAILED, s, Action.NONE)
+        else:
+            t[s, Input.MODE_GUIDED_NO_POSITION] = t[s, Input.MODE_GUIDED]
         t[s, Input.MODE_UNKNOWN] = (MavResult.FAILED, s, Action.NONE)
         t[s, Input.MODE_NOT_CUSTOM] = (MavResult.DENIED, s, Action.NONE)
         # setpoints

@@ -35,6 +35,10 @@ def expected(mode: RoverMode, armed: bool, inp: Input):
         if target in (RoverMode.AUTO, RoverMode.RTL):
             return MavResult.FAILED, s, Action.NONE
         return MavResult.ACCEPTED, (target, armed), Action.STOP
+    if inp is Input.MODE_GUIDED_NO_POSITION:  # ArduPilot checks the position only when armed
+        if armed and mode != RoverMode.GUIDED:
+            return MavResult.FAILED, s, Action.NONE
+        return expected(mode, armed, Input.MODE_GUIDED)
     if inp is Input.MODE_UNKNOWN:
         return MavResult.FAILED, s, Action.NONE
     if inp is Input.MODE_NOT_CUSTOM:

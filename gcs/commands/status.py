@@ -47,7 +47,7 @@ def _cell(v) -> str:
 
 def _phase(r: dict):
     """The phase, with the reason a rover waits or is held (gcs.fleet.authority) when there is one."""
-    reason = r.get("reason")
+    reason = r.get("reason") or r.get("waiting_for")  # waiting_for: the bring-up (gcs.fleet.vehicle)
     return f"{r.get('phase')} ({reason})" if reason else r.get("phase")
 
 

@@ -1,7 +1,11 @@
 """Per-rover bring-up and supervision on the GCS side, as ONE table (h2 style).
 
-    discover by HEARTBEAT -> SET_MESSAGE_INTERVAL for telemetry -> arm -> GUIDED
-    -> ACTIVE (setpoints flow); retried on timeout; LOST after the heartbeat
+    discover by HEARTBEAT -> SET_MESSAGE_INTERVAL for telemetry (+ PARAM_REQUEST_READ
+    of the parameters gcs.fleet.vehicle checks) -> GUIDED -> wait until the vehicle is
+    ready (gcs.fleet.vehicle: an accepted position, and EKF_STATUS_REPORT's position flags
+    where the vehicle sends it) -> arm -> ACTIVE (setpoints flow); retried on timeout
+    (a refusal is logged with the vehicle's answer and its last PreArm text, and the
+    step is retried); LOST after the heartbeat
     timeout; REFUSED while the rover's sysid is heard on two links; STOPPED
     after shutdown (HOLD sent); STALE while an ACTIVE rover's last accepted
     position is older than the stale timeout (held with zero setpoints, never
@@ -23,7 +27,12 @@ fleet core feeds READMIT itself when the config says ``rearm = "auto"``. A
 rover back from LOST still armed in GUIDED (a link or router glitch) resumes;
 one back not armed in GUIDED (rebooted, or taken over) waits. The operator's
 HOLD puts a rover in HELD (DO_SET_MODE HOLD, stays armed) until RELEASE.
-READMIT and RELEASE run the whole bring-up again (streams, arm, GUIDED). The operator's consent
+READMIT and RELEASE run the whole bring-up again (streams, GUIDED, ready, arm).
+
+GUIDED comes before arming (issue 9): ArduPilot Rover takes GUIDED at once while disarmed
+(Mode::enter skips its position checks when disarmed) and refuses to arm in GUIDED until the
+EKF has a position ("PreArm: ..."), so a rover is never left armed in MANUAL waiting for the
+EKF, as it was when the GCS armed first and GUIDED was refused until the EKF had a position. The operator's consent
 lasts until the rover is ACTIVE: the fleet core feeds READMIT itself for a rover lost during
 its bring-up (gcs.fleet.authority.Authority.consent).
 A command whose pair is (NONE, same phase) is refused (gcs.fleet.authority).
@@ -39,8 +48,9 @@ from itertools import product
 class Phase(enum.Enum):
     WAIT_HEARTBEAT = "waiting for heartbeat"
     REQUEST_STREAMS = "requesting telemetry streams"
-    ARMING = "arming"
     SET_GUIDED = "switching to GUIDED"
+    WAIT_READY = "in GUIDED, waiting for the vehicle to be ready (position)"
+    ARMING = "arming"
     ACTIVE = "active"
     WAITING_OPERATOR = "waiting for the operator (not re-armed automatically)"
     HELD = "held by the operator (HOLD, armed)"
@@ -54,6 +64,7 @@ class Input(enum.Enum):
     HEARTBEAT_GUIDED = "heartbeat: armed, GUIDED"
     HEARTBEAT_OTHER = "heartbeat: not armed in GUIDED"
     STREAMS_DONE = "all SET_MESSAGE_INTERVAL answered"
+    READY = "the vehicle is ready (accepted position, EKF position flags where reported)"
     ARM_ACCEPTED = "arm accepted"
     GUIDED_ACCEPTED = "GUIDED accepted"
     REJECTED = "command rejected"
@@ -85,13 +96,13 @@ class Action(enum.Enum):
 
 
 #: Phases in which the GCS has a request outstanding (the retry timer runs).
-RETRYING = {Phase.REQUEST_STREAMS: Action.REQUEST_STREAMS, Phase.ARMING: Action.ARM,
-            Phase.SET_GUIDED: Action.SET_GUIDED}
+RETRYING = {Phase.REQUEST_STREAMS: Action.REQUEST_STREAMS, Phase.SET_GUIDED: Action.SET_GUIDED,
+            Phase.ARMING: Action.ARM}
 #: Phases in which the heartbeat timeout is supervised.
-SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED, Phase.ACTIVE,
+SUPERVISED = frozenset({Phase.REQUEST_STREAMS, Phase.SET_GUIDED, Phase.WAIT_READY, Phase.ARMING, Phase.ACTIVE,
                         Phase.WAITING_OPERATOR, Phase.HELD, Phase.STALE})
 #: Phases a rover can be held from (operator HOLD) and the bring-up phases (a reboot restarts them).
-BRINGUP = (Phase.REQUEST_STREAMS, Phase.ARMING, Phase.SET_GUIDED)
+BRINGUP = (Phase.REQUEST_STREAMS, Phase.SET_GUIDED, Phase.WAIT_READY, Phase.ARMING)
 
 SAFE = Phase.WAITING_OPERATOR
 
@@ -108,9 +119,11 @@ def _build() -> dict[tuple[Phase, Input], tuple[Action, Phase]]:
     t[Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_OTHER] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
     t[Phase.LOST, Input.HEARTBEAT_OTHER] = (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR)
     # Bring-up steps, each retried on timeout; a rejection waits for the retry.
-    t[Phase.REQUEST_STREAMS, Input.STREAMS_DONE] = (Action.ARM, Phase.ARMING)
-    t[Phase.ARMING, Input.ARM_ACCEPTED] = (Action.SET_GUIDED, Phase.SET_GUIDED)
-    t[Phase.SET_GUIDED, Input.GUIDED_ACCEPTED] = (Action.START_COMMANDING, Phase.ACTIVE)
+    # GUIDED first (disarmed), then wait for the vehicle to be ready, then arm (in GUIDED).
+    t[Phase.REQUEST_STREAMS, Input.STREAMS_DONE] = (Action.SET_GUIDED, Phase.SET_GUIDED)
+    t[Phase.SET_GUIDED, Input.GUIDED_ACCEPTED] = (Action.NONE, Phase.WAIT_READY)
+    t[Phase.WAIT_READY, Input.READY] = (Action.ARM, Phase.ARMING)
+    t[Phase.ARMING, Input.ARM_ACCEPTED] = (Action.START_COMMANDING, Phase.ACTIVE)
     for ph, act in RETRYING.items():
         t[ph, Input.TIMEOUT] = (act, ph)
     # Someone else disarms it, takes it out of GUIDED, or it reboots: wait for the operator.

@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocols import profile as P
-from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, LocalPosition, StatusText, SysStatus
+from protocols.codec import (Attitude, CommandAck, EkfStatus, GlobalPosition, Heartbeat, LocalPosition, ParamValue,
+                             StatusText, SysStatus)
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
 from . import telemetry_checks as checks
@@ -39,6 +40,7 @@ from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
 from .leader_loss import FormationRoles
 from .plausibility import PlausibilityParams
 from .recording import DEFAULT_CAPACITY, Recording
+from .vehicle import VehicleView
 
 log = logging.getLogger("gcs.fleet")
 
@@ -51,7 +53,8 @@ STALE = _CODE[Phase.STALE]
 REFUSED = _CODE[Phase.REFUSED]
 #: the event types the fleet uses; ``on_events`` passes every other one on (sensor reports)
 FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPosition, CommandAck, StatusText,
-                               SysStatus})
+                               SysStatus, ParamValue, EkfStatus})
+WAIT_READY = _CODE[Phase.WAIT_READY]
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,8 @@ class FleetParams:
     on_leader_loss: str = "hold"
     #: ticks the mission recording ring keeps (gcs.fleet.recording; the service sizes it from [limits])
     record_ticks: int = DEFAULT_CAPACITY
+    #: parameters conflicting with the scenario (gcs.fleet.vehicle): "warn" | "refuse" (not armed)
+    param_policy: str = "warn"
 
     def __post_init__(self) -> None:
         checks.check_stale_timeout(self.stale_timeout_s, self.lost_timeout_s)
@@ -240,6 +245,7 @@ class Fleet:
         self.last_cmd_v = np.zeros(r)
         self.lost_since_s = np.full(r, math.nan)
         self.authority = Authority(r, params.rearm, params.rejoin_speed_max)
+        self.vehicle = VehicleView(r, [s.sysid for s in slots], params.param_policy)  # readiness, answers, params
         self._rebooted: list[tuple[int, float]] = []  # (slot, time) reboots seen in positions, to apply
         self.last_text: list[str | None] = [None] * r
         self.sys_status: list[dict | None] = [None] * r
@@ -287,9 +293,9 @@ class Fleet:
                 self.attempts[i] = self.attempts[i] + 1 if after is before else 1
                 if action is Action.REQUEST_STREAMS:
                     self.streams_answered[i] = 0
-                if after is before:
-                    log.warning("%s: no answer while %s, retrying (attempt %d)", self._label(i), after.value,
-                                self.attempts[i])
+                if after is before:  # what the vehicle answered, not "no answer" when it refused
+                    self.vehicle.retry_line(i, self._label(i), after.value, int(self.attempts[i]))
+                self.vehicle.on_sent(i)
         else:
             self.retry_due_s[i] = math.inf
         if action is Action.REPORT_LOST:
@@ -367,7 +373,14 @@ class Fleet:
             return self._on_ack(i, ev, now_s)
         if isinstance(ev, StatusText):
             self.last_text[i] = ev.text
+            self.vehicle.on_text(i, ev.text)
             log.info("%s says: %s", self._label(i), ev.text)
+            return []
+        if isinstance(ev, ParamValue):
+            self.vehicle.on_param(i, self._label(i), ev)
+            return []
+        if isinstance(ev, EkfStatus):
+            self.vehicle.on_ekf(i, ev)
             return []
         if isinstance(ev, SysStatus):
             self.sys_status[i] = {"voltage_v": ev.voltage_v, "battery_remaining_pct": ev.battery_remaining_pct,
@@ -506,10 +519,13 @@ class Fleet:
 
     def _ack_input(self, i, ok, accepted: Input, what: str, ev: CommandAck, now_s: float) -> list[Send]:
         if ok:
+            if accepted is Input.GUIDED_ACCEPTED:
+                self.vehicle.on_guided(i, now_s)
+            else:
+                self.vehicle.on_armed(i)
             return self._apply(i, accepted, now_s)
         self.counts["rejected"] += 1
-        log.warning("%s refused %s: %s (retrying every %.1f s; for ArduPilot see its pre-arm messages)",
-                    self._label(i), what, _result_name(ev.result), self.params.retry_s)
+        self.vehicle.on_refused(i, self._label(i), ev.command, ev.result, _result_name(ev.result), self.params.retry_s)
         return self._apply(i, Input.REJECTED, now_s)
 
     # ------------------------------------------------------------- supervisor
@@ -553,6 +569,11 @@ class Fleet:
             sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
                                  f"(lost_timeout_s {t_lost:g}, fleet clock)")
         sends += self.checks.supervise(now_s, ref_s)
+        # the vehicle ready (gcs.fleet.vehicle): arm it
+        waiting = self.phase == WAIT_READY
+        if waiting.any():
+            for i in np.flatnonzero(waiting & self.vehicle.ready(self.have_pose, self.mode, self.last_heartbeat_s)):
+                sends += self._apply(int(i), Input.READY, now_s)
         # retry timers
         due = np.isin(self.phase, _RETRYING_CODES) & (now_s >= self.retry_due_s)
         for i in np.flatnonzero(due):
@@ -670,6 +691,8 @@ class Fleet:
                 "reason": reasons[i] if ph in ("WAITING_OPERATOR", "HELD") else None,  # gcs.fleet.authority
                 "rejoining": rejoining[i],
                 "reboots": reboots[i],
+                "waiting_for": self.vehicle.waiting_for(i, ph, have_pose[i], _mode_name(m)),  # gcs.fleet.vehicle
+                "vehicle": self.vehicle.status(i),
             }
             if link_counters is not None and i in link_counters:
                 rover["drops"] = link_counters[i]
@@ -721,7 +744,8 @@ def _mode_name(mode: int) -> str | None:
 
 
 def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetParams, gains=None,
-                        surface: bool = True, plausibility: PlausibilityParams | None = None) -> Fleet:
+                        surface: bool = True, plausibility: PlausibilityParams | None = None,
+                        controller: str = "fuzzy") -> Fleet:
     """A Fleet running the fuzzy formation controller of ``scenario`` (slots in
     the scenario's robot order). ``plausibility``: the telemetry checks' limits
     (default: on, with the scenario's max speed)."""
@@ -730,8 +754,17 @@ def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetPara
 
     if [s.name for s in slots] != list(scenario.names):
         raise ValueError(f"rover roles {[s.name for s in slots]} must match the scenario's robots {scenario.names}")
-    ctl = FuzzyFormationController(scenario.formation(), gains or DEFAULT_GAINS, surface=surface)
+    if controller == "baseline":  # the classical baseline (pure pursuit + Follow-mode offset law)
+        from gcs.control.formation import BaselineFormationController
+
+        ctl = BaselineFormationController(scenario.formation())
+    else:
+        ctl = FuzzyFormationController(scenario.formation(), gains or DEFAULT_GAINS, surface=surface)
     if plausibility is None:
         plausibility = PlausibilityParams(max_speed_m_s=scenario.actuator.max_speed * frame.metres_per_unit)
-    return Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
-                 limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
+    fleet = Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
+                  limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
+    a, mpu = scenario.actuator, frame.metres_per_unit  # what the vehicle's parameters must allow (SI units)
+    fleet.vehicle.set_limits(max_speed_m_s=a.max_speed * mpu, max_turn_rate_rad_s=a.max_turn_rate,
+                             max_accel_m_s2=a.max_accel * mpu)
+    return fleet

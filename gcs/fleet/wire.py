@@ -12,13 +12,15 @@ from protocols import profile as P
 from protocols.codec import MavCodec
 
 from .bringup import Action
+from .vehicle import REQUESTED
 
 
 def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[int, float]) -> list[bytes]:
     """Frames for one bring-up/shutdown action."""
-    if action is Action.REQUEST_STREAMS:
+    if action is Action.REQUEST_STREAMS:  # + the parameters the bring-up checks (gcs.fleet.vehicle)
         return [codec.set_message_interval(target_system=sysid, message_id=mid, interval_s=iv)
-                for mid, iv in intervals_s.items()]
+                for mid, iv in intervals_s.items()] + [codec.param_request_read(target_system=sysid, name=n)
+                                                       for n in REQUESTED]
     if action is Action.ARM:
         return [codec.arm(target_system=sysid, arm=True)]
     if action is Action.SET_GUIDED:

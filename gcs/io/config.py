@@ -125,6 +125,10 @@ class MissionSettings:
     [world.sensors] (gcs.control.explore_config) and needs [map] (its map is the live map)."""
 
     kind: Literal["formation", "explore", "none"] = "formation"  # none: a service, missions by `gcs ctl start`
+    disarm_at_end: bool = False      # a configured mission's end: HOLD, then disarm (default: HOLD, armed)
+    # vehicle parameters that conflict with the scenario's limits (gcs/fleet/vehicle.py): "warn" in the
+    # log and status, or "refuse": such a rover is not armed
+    param_policy: Literal["warn", "refuse"] = "warn"
 
 
 @dataclass(frozen=True)
@@ -164,6 +168,7 @@ class FleetSection:
     rearm: Literal["operator", "auto"] = "operator"
     rejoin_speed_max_m_s: float | None = setting(None, gt=0)  # speed cap while rejoining; None: 1.5 x v_d
     on_leader_loss: Literal["hold", "promote"] = "hold"        # gcs/fleet/leader_loss.py
+    controller: Literal["fuzzy", "baseline"] = "fuzzy"        # baseline: the classical comparison (docs/sitl.md)
     audit_log: Path | None = None    # operator commands (JSON lines); None: commands.jsonl next to tlog / out
 
 
@@ -269,6 +274,7 @@ class RunConfig:
     rearm: str = "operator"
     rejoin_speed_max_m_s: float | None = None
     on_leader_loss: str = "hold"
+    controller: str = "fuzzy"
     audit_log: Path | None = None
     signing: SigningSettings | None = None
     limits: LimitsSettings = field(default_factory=LimitsSettings)

@@ -95,11 +95,12 @@ def build_fleet(cfg: RunConfig):
     params = FleetParams(lost_timeout_s=cfg.lost_timeout_s * cfg.time_factor, retry_s=cfg.retry_s * cfg.time_factor, telemetry_intervals_s=intervals,
                          predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz,
                          stale_timeout_s=cfg.stale_timeout_s * cfg.time_factor, alarm_grace_s=0.5 * cfg.time_factor,
-                         record_ticks=recording_ticks(cfg.limits, len(entries)), **authority_params(cfg, sc))
+                         record_ticks=recording_ticks(cfg.limits, len(entries)), param_policy=cfg.mission.param_policy,
+                         **authority_params(cfg, sc))
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
     gains = load_gains(cfg.gains) if cfg.gains else None
     fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains,
-                                plausibility=plausibility_params(cfg, sc))
+                                plausibility=plausibility_params(cfg, sc), controller=cfg.controller)
     from .operator import attach_operations
     attach_operations(cfg, sc, fleet)  # mission commands; kind "none": a service with no mission yet
     if cfg.mission.kind == "explore":
@@ -374,6 +375,8 @@ class _Shell:
                 continue
             if done:
                 log.info("mission over after %.1f s (fleet clock)", self.fleet.mission_time_s)
+                if self.cfg.mission.disarm_at_end:  # [mission] disarm_at_end: HOLD, then disarm
+                    self.send_all(self.station.mission_over(self.fleet_now(now)))
                 break
 
     def tick(self, now: float, due: float) -> tuple[bool, int]:

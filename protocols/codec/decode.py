@@ -21,11 +21,13 @@ from .events import (
     Attitude,
     CommandAck,
     CommandLong,
+    EkfStatus,
     GlobalPosition,
     Heartbeat,
     LocalPosition,
     MineDetectorScan,
     ObstacleDistance,
+    ParamValue,
     PositionTargetLocalNed,
     SetMode,
     SetupSigning,
@@ -78,6 +80,17 @@ def _statustext(m, s, c):
     if isinstance(text, bytes):
         text = text.decode("utf-8", errors="replace")
     return StatusText(s, c, m.severity, text.rstrip("\x00"))
+
+
+def _param_value(m, s, c):
+    name = m.param_id
+    if isinstance(name, bytes):
+        name = name.decode("ascii", errors="replace")
+    return ParamValue(s, c, name.rstrip("\x00"), float(m.param_value), m.param_type, m.param_count, m.param_index)
+
+
+def _ekf_status(m, s, c):
+    return EkfStatus(s, c, int(m.flags), float(m.velocity_variance), float(m.pos_horiz_variance))
 
 
 def _command_long(m, s, c):
@@ -178,6 +191,8 @@ DECODERS: dict[int, Callable] = {
     _d.MAVLINK_MSG_ID_MINE_DETECTOR_SCAN: _mine_scan,
     _d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: _obstacle_distance,
     _d.MAVLINK_MSG_ID_SETUP_SIGNING: _setup_signing,
+    _d.MAVLINK_MSG_ID_PARAM_VALUE: _param_value,
+    _d.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _ekf_status,
 }
 #: Decoders that also count per-item problems (take the codec's counter).
 COUNTING_DECODERS = frozenset({_d.MAVLINK_MSG_ID_OBSTACLE_DISTANCE})

@@ -60,6 +60,16 @@ class GcsEncoder(Encoder):
             _d.MAVLink_set_mode_message(check_id("target_system", target_system), P.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode))
         )
 
+    def param_request_read(self, *, target_system: int, name: str,
+                           target_component: int = P.AUTOPILOT_COMPONENT_ID) -> bytes:
+        """PARAM_REQUEST_READ (20) of one parameter by name (param_index -1); the vehicle
+        answers PARAM_VALUE, or nothing when it has no parameter of that name."""
+        if not name or len(name) > 16 or not name.isascii():
+            raise ValueError(f"parameter name must be 1..16 ASCII characters, got {name!r}")
+        return self._pack(_d.MAVLink_param_request_read_message(
+            check_id("target_system", target_system), check_id("target_component", target_component),
+            name.encode("ascii"), -1))
+
     def setup_signing(self, *, target_system: int, secret_key: bytes, initial_timestamp: int,
                       target_component: int = P.AUTOPILOT_COMPONENT_ID) -> bytes:
         """SETUP_SIGNING (256): give the vehicle ``secret_key`` (32 bytes) and a start

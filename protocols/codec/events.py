@@ -100,6 +100,36 @@ class StatusText:
 
 
 @dataclass(frozen=True, slots=True)
+class ParamValue:
+    """PARAM_VALUE: one vehicle parameter (ArduPilot answers PARAM_REQUEST_READ with it)."""
+
+    sysid: int
+    compid: int
+    name: str
+    value: float
+    param_type: int
+    count: int
+    index: int
+
+
+@dataclass(frozen=True, slots=True)
+class EkfStatus:
+    """EKF_STATUS_REPORT (ardupilotmega 193): ``flags`` is a bit set of EKF_STATUS_FLAGS."""
+
+    sysid: int
+    compid: int
+    flags: int
+    velocity_variance: float
+    pos_horiz_variance: float
+
+    @property
+    def position_ok(self) -> bool:
+        """A horizontal absolute position and not in constant-position mode (what Rover's
+        ekf_position_ok() asks for, as far as the report shows it)."""
+        return bool(self.flags & P.EKF_POS_HORIZ_ABS) and not self.flags & P.EKF_CONST_POS_MODE
+
+
+@dataclass(frozen=True, slots=True)
 class CommandLong:
     sysid: int
     compid: int
@@ -274,6 +304,8 @@ Event = Union[
     MineDetectorScan,
     ObstacleDistance,
     SetupSigning,
+    ParamValue,
+    EkfStatus,
 ]
 EVENT_TYPES = Event.__args__  # type: ignore[attr-defined]
 

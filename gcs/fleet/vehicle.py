@@ -1,0 +1,198 @@
+"""What the vehicle itself says during the bring-up (issue 9 item 4). Pure: no I/O, no clock.
+
+:class:`VehicleView` keeps, per rover of a fleet of ``n``:
+
+- **readiness** for arming (the bring-up's WAIT_READY, gcs.fleet.bringup): an accepted position
+  (the fleet's ``have_pose``), the vehicle in GUIDED (its COMMAND_ACK, then its heartbeats), and,
+  where the vehicle sends EKF_STATUS_REPORT (ArduPilot does), a horizontal absolute position
+  outside constant-position mode: what Rover's ``ekf_position_ok()`` asks for before it arms in
+  GUIDED. A vehicle that sends no EKF report goes by the accepted position alone; its own arming
+  checks still refuse while it is not ready, and the refusals are retried.
+- **the vehicle's answers**: the last refusal (command, MAV_RESULT) and the last PreArm / mode
+  text, shown in the status and in the log ("vehicle refused arm: result 4 FAILED (PreArm: Need
+  Position Estimate)"), never "no answer" when it did answer.
+- **parameters** (PARAM_VALUE answers to the PARAM_REQUEST_READ of :data:`REQUESTED`, sent with
+  the bring-up's telemetry requests): the ones that conflict with the scenario's limits or this
+  GCS are named once per rover; ``param_policy = "refuse"`` keeps such a rover from being armed.
+  ArduPilot 4.7+ renamed SYSID_THISMAV -> MAV_SYSID, SYSID_MYGCS -> MAV_GCS_SYSID, ARMING_CHECK ->
+  ARMING_SKIPCHK: both names are asked for, the vehicle answers the one it has.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from protocols import profile as P
+
+log = logging.getLogger("gcs.fleet")
+
+#: Parameters asked for at bring-up (new and old names; a vehicle answers only those it has).
+REQUESTED = ("MAV_SYSID", "SYSID_THISMAV", "MAV_GCS_SYSID", "SYSID_MYGCS", "FS_GCS_ENABLE", "FS_TIMEOUT",
+             "FS_ACTION", "CRUISE_SPEED", "WP_SPEED", "ATC_STR_RAT_MAX", "ATC_ACCEL_MAX", "ARMING_SKIPCHK",
+             "ARMING_CHECK")
+PARAM_POLICIES = ("warn", "refuse")
+#: STATUSTEXT prefixes that explain a refusal (ArduPilot's arming checks and mode changes)
+_REASON_PREFIXES = ("PreArm", "Arm", "Flight mode", "Mode", "EKF", "AHRS", "GPS")
+_WHAT = {P.MAV_CMD_COMPONENT_ARM_DISARM: "arm", P.MAV_CMD_DO_SET_MODE: "GUIDED", P.SET_MODE_ACK_COMMAND: "GUIDED"}
+#: a refusal that repeats unchanged is logged again every this many attempts
+RELOG_EVERY = 10
+
+
+def check_param_policy(policy: str) -> str:
+    if policy not in PARAM_POLICIES:
+        raise ValueError(f"param_policy must be one of {list(PARAM_POLICIES)}, got {policy!r}")
+    return policy
+
+
+def _first(values: dict, *names):
+    for n in names:
+        if n in values:
+            return n, values[n]
+    return None, None
+
+
+def param_conflicts(values: dict[str, float], *, sysid: int, max_speed_m_s: float | None,
+                    max_turn_rate_rad_s: float | None, max_accel_m_s2: float | None) -> dict[str, str]:
+    """Rule -> message for each parameter in ``values`` that conflicts with what the fleet needs."""
+    out: dict[str, str] = {}
+    name, v = _first(values, "MAV_GCS_SYSID", "SYSID_MYGCS")
+    if name is not None and int(v) != P.GCS_SYSTEM_ID:
+        out["gcs_sysid"] = (f"{name} = {v:g} but this GCS is system {P.GCS_SYSTEM_ID}: the vehicle's GCS failsafe "
+                            "does not count our heartbeat")
+    name, v = _first(values, "MAV_SYSID", "SYSID_THISMAV")
+    if name is not None and int(v) != sysid:
+        out["sysid"] = f"{name} = {v:g} but the fleet config expects sysid {sysid}"
+    name, v = _first(values, "WP_SPEED")
+    if name is not None and v <= 0:  # Rover's GUIDED ceiling: WP_SPEED, or CRUISE_SPEED when it is 0
+        name, v = _first(values, "CRUISE_SPEED")
+    if name is not None and max_speed_m_s is not None and v < max_speed_m_s - 1e-6:
+        out["speed"] = (f"{name} = {v:g} m/s is below the scenario's max speed {max_speed_m_s:g} m/s: the vehicle "
+                        "clips faster setpoints")
+    name, v = _first(values, "ATC_STR_RAT_MAX")
+    if name is not None and max_turn_rate_rad_s is not None and 0 < v < math.degrees(max_turn_rate_rad_s) - 1e-3:
+        out["turn_rate"] = (f"ATC_STR_RAT_MAX = {v:g} deg/s is below the scenario's max turn rate "
+                            f"{math.degrees(max_turn_rate_rad_s):.1f} deg/s")
+    name, v = _first(values, "ATC_ACCEL_MAX")
+    if name is not None and max_accel_m_s2 is not None and 0 < v < max_accel_m_s2 - 1e-6:
+        out["accel"] = f"ATC_ACCEL_MAX = {v:g} m/s^2 is below the scenario's max acceleration {max_accel_m_s2:g} m/s^2"
+    name, v = _first(values, "FS_GCS_ENABLE")
+    if name is not None and int(v) == 0:
+        out["gcs_failsafe"] = ("FS_GCS_ENABLE = 0: no GCS failsafe (the vehicle still stops 3 s after the last "
+                               "setpoint)")
+    return out
+
+
+class VehicleView:
+    """Per-rover readiness, the vehicle's answers and its parameters (arrays / lists (n,))."""
+
+    def __init__(self, n: int, sysids, param_policy: str = "warn") -> None:
+        self.param_policy = check_param_policy(param_policy)
+        self.sysids = list(sysids)
+        self.ekf_flags = np.full(n, -1, dtype=np.int64)  # -1: no EKF_STATUS_REPORT seen
+        self.guided_ack_s = np.full(n, math.nan)           # fleet time GUIDED was last accepted
+        self.refusal: list[str | None] = [None] * n        # "vehicle refused arm: result 4 FAILED"
+        self.reason_text: list[str | None] = [None] * n    # the last PreArm / mode text
+        self.answered = np.zeros(n, dtype=bool)            # the pending command was answered since it was sent
+        self.params: list[dict[str, float]] = [{} for _ in range(n)]
+        self.conflicts: list[dict[str, str]] = [{} for _ in range(n)]
+        self.limits = dict(max_speed_m_s=None, max_turn_rate_rad_s=None, max_accel_m_s2=None)
+        self._last_logged: list[tuple | None] = [None] * n
+
+    def set_limits(self, *, max_speed_m_s: float, max_turn_rate_rad_s: float, max_accel_m_s2: float) -> None:
+        """The scenario's vehicle limits in SI units, which the vehicle's parameters must allow."""
+        self.limits = dict(max_speed_m_s=float(max_speed_m_s), max_turn_rate_rad_s=float(max_turn_rate_rad_s),
+                           max_accel_m_s2=float(max_accel_m_s2))
+
+    # ---------------------------------------------------------------- inputs
+
+    def on_text(self, i: int, text: str) -> None:
+        if text.startswith(_REASON_PREFIXES) or "fail" in text.lower():
+            self.reason_text[i] = text
+
+    def on_ekf(self, i: int, ev) -> None:
+        self.ekf_flags[i] = ev.flags
+
+    def on_param(self, i: int, label: str, ev) -> None:
+        if ev.name not in REQUESTED or not math.isfinite(ev.value):
+            return
+        self.params[i][ev.name] = ev.value
+        found = param_conflicts(self.params[i], sysid=self.sysids[i], **self.limits)
+        for rule, msg in found.items():
+            if self.conflicts[i].get(rule) != msg:
+                log.warning("%s: parameter check: %s%s", label, msg,
+                            "; not arming it (param_policy = \"refuse\")" if self.param_policy == "refuse"
+                            and rule != "gcs_failsafe" else "")
+        self.conflicts[i] = found
+
+    def on_sent(self, i: int) -> None:
+        """A bring-up command went out: its answer is pending."""
+        self.answered[i] = False
+
+    def on_guided(self, i: int, now_s: float) -> None:
+        self.guided_ack_s[i] = now_s
+        self.refusal[i] = None
+
+    def on_armed(self, i: int) -> None:
+        self.refusal[i] = None
+        self._last_logged[i] = None
+
+    def on_refused(self, i: int, label: str, command: int, result: int, result_name: str, retry_s: float) -> None:
+        """The vehicle answered a bring-up command with a refusal: remember it, log what it said."""
+        self.answered[i] = True
+        what = _WHAT.get(command, f"command {command}")
+        self.refusal[i] = f"vehicle refused {what}: result {result} {result_name}"
+        text = self.reason_text[i]
+        key = (what, result, text)
+        if key != self._last_logged[i]:
+            self._last_logged[i] = key
+            log.warning("%s: %s%s; retrying every %.1f s", label, self.refusal[i], f" ({text})" if text else "",
+                        retry_s)
+
+    def retry_line(self, i: int, label: str, doing: str, attempt: int) -> None:
+        """Log a retry: 'no answer' only if the vehicle did not answer the last attempt."""
+        if not self.answered[i]:
+            log.warning("%s: no answer while %s, retrying (attempt %d)", label, doing, attempt)
+        elif attempt % RELOG_EVERY == 0:
+            text = self.reason_text[i]
+            log.warning("%s: still %s (attempt %d)%s", label, self.refusal[i], attempt, f" ({text})" if text else "")
+
+    # ---------------------------------------------------------------- readiness
+
+    def ready(self, have_pose, mode, last_heartbeat_s) -> np.ndarray:
+        """Mask (n,): may be armed now (in WAIT_READY)."""
+        hb_after_ack = last_heartbeat_s > self.guided_ack_s  # False while guided_ack_s is nan
+        guided = np.where(hb_after_ack, mode == int(P.RoverMode.GUIDED), ~np.isnan(self.guided_ack_s))
+        ekf_ok = (self.ekf_flags < 0) | (((self.ekf_flags & P.EKF_POS_HORIZ_ABS) != 0)
+                                         & ((self.ekf_flags & P.EKF_CONST_POS_MODE) == 0))
+        ok = np.asarray(have_pose, dtype=bool) & guided & ekf_ok
+        if self.param_policy == "refuse":
+            ok &= np.array([not (set(c) - {"gcs_failsafe"}) for c in self.conflicts], dtype=bool)
+        return ok
+
+    def waiting_for(self, i: int, phase_name: str, have_pose: bool, mode_name) -> str | None:
+        """Why a rover in the bring-up is not armed yet, in the vehicle's own words where it gave them."""
+        if phase_name == "WAIT_READY":
+            if self.param_policy == "refuse" and set(self.conflicts[i]) - {"gcs_failsafe"}:
+                return "parameter conflicts: " + "; ".join(v for k, v in self.conflicts[i].items()
+                                                           if k != "gcs_failsafe")
+            if not have_pose:
+                return "no accepted position yet"
+            f = int(self.ekf_flags[i])
+            if f >= 0 and not (f & P.EKF_POS_HORIZ_ABS) or f >= 0 and f & P.EKF_CONST_POS_MODE:
+                return f"EKF has no absolute horizontal position yet (EKF_STATUS_REPORT flags 0x{f:x})"
+            if mode_name != "GUIDED":
+                return f"not in GUIDED (mode {mode_name})"
+            return None
+        if phase_name in ("SET_GUIDED", "ARMING") and self.refusal[i] is not None:
+            text = self.reason_text[i]
+            return self.refusal[i] + (f" ({text})" if text else "")
+        return None
+
+    def status(self, i: int) -> dict:
+        """The vehicle part of a rover's status."""
+        f = int(self.ekf_flags[i])
+        return {"refusal": self.refusal[i], "prearm": self.reason_text[i], "ekf_flags": f if f >= 0 else None,
+                "params": dict(self.params[i]), "param_conflicts": list(self.conflicts[i].values())}
