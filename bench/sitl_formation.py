@@ -140,11 +140,13 @@ def run_one(binary: str, scenario: Path, controller: str, instances, duration_s:
     launch_log = open(tmp / "launch.log", "w")
     t_sitl = time.time()
     sitl = subprocess.Popen([sys.executable, str(SITL / "launch.py"), "--bin", binary, "--scenario", str(scenario),
-                             "--instances", ",".join(map(str, instances)), "--workdir", str(tmp / "work"),
-                             "--wipe", "--origin", f"{ORIGIN[0]},{ORIGIN[1]}"], stdout=launch_log,
+                             "--instances", ",".join(map(str, instances)), "--sysids", "1,2,3", "--workdir", str(tmp / "work"),
+                             "--wipe", f"--origin={ORIGIN[0]},{ORIGIN[1]}"], stdout=launch_log,
                             stderr=subprocess.STDOUT)
     try:
         time.sleep(2.0)  # SITL opens its TCP ports; gcs run retries its connections anyway
+        if sitl.poll() is not None:
+            return {"error": f"launcher exit {sitl.returncode}", "log_tail": (tmp / "launch.log").read_text()[-1500:]}
         with open(tmp / "gcs.log", "w") as glog:
             gcs = subprocess.run([sys.executable, "-m", "gcs.cli", "run", "--config", str(cfg), "--out",
                                   str(tmp / "out"), "--no-figures"], cwd=ROOT, stdout=glog, stderr=subprocess.STDOUT,

@@ -52,7 +52,7 @@ def test_the_codec_package_keeps_every_public_name_one_concern_per_module():
     from protocols.codec.encode_gcs import GcsEncoder
     from protocols.codec.encode_rover import RoverEncoder
 
-    assert all(hasattr(C, name) for name in C.__all__) and len(C.__all__) == 20
+    assert all(hasattr(C, name) for name in C.__all__) and len(C.__all__) == 22  # + ParamValue, EkfStatus (issue 9)
     assert C.MavCodec.__module__ == "protocols.codec.mavcodec"
     assert {t.__module__ for t in C.EVENT_TYPES} == {"protocols.codec.events"}
     assert hasattr(GcsEncoder, "setpoint") and not hasattr(GcsEncoder, "global_position_int")

@@ -10,7 +10,8 @@ checks, in this order:
    frames signed with the key;
 2. `gcs run` over tcp:// SERIAL1, signed, drives the three rovers through a formation mission
    (GUIDED before arming, the vehicle-ready wait) and disarms them at the end;
-3. a SIGKILLed `gcs run`: every rover, moving when the GCS died, stops within its 3 s.
+3. a SIGKILLed `gcs run`: every rover, moving when the GCS died, keeps its last setpoint for the
+   firmware's 3 s, then stops (below 0.1 m/s by ~4.5 s: its deceleration ramp).
 
 The launcher's unit checks (homes, command line) need no SITL and always run.
 """
@@ -123,6 +124,16 @@ def _acked(probe: Probe, since: float) -> bool:
     return any(a.command == P.MAV_CMD_SET_MESSAGE_INTERVAL for a in probe.of(CommandAck, since))
 
 
+def _answered(probe: Probe, sysid: int, within_s: float = 1.0) -> bool:
+    """Ask once; True if the vehicle answers within ``within_s``."""
+    t = _ask_interval(probe, sysid)
+    while time.monotonic() - t < within_s:
+        if _acked(probe, t):
+            return True
+        time.sleep(0.02)
+    return False
+
+
 # ------------------------------------------------------------------ the SITL fleet
 
 @pytest.fixture(scope="module")
@@ -134,10 +145,11 @@ def sitl(tmp_path_factory):
         procs = Processes(stack, tmp, ROOT)
         procs.start("launch", [sys.executable, str(SITL_DIR / "launch.py"), "--bin", SITL_BIN, "--scenario",
                                str(SITL_DIR / "sitl_line.toml"), "--instances", ",".join(map(str, INSTANCES)),
-                               "--workdir", str(tmp / "work"), "--origin", "-35.363261,149.165230"])
+                               "--workdir", str(tmp / "work"), "--origin=-35.363261,149.165230"])
         wait_for(lambda: '"launched"' in procs.log("launch"), 30, "the SITL launcher")
-        for i in INSTANCES:  # SITL accepts a TCP client once it is up
-            wait_for(lambda: _can_connect(launch.port_of(i)), 60, f"SITL instance {i} on {launch.port_of(i)}", 0.5)
+        for i in INSTANCES:  # SITL waits for a client on SERIAL0, then opens its other ports
+            for port in (launch.port_of(i), launch.port_of(i) + 2):
+                wait_for(lambda: _can_connect(port), 60, f"SITL instance {i} on {port}", 0.5)
         yield tmp, procs
 
 
@@ -173,7 +185,7 @@ def test_signing_set_up_through_the_gcs_serial1_rejects_unsigned(sitl):
     # before: rover 2's SERIAL1 answers an unsigned peer (what the signed rover must not do)
     p = Probe(serial1[1])
     try:
-        wait_for(lambda: _acked(p, _ask_interval(p, 2)) or None, 30, "rover 2 answering unsigned on SERIAL1", 1.0)
+        wait_for(lambda: _answered(p, 2), 30, "rover 2 answering unsigned on SERIAL1")
     finally:
         p.close()
     for i in INSTANCES:
@@ -193,7 +205,7 @@ def test_signing_set_up_through_the_gcs_serial1_rejects_unsigned(sitl):
         unsigned.close()
     signed = Probe(serial1[0], Signing(KEY, timestamp=timestamp_at(time.time())))
     try:
-        wait_for(lambda: _acked(signed, _ask_interval(signed, 1)) or None, 15, "an answer to a signed frame", 1.0)
+        wait_for(lambda: _answered(signed, 1), 15, "an answer to a signed frame")
     finally:
         signed.close()
 
@@ -247,9 +259,17 @@ def test_killed_gcs_every_rover_stops_within_its_3_s(sitl):
         t_kill = time.monotonic()
         os.kill(p.pid, signal.SIGKILL)
         p.wait(10)
-        time.sleep(5.0)  # the firmware's 3 s, then 2 s to watch it standing
-        after = speeds(t_kill + 3.0 + 1.0)  # its 3 s timeout plus the deceleration ramp of ~1 s
-        assert all(s and max(s) < 0.2 for s in after), after
+        time.sleep(7.0)  # the firmware's 3 s, its deceleration ramp (~1.5 s from 1.5 m/s), then standing
+        stopped_after_s = []
+        for i, pr in enumerate(probes):
+            fixes = [(t, math.hypot(g.vn_m_s, g.ve_m_s)) for t, g in list(pr.events)
+                     if isinstance(g, GlobalPosition) and g.sysid == i + 1 and t >= t_kill]
+            moving = [t for t, v in fixes if v >= 0.1]
+            stopped_after_s.append(round((max(moving) if moving else t_kill) - t_kill, 2))
+            assert all(v < 0.1 for t, v in fixes if t > t_kill + 5.5), (i, fixes[-20:])
+        # it kept going until its own setpoint timeout (the stop came from the firmware), then stopped
+        assert all(3.0 <= s_ < 5.5 for s_ in stopped_after_s), stopped_after_s
+        print(f"rovers stopped {stopped_after_s} s after the GCS was killed")
     finally:
         for pr in probes:
             pr.close()

@@ -3,7 +3,7 @@
 stop them all on exit, SIGINT or SIGTERM.
 
     python deploy/sitl/launch.py --bin /work/sitl/ardupilot/build/sitl/bin/ardurover \\
-        --scenario deploy/sitl/sitl_line.toml --instances 0,1,2 [--workdir /tmp/sitl] [--origin LAT,LON]
+        --scenario deploy/sitl/sitl_line.toml --instances 0,1,2 [--workdir /tmp/sitl] [--origin=LAT,LON]
 
 Instance i (``-I i``) serves MAVLink on TCP 5760+10*i (SERIAL0, ``--serial0 tcp:0``; it binds every
 interface), 5762+10*i (SERIAL1) and 5763+10*i, and has sysid i+1 unless ``--sysids`` says otherwise.
@@ -136,7 +136,8 @@ def _args(argv):
     src.add_argument("--homes", help="homes 'x,y,theta_deg;...' in metres around the origin")
     ap.add_argument("--metres-per-unit", type=float, default=1.0, help="the fleet config's [frame] metres_per_unit")
     ap.add_argument("--origin", default=",".join(map(str, SITL_DEFAULT_LAT_LON)),
-                    help="LAT,LON of world (0, 0): the fleet config's [frame] home")
+                    help="LAT,LON of world (0, 0): the fleet config's [frame] home (write --origin=-35.3,149.1 "
+                    "when LAT is negative)")
     ap.add_argument("--alt", type=float, default=584.0, help="home altitude, m")
     ap.add_argument("--workdir", default="/tmp/fleet-sitl", help="scratch directories <workdir>/I<i>")
     ap.add_argument("--defaults", default=None, help="defaults parameter file (default: the checkout's rover.parm)")

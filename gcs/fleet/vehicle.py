@@ -35,7 +35,7 @@ REQUESTED = ("MAV_SYSID", "SYSID_THISMAV", "MAV_GCS_SYSID", "SYSID_MYGCS", "FS_G
              "ARMING_CHECK")
 PARAM_POLICIES = ("warn", "refuse")
 #: STATUSTEXT prefixes that explain a refusal (ArduPilot's arming checks and mode changes)
-_REASON_PREFIXES = ("PreArm", "Arm", "Flight mode", "Mode", "EKF", "AHRS", "GPS")
+_REASON_PREFIXES = ("PreArm:", "Arm:", "Flight mode", "Mode change")
 _WHAT = {P.MAV_CMD_COMPONENT_ARM_DISARM: "arm", P.MAV_CMD_DO_SET_MODE: "GUIDED", P.SET_MODE_ACK_COMMAND: "GUIDED"}
 #: a refusal that repeats unchanged is logged again every this many attempts
 RELOG_EVERY = 10
@@ -94,7 +94,9 @@ class VehicleView:
         self.ekf_flags = np.full(n, -1, dtype=np.int64)  # -1: no EKF_STATUS_REPORT seen
         self.guided_ack_s = np.full(n, math.nan)           # fleet time GUIDED was last accepted
         self.refusal: list[str | None] = [None] * n        # "vehicle refused arm: result 4 FAILED"
-        self.reason_text: list[str | None] = [None] * n    # the last PreArm / mode text
+        self.reason_text: list[str | None] = [None] * n    # the PreArm / mode texts of the last attempt
+        self._texts: list[list[str]] = [[] for _ in range(n)]  # ... of the current attempt (after its ACK)
+        self._retry_s = 1.0
         self.answered = np.zeros(n, dtype=bool)            # the pending command was answered since it was sent
         self.params: list[dict[str, float]] = [{} for _ in range(n)]
         self.conflicts: list[dict[str, str]] = [{} for _ in range(n)]
@@ -109,8 +111,11 @@ class VehicleView:
     # ---------------------------------------------------------------- inputs
 
     def on_text(self, i: int, text: str) -> None:
-        if text.startswith(_REASON_PREFIXES) or "fail" in text.lower():
-            self.reason_text[i] = text
+        """ArduPilot sends its reasons (several, e.g. "Arm: Gyros inconsistent", "Arm: Need Position
+        Estimate") right after the refusing COMMAND_ACK: they are gathered per attempt."""
+        if text.startswith(_REASON_PREFIXES) and text not in self._texts[i]:
+            self._texts[i].append(text)
+            self.reason_text[i] = "; ".join(self._texts[i])
 
     def on_ekf(self, i: int, ev) -> None:
         self.ekf_flags[i] = ev.flags
@@ -128,8 +133,9 @@ class VehicleView:
         self.conflicts[i] = found
 
     def on_sent(self, i: int) -> None:
-        """A bring-up command went out: its answer is pending."""
+        """A bring-up command went out: its answer (and the texts with it) are pending."""
         self.answered[i] = False
+        self._texts[i] = []
 
     def on_guided(self, i: int, now_s: float) -> None:
         self.guided_ack_s[i] = now_s
@@ -140,24 +146,25 @@ class VehicleView:
         self._last_logged[i] = None
 
     def on_refused(self, i: int, label: str, command: int, result: int, result_name: str, retry_s: float) -> None:
-        """The vehicle answered a bring-up command with a refusal: remember it, log what it said."""
+        """The vehicle answered a bring-up command with a refusal: remember it (logged with its texts at
+        the retry, when they have arrived)."""
         self.answered[i] = True
         what = _WHAT.get(command, f"command {command}")
         self.refusal[i] = f"vehicle refused {what}: result {result} {result_name}"
-        text = self.reason_text[i]
-        key = (what, result, text)
-        if key != self._last_logged[i]:
-            self._last_logged[i] = key
-            log.warning("%s: %s%s; retrying every %.1f s", label, self.refusal[i], f" ({text})" if text else "",
-                        retry_s)
+        self._retry_s = retry_s
 
     def retry_line(self, i: int, label: str, doing: str, attempt: int) -> None:
-        """Log a retry: 'no answer' only if the vehicle did not answer the last attempt."""
+        """Log a retry: what the vehicle answered the last attempt (once per change of answer, and every
+        RELOG_EVERY attempts), 'no answer' only if it did not answer."""
         if not self.answered[i]:
             log.warning("%s: no answer while %s, retrying (attempt %d)", label, doing, attempt)
-        elif attempt % RELOG_EVERY == 0:
-            text = self.reason_text[i]
-            log.warning("%s: still %s (attempt %d)%s", label, self.refusal[i], attempt, f" ({text})" if text else "")
+            return
+        text = self.reason_text[i]
+        key = (self.refusal[i], text)
+        if key != self._last_logged[i] or attempt % RELOG_EVERY == 0:
+            self._last_logged[i] = key
+            log.warning("%s: %s%s; retrying every %.1f s (attempt %d)", label, self.refusal[i],
+                        f" ({text})" if text else "", self._retry_s, attempt)
 
     # ---------------------------------------------------------------- readiness
 
