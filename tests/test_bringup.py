@@ -152,3 +152,19 @@ def test_vehicle_view_ready_mask():
         v.on_guided(i, 4.0)
     assert v.ready(have, mode, hb).tolist() == [True, False, False]  # rover 2 left GUIDED, rover 3 has no pose
     assert v.ready(have, mode, np.array([3.0, 3.0, 3.0])).tolist() == [True, True, False]  # trust the ack
+
+
+def test_a_fix_at_0_0_before_the_vehicle_has_one_is_not_its_position():
+    """ArduPilot sends GLOBAL_POSITION_INT at 0, 0 until it has a location; taken as the first pose,
+    every real fix after it was 'farther than any rover could drive' and rejected (seen on SITL)."""
+    from test_station import ROVER, gpi
+
+    pair = Pair()
+    st, f = pair.station, pair.fleet
+    zero = ROVER[0].global_position_int(time_boot_ms=500, lat_deg=0.0, lon_deg=0.0, alt_m=0.0, relative_alt_m=0.0,
+                                        vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0, heading_rad=0.0)
+    st.receive(0, zero, 0.5)
+    assert not f.have_pose[0]
+    st.receive(0, gpi(1, 10.0, 20.0, 0.0, ms=1000), 1.0)
+    assert f.have_pose[0] and (f.x[0], f.y[0]) == pytest.approx((10.0, 20.0), abs=0.01)
+    assert f.status(1.0)["rovers"][0]["vehicle"]["no_fix_positions"] == 1

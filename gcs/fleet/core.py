@@ -454,6 +454,9 @@ class Fleet:
         has_all = ~np.isnan(hdg_all)
         xa, ya, tha = (np.atleast_1d(a) for a in self.frame.global_to_world(lat, lon, np.where(has_all, hdg_all, 0.0)))
         ok = self.checks.positions(s, xa, ya, times)
+        no_fix = self.vehicle.no_fix(s, lat, lon, self.frame)  # ArduPilot's 0, 0 before its first fix
+        if no_fix is not None:
+            ok &= ~no_fix
         keep = np.flatnonzero(ok)
         if len(keep) > 1:  # the last accepted event per rover wins
             _, first_rev = np.unique(s[keep][::-1], return_index=True)

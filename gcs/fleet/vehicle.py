@@ -102,6 +102,7 @@ class VehicleView:
         self.conflicts: list[dict[str, str]] = [{} for _ in range(n)]
         self.limits = dict(max_speed_m_s=None, max_turn_rate_rad_s=None, max_accel_m_s2=None)
         self._last_logged: list[tuple | None] = [None] * n
+        self.no_fix_count = np.zeros(n, dtype=np.int64)   # GLOBAL_POSITION_INT at 0, 0 ignored
 
     def set_limits(self, *, max_speed_m_s: float, max_turn_rate_rad_s: float, max_accel_m_s2: float) -> None:
         """The scenario's vehicle limits in SI units, which the vehicle's parameters must allow."""
@@ -131,6 +132,17 @@ class VehicleView:
                             "; not arming it (param_policy = \"refuse\")" if self.param_policy == "refuse"
                             and rule != "gcs_failsafe" else "")
         self.conflicts[i] = found
+
+    def no_fix(self, slots, lat, lon, frame):
+        """Mask of the fixes at exactly 0, 0: ArduPilot sends GLOBAL_POSITION_INT with its zeroed
+        location until it has one; taken as a position, it would be the rover's first accepted pose and
+        the plausibility gate would then reject every real fix. None when there is none (or the
+        fleet's home is itself near 0, 0)."""
+        null = (lat == 0.0) & (lon == 0.0)
+        if not null.any() or abs(frame.home_lat_deg) + abs(frame.home_lon_deg) < 0.01:
+            return None
+        np.add.at(self.no_fix_count, np.asarray(slots)[null], 1)
+        return null
 
     def on_sent(self, i: int) -> None:
         """A bring-up command went out: its answer (and the texts with it) are pending."""
@@ -202,4 +214,5 @@ class VehicleView:
         """The vehicle part of a rover's status."""
         f = int(self.ekf_flags[i])
         return {"refusal": self.refusal[i], "prearm": self.reason_text[i], "ekf_flags": f if f >= 0 else None,
+                "no_fix_positions": int(self.no_fix_count[i]),
                 "params": dict(self.params[i]), "param_conflicts": list(self.conflicts[i].values())}
