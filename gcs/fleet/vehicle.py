@@ -197,11 +197,11 @@ class VehicleView:
             if self.param_policy == "refuse" and set(self.conflicts[i]) - {"gcs_failsafe"}:
                 return "parameter conflicts: " + "; ".join(v for k, v in self.conflicts[i].items()
                                                            if k != "gcs_failsafe")
-            if not have_pose:
-                return "no accepted position yet"
             f = int(self.ekf_flags[i])
             if f >= 0 and not (f & P.EKF_POS_HORIZ_ABS) or f >= 0 and f & P.EKF_CONST_POS_MODE:
                 return f"EKF has no absolute horizontal position yet (EKF_STATUS_REPORT flags 0x{f:x})"
+            if not have_pose:
+                return "no accepted position yet (ArduPilot sends 0, 0 until its EKF has one)"
             if mode_name != "GUIDED":
                 return f"not in GUIDED (mode {mode_name})"
             return None
