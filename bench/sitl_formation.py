@@ -39,9 +39,11 @@ EARTH_R_M = 6378137.0
 
 # ------------------------------------------------------------------ independent tlog reading
 
-def read_tlog_positions(path: Path) -> dict[int, np.ndarray]:
+def read_tlog_positions(path: Path, commands: dict | None = None) -> dict[int, np.ndarray]:
     """sysid -> (T, 5) array of (t_s, lat_deg, lon_deg, hdg_deg, time_boot_ms) from GLOBAL_POSITION_INT
-    (msg id 33) frames in a MAVProxy tlog (8-byte big-endian microseconds, then a MAVLink frame)."""
+    (msg id 33) frames in a MAVProxy tlog (8-byte big-endian microseconds, then a MAVLink frame);
+    ``commands`` (if given) gets target sysid -> list of (t_s, vx_m_s, yaw_rate_rad_s) of the
+    SET_POSITION_TARGET_LOCAL_NED (msg id 84) the GCS sent."""
     data = path.read_bytes()
     out: dict[int, list] = {}
     k = 0
@@ -65,6 +67,10 @@ def read_tlog_positions(path: Path) -> dict[int, np.ndarray]:
             payload = payload + bytes(28 - len(payload))  # MAVLink 2 trims trailing zeros
             boot_ms, lat, lon, _alt, _ralt, _vx, _vy, _vz, hdg = struct.unpack_from("<IiiiihhhH", payload)
             out.setdefault(sysid, []).append((t_us / 1e6, lat / 1e7, lon / 1e7, hdg / 100.0, boot_ms))
+        elif msgid == 84 and commands is not None:
+            payload = payload + bytes(53 - len(payload))
+            f = struct.unpack_from("<I11fHBBB", payload)
+            commands.setdefault(f[13], []).append((t_us / 1e6, f[4], f[11]))
         k = j + size
     return {s: np.array(v) for s, v in out.items()}
 
@@ -80,7 +86,8 @@ def to_local_m(lat, lon):
 def evaluate(tlog: Path, scenario: Path, t_start_unix: float, duration_s: float) -> dict:
     """Formation RMS of each follower over the second half and the leader's cross-track error."""
     sc = tomllib.loads(scenario.read_text())
-    pos = read_tlog_positions(tlog)
+    cmds: dict = {}
+    pos = read_tlog_positions(tlog, cmds)
     grid = np.arange(t_start_unix + duration_s / 2, t_start_unix + duration_s, 0.1)
     series = {}
     for sysid, a in pos.items():
@@ -108,10 +115,39 @@ def evaluate(tlog: Path, scenario: Path, t_start_unix: float, duration_s: float)
         slot = math.hypot(dx, dy)
         rms = float(np.sqrt(np.mean(d ** 2)))
         res["followers"][f["name"]] = {"rms_m": round(rms, 3), "max_m": round(float(d.max()), 3),
-                                       "rms_pct_of_slot": round(100 * rms / slot, 1), "slot_m": round(slot, 2)}
+                                       "rms_pct_of_slot": round(100 * rms / slot, 1), "slot_m": round(slot, 2),
+                                       **speed_oscillation(cmds.get(k, []), grid)}
     res["leader_cross_track_rms_m"] = round(res["leader_cross_track_rms_m"], 3)
     res["leader_cross_track_max_m"] = round(res["leader_cross_track_max_m"], 3)
     return res
+
+
+def speed_oscillation(cmds, grid) -> dict:
+    """The commanded speed over the evaluation window: std, peak-to-peak and the period of its
+    strongest oscillation (FFT of the 10 Hz resampled command, mean removed)."""
+    if len(cmds) < 20:
+        return {}
+    c = np.array(cmds)
+    v = np.interp(grid, c[:, 0], c[:, 1])
+    spec = np.abs(np.fft.rfft(v - v.mean()))
+    freq = np.fft.rfftfreq(len(v), 0.1)
+    k = int(np.argmax(spec[1:]) + 1) if len(spec) > 1 else 0
+    return {"speed_cmd_std_m_s": round(float(v.std()), 3), "speed_cmd_p2p_m_s": round(float(np.ptp(v)), 3),
+            "speed_cmd_peak_period_s": round(float(1.0 / freq[k]), 1) if k else None}
+
+
+def reevaluate(out: Path, duration_s: float) -> dict:
+    """Evaluate the runs already in ``out`` again (same code as a fresh run)."""
+    runs = {}
+    for d in sorted(out.glob("sitl_*-*")):
+        if d.name.endswith("-simulate") or not (d / "gcs.log").exists():
+            continue
+        start = [ln for ln in (d / "gcs.log").read_text().splitlines() if "mission starts" in ln]
+        path, ctl = d.name[len("sitl_"):].split("-")
+        if start:
+            runs[f"{path}-{ctl}"] = evaluate(d / "fleet.tlog", SITL / f"sitl_{path}.toml", _log_time(start[0]),
+                                             duration_s)
+    return runs
 
 
 # ------------------------------------------------------------------ one run
@@ -189,7 +225,11 @@ def main(argv=None) -> int:
     ap.add_argument("--duration-s", type=float, default=120.0)
     ap.add_argument("--instances", default="0,1,2")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench-sitl"))
+    ap.add_argument("--reevaluate", action="store_true", help="only evaluate the runs already in --out")
     a = ap.parse_args(argv)
+    if a.reevaluate:
+        print(json.dumps({"bench": "sitl_formation", "reevaluated": reevaluate(Path(a.out), a.duration_s)}))
+        return 0
     if not a.bin or not os.access(a.bin, os.X_OK):
         print("bench/sitl_formation.py: set FLEET_SITL_BIN or --bin to the ardurover binary", file=sys.stderr)
         return 2
