@@ -214,7 +214,8 @@ def test_telemetry_plan_heading_and_turn_rate_from_global_position_int():
     f = pair.fleet
 
     def gpi(ms, yaw_ned):
-        return GlobalPosition(1, 1, ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned)
+        # at the frame's home (a fix at exactly 0, 0 is ArduPilot's "no position yet": ignored)
+        return GlobalPosition(1, 1, ms, FRAME.home_lat_deg, FRAME.home_lon_deg, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned)
 
     f.on_event(0, gpi(1000, 0.10), 1.0)
     f.on_event(0, Attitude(1, 1, 1050, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0), 1.05)  # slow stream: heading not taken
