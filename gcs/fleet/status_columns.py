@@ -75,6 +75,9 @@ def rover_columns(fleet, now_s: float, link_counters=None, link_state=None) -> d
                                  lfin),
         "last_statustext": list(fleet.last_text), "sys_status": list(fleet.sys_status), "reason": reason,
         "rejoining": au.rejoining.tolist(), "reboots": au.reboots.tolist(), "pose_age_s": _nullable(page, have),
+        # the bring-up: why not armed yet, what the vehicle said (gcs.fleet.vehicle)
+        "waiting_for": [fleet.vehicle.waiting_for(i, names[i], have[i], _mode_name(mode[i])) for i in range(n)],
+        "vehicle": [fleet.vehicle.status(i) for i in range(n)],
     }
     sparse: dict[str, dict] = {}
     if isinstance(link_counters, dict) and "dropped" in link_counters:  # drops_columns
