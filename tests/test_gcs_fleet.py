@@ -23,9 +23,11 @@ EXPECTED = {
     (Phase.WAIT_HEARTBEAT, Input.HEARTBEAT_GUIDED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.LOST, Input.HEARTBEAT_OTHER): (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR),
     (Phase.LOST, Input.HEARTBEAT_GUIDED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
-    (Phase.REQUEST_STREAMS, Input.STREAMS_DONE): (Action.ARM, Phase.ARMING),
-    (Phase.ARMING, Input.ARM_ACCEPTED): (Action.SET_GUIDED, Phase.SET_GUIDED),
-    (Phase.SET_GUIDED, Input.GUIDED_ACCEPTED): (Action.START_COMMANDING, Phase.ACTIVE),
+    # GUIDED first, then ready, then arm (issue 9: never armed in MANUAL waiting for the EKF)
+    (Phase.REQUEST_STREAMS, Input.STREAMS_DONE): (Action.SET_GUIDED, Phase.SET_GUIDED),
+    (Phase.SET_GUIDED, Input.GUIDED_ACCEPTED): (Action.NONE, Phase.WAIT_READY),
+    (Phase.WAIT_READY, Input.READY): (Action.ARM, Phase.ARMING),
+    (Phase.ARMING, Input.ARM_ACCEPTED): (Action.START_COMMANDING, Phase.ACTIVE),
     (Phase.REQUEST_STREAMS, Input.TIMEOUT): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.ARMING, Input.TIMEOUT): (Action.ARM, Phase.ARMING),
     (Phase.SET_GUIDED, Input.TIMEOUT): (Action.SET_GUIDED, Phase.SET_GUIDED),
@@ -36,11 +38,13 @@ EXPECTED = {
     (Phase.REQUEST_STREAMS, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.ARMING, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.SET_GUIDED, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
+    (Phase.WAIT_READY, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.WAITING_OPERATOR, Input.READMIT): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.HELD, Input.RELEASE): (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS),
     (Phase.REQUEST_STREAMS, Input.HOLD): (Action.HOLD, Phase.HELD),
     (Phase.ARMING, Input.HOLD): (Action.HOLD, Phase.HELD),
     (Phase.SET_GUIDED, Input.HOLD): (Action.HOLD, Phase.HELD),
+    (Phase.WAIT_READY, Input.HOLD): (Action.HOLD, Phase.HELD),
     (Phase.ACTIVE, Input.HOLD): (Action.HOLD, Phase.HELD),
     (Phase.WAITING_OPERATOR, Input.HOLD): (Action.HOLD, Phase.HELD),
     (Phase.REFUSED, Input.DUPLICATE_CLEARED): (Action.NONE, Phase.WAIT_HEARTBEAT),
@@ -210,7 +214,8 @@ def test_telemetry_plan_heading_and_turn_rate_from_global_position_int():
     f = pair.fleet
 
     def gpi(ms, yaw_ned):
-        return GlobalPosition(1, 1, ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned)
+        # at the frame's home (a fix at exactly 0, 0 is ArduPilot's "no position yet": ignored)
+        return GlobalPosition(1, 1, ms, FRAME.home_lat_deg, FRAME.home_lon_deg, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned)
 
     f.on_event(0, gpi(1000, 0.10), 1.0)
     f.on_event(0, Attitude(1, 1, 1050, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0), 1.05)  # slow stream: heading not taken
