@@ -124,3 +124,24 @@ def test_a_fillet_that_does_not_fit_is_refused_naming_the_leg():
     d["path"]["fillet_radius"] = 5000.0
     with pytest.raises(ScenarioError, match=r"wp.toml: \[path\]: leg 1 \(waypoint 1 -> 2, 2000 units\) is too short"):
         scenario_from_dict(d, "wp.toml")
+
+
+def test_a_fleet_configs_mission_path_replaces_the_scenarios():
+    """[mission.path] in a fleet config: checked at load naming mission.path.<key>; latlon waypoints
+    without a home take the [frame] home; gcs run's scenario then follows it (with its speed plan)."""
+    from gcs.io.config import ConfigError, config_from_dict
+    from gcs.scenario import with_path
+
+    src = data_dir() / "fleet-sim.toml"
+    d = tomllib.loads(src.read_text())
+    lat, lon = d["frame"]["home_lat_deg"], d["frame"]["home_lon_deg"]
+    d.setdefault("mission", {})["path"] = {"kind": "waypoints", "fillet_radius": 100.0,
+                                           "latlon": [[lat, lon], [lat, lon + 0.01], [lat + 0.01, lon + 0.01]]}
+    cfg = config_from_dict(d, src)
+    sc = with_path(load_scenario(cfg.scenario), cfg.mission.path, cfg.source,
+                   home=(cfg.home_lat_deg, cfg.home_lon_deg), metres_per_unit=cfg.metres_per_unit)
+    assert sc.path.names[1] == "corner 2 (arc r=100)" and sc.source == str(src)
+    assert sc.speed_plan.stretches[0].segment == "corner 2 (arc r=100)"    # the outer slot needs 32 there
+    d["mission"]["path"]["pointz"] = [[0.0, 0.0]]
+    with pytest.raises(ConfigError, match=r"fleet-sim.toml: unknown key 'mission.path.pointz'"):
+        config_from_dict(d, src)

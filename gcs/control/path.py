@@ -253,20 +253,30 @@ def waypoint_path(points, radius, names_prefix: str = "corner") -> SegmentPath:
     return SegmentPath.build(p[0], hd[0], pieces, names)
 
 
-def reference_curvature(path, s_ref, window_m: float):
+def reference_curvature(path, s_ref, window_m: float, s_lead=None):
     """The curvature the leader controller's lean and feed-forward use for a reference point at s_ref
     (gcs.control.leader: the lean is asin(kappa * L / 2) for a chord of length L).
 
     On a one-segment path (a line or an arc) the path's curvature there: exact, unchanged. On a path made
-    of segments the curvature of the circle through the point window_m behind the reference (where the
-    leader is meant to be) tangent to the path there and through the reference point:
-    kappa = 2 sin(lean) / L, with lean the angle between the chord and the path's heading at that point.
+    of segments the curvature of the circle tangent to the path at the leader's arc length ``s_lead``
+    (default s_ref - window_m, where it is meant to be) and through the reference point:
+    kappa = 2 sin(lean) / L, with lean the angle between the chord and the path's heading at s_lead.
     On an arc this is the arc's curvature; through a change of curvature it turns the lean as the chord
-    does, instead of jumping when the reference (window_m ahead of the leader) crosses the joint."""
+    does, instead of jumping when the reference crosses the joint ahead of the leader. Give ``s_lead``
+    (the leader's projection) when the leader may lag its nominal place: the lean is then exact for a
+    leader on the path."""
     if not isinstance(path, SegmentPath) or window_m <= 0:
         return path.curvature(s_ref)
     s_ref = np.asarray(s_ref, dtype=float)
-    bx, by = path.point(s_ref - window_m)
+    s_b = s_ref - window_m if s_lead is None else np.minimum(np.asarray(s_lead, dtype=float), s_ref - 1e-6)
+    bx, by = path.point(s_b)
     ax, ay = path.point(s_ref)
-    lean = np.angle(np.exp(1j * (np.arctan2(ay - by, ax - bx) - path.heading(s_ref - window_m))))
+    lean = np.angle(np.exp(1j * (np.arctan2(ay - by, ax - bx) - path.heading(s_b))))
     return 2.0 * np.sin(lean) / np.maximum(np.hypot(ax - bx, ay - by), 1e-9)
+
+
+def leader_progress(path, x, y, s_ref, window_m: float):
+    """The leader's arc length for :func:`reference_curvature`: its projection on the path, searched
+    within [s_ref - 4 window_m, s_ref] (a path that comes back near itself cannot capture it)."""
+    s = path.project(x, y)
+    return np.clip(s, np.asarray(s_ref) - 4.0 * window_m, np.asarray(s_ref))

@@ -31,7 +31,7 @@ import numpy as np
 
 from protocols import profile as P
 from protocols.codec import Attitude, CommandAck, GlobalPosition, Heartbeat, LocalPosition, StatusText, SysStatus
-from gcs.control.path import reference_curvature
+from gcs.control.path import leader_progress, reference_curvature
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
 from . import telemetry_checks as checks
@@ -187,7 +187,8 @@ class FormationMission:
         vp = v_prev[order][None, :]
         vc, wc, self._ctl_state = self.controller.step(
             t, x[order][None, :], y[order][None, :], th[order][None, :], rx, ry, vp, self._ctl_state, dt,
-            np.atleast_1d(reference_curvature(self.path, s_ref, self.ref_lead)).astype(float), v_lead)
+            np.atleast_1d(reference_curvature(self.path, s_ref, self.ref_lead, self._lead_s(x[order[0]], y[order[0]],
+                                                                                      s_ref))).astype(float), v_lead)
         vc, wc = self.limit(vc, wc, vp, dt)
         v, w = np.empty(len(x)), np.empty(len(x))
         v[order], w[order] = vc[0], wc[0]
@@ -195,6 +196,10 @@ class FormationMission:
             v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
             w[:] = 0.0
         return MissionStep(t, v, w, (float(rx[0]), float(ry[0])), done)
+
+    def _lead_s(self, x, y, s_ref):
+        """The leader's progress for the feed-forward of a path made of segments (None: nominal)."""
+        return leader_progress(self.path, x, y, s_ref, self.ref_lead) if hasattr(self.path, "segment_index") else None
 
     def _planned_reference(self, t: float, dt: float, hold: bool, changed: bool):
         """The reference of a speed plan: ``_lag`` behind where v_d would have it, the lag growing by

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.control.path import reference_curvature
+from gcs.control.path import SegmentPath, leader_progress, reference_curvature
 from gcs.scenario import Scenario
 from gcs.trajectory import Trajectory
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
@@ -37,7 +37,7 @@ def references(sc: Scenario, s0: np.ndarray, n_steps: int):
         v_lead = sc.speed_plan.speed(s_lead)
     rx, ry = sc.path.point(s_ref)
     kappa = reference_curvature(sc.path, s_ref, sc.ref_lead)
-    return rx, ry, (kappa if np.any(kappa) else None), v_lead
+    return rx, ry, (kappa if np.any(kappa) else None), v_lead, s_ref
 
 
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
@@ -63,12 +63,16 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     state = controller.initial_state(batch)
     v_prev = np.zeros((batch, r))
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
-    rx, ry, kappa, v_lead = references(sc, s0, n)
+    rx, ry, kappa, v_lead, s_ref = references(sc, s0, n)
+    segments = isinstance(sc.path, SegmentPath)  # the feed-forward follows the leader's own progress
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
     ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))
     for k in range(n + 1):
         planned = () if v_lead is None else (v_lead[k],)  # the speed plan's leader speed, when there is one
+        if segments and kappa is not None:
+            kappa[k] = reference_curvature(sc.path, s_ref[k], sc.ref_lead,
+                                           leader_progress(sc.path, x[:, 0], y[:, 0], s_ref[k], sc.ref_lead))
         v, w, state = controller.step(k * dt, x, y, th, rx[k], ry[k], v_prev, state, dt,
                                       None if kappa is None else kappa[k], *planned)
         v, w = limit_command(v, w, v_prev, lim, dt)
