@@ -3,11 +3,12 @@
 Unknown or wrong keys raise :class:`ScenarioError` naming the key and the file;
 the CLI turns that into a one-line message and exit code 2.
 
-    [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units)
+    [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units), length_scale (units; default:
+                the nearest slot's distance from the leader, gcs.control.scale), damping_horizon_s
     [path]      kind = "line": start = [x, y], heading_deg
                 kind = "arc":  center = [x, y], radius, start_angle_deg, direction = "ccw"|"cw"
                 ref_lead: initial distance of the reference point ahead of the
-                leader's projection on the path (units)
+                leader's projection on the path (units; default 150 x length_scale / 583.1)
     [vehicle]   wheelbase, max_steer_deg, min_speed, max_speed, max_turn_rate, max_accel
     [leader]    name, start = [x, y, heading_deg]
     [[followers]] name, offset = [Dx, Dy] (leader body frame), start = [x, y, heading_deg]
@@ -29,6 +30,7 @@ from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from gcs.control.actuator import ActuatorModel
 from gcs.control.formation import Formation
 from gcs.control.path import ArcPath, LinePath
+from gcs.control.scale import PAPER_REF_LEAD, formation_length_scale, length_ratio
 
 
 class ScenarioError(InvalidConfigError):
@@ -56,6 +58,8 @@ class Scenario:
     actuator: ActuatorModel
     robots: tuple[Robot, ...]  # robots[0] is the leader
     world: dict = field(default_factory=dict, compare=False)
+    length_scale: float | None = None  # units, gcs.control.scale (None: derived from the slots)
+    damping_horizon_s: float = 0.0     # s, gcs.control.scale
 
     @property
     def names(self) -> list[str]:
@@ -67,6 +71,8 @@ class Scenario:
             offsets_y=np.array([r.offset[1] for r in self.robots]),
             v_d=self.v_d,
             actuator=self.actuator,
+            length_scale=self.length_scale,
+            damping_horizon_s=self.damping_horizon_s,
         )
 
     def start_poses(self, rng: np.random.Generator | None = None):
@@ -94,6 +100,8 @@ class ScenarioSection:
     v_d: float = setting(gt=0)
     seed: int = 0
     start_jitter: float = 0.0            # units: start positions drawn +- this around the given ones
+    length_scale: float | None = setting(None, gt=0)  # units; None: the nearest slot's distance
+    damping_horizon_s: float = setting(0.0, ge=0, le=60)  # follower damping for lagging vehicles
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
@@ -102,7 +110,7 @@ class ScenarioSection:
 
 @dataclass(frozen=True, kw_only=True)
 class _PathSection:
-    ref_lead: float = 150.0              # units ahead of the leader's projection on the path, at the start
+    ref_lead: float | None = None        # units ahead of the leader's projection at the start; None: 150 scaled
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -200,8 +208,12 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     if len(set(names)) != len(names):
         raise ScenarioError(f"{source}: robot names must be unique, got {names}")
     sc = f.scenario
+    ls = sc.length_scale if sc.length_scale is not None else formation_length_scale(
+        [r.offset[0] for r in robots], [r.offset[1] for r in robots])
+    ref_lead = f.path.ref_lead if f.path.ref_lead is not None else PAPER_REF_LEAD * length_ratio(ls)
     return Scenario(
         name=sc.name, source=source, duration_s=sc.duration_s, dt_s=sc.dt_s, v_d=sc.v_d, seed=sc.seed,
-        start_jitter=sc.start_jitter, path=f.path.path(), ref_lead=f.path.ref_lead, actuator=f.vehicle.actuator(),
-        robots=tuple(robots), world=f.world,
+        start_jitter=sc.start_jitter, path=f.path.path(), ref_lead=ref_lead, actuator=f.vehicle.actuator(),
+        robots=tuple(robots), world=f.world, length_scale=sc.length_scale,
+        damping_horizon_s=sc.damping_horizon_s,
     )

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gcs.lab.closedloop import run
-from gcs.control.formation import BaselineFormationController, FuzzyFormationController, fuzzy_function, odd_function
+from gcs.control.formation import BaselineFormationController, FuzzyFormationController, fuzzy_function
 from gcs.control.fuzzy import SurfaceTable
 from gcs.control.gains import DEFAULT_GAINS, Gains, load_gains
 from gcs.metrics import summarize
@@ -158,13 +158,18 @@ def test_default_leader_speed_is_the_formations_v_d():
     np.testing.assert_array_equal(a.w, b.w)
 
 
-def test_follower_odd_table_equals_the_surface_read_at_plus_and_minus_inputs():
+def test_follower_table_equals_the_surface_read_at_the_symmetric_inputs():
+    """The symmetrised table (FOLLOWER_SYMMETRY average of the nodes) equals reading the plain
+    surface at the four transformed inputs and averaging (docs/symmetry.md)."""
+    from gcs.control.formation import FOLLOWER_TABLE_POINTS, group_function
+    from gcs.control.follower import FOLLOWER_SYMMETRY
+
     sc = load_scenario(SCEN / "paper.toml")
     ctrl = FuzzyFormationController(sc.formation(), surface=True)
-    twice = odd_function(fuzzy_function(SurfaceTable(ctrl.follower_engine, 61).evaluate,
-                                        ("Ex2", "Ey2", "theta_e2"), ("delta2", "v2")))
+    four = group_function(fuzzy_function(SurfaceTable(ctrl.follower_engine, FOLLOWER_TABLE_POINTS).evaluate,
+                                         ("Ex2", "Ey2", "theta_e2"), ("delta2", "v2")), FOLLOWER_SYMMETRY)
     xs = [np.random.default_rng(i).uniform(-1.2, 1.2, (50, 2)) for i in range(3)]
-    for once, two in zip(ctrl.follower_odd(*xs), twice(*xs)):
+    for once, two in zip(ctrl.follower_odd(*xs), four(*xs)):
         assert once.shape == (50, 2)
         np.testing.assert_allclose(once, two, rtol=0, atol=1e-14)
     assert np.abs(ctrl.follower_odd(*xs)[0]).max() > 0.1  # not trivially zero

@@ -177,3 +177,14 @@ def test_chunked_evaluation_equals_single_pass():
     parts = eng.evaluate(pts)
     for k in whole:
         np.testing.assert_array_equal(whole[k], parts[k])
+
+
+def test_follower_symmetrised_table_meets_its_error_target():
+    """The follower's table as the controller uses it (FOLLOWER_SYMMETRY average, 81 nodes per axis)
+    against the exact symmetrised map: max error < 5e-3 (issue 13 item 5; 61 nodes: ~6.4e-3)."""
+    from gcs.control.formation import follower_table
+
+    table = follower_table(MamdaniEngine(load_rulebase(RULES / "follower.toml")))
+    assert table.points == 81
+    err = table.max_error(n_samples=40000, rng=np.random.default_rng(6))
+    assert err < 5e-3, err

@@ -9,6 +9,7 @@ from pathlib import Path
 log = logging.getLogger("gcs.simulate")
 
 DEFAULT_SCENARIO = "paper"  #: bundled name (gcs/data/scenarios/paper.toml)
+DEFAULT_GAINS_NAME = "fleet"  #: bundled name (gcs/data/gains/fleet.toml): the best general set shipped
 
 
 def register(sub):
@@ -20,9 +21,10 @@ def register(sub):
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--controller", choices=("fuzzy", "baseline", "both"), default="both")
     p.add_argument("--gains", type=arg_type("gains"), default=None,
-                   help=f"gains TOML file or bundled name ({', '.join(names('gains'))}; "
-                   "default: Table III, 50 generations)")
-    p.add_argument("--surface", action="store_true", help="use the precomputed surface tables (fast path)")
+                   help=f"gains TOML file or bundled name ({', '.join(names('gains'))}; default "
+                   f"{DEFAULT_GAINS_NAME}; the paper's Table III: --gains paper50)")
+    p.add_argument("--surface", action="store_true",
+                   help="use the precomputed surface tables (fast path; default: the exact Mamdani engine)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=run_command)
 
@@ -31,19 +33,28 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
              surface: bool = False, figures: bool = True) -> dict:
     from gcs.lab.closedloop import run
     from gcs.control.formation import BaselineFormationController, FuzzyFormationController
-    from gcs.control.gains import DEFAULT_GAINS, load_gains
+    from gcs.control.gains import load_gains
+    from gcs.control.scale import formation_length_scale
     from gcs.metrics import summarize
     from gcs.scenario import load_scenario
 
+    from gcs.data import gains_path as bundled_gains
+
     sc = load_scenario(scenario_path)
-    gains = load_gains(gains_path) if gains_path else DEFAULT_GAINS
+    if gains_path is None:
+        gains_path = bundled_gains(DEFAULT_GAINS_NAME)
+    gains = load_gains(gains_path)
     out.mkdir(parents=True, exist_ok=True)
     results, trajs = {}, {}
     if controller in ("fuzzy", "both"):
         c = FuzzyFormationController(sc.formation(), gains, surface=surface)
         trajs["fuzzy"] = run(sc, c)
         results["fuzzy"] = summarize(trajs["fuzzy"], sc)
-        results["fuzzy"]["gains"] = str(gains_path) if gains_path else "Table III, 50 generations (default)"
+        results["fuzzy"]["gains"] = str(gains_path)
+        results["fuzzy"]["engine"] = c.engine_name
+        results["fuzzy"]["length_scale"] = sc.length_scale if sc.length_scale is not None else \
+            formation_length_scale(sc.formation().offsets_x, sc.formation().offsets_y)
+        results["fuzzy"]["ref_lead"] = sc.ref_lead
     if controller in ("baseline", "both"):
         trajs["baseline"] = run(sc, BaselineFormationController(sc.formation()))
         results["baseline"] = summarize(trajs["baseline"], sc)
@@ -86,6 +97,9 @@ def _print_summary(m: dict, out: Path):
               f"IAE {r['leader']['cross_track_iae']:.0f}; {fol}")
 
     print(f"scenario {m['scenario']}")
+    if "engine" in m:
+        print(f"  fuzzy controller: {m['engine']} (follower map mirror-symmetric, docs/symmetry.md); gains "
+              f"{m['gains']}; length scale {m['length_scale']:g} units (ref_lead {m['ref_lead']:g})")
     line(m["controller"], m)
     if "baseline" in m:
         line("baseline", m["baseline"])

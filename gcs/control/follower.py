@@ -18,7 +18,7 @@ computed from the leader's commanded (v_1, omega_1) of the same tick. The
 fuzzy part (Table II, eq. 9) corrects the errors:
 
     in_x = K_Ex*Ex2 + K_dEx*dEx2,  in_y = K_Ey*Ey2 + K_dEy*dEy2,  in_th = K_e*theta_e2
-    u(in) = (F(in) - F(-in)) / 2        (odd part of the Table II surface, see below)
+    u(in) = [F(in) - F(-in) + S F(M in) - S F(-M in)] / 4   (FOLLOWER_SYMMETRY, see below)
     delta_2 = K_delta*u_delta + K_ddelta*du_delta
     v_2     = v_ff + v_d*(K_v*u_v + K_dv*du_v)
     omega_2 = omega_ff + v_2*tan(delta_2)/wheelbase   (gcs.control.actuator)
@@ -28,8 +28,13 @@ error (Ex2 = Ey2 = theta_e2 = Z), and its N and Z blocks are identical, so the
 raw surface F has a bias and is flat on one side of every input: a follower on
 that side gets no restoring action at all (it drifts or circles). The odd part
 keeps every printed rule in play, is exactly 0 at zero error, and has the sign
-of F's variation on both sides (F(+e) - F(-e)). The raw engine F is the one
-checked against scikit-fuzzy; this module only decides how its outputs are used.
+of F's variation on both sides (F(+e) - F(-e)). The printed table is not
+mirror-symmetric either (left and right of the slot, docs/symmetry.md), so the
+map is also averaged over the mirror M (Ex2, Ey2, theta_e2) -> (Ex2, -Ey2,
+-theta_e2), S = diag(-1, +1) on (delta2, v2): exactly odd and mirror-symmetric.
+The raw engine F is the one checked against scikit-fuzzy; this module only
+decides how its outputs are used. Errors are read in the paper's units
+(``length_ratio``, gcs.control.scale).
 
 Rejoin supervisor (optional, :class:`RejoinParams`): Table II was written for
 a follower roughly aligned with the leader and near its slot. Far away, or
@@ -56,6 +61,20 @@ from .fuzzy import MamdaniEngine
 #: The odd surface's inputs and outputs, in the order :func:`follower_step` passes them.
 FOLLOWER_INPUTS = ("Ex2", "Ey2", "theta_e2")
 FOLLOWER_OUTPUTS = ("delta2", "v2")
+
+#: The symmetries of the follower's geometry, as (input signs in FOLLOWER_INPUTS order, output signs
+#: in FOLLOWER_OUTPUTS order): g maps F to x -> s_out * F(s_in * x). The map the controller uses is
+#: the average of F over the four (docs/symmetry.md): identity; the point reflection -I (the odd
+#: part: zero at zero error); the mirror M, (Ex2, Ey2, theta_e2) -> (Ex2, -Ey2, -theta_e2) with the
+#: steering flipped and the speed kept (left <-> right of the leader); and -M. Each element is an
+#: involution and they form a group, so the average G is exactly invariant: G(-x) = -G(x) and
+#: G(Mx) = (-G_delta(x), G_v(x)).
+FOLLOWER_SYMMETRY = (
+    ((1, 1, 1), (1, 1)),
+    ((-1, -1, -1), (-1, -1)),
+    ((1, -1, -1), (-1, 1)),
+    ((-1, 1, 1), (1, -1)),
+)
 
 
 @dataclass(frozen=True)
@@ -87,12 +106,16 @@ def feed_forward(v1, omega1, dx, dy):
 
 
 def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, odd_fuzzy, v_d,
-                  rejoin: "RejoinParams | None" = None):
+                  rejoin: "RejoinParams | None" = None, length_ratio: float = 1.0, derivative_scale: float = 1.0):
     """leader_pose = (x1, y1, th1), leader_cmd = (v1, omega1) broadcastable to the
     followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy); gains floats or (B, 1) columns.
-    ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the odd part (F(in) - F(-in)) / 2 of
-    the Table II surface (a SurfaceTable.odd_part()'s interpolate, or
-    gcs.control.formation.odd_function of the exact engine).
+    ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the Table II surface averaged over
+    FOLLOWER_SYMMETRY (odd and mirror-symmetric; a SurfaceTable.group_average()'s interpolate, or
+    gcs.control.formation.group_function of the exact engine).
+    ``length_ratio``: the formation's length scale over the paper's (gcs.control.scale); the errors
+    enter the fuzzy inputs divided by it (1.0: the paper's units, exactly as before).
+    ``derivative_scale`` (>= 1) multiplies the lateral K_dEy term: 1 + damping_horizon_s / dt_s,
+    damping for a vehicle whose speed and steering loops lag (gcs.control.scale; 1.0: as printed).
     Returns (v_2, delta_2, omega_ff, new_state); omega_ff may be the leader's (B, 1) column."""
     x1, y1, th1 = leader_pose
     v1, w1 = leader_cmd
@@ -104,14 +127,15 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     v_ff, dth = feed_forward(v1, w1, dx, dy)
     th_ref = th1 + dth
     the = wrap_angle(th_ref - th2)
-    shape = ex.shape
+    inv = 1.0 / length_ratio  # errors in the paper's units (exactly 1.0 there)
     if state.started:
-        u_d, u_v = odd_fuzzy(gains.K_Ex * ex + gains.K_dEx * (ex - state.prev_ex),
-                             gains.K_Ey * ey + gains.K_dEy * (ey - state.prev_ey), gains.K_e * the)
+        kdy = gains.K_dEy * derivative_scale  # lateral damping (the along-track term as printed)
+        u_d, u_v = odd_fuzzy((gains.K_Ex * ex + gains.K_dEx * (ex - state.prev_ex)) * inv,
+                             (gains.K_Ey * ey + kdy * (ey - state.prev_ey)) * inv, gains.K_e * the)
         delta = gains.K_delta * u_d + gains.K_ddelta * (u_d - state.prev_u_delta)
         v2 = v_ff + v_d * (gains.K_v * u_v + gains.K_dv * (u_v - state.prev_u_v))
     else:  # first step: no changes yet
-        u_d, u_v = odd_fuzzy(gains.K_Ex * ex, gains.K_Ey * ey, gains.K_e * the)
+        u_d, u_v = odd_fuzzy(gains.K_Ex * ex * inv, gains.K_Ey * ey * inv, gains.K_e * the)
         delta = gains.K_delta * u_d
         v2 = v_ff + v_d * (gains.K_v * u_v)
     rejoining = state.rejoining
@@ -149,10 +173,17 @@ class RejoinParams:
 
     A follower farther than radius_out from its slot, or with |theta_e2| above
     heading_out, rejoins along the line of sight; it hands back to the fuzzy law
-    once within radius_in and heading_in. Units: world units, radians, 1/s."""
+    once within radius_in and heading_in. Units: world units, radians, 1/s. The radii left at None
+    are the paper's 150 / 100 units times the formation's length ratio (gcs.control.scale)."""
 
-    radius_out: float = 150.0
-    radius_in: float = 100.0
+    radius_out: float | None = None
+    radius_in: float | None = None
     heading_out_rad: float = 1.2
     heading_in_rad: float = 0.6
     heading_gain: float = 0.5
+
+    def scaled(self, length_ratio: float) -> "RejoinParams":
+        """These parameters with the default radii resolved for a formation of ``length_ratio``."""
+        out = 150.0 * length_ratio if self.radius_out is None else self.radius_out
+        rin = 100.0 * length_ratio if self.radius_in is None else self.radius_in
+        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain)

@@ -23,10 +23,11 @@ import numpy as np
 
 from .actuator import ActuatorModel
 from .angles import wrap_angle
-from .follower import (FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, FollowerState, RejoinParams, feed_forward, follower_step,
+from .follower import (FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, FOLLOWER_SYMMETRY, FollowerState, RejoinParams, feed_forward, follower_step,
                        formation_errors)
 from .fuzzy import MamdaniEngine, RuleFileError, SurfaceTable, load_rulebase
 from .gains import DEFAULT_GAINS, Gains
+from .scale import formation_length_scale, length_ratio
 from .leader import LEADER_INPUTS, LEADER_OUTPUTS, LeaderState, heading_error, leader_step
 
 RULES_DIR = Path(__file__).resolve().parent / "rules"
@@ -38,6 +39,15 @@ class Formation:
     offsets_y: np.ndarray
     v_d: float
     actuator: ActuatorModel
+    length_scale: float | None = None  # units; None: the nearest slot's distance (gcs.control.scale)
+    damping_horizon_s: float = 0.0  # the follower's K_dE terms look this far ahead (gcs.control.scale)
+
+    @property
+    def length_ratio(self) -> float:
+        """The formation's length scale over the paper's (1.0 at the paper's scale)."""
+        ls = self.length_scale if self.length_scale is not None else formation_length_scale(self.offsets_x,
+                                                                                              self.offsets_y)
+        return length_ratio(ls)
 
 
 @dataclass(frozen=True)
@@ -77,6 +87,28 @@ def odd_function(fuzzy):
     return odd
 
 
+def group_function(fuzzy, group):
+    """The average over ``group`` of a positional fuzzy function, in one call of F on all the
+    transformed inputs: G(in) = mean_g s_out(g) * F(s_in(g) * in); ``group`` as
+    gcs.control.follower.FOLLOWER_SYMMETRY (signs in the function's input and output orders)."""
+    group = tuple(group)
+
+    def averaged(*xs):
+        shape = np.shape(xs[0])
+        n = int(np.prod(shape))
+        flat = [np.ravel(x) for x in xs]
+        outs = fuzzy(*(np.concatenate([s[i] * f for s, _ in group]) for i, f in enumerate(flat)))
+        res = []
+        for o, y in enumerate(outs):
+            acc = group[0][1][o] * y[:n]
+            for j in range(1, len(group)):
+                acc = acc + group[j][1][o] * y[j * n:(j + 1) * n]
+            res.append((acc / len(group)).reshape(shape))
+        return res
+
+    return averaged
+
+
 def _table_function(table: SurfaceTable, inputs: tuple[str, ...], outputs: tuple[str, ...]):
     """``table.interpolate`` taking ``inputs`` and returning ``outputs`` in the given orders."""
     names, outs = table.names, tuple(table.tables)
@@ -84,6 +116,16 @@ def _table_function(table: SurfaceTable, inputs: tuple[str, ...], outputs: tuple
         return table.interpolate
     perm, opos = [inputs.index(n) for n in names], [outs.index(k) for k in outputs]
     return lambda *xs: (lambda r: [r[j] for j in opos])(table.interpolate(*(xs[p] for p in perm)))
+
+
+#: Nodes per axis of the follower's symmetrised surface table: 81 puts a node on +-0.5 (where the
+#: N/Z/P memberships cross) and keeps its max error against the exact map under 5e-3 (61: 6.4e-3).
+FOLLOWER_TABLE_POINTS = 81
+
+
+def follower_table(engine: MamdaniEngine, points: int = FOLLOWER_TABLE_POINTS) -> SurfaceTable:
+    """The follower's symmetrised surface table (FOLLOWER_SYMMETRY average of the Table II surface)."""
+    return SurfaceTable(engine, points).group_average(FOLLOWER_SYMMETRY, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS)
 
 
 def _check_variables(rb, inputs, outputs, role: str) -> None:
@@ -112,12 +154,13 @@ class FuzzyFormationController:
         _check_variables(self.follower_engine.rulebase, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, "follower")
         if surface:
             self.leader_fuzzy = _table_function(SurfaceTable(self.leader_engine, 361), LEADER_INPUTS, LEADER_OUTPUTS)
-            self.follower_odd = _table_function(SurfaceTable(self.follower_engine, 61).odd_part(),
-                                                FOLLOWER_INPUTS, FOLLOWER_OUTPUTS)
+            self.follower_odd = _table_function(follower_table(self.follower_engine), FOLLOWER_INPUTS,
+                                                FOLLOWER_OUTPUTS)
         else:
             self.leader_fuzzy = fuzzy_function(self.leader_engine.evaluate, LEADER_INPUTS, LEADER_OUTPUTS)
-            self.follower_odd = odd_function(
-                fuzzy_function(self.follower_engine.evaluate, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS))
+            self.follower_odd = group_function(
+                fuzzy_function(self.follower_engine.evaluate, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS), FOLLOWER_SYMMETRY)
+        self.engine_name = "surface tables" if surface else "exact Mamdani engine"
 
     @property
     def formation(self) -> Formation:
@@ -127,6 +170,19 @@ class FuzzyFormationController:
     def formation(self, f: Formation) -> None:
         self._formation = f
         self._slots = (f.offsets_x[None, 1:], f.offsets_y[None, 1:])  # the followers' slots, (1, F) each
+        self._ratio = f.length_ratio
+        self._rejoin_scaled = None if self._rejoin is None else self._rejoin.scaled(self._ratio)
+
+    @property
+    def rejoin(self) -> RejoinParams | None:
+        """The rejoin supervisor's parameters as used, default radii resolved for this formation."""
+        return self._rejoin_scaled
+
+    @rejoin.setter
+    def rejoin(self, p: RejoinParams | None) -> None:
+        self._rejoin = p
+        if hasattr(self, "_ratio"):
+            self._rejoin_scaled = None if p is None else p.scaled(self._ratio)
 
     @property
     def gains(self) -> Gains:
@@ -165,7 +221,8 @@ class FuzzyFormationController:
             return v1, w1, FormationState(ls, state.follower)
         v2, delta2, wff, fs = follower_step(
             (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), self._slots, state.follower, g,
-            self.follower_odd, f.v_d, self.rejoin,
+            self.follower_odd, f.v_d, self._rejoin_scaled, self._ratio,
+            1.0 + f.damping_horizon_s / dt_s if f.damping_horizon_s else 1.0,
         )
         w2 = wff + act.turn_rate(np.minimum(np.maximum(v2, act.min_speed), act.max_speed), delta2)  # == np.clip
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)
@@ -190,7 +247,7 @@ class BaselineParams:
 
     foll_pos_p: float = 0.1  # 1/s, ArduPilot FOLL_POS_P default
     heading_p: float = 1.0  # 1/s
-    min_lookahead: float = 1.0  # units
+    min_lookahead: float = 1.0  # units at the paper's scale (times the formation's length ratio)
 
 
 class BaselineFormationController:
@@ -207,7 +264,8 @@ class BaselineFormationController:
         """The same interface as FuzzyFormationController.step (ref_curvature unused)."""
         f, p, act = self.formation, self.params, self.formation.actuator
         alpha = heading_error(x[:, :1], y[:, :1], th[:, :1], ref_x[:, None], ref_y[:, None])
-        ld = np.maximum(np.hypot(ref_x[:, None] - x[:, :1], ref_y[:, None] - y[:, :1]), p.min_lookahead)
+        ld = np.maximum(np.hypot(ref_x[:, None] - x[:, :1], ref_y[:, None] - y[:, :1]),
+                        p.min_lookahead * f.length_ratio)
         if v_lead is None:
             v1 = np.full_like(alpha, f.v_d)
         else:
@@ -234,5 +292,5 @@ class BaselineFormationController:
 
 __all__ = [
     "Formation", "FuzzyFormationController", "BaselineFormationController", "BaselineParams",
-    "formation_errors", "fuzzy_function", "odd_function",
+    "formation_errors", "fuzzy_function", "group_function", "odd_function",
 ]

@@ -417,6 +417,31 @@ class SurfaceTable:
         odd._init(self.engine, self.points, {k: 0.5 * (t - t[flip]) for k, t in self.tables.items()}, odd=True)
         return odd
 
+    def group_average(self, group, inputs: tuple[str, ...], outputs: tuple[str, ...]) -> "SurfaceTable":
+        """The table of G(in) = mean over g in ``group`` of s_out(g) * F(s_in(g) * in), from this
+        table's nodes. ``group``: (input signs in the order ``inputs``, output signs in the order
+        ``outputs``) per element, each sign +-1 (a -1 flips that axis of the node grid).
+
+        The grid is symmetric about 0, so flipping an axis permutes the nodes, and multilinear
+        interpolation is linear in the node values: interpolating G once equals averaging the
+        interpolations of F at the transformed inputs, up to rounding. For a group of involutions
+        G is exactly invariant (follower: gcs.control.follower.FOLLOWER_SYMMETRY)."""
+        if self.odd:
+            raise ValueError("group_average of a table that is already averaged")
+        axis = [self.names.index(n) for n in inputs]
+        acc = {k: np.zeros_like(t) for k, t in self.tables.items()}
+        for in_signs, out_signs in group:
+            flip = [slice(None)] * len(self.names)
+            for a, sgn in zip(axis, in_signs):
+                if sgn < 0:
+                    flip[a] = slice(None, None, -1)
+            for k, sgn in zip(outputs, out_signs):
+                acc[k] += sgn * self.tables[k][tuple(flip)]
+        avg = object.__new__(SurfaceTable)
+        avg._init(self.engine, self.points, {k: v / len(group) for k, v in acc.items()}, odd=True)
+        avg.group = (tuple(group), tuple(inputs), tuple(outputs))
+        return avg
+
     def evaluate(self, inputs: dict) -> dict[str, np.ndarray]:
         return dict(zip(self._outputs, self.interpolate(*(inputs[n] for n in self.names))))
 
@@ -457,8 +482,21 @@ class SurfaceTable:
         rng = rng or np.random.default_rng(0)
         pts = {n: rng.uniform(-1.0, 1.0, n_samples) for n in self.names}
         exact = self.engine.evaluate(pts)
-        if self.odd:
+        if self.odd and getattr(self, "group", None) is not None:
+            exact = _group_exact(self.engine, pts, *self.group)
+        elif self.odd:
             neg = self.engine.evaluate({n: -v for n, v in pts.items()})
             exact = {k: 0.5 * (v - neg[k]) for k, v in exact.items()}
         approx = self.evaluate(pts)
         return float(max(np.max(np.abs(exact[k] - approx[k])) for k in exact))
+
+
+def _group_exact(engine: MamdaniEngine, pts: dict, group, inputs, outputs) -> dict[str, np.ndarray]:
+    """The exact engine averaged over ``group`` (see SurfaceTable.group_average) at points ``pts``."""
+    out = {k: 0.0 for k in outputs}
+    for in_signs, out_signs in group:
+        sgn_in = dict(zip(inputs, in_signs))
+        r = engine.evaluate({n: sgn_in.get(n, 1) * v for n, v in pts.items()})
+        for k, sgn in zip(outputs, out_signs):
+            out[k] = out[k] + sgn * r[k]
+    return {k: v / len(group) for k, v in out.items()}

@@ -22,7 +22,8 @@ LANE_Y = 40.0
 OBSTACLES_UNTIL_X = 55.0      # no rock or mine beyond this x: the leader has room to rejoin before the end
 
 MINED_SCENARIO = {
-    "scenario": {"name": "mined-field", "duration_s": 90.0, "dt_s": 0.1, "v_d": 2.0, "seed": 1},
+    "scenario": {"name": "mined-field", "duration_s": 90.0, "dt_s": 0.1, "v_d": 2.0, "seed": 1,
+                 "length_scale": 583.09518948453},  # the paper's units: not yet retuned for the normalised law
     "path": {"kind": "line", "start": [0.0, LANE_Y], "heading_deg": 0.0, "ref_lead": 6.0},
     "vehicle": {"wheelbase": 0.5, "max_steer_deg": 45.0, "min_speed": 0.0, "max_speed": 4.0,
                 "max_turn_rate": 1.5, "max_accel": 2.0},
