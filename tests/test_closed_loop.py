@@ -171,7 +171,7 @@ def test_follower_table_equals_the_surface_read_at_the_symmetric_inputs():
     xs = [np.random.default_rng(i).uniform(-1.2, 1.2, (50, 2)) for i in range(3)]
     for once, two in zip(ctrl.follower_odd(*xs), four(*xs)):
         assert once.shape == (50, 2)
-        np.testing.assert_allclose(once, two, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(once, two, rtol=0, atol=1e-7)  # the shipped table's nodes are float32
     assert np.abs(ctrl.follower_odd(*xs)[0]).max() > 0.1  # not trivially zero
 
 

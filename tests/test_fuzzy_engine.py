@@ -188,3 +188,17 @@ def test_follower_symmetrised_table_meets_its_error_target():
     assert table.points == 81
     err = table.max_error(n_samples=40000, rng=np.random.default_rng(6))
     assert err < 5e-3, err
+
+
+def test_shipped_follower_table_equals_a_fresh_build():
+    """rules/follower_table.npz (what gcs run loads) is the table of today's rule file; a changed
+    rule base is never served the shipped table (regenerate: python -m gcs.control.follower_table)."""
+    from gcs.control import follower_table as ft
+
+    eng = MamdaniEngine(load_rulebase(RULES / "follower.toml"))
+    shipped, fresh = ft.load_or_build(eng, 81), ft.build(eng, 81)
+    for k in fresh.tables:
+        np.testing.assert_allclose(shipped.tables[k], fresh.tables[k], rtol=0, atol=1e-6)
+    other = MamdaniEngine(load_rulebase(RULES / "follower.toml"))
+    object.__setattr__(other.rulebase, "universe_points", 61)  # another rule base: another key
+    assert ft.rules_key(other) != ft.rules_key(eng)

@@ -27,6 +27,7 @@ from .follower import (FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, FOLLOWER_SYMMETRY, Fol
                        formation_errors)
 from .fuzzy import MamdaniEngine, RuleFileError, SurfaceTable, load_rulebase
 from .gains import DEFAULT_GAINS, Gains
+from .follower_table import FOLLOWER_TABLE_POINTS, load_or_build
 from .scale import formation_length_scale, length_ratio
 from .leader import LEADER_INPUTS, LEADER_OUTPUTS, LeaderState, heading_error, leader_step
 
@@ -118,14 +119,12 @@ def _table_function(table: SurfaceTable, inputs: tuple[str, ...], outputs: tuple
     return lambda *xs: (lambda r: [r[j] for j in opos])(table.interpolate(*(xs[p] for p in perm)))
 
 
-#: Nodes per axis of the follower's symmetrised surface table: 81 puts a node on +-0.5 (where the
-#: N/Z/P memberships cross) and keeps its max error against the exact map under 5e-3 (61: 6.4e-3).
-FOLLOWER_TABLE_POINTS = 81
 
 
 def follower_table(engine: MamdaniEngine, points: int = FOLLOWER_TABLE_POINTS) -> SurfaceTable:
-    """The follower's symmetrised surface table (FOLLOWER_SYMMETRY average of the Table II surface)."""
-    return SurfaceTable(engine, points).group_average(FOLLOWER_SYMMETRY, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS)
+    """The follower's symmetrised surface table (FOLLOWER_SYMMETRY average of the Table II surface):
+    the shipped one when it fits the rule base (gcs.control.follower_table), else built here."""
+    return load_or_build(engine, points)
 
 
 def _check_variables(rb, inputs, outputs, role: str) -> None:
@@ -160,7 +159,8 @@ class FuzzyFormationController:
             self.leader_fuzzy = fuzzy_function(self.leader_engine.evaluate, LEADER_INPUTS, LEADER_OUTPUTS)
             self.follower_odd = group_function(
                 fuzzy_function(self.follower_engine.evaluate, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS), FOLLOWER_SYMMETRY)
-        self.engine_name = "surface tables" if surface else "exact Mamdani engine"
+        self.engine_name = (f"surface tables (leader 361^2, follower {FOLLOWER_TABLE_POINTS}^3)" if surface
+                            else "exact Mamdani engine")
 
     @property
     def formation(self) -> Formation:

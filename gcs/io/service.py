@@ -272,6 +272,10 @@ class _Shell:
                  cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries[:20])
                  + (f", ... ({len(entries) - 20} more)" if len(entries) > 20 else ""), cfg.tick_rate_hz,
                  self.factor, cfg.lost_timeout_s)
+        ctl = getattr(getattr(self.fleet, "mission", None), "controller", None)
+        if ctl is not None and hasattr(ctl, "engine_name"):  # what the formation controller evaluates
+            log.info("controller: fuzzy, %s (follower map mirror-symmetric), length scale ratio %.4g",
+                     ctl.engine_name, ctl.formation.length_ratio)
 
     def send(self, i: int, frames: list[bytes]) -> None:
         if not frames:
