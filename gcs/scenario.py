@@ -3,7 +3,8 @@
 Unknown or wrong keys raise :class:`ScenarioError` naming the key and the file;
 the CLI turns that into a one-line message and exit code 2.
 
-    [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units)
+    [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units), length_scale (units; default:
+                the nearest slot's distance from the leader, gcs.control.scale), damping_horizon_s
     [path]      kind = "line": start = [x, y], heading_deg
                 kind = "arc":  center = [x, y], radius, start_angle_deg, direction = "ccw"|"cw"
                 kind = "segments": start = [x, y], heading_deg, [[path.segments]] kind = "line", length
@@ -13,7 +14,7 @@ the CLI turns that into a one-line message and exit code 2.
                                    filleted with arcs of fillet_radius (default: the smallest radius on which
                                    every slot stays within the vehicle limits at v_d)
                 ref_lead: initial distance of the reference point ahead of the
-                leader's projection on the path (units)
+                leader's projection on the path (units; default 150 x length_scale / 583.1)
     [vehicle]   wheelbase, max_steer_deg, min_speed, max_speed, max_turn_rate, max_accel,
                 plant = "unicycle" (ideal, default) | "ardupilot" (firmware-like, sim/plant.py),
                 plant_metres_per_unit (metres per world unit, for the ardupilot plant's SI parameters)
@@ -47,6 +48,7 @@ from gcs.control.speed_plan import InfeasiblePath, SpeedPlan, VehicleBounds, min
 MAX_STEPS = 2_000_000        #: duration_s / dt_s above this is refused (the recorded trajectory would not fit)
 MAX_COORD = 1e7              #: |coordinates|, lengths and radii (units) above this are refused
 MAX_SPEED = 1e4              #: speeds (units/s) above this are refused
+from gcs.control.scale import PAPER_REF_LEAD, formation_length_scale, length_ratio
 
 
 class ScenarioError(InvalidConfigError):
@@ -77,6 +79,8 @@ class Scenario:
     plant: str = "unicycle"              # the in-process plant: "unicycle" | "ardupilot" (sim/plant.py)
     plant_metres_per_unit: float = 1.0
     speed_plan: SpeedPlan | None = field(default=None, compare=False)  # None: v_d all along
+    length_scale: float | None = None  # units, gcs.control.scale (None: derived from the slots)
+    damping_horizon_s: float = 0.0     # s, gcs.control.scale
 
     @property
     def names(self) -> list[str]:
@@ -88,6 +92,8 @@ class Scenario:
             offsets_y=np.array([r.offset[1] for r in self.robots]),
             v_d=self.v_d,
             actuator=self.actuator,
+            length_scale=self.length_scale,
+            damping_horizon_s=self.damping_horizon_s,
         )
 
     def start_poses(self, rng: np.random.Generator | None = None):
@@ -115,6 +121,8 @@ class ScenarioSection:
     v_d: float = setting(gt=0, le=MAX_SPEED)
     seed: int = setting(0, ge=0, lt=2**63)
     start_jitter: float = setting(0.0, ge=0, le=MAX_COORD)  # units: start positions drawn +- this around the given ones
+    length_scale: float | None = setting(None, gt=0, le=MAX_COORD)  # units; None: the nearest slot's distance
+    damping_horizon_s: float = setting(0.0, ge=0, le=60)  # follower damping for lagging vehicles
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
@@ -126,7 +134,7 @@ class ScenarioSection:
 
 @dataclass(frozen=True, kw_only=True)
 class _PathSection:
-    ref_lead: float = setting(150.0, gt=0, le=MAX_COORD)  # units ahead of the leader's projection, at the start
+    ref_lead: float | None = setting(None, gt=0, le=MAX_COORD)  # units ahead of the leader's projection at the start; None: 150 scaled
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -319,11 +327,14 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         path = f.path.path(lambda: min_feasible_radius(ox, oy, sc.v_d, VehicleBounds.of(act)))
     except PathGeometryError as exc:
         raise ScenarioError(f"{source}: [path]: {exc}") from None
+    ls = sc.length_scale if sc.length_scale is not None else formation_length_scale(ox, oy)
+    ref_lead = f.path.ref_lead if f.path.ref_lead is not None else PAPER_REF_LEAD * length_ratio(ls)
     scn = Scenario(
         name=sc.name, source=source, duration_s=sc.duration_s, dt_s=sc.dt_s, v_d=sc.v_d, seed=sc.seed,
-        start_jitter=sc.start_jitter, path=path, ref_lead=f.path.ref_lead, actuator=act,
+        start_jitter=sc.start_jitter, path=path, ref_lead=ref_lead, actuator=act,
         robots=tuple(robots), world=f.world, plant=f.vehicle.plant,
-        plant_metres_per_unit=f.vehicle.plant_metres_per_unit,
+        plant_metres_per_unit=f.vehicle.plant_metres_per_unit, length_scale=sc.length_scale,
+        damping_horizon_s=sc.damping_horizon_s,
     )
     plan = mission_speed_plan(scn)
     return scn if plan.constant else dataclasses.replace(scn, speed_plan=plan)
@@ -376,6 +387,7 @@ def with_path(sc: Scenario, table: dict, where: str, section: str = "mission.pat
         path = sec.path(lambda: min_feasible_radius(ox, oy, sc.v_d, VehicleBounds.of(sc.actuator)))
     except PathGeometryError as exc:
         raise ScenarioError(f"{where}: [{section}]: {exc}") from None
-    out = dataclasses.replace(sc, path=path, ref_lead=sec.ref_lead, source=where, speed_plan=None)
+    ref_lead = sec.ref_lead if sec.ref_lead is not None else sc.ref_lead  # None: the scenario's (scaled) default
+    out = dataclasses.replace(sc, path=path, ref_lead=ref_lead, source=where, speed_plan=None)
     plan = mission_speed_plan(out)
     return out if plan.constant else dataclasses.replace(out, speed_plan=plan)

@@ -290,6 +290,11 @@ class _Shell:
             from .standby import Standby
             self.standby = Standby(self.session, cfg, self)
 
+        ctl = getattr(getattr(self.fleet, "mission", None), "controller", None)
+        if ctl is not None and hasattr(ctl, "engine_name"):  # what the formation controller evaluates
+            log.info("controller: fuzzy, %s (follower map mirror-symmetric), length scale ratio %.4g",
+                     ctl.engine_name, ctl.formation.length_ratio)
+
     def on_role(self, active: bool) -> None:
         """Active: serve operator commands; standby: not (gcs.io.standby calls this on a change)."""
         if active and self.operator is None:
