@@ -35,17 +35,28 @@ PAPER_LENGTH_SCALE = math.hypot(500.0, 300.0)
 PAPER_REF_LEAD = 150.0
 
 
-def formation_length_scale(offsets_x, offsets_y) -> float:
+def formation_length_scale(offsets_x, offsets_y):
     """The distance of the nearest slot from the leader (units); the paper's scale without followers.
 
-    ``offsets_x``, ``offsets_y``: the robots' slots, robot 0 (the leader, at (0, 0)) first."""
-    d = np.hypot(np.asarray(offsets_x, dtype=float)[1:], np.asarray(offsets_y, dtype=float)[1:])
+    ``offsets_x``, ``offsets_y``: the robots' slots, robot 0 (the leader, at (0, 0)) first: (R,) gives
+    a float; (B, R), one formation per batch row (the GA's batches), gives a (B, 1) column."""
+    ox, oy = np.asarray(offsets_x, dtype=float), np.asarray(offsets_y, dtype=float)
+    if ox.ndim == 2:
+        d = np.hypot(ox[:, 1:], oy[:, 1:])
+        m = np.where(d > 0, d, np.inf).min(axis=1, initial=np.inf, keepdims=True)
+        return np.where(np.isfinite(m), m, PAPER_LENGTH_SCALE)
+    d = np.hypot(ox[1:], oy[1:])
     d = d[d > 0]
     return float(d.min()) if d.size else PAPER_LENGTH_SCALE
 
 
-def length_ratio(length_scale: float) -> float:
-    """L / PAPER_LENGTH_SCALE: 1.0 exactly at the paper's scale."""
+def length_ratio(length_scale):
+    """L / PAPER_LENGTH_SCALE: 1.0 exactly at the paper's scale (element-wise for an array of scales)."""
+    if np.ndim(length_scale):
+        ls = np.asarray(length_scale, dtype=float)
+        if not np.all((ls > 0) & np.isfinite(ls)):
+            raise ValueError(f"length_scale must be positive finite lengths, got {ls!r}")
+        return np.where(ls == PAPER_LENGTH_SCALE, 1.0, ls / PAPER_LENGTH_SCALE)
     if not (length_scale > 0 and math.isfinite(length_scale)):
         raise ValueError(f"length_scale must be a positive finite length, got {length_scale!r}")
     return 1.0 if length_scale == PAPER_LENGTH_SCALE else float(length_scale) / PAPER_LENGTH_SCALE
