@@ -103,7 +103,9 @@ class MapSettings:
 
     def __post_init__(self) -> None:
         if self.area_size is not None:
-            GridSpec(self.area_size, self.cell_size, self.origin_x, self.origin_y)
+            from gcs.mapping.grid import check_allocatable
+
+            check_allocatable(GridSpec(self.area_size, self.cell_size, self.origin_x, self.origin_y))
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,16 @@ import numpy as np
 __all__ = ["GridSpec"]
 
 
-MAX_CELLS = 1 << 26    #: 8192 x 8192 cells; a bigger grid is refused (its layers would not fit in memory)
+MAX_CELLS = 1 << 26    #: 8192 x 8192 cells; a bigger map is refused by the configs (its layers would not fit)
+
+
+def check_allocatable(grid: "GridSpec") -> None:
+    """ValueError when a map on ``grid`` would have more than MAX_CELLS cells (the configs call this; a
+    GridSpec itself is only geometry)."""
+    if grid.n * grid.n > MAX_CELLS:
+        raise ValueError(f"GridSpec: {grid.n} x {grid.n} cells (area_size / cell_size = {grid.area_size_m:g} / "
+                         f"{grid.cell_size_m:g}) is more than {MAX_CELLS:,} cells: the map layers could not be "
+                         "allocated")
 
 
 @dataclass(frozen=True)
@@ -38,10 +47,6 @@ class GridSpec:
             raise ValueError("GridSpec origin must be finite")
         if self.n > 65536:
             raise ValueError(f"GridSpec: {self.n} cells per side is more than 65536")
-        if self.n * self.n > MAX_CELLS:
-            raise ValueError(f"GridSpec: {self.n} x {self.n} cells (area_size / cell_size = "
-                             f"{self.area_size_m:g} / {self.cell_size_m:g}) is more than {MAX_CELLS:,} cells: the map "
-                             "layers could not be allocated")
 
     @property
     def n(self) -> int:
