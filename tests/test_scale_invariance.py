@@ -55,9 +55,11 @@ def metre_runs():
     """tuned.toml in-process on the metre-scale line and arc, and on the line without normalisation."""
     out = {}
     for name in ("sitl_line", "sitl_arc"):
-        sc = load_scenario(SCEN / f"{name}.toml")
+        # scale invariance on the ideal unicycle (the bundled scenarios simulate the firmware's loops,
+        # plant = "ardupilot": robustness to those is a separate matter, docs/sitl.md)
+        sc = replace(load_scenario(SCEN / f"{name}.toml"), plant="unicycle")
         out[name] = summarize(run(sc, FuzzyFormationController(sc.formation(), TUNED)), sc)
-    sc = load_scenario(SCEN / "sitl_line.toml")
+    sc = replace(load_scenario(SCEN / "sitl_line.toml"), plant="unicycle")
     raw = replace(sc.formation(), length_scale=PAPER_LENGTH_SCALE)  # gains per world unit, as before
     out["unnormalised"] = summarize(run(sc, FuzzyFormationController(raw, TUNED)), sc)
     return out
