@@ -52,7 +52,8 @@ def installed(tmp_path_factory):
 
 def test_wheel_carries_the_package_data(installed):
     files = set(zipfile.ZipFile(installed["wheel"]).namelist())
-    for f in ("gcs/control/rules/leader.toml", "gcs/control/rules/follower.toml", "gcs/data/__init__.py",
+    for f in ("gcs/control/rules/leader.toml", "gcs/control/rules/follower.toml",
+              "gcs/control/rules/follower_table.npz", "gcs/data/__init__.py",
               "gcs/data/scenarios/paper.toml", "gcs/data/scenarios/arc.toml", "gcs/data/scenarios/quadrants.toml",
               "gcs/data/scenarios/map_small.toml", "gcs/data/gains/fleet.toml", "gcs/data/gains/tuned.toml",
               "gcs/data/fleet-sim.toml", "gcs/data/fleet-sim-map.toml", "gcs/data/fleet-ardupilot.toml",
