@@ -48,11 +48,12 @@ def test_training_set_mixes_the_line_and_the_arc(cases):
 #: J of (Table III 50 gen., fleet.toml) on the ``cases`` fixture, recorded from the code before the
 #: one formation step (closedloop.run per solution, the follower's surface interpolated at +in and
 #: -in, references computed in the loop, gains sliced every step): the one step must agree to rounding.
+#: Re-recorded when the follower map became mirror-symmetric (docs/symmetry.md): same harness, new map.
 RECORDED_J = {
-    "iae": (7692.297490261774, 7694.875427531918),
-    "ise": (3536424.548873406, 3537382.259199851),
-    "itae": (57998.67523708836, 58024.03170444703),
-    "itse": (26746001.780707546, 26755355.85574022),
+    "iae": (7692.515122265456, 7692.288548869895),
+    "ise": (3536504.7824267764, 3536420.8428656883),
+    "itae": (58000.51024862949, 57998.43609144092),
+    "itse": (26746680.57651347, 26745915.12017349),
 }
 #: itae J of five random gain sets (default_rng(7) inside the bounds), recorded the same way.
 RECORDED_RANDOM_ITAE = (60910.559913954974, 60473.642430323605, 60100.15078319745, 61500.8850479526, 58963.397751483586)
@@ -186,7 +187,7 @@ def test_committed_tuned_gains_load_and_round_trip(tmp_path):
 RECORDED_GA_SEED3 = (
     [0.0029801670176723416, 0.9734602747664127, 0.04856111151134878, 0.01569930010171684, 0.02409231943398525,
      0.029258146994545403, 4.713096651818313, 0.7356933865282459, 0.030346007662471197, 0.7069650956556235],
-    79855.64261100384,
+    79582.04674938563,  # re-recorded with the mirror-symmetric follower map (same best gains)
 )
 
 
@@ -291,7 +292,7 @@ def test_scenario_grid_reports_every_case_and_flags_infeasible_ones(template):
 RECORDED_GENERAL_GA_SEED2 = (
     [0.3145, 0.5110659735695771, 0.0019, 0.03877819712363448, 0.0022, 0.04621084482534121, 0.9653091566061256,
      0.69375884220223, 0.12715997170127746, 0.1045435584329415],
-    395.51479810724896,
+    394.2183994067187,  # re-recorded with the mirror-symmetric follower map (same best gains)
 )
 
 
