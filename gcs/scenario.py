@@ -4,7 +4,8 @@ Unknown or wrong keys raise :class:`ScenarioError` naming the key and the file;
 the CLI turns that into a one-line message and exit code 2.
 
     [scenario]  name, duration_s, dt_s, v_d, seed, start_jitter (units), length_scale (units; default:
-                the nearest slot's distance from the leader, gcs.control.scale), damping_horizon_s
+                the nearest slot's distance from the leader, gcs.control.scale), damping_horizon_s,
+                along_damping_horizon_s
     [path]      kind = "line": start = [x, y], heading_deg
                 kind = "arc":  center = [x, y], radius, start_angle_deg, direction = "ccw"|"cw"
                 kind = "segments": start = [x, y], heading_deg, [[path.segments]] kind = "line", length
@@ -81,6 +82,7 @@ class Scenario:
     speed_plan: SpeedPlan | None = field(default=None, compare=False)  # None: v_d all along
     length_scale: float | None = None  # units, gcs.control.scale (None: derived from the slots)
     damping_horizon_s: float = 0.0     # s, gcs.control.scale
+    along_damping_horizon_s: float = 0.0  # s, gcs.control.scale
 
     @property
     def names(self) -> list[str]:
@@ -94,6 +96,7 @@ class Scenario:
             actuator=self.actuator,
             length_scale=self.length_scale,
             damping_horizon_s=self.damping_horizon_s,
+            along_damping_horizon_s=self.along_damping_horizon_s,
         )
 
     def start_poses(self, rng: np.random.Generator | None = None):
@@ -123,6 +126,7 @@ class ScenarioSection:
     start_jitter: float = setting(0.0, ge=0, le=MAX_COORD)  # units: start positions drawn +- this around the given ones
     length_scale: float | None = setting(None, gt=0, le=MAX_COORD)  # units; None: the nearest slot's distance
     damping_horizon_s: float = setting(0.0, ge=0, le=60)  # follower damping for lagging vehicles
+    along_damping_horizon_s: float = setting(0.0, ge=0, le=60)  # the same along track (speed loop)
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
@@ -334,7 +338,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         start_jitter=sc.start_jitter, path=path, ref_lead=ref_lead, actuator=act,
         robots=tuple(robots), world=f.world, plant=f.vehicle.plant,
         plant_metres_per_unit=f.vehicle.plant_metres_per_unit, length_scale=sc.length_scale,
-        damping_horizon_s=sc.damping_horizon_s,
+        damping_horizon_s=sc.damping_horizon_s, along_damping_horizon_s=sc.along_damping_horizon_s,
     )
     plan = mission_speed_plan(scn)
     return scn if plan.constant else dataclasses.replace(scn, speed_plan=plan)

@@ -83,7 +83,7 @@ def run_lagged(sc, ctrl, tau_s=0.5, delay_s=0.15):
     x, y, th = (np.array(a, float)[None, :] for a in sc.start_poses())
     r = x.shape[1]
     st, v_prev = ctrl.initial_state(1), np.zeros((1, r))
-    rx, ry, kappa = references(sc, np.full(1, sc.ref_s0()), n)
+    rx, ry, kappa = references(sc, np.full(1, sc.ref_s0()), n)[:3]
     queue = [(np.zeros((1, r)), np.zeros((1, r)))] * int(round(delay_s / dt))
     va, wa, a = np.zeros((1, r)), np.zeros((1, r)), 1.0 - np.exp(-dt / tau_s)
     poses, cmds = [], []

@@ -106,7 +106,8 @@ def feed_forward(v1, omega1, dx, dy):
 
 
 def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, odd_fuzzy, v_d,
-                  rejoin: "RejoinParams | None" = None, length_ratio: float = 1.0, derivative_scale: float = 1.0):
+                  rejoin: "RejoinParams | None" = None, length_ratio: float = 1.0, derivative_scale: float = 1.0,
+                  along_derivative_scale: float = 1.0):
     """leader_pose = (x1, y1, th1), leader_cmd = (v1, omega1) broadcastable to the
     followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy); gains floats or (B, 1) columns.
     ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the Table II surface averaged over
@@ -115,7 +116,8 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     ``length_ratio``: the formation's length scale over the paper's (gcs.control.scale); the errors
     enter the fuzzy inputs divided by it (1.0: the paper's units, exactly as before).
     ``derivative_scale`` (>= 1) multiplies the lateral K_dEy term: 1 + damping_horizon_s / dt_s,
-    damping for a vehicle whose speed and steering loops lag (gcs.control.scale; 1.0: as printed).
+    damping for a vehicle whose speed and steering loops lag (gcs.control.scale; 1.0: as printed);
+    ``along_derivative_scale`` the same for the along-track K_dEx term (1 + along_damping_horizon_s / dt_s).
     Returns (v_2, delta_2, omega_ff, new_state); omega_ff may be the leader's (B, 1) column."""
     x1, y1, th1 = leader_pose
     v1, w1 = leader_cmd
@@ -129,8 +131,9 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     the = wrap_angle(th_ref - th2)
     inv = 1.0 / length_ratio  # errors in the paper's units (exactly 1.0 there)
     if state.started:
-        kdy = gains.K_dEy * derivative_scale  # lateral damping (the along-track term as printed)
-        u_d, u_v = odd_fuzzy((gains.K_Ex * ex + gains.K_dEx * (ex - state.prev_ex)) * inv,
+        kdy = gains.K_dEy * derivative_scale  # lateral damping
+        kdx = gains.K_dEx * along_derivative_scale  # along-track damping (the speed loop's lag)
+        u_d, u_v = odd_fuzzy((gains.K_Ex * ex + kdx * (ex - state.prev_ex)) * inv,
                              (gains.K_Ey * ey + kdy * (ey - state.prev_ey)) * inv, gains.K_e * the)
         delta = gains.K_delta * u_d + gains.K_ddelta * (u_d - state.prev_u_delta)
         v2 = v_ff + v_d * (gains.K_v * u_v + gains.K_dv * (u_v - state.prev_u_v))

@@ -41,7 +41,8 @@ class Formation:
     v_d: float  # or a (B, 1) column: one speed per batch row
     actuator: ActuatorModel
     length_scale: float | None = None  # units; None: the nearest slot's distance (gcs.control.scale)
-    damping_horizon_s: float = 0.0  # the follower's K_dE terms look this far ahead (gcs.control.scale)
+    damping_horizon_s: float = 0.0  # the follower's K_dEy term looks this far ahead (gcs.control.scale)
+    along_damping_horizon_s: float = 0.0  # and its K_dEx term (along track)
 
     @property
     def length_ratio(self) -> float:
@@ -224,6 +225,7 @@ class FuzzyFormationController:
             (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), self._slots, state.follower, g,
             self.follower_odd, f.v_d, self._rejoin_scaled, self._ratio,
             1.0 + f.damping_horizon_s / dt_s if f.damping_horizon_s else 1.0,
+            1.0 + f.along_damping_horizon_s / dt_s if f.along_damping_horizon_s else 1.0,
         )
         w2 = wff + act.turn_rate(np.minimum(np.maximum(v2, act.min_speed), act.max_speed), delta2)  # == np.clip
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)

@@ -20,6 +20,10 @@ The vehicle's dynamics: against a plant whose speed and turn rate lag the setpoi
 loops: ~0.5 s time constant, 0.1-0.2 s delay) a law with little lateral damping weaves (issue 9:
 a ~12 s period). ``[scenario] damping_horizon_s`` (s, default 0: the terms as printed) makes the
 follower's lateral derivative term look that far ahead: K_dEy * (Ey(k) - Ey(k-1)) * (1 + horizon / dt).
+``along_damping_horizon_s`` does the same for the along-track K_dEx term: against ArduPilot's speed loop
+(sim/plant.py) the along-track error limit-cycles without it (docs/scale-invariance.md, "Against the
+firmware-like plant"). Keep it short (0.3 s): a long one makes the discrete derivative chatter on a
+plant without lag.
 """
 
 from __future__ import annotations
