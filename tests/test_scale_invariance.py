@@ -119,3 +119,21 @@ def test_no_weave_against_a_lagging_plant(name):
         undamped = replace(sc.formation(), damping_horizon_s=0.0)
         pct0, v0 = run_lagged(sc, FuzzyFormationController(undamped, TUNED))
         assert pct0.min() > 5.0 and np.ptp(v0[-300:], axis=0).min() > 0.3, (pct0, np.ptp(v0[-300:], axis=0))
+
+
+def test_tuned_ardupilot_holds_the_firmware_like_plant():
+    """deploy/gains/tuned_ardupilot.toml on sitl_line as shipped (plant = "ardupilot", sim/plant.py):
+    0.04 % of slot, speed command flat over the last 30 s; tuned.toml without the along-track horizon
+    (the state before) limit-cycles along track: 17.5 % of slot, speed command 3 m/s peak to peak."""
+    sc = load_scenario(SCEN / "sitl_line.toml")
+    assert sc.plant == "ardupilot" and sc.along_damping_horizon_s > 0
+    n = int(round(30.0 / sc.dt_s))
+
+    def held(scn, gains):
+        tr = run(scn, FuzzyFormationController(scn.formation(), gains))
+        return np.array(_pct(summarize(tr, scn))), np.ptp(tr.v[-n:, 0, 1:], axis=0)
+
+    pct, ptp = held(sc, load_gains(ROOT / "deploy" / "gains" / "tuned_ardupilot.toml"))
+    assert pct.max() < 1.0 and ptp.max() < 0.1, (pct, ptp)
+    pct0, ptp0 = held(replace(sc, along_damping_horizon_s=0.0), TUNED)
+    assert pct0.min() > 10.0 and ptp0.min() > 1.0, (pct0, ptp0)
