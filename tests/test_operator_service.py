@@ -116,7 +116,7 @@ def test_mission_commands_refused_without_a_mission(svc):
     r = svc.cmd("start", kind="explore")
     assert not r.ok and "not supported" in r.reason
     r = svc.cmd("start", path={"kind": "spiral"})
-    assert not r.ok and "path kind" in r.reason
+    assert not r.ok and ("path kind" in r.reason or "path.kind" in r.reason) and "spiral" in r.reason
 
 
 def test_start_along_an_arc_moves_every_rover(svc):
