@@ -19,7 +19,7 @@ demo: $(STAMP)
 	$(VENV)/bin/gcs demo --out $(OUT)
 
 test: $(STAMP)
-	$(VPY) -m pytest -q -n 2 --dist loadfile
+	$(VPY) -m pytest -q -n 2 --dist loadgroup
 
 bench: $(STAMP)
 	$(VPY) bench/fuzzy_engine.py

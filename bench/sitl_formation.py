@@ -157,8 +157,8 @@ def _config(tmp: Path, scenario: Path, controller: str, instances, duration_s: f
     for k, i in enumerate(instances):
         text = text.replace(f"tcp://127.0.0.1:{5760 + 10 * k}", f"tcp://127.0.0.1:{5760 + 10 * i}")
     text = text.replace('scenario = "sitl_line.toml"', f'scenario = "{scenario}"')
-    text = text.replace('gains = "../gains/fleet.toml"', f'gains = "{ROOT / "deploy/gains/fleet.toml"}"\n'
-                        f'controller = "{controller}"\nduration_s = {duration_s}')
+    text = re.sub(r'gains = "\.\./gains/([\w.-]+)"', lambda m: f'gains = "{ROOT / "deploy/gains" / m.group(1)}"\n'
+                  f'controller = "{controller}"\nduration_s = {duration_s}', text)
     text = text.replace('tlog = "../../out/sitl/fleet.tlog"', f'tlog = "{tmp / "fleet.tlog"}"')
     cfg = tmp / "fleet.toml"
     cfg.write_text(text)
@@ -205,8 +205,9 @@ def run_one(binary: str, scenario: Path, controller: str, instances, duration_s:
 
 def simulate(scenario: Path, out: Path) -> dict:
     d = out / f"{scenario.stem}-simulate"
+    gains = re.search(r'^gains = "\.\./gains/([\w.-]+)"', (SITL / "fleet-sitl.toml").read_text(), re.M).group(1)
     subprocess.run([sys.executable, "-m", "gcs.cli", "simulate", "--scenario", str(scenario), "--gains",
-                    str(ROOT / "deploy/gains/fleet.toml"), "--controller", "both", "--out", str(d), "--no-figures"],
+                    str(ROOT / "deploy/gains" / gains), "--controller", "both", "--out", str(d), "--no-figures"],
                    cwd=ROOT, check=True, capture_output=True, timeout=600)
     m = json.loads((d / "metrics.json").read_text())
     pick = {}

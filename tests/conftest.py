@@ -15,3 +15,13 @@ def fleet_secrets(tmp_path_factory):
     d = tmp_path_factory.mktemp("fleet-secrets") / "secrets"
     init_secrets(d, list(SECURE_FLEETS), SECURE_HOSTS)
     return d
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under `make test` (pytest-xdist, --dist loadgroup) every real-process test (marker
+    ``integration``: routers, sims, `gcs run`, namespaces) runs on one worker, one at a time, so two
+    fleets never compete for the two cores and their wall-clock deadlines; the CPU-bound unit tests
+    share the other worker. Without xdist the group mark does nothing."""
+    for item in items:
+        if item.get_closest_marker("integration") is not None:
+            item.add_marker(pytest.mark.xdist_group("fleets"))

@@ -151,18 +151,19 @@ def weave():
     return out
 
 
-def test_todays_controller_weaves_against_the_firmware_like_plant(weave):
-    """Issue 9: in-process (ideal unicycle) 1.2 / 1.5 % of the slot, against SITL 31-32 % with the speed
-    command cycling 0.25..3 m/s. The firmware-like plant must show the weave the ideal one hides."""
-    # (the ideal row is the failing case: the same assertions on it fail)
+def test_the_firmware_like_plant_shows_what_the_ideal_unicycle_hides(weave):
+    """Issue 9's x80 geometry with fleet.toml. Before the follower became mirror-symmetric and
+    scale-invariant the firmware-like plant reproduced SITL's weave (29 % each, speed command
+    0.09..3 m/s, docs/plant.md); with the merged controller the loop no longer cycles, but the plant
+    still costs the formation several times what the ideal unicycle shows (6.6 % against 1.5 %)."""
     ideal, _ = weave["unicycle"]
     firm, tr = weave["ardupilot"]
     assert all(f["formation_rms_pct_of_slot"] < 3.0 for f in ideal["followers"].values())
-    # with the SITL-fitted plant both followers weave, as against SITL (docs/plant.md: 29 % each)
-    assert all(f["formation_rms_pct_of_slot"] > 15.0 for f in firm["followers"].values())
+    worst_ideal = max(f["formation_rms_pct_of_slot"] for f in ideal["followers"].values())
+    assert all(f["formation_rms_pct_of_slot"] > 3 * worst_ideal for f in firm["followers"].values())
     half = len(tr.t) // 2
     v_m_s = tr.v[half:, 0, 1:] / 80.0
-    assert np.min(v_m_s) < 0.6 and np.max(v_m_s) > 2.5  # the speed command cycles over most of its range
+    assert np.ptp(v_m_s) < 0.5  # no limit cycle: the speed command stays near v_d (1.5 m/s)
 
 
 def test_sim_rover_endpoint_runs_the_plant():
