@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -166,7 +167,7 @@ def _fleet_config(tmp: Path, ports, duration_s: float, signed: bool) -> Path:
     for k, port in enumerate(ports):
         text = text.replace(f"tcp://127.0.0.1:{launch.port_of(k)}", f"tcp://127.0.0.1:{port}")
     text = text.replace('scenario = "sitl_line.toml"', f'scenario = "{SITL_DIR / "sitl_line.toml"}"')
-    text = text.replace('gains = "../gains/fleet.toml"', f'gains = "{ROOT / "deploy/gains/fleet.toml"}"')
+    text = re.sub(r'gains = "\.\./gains/([\w.-]+)"', lambda m: f'gains = "{ROOT / "deploy/gains" / m.group(1)}"', text)
     text = text.replace('tlog = "../../out/sitl/fleet.tlog"', f'tlog = "{tmp / "fleet.tlog"}"\nduration_s = {duration_s}')
     if signed:
         (tmp / "key").write_text(KEY.hex() + "\n")
