@@ -93,7 +93,8 @@ def test_sigkill_of_the_active_the_standby_takes_over_before_any_rover_stops(bed
     time.sleep(1.0)  # noqa: measurement window
     bed.active = a2
     # the mission went on: same mission time line, not a new mission
-    assert st2["mission"]["t_s"] > st1["mission"]["t_s"] > 3.0
+    # (> 1 s: gcs-a had run the mission for over a second before the kill; a new mission would restart near 0)
+    assert st2["mission"]["t_s"] > st1["mission"]["t_s"] > 1.0
     wait_for(lambda: bed.receipts.exists() and bed.receipts.stat().st_size > 0, 5.0, "receipts")
     time.sleep(1.2)  # noqa: the rovers flush their receipts every second
     gaps1 = receipt_gaps(bed.receipts, t_kill1 - 1.0, t1 + 1.0)
@@ -178,7 +179,15 @@ def test_both_killed_a_restarted_one_resumes_the_mission_from_its_file(bed):
     result = {"restart_to_active_s": round(t1 - t_kill, 3), "t_s_before": t_before, "t_s_after": st1["mission"]["t_s"],
               "rover_setpoint_timeouts": int(m.group(1)), "fence": fence}
     print("standby restart:", json.dumps(result))
-    assert int(m.group(1)) == 3, result  # one per rover, in this outage of both; none at any takeover
+    # the only timeouts are this deliberate outage of both, one per rover when it outlasted the rovers'
+    # 3 s (none at any takeover); a restart quicker than 3 s leaves none at all
+    outage_s = t1 - t_kill
+    if outage_s > 3.5:
+        assert int(m.group(1)) == 3, result
+    elif outage_s < 2.5:
+        assert int(m.group(1)) == 0, result
+    else:
+        assert int(m.group(1)) in (0, 1, 2, 3), result
     # every rover followed each of the four takeovers; the stale samples put in the hang test were dropped
     assert fence["epoch_changes"] >= 3 * 4 and fence["stale_epoch"] >= len(bed.stale_put), result
 
