@@ -1,5 +1,6 @@
 """Closed loop: fuzzy controllers + simulated unicycles, measured tracking and formation errors."""
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +27,26 @@ def _check(m, sc):
         assert f["formation_rms"] < 0.02 * f["slot_distance"], (name, f)
 
 
-@pytest.mark.parametrize("gains", ["fleet", "tuned"])
-@pytest.mark.parametrize("scenario", ["paper", "arc", "quadrants"])
-def test_fuzzy_formation_meets_targets(scenario, gains):
+#: the gain sets each shipped scenario is run with, as one batch per scenario (one closed loop of B
+#: formations costs ~1.1x one formation's: the fuzzy engine is vectorised over the batch)
+BATCH_GAINS = {"fleet": FLEET_GAINS, "tuned": TUNED_GAINS, "table3": DEFAULT_GAINS}
+BATCHES = {"paper": ("fleet", "tuned", "table3"), "arc": ("fleet", "tuned"), "quadrants": ("fleet", "tuned")}
+
+
+@functools.lru_cache(maxsize=None)
+def batched_metrics(scenario: str) -> dict:
+    """{gains name: summarize() of that batch row} for one closed loop of the scenario over BATCHES."""
     sc = load_scenario(SCEN / f"{scenario}.toml")
-    g = FLEET_GAINS if gains == "fleet" else TUNED_GAINS
-    m = summarize(run(sc, FuzzyFormationController(sc.formation(), g)), sc)
-    _check(m, sc)
+    names = BATCHES[scenario]
+    g = Gains.from_vector(np.stack([BATCH_GAINS[n].as_vector() for n in names]))
+    traj = run(sc, FuzzyFormationController(sc.formation(), g), batch=len(names))
+    return {n: summarize(traj, sc, b) for b, n in enumerate(names)}
+
+
+@pytest.mark.parametrize("scenario,gains", [pytest.param(s, g, marks=pytest.mark.xdist_group(f"closed-loop-{s}"))
+                                            for s in ("paper", "arc", "quadrants") for g in ("fleet", "tuned")])
+def test_fuzzy_formation_meets_targets(scenario, gains):
+    _check(batched_metrics(scenario)[gains], load_scenario(SCEN / f"{scenario}.toml"))
 
 
 @pytest.mark.parametrize("scenario", ["paper", "arc", "quadrants"])
@@ -42,11 +56,11 @@ def test_baseline_formation_meets_targets(scenario):
     _check(m, sc)
 
 
+@pytest.mark.xdist_group("closed-loop-paper")
 def test_table_iii_gains_leader_settles_followers_converge_slowly():
     """With the paper's own factors the leader settles; the followers converge
     but stay above the 2 % target (the README explains why and gives the numbers)."""
-    sc = load_scenario(SCEN / "paper.toml")
-    m = summarize(run(sc, FuzzyFormationController(sc.formation(), DEFAULT_GAINS)), sc)
+    m = batched_metrics("paper")["table3"]
     assert m["leader"]["settled"]
     for f in m["followers"].values():
         assert f["formation_rms"] < 0.15 * f["slot_distance"]

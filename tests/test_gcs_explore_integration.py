@@ -10,9 +10,12 @@ Asserted from what was recorded, against the true world (sim.world):
 * the saved map T against the in-process run's (`gcs explore`'s ExploreLoop, same scenario). Mines:
   in both maps every true mine whose cell was swept has a mine cell within MINE_TOL_CELLS and no mine
   cell lies farther from a true mine (the mission stops at 70 % coverage, so a mine may stay unswept
-  in one run); rocks: each map's rock cells lie within one cell (8-neighbourhood) of the other's,
-  share >= ROCK_AGREEMENT both ways (measured 1.00 / 0.89-0.96); swept cells: IoU >= SWEPT_IOU (measured
-  0.85-0.88). The bounds leave room for a different route under load (the wire run's timing is not the
+  in one run); rocks: in both maps >= ROCK_ON_TRUTH of the rock cells lie within one cell of a true
+  rock's surface (measured 1.00); of each map's rock cells that the other run's fan looked at
+  (hit_threshold looks or more), a share >= ROCK_AGREEMENT lies within one cell (8-neighbourhood) of
+  the other map's rock cells, both ways (measured 0.92 / 0.91 on a loaded machine; CI once gave 0.67
+  for the in-process map's cells counted whether or not the wire run had looked at them); swept
+  cells: IoU >= SWEPT_IOU (measured 0.85-0.89). The bounds leave room for a different route under load (the wire run's timing is not the
   in-process run's: 10 Hz ticks on telemetry, sensor reports 4 Hz, GA planning inside the tick).
 
 Every wait has a deadline; every process is ended in finally. Run alone:
@@ -40,6 +43,7 @@ FACTOR = 4.0
 FACTOR_300 = 8.0
 COVERAGE_300 = 0.92
 ROCK_AGREEMENT = 0.75
+ROCK_ON_TRUTH = 0.9
 SWEPT_IOU = 0.75
 MINE_TOL_CELLS = 1.5
 pytestmark = pytest.mark.integration
@@ -110,14 +114,34 @@ def contacts(world, tracks, rover_radius_m: float) -> dict:
     return {"rock": rock, "mine": mine, "rover": float(d.min()) - 2 * rr}
 
 
-def near_share(a, b) -> float:
-    """Share of a's cells within one cell (8-neighbourhood) of a cell of b (1.0 if a has none)."""
+def sensed(omap) -> np.ndarray:
+    """Cells the map's fan sensor looked at at least ``hit_threshold`` times (beams through or ending
+    in the cell): enough looks for the map to have marked a rock there had there been one."""
+    return omap.free_passes.astype(int) + omap.rock_hits >= omap.params.hit_threshold
+
+
+def near_share(a, b, b_sensed=None) -> float:
+    """Share of a's cells within one cell (8-neighbourhood) of a cell of b (1.0 if a has none);
+    with ``b_sensed``, only a's cells that b's run looked at count: a rock one run saw and the other
+    never pointed its sensor at is a difference of route (timing under load), not of mapping."""
     from scipy.ndimage import binary_dilation
 
     a, b = a.astype(bool), b.astype(bool)
+    if b_sensed is not None:
+        a = a & b_sensed
     if not a.any():
         return 1.0
     return float((a & binary_dilation(b, np.ones((3, 3), bool))).sum() / a.sum())
+
+
+def rock_truth(world, g) -> np.ndarray:
+    """(n, n) bool: the grid's cells whose centre is within one cell of a true rock's surface."""
+    from sim.world import signed_distance
+
+    c = g.origin_x_m + (np.arange(g.shape[1]) + 0.5) * g.cell_size_m
+    r = g.origin_y_m + (np.arange(g.shape[0]) + 0.5) * g.cell_size_m
+    X, Y = np.meshgrid(c, r)
+    return np.asarray(signed_distance(world, X.ravel(), Y.ravel())).reshape(X.shape) <= g.cell_size_m
 
 
 def mine_check(omap, mines):
@@ -181,9 +205,12 @@ def run_over_the_wire(tmp_path, scen: Path, factor: float, wait_s: float) -> dic
     cy = g.origin_y_m + (np.arange(g.shape[0]) + 0.5) * g.cell_size_m
     cx = g.origin_x_m + (np.arange(g.shape[1]) + 0.5) * g.cell_size_m
     aoi = ((cy[:, None] >= y0) & (cy[:, None] < y1)) & ((cx[None, :] >= x0) & (cx[None, :] < x1))
-    r = dict(cfg=cfg, coverage=float(np.count_nonzero(omap.swept[aoi]) / aoi.sum()),
+    r = dict(cfg=cfg, omap=omap, ref_map=ref_map, world=world, coverage=float(np.count_nonzero(omap.swept[aoi]) / aoi.sum()),
              contacts=contacts(world, tracks_from_tlog(tlog, len(sc.robots)), cfg.rover_radius_m),
-             rock_w_in_ref=near_share(omap.rock, ref_map.rock), rock_ref_in_w=near_share(ref_map.rock, omap.rock),
+             rock_w_in_ref=near_share(omap.rock, ref_map.rock, sensed(ref_map)),
+             rock_ref_in_w=near_share(ref_map.rock, omap.rock, sensed(omap)),
+             rock_on_truth=near_share(omap.rock, rock_truth(world, g)),
+             ref_rock_on_truth=near_share(ref_map.rock, rock_truth(world, ref_map.grid)),
              mines=mine_check(omap, world.mines), ref_mines=mine_check(ref_map, world.mines),
              swept_iou=iou(omap.swept, ref_map.swept))
     c, (found, swept, _), (ref_found, ref_swept, _) = r["contacts"], r["mines"], r["ref_mines"]
@@ -191,7 +218,8 @@ def run_over_the_wire(tmp_path, scen: Path, factor: float, wait_s: float) -> dic
           f"rover gap {c['rover']:.2f} m; mines found {int(found.sum())}/{len(found)} (swept over "
           f"{int(swept.sum())}), in-process {int(ref_found.sum())} (swept over {int(ref_swept.sum())}); rock cells "
           f"{int(omap.rock.sum())} (in-process {int(ref_map.rock.sum())}), within 1 cell of the other map's: "
-          f"{r['rock_w_in_ref']:.3f} / {r['rock_ref_in_w']:.3f}; swept IoU {r['swept_iou']:.3f}; "
+          f"{r['rock_w_in_ref']:.3f} / {r['rock_ref_in_w']:.3f}, on a true rock {r['rock_on_truth']:.3f} / "
+          f"{r['ref_rock_on_truth']:.3f}; swept IoU {r['swept_iou']:.3f}; "
           f"in-process coverage {ref.coverage[0]:.3f} at {ref.t_end_s:.0f} s")
     return r
 
@@ -205,6 +233,7 @@ def check(r: dict, rock_agreement: float, swept_iou: float, min_coverage: float 
     # in both maps; the ones both runs swept over are found by both
     assert found[swept].all() and ref_found[ref_swept].all() and false_mines == ref_false == 0
     assert (found & ref_found)[swept & ref_swept].all() and found.sum() >= 2
+    assert r["rock_on_truth"] >= ROCK_ON_TRUTH and r["ref_rock_on_truth"] >= ROCK_ON_TRUTH, (r["rock_on_truth"], r["ref_rock_on_truth"])
     assert r["rock_w_in_ref"] >= rock_agreement and r["rock_ref_in_w"] >= rock_agreement
     assert r["swept_iou"] >= swept_iou
 

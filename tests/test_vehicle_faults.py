@@ -243,15 +243,31 @@ def test_with_rearm_auto_the_same_faults_are_undone_at_once(fleet):
     """The counterpart: a `gcs run` with rearm = "auto" on the same rovers re-arms a rover disarmed
     by someone else and a rebooted one without asking (the behaviour before issue 11); with
     on_leader_loss = "promote" in its config, killing its leader promotes a follower at once."""
-    from protocols.codec import MavCodec
+    from protocols.codec import Heartbeat, MavCodec
 
     fleet.start_gcs("gcs-auto", 'rearm = "auto"\non_leader_loss = "promote"\n')
     fleet.status(lambda st: st["mission"]["started"] and st["authority"]["rearm"] == "auto", 60,
                  "the auto fleet active")
+    # the disarm and the re-arm, from rover 2's own heartbeats on the UDP link (its udpin answers the
+    # last sender: this socket): the GCS re-arms within one heartbeat, often between two fleet
+    # statuses, so the statuses alone may never show the disarmed state
+    other = MavCodec(system_id=200, component_id=190, datagrams=True)
+    armed: list[bool] = []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.sendto(MavCodec(system_id=200, component_id=190).arm(target_system=2, arm=False),
-                 ("127.0.0.1", fleet.udp_port))
-    fleet.status(lambda st: not fleet.rover_st(st, 2)["armed"], 20, "rover 2 disarmed")
+        s.settimeout(0.2)
+        s.sendto(other.arm(target_system=2, arm=False), ("127.0.0.1", fleet.udp_port))
+
+        def heartbeats(want: bool):
+            try:
+                data = s.recv(65535)
+            except TimeoutError:
+                return None
+            armed.extend(ev.armed for ev in other.feed(data) if isinstance(ev, Heartbeat) and ev.sysid == 2)
+            return want in armed
+        wait_for(lambda: heartbeats(False), 20, "a heartbeat of rover 2 saying disarmed")
+        del armed[:armed.index(False)]
+        wait_for(lambda: heartbeats(True), 20, "a heartbeat of rover 2 saying armed again, after the disarmed one")
+    assert 'rearm = "auto": re-admitted' in fleet.procs.log("gcs-auto"), fleet.procs.log("gcs-auto")[-2000:]
     fleet.status(lambda st: fleet.rover_st(st, 2)["armed"] and fleet.rover_st(st, 2)["phase"] == "ACTIVE", 20,
                  "rover 2 re-armed without a command")
     fleet.kill_rover(3)

@@ -140,16 +140,25 @@ def js(driver, expr: str):
 
 
 def latest_status(q, want=None, timeout_s: float = 20.0):
-    """The first status from the queue (drained in order) for which want(status) holds."""
+    """The first status from the queue (drained in order) for which want(status) holds; on a timeout
+    the error shows the last status's rovers (phase, mode, armed, link)."""
+    last = {}
+
     def pred():
         while True:
             try:
                 st = keys.check_status_schema(q.get_nowait())
             except queue.Empty:
                 return None
+            last["st"] = st
             if want is None or want(st):
                 return st
-    return wait_for(pred, timeout_s, "a fleet status " + (getattr(want, "__doc__", None) or ""))
+    try:
+        return wait_for(pred, timeout_s, "a fleet status " + (getattr(want, "__doc__", None) or ""))
+    except AssertionError as exc:
+        rovers = [{k: r.get(k) for k in ("name", "phase", "mode_name", "armed", "link", "reason")}
+                  for r in last.get("st", {}).get("rovers", [])]
+        raise AssertionError(f"{exc}; the last status's rovers: {rovers or 'no status at all'}") from None
 
 
 def all_hold(st) -> bool:
@@ -189,11 +198,15 @@ def test_a_reported_mine_appears_on_the_map(page, fleet):
 def test_hold_and_release_buttons_reach_every_rover(page, fleet):
     from selenium.webdriver.common.by import By
 
-    for b in page.find_elements(By.CSS_SELECTOR, "button.rover-hold"):
+    n = len(js(page, "window.station.replies"))
+    buttons = page.find_elements(By.CSS_SELECTOR, "button.rover-hold")
+    assert len(buttons) == 3
+    for b in buttons:
         b.click()
-    latest_status(fleet["status"], all_hold, 20)
-    replies = wait_for(lambda: len(r := js(page, "window.station.replies")) >= 3 and r, 10, "three replies")
-    assert all(r["ok"] for r in replies[-3:]), replies
+    # the station's answers first (a refusal says why), then the rovers' own modes
+    replies = wait_for(lambda: len(r := js(page, "window.station.replies")) >= n + 3 and r, 30, "three replies")
+    assert all(r["ok"] for r in replies[n:]), replies[n:]
+    latest_status(fleet["status"], all_hold, 30)
     audit = [json.loads(line) for line in fleet["audit"].read_text().splitlines()]
     held = [a for a in audit if a["request"].get("cmd") == "hold"]
     assert sorted(a["request"]["rover"] for a in held) == [1, 2, 3] and all(a["ok"] for a in held)
