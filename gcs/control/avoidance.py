@@ -39,7 +39,7 @@ from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 __all__ = ["AvoidanceParams", "MapField", "build_field", "repulsion_components", "repulsion", "blend",
-           "repulsion_loop_reference"]
+           "repulsion_loop_reference", "FieldStack", "repulsion_components_stacked"]
 
 
 @dataclass(frozen=True)
@@ -226,43 +226,181 @@ def repulsion_components(field: MapField | None, x, y, theta, params: AvoidanceP
         out["border"] = np.stack([_magnitude(dl, *args) - _magnitude(dr, *args),
                                   _magnitude(db, *args) - _magnitude(dt, *args)], axis=1)
     if beam_ranges_m is not None and N:
-        r = np.asarray(beam_ranges_m, dtype=float)
-        if r.ndim != 2 or r.shape[0] != N:
-            raise ValueError(f"repulsion: beam_ranges_m must be (N={N}, B), got {r.shape}")
-        a = np.broadcast_to(np.asarray(beam_angles_rad, dtype=float), r.shape)
-        rmax = np.broadcast_to(np.asarray(beam_max_range_m, dtype=float).reshape(-1, 1)
-                               if np.ndim(beam_max_range_m) else np.asarray(beam_max_range_m, dtype=float),
-                               r.shape)
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r) & (r >= 0) & (r < rmax - p.sensor_max_range_margin_m) & np.isfinite(a)
-        rr = np.where(valid, r, np.inf)
-        k = np.argmin(rr, axis=1)
-        rmin = rr[np.arange(N), k]
-        has = np.isfinite(rmin) & finite
-        ang = theta + a[np.arange(N), k]
-        f = np.where(has, _magnitude(np.where(has, rmin, 1e9), p.sensor_margin_m, p.sensor_influence_m,
-                                     p.sensor_gain_m_s, cap), 0.0)
-        out["sensor"] = np.stack([-f * np.cos(ang), -f * np.sin(ang)], axis=1)
+        out["sensor"] = _sensor_push(x, theta, finite, beam_ranges_m, beam_angles_rad, beam_max_range_m, p)
     if N > 1:
-        mask = finite if rover_mask is None else finite & np.asarray(rover_mask, dtype=bool)
-        ids = np.flatnonzero(mask)
-        if ids.size > 1:
-            pts = np.stack([xs[ids], ys[ids]], axis=1)
-            pairs = cKDTree(pts).query_pairs(p.rover_influence_m, output_type="ndarray")
-            if len(pairs):
-                i, j = ids[pairs[:, 0]], ids[pairs[:, 1]]
-                dx, dy = xs[i] - xs[j], ys[i] - ys[j]
-                d = np.hypot(dx, dy)
-                dn = np.where(d > 0, d, 1.0)
-                # coincident rovers: push apart along a fixed, index-dependent axis
-                ux = np.where(d > 0, dx / dn, 1.0)
-                uy = np.where(d > 0, dy / dn, 0.0)
-                f = _magnitude(d, p.rover_margin_m, p.rover_influence_m, p.rover_gain_m_s, cap)
-                fx, fy = f * ux, f * uy
-                rv = np.zeros((N, 2))
-                rv[:, 0] = np.bincount(i, fx, N) - np.bincount(j, fx, N)
-                rv[:, 1] = np.bincount(i, fy, N) - np.bincount(j, fy, N)
-                out["rover"] = rv
+        rv = _rover_push(xs, ys, finite, rover_mask, p)
+        if rv is not None:
+            out["rover"] = rv
+    return out
+
+
+def _sensor_push(x, theta, finite, beam_ranges_m, beam_angles_rad, beam_max_range_m, p: AvoidanceParams):
+    """Push away from each rover's nearest valid fan return, (N, 2)."""
+    N = x.size
+    cap = p.max_repulsion_m_s
+    r = np.asarray(beam_ranges_m, dtype=float)
+    if r.ndim != 2 or r.shape[0] != N:
+        raise ValueError(f"repulsion: beam_ranges_m must be (N={N}, B), got {r.shape}")
+    a = np.broadcast_to(np.asarray(beam_angles_rad, dtype=float), r.shape)
+    rmax = np.broadcast_to(np.asarray(beam_max_range_m, dtype=float).reshape(-1, 1)
+                           if np.ndim(beam_max_range_m) else np.asarray(beam_max_range_m, dtype=float),
+                           r.shape)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r) & (r >= 0) & (r < rmax - p.sensor_max_range_margin_m) & np.isfinite(a)
+    rr = np.where(valid, r, np.inf)
+    k = np.argmin(rr, axis=1)
+    rmin = rr[np.arange(N), k]
+    has = np.isfinite(rmin) & finite
+    ang = theta + a[np.arange(N), k]
+    f = np.where(has, _magnitude(np.where(has, rmin, 1e9), p.sensor_margin_m, p.sensor_influence_m,
+                                 p.sensor_gain_m_s, cap), 0.0)
+    return np.stack([-f * np.cos(ang), -f * np.sin(ang)], axis=1)
+
+
+def _rover_push(xs, ys, finite, rover_mask, p: AvoidanceParams, group=None):
+    """Pairwise rover-rover push (N, 2), or None when no pair is within reach; ``group`` (N,) keeps
+    only pairs of the same group (formations of different worlds never see each other)."""
+    N = xs.size
+    mask = finite if rover_mask is None else finite & np.asarray(rover_mask, dtype=bool)
+    ids = np.flatnonzero(mask)
+    if ids.size <= 1:
+        return None
+    pts = np.stack([xs[ids], ys[ids]], axis=1)
+    pairs = cKDTree(pts).query_pairs(p.rover_influence_m, output_type="ndarray")
+    if len(pairs):
+        i, j = ids[pairs[:, 0]], ids[pairs[:, 1]]
+        if group is not None:
+            same = group[i] == group[j]
+            i, j = i[same], j[same]
+    if not len(pairs) or not len(i):
+        return None
+    dx, dy = xs[i] - xs[j], ys[i] - ys[j]
+    d = np.hypot(dx, dy)
+    dn = np.where(d > 0, d, 1.0)
+    # coincident rovers: push apart along a fixed, index-dependent axis
+    ux = np.where(d > 0, dx / dn, 1.0)
+    uy = np.where(d > 0, dy / dn, 0.0)
+    f = _magnitude(d, p.rover_margin_m, p.rover_influence_m, p.rover_gain_m_s, p.max_repulsion_m_s)
+    fx, fy = f * ux, f * uy
+    rv = np.zeros((N, 2))
+    rv[:, 0] = np.bincount(i, fx, N) - np.bincount(j, fx, N)
+    rv[:, 1] = np.bincount(i, fy, N) - np.bincount(j, fy, N)
+    return rv
+
+
+class FieldStack:
+    """The :class:`MapField` of each of B worlds (equal cell size, table shape and area side) held
+    with a world axis, so that rovers of every world are evaluated in one set of array operations
+    (:func:`repulsion_components_stacked`). ``set(b, field)`` copies world b's tables in."""
+
+    def __init__(self, B: int) -> None:
+        self.B = B
+        self.fields: list = [None] * B
+        self.cell_size_m = self.area_size_m = self.shape = None
+        self.origin_x_m, self.origin_y_m = np.zeros(B), np.zeros(B)
+        self.has = {k: np.zeros(B, dtype=bool) for k in ("rock", "mine", "swept_free")}
+        self.idx: dict = {}
+        self.swept = None
+
+    def set(self, b: int, field: MapField) -> None:
+        if self.shape is None:
+            self.cell_size_m, self.area_size_m, self.shape = field.cell_size_m, field.area_size_m, field.shape
+            self.idx = {k: np.zeros((self.B, 2) + field.shape, np.int32) for k in self.has}
+            self.swept = np.zeros((self.B,) + field.shape, dtype=bool)
+        if (field.cell_size_m, field.area_size_m, field.shape) != (self.cell_size_m, self.area_size_m, self.shape):
+            raise ValueError("FieldStack: every field needs the same cell size, area side and shape")
+        self.fields[b] = field
+        self.origin_x_m[b], self.origin_y_m[b] = field.origin_x_m, field.origin_y_m
+        for k, tab in (("rock", field.rock_idx), ("mine", field.mine_idx), ("swept_free", field.swept_free_idx)):
+            self.has[k][b] = tab is not None
+            if tab is not None:
+                self.idx[k][b] = tab
+        self.swept[b] = field.swept
+
+    def cells(self, w, x, y):
+        """(row, col) of points (N,) of worlds w (N,) in their world's tables, clipped to them."""
+        c = self.cell_size_m
+        col = np.clip(np.floor((x - self.origin_x_m[w]) / c), 0, self.shape[1] - 1).astype(np.intp)
+        row = np.clip(np.floor((y - self.origin_y_m[w]) / c), 0, self.shape[0] - 1).astype(np.intp)
+        return row, col
+
+    def nearest(self, kind: str, w, row, col):
+        """Centre (x, y) of the nearest ``kind`` cell ("rock", "mine", "swept_free") of each point's
+        world, NaN where that world holds none."""
+        c, idx, has = self.cell_size_m, self.idx[kind], self.has[kind][w]
+        cx = self.origin_x_m[w] + (idx[w, 1, row, col] + 0.5) * c
+        cy = self.origin_y_m[w] + (idx[w, 0, row, col] + 0.5) * c
+        return np.where(has, cx, np.nan), np.where(has, cy, np.nan)
+
+
+def _push_from_cell(cx, cy, x, y, c, margin, influence, gain, cap):
+    """:func:`_from_cells` from given nearest-cell centres (the same arithmetic)."""
+    dx, dy = x - cx, y - cy
+    qx = np.sign(dx) * np.maximum(np.abs(dx) - 0.5 * c, 0.0)
+    qy = np.sign(dy) * np.maximum(np.abs(dy) - 0.5 * c, 0.0)
+    d = np.hypot(qx, qy)
+    inside = d <= 0
+    ux = np.where(inside, dx, qx)
+    uy = np.where(inside, dy, qy)
+    un = np.hypot(ux, uy)
+    un = np.where(un > 0, un, 1.0)
+    f = _magnitude(d, margin, influence, gain, cap)
+    return np.stack([f * ux / un, f * uy / un], axis=1)
+
+
+def border_push(ox, oy, area_size_m: float, xs, ys, p: AvoidanceParams) -> np.ndarray:
+    """The four walls of the square [ox, ox + area] x [oy, oy + area] (per point), inward push (N, 2)."""
+    s = area_size_m
+    dl, dr = xs - ox, ox + s - xs
+    db, dt = ys - oy, oy + s - ys
+    args = (p.border_margin_m, p.border_influence_m, p.border_gain_m_s, p.max_repulsion_m_s)
+    return np.stack([_magnitude(dl, *args) - _magnitude(dr, *args), _magnitude(db, *args) - _magnitude(dt, *args)],
+                    axis=1)
+
+
+def repulsion_components_stacked(stack: FieldStack, w, x, y, theta, params: AvoidanceParams, *,
+                                 beam_ranges_m=None, beam_angles_rad=None, beam_max_range_m=None,
+                                 border_origin=None) -> dict[str, np.ndarray]:
+    """:func:`repulsion_components` for rovers of several worlds at once: rover k belongs to world w[k]
+    and sees that world's field of ``stack`` (every world's field must be set); rovers of different
+    worlds never push each other. Equal, element by element, to calling :func:`repulsion_components`
+    once per world with that world's field and rovers. ``border_origin``: optional ((B,), (B,)) origins
+    of the border square instead of the fields' own (a windowed field inside a larger area)."""
+    w = np.asarray(w, dtype=np.intp).ravel()
+    x = np.asarray(x, dtype=float).ravel()
+    y = np.asarray(y, dtype=float).ravel()
+    theta = np.asarray(theta, dtype=float).ravel()
+    if not (w.shape == x.shape == y.shape == theta.shape):
+        raise ValueError(f"repulsion: w {w.shape}, x {x.shape}, y {y.shape}, theta {theta.shape} must match")
+    N, p, cap, c = x.size, params, params.max_repulsion_m_s, stack.cell_size_m
+    zero = np.zeros((N, 2))
+    out = {k: zero for k in ("rock", "mine", "border", "swept", "sensor", "rover")}
+    if not N:
+        return out
+    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta)
+    xs, ys = np.where(finite, x, 0.0), np.where(finite, y, 0.0)
+    row, col = stack.cells(w, xs, ys)
+    for k in ("rock", "mine"):
+        if stack.has[k][w].any():
+            cx, cy = stack.nearest(k, w, row, col)
+            push = _push_from_cell(cx, cy, xs, ys, c, getattr(p, f"{k}_margin_m"), getattr(p, f"{k}_influence_m"),
+                                   getattr(p, f"{k}_gain_m_s"), cap)
+            out[k] = np.where(stack.has[k][w][:, None], push, 0.0)
+    if stack.has["swept_free"][w].any():
+        cx, cy = stack.nearest("swept_free", w, row, col)
+        tx, ty = cx - xs, cy - ys
+        dist = np.hypot(tx, ty)
+        on = stack.has["swept_free"][w] & stack.swept[w, row, col] & (dist > 0)
+        f = np.where(on, p.swept_gain_m_s * np.minimum(1.0, dist / p.swept_influence_m), 0.0)
+        dn = np.where(dist > 0, dist, 1.0)
+        out["swept"] = np.where(stack.has["swept_free"][w][:, None], np.stack([f * tx / dn, f * ty / dn], axis=1), 0.0)
+    bx, by = (stack.origin_x_m, stack.origin_y_m) if border_origin is None else border_origin
+    out["border"] = border_push(np.asarray(bx)[w], np.asarray(by)[w], stack.area_size_m, xs, ys, p)
+    if beam_ranges_m is not None:
+        out["sensor"] = _sensor_push(x, theta, finite, beam_ranges_m, beam_angles_rad, beam_max_range_m, p)
+    rv = _rover_push(xs, ys, finite, None, p, group=w) if N > 1 else None
+    if rv is not None:
+        out["rover"] = rv
     return out
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Polyline", "splice", "project_each", "points_at"]
+__all__ = ["Polyline", "PolylineStack", "splice", "project_each", "points_at"]
 
 
 class Polyline:
@@ -78,9 +78,84 @@ def splice(waypoints, path: Polyline, s_rejoin: float) -> Polyline:
     return Polyline(np.vstack([wps, tail]) if len(tail) else wps)
 
 
+class PolylineStack:
+    """B polylines padded to one vertex count, one query point per polyline, answered at once.
+
+    The arithmetic is :class:`Polyline`'s, element by element (the same floats as calling each
+    path's method in a loop); padded segments never win a projection. ``paths`` keeps the source
+    objects so a caller can tell when one was replaced (:meth:`holds`).
+    """
+
+    def __init__(self, paths) -> None:
+        self.paths = tuple(paths)
+        B, K = len(self.paths), max(len(p.pts) for p in self.paths)
+        self.pts = np.zeros((B, K, 2))
+        self.seg_dir = np.zeros((B, K - 1, 2))
+        self.seg_len = np.zeros((B, K - 1))
+        self.s_at = np.full((B, K), np.inf)       # +inf padding: never counted by the segment search
+        self.valid = np.zeros((B, K - 1), dtype=bool)
+        for b, p in enumerate(self.paths):
+            n = len(p.pts)
+            self.pts[b, :n], self.seg_dir[b, :n - 1], self.seg_len[b, :n - 1] = p.pts, p.seg_dir, p.seg_len
+            self.s_at[b, :n], self.valid[b, :n - 1] = p.s_at, True
+        self.nseg = np.array([len(p.seg_len) for p in self.paths])
+        self.length = np.array([p.length for p in self.paths])
+
+    def holds(self, paths) -> bool:
+        """True while ``paths`` are (identically) the polylines this stack was built from."""
+        return len(paths) == len(self.paths) and all(p is q for p, q in zip(paths, self.paths))
+
+    def point(self, s):
+        """(x, y) of polyline b at arc length s[b, ...] (clipped to [0, length[b]]); s: (B,) or (B, M)."""
+        s = np.asarray(s, dtype=float)
+        col = s.ndim == 1
+        s2 = s[:, None] if col else s
+        s2 = np.clip(s2, 0.0, self.length[:, None])
+        k = np.count_nonzero(self.s_at[:, None, :] <= s2[:, :, None], axis=2) - 1    # searchsorted 'right' - 1
+        k = np.clip(k, 0, (self.nseg - 1)[:, None])
+        t = s2 - np.take_along_axis(self.s_at, k, axis=1)
+        p0x, p0y = np.take_along_axis(self.pts[..., 0], k, axis=1), np.take_along_axis(self.pts[..., 1], k, axis=1)
+        ux, uy = np.take_along_axis(self.seg_dir[..., 0], k, axis=1), np.take_along_axis(self.seg_dir[..., 1], k, axis=1)
+        px, py = p0x + t * ux, p0y + t * uy
+        return (px[:, 0], py[:, 0]) if col else (px, py)
+
+    def project_window(self, x, y, s_lo, s_hi):
+        """Per polyline b: the closest point to (x[b], y[b]) with arc length in [s_lo[b], s_hi[b]]:
+        (s (B,), distance (B,)), as ``paths[b].project_window`` of that one point."""
+        x = np.asarray(x, dtype=float)[:, None]
+        y = np.asarray(y, dtype=float)[:, None]
+        t = (x - self.pts[:, :-1, 0]) * self.seg_dir[..., 0] + (y - self.pts[:, :-1, 1]) * self.seg_dir[..., 1]
+        s = self.s_at[:, :-1] + np.clip(t, 0.0, self.seg_len)
+        s = np.where(self.valid, s, 0.0)
+        s = np.clip(s, np.asarray(s_lo, dtype=float)[:, None], np.asarray(s_hi, dtype=float)[:, None])
+        px, py = self.point(s)
+        d = np.where(self.valid, np.hypot(px - x, py - y), np.inf)
+        k = np.argmin(d, axis=1)
+        i = np.arange(len(k))
+        return s[i, k], d[i, k]
+
+    def distance(self, x, y):
+        """Distance from point (x[b], y[b]) to the whole polyline b, (B,)."""
+        return self.project_window(x, y, np.zeros(len(self.paths)), self.length)[1]
+
+
 def project_each(paths, x, y, s_lo, s_hi):
     """Per formation b: the closest point of paths[b] to (x[b], y[b]) with arc length in
-    [s_lo[b], s_hi[b]]. Returns (s (B,), distance (B,))."""
+    [s_lo[b], s_hi[b]]. Returns (s (B,), distance (B,)). ``paths``: a list of :class:`Polyline` or
+    a :class:`PolylineStack` of them (reuse one across calls: building it is the loop over paths)."""
+    stack = paths if isinstance(paths, PolylineStack) else PolylineStack(paths)
+    return stack.project_window(x, y, s_lo, s_hi)
+
+
+def points_at(paths, s):
+    """Per formation b: the point of paths[b] at arc length s[b]. Returns (x (B,), y (B,)); ``paths``
+    as for :func:`project_each`."""
+    stack = paths if isinstance(paths, PolylineStack) else PolylineStack(paths)
+    return stack.point(np.asarray(s, dtype=float).reshape(-1))
+
+
+def project_each_loop(paths, x, y, s_lo, s_hi):
+    """Reference for :func:`project_each`: one :meth:`Polyline.project_window` call per formation."""
     s = np.empty(len(paths))
     d = np.empty(len(paths))
     for b, p in enumerate(paths):
@@ -88,7 +163,7 @@ def project_each(paths, x, y, s_lo, s_hi):
     return s, d
 
 
-def points_at(paths, s):
-    """Per formation b: the point of paths[b] at arc length s[b]. Returns (x (B,), y (B,))."""
+def points_at_loop(paths, s):
+    """Reference for :func:`points_at`: one :meth:`Polyline.point` call per formation."""
     ref = np.array([p.point(si) for p, si in zip(paths, s)])
     return ref[:, 0], ref[:, 1]

@@ -41,8 +41,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gcs.control.avoidance import AvoidanceParams, blend, build_field, repulsion_components
-from gcs.control.brakes import nearest_obstacle_cells, obstacle_brake_cap, rover_brake_cap
+from gcs.control.avoidance import AvoidanceParams, FieldStack, blend, build_field, repulsion_components_stacked
+from gcs.control.brakes import obstacle_brake_cap, rover_brake_cap
 from gcs.control.detour import DetourParams, local_obstacle_distance, path_blocked, plan_detour
 from gcs.control.explore_config import EXPLORE_AVOIDANCE, ExploreConfig, SensorConfig, explore_settings
 from gcs.control.follower import RejoinParams
@@ -51,7 +51,7 @@ from gcs.control.gains import DEFAULT_GAINS
 from gcs.control.governor import (GovernorParams, known_obstacle_distance, path_turning, sensed_obstacle_distance,
                                   slot_errors, speed_scale)
 from gcs.control.lawnmower import fillet, formation_swath, lawnmower, sweep_path
-from gcs.control.polyline import Polyline, points_at, project_each, splice
+from gcs.control.polyline import Polyline, PolylineStack, points_at, project_each, splice
 from gcs.control.supervisor import (Action, Event, Mode, check_events, escape_end_events, escape_goal_heading,
                                     obstacle_push_share, stall_events, transition)
 from gcs.mapping import GridSpec, MapParams, OccupancyMap
@@ -235,7 +235,8 @@ class MapTiles:
         self.B = len(origin)
         self.n_tile = int(math.ceil(tile_size_m / cell_size_m))
         self.cell0 = np.rint(origin / cell_size_m).astype(int)   # (B, 2) col, row of each tile's first cell
-        self.fields = [None] * self.B
+        self.stack = FieldStack(self.B)          # the same fields with a world axis (one evaluation for all)
+        self.fields = self.stack.fields
         self.dirty = np.ones(self.B, dtype=bool)
         self.swept_dirty = np.zeros(self.B, dtype=bool)
         self.last_build = np.full(self.B, -10 ** 9)
@@ -283,7 +284,7 @@ class MapTiles:
                 sl = (slice(r0, r0 + w), slice(c0, c0 + w))
                 rock, mine, swept = rock[sl], mine[sl], swept[sl]
                 org = (org[0] + c0 * self.c, org[1] + r0 * self.c)
-            self.fields[b] = build_field(rock, mine, swept, self.c, org, area_size_m=self.size)
+            self.stack.set(b, build_field(rock, mine, swept, self.c, org, area_size_m=self.size))
             self.last_build[b] = k
         self.dirty &= ~due
         self.swept_dirty &= ~due
@@ -333,6 +334,7 @@ class ExploreLoop:
             raise ValueError("occupancy map does not match the world size")
         self.paths = list(paths)
         self.main_paths = list(paths)
+        self._stacks: dict = {}
         self.avoid = avoid or EXPLORE_AVOIDANCE
         self.limits = VehicleLimits(min_speed=sc.actuator.min_speed, max_speed=sc.actuator.max_speed,
                                     max_turn_rate=sc.actuator.max_turn_rate, max_accel=sc.actuator.max_accel)
@@ -413,24 +415,35 @@ class ExploreLoop:
     def _nearest_cells(self) -> dict:
         """Centres of the nearest rock / mine cell of the GCS map to every rover: kind -> (cx, cy) (B, R),
         NaN where the map holds none."""
-        out = {k: (np.full((self.B, self.R), np.nan), np.full((self.B, self.R), np.nan)) for k in ("rock", "mine")}
-        for b, f in enumerate(self.fields):
-            if f is not None:
-                for k, (cx, cy) in nearest_obstacle_cells(f, self.x[b], self.y[b]).items():
-                    out[k][0][b], out[k][1][b] = cx, cy
+        st = self.tiles.stack
+        w = np.repeat(np.arange(self.B), self.R)
+        row, col = st.cells(w, self.x.ravel(), self.y.ravel())
+        out = {}
+        for k in ("rock", "mine"):
+            cx, cy = st.nearest(k, w, row, col)
+            out[k] = (cx.reshape(self.B, self.R), cy.reshape(self.B, self.R))
         return out
 
     def slot_errors(self) -> np.ndarray:
         """(B, R) distance of every rover from its formation slot (0 for the leader)."""
         return slot_errors(self.x, self.y, self.th, *self._off)
 
+    def _stacked(self, which: str) -> PolylineStack:
+        """The current (``paths``) or main (``main_paths``) path of every formation as one
+        :class:`PolylineStack`, rebuilt when a detour replaced one of them."""
+        paths = getattr(self, which)
+        st = self._stacks.get(which)
+        if st is None or not st.holds(paths):
+            st = self._stacks[which] = PolylineStack(paths)
+        return st
+
     def _project(self, s_lo, s_hi):
         """Leader's projection on its current path within [s_lo, s_hi] (B,): (s, distance)."""
-        return project_each(self.paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1], s_lo, s_hi)
+        return project_each(self._stacked("paths"), self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1], s_lo, s_hi)
 
     def _project_main(self):
         """Leader's projection on its main (mission) path, in a window from where it last was."""
-        return project_each(self.main_paths, self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1],
+        return project_each(self._stacked("main_paths"), self.x[:, 0] - self.origin[:, 0], self.y[:, 0] - self.origin[:, 1],
                             self.s_main - 1.0, self.s_main + 3 * self.cfg.lookahead_m + 40.0)
 
     def _speed_scale(self, ranges, cells) -> np.ndarray:
@@ -509,26 +522,20 @@ class ExploreLoop:
         share for its mode (:func:`gcs.control.supervisor.obstacle_push_share`)."""
         B, R = self.B, self.R
         share = obstacle_push_share(mode, R)
-        damp = np.any(share != 1.0, axis=1)
-        rep = np.zeros((B, R, 2))
-        hard = np.zeros((B, R))
-        for b in range(B):
-            comps = repulsion_components(self.fields[b], self.x[b], self.y[b], self.th[b], self.avoid,
-                                         beam_ranges_m=ranges[b], beam_angles_rad=self.fan.beam_angles_rad,
-                                         beam_max_range_m=self.fan.max_range_m)
-            if self.tiles.windowed:
-                comps["border"] = repulsion_components(self.tiles.border_fields[b], self.x[b], self.y[b], self.th[b],
-                                                       self.avoid)["border"]
-            if damp[b]:
-                for k in ("rock", "mine", "sensor"):
-                    comps[k] = comps[k] * share[b][:, None]
-            tot = sum(comps.values())
-            n = np.hypot(tot[:, 0], tot[:, 1])
-            capv = self.avoid.max_repulsion_m_s
-            rep[b] = tot * np.where(n > capv, capv / np.maximum(n, 1e-12), 1.0)[:, None]
-            h = comps["rock"] + comps["mine"] + comps["sensor"]
-            hard[b] = np.hypot(h[:, 0], h[:, 1])
-        return rep, hard
+        world = np.repeat(np.arange(B), R)
+        border = (self.origin[:, 0], self.origin[:, 1]) if self.tiles.windowed else None
+        comps = repulsion_components_stacked(self.tiles.stack, world, self.x, self.y, self.th, self.avoid,
+                                             beam_ranges_m=ranges.reshape(B * R, -1),
+                                             beam_angles_rad=self.fan.beam_angles_rad,
+                                             beam_max_range_m=self.fan.max_range_m, border_origin=border)
+        for k in ("rock", "mine", "sensor"):
+            comps[k] = comps[k] * share.reshape(-1)[:, None]     # x 1.0 (exact) where the mode does not damp
+        tot = sum(comps.values())
+        n = np.hypot(tot[:, 0], tot[:, 1])
+        capv = self.avoid.max_repulsion_m_s
+        rep = tot * np.where(n > capv, capv / np.maximum(n, 1e-12), 1.0)[:, None]
+        h = comps["rock"] + comps["mine"] + comps["sensor"]
+        return rep.reshape(B, R, 2), np.hypot(h[:, 0], h[:, 1]).reshape(B, R)
 
     def _reference(self):
         """Leader progress along its path and main path; the supervisor; the reference point (B,) x 2."""
@@ -539,7 +546,7 @@ class ExploreLoop:
         self.s_main = np.maximum(self.s_main, sm)
         if self.detour is not None:
             self.detour.update(self)
-        rx, ry = points_at(self.paths, self.s + la)
+        rx, ry = points_at(self._stacked("paths"), self.s + la)
         return rx + self.origin[:, 0], ry + self.origin[:, 1]
 
     def step(self):
@@ -576,7 +583,7 @@ class ExploreLoop:
     def _score(self, leader_hard) -> None:
         lx, ly = self.x - self.origin[:, :1], self.y - self.origin[:, 1:]
         # leader avoidance episodes and rejoin (cross-track distance to its *main* path)
-        lcross = np.array([p.distance(lx[b, :1], ly[b, :1])[0] for b, p in enumerate(self.main_paths)])
+        lcross = self._stacked("main_paths").distance(lx[:, 0], ly[:, 0])
         self.scores.update(self.t, self.x, self.y, leader_hard > 0.05, lcross, self.done())
         if self.k % self.record_every == 0:
             cov = self.coverage()
