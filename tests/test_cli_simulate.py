@@ -16,12 +16,18 @@ def _gcs(*args):
 
 
 def test_simulate_writes_metrics_and_figures(tmp_path):
-    r = _gcs("simulate", "--scenario", "deploy/scenarios/paper.toml", "--out", str(tmp_path),
+    # the paper run cut to 300 s of its 800 s: the leader settles at ~247 s, so every metric is a number
+    paper = (ROOT / "deploy/scenarios/paper.toml").read_text()
+    assert "duration_s = 800.0" in paper
+    sc = tmp_path / "paper300.toml"
+    sc.write_text(paper.replace("duration_s = 800.0", "duration_s = 300.0"))
+    r = _gcs("simulate", "--scenario", str(sc), "--out", str(tmp_path),
              "--gains", "deploy/gains/fleet.toml")
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     for k in ("cross_track_iae", "cross_track_itae", "settling_time_s"):
         assert isinstance(m["leader"][k], float)
+    assert m["leader"]["settled"] is True
     assert set(m["followers"]) == {"right", "left"}
     for f in m["followers"].values():
         assert f["formation_rms"] >= 0 and f["formation_max"] >= f["formation_rms"]
