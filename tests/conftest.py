@@ -25,3 +25,14 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("integration") is not None:
             item.add_marker(pytest.mark.xdist_group("fleets"))
+        elif item.get_closest_marker("xdist_group") is None and _uses_module_fixture(item):
+            # the tests of a module that share a module-scoped fixture (one closed loop, one batch of
+            # worlds) on one worker: split over both, each worker would compute the fixture again
+            item.add_marker(pytest.mark.xdist_group(f"module-fixture-{item.module.__name__}"))
+
+
+def _uses_module_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(fd.scope == "module" for name in item.fixturenames for fd in info.name2fixturedefs.get(name, ()))
