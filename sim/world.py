@@ -183,11 +183,76 @@ def _per_rock_signed(world: World, px: np.ndarray, py: np.ndarray) -> np.ndarray
     return np.concatenate(cols, axis=1)
 
 
+def _polygon_candidates(world: World, px: np.ndarray, py: np.ndarray, upper: np.ndarray):
+    """(point, polygon) pairs whose polygon may hold the point's nearest signed distance: the point is
+    inside the polygon's bounding box, or its distance to that box is at most ``upper`` (N,) or the
+    distance to a polygon's first vertex (both >= the nearest signed distance), with a margin far
+    above rounding."""
+    ex, ey = world.edges[:, 0], world.edges[:, 1]
+    e0, e1 = world.edge_start, np.r_[world.edge_start[1:], len(world.edges)]
+    bx0, bx1 = np.minimum.reduceat(ex, e0), np.maximum.reduceat(ex, e0)
+    by0, by1 = np.minimum.reduceat(ey, e0), np.maximum.reduceat(ey, e0)
+    lb = np.hypot(np.maximum(np.maximum(bx0 - px[:, None], px[:, None] - bx1), 0.0),
+                  np.maximum(np.maximum(by0 - py[:, None], py[:, None] - by1), 0.0))
+    ub = np.minimum(upper, np.hypot(px[:, None] - ex[e0], py[:, None] - ey[e0]).min(axis=1))
+    n, q = np.nonzero((lb <= (ub + 1e-6 * (1.0 + np.abs(ub)))[:, None]) | (lb <= 0.0))   # inside the box: may be < 0
+    return n, q, e1[q] - e0[q]
+
+
+def _signed_culled(world: World, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """min over rocks of :func:`_per_rock_signed` (finite points), evaluating only the polygons that can
+    hold the minimum: the same per-edge arithmetic, so the same floats as the dense evaluation."""
+    out = np.full(px.shape, np.inf)
+    if len(world.circles):
+        c = world.circles
+        out = (np.hypot(px[:, None] - c[:, 0], py[:, None] - c[:, 1]) - c[:, 2]).min(axis=1)
+    if not len(world.polygons):
+        return out
+    n, q, cnt = _polygon_candidates(world, px, py, out)
+    if not n.size:
+        return out
+    first = np.r_[0, np.cumsum(cnt)[:-1]]                       # each pair's first row
+    pair = np.repeat(np.arange(n.size), cnt)
+    ej = world.edge_start[q][pair] + (np.arange(pair.size) - first[pair])
+    x0, y0, x1, y1 = (world.edges[ej, k] for k in range(4))
+    qx_, qy_ = px[n][pair], py[n][pair]
+    dx, dy = x1 - x0, y1 - y0
+    L2 = dx * dx + dy * dy
+    t = np.clip(((qx_ - x0) * dx + (qy_ - y0) * dy) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    d = np.hypot(x0 + t * dx - qx_, y0 + t * dy - qy_)
+    straddle = (y0 > qy_) != (y1 > qy_)
+    xint = x0 + (qy_ - y0) * (x1 - x0) / np.where(y1 != y0, y1 - y0, 1.0)
+    cross = np.add.reduceat((straddle & (qx_ < xint)).astype(np.int32), first)
+    dmin = np.minimum.reduceat(d, first)
+    np.minimum.at(out, n, np.where(cross % 2 == 1, -dmin, dmin))
+    return out
+
+
 def signed_distance(world: World, x, y, *, chunk: int = 4096) -> np.ndarray:
     """Signed distance from points to the nearest rock (negative inside a rock).
 
     x, y: arrays of any equal shape; returns the same shape. +inf if no rocks.
+    Polygons out of reach of a point's nearest rock are culled (:func:`_signed_culled`); the
+    result equals :func:`signed_distance_dense`.
     """
+    x, y = _as_points(x, y)
+    px, py = x.ravel(), y.ravel()
+    out = np.full(px.shape, np.inf)
+    if world.rock_count == 0:
+        return out.reshape(x.shape)
+    fin = np.isfinite(px) & np.isfinite(py)
+    for s in range(0, px.size, chunk):
+        sl = slice(s, s + chunk)
+        f = fin[sl]
+        if f.all():
+            out[sl] = _signed_culled(world, px[sl], py[sl])
+        else:
+            out[sl] = _per_rock_signed(world, px[sl], py[sl]).min(axis=1)
+    return out.reshape(x.shape)
+
+
+def signed_distance_dense(world: World, x, y, *, chunk: int = 4096) -> np.ndarray:
+    """:func:`signed_distance` evaluating every rock for every point (the reference)."""
     x, y = _as_points(x, y)
     px, py = x.ravel(), y.ravel()
     out = np.full(px.shape, np.inf)

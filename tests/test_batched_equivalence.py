@@ -107,3 +107,27 @@ def test_field_stack_rejects_a_field_of_another_shape():
     z5 = np.zeros((5, 5), np.uint8)
     with pytest.raises(ValueError, match="same cell size"):
         st.set(1, build_field(z5, z5, z5, 1.0, area_size_m=4.0))
+
+
+def test_culled_signed_distance_equals_the_dense_one():
+    """sim.world.signed_distance skips polygons out of reach of a point's nearest rock; the result is
+    the dense evaluation's, float for float: random points over 12 tiled worlds, points inside circles
+    and polygons, on polygon vertices, and non-finite points."""
+    from gcs.lab.explore import tile_worlds
+    from gcs.lab.explore_cases import mined_worlds
+    from sim.world import signed_distance, signed_distance_dense
+
+    worlds = mined_worlds(12)
+    big, _, side = tile_worlds(worlds, 100.0)
+    assert len(big.polygons) and len(big.circles)
+    rng = np.random.default_rng(8)
+    near = np.vstack([big.circles[:, :2], np.vstack(big.polygons)])       # and points around every rock
+    near = np.repeat(near, 20, axis=0) + rng.normal(0, 2.0, (20 * len(near), 2))
+    x = np.r_[rng.uniform(0, side, 10000), near[:, 0]]
+    y = np.r_[rng.uniform(0, side, 10000), near[:, 1]]
+    assert (signed_distance_dense(big, x, y) < 0).sum() > 1000    # many points inside a rock
+    assert _same(signed_distance(big, x, y), signed_distance_dense(big, x, y))
+    v = np.vstack(big.polygons)
+    assert _same(signed_distance(big, v[:, 0], v[:, 1]), signed_distance_dense(big, v[:, 0], v[:, 1]))
+    x[:7] = np.nan
+    assert _same(signed_distance(big, x[:500], y[:500]), signed_distance_dense(big, x[:500], y[:500]))
