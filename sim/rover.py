@@ -483,6 +483,7 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
                 on_bytes(via, data, rx)
                 continue
             send(endpoint.tick(sim_now(now)))
+            _log_timeouts(fleet)
             # next deadline on the grid; skip missed ticks instead of bursting
             late = int((now - due) / period)
             if late:
@@ -508,6 +509,14 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             zlink.close()
         if session is not None:
             session.close()
+
+
+def _log_timeouts(fleet: RoverFleet) -> None:
+    """One WARNING per setpoint timeout, stamped with its exact entry on the sim clock (= time.monotonic()
+    at time factor 1): what an operator at the vehicle sees in its log (and the STATUSTEXT it sends)."""
+    for sysid, entry_s, last_s, v in fleet.drain_timeouts():
+        log.warning("rover %d: setpoint timeout at t=%.3f s, %.3f s after its last setpoint (t=%.3f s): stopping "
+                    "from %.2f units/s", sysid, entry_s, entry_s - last_s, last_s, v)
 
 
 def _write_receipts(f, fleet: RoverFleet) -> None:

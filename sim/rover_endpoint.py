@@ -214,6 +214,8 @@ class RoverFleet:
         # bookkeeping
         self.stats: Counter[str] = Counter()
         self._receipts: list[tuple[int, int, float]] = []
+        #: setpoint timeout entries since the last drain_timeouts(): (sysid, entry_s, last_setpoint_s, speed)
+        self.timeouts: list[tuple[int, float, float, float]] = []
         self._max_receipts = int(max_receipts)
         self._rx_delayed = _Delayed()
         self._tx_delayed = _Delayed()
@@ -249,6 +251,12 @@ class RoverFleet:
         r = np.array(self._receipts, dtype=float).reshape(-1, 3)
         self._receipts = []
         return r
+
+    def drain_timeouts(self) -> list[tuple[int, float, float, float]]:
+        """Setpoint timeouts since the last call: (sysid, entry_s = the exact deadline, last_setpoint_s,
+        speed at the entry in world units/s), in the ``now_s`` clock."""
+        out, self.timeouts = self.timeouts, []
+        return out
 
     # ----------------------------------------------------------------- receive
 
@@ -349,6 +357,8 @@ class RoverFleet:
 
     def _on_setpoint(self, ev: PositionTargetLocalNed, now_s: float, out: list[Outgoing], via=None) -> None:
         for i in self._targets(ev.target_system, via):
+            if self.has_target[i] and now_s - self.last_setpoint_s[i] > P.SETPOINT_TIMEOUT_S:
+                self._advance(now_s, out)  # its timeout passed since the last tick: at its deadline, first
             if len(self._receipts) < self._max_receipts:
                 self._receipts.append((int(self.sysids[i]), ev.time_boot_ms, now_s))
             if ev.coordinate_frame not in P.SETPOINT_ACCEPTED_FRAMES:
@@ -445,20 +455,39 @@ class RoverFleet:
         out: list[Outgoing] = []
         for data, via in self._rx_delayed.pop_due(now_s):
             out += self._process(data, now_s, via)
-        dt = now_s - self._last_tick_s
-        if dt > 0:
-            self._physics(now_s, dt, out)
-            self._last_tick_s = now_s
+        self._advance(now_s, out)
         out += self._emit(self._telemetry(now_s), now_s)
         out += self._tx_delayed.pop_due(now_s)
         return out
 
     def _physics(self, now_s: float, dt: float, out: list[Outgoing]) -> None:
-        timed_out = self.has_target & (now_s - self.last_setpoint_s > P.SETPOINT_TIMEOUT_S)
-        for i in np.flatnonzero(timed_out):
-            self._apply(int(i), Input.SETPOINT_TIMEOUT)
-            out.append((int(self.sysids[i]), self._encoders[i].statustext(
-                severity=P.MAV_SEVERITY_WARNING, text=TIMEOUT_TEXT)))
+        """Motion from ``now_s - dt`` to ``now_s``. A rover's setpoint timeout takes effect at its exact
+        deadline (last setpoint + 3 s), not at the tick that notices it: the step is split there (the
+        rover drives on its setpoint up to the deadline and decelerates from it), as ArduPilot checks
+        it in its fast loop. Each entry is recorded for :meth:`drain_timeouts`."""
+        t = now_s - dt
+        deadline = self.last_setpoint_s + P.SETPOINT_TIMEOUT_S
+        due = self.has_target & (deadline < now_s)
+        for t_d in np.unique(deadline[due]):  # sorted; usually none
+            if t_d > t:
+                self._integrate(float(t_d) - t)
+                t = float(t_d)
+            for i in np.flatnonzero(due & (deadline == t_d)):
+                self.timeouts.append((int(self.sysids[i]), float(t_d), float(self.last_setpoint_s[i]),
+                                      float(self.v[i])))
+                self._apply(int(i), Input.SETPOINT_TIMEOUT)
+                out.append((int(self.sysids[i]), self._encoders[i].statustext(
+                    severity=P.MAV_SEVERITY_WARNING, text=TIMEOUT_TEXT)))
+        if now_s > t:
+            self._integrate(now_s - t)
+
+    def _advance(self, now_s: float, out: list[Outgoing]) -> None:
+        dt = now_s - self._last_tick_s
+        if dt > 0:
+            self._physics(now_s, dt, out)
+            self._last_tick_s = now_s
+
+    def _integrate(self, dt: float) -> None:
         driving = self.has_target & self.armed & (self.mode == int(P.RoverMode.GUIDED))
         v_cmd = np.where(driving, self.target_v, 0.0)
         w_cmd = np.where(driving, self.target_omega, 0.0)

@@ -120,6 +120,40 @@ def test_stops_3s_after_last_setpoint_and_says_so():
     assert p.fleet.state_of(1) == (P.RoverMode.GUIDED, True)  # stays in GUIDED, armed
 
 
+def test_the_timeout_takes_effect_at_its_exact_deadline_not_at_the_next_tick():
+    """Ticks every 0.1 s, the last setpoint between two ticks: the rover drives on its setpoint up to
+    last + 3 s exactly and decelerates (max_accel 2) from there, and records that entry time; the
+    tick-based check was up to a tick late in the record and a tick early in the motion."""
+    p = Pair(limits=VehicleLimits(max_speed=5.0, max_accel=2.0))
+    arm_guided(p)
+    p.run(1.0, dt=0.1, every=lambda pp: pp.send(pp.gcs.setpoint(target_system=1, forward_m_s=1.0, yaw_rate_rad_s=0)))
+    p.t = round(p.t + 0.05, 9)  # a last setpoint off the tick grid
+    p.send(p.gcs.setpoint(target_system=1, forward_m_s=1.0, yaw_rate_rad_s=0.0))
+    last = p.t
+    p.t = round(p.t - 0.05, 9)
+    p.run(3.0, dt=0.1)  # ticks up to last + 2.95: no timeout
+    assert p.fleet.v[0] == pytest.approx(1.0) and p.fleet.drain_timeouts() == []
+    p.run(0.1, dt=0.1)  # the tick at last + 3.05
+    [(sysid, entry_s, last_s, v)] = p.fleet.drain_timeouts()
+    assert (sysid, entry_s, last_s, v) == (1, pytest.approx(last + 3.0), pytest.approx(last), pytest.approx(1.0))
+    assert p.fleet.v[0] == pytest.approx(0.9)  # 0.05 s of deceleration, not the whole tick's 0.1 s
+    assert [t.text for t in p.take(StatusText)] == [TIMEOUT_TEXT]
+
+
+def test_a_timeout_between_two_ticks_is_not_lost_when_a_setpoint_comes_before_the_next_tick():
+    p = Pair(limits=VehicleLimits(max_speed=5.0, max_accel=2.0))
+    arm_guided(p)
+    p.run(0.5, dt=0.1, every=lambda pp: pp.send(pp.gcs.setpoint(target_system=1, forward_m_s=1.0, yaw_rate_rad_s=0)))
+    last = p.t
+    p.run(3.0, dt=0.1)  # the tick at last + 3.0 exactly: not yet (strictly more than 3 s)
+    p.t = round(p.t + 0.05, 9)  # a setpoint 3.05 s after the last one, before the next tick
+    p.send(p.gcs.setpoint(target_system=1, forward_m_s=1.0, yaw_rate_rad_s=0.0))
+    [(_, entry_s, _, _)] = p.fleet.drain_timeouts()
+    assert entry_s == pytest.approx(last + 3.0) and p.fleet.stats["in_SETPOINT_TIMEOUT"] == 1
+    assert p.fleet.has_target[0]  # the new setpoint is taken: it drives on
+    assert [t.text for t in p.take(StatusText)] == [TIMEOUT_TEXT]
+
+
 def test_setpoints_ignored_unless_guided_and_armed():
     p = Pair(limits=VehicleLimits(max_accel=100.0))
     sp = lambda pp: pp.send(pp.gcs.setpoint(target_system=1, forward_m_s=1.0, yaw_rate_rad_s=0.0))  # noqa: E731
