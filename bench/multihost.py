@@ -76,7 +76,7 @@ def _cut(mesh, cut_s: float) -> dict:
         if watched is not None:
             break
         time.sleep(0.2)
-    out = {k: None if v is None else round(v, 2) for k, v in cut.items()}
+    out = {k: round(v, 3) if isinstance(v, float) else v for k, v in cut.items()}
     out["cells_at_cut"] = int(sum(c.sum() for c in cells.values())) if cells else None
     out["cells_lost_at_watcher"] = (None if cells is None or watched is None else
                                     int(sum((cells[k] & ~watched[k]).sum() for k in cells)))

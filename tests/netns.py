@@ -280,8 +280,12 @@ class Mesh:
         self.delay, self.loopback, self.lease_ms = delay, loopback, lease_ms
         self.where = {h: ("gcs", "127.0.0.1", PORT + 10 * i) if loopback else (h, bed.addr[h], PORT)
                       for i, h in enumerate(bed.hosts)}
-        #: which routers each site's router dials (one link per pair; a bed with more hosts adds its own)
-        self.dials = {"rovers": ("gcs", "watch"), "watch": ("gcs",), "gcs": ()}
+        #: which routers each site's router dials (one link per pair): a full mesh, each site dials the
+        #: ones before it in ``order`` (a second GCS host ``gcs2``, the hot standby's, comes after ``gcs``)
+        self.order = [h for h in ("gcs", "gcs2", "watch", "rovers") if h in bed.hosts]
+        self.dials = {h: tuple(self.order[:i]) for i, h in enumerate(self.order)}
+        self.gcs = None  # the plain `gcs run` of start(); tests.netns_standby replaces it by a standby pair
+        self.receipts = tmp / "receipts.csv"  # every setpoint a rover accepted (sim.rover --receipts)
         self.scenario = tmp / "netns.toml"
         self.scenario.write_text(SCENARIO)
 
@@ -318,20 +322,21 @@ class Mesh:
         self._ready(p, f"relay-{host}")
         return p
 
-    def start(self, gcs_extra: str = "") -> None:
-        """Routers (and relays), the sim rovers, `gcs run`, the probes and a map watcher."""
-        from gcs.commands.demo import GAINS, GCS, HOME
+    def start(self, gcs_extra: str = "", plain_gcs: bool = True) -> None:
+        """Routers (and relays), the sim rovers, `gcs run` (``plain_gcs``), the probes and a map watcher."""
+        from gcs.commands.demo import GCS, HOME
 
-        self.routers = {h: self.router(h) for h in ("gcs", "watch")}
+        self.routers = {h: self.router(h) for h in self.order if h != "rovers"}
         if self.delay:
-            self.relays = [self.relay(h) for h in ("gcs", "watch")]
+            self.relays = [self.relay(h) for h in self.dials["rovers"]]
         self.routers["rovers"] = self.router("rovers")
         sec = lambda role: ["--secrets", str(self.secrets), "--role", role]  # noqa: E731
-        self.run("rovers", "sim", [sys.executable, "-m", "sim.rover", "--fleet", FLEET,
+        self.sim = self.run("rovers", "sim", [sys.executable, "-m", "sim.rover", "--fleet", FLEET, "--receipts",
+                                              self.receipts,
                                    *[a for s in SYSIDS for a in ("--sysid", str(s))],
                                    "--start=8,500,0", "--start=3,494,0", "--start=3,506,0", "--world", self.scenario,
                                    "--rate-hz", "10", "--home-lat", HOME[0], "--home-lon", HOME[1],
-                                   "--log-level", "WARNING", "--zenoh-mode", "client",
+                                   "--log-level", "INFO", "--zenoh-mode", "client",
                                    "--zenoh-connect", self.local("rovers"), *sec("sim")])
         probe = [sys.executable, "-m", "tests.netns", "probe", "--fleet", FLEET]
         self.rover_probe = Probe(self.run("rovers", "probe-rovers", [*probe, "--connect", self.local("rovers"),
@@ -344,21 +349,29 @@ class Mesh:
         self.map_dump, self.map_state = self.tmp / "watch-map.npz", self.tmp / "map_state.npz"
         self.run("watch", "mapwatch", [*GCS, "map", "watch", "--fleet", FLEET, "--connect", self.local("watch"),
                                        "--no-term", "--dump", self.map_dump, "--refresh-s", "0.2", *sec("watcher")])
+        if plain_gcs:
+            cfg = self.gcs_config(self.tmp / "fleet.toml", "gcs", f'[map]\ncell_size = 4.0\nsave_every_s = 0.1\n'
+                                  f'publish = true\nstate = "{self.map_state}"\n{gcs_extra}')
+            self.gcs = self.run("gcs", "gcs", [*GCS, "run", "--config", cfg, "--fresh-map"])
+
+    def gcs_config(self, path: Path, host: str, extra: str = "") -> Path:
+        """A `gcs run` config at ``path`` for the ground station on ``host`` (client of its router)."""
+        from gcs.commands.demo import GAINS, HOME
+
         rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://{FLEET}/{s}"\n' for n, s in zip(NAMES, SYSIDS))
-        cfg = self.tmp / "fleet.toml"
-        cfg.write_text(
+        path.write_text(
             f'[fleet]\nname = "{FLEET}"\nscenario = "{self.scenario}"\ngains = "{GAINS}"\nstatus_rate_hz = 5.0\n'
             f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n'
-            f'[zenoh]\nmode = "client"\nconnect = ["{self.local("gcs")}"]\n'
+            f'[zenoh]\nmode = "client"\nconnect = ["{self.local(host)}"]\n'
             f'[security]\nsecrets_dir = "{self.secrets}"\nrole = "gcs"\n'
-            f'[map]\ncell_size = 4.0\nsave_every_s = 0.1\npublish = true\nstate = "{self.map_state}"\n'
-            f'[limits]\nretry_min_s = 0.2\nretry_max_s = 0.5\n{gcs_extra}\n{rovers}')
-        self.gcs = self.run("gcs", "gcs", [*GCS, "run", "--config", cfg, "--fresh-map"])
+            f'[limits]\nretry_min_s = 0.2\nretry_max_s = 0.5\n{extra}\n{rovers}')
+        return path
 
     # ------------------------------------------------------------------ what the probes saw
 
     def status(self) -> dict | None:
-        assert self.gcs.poll() is None, f"gcs run ended ({self.gcs.returncode}): {self.procs.log('gcs')[-2000:]}"
+        if self.gcs is not None:
+            assert self.gcs.poll() is None, f"gcs run ended ({self.gcs.returncode}): {self.procs.log('gcs')[-2000:]}"
         return self.watch_probe.last("status")
 
     def in_formation(self, t0: float) -> bool:
@@ -408,6 +421,7 @@ class Mesh:
         cruise = [e["v"] for e in self.rover_probe.since(t_cut - 0.5, "pos") if e["t"] < t_cut]
         slowing = self._speed_below(t_cut, 0.95 * float(np.median(cruise))) if cruise else None
         out["slowing_after_last_setpoint_s"] = None if slowing is None else slowing - last_sp
+        out |= self.timeout_entries(t_cut, t_rep)
         ts = [st["t"] for st in self.watch_probe.since(t_cut - 0.5, "status") if st["t"] <= t_rep]
         out["status_gap_max_s"] = float(np.max(np.diff(ts))) if len(ts) > 1 else None
         for name, t in (("decelerating_s", self._speed_below(t_cut, 0.8)),
@@ -416,6 +430,32 @@ class Mesh:
                         ("lost_s", self._phase_since(t_cut, ("LOST",)))):
             out[name] = None if t is None or t > t_rep else t - t_cut
         return out
+
+    def rover_timeouts(self, t0: float = -1e18, t1: float = 1e18) -> list[tuple[int, float, float, float]]:
+        """The sim rovers' own setpoint timeout entries with t0 <= entry <= t1, from their log (sim/rover.py;
+        the sim clock is time.monotonic() here): (sysid, entry_s, last_setpoint_s, speed at the entry)."""
+        import re
+
+        found = re.findall(r"rover (\d+): setpoint timeout at t=([\d.]+) s, [\d.]+ s after its last setpoint "
+                           r"\(t=([\d.]+) s\): stopping from ([\d.]+)", self.procs.log("sim"))
+        return [(int(s), float(e), float(last), float(v)) for s, e, last, v in found if t0 <= float(e) <= t1]
+
+    def timeout_entries(self, t_cut: float, t_rep: float) -> dict:
+        """The rovers' own record of a cut from ``t_cut`` to ``t_rep``: seconds from the cut to the first
+        and the last rover's timeout entry, from each rover's last setpoint to the cut (max), from the
+        last setpoint to the entry (the timeout itself), and the entries in the 3 s before the cut (0)."""
+        t_end = time.monotonic() + 2.0  # the lines are written at the rovers' next tick
+        while len(self.rover_timeouts(t_cut - 3.5, t_rep)) < len(SYSIDS) and time.monotonic() < t_end:
+            time.sleep(0.1)
+        during = self.rover_timeouts(t_cut, t_rep)
+        fired = {s for s, *_ in during}
+        return {"timeouts_during_cut": len(during), "rovers_timed_out": sorted(fired),
+                "speed_at_timeout_max": max((v for *_, v in during), default=None),
+                "timeouts_before_cut": len(self.rover_timeouts(t_cut - 3.5, t_cut)),
+                "timeout_entry_first_s": min((e - t_cut for _, e, _, _ in during), default=None),
+                "timeout_entry_s": max((e - t_cut for _, e, _, _ in during), default=None),
+                "last_setpoint_before_cut_s": max((t_cut - last for _, _, last, _ in during), default=None),
+                "timeout_after_last_setpoint_s": max((e - last for _, e, last, _ in during), default=None)}
 
     def cut_watcher(self, cut_s: float = 6.0) -> dict:
         """Cut the operators' site for ``cut_s`` while the fleet maps on: the seconds after the repair
@@ -577,8 +617,10 @@ def probe(a) -> int:
     def on_status(sample) -> None:
         st = keys.check_status_schema(sample.payload.to_bytes())
         f = st.get("formation") or {}
+        sb = st.get("standby") or {}
         out({"k": "status", "phase": [r["phase"] for r in st["rovers"]], "link": [r["link"] for r in st["rovers"]],
-             "error": f.get("error"), "mission_t": (st.get("mission") or {}).get("t_s")})
+             "error": f.get("error"), "mission_t": (st.get("mission") or {}).get("t_s"),
+             "sb": [sb.get("instance"), sb.get("role"), sb.get("epoch")] if sb else None})
 
     subs = []
     for s in a.sysid:

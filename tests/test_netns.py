@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests import netns
+from tests import netns, netns_standby
 from tests.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +38,7 @@ CUT_S = 6.0
 def mesh(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("netns")
     with ExitStack() as stack:
-        bed, procs, secrets = netns.bed_with_secrets(stack, tmp)
+        bed, procs, secrets = netns.bed_with_secrets(stack, tmp, netns_standby.HOSTS)  # gcs2: the hot standby's
         m = netns.Mesh(bed, procs, secrets, tmp, delay=(50, 10))
         m.start()
         wait_for(lambda: m.in_formation(0.0), 120, "the fleet in formation across the mesh")
@@ -171,8 +171,11 @@ def test_rover_link_cut_for_6_s(mesh):
     no map cell the GCS had before the cut is missing at the watcher."""
     r = mesh.cut_and_repair(CUT_S)
     report("cut 6 s: rovers decelerating / standing / GCS STALE / LOST after the cut; formation after the repair (s)",
-           {k: None if v is None else round(v, 2) for k, v in r.items() if k != "cells_at_cut"})
+           {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items() if k != "cells_at_cut"})
     assert r["stopped_s"] is not None, "the rovers did not stop during the cut"
+    # the rovers' own record (their log): each one's setpoint timeout fired during the cut, none before it
+    assert r["rovers_timed_out"] == list(netns.SYSIDS) and r["timeouts_during_cut"] == len(netns.SYSIDS), r
+    assert r["timeouts_before_cut"] == 0 and r["timeout_entry_first_s"] > 0, r
     assert r["stale_s"] is not None and r["lost_s"] is not None, "the GCS did not report the loss during the cut"
     before = r["cells_at_cut"]
     assert before is not None and before["swept"].any(), "the GCS had mapped nothing before the cut"
@@ -186,6 +189,27 @@ def test_rover_site_router_killed_and_restarted(mesh):
     r = mesh.kill_router("rovers")
     report("rover router SIGKILL: loss reported / router restarted after the kill; formation after the restart (s)",
            {k: round(v, 2) for k, v in r.items()})
+
+
+def test_hot_standby_on_two_gcs_hosts_sigkill_then_link_cut_of_the_active(mesh):
+    """Last of the mesh tests (it replaces the plain `gcs run` and stops the rovers). Two `gcs run`
+    with [standby] on hosts gcs and gcs2 (each its own router): (a) SIGKILL of the active: the
+    standby's setpoints reach every rover before its 3 s timeout (no rover's timeout fires, their own
+    log), the killed one restarted comes back as standby; (b) the now active host's link cut (its
+    process runs on): the other takes over, again before any rover stops; after the repair the cut-off
+    one steps down, and the rovers' fence obeyed every takeover's newer epoch."""
+    pair = netns_standby.Pair(mesh)
+    active = pair.take_fleet()
+    kill, active = pair.kill_case(active, window_s=2.0)
+    cut, active = pair.cut_case(active, cut_s=3.0, window_s=2.0)
+    counts = netns_standby.fence_counts(mesh)
+    report("hot standby: SIGKILL / link cut of the active, then the rovers' counters",
+           {"kill": kill, "cut": cut, **counts})
+    for case in (kill, cut):
+        assert case["max_setpoint_gap_s"] < 3.0 and case["rover_timeouts"] == 0, (kill, cut)
+    assert kill["returned_as_standby"] and kill["still_active_after_return"], kill
+    assert cut["old_active_alive"], cut  # it stepped down (cut_case waits for that) and runs on as standby
+    assert counts["fence"]["epoch_changes"] >= 2 * len(netns.SYSIDS), counts  # both takeovers, at every rover
 
 
 # ------------------------------------------------------------ the deployment files (no root needed)

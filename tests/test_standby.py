@@ -52,6 +52,11 @@ def test_election_table():
     e.token(5, "a", False)
     e.token(7, "c", False)  # the newer one's token vanishes (a SIGKILL): take over without waiting
     assert e.decide(2.0, 0) == ACTIVE and e.epoch == 8
+    g = Election("b", takeover_s=1.0, started_s=0.0)  # an active's states, its token not here yet (a mesh)
+    for k in range(1, 15):
+        g.state_seen(5, "a", 0.1 * k)
+        assert g.decide(0.1 * k, 0) is None  # its states say it lives: no takeover
+    assert g.decide(2.3, 0) is None and g.decide(2.5, 0) == ACTIVE  # silent for takeover_s: take over
     f = Election("x", takeover_s=1.0, started_s=0.0)  # alone: active after the start-up wait
     assert f.decide(0.5, 123) is None and f.decide(1.0, 123) == ACTIVE and f.epoch == 123  # wall-clock ms
 

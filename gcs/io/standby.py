@@ -63,6 +63,8 @@ class Election:
     max_epoch: int = 0  # the highest epoch seen (ours, theirs, the saved state's)
     tokens: set = field(default_factory=set)  # live (epoch, instance) active tokens of the others
     last_state_s: float = -1e300  # when the latest state of another ground station arrived
+    last_state_from: tuple | None = None  # its (epoch, instance)
+    gone: set = field(default_factory=set)  # active tokens seen vanishing (a killed process)
     takeovers: int = 0
     stepdowns: int = 0
 
@@ -75,12 +77,14 @@ class Election:
             return
         self.max_epoch = max(self.max_epoch, epoch)
         (self.tokens.add if present else self.tokens.discard)((epoch, instance))
+        if not present:
+            self.gone.add((epoch, instance))
 
     def state_seen(self, epoch: int, instance: str, now_s: float) -> None:
         if instance == self.instance:
             return
         self.max_epoch = max(self.max_epoch, epoch)
-        self.last_state_s = now_s
+        self.last_state_s, self.last_state_from = now_s, (epoch, instance)
         if self.role == ACTIVE and (epoch, instance) > self.mine:
             self.tokens.add((epoch, instance))  # its token may be on its way: step down now
 
@@ -95,7 +99,11 @@ class Election:
         if now_s - self.started_s < self.takeover_s:
             return None  # the liveliness history and a first state still have time to arrive
         quiet_s = now_s - self.last_state_s
-        if (not self.tokens and quiet_s >= 0.0) or quiet_s >= self.takeover_s:
+        # at once when no active has a token: none ever spoke, or the one whose state came last lost its
+        # token (killed). States without a token (its liveliness not here yet: a router mesh can bring the
+        # states first) are an active all the same: wait for takeover_s of silence then
+        vanished = self.last_state_from is None or self.last_state_from in self.gone
+        if (not self.tokens and vanished) or quiet_s >= self.takeover_s:
             self.epoch = max(self.max_epoch + 1, int(wall_ms))
             self.max_epoch = self.epoch
             self.role = ACTIVE
