@@ -2,6 +2,7 @@
 
     python bench/standby.py                      # 4 SIGKILL + 4 hang (SIGSTOP) takeovers, ~2.5 min
     python bench/standby.py --cycles 2 --kind kill
+    python bench/standby.py --netns              # across network namespaces (root): SIGKILL, link cuts
 
 The bed of tests/test_standby.py (tests/standby_bed.py: a secured Zenoh router, three simulated
 rovers, two `gcs run` with one config and [standby] takeover_s), on an arc so the formation
@@ -112,6 +113,49 @@ def run(a, work: Path) -> dict:
     return res
 
 
+def run_netns(a, work: Path) -> dict:
+    """The same across the network-namespace bed (tests/netns.py, tests/netns_standby.py): the two
+    ground stations on hosts gcs and gcs2, each with its own router; 3 sim rovers on host rovers,
+    whose links pass 50 +- 10 ms of delay; the watcher on host watch. Per cycle: SIGKILL of the
+    active (restarted: back as standby), the active host's link cut for --cut-s (its process runs on;
+    on the repair it steps down), and a cut shorter than the mesh's 1.5 s lease (--short-cut-s: the
+    links survive it, the old active's samples reach the rovers before it hears the new one: fenced)."""
+    from tests import netns, netns_standby
+
+    with ExitStack() as stack:
+        bed, procs, secrets = netns.bed_with_secrets(stack, work, netns_standby.HOSTS)
+        mesh = netns.Mesh(bed, procs, secrets, work, delay=(50, 10))
+        mesh.start(plain_gcs=False)
+        pair = netns_standby.Pair(mesh, takeover_s=a.takeover_s)
+        pair.take_fleet()
+        out = []
+        for _ in range(a.cycles):
+            for kind, fault in (("kill", lambda: pair.kill_case(a.window_s)),
+                                ("cut", lambda: pair.cut_case(a.cut_s, a.window_s)),
+                                ("short_cut", lambda: pair.cut_case(a.short_cut_s, a.window_s))):
+                r = fault()
+                out.append({"kind": kind, **r})
+                print(kind, json.dumps(r), file=sys.stderr, flush=True)
+        counts = netns_standby.fence_counts(mesh)
+    res = {"bench": "standby_netns", "takeover_s_cfg": a.takeover_s, "delay_ms": [50, 10], "cut_s": a.cut_s,
+           "short_cut_s": a.short_cut_s, "rover_setpoint_timeout_s": 3.0,
+           "rover_setpoint_timeouts": counts["setpoint_timeouts"], "fence": counts["fence"]}
+    for kind in ("kill", "cut", "short_cut"):
+        rs = [r for r in out if r["kind"] == kind]
+        ratio = [r["rms_takeover"] / r["rms_before"] for r in rs if r["rms_takeover"] and r["rms_before"]]
+        res[kind] = {"n": len(rs), "takeover_s": [r["takeover_s"] for r in rs],
+                     "max_setpoint_gap_s": max(r["max_setpoint_gap_s"] for r in rs),
+                     "rover_timeouts": sum(r["rover_timeouts"] for r in rs),
+                     "rms_before": [r["rms_before"] for r in rs], "rms_takeover": [r["rms_takeover"] for r in rs],
+                     "rms_ratio_median": round(float(np.median(ratio)), 3) if ratio else None,
+                     "extra_role_changes": [r["extra_role_changes"] for r in rs]}
+        if kind == "kill":
+            res[kind]["returned_as_standby"] = sum(r["returned_as_standby"] for r in rs)
+        else:
+            res[kind]["stepped_down_after_repair_s"] = [r["stepped_down_after_repair_s"] for r in rs]
+    return res
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cycles", type=int, default=4)
@@ -119,13 +163,24 @@ def main(argv=None) -> int:
     p.add_argument("--takeover-s", type=float, default=1.0)
     p.add_argument("--window-s", type=float, default=3.0)
     p.add_argument("--work", type=Path, default=None, help="keep logs here (default: a temporary directory)")
+    p.add_argument("--netns", action="store_true", help="across network namespaces (root; tests/netns.py)")
+    p.add_argument("--cut-s", type=float, default=4.0, help="--netns: the active host's link cut")
+    p.add_argument("--short-cut-s", type=float, default=1.3, help="--netns: a cut shorter than the 1.5 s lease")
     a = p.parse_args(argv)
+    if a.netns:
+        from tests import netns
+
+        reason = netns.skip_reason()
+        if reason:
+            print(json.dumps({"bench": "standby_netns", "skipped": reason}))
+            return 0
+    go = run_netns if a.netns else run
     if a.work is not None:
         a.work.mkdir(parents=True, exist_ok=True)
-        res = run(a, a.work)
+        res = go(a, a.work)
     else:
         with tempfile.TemporaryDirectory(prefix="standby-") as d:
-            res = run(a, Path(d))
+            res = go(a, Path(d))
     print(json.dumps(res))
     return 0 if res["rover_setpoint_timeouts"] == 0 else 1
 

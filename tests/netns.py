@@ -408,15 +408,16 @@ class Mesh:
 
         self.wait_formation(60, "formation before the cut")
         cells = load_cells(self.map_state)
-        t_cut = time.monotonic()
+        t_cmd = time.monotonic()
         self.bed.cut("rovers")
+        t_cut = time.monotonic()  # `ip link set down` has returned: the cut is in effect (the command takes ~10-60 ms)
         try:
             _wait(lambda: time.monotonic() >= t_cut + cut_s, cut_s + 1, "the end of the cut")
         finally:
             self.bed.repair("rovers")
         t_rep = time.monotonic()
         resumed = self.wait_formation(resume_timeout_s, "the formation running again after the repair")
-        out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep}
+        out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep, "cut_command_s": t_cut - t_cmd}
         last_sp = max((e["t"] for e in self.rover_probe.since(t_cut - 1.0, "sp") if e["t"] < t_cut), default=t_cut)
         cruise = [e["v"] for e in self.rover_probe.since(t_cut - 0.5, "pos") if e["t"] < t_cut]
         slowing = self._speed_below(t_cut, 0.95 * float(np.median(cruise))) if cruise else None

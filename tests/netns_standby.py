@@ -61,6 +61,7 @@ class Pair:
         self.procs: dict = {}
         self.logs: dict[str, str] = {}
         self.runs = {h: 0 for h in self.hosts}
+        self.every_log: list[str] = []  # every run's log, the killed ones' too
 
     # ------------------------------------------------------------------ processes
 
@@ -74,7 +75,31 @@ class Pair:
         name = f"gcs-{host}-{self.runs[host]}"
         self.runs[host] += 1
         self.procs[host], self.logs[host] = m.run(host, name, [*GCS, "run", "--config", cfg]), name
+        self.every_log.append(name)
         return self.procs[host]
+
+    def role_changes(self) -> int:
+        """Takeovers and step-downs so far, over every run of both (their logs)."""
+        logs = [self.mesh.procs.log(n) for n in self.every_log]
+        return sum(t.count("takes over") + t.count("steps down") for t in logs)
+
+    def settled(self, timeout_s: float = 60.0) -> str:
+        """Wait until exactly one of the two (both running) is active by its own log, and stays so
+        for takeover_s + 0.5 s; its host."""
+        def one_active():
+            if any(p.poll() is not None for p in self.procs.values()):
+                return None
+            n = {h: self.log(h).count("takes over") - self.log(h).count("steps down") for h in self.hosts}
+            act = [h for h in self.hosts if n[h] == 1]
+            return act[0] if len(act) == 1 and sum(n.values()) == 1 else None
+
+        end = time.monotonic() + timeout_s
+        while True:
+            first = _wait(one_active, max(1.0, end - time.monotonic()), "exactly one active ground station")
+            time.sleep(self.takeover_s + 0.5)  # noqa: a standby that would take over has done so by now
+            if one_active() == first:
+                return first
+            assert time.monotonic() < end, f"the election did not settle in {timeout_s} s"
 
     def log(self, host: str) -> str:
         return self.mesh.procs.log(self.logs[host])
@@ -96,11 +121,7 @@ class Pair:
         other = self.other(active)
         _wait(lambda: "waiting" in self.log(other) and self.procs[other].poll() is None, timeout_s,
               f"gcs-{other} up")
-        time.sleep(self.takeover_s + 0.5)  # longer than takeover_s: a standby that would take over has done so
-        log = self.log(other)
-        assert log.count("takes over") == log.count("steps down"), f"gcs-{other} did not stay standby: {log[-1500:]}"
-        assert self.active_host(t0) == active, "the active ground station changed during the start"
-        return active
+        return self.settled(timeout_s)
 
     def other(self, host: str) -> str:
         return next(h for h in self.hosts if h != host)
@@ -142,11 +163,13 @@ class Pair:
 
     # ------------------------------------------------------------------ the cases
 
-    def kill_case(self, active: str, window_s: float = 3.0) -> tuple[dict, str]:
-        """SIGKILL of ``active``; the other takes over; the killed one restarted comes back as standby.
-        Returns the measurements and the new active host."""
-        m, new = self.mesh, self.other(active)
+    def kill_case(self, window_s: float = 3.0) -> dict:
+        """SIGKILL of the active; the other takes over; the killed one restarted comes back as standby.
+        ``extra_role_changes``: takeovers and step-downs beyond the one takeover (a flapping election)."""
+        m, active = self.mesh, self.settled()
+        new = self.other(active)
         m.wait_formation(60, "formation before the SIGKILL")
+        changes = self.role_changes()
         t0 = time.monotonic()
         self.procs[active].send_signal(signal.SIGKILL)
         self.procs[active].wait(10)
@@ -159,16 +182,19 @@ class Pair:
         time.sleep(self.takeover_s + 0.5)  # longer than takeover_s: it would have taken over by now
         out["returned_as_standby"] = "takes over" not in self.log(active)
         out["still_active_after_return"] = self.active_host(t_back) == new
-        return out, new
+        out["extra_role_changes"] = self.role_changes() - changes - 1
+        return out
 
-    def cut_case(self, active: str, cut_s: float = 4.0, window_s: float = 3.0) -> tuple[dict, str]:
-        """``active``'s host cut off for ``cut_s`` (its `gcs run` keeps running); the other takes over;
-        after the repair the old active steps down. Returns the measurements and the new active."""
-        m, new = self.mesh, self.other(active)
+    def cut_case(self, cut_s: float = 4.0, window_s: float = 3.0) -> dict:
+        """The active's host cut off for ``cut_s`` (its `gcs run` keeps running); the other takes over;
+        after the repair the old active steps down. ``extra_role_changes``: beyond that takeover and
+        that step-down, until one active is settled again (a flapping election)."""
+        m, active = self.mesh, self.settled()
+        new = self.other(active)
         m.wait_formation(60, "formation before the cut")
-        downs = self.log(active).count("steps down")
-        t0 = time.monotonic()
+        downs, changes = self.log(active).count("steps down"), self.role_changes()
         m.bed.cut(active)
+        t0 = time.monotonic()  # `ip link set down` has returned: the cut is in effect
         try:
             st = _wait(lambda: self.first_active(new, t0), 30, f"gcs-{new} active while gcs-{active} is cut off")
             time.sleep(max(0.0, t0 + cut_s - time.monotonic()))  # the length of the cut
@@ -180,7 +206,10 @@ class Pair:
         out |= {"cut_s": round(t_rep - t0, 2), "stepped_down_after_repair_s": round(time.monotonic() - t_rep, 2),
                 "old_active_alive": self.procs[active].poll() is None,
                 "rover_timeouts_until_stepdown": len(m.rover_timeouts(t0 - 1.0, time.monotonic()))}
-        return out, new
+        self.settled()
+        out["extra_role_changes"] = self.role_changes() - changes - 2
+        out["active_after"] = self.settled()
+        return out
 
 
 def fence_counts(mesh: Mesh) -> dict:

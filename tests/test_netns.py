@@ -199,9 +199,9 @@ def test_hot_standby_on_two_gcs_hosts_sigkill_then_link_cut_of_the_active(mesh):
     process runs on): the other takes over, again before any rover stops; after the repair the cut-off
     one steps down, and the rovers' fence obeyed every takeover's newer epoch."""
     pair = netns_standby.Pair(mesh)
-    active = pair.take_fleet()
-    kill, active = pair.kill_case(active, window_s=2.0)
-    cut, active = pair.cut_case(active, cut_s=3.0, window_s=2.0)
+    pair.take_fleet()
+    kill = pair.kill_case(window_s=2.0)
+    cut = pair.cut_case(cut_s=3.0, window_s=2.0)
     counts = netns_standby.fence_counts(mesh)
     report("hot standby: SIGKILL / link cut of the active, then the rovers' counters",
            {"kill": kill, "cut": cut, **counts})
