@@ -206,9 +206,8 @@ class Pair:
         out |= {"cut_s": round(t_rep - t0, 2), "stepped_down_after_repair_s": round(time.monotonic() - t_rep, 2),
                 "old_active_alive": self.procs[active].poll() is None,
                 "rover_timeouts_until_stepdown": len(m.rover_timeouts(t0 - 1.0, time.monotonic()))}
-        self.settled()
-        out["extra_role_changes"] = self.role_changes() - changes - 2
         out["active_after"] = self.settled()
+        out["extra_role_changes"] = self.role_changes() - changes - 2
         return out
 
 
