@@ -136,8 +136,11 @@ def run_netns(a, work: Path) -> dict:
                 r = fault()
                 out.append({"kind": kind, **r})
                 print(kind, json.dumps(r), file=sys.stderr, flush=True)
+        split = [pair.split_case(a.split_s) for _ in range(a.cycles if a.split_s > 0 else 0)]
+        for r in split:
+            print("split", json.dumps(r), file=sys.stderr, flush=True)
         counts = netns_standby.fence_counts(mesh)
-    res = {"bench": "standby_netns", "takeover_s_cfg": a.takeover_s, "delay_ms": [50, 10], "cut_s": a.cut_s,
+    res = {"bench": "standby_netns", "split": split, "takeover_s_cfg": a.takeover_s, "delay_ms": [50, 10], "cut_s": a.cut_s,
            "short_cut_s": a.short_cut_s, "rover_setpoint_timeout_s": 3.0,
            "rover_setpoint_timeouts": counts["setpoint_timeouts"], "fence": counts["fence"]}
     for kind in ("kill", "cut", "short_cut"):
@@ -166,11 +169,13 @@ def main(argv=None) -> int:
     p.add_argument("--netns", action="store_true", help="across network namespaces (root; tests/netns.py)")
     p.add_argument("--cut-s", type=float, default=4.0, help="--netns: the active host's link cut")
     p.add_argument("--short-cut-s", type=float, default=1.3, help="--netns: a cut shorter than the 1.5 s lease")
+    p.add_argument("--split-s", type=float, default=5.0,
+                   help="--netns: the two GCS hosts cut from each other only, this long, per cycle (0: not)")
     a = p.parse_args(argv)
     if a.netns:
         from tests import netns
 
-        reason = netns.skip_reason()
+        reason = netns.skip_reason() or (netns.ensure_nft() if a.split_s > 0 else None)
         if reason:
             print(json.dumps({"bench": "standby_netns", "skipped": reason}))
             return 0

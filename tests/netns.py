@@ -174,6 +174,18 @@ class Bed:
         return sum(e["counter"]["packets"] for item in json.loads(out)["nftables"]
                    for e in item.get("rule", {}).get("expr", []) if "counter" in e)
 
+    def block(self, host: str, peer: str) -> None:
+        """Drop every packet between ``host`` and ``peer`` (nftables in ``host``'s namespace, both
+        directions): their direct link is cut, their links to the other hosts stay."""
+        a = self.addr[peer]
+        script = (f"table inet fgblock {{\n chain rx {{ type filter hook input priority 0; ip saddr {a} drop; }}\n"
+                  f" chain tx {{ type filter hook output priority 0; ip daddr {a} drop; }}\n}}\n")
+        subprocess.run(["ip", "netns", "exec", self.ns[host], "nft", "-f", "-"], input=script, text=True,
+                       check=True, capture_output=True, timeout=30)
+
+    def unblock(self, host: str) -> None:
+        _run(["ip", "netns", "exec", self.ns[host], "nft", "delete", "table", "inet", "fgblock"], check=False)
+
     def clear_loss(self, host: str) -> None:
         _run(["ip", "netns", "exec", self.ns[host], "nft", "delete", "table", "inet", "fgloss"], check=False)
 

@@ -211,6 +211,26 @@ class Pair:
         return out
 
 
+    def split_case(self, split_s: float = 5.0) -> dict:
+        """The two GCS hosts cut from each other only (nftables on gcs2: the direct gcs - gcs2 link
+        drops everything; both keep their links to the rovers' and the watchers' routers): the role
+        changes meanwhile and the rovers' timeouts. A router mesh routes around such a cut (through
+        the rovers' router), so the two still hear each other: no split brain to begin with."""
+        m = self.mesh
+        active = self.settled()
+        m.wait_formation(60, "formation before the split")
+        changes, t0 = self.role_changes(), time.monotonic()
+        m.bed.block("gcs2", "gcs")
+        try:
+            time.sleep(split_s)  # the length of the fault, not a wait for an outcome
+        finally:
+            m.bed.unblock("gcs2")
+        t_end = time.monotonic()
+        after = self.settled()
+        return {"split_s": round(t_end - t0, 2), "role_changes": self.role_changes() - changes,
+                "active_before": active, "active_after": after, "rover_timeouts": len(m.rover_timeouts(t0, t_end))}
+
+
 def fence_counts(mesh: Mesh) -> dict:
     """Stop the sim rovers (SIGTERM: they log their counters) and return their setpoint timeouts and
     fence counters over the whole run."""

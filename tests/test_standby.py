@@ -57,6 +57,11 @@ def test_election_table():
         g.state_seen(5, "a", 0.1 * k)
         assert g.decide(0.1 * k, 0) is None  # its states say it lives: no takeover
     assert g.decide(2.3, 0) is None and g.decide(2.5, 0) == ACTIVE  # silent for takeover_s: take over
+    h = Election("a", takeover_s=1.0, started_s=0.0)  # an ex-active back from a partition
+    assert h.decide(1.0, 0) == ACTIVE and h.epoch == 1
+    h.token(9, "b", True)  # the newer active's token arrives before any of its states
+    assert h.decide(5.0, 0) == STANDBY
+    assert h.decide(5.1, 0) is None and h.decide(5.9, 0) is None  # it waits takeover_s for b's states
     f = Election("x", takeover_s=1.0, started_s=0.0)  # alone: active after the start-up wait
     assert f.decide(0.5, 123) is None and f.decide(1.0, 123) == ACTIVE and f.epoch == 123  # wall-clock ms
 

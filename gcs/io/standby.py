@@ -94,6 +94,9 @@ class Election:
             if any(t > self.mine for t in self.tokens):
                 self.role = STANDBY
                 self.stepdowns += 1
+                # the newer active was heard just now (its token or state): give its states takeover_s to
+                # arrive (a returning ex-active often gets the token first: it must not take over again)
+                self.last_state_s, self.last_state_from = max(self.last_state_s, now_s), max(self.tokens)
                 return STANDBY
             return None
         if now_s - self.started_s < self.takeover_s:
@@ -270,6 +273,9 @@ class Standby:
         self.shell.on_role(False)
         with self._lock:
             newer = max(self.election.tokens, default=None)
+            # another's state from before our own active time is older than our file: neither mirror it
+            # over the file nor resume from it (a takeover right after this uses the file)
+            self._latest = self._mirrored = None
         log.warning("%r steps down to STANDBY: %s is active with a newer epoch", self.instance, newer)
 
     # ------------------------------------------------------------ the file
