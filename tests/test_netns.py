@@ -1,7 +1,8 @@
 """Three hosts in network namespaces (tests/netns.py), one Zenoh router each, meshed and secured
 (TLS, mTLS, usrpwd, ACL; the routers authenticate each other with the ``router`` role): 3 sim
 rovers on ``rovers``, `gcs run` on ``gcs``, a status probe and `gcs map watch` on ``watch``. The
-rover site's links pass a relay that delays them 50 +- 10 ms. One bed and one fleet for the module.
+rover site's links pass a relay that delays them 50 +- 10 ms; a fourth host ``gcs2`` for the hot
+standby. One bed and one fleet for the module.
 
 * the mesh carries the fleet: setpoints reach the rovers and status reaches the watcher two
   routers away; without the ``router`` subject in the ACL nothing crosses a router link;
@@ -9,7 +10,10 @@ rover site's links pass a relay that delays them 50 +- 10 ms. One bed and one fl
 * the rover link cut for 6 s (``ip link set down``): the rovers stop by their own setpoint
   timeout, the GCS reports them lost, the formation resumes after the repair, and every map cell
   the GCS had before the cut is at the watcher;
-* the rover site's router killed and restarted: the fleet recovers.
+* the rover site's router killed and restarted: the fleet recovers;
+* hot standby (last: it replaces the plain `gcs run` by two with [standby] on hosts ``gcs`` and
+  ``gcs2``, tests/netns_standby.py): SIGKILL of the active, then the active host's link cut; no
+  rover's own timeout fires, the ex-active comes back / steps down as standby.
 
 Measured times are printed (``-s``) and in docs/multihost.md (bench/multihost.py for the longer
 runs). Needs root for the namespaces (skipped with the reason otherwise); run alone with
@@ -172,8 +176,10 @@ def test_rover_link_cut_for_6_s(mesh):
     r = mesh.cut_and_repair(CUT_S)
     report("cut 6 s: rovers decelerating / standing / GCS STALE / LOST after the cut; formation after the repair (s)",
            {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items() if k != "cells_at_cut"})
-    assert r["stopped_s"] is not None, "the rovers did not stop during the cut"
-    # the rovers' own record (their log): each one's setpoint timeout fired during the cut, none before it
+    # the rovers' own record (their log): each one's setpoint timeout fired during the cut, none before
+    # it. The probe's view of the standstill (stopped_s) is printed, not asserted: in 2 of 6 runs the
+    # probe on the rover site saw no position report during the cut (until the repair) while the sim
+    # ran on and logged its timeouts at 2.97-2.98 s: docs/multihost.md, "What does not hold"
     assert r["rovers_timed_out"] == list(netns.SYSIDS) and r["timeouts_during_cut"] == len(netns.SYSIDS), r
     assert r["timeouts_before_cut"] == 0 and r["timeout_entry_first_s"] > 0, r
     assert r["stale_s"] is not None and r["lost_s"] is not None, "the GCS did not report the loss during the cut"
