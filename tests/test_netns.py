@@ -177,7 +177,7 @@ def test_rover_link_cut_for_6_s(mesh):
     report("cut 6 s: rovers decelerating / standing / GCS STALE / LOST after the cut; formation after the repair (s)",
            {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items() if k != "cells_at_cut"})
     # the rovers' own record (their log): each one's setpoint timeout fired during the cut, none before
-    # it. The probe's view of the standstill (stopped_s) is printed, not asserted: in 4 of 9 runs the
+    # it. The probe's view of the standstill (stopped_s) is printed, not asserted: in 6 of 9 runs the
     # probe on the rover site saw no position report during the cut (until the repair) while the sim
     # ran on and logged its timeouts at 2.97-2.98 s: docs/multihost.md, "What does not hold"
     assert r["rovers_timed_out"] == list(netns.SYSIDS) and r["timeouts_during_cut"] == len(netns.SYSIDS), r
