@@ -74,8 +74,9 @@ class _KeyFifo:
     def take(self, limit: int) -> tuple[list[int], list[bytes]]:
         """Up to ``limit`` waiting samples at once, as (slots, payloads) in arrival order
         (the unknown ones counted and left out); the caller stamps the batch with one
-        receive time. The loop's hot path: no Python call per sample beyond Zenoh's own."""
-        sub, slots = self._sub, self._slot_of_key
+        receive time. The loop's hot path: no Python call per sample beyond Zenoh's own
+        (and the fence's, when one is set: refused samples are left out, counted there)."""
+        sub, slots, fence = self._sub, self._slot_of_key, self.fence
         got_slots: list[int] = []
         got: list[bytes] = []
         if sub is None:
@@ -89,6 +90,10 @@ class _KeyFifo:
             if slot is None:
                 self.unknown += 1
                 continue
+            if fence is not None:
+                att = sample.attachment
+                if not fence.accept(slot, None if att is None else att.to_bytes()):
+                    continue
             got_slots.append(slot)
             got.append(sample.payload.to_bytes())
         return got_slots, got
@@ -143,6 +148,10 @@ class ZenohVehicles:
     def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
         """Hand up to ``limit`` waiting down samples to ``handle(sysid, data, rx_monotonic_s)``."""
         return 0 if self._fifo is None else self._fifo.poll(handle, limit)
+
+    def take(self, limit: int) -> tuple[list[int], list[bytes]]:
+        """Up to ``limit`` waiting down samples at once, as (sysids, payloads) in arrival order."""
+        return ([], []) if self._fifo is None else self._fifo.take(limit)
 
     def send(self, sysid: int, payload: bytes) -> None:
         """Put ``payload`` (whole frames) on rover ``sysid``'s up key."""

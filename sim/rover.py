@@ -65,6 +65,7 @@ from protocols.frames import WorldFrame
 from sim.kinematics import VehicleLimits
 from sim.plant import PLANTS
 from sim.rover_endpoint import Faults, RoverFleet, parse_starts
+from sim.rover_batch import receive_many
 from sim.rover_sensors import DEFAULT_SENSOR_INTERVAL_S, SensorRovers
 from sim.sensors import DistanceFan, MineDetector
 from sim.world import World, world_from_toml
@@ -466,7 +467,12 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             if end is not None and now >= end:
                 break
             if now < due:
-                n = zlink.poll(on_bytes, 4096) if zlink is not None else 0
+                n = 0
+                if zlink is not None:  # the down samples taken at once, the setpoints applied column-wise
+                    vias, datas = zlink.take(4096)
+                    if datas:
+                        send(receive_many(fleet, vias, datas, sim_now(time.monotonic())))
+                        n = len(datas)
                 while True:
                     try:
                         via, data, rx = inbox.get_nowait()

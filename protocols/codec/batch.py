@@ -37,18 +37,38 @@ assert SETPOINT_ROW.itemsize == 10 + _SP.unpacker.size + 2 == 65
 assert P.MAV_FRAME_BODY_NED != 0
 
 
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """CRC-16/MCRF4XX (reflected, poly 0x8408) lookup tables: one byte at a time
+    (``crc = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]``, the same step as pymavlink's
+    ``x25crc.accumulate``) and two bytes at a time (``crc = T16[crc ^ (b0 | b1 << 8)]``:
+    the 16-bit register is shifted out entirely by two bytes)."""
+    x = np.arange(256, dtype=np.uint32)
+    t = (x ^ (x << 4)) & 0xFF
+    t8 = ((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
+    v = np.arange(1 << 16, dtype=np.uint32)
+    c = (v >> 8) ^ t8[v & 0xFF]
+    c = (c >> 8) ^ t8[c & 0xFF]
+    return t8.astype(np.uint16), c.astype(np.uint16)
+
+
+_T8, _T16 = _crc_tables()
+
+
 def crc16_rows(rows: np.ndarray, extra: int) -> np.ndarray:
     """CRC-16/MCRF4XX (MAVLink's X.25) of every row of the uint8 array ``rows``
     (N, L), followed by the byte ``extra`` (the message's crc_extra): (N,) uint16.
-    One pass per column over all rows."""
-    crc = np.full(rows.shape[0], 0xFFFF, dtype=np.uint32)
-    cols = rows.astype(np.uint32, copy=False)
-    for j in range(rows.shape[1] + 1):
-        b = cols[:, j] if j < rows.shape[1] else np.uint32(extra)
-        tmp = (b ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc.astype(np.uint16)
+    One table lookup per two columns over all rows."""
+    n, width = rows.shape
+    crc = np.full(n, 0xFFFF, dtype=np.uint16)
+    pairs = width // 2
+    if pairs:
+        words = np.ascontiguousarray(rows[:, : 2 * pairs]).view("<u2")
+        t16 = _T16
+        for j in range(pairs):
+            crc = t16[crc ^ words[:, j]]
+    if width % 2:  # the last column and crc_extra as one more pair
+        return _T16[crc ^ (rows[:, -1].astype(np.uint16) | np.uint16(extra << 8))]
+    return (crc >> 8) ^ _T8[(crc ^ np.uint16(extra)) & 0xFF]
 
 
 def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
@@ -109,12 +129,6 @@ _GP_ROW = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("a
 assert _GP_ROW.itemsize == _GP.unpacker.size == 28
 
 
-def _crc_step(crc: np.ndarray, b: np.ndarray) -> np.ndarray:
-    tmp = (b ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-
-
 def _positions(datas: Sequence[bytes]):
     """The samples of ``datas`` that are exactly one MAVLink 2 GLOBAL_POSITION_INT frame
     (plain, or signed: the signature is checked later, frame by frame) with a good CRC
@@ -146,13 +160,15 @@ def _positions(datas: Sequence[bytes]):
     cols = np.arange(width)
     m = buf[np.minimum(s[:, None] + 1 + cols, last)]
     m[cols >= 9 + pl[:, None]] = 0
-    crc = np.full(idx.size, 0xFFFF, dtype=np.uint32)
-    short = bool((pl < _GP_ROW.itemsize).any())
-    for j, col in enumerate(m.T.astype(np.uint32)):  # as long as each frame's payload is
-        nxt = _crc_step(crc, col)
-        crc = nxt if j < 9 + 1 or not short else np.where(j < 9 + pl, nxt, crc)
-    crc = _crc_step(crc, np.uint32(_GP.crc_extra))
-    got = buf[s + 10 + pl].astype(np.uint32) | (buf[s + 11 + pl].astype(np.uint32) << 8)
+    # the CRC over each frame's own length: one crc16_rows per payload length present (nearly always one)
+    if bool((pl == pl[0]).all()):
+        crc = crc16_rows(m[:, : 9 + int(pl[0])], _GP.crc_extra)
+    else:
+        crc = np.empty(idx.size, dtype=np.uint16)
+        for length in np.unique(pl).tolist():
+            sel = pl == length
+            crc[sel] = crc16_rows(m[sel, : 9 + length], _GP.crc_extra)
+    got = buf[s + 10 + pl].astype(np.uint16) | (buf[s + 11 + pl].astype(np.uint16) << 8)
     v = np.ascontiguousarray(m[:, 9:]).view(_GP_ROW).reshape(-1)
     good = (crc == got) & (v["lat"] >= -900_000_000) & (v["lat"] <= 900_000_000) \
         & (v["lon"] >= -1_800_000_000) & (v["lon"] <= 1_800_000_000)
@@ -210,3 +226,49 @@ def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], mi
         n["events"] += 1
         out.append([make(*row)])
     return out
+
+
+# ------------------------------------------------------------------ setpoints received (the rover's side)
+
+_SP_ROW_SIGNED = 13  # bytes of a MAVLink 2 signature after the CRC
+
+
+def setpoint_frames(datas: Sequence[bytes]):
+    """The samples of ``datas`` that are exactly one MAVLink 2 SET_POSITION_TARGET_LOCAL_NED
+    frame as ``pack_setpoints`` makes them (the full 53-byte payload, plain or signed: the
+    signature is the caller's to check, frame by frame), with a good CRC and the canonical
+    speed + turn-rate shape the decoder passes unchanged: type_mask SPEED_TURN_RATE_TYPE_MASK,
+    an accepted frame, vy = vz = 0, vx and yaw_rate finite and within the profile's bounds.
+    Returns ``(mask, signed, cols)``: cols = (sysid, compid, target_system, time_boot_ms,
+    vx_m_s, yaw_rate_rad_s) of the masked samples as arrays (float64 for the speeds, the
+    float32 wire values exactly). Anything else is left to the codec's own path, which counts it."""
+    n = len(datas)
+    size = SETPOINT_ROW.itemsize
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    cand = (lens == size) | (lens == size + _SP_ROW_SIGNED)
+    if not cand.any():
+        return cand, None, None
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    starts = np.zeros(n, dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    idx = np.flatnonzero(cand)
+    rows = buf[starts[idx][:, None] + np.arange(size)]
+    a = rows.view(SETPOINT_ROW).reshape(-1)
+    signed = a["incompat"] == 1
+    ok = ((a["magic"] == 0xFD) & (a["len"] == _SP.unpacker.size) & (a["msgid"] == _SP.id) & (a["msgid_hi"] == 0)
+          & (signed == (lens[idx] == size + _SP_ROW_SIGNED)) & ((a["incompat"] == 0) | signed))
+    ok &= crc16_rows(rows[:, 1:63], _SP.crc_extra) == a["crc"]
+    vx, yr = a["vx"].astype(np.float64), a["yaw_rate"].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        ok &= ((a["type_mask"] == P.SPEED_TURN_RATE_TYPE_MASK)
+               & np.isin(a["coordinate_frame"], sorted(P.SETPOINT_ACCEPTED_FRAMES))
+               & (a["vy"] == 0) & (a["vz"] == 0)
+               & (np.abs(vx) <= P.SETPOINT_MAX_SPEED_M_S) & (np.abs(yr) <= P.SETPOINT_MAX_YAW_RATE_RAD_S))
+    mask = np.zeros(n, dtype=bool)
+    mask[idx[ok]] = True
+    sig = np.zeros(n, dtype=bool)
+    sig[idx] = signed
+    a = a[ok]
+    cols = (a["sysid"].astype(np.int64), a["compid"].astype(np.int64), a["target_system"].astype(np.int64),
+            a["time_boot_ms"].astype(np.int64), vx[ok], yr[ok])
+    return mask, sig, cols

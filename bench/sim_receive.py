@@ -1,0 +1,68 @@
+"""The sims' receive path per setpoint at 250 rovers (one sim process of bench/fleet_scale.py):
+one by one (``RoverFleet.receive``, the codec's fast path) vs the whole inbox at once
+(``sim.rover_batch.receive_many``), CPU time, interleaved rounds, same run.
+
+    python bench/sim_receive.py                 # 250 rovers, 40 rounds
+    python bench/sim_receive.py --signed
+
+Ends with one JSON line: us CPU per setpoint for each path and the ratio batch / one by one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from protocols import profile as P
+from protocols.codec import Signing
+from protocols.codec.batch import pack_setpoints
+from protocols.codec.mavcodec import MavCodec
+from sim.rover_batch import receive_many
+from sim.rover_endpoint import RoverFleet
+
+KEY = bytes(range(1, 33))
+
+
+def fleet(n: int, signed: bool) -> RoverFleet:
+    f = RoverFleet(list(range(1, n + 1)), [(3.0 * i, 0.0, 0.0) for i in range(n)], now_s=0.0,
+                   signing_key=KEY if signed else None)
+    f.mode[:], f.armed[:] = int(P.RoverMode.GUIDED), True
+    return f
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rovers", type=int, default=250)
+    p.add_argument("--rounds", type=int, default=40)
+    p.add_argument("--signed", action="store_true")
+    a = p.parse_args(argv)
+    n = a.rovers
+    sg = Signing(KEY, timestamp=1) if a.signed else None
+    gcs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, signing=sg) for _ in range(n)]
+    sysids = list(range(1, n + 1))
+    rng = np.random.default_rng(1)
+    one, many = fleet(n, a.signed), fleet(n, a.signed)
+    t = {"one_by_one": 0.0, "batch": 0.0}
+    for k in range(a.rounds):
+        datas = pack_setpoints(gcs, sysids, rng.uniform(-5, 5, n), rng.uniform(-1, 1, n), 100 * k)
+        now_s = 0.1 * (k + 1)
+        c0 = time.process_time()
+        for s, d in zip(sysids, datas):
+            one.receive(d, now_s, via=s)
+        c1 = time.process_time()
+        receive_many(many, sysids, datas, now_s)
+        c2 = time.process_time()
+        t["one_by_one"] += c1 - c0
+        t["batch"] += c2 - c1
+    assert np.array_equal(one.target_v, many.target_v) and one.stats == many.stats
+    us = {k: round(1e6 * v / (n * a.rounds), 3) for k, v in t.items()}
+    print(json.dumps({"bench": "sim_receive", "rovers": n, "rounds": a.rounds, "signed": a.signed,
+                      "us_per_setpoint": us, "ratio_batch_over_one_by_one": round(us["batch"] / us["one_by_one"], 3)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
