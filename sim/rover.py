@@ -467,12 +467,7 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             if end is not None and now >= end:
                 break
             if now < due:
-                n = 0
-                if zlink is not None:  # the down samples taken at once, the setpoints applied column-wise
-                    vias, datas = zlink.take(4096)
-                    if datas:
-                        send(receive_many(fleet, vias, datas, sim_now(time.monotonic())))
-                        n = len(datas)
+                n = _take_down(zlink, fleet, send, sim_now) if zlink is not None else 0
                 while True:
                     try:
                         via, data, rx = inbox.get_nowait()
@@ -514,6 +509,15 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             zlink.close()
         if session is not None:
             session.close()
+
+
+def _take_down(zlink: ZenohVehicles, fleet: RoverFleet, send, sim_now) -> int:
+    """What waits on the down keys, taken at once (one receive time) and applied as one batch
+    (sim.rover_batch: the setpoints column-wise); returns the number of samples."""
+    vias, datas = zlink.take(4096)
+    if datas:
+        send(receive_many(fleet, vias, datas, sim_now(time.monotonic())))
+    return len(datas)
 
 
 def _write_receipts(f, fleet: RoverFleet) -> None:
