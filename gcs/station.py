@@ -50,8 +50,8 @@ from gcs.fleet.wire import encode_send, iter_setpoints
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
-from protocols.codec import MavCodec, ObstacleDistance, Signing
-from protocols.codec.batch import feed_many
+from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
+from protocols.codec.batch import feed_columns
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
 
@@ -181,10 +181,19 @@ class Station:
         (``protocols.codec.batch.feed_many``: same events, same counters). Returns the number of events."""
         pending, n = self._pending, 0
         times = [now_s] * len(links) if isinstance(now_s, (int, float)) else now_s
-        for link, evs, t in zip(links, feed_many(self.codecs, links, datas), times):
+        outs, block = feed_columns(self.codecs, links, datas)
+        if block is not None and (self.map is not None or any(  # positions among the others: as events, in place
+                ev.__class__ is GlobalPosition for evs in outs if evs for ev in evs)):
+            for k, ev in zip(block.order.tolist(), block.events()):
+                outs[k] = [ev]
+            block = None
+        for link, evs, t in zip(links, outs, times):
             if evs:
                 n += len(evs)
                 pending.extend((link, ev, t) for ev in evs)
+        if block is not None:  # the batch's positions as columns (Fleet.on_events), after its other events
+            pending.append((None, block, np.asarray(times, dtype=float)[block.order]))
+            n += len(block)
         return n
 
     @property

@@ -442,7 +442,14 @@ class Fleet:
         latest: dict[int, int] = {}  # slot -> index in pos_* of its latest position so far
         refs: list[tuple] = []  # (slot, ev, index in pos_* or -1, pose before the batch)
         slots = self.slots
+        chunks: list = []  # positions in arrival order: lists of events and column blocks (Station.feed_batch)
         for slot, ev, now_s in items:
+            if slot is None:  # a PositionBlock (no sensor reports to place in that batch), times in now_s
+                if passed is not None:
+                    raise ValueError("a position block in a batch with sensor reports to place")  # a bug of ours
+                chunks += [(pos_slots, pos_evs, pos_t), self._own_positions(ev, now_s)]
+                pos_slots, pos_evs, pos_t = [], [], []
+                continue
             cls = type(ev)
             if cls is GlobalPosition and ev.sysid == slots[slot].sysid:
                 self.counts["events"] += 1
@@ -457,7 +464,11 @@ class Fleet:
                           if self.have_pose[slot] else None)
                 refs.append((slot, ev, latest.get(slot, -1), before, now_s - float(self.pose_s[slot])))
         wanted = sorted({r[2] for r in refs if r[2] >= 0})
-        poses = self._positions(pos_slots, pos_evs, pos_t, wanted) if pos_slots else {}
+        if chunks:
+            self._position_chunks(chunks + [(pos_slots, pos_evs, pos_t)])
+            poses = {}
+        else:
+            poses = self._positions(pos_slots, pos_evs, pos_t, wanted) if pos_slots else {}
         sends += self._apply_reboots()
         for slot, ev, k, before, age_s in refs:
             if k < 0:
@@ -472,7 +483,34 @@ class Fleet:
                 passed.append((slot, ev, (x, y, th)))
         return sends
 
+    def _own_positions(self, block, times) -> tuple:
+        """A PositionBlock's own-sysid positions as columns; the others one by one (counted, logged)."""
+        sysids = getattr(self, "_slot_sysids", None)
+        if sysids is None or len(sysids) != len(self.slots):
+            sysids = self._slot_sysids = np.array([sl.sysid for sl in self.slots], dtype=np.int64)
+        own = block.sysid == sysids[block.links]
+        if not own.all():
+            evs = block.events()
+            for k in np.flatnonzero(~own).tolist():
+                self.on_event(int(block.links[k]), evs[k], float(times[k]))
+        self.counts["events"] += int(np.count_nonzero(own))
+        return (block.links[own], (block.lat_deg[own], block.lon_deg[own], block.heading_rad[own], block.vn_m_s[own],
+                                   block.ve_m_s[own], block.time_boot_ms[own]), np.asarray(times)[own])
+
+    def _position_chunks(self, chunks) -> None:
+        """Positions of a batch given as chunks in arrival order (lists of events, column blocks)."""
+        parts = [(np.asarray(sl, dtype=np.intp), _event_columns(evs), np.asarray(t, dtype=float))
+                 if isinstance(evs, list) else (sl, evs, t) for sl, evs, t in chunks if len(sl)]
+        if parts:
+            self._positions_columns(np.concatenate([p[0] for p in parts]).astype(np.intp),
+                                    [np.concatenate(c) for c in zip(*(p[1] for p in parts))],
+                                    np.concatenate([p[2] for p in parts]))
+
     def _positions(self, slots, evs, times, wanted=()) -> dict:
+        """``_positions_columns`` of GLOBAL_POSITION_INT events (own sysid checked)."""
+        return self._positions_columns(np.asarray(slots, dtype=np.intp), _event_columns(evs), times, wanted)
+
+    def _positions_columns(self, s, cols, times, wanted=()) -> dict:
         """GLOBAL_POSITION_INT of rovers ``slots`` (own sysid checked), vectorised.
 
         The telemetry plan (protocols.profile): this stream comes at the tick rate
@@ -483,10 +521,8 @@ class Fleet:
         accepted one per rover wins, the rejected ones never touch the state.
         Returns ``{k: (x, y, theta, has_heading, accepted)}`` world, for the indices
         ``wanted`` into ``evs`` (converted in the same call)."""
-        s = np.asarray(slots, dtype=np.intp)
-        lat = np.array([e.lat_deg for e in evs])
-        lon = np.array([e.lon_deg for e in evs])
-        hdg_all = np.array([math.nan if e.heading_rad is None else e.heading_rad for e in evs])
+        lat, lon, hdg_all, vn_all, ve_all, boot_all = cols
+        times = np.asarray(times, dtype=float)
         has_all = ~np.isnan(hdg_all)
         xa, ya, tha = (np.atleast_1d(a) for a in self.frame.global_to_world(lat, lon, np.where(has_all, hdg_all, 0.0)))
         ok = self.checks.positions(s, xa, ya, times)
@@ -503,15 +539,13 @@ class Fleet:
             return converted
         at = keep
         s = s[keep]
-        evs = [evs[k] for k in keep.tolist()]
-        times = [times[k] for k in keep.tolist()]
+        times = times[keep]
         x, y, th, has = xa[at], ya[at], tha[at], has_all[at]
-        vn = np.array([e.vn_m_s for e in evs])
-        ve = np.array([e.ve_m_s for e in evs])
-        boot = np.array([e.time_boot_ms for e in evs], dtype=np.int64)
+        vn, ve = vn_all[at], ve_all[at]
+        boot = np.asarray(boot_all, dtype=np.int64)[at]
         rebooted = self.authority.reboots_in(s, boot)
         if rebooted.any():
-            self._rebooted += [(int(k), t) for k, t, b in zip(s.tolist(), times, rebooted.tolist()) if b]
+            self._rebooted += [(int(k), t) for k, t, b in zip(s.tolist(), times.tolist(), rebooted.tolist()) if b]
         self.x[s], self.y[s] = x, y
         # turn rate from two headings
         dt = ((boot - self.heading_boot_ms[s]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
@@ -527,7 +561,7 @@ class Fleet:
         self.v[s] = np.where(ve * np.cos(thi) + vn * np.sin(thi) < 0, -speed, speed)
         self.pose_s[s] = times
         self.have_pose[s] = True
-        self.checks.commit(s, x, y, np.asarray(times, dtype=float))
+        self.checks.commit(s, x, y, times)
         return converted
 
     def on_link_down(self, slot: int, now_s: float, why: str) -> list[Send]:
@@ -765,6 +799,14 @@ class Fleet:
         (T, 1, R), ref_x, ref_y (T, 1)."""
         t, x, y, th, v, w, rx, ry = self.recording.arrays()
         return (t, *(a[:, None, :] for a in (x, y, th, v, w)), rx[:, None], ry[:, None])
+
+
+def _event_columns(evs) -> tuple:
+    """GlobalPosition events -> (lat, lon, heading NaN = unknown, vn, ve, time_boot_ms) arrays."""
+    return (np.array([e.lat_deg for e in evs], dtype=float), np.array([e.lon_deg for e in evs], dtype=float),
+            np.array([math.nan if e.heading_rad is None else e.heading_rad for e in evs], dtype=float),
+            np.array([e.vn_m_s for e in evs], dtype=float), np.array([e.ve_m_s for e in evs], dtype=float),
+            np.array([e.time_boot_ms for e in evs], dtype=np.int64))
 
 
 def _result_name(result: int) -> str:

@@ -14,6 +14,7 @@ codecs sign.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -175,12 +176,11 @@ def _positions(datas: Sequence[bytes]):
     ok[idx[~good]] = False
     v, s = v[good], s[good]
     hdg = v["hdg"]
-    heading = (np.radians(hdg / 100.0) % (2 * np.pi)).tolist()
-    for k in np.flatnonzero((hdg == 65535) | (hdg > 36000)).tolist():
-        heading[k] = None
-    cols_out = (buf[s + 5].tolist(), buf[s + 6].tolist(), v["time_boot_ms"].tolist(), (v["lat"] / 1e7).tolist(),
-                (v["lon"] / 1e7).tolist(), (v["alt"] / 1000.0).tolist(), (v["relative_alt"] / 1000.0).tolist(),
-                (v["vx"] / 100.0).tolist(), (v["vy"] / 100.0).tolist(), (v["vz"] / 100.0).tolist(), heading)
+    heading = np.radians(hdg / 100.0) % (2 * np.pi)
+    heading[(hdg == 65535) | (hdg > 36000)] = np.nan  # unknown: None in the event
+    cols_out = (buf[s + 5].astype(np.int64), buf[s + 6].astype(np.int64), v["time_boot_ms"].astype(np.int64),
+                v["lat"] / 1e7, v["lon"] / 1e7, v["alt"] / 1000.0, v["relative_alt"] / 1000.0,
+                v["vx"] / 100.0, v["vy"] / 100.0, v["vz"] / 100.0, heading)
     return ok, signed, cols_out
 
 
@@ -188,43 +188,110 @@ def _positions(datas: Sequence[bytes]):
 BATCH_MIN = 16
 
 
-def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
-    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
-    events and the same counters, for a whole inbox of datagrams at once: the samples
-    that are one GLOBAL_POSITION_INT frame each (nearly all of a big fleet's traffic)
-    are checked and decoded with numpy over the concatenated bytes (CRC column-wise,
-    fields from one structured view), signed ones checked frame by frame in arrival
-    order; every other sample goes through the codec's ``feed``. Fewer than ``min_batch``
-    samples: all one by one."""
-    from .events import GlobalPosition
+@dataclass(frozen=True)
+class PositionBlock:
+    """The GLOBAL_POSITION_INT events of a batch as columns, in arrival order: what
+    ``GlobalPosition(sysid[k], compid[k], ...)`` events would hold (``heading_rad``
+    NaN for None), ``links[k]`` the link each came in on, ``order[k]`` its sample's
+    index in the batch. ``events()`` gives the event objects back."""
 
+    order: np.ndarray
+    links: np.ndarray
+    sysid: np.ndarray
+    compid: np.ndarray
+    time_boot_ms: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    alt_m: np.ndarray
+    relative_alt_m: np.ndarray
+    vn_m_s: np.ndarray
+    ve_m_s: np.ndarray
+    vd_m_s: np.ndarray
+    heading_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def events(self) -> list:
+        from .events import GlobalPosition
+
+        cols = [getattr(self, f).tolist() for f in _BLOCK_FIELDS]
+        hdg = cols[-1]
+        cols[-1] = [None if h != h else h for h in hdg]  # NaN: unknown
+        return [GlobalPosition(*row) for row in zip(*cols)]
+
+
+_EMPTY: tuple = ()
+_BLOCK_FIELDS = ("sysid", "compid", "time_boot_ms", "lat_deg", "lon_deg", "alt_m", "relative_alt_m", "vn_m_s", "ve_m_s",
+                 "vd_m_s", "heading_rad")
+
+
+def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
+                 min_batch: int = BATCH_MIN) -> tuple[list[list], PositionBlock | None]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` for a whole inbox
+    at once, with the same counters, the GLOBAL_POSITION_INT samples (nearly all of a big
+    fleet's traffic) left out of the per-sample lists and returned as one ``PositionBlock``
+    (columns, arrival order; None if there are none): they are checked and decoded with numpy
+    over the concatenated bytes (CRC column-wise, fields from one structured view); signed
+    ones checked frame by frame in arrival order; every other sample goes through the
+    codec's ``feed``. Fewer than ``min_batch`` samples: all one by one (no block)."""
     if len(datas) < min_batch:
-        return [codecs[link].feed(data) for link, data in zip(links, datas)]
+        return [codecs[link].feed(data) for link, data in zip(links, datas)], None
     ok, signed, cols = _positions(datas)
-    out: list[list] = []
     if cols is None:
-        return [codecs[link].feed(data) for link, data in zip(links, datas)]
-    rows = zip(*cols)
+        return [codecs[link].feed(data) for link, data in zip(links, datas)], None
+    out: list = [_EMPTY] * len(datas)  # a block's samples and refused ones: no events (one shared empty tuple)
+    fast = np.flatnonzero(ok)
+    link_a = np.asarray(links, dtype=np.int64)
+    fl = link_a[fast].tolist()
+    # a plain position on a plain datagram link: counted in bulk below; anything else in arrival order
+    plain = np.fromiter(((c := codecs[link]).signing is None and c.datagrams and c.fast_path for link in fl),
+                        dtype=bool, count=len(fl)) & ~signed[fast]
+    keep = plain.copy()
     mid = _GP.id
-    make = GlobalPosition
-    for link, data, fast, sig in zip(links, datas, ok.tolist(), signed.tolist()):
-        codec = codecs[link]
-        if not fast:
-            out.append(codec.feed(data))
+    rest = np.ones(len(datas), dtype=bool)
+    rest[fast[plain]] = False
+    row_of = np.full(len(datas), -1, dtype=np.int64)
+    row_of[fast] = np.arange(len(fast))
+    src, comp = cols[0], cols[1]
+    for k in np.flatnonzero(rest).tolist():
+        codec = codecs[links[k]]
+        r = int(row_of[k])
+        if r < 0:
+            out[k] = codec.feed(datas[k])
             continue
-        row = next(rows)
         sg = codec.signing
         # (a datagram codec never holds bytes between two feeds: Receiver.feed drops a cut frame's rest)
-        if not (codec.datagrams and codec.fast_path) or (sig and sg is None):
-            out.append(codec.feed(data))  # the codec's own path (pymavlink checks signed frames without a key)
+        if not (codec.datagrams and codec.fast_path) or (signed[k] and sg is None):
+            out[k] = codec.feed(datas[k])  # the codec's own path (pymavlink checks signed frames without a key)
             continue
-        if sg is not None and codec._signature_drop(data, row[0], row[1], mid):
-            out.append([])
+        if sg is not None and codec._signature_drop(datas[k], int(src[r]), int(comp[r]), mid):
             continue
         n = codec._n
         n["frames"] += 1
         n["events"] += 1
-        out.append([make(*row)])
+        keep[r] = True
+    rows = np.flatnonzero(keep)
+    if rows.size == 0:
+        return out, None
+    uniq, counts = np.unique(link_a[fast[rows[plain[rows]]]], return_counts=True)
+    for link, c in zip(uniq.tolist(), counts.tolist()):
+        n = codecs[link]._n
+        n["frames"] += c
+        n["events"] += c
+    block = PositionBlock(fast[rows], link_a[fast[rows]], *(c[rows] for c in cols))
+    return out, block
+
+
+def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
+    events and the same counters, for a whole inbox of datagrams at once (``feed_columns``
+    with the positions as events in their places)."""
+    out, block = feed_columns(codecs, links, datas, min_batch)
+    out = [list(evs) if evs is _EMPTY else evs for evs in out]
+    if block is not None:
+        for k, ev in zip(block.order.tolist(), block.events()):
+            out[k] = [ev]
     return out
 
 

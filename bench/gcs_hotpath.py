@@ -1,0 +1,141 @@
+"""The GCS's per-tick work at fleet scale, offline: `gcs run`'s own Station (built by
+gcs.io.service from bench/fleet_scale.py's config and scenario) in closed loop with
+in-process sims (sim.rover_endpoint.RoverFleet, 250 rovers per Zenoh fleet), no network,
+no Zenoh: the loop stages timed in CPU time (process_time), per rover and tick.
+
+    python bench/gcs_hotpath.py                       # 1000 rovers, 60 mission ticks
+    python bench/gcs_hotpath.py --rovers 1000 --profile /tmp/gcs.prof
+
+Stages as `gcs run --stats` names them: inputs (Station.feed_batch + flush of one tick's
+telemetry), control (Station.tick), encode (the setpoint frames), status (one fleet status
+per 5 ticks, compact as the service builds it at this size). Zenoh's own costs (try_recv,
+to_bytes, put) are not in here: bench/fleet_scale.py measures the whole process.
+Ends with one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import gc
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import fleet_scale as fs  # noqa: E402  (the same scenario and config as the wire bench)
+
+from gcs.io.config import load_config  # noqa: E402
+from gcs.io.service import build_fleet, build_station  # noqa: E402
+from protocols import keys  # noqa: E402
+from sim.rover_endpoint import RoverFleet  # noqa: E402
+
+DT_S = 0.1
+
+
+def setup(n: int, work: Path):
+    slots = fs.formation(n)
+    (work / "scenario.toml").write_text(fs.scenario_toml(slots))
+    (work / "fleet.toml").write_text(fs.gcs_toml(n, 7447, work / "scenario.toml", 3600.0, work / "stats.json"))
+    cfg = load_config(work / "fleet.toml")
+    fleet, sc, entries = build_fleet(cfg)
+    station = build_station(cfg, fleet, entries)
+    sims, where, k = {}, [], 0
+    for name, count in fs.fleets(n):
+        starts = [(x, y, 0.0) for _, (x, y) in slots[k:k + count]]
+        k += count
+        sims[name] = RoverFleet(list(range(1, count + 1)), starts, now_s=0.0, frame=fleet.frame)
+    link_of = {}
+    for i, e in enumerate(entries):  # link i <-> (sim fleet, sysid)
+        where.append((e.network, e.sysid))
+        link_of[(e.network, e.sysid)] = i
+    return cfg, station, sims, where, link_of
+
+
+def run(n: int, ticks: int, profile: str | None) -> dict:
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg, station, sims, where, link_of = setup(n, Path(tmp))
+    fleet = station.fleet
+    now = 0.0
+    t = {"inputs": 0.0, "control": 0.0, "encode": 0.0, "status": 0.0}
+    measured = 0
+    prof = cProfile.Profile() if profile else None
+    events = 0
+
+    def to_sims(out, now_s):
+        for link, frames in out:
+            net, sysid = where[link]
+            r = sims[net].receive(b"".join(frames), now_s, via=sysid)
+            for s, fr in r:
+                pending.append((link_of[(net, s)], fr))
+
+    pending: list = []
+    k = 0
+    while measured < ticks and k < 3000:
+        k += 1
+        now += DT_S
+        links, datas = [p[0] for p in pending], [p[1] for p in pending]
+        pending = []
+        for net, sim in sims.items():
+            for s, fr in sim.tick(now):
+                links.append(link_of[(net, s)])
+                datas.append(fr)
+        in_mission = fleet.mission_start_s is not None
+        if in_mission and prof is not None:
+            prof.enable()
+        c0 = time.process_time()
+        ev0 = fleet.counts["events"]
+        station.feed_batch(links, datas, now)
+        control_out = station.flush()
+        c1 = time.process_time()
+        out = station.tick(now, drained_s=now, heartbeat=(k % 10 == 0))
+        c2 = time.process_time()
+        out.stamp_ms = int(now * 1000)
+        frames = list(out)
+        c3 = time.process_time()
+        cs = 0.0
+        if in_mission and k % 5 == 0:
+            was = gc.isenabled()
+            gc.disable()
+            c4 = time.process_time()
+            st = station.status(now, {i: "up" for i in range(n)}, True)
+            keys.encode_status(st, True)
+            cs = time.process_time() - c4
+            if was:
+                gc.enable()
+        if prof is not None:
+            prof.disable()
+        if in_mission:
+            measured += 1
+            events += fleet.counts["events"] - ev0
+            for name, v in (("inputs", c1 - c0), ("control", c2 - c1), ("encode", c3 - c2), ("status", cs)):
+                t[name] += v
+        to_sims(control_out, now)
+        to_sims(frames, now)
+    if prof is not None:
+        prof.dump_stats(profile)
+    if not measured:
+        raise RuntimeError(f"{n} rovers: the mission did not start in {k} ticks")
+    us = {name: round(1e6 * v / (measured * n), 2) for name, v in t.items()}
+    us["total"] = round(sum(us.values()), 2)
+    return {"bench": "gcs_hotpath", "rovers": n, "ticks": measured, "events_per_tick": round(events / measured, 1),
+            "us_per_rover_tick": us, "bringup_ticks": k - measured}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rovers", type=int, default=1000)
+    p.add_argument("--ticks", type=int, default=60)
+    p.add_argument("--profile", help="write a cProfile of the mission ticks here")
+    a = p.parse_args(argv)
+    print(json.dumps(run(a.rovers, a.ticks, a.profile)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
