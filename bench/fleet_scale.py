@@ -283,6 +283,8 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         "gcs_us_per_rover_tick": round(1e6 * gcs_cpu_s / expected, 2) if expected else None,
         "gcs_out_p50_ms": round(float(np.percentile(gcs_out_ms, 50)), 2) if len(gcs_out_ms) else None,
         "gcs_out_p99_ms": round(float(np.percentile(gcs_out_ms, 99)), 2) if len(gcs_out_ms) else None,
+        # the sims' CPU (all processes) per rover per tick of the mission window: where they become the limit
+        "sims_us_per_rover_tick": round(1e6 * cpu_pct["sims"] / 100.0 * wall / expected, 2) if expected else None,
         "load_avg_1m_before": load_before,
         "sims_cpu_percent": round(cpu_pct["sims"], 1), "router_cpu_percent": round(cpu_pct["router"], 1),
         "ticks": st["ticks"], "late_ticks": st["late_ticks"],

@@ -115,3 +115,23 @@ def _apply_setpoints(fleet, rover: list[int], rows: list[int], stamp: list[int],
     fleet.last_setpoint_s[ri] = now_s
     fleet.last_setpoint_stamp_ms[ri] = np.asarray(stamp, dtype=np.int64)[rk]
     fleet.stats["setpoint_taken"] += n_take
+
+
+def position_frames(fleet, sel: np.ndarray, tb: int, lat, lon, vn, ve, yaw, min_batch: int = BATCH_MIN) -> dict:
+    """The GLOBAL_POSITION_INT frames due (``sel``: the (N, streams) mask ``_telemetry`` sends), packed
+    from the arrays at once (protocols.codec.batch.pack_positions): rover index -> frame, the bytes and
+    sequence numbers its encoder would give in ``_telemetry``'s order (its HEARTBEAT, if due, first).
+    The caller advances the encoder's sequence when it sends one. Rovers that sign, rows the batch
+    packer leaves out (headings under 2.56 deg, bad values), fewer than ``min_batch``: not here."""
+    from protocols.codec.batch import pack_positions
+
+    ri = np.flatnonzero(sel[:, 1])
+    if ri.size < min_batch or any(sg is not None and sg.sign_outgoing for sg in fleet.signing):
+        return {}
+    encs = fleet._encoders
+    if not all(encs[i].fast_path for i in ri.tolist()):
+        return {}
+    seqs = np.array([encs[i]._packer.seq for i in ri.tolist()], dtype=np.int64) + sel[ri, 0]
+    ok, frames = pack_positions(fleet.sysids[ri], P.AUTOPILOT_COMPONENT_ID, seqs, tb, lat[ri], lon[ri],
+                                fleet.frame.home_alt_m, vn[ri], ve[ri], yaw[ri])
+    return dict(zip(ri[ok].tolist(), frames))

@@ -56,6 +56,7 @@ from protocols.frames import WorldFrame
 from protocols.keys import validate_sysid
 from sim.kinematics import VehicleLimits, limit_command, unicycle_step
 from sim.plant import ArduPilotParams, Plant
+from sim.rover_batch import position_frames
 from sim.rover_modes import MODE_INPUTS, Action, Input, transition
 
 Outgoing = tuple[int, bytes]
@@ -69,6 +70,7 @@ STREAMS: tuple[int, ...] = (
     P.MSG_ID_LOCAL_POSITION_NED,
 )
 _COL = {mid: k for k, mid in enumerate(STREAMS)}
+assert STREAMS[:2] == (P.MSG_ID_HEARTBEAT, P.MSG_ID_GLOBAL_POSITION_INT)  # sim.rover_batch.position_frames
 
 #: Default intervals in seconds (inf = not streamed until requested).
 DEFAULT_INTERVALS_S: dict[int, float] = {
@@ -490,11 +492,15 @@ class RoverFleet:
         vn, ve = f.velocity_to_ned(self.v, self.theta)
         vn, ve = np.atleast_1d(vn), np.atleast_1d(ve)
         dropped = None
+        gpi = position_frames(self, due & np.isfinite(iv), tb, lat, lon, vn, ve, yaw)  # packed at once (sim/rover_batch)
         for i, k in zip(rows.tolist(), cols.tolist()):
             enc = self._encoders[i]
             mid = STREAMS[k]
             if mid == P.MSG_ID_HEARTBEAT:
                 frame = enc.rover_heartbeat(mode=int(self.mode[i]), armed=bool(self.armed[i]))
+            elif mid == P.MSG_ID_GLOBAL_POSITION_INT and i in gpi:
+                frame = gpi[i]
+                enc._packer.seq = (enc._packer.seq + 1) % 256
             elif mid == P.MSG_ID_GLOBAL_POSITION_INT:
                 frame = enc.global_position_int(
                     time_boot_ms=tb, lat_deg=float(lat[i]), lon_deg=float(lon[i]), alt_m=f.home_alt_m,

@@ -114,3 +114,31 @@ def test_the_fast_path_takes_a_tick_of_setpoints():
     np.testing.assert_allclose(f.target_omega[[0, 2]], [0.1, 0.3], rtol=1e-6)
     assert f.stats["setpoint_taken"] == 12 and f.stats["setpoint_ignored"] == 6
     assert len(f.drain_receipts()) == 18
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(16, 40))
+def test_telemetry_positions_packed_at_once_are_the_frames_one_by_one(seed, n):
+    """GLOBAL_POSITION_INT of the rovers due, packed from the arrays (sim.rover_batch.position_frames):
+    the same bytes (sequence numbers included, HEARTBEAT first when due) as packing them one by one,
+    headings near north (a shorter frame, packed one by one) and moving rovers included."""
+    import sim.rover_endpoint as ep
+
+    rng = np.random.default_rng(seed)
+    starts = np.c_[rng.uniform(-100, 100, n), rng.uniform(-100, 100, n), rng.choice([0.0, 0.01, -0.01, 1.0, 3.0], n)]
+    fleets = [RoverFleet(list(range(1, n + 1)), starts, now_s=0.0, intervals_s={P.MSG_ID_GLOBAL_POSITION_INT: 0.1})
+              for _ in range(2)]
+    v, w = rng.uniform(-2, 5, n), rng.uniform(-0.3, 0.3, n)
+    for f in fleets:
+        f.mode[:], f.armed[:], f.has_target[:] = int(P.RoverMode.GUIDED), True, True
+        f.target_v[:], f.target_omega[:], f.last_setpoint_s[:] = v, w, 1e9
+    real = ep.position_frames
+    outs = []
+    try:
+        for k, f in enumerate(fleets):
+            ep.position_frames = real if k == 0 else (lambda *a, **kw: {})
+            outs.append([f.tick(0.05 * j) for j in range(1, 40)])
+    finally:
+        ep.position_frames = real
+    assert outs[0] == outs[1]
+    assert sum(len(o) for o in outs[0]) > 20 * n  # positions at 10 Hz (and the other streams) were sent

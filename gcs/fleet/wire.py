@@ -6,6 +6,9 @@ these functions only turn ``Send`` actions and setpoint arrays into bytes.
 
 from __future__ import annotations
 
+import itertools
+import operator
+
 import numpy as np
 
 from protocols import profile as P
@@ -14,6 +17,10 @@ from protocols.codec.batch import pack_setpoints
 
 from .bringup import Action
 from .vehicle import REQUESTED
+
+
+_FAST_PATH = operator.attrgetter("fast_path")
+_SIGNING = operator.attrgetter("signing")
 
 
 def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[int, float]) -> list[bytes]:
@@ -40,7 +47,8 @@ def iter_setpoints(codecs, sysids, out, stamp_ms: int, signing=None):
     ``signing``; else one at a time (the reference, ``MavCodec.setpoint``)."""
     idx = np.flatnonzero(out.send_mask).tolist()
     sel = [codecs[i] for i in idx]
-    if all(c.fast_path and c.signing is signing for c in sel):
+    # (C-level iteration: at 1000 rovers a generator over the codecs cost ~1 us per rover and tick)
+    if all(map(_FAST_PATH, sel)) and all(map(operator.is_, map(_SIGNING, sel), itertools.repeat(signing))):
         frames = pack_setpoints(sel, [sysids[i] for i in idx], out.forward_m_s[idx], out.yaw_rate_rad_s[idx],
                                 stamp_ms)
         yield from zip(idx, frames)

@@ -339,3 +339,44 @@ def setpoint_frames(datas: Sequence[bytes]):
     cols = (a["sysid"].astype(np.int64), a["compid"].astype(np.int64), a["target_system"].astype(np.int64),
             a["time_boot_ms"].astype(np.int64), vx[ok], yr[ok])
     return mask, sig, cols
+
+
+# ------------------------------------------------------------------ positions sent (the rover's side)
+
+_GP_FRAME = np.dtype([("magic", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"),
+                      ("sysid", "u1"), ("compid", "u1"), ("msgid", "<u2"), ("msgid_hi", "u1"),
+                      *_GP_ROW.descr, ("crc", "<u2")])
+assert _GP_FRAME.itemsize == 12 + _GP_ROW.itemsize
+
+
+def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_deg, lon_deg, alt_m: float,
+                   vn_m_s, ve_m_s, heading_rad) -> tuple[np.ndarray, list[bytes]]:
+    """Unsigned GLOBAL_POSITION_INT frames, one per row, as ``RoverEncoder.global_position_int``
+    packs them (relative_alt and vd 0) with sequence numbers ``seqs``, from arrays. Only rows
+    whose frame keeps the full 28-byte payload (heading >= 2.56 deg: its last byte nonzero)
+    and whose values are finite and in range are packed here: returns (mask of those rows,
+    their frames); the caller packs the others one by one (which also raises on bad values)."""
+    lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
+    vn, ve, yaw = (np.asarray(a, dtype=float) for a in (vn_m_s, ve_m_s, heading_rad))
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(lat) & np.isfinite(lon) & np.isfinite(vn) & np.isfinite(ve) & np.isfinite(yaw)
+              & (np.abs(lat) <= 90.0) & (np.abs(lon) <= 180.0) & bool(np.isfinite(alt_m)))
+        hdg = np.where(ok, np.round(np.degrees(np.mod(yaw, 2 * np.pi)) * 100), 0.0) % 36000
+    ok &= hdg >= 256
+    k = np.flatnonzero(ok)
+    a = np.zeros(len(k), dtype=_GP_FRAME)
+    a["magic"], a["len"] = 0xFD, _GP_ROW.itemsize
+    a["seq"] = np.asarray(seqs, dtype=np.int64)[k] % 256
+    a["sysid"], a["compid"] = np.asarray(system_ids, dtype=np.int64)[k], component_id
+    a["msgid"], a["msgid_hi"] = _GP.id & 0xFFFF, _GP.id >> 16
+    a["time_boot_ms"] = int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS
+    a["lat"], a["lon"] = np.round(lat[k] * 1e7), np.round(lon[k] * 1e7)
+    a["alt"] = round(alt_m * 1000)
+    a["vx"] = np.clip(np.round(vn[k] * 100), -32768, 32767)
+    a["vy"] = np.clip(np.round(ve[k] * 100), -32768, 32767)
+    a["hdg"] = hdg[k]
+    size = _GP_FRAME.itemsize
+    raw = a.view(np.uint8).reshape(len(k), size)
+    a["crc"] = crc16_rows(raw[:, 1:size - 2], _GP.crc_extra)
+    buf = a.tobytes()
+    return ok, [buf[j: j + size] for j in range(0, len(k) * size, size)]
