@@ -56,7 +56,9 @@ def setup(n: int, work: Path):
     return cfg, station, sims, where, link_of
 
 
-def run(n: int, ticks: int, profile: str | None) -> dict:
+def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
+    from gcs.station import Outgoing
+
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg, station, sims, where, link_of = setup(n, Path(tmp))
@@ -90,8 +92,11 @@ def run(n: int, ticks: int, profile: str | None) -> dict:
             prof.enable()
         c0 = time.process_time()
         ev0 = fleet.counts["events"]
-        station.feed_batch(links, datas, now)
-        control_out = station.flush()
+        control_out = Outgoing()
+        step = -(-len(links) // batches) if links else 1
+        for a in range(0, max(len(links), 1), step):  # as the service coalesces: one batch per FLUSH_S
+            station.feed_batch(links[a:a + step], datas[a:a + step], now)
+            control_out.control += station.flush().control
         c1 = time.process_time()
         out = station.tick(now, drained_s=now, heartbeat=(k % 10 == 0))
         c2 = time.process_time()
@@ -132,8 +137,9 @@ def main(argv=None) -> int:
     p.add_argument("--rovers", type=int, default=1000)
     p.add_argument("--ticks", type=int, default=60)
     p.add_argument("--profile", help="write a cProfile of the mission ticks here")
+    p.add_argument("--batches", type=int, default=1, help="apply each tick's telemetry in this many batches")
     a = p.parse_args(argv)
-    print(json.dumps(run(a.rovers, a.ticks, a.profile)))
+    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches) | {"batches": a.batches}))
     return 0
 
 
