@@ -5,7 +5,8 @@ one by one (``RoverFleet.receive``, the codec's fast path) vs the whole inbox at
     python bench/sim_receive.py                 # 250 rovers, 40 rounds
     python bench/sim_receive.py --signed
 
-Ends with one JSON line: us CPU per setpoint for each path and the ratio batch / one by one.
+Also the sims' tick (physics + telemetry) with the positions packed at once or one by one.
+Ends with one JSON line: us CPU per setpoint / per rover-tick for each path, the ratios batch / one by one.
 """
 
 from __future__ import annotations
@@ -31,6 +32,30 @@ def fleet(n: int, signed: bool) -> RoverFleet:
                    signing_key=KEY if signed else None)
     f.mode[:], f.armed[:] = int(P.RoverMode.GUIDED), True
     return f
+
+
+def tick_cost(n: int, rounds: int, signed: bool) -> dict:
+    """CPU us per rover of RoverFleet.tick (physics + telemetry, GLOBAL_POSITION_INT at 10 Hz as the
+    GCS requests it), the positions packed at once (sim.rover_batch.position_frames) or one by one."""
+    import sim.rover_endpoint as ep
+
+    real, t = ep.position_frames, {"one_by_one": 0.0, "batch": 0.0}
+    fleets = {}
+    for name in t:
+        f = fleet(n, signed)
+        f.interval_s[:, 1] = 0.1
+        f.has_target[:], f.target_v[:], f.last_setpoint_s[:] = True, 1.0, 1e9
+        fleets[name] = f
+    try:
+        for k in range(rounds):  # interleaved
+            for name, f in fleets.items():
+                ep.position_frames = real if name == "batch" else (lambda *a, **kw: {})
+                c0 = time.process_time()
+                f.tick(0.1 * (k + 1))
+                t[name] += time.process_time() - c0
+    finally:
+        ep.position_frames = real
+    return {k: round(1e6 * v / (n * rounds), 3) for k, v in t.items()}
 
 
 def main(argv=None) -> int:
@@ -59,8 +84,11 @@ def main(argv=None) -> int:
         t["batch"] += c2 - c1
     assert np.array_equal(one.target_v, many.target_v) and one.stats == many.stats
     us = {k: round(1e6 * v / (n * a.rounds), 3) for k, v in t.items()}
+    tick = tick_cost(n, a.rounds, a.signed)
     print(json.dumps({"bench": "sim_receive", "rovers": n, "rounds": a.rounds, "signed": a.signed,
-                      "us_per_setpoint": us, "ratio_batch_over_one_by_one": round(us["batch"] / us["one_by_one"], 3)}))
+                      "us_per_setpoint": us, "ratio_batch_over_one_by_one": round(us["batch"] / us["one_by_one"], 3),
+                      "tick_us_per_rover": tick,
+                      "ratio_tick_batch_over_one_by_one": round(tick["batch"] / tick["one_by_one"], 3)}))
     return 0
 
 
