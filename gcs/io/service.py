@@ -60,11 +60,8 @@ INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time
 #: inputs are applied (Station.flush) at most this often between ticks, and always before a tick: a
 #: batch costs a fixed ~1 ms of numpy passes (decode, position gate) plus its per-event part, and the
 #: loop's passes come every few ms (up to ~50 per tick; offline, 20-sample batches cost ~7x per
-#: event what one 1000-sample batch does). 0.05 (was 0.01, plus every pass in the last 10 ms before a
-#: tick: ~15 batches per 10 Hz tick): ~2 per tick; bench/gcs_hotpath.py at 1000 rovers, 10 batches
-#: per tick instead of 1: +7 us per rover-tick. Nothing waits on it: the tick, operator commands and
-#: link changes apply what came before them first.
-FLUSH_S = 0.05
+#: event what one 1000-sample batch does)
+FLUSH_S = 0.01
 #: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
 COMPACT_STATUS_ROVERS = 50
 
@@ -392,7 +389,7 @@ class _Shell:
             n_items += 1
         waiting = n_items or self.taken_links or self.station.has_pending
         command = self.operator is not None and not self.operator.queries.empty()
-        if waiting and (command or pass_start >= self.next_flush):
+        if waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S):
             self.flush()  # coalesced: each batch has a fixed cost (numpy passes), applied at most every FLUSH_S
         if command:  # commands are applied on this thread, between two batches
             self.operator.serve(self.station, self.fleet_now(time.monotonic()), self.send_all)
