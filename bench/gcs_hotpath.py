@@ -84,9 +84,11 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
         links, datas = [p[0] for p in pending], [p[1] for p in pending]
         pending = []
         for net, sim in sims.items():
-            for s, fr in sim.tick(now):
-                links.append(link_of[(net, s)])
-                datas.append(fr)
+            joined: dict[int, list[bytes]] = {}
+            for s, fr in sim.tick(now):  # one sample per rover and tick, its frames joined, as sim.rover sends
+                joined.setdefault(link_of[(net, s)], []).append(fr)
+            links += joined
+            datas += [b"".join(f) for f in joined.values()]
         in_mission = fleet.mission_start_s is not None
         if in_mission and prof is not None:
             prof.enable()

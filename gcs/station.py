@@ -182,18 +182,38 @@ class Station:
         pending, n = self._pending, 0
         times = [now_s] * len(links) if isinstance(now_s, (int, float)) else now_s
         outs, block = feed_columns(self.codecs, links, datas)
-        if block is not None and (self.map is not None or any(  # positions among the others: as events, in place
-                ev.__class__ is GlobalPosition for evs in outs if evs for ev in evs)):
+        if block is not None and self.map is not None:  # sensor reports to place: every position as an event
             for k, ev in zip(block.order.tolist(), block.events()):
-                outs[k] = [ev]
+                outs[k] = [ev, *outs[k]]
             block = None
-        for link, evs, t in zip(links, outs, times):
+        if block is None:
+            for link, evs, t in zip(links, outs, times):
+                if evs:
+                    n += len(evs)
+                    pending.extend((link, ev, t) for ev in evs)
+            return n
+        # The fleet applies a batch's positions after its other events, in arrival order (Fleet.on_events):
+        # the block's and those decoded one by one (in samples of several frames) are merged in sample order.
+        deferred = []  # (sample index, item): positions the codec decoded
+        for k, (link, evs, t) in enumerate(zip(links, outs, times)):
             if evs:
                 n += len(evs)
-                pending.extend((link, ev, t) for ev in evs)
-        if block is not None:  # the batch's positions as columns (Fleet.on_events), after its other events
-            pending.append((None, block, np.asarray(times, dtype=float)[block.order]))
-            n += len(block)
+                for ev in evs:
+                    if ev.__class__ is GlobalPosition:
+                        deferred.append((k, (link, ev, t)))
+                    else:
+                        pending.append((link, ev, t))
+        block_t = np.asarray(times, dtype=float)[block.order]
+        n += len(block)
+        prev = 0
+        for k, item in deferred:
+            cut = int(np.searchsorted(block.order, k, side="right"))  # the block's rows of samples up to k
+            if cut > prev:
+                pending.append((None, block.rows(prev, cut), block_t[prev:cut]))
+                prev = cut
+            pending.append(item)
+        if prev < len(block):
+            pending.append((None, block.rows(prev, len(block)), block_t[prev:]))
         return n
 
     @property

@@ -58,8 +58,14 @@ def sample(draw):
     elif damage == 1:
         k = draw(st.integers(0, len(data) - 1))
         data = data[:k] + bytes([data[k] ^ 0x55]) + data[k + 1:]
-    elif damage == 2:
+    elif damage in (2, 3):  # a sample of two frames: a heartbeat after it (or before it, below)
         data += rover.rover_heartbeat(mode=int(P.RoverMode.GUIDED), armed=True)
+    elif damage == 4:
+        data = rover.rover_heartbeat(mode=int(P.RoverMode.HOLD), armed=False) + data
+    elif damage == 5:  # a second position of the same rover after it: decoded by the codec, it wins
+        lat, lon, yaw = FRAME.world_to_global(draw(st.floats(-50, 50)), draw(st.floats(-50, 50)), 0.5)
+        data += rover.global_position_int(time_boot_ms=1200, lat_deg=float(lat), lon_deg=float(lon), alt_m=0.0,
+                                          relative_alt_m=0.0, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0, heading_rad=0.5)
     return link, data, draw(st.floats(0, 0.05))
 
 
@@ -96,3 +102,20 @@ def test_a_batch_of_positions_reaches_the_fleet_as_one_block():
     assert [type(ev) for _, ev, _ in s._pending] == [PositionBlock]
     s.flush()
     assert s.fleet.counts["events"] == 18 and s.fleet.have_pose.all()
+
+
+def test_a_position_decoded_after_the_block_row_of_its_sample_wins():
+    """One sample carries two positions of a rover: the first goes into the block, the second is
+    decoded by the codec; the second arrived last and wins (Station.feed_batch merges in order)."""
+    s = station()
+    rover = MavCodec(system_id=1, component_id=P.AUTOPILOT_COMPONENT_ID)
+
+    def pos(x):
+        lat, lon, _ = FRAME.world_to_global(x, 0.0, 0.0)
+        return rover.global_position_int(time_boot_ms=1000, lat_deg=float(lat), lon_deg=float(lon), alt_m=0.0,
+                                         relative_alt_m=0.0, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0, heading_rad=0.1)
+
+    datas = [pos(1.0)] * 16 + [pos(2.0) + pos(3.0)]
+    s.feed_batch([0] * 17, datas, 1.0)
+    s.flush()
+    np.testing.assert_allclose(s.fleet.x[0], 3.0, atol=0.02)

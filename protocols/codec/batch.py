@@ -131,16 +131,17 @@ assert _GP_ROW.itemsize == _GP.unpacker.size == 28
 
 
 def _positions(datas: Sequence[bytes]):
-    """The samples of ``datas`` that are exactly one MAVLink 2 GLOBAL_POSITION_INT frame
+    """The samples of ``datas`` that begin with one MAVLink 2 GLOBAL_POSITION_INT frame
     (plain, or signed: the signature is checked later, frame by frame) with a good CRC
-    and a position in range: (mask, signed, decoded columns as lists). Anything else
+    and a position in range: (mask, signed, decoded columns, length of that first frame;
+    what follows it is the caller's to feed). Anything else
     (other types, several frames, junk, bad CRC, values the decoder refuses) is left to
     the codec's own path, which counts it."""
     n = len(datas)
     lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
     buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
     if buf.size == 0:
-        return np.zeros(n, bool), None, None
+        return np.zeros(n, bool), None, None, None
     starts = np.zeros(n, dtype=np.int64)
     np.cumsum(lens[:-1], out=starts[1:])
     last = buf.size - 1
@@ -151,10 +152,10 @@ def _positions(datas: Sequence[bytes]):
     plen, inc = at(1), at(2)
     signed = inc == 1
     ok = ((lens >= 12) & (at(0) == 0xFD) & (inc <= 1) & (at(7) == _GP.id) & (at(8) == 0) & (at(9) == 0)
-          & (plen >= 1) & (plen <= _GP_ROW.itemsize) & (lens == 12 + plen + 13 * signed))
+          & (plen >= 1) & (plen <= _GP_ROW.itemsize) & (lens >= 12 + plen + 13 * signed))
     idx = np.flatnonzero(ok)
     if idx.size == 0:
-        return ok, None, None
+        return ok, None, None, None
     s, pl = starts[idx], plen[idx].astype(np.int64)
     width = 9 + _GP_ROW.itemsize
     # header bytes 1..9 and the payload of every frame, one row each, zero past each frame's payload
@@ -181,7 +182,9 @@ def _positions(datas: Sequence[bytes]):
     cols_out = (buf[s + 5].astype(np.int64), buf[s + 6].astype(np.int64), v["time_boot_ms"].astype(np.int64),
                 v["lat"] / 1e7, v["lon"] / 1e7, v["alt"] / 1000.0, v["relative_alt"] / 1000.0,
                 v["vx"] / 100.0, v["vy"] / 100.0, v["vz"] / 100.0, heading)
-    return ok, signed, cols_out
+    flen = np.zeros(n, dtype=np.int64)  # each fast sample's first frame (the position): its length
+    flen[ok] = 12 + plen[ok].astype(np.int64) + 13 * signed[ok]
+    return ok, signed, cols_out, flen
 
 
 #: fewer samples than this: one by one (the numpy pass costs about as much as ~10 frames)
@@ -212,6 +215,10 @@ class PositionBlock:
     def __len__(self) -> int:
         return len(self.order)
 
+    def rows(self, start: int, stop: int) -> "PositionBlock":
+        """The block's rows ``start:stop`` (arrival order kept)."""
+        return PositionBlock(*(getattr(self, f)[start:stop] for f in ("order", "links", *_BLOCK_FIELDS)))
+
     def events(self) -> list:
         from .events import GlobalPosition
 
@@ -237,16 +244,17 @@ def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
     codec's ``feed``. Fewer than ``min_batch`` samples: all one by one (no block)."""
     if len(datas) < min_batch:
         return [codecs[link].feed(data) for link, data in zip(links, datas)], None
-    ok, signed, cols = _positions(datas)
+    ok, signed, cols, flen = _positions(datas)
     if cols is None:
         return [codecs[link].feed(data) for link, data in zip(links, datas)], None
-    out: list = [_EMPTY] * len(datas)  # a block's samples and refused ones: no events (one shared empty tuple)
+    out: list = [_EMPTY] * len(datas)
+    tail = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas)) > flen  # frames after the position  # a block's samples and refused ones: no events (one shared empty tuple)
     fast = np.flatnonzero(ok)
     link_a = np.asarray(links, dtype=np.int64)
     fl = link_a[fast].tolist()
     # a plain position on a plain datagram link: counted in bulk below; anything else in arrival order
     plain = np.fromiter(((c := codecs[link]).signing is None and c.datagrams and c.fast_path for link in fl),
-                        dtype=bool, count=len(fl)) & ~signed[fast]
+                        dtype=bool, count=len(fl)) & ~signed[fast] & ~tail[fast]
     keep = plain.copy()
     mid = _GP.id
     rest = np.ones(len(datas), dtype=bool)
@@ -262,15 +270,20 @@ def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
             continue
         sg = codec.signing
         # (a datagram codec never holds bytes between two feeds: Receiver.feed drops a cut frame's rest)
-        if not (codec.datagrams and codec.fast_path) or (signed[k] and sg is None):
+        if not (codec.datagrams and codec.fast_path) or (signed[k] and sg is None) or (sg is not None and not signed[k]):
             out[k] = codec.feed(datas[k])  # the codec's own path (pymavlink checks signed frames without a key)
             continue
-        if sg is not None and codec._signature_drop(datas[k], int(src[r]), int(comp[r]), mid):
+        data, end = datas[k], int(flen[k])
+        if sg is not None and codec._signature_drop(data[:end], int(src[r]), int(comp[r]), mid):
+            if end < len(data):
+                out[k] = codec.feed(data[end:])
             continue
         n = codec._n
         n["frames"] += 1
         n["events"] += 1
         keep[r] = True
+        if end < len(data):  # the frames after the position: the codec's own path (their events after it)
+            out[k] = codec.feed(data[end:])
     rows = np.flatnonzero(keep)
     if rows.size == 0:
         return out, None
@@ -291,7 +304,7 @@ def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], mi
     out = [list(evs) if evs is _EMPTY else evs for evs in out]
     if block is not None:
         for k, ev in zip(block.order.tolist(), block.events()):
-            out[k] = [ev]
+            out[k] = [ev, *out[k]]  # the position first, then what followed it in the sample
     return out
 
 
