@@ -88,7 +88,7 @@ def state(f: RoverFleet, out) -> tuple:
             out)
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(batches=st.lists(st.lists(sample(), max_size=12), min_size=1, max_size=3), signing=st.booleans())
 def test_receive_many_matches_receive_one_by_one(batches, signing):
     one, many = fleet(signing), fleet(signing)

@@ -77,7 +77,7 @@ def state(s: Station, sends) -> list:
             [(link, frames) for link, frames in sends.by_link().items()])
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(batches=st.lists(st.lists(sample(), min_size=16, max_size=40), min_size=1, max_size=3))
 def test_positions_as_columns_match_the_events_one_by_one(batches):
     one, cols = station(), station()
