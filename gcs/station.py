@@ -50,8 +50,8 @@ from gcs.fleet.wire import encode_send, iter_setpoints
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
-from protocols.codec import MavCodec, ObstacleDistance, Signing
-from protocols.codec.batch import feed_many
+from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
+from protocols.codec.batch import feed_columns
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
 
@@ -181,10 +181,39 @@ class Station:
         (``protocols.codec.batch.feed_many``: same events, same counters). Returns the number of events."""
         pending, n = self._pending, 0
         times = [now_s] * len(links) if isinstance(now_s, (int, float)) else now_s
-        for link, evs, t in zip(links, feed_many(self.codecs, links, datas), times):
+        outs, block = feed_columns(self.codecs, links, datas)
+        if block is not None and self.map is not None:  # sensor reports to place: every position as an event
+            for k, ev in zip(block.order.tolist(), block.events()):
+                outs[k] = [ev, *outs[k]]
+            block = None
+        if block is None:
+            for link, evs, t in zip(links, outs, times):
+                if evs:
+                    n += len(evs)
+                    pending.extend((link, ev, t) for ev in evs)
+            return n
+        # The fleet applies a batch's positions after its other events, in arrival order (Fleet.on_events):
+        # the block's and those decoded one by one (in samples of several frames) are merged in sample order.
+        deferred = []  # (sample index, item): positions the codec decoded
+        for k, (link, evs, t) in enumerate(zip(links, outs, times)):
             if evs:
                 n += len(evs)
-                pending.extend((link, ev, t) for ev in evs)
+                for ev in evs:
+                    if ev.__class__ is GlobalPosition:
+                        deferred.append((k, (link, ev, t)))
+                    else:
+                        pending.append((link, ev, t))
+        block_t = np.asarray(times, dtype=float)[block.order]
+        n += len(block)
+        prev = 0
+        for k, item in deferred:
+            cut = int(np.searchsorted(block.order, k, side="right"))  # the block's rows of samples up to k
+            if cut > prev:
+                pending.append((None, block.rows(prev, cut), block_t[prev:cut]))
+                prev = cut
+            pending.append(item)
+        if prev < len(block):
+            pending.append((None, block.rows(prev, len(block)), block_t[prev:]))
         return n
 
     @property

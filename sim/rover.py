@@ -65,6 +65,7 @@ from protocols.frames import WorldFrame
 from sim.kinematics import VehicleLimits
 from sim.plant import PLANTS
 from sim.rover_endpoint import Faults, RoverFleet, parse_starts
+from sim.rover_batch import receive_many
 from sim.rover_sensors import DEFAULT_SENSOR_INTERVAL_S, SensorRovers
 from sim.sensors import DistanceFan, MineDetector
 from sim.world import World, world_from_toml
@@ -466,7 +467,7 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             if end is not None and now >= end:
                 break
             if now < due:
-                n = zlink.poll(on_bytes, 4096) if zlink is not None else 0
+                n = _take_down(zlink, fleet, send, sim_now) if zlink is not None else 0
                 while True:
                     try:
                         via, data, rx = inbox.get_nowait()
@@ -517,6 +518,15 @@ def _log_timeouts(fleet: RoverFleet) -> None:
     for sysid, entry_s, last_s, v in fleet.drain_timeouts():
         log.warning("rover %d: setpoint timeout at t=%.3f s, %.3f s after its last setpoint (t=%.3f s): stopping "
                     "from %.2f units/s", sysid, entry_s, entry_s - last_s, last_s, v)
+
+
+def _take_down(zlink: ZenohVehicles, fleet: RoverFleet, send, sim_now) -> int:
+    """What waits on the down keys, taken at once (one receive time) and applied as one batch
+    (sim.rover_batch: the setpoints column-wise); returns the number of samples."""
+    vias, datas = zlink.take(4096)
+    if datas:
+        send(receive_many(fleet, vias, datas, sim_now(time.monotonic())))
+    return len(datas)
 
 
 def _write_receipts(f, fleet: RoverFleet) -> None:

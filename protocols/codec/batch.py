@@ -14,6 +14,7 @@ codecs sign.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -37,18 +38,38 @@ assert SETPOINT_ROW.itemsize == 10 + _SP.unpacker.size + 2 == 65
 assert P.MAV_FRAME_BODY_NED != 0
 
 
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """CRC-16/MCRF4XX (reflected, poly 0x8408) lookup tables: one byte at a time
+    (``crc = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]``, the same step as pymavlink's
+    ``x25crc.accumulate``) and two bytes at a time (``crc = T16[crc ^ (b0 | b1 << 8)]``:
+    the 16-bit register is shifted out entirely by two bytes)."""
+    x = np.arange(256, dtype=np.uint32)
+    t = (x ^ (x << 4)) & 0xFF
+    t8 = ((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
+    v = np.arange(1 << 16, dtype=np.uint32)
+    c = (v >> 8) ^ t8[v & 0xFF]
+    c = (c >> 8) ^ t8[c & 0xFF]
+    return t8.astype(np.uint16), c.astype(np.uint16)
+
+
+_T8, _T16 = _crc_tables()
+
+
 def crc16_rows(rows: np.ndarray, extra: int) -> np.ndarray:
     """CRC-16/MCRF4XX (MAVLink's X.25) of every row of the uint8 array ``rows``
     (N, L), followed by the byte ``extra`` (the message's crc_extra): (N,) uint16.
-    One pass per column over all rows."""
-    crc = np.full(rows.shape[0], 0xFFFF, dtype=np.uint32)
-    cols = rows.astype(np.uint32, copy=False)
-    for j in range(rows.shape[1] + 1):
-        b = cols[:, j] if j < rows.shape[1] else np.uint32(extra)
-        tmp = (b ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc.astype(np.uint16)
+    One table lookup per two columns over all rows."""
+    n, width = rows.shape
+    crc = np.full(n, 0xFFFF, dtype=np.uint16)
+    pairs = width // 2
+    if pairs:
+        words = np.ascontiguousarray(rows[:, : 2 * pairs]).view("<u2")
+        t16 = _T16
+        for j in range(pairs):
+            crc = t16[crc ^ words[:, j]]
+    if width % 2:  # the last column and crc_extra as one more pair
+        return _T16[crc ^ (rows[:, -1].astype(np.uint16) | np.uint16(extra << 8))]
+    return (crc >> 8) ^ _T8[(crc ^ np.uint16(extra)) & 0xFF]
 
 
 def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
@@ -109,23 +130,18 @@ _GP_ROW = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("a
 assert _GP_ROW.itemsize == _GP.unpacker.size == 28
 
 
-def _crc_step(crc: np.ndarray, b: np.ndarray) -> np.ndarray:
-    tmp = (b ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-
-
 def _positions(datas: Sequence[bytes]):
-    """The samples of ``datas`` that are exactly one MAVLink 2 GLOBAL_POSITION_INT frame
+    """The samples of ``datas`` that begin with one MAVLink 2 GLOBAL_POSITION_INT frame
     (plain, or signed: the signature is checked later, frame by frame) with a good CRC
-    and a position in range: (mask, signed, decoded columns as lists). Anything else
+    and a position in range: (mask, signed, decoded columns, length of that first frame;
+    what follows it is the caller's to feed). Anything else
     (other types, several frames, junk, bad CRC, values the decoder refuses) is left to
     the codec's own path, which counts it."""
     n = len(datas)
     lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
     buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
     if buf.size == 0:
-        return np.zeros(n, bool), None, None
+        return np.zeros(n, bool), None, None, None
     starts = np.zeros(n, dtype=np.int64)
     np.cumsum(lens[:-1], out=starts[1:])
     last = buf.size - 1
@@ -136,77 +152,244 @@ def _positions(datas: Sequence[bytes]):
     plen, inc = at(1), at(2)
     signed = inc == 1
     ok = ((lens >= 12) & (at(0) == 0xFD) & (inc <= 1) & (at(7) == _GP.id) & (at(8) == 0) & (at(9) == 0)
-          & (plen >= 1) & (plen <= _GP_ROW.itemsize) & (lens == 12 + plen + 13 * signed))
+          & (plen >= 1) & (plen <= _GP_ROW.itemsize) & (lens >= 12 + plen + 13 * signed))
     idx = np.flatnonzero(ok)
     if idx.size == 0:
-        return ok, None, None
+        return ok, None, None, None
     s, pl = starts[idx], plen[idx].astype(np.int64)
     width = 9 + _GP_ROW.itemsize
     # header bytes 1..9 and the payload of every frame, one row each, zero past each frame's payload
     cols = np.arange(width)
     m = buf[np.minimum(s[:, None] + 1 + cols, last)]
     m[cols >= 9 + pl[:, None]] = 0
-    crc = np.full(idx.size, 0xFFFF, dtype=np.uint32)
-    short = bool((pl < _GP_ROW.itemsize).any())
-    for j, col in enumerate(m.T.astype(np.uint32)):  # as long as each frame's payload is
-        nxt = _crc_step(crc, col)
-        crc = nxt if j < 9 + 1 or not short else np.where(j < 9 + pl, nxt, crc)
-    crc = _crc_step(crc, np.uint32(_GP.crc_extra))
-    got = buf[s + 10 + pl].astype(np.uint32) | (buf[s + 11 + pl].astype(np.uint32) << 8)
+    # the CRC over each frame's own length: one crc16_rows per payload length present (nearly always one)
+    if bool((pl == pl[0]).all()):
+        crc = crc16_rows(m[:, : 9 + int(pl[0])], _GP.crc_extra)
+    else:
+        crc = np.empty(idx.size, dtype=np.uint16)
+        for length in np.unique(pl).tolist():
+            sel = pl == length
+            crc[sel] = crc16_rows(m[sel, : 9 + length], _GP.crc_extra)
+    got = buf[s + 10 + pl].astype(np.uint16) | (buf[s + 11 + pl].astype(np.uint16) << 8)
     v = np.ascontiguousarray(m[:, 9:]).view(_GP_ROW).reshape(-1)
     good = (crc == got) & (v["lat"] >= -900_000_000) & (v["lat"] <= 900_000_000) \
         & (v["lon"] >= -1_800_000_000) & (v["lon"] <= 1_800_000_000)
     ok[idx[~good]] = False
     v, s = v[good], s[good]
     hdg = v["hdg"]
-    heading = (np.radians(hdg / 100.0) % (2 * np.pi)).tolist()
-    for k in np.flatnonzero((hdg == 65535) | (hdg > 36000)).tolist():
-        heading[k] = None
-    cols_out = (buf[s + 5].tolist(), buf[s + 6].tolist(), v["time_boot_ms"].tolist(), (v["lat"] / 1e7).tolist(),
-                (v["lon"] / 1e7).tolist(), (v["alt"] / 1000.0).tolist(), (v["relative_alt"] / 1000.0).tolist(),
-                (v["vx"] / 100.0).tolist(), (v["vy"] / 100.0).tolist(), (v["vz"] / 100.0).tolist(), heading)
-    return ok, signed, cols_out
+    heading = np.radians(hdg / 100.0) % (2 * np.pi)
+    heading[(hdg == 65535) | (hdg > 36000)] = np.nan  # unknown: None in the event
+    cols_out = (buf[s + 5].astype(np.int64), buf[s + 6].astype(np.int64), v["time_boot_ms"].astype(np.int64),
+                v["lat"] / 1e7, v["lon"] / 1e7, v["alt"] / 1000.0, v["relative_alt"] / 1000.0,
+                v["vx"] / 100.0, v["vy"] / 100.0, v["vz"] / 100.0, heading)
+    flen = np.zeros(n, dtype=np.int64)  # each fast sample's first frame (the position): its length
+    flen[ok] = 12 + plen[ok].astype(np.int64) + 13 * signed[ok]
+    return ok, signed, cols_out, flen
 
 
 #: fewer samples than this: one by one (the numpy pass costs about as much as ~10 frames)
 BATCH_MIN = 16
 
 
-def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
-    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
-    events and the same counters, for a whole inbox of datagrams at once: the samples
-    that are one GLOBAL_POSITION_INT frame each (nearly all of a big fleet's traffic)
-    are checked and decoded with numpy over the concatenated bytes (CRC column-wise,
-    fields from one structured view), signed ones checked frame by frame in arrival
-    order; every other sample goes through the codec's ``feed``. Fewer than ``min_batch``
-    samples: all one by one."""
-    from .events import GlobalPosition
+@dataclass(frozen=True)
+class PositionBlock:
+    """The GLOBAL_POSITION_INT events of a batch as columns, in arrival order: what
+    ``GlobalPosition(sysid[k], compid[k], ...)`` events would hold (``heading_rad``
+    NaN for None), ``links[k]`` the link each came in on, ``order[k]`` its sample's
+    index in the batch. ``events()`` gives the event objects back."""
 
+    order: np.ndarray
+    links: np.ndarray
+    sysid: np.ndarray
+    compid: np.ndarray
+    time_boot_ms: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    alt_m: np.ndarray
+    relative_alt_m: np.ndarray
+    vn_m_s: np.ndarray
+    ve_m_s: np.ndarray
+    vd_m_s: np.ndarray
+    heading_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def rows(self, start: int, stop: int) -> "PositionBlock":
+        """The block's rows ``start:stop`` (arrival order kept)."""
+        return PositionBlock(*(getattr(self, f)[start:stop] for f in ("order", "links", *_BLOCK_FIELDS)))
+
+    def events(self) -> list:
+        from .events import GlobalPosition
+
+        cols = [getattr(self, f).tolist() for f in _BLOCK_FIELDS]
+        hdg = cols[-1]
+        cols[-1] = [None if h != h else h for h in hdg]  # NaN: unknown
+        return [GlobalPosition(*row) for row in zip(*cols)]
+
+
+_EMPTY: tuple = ()
+_BLOCK_FIELDS = ("sysid", "compid", "time_boot_ms", "lat_deg", "lon_deg", "alt_m", "relative_alt_m", "vn_m_s", "ve_m_s",
+                 "vd_m_s", "heading_rad")
+
+
+def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
+                 min_batch: int = BATCH_MIN) -> tuple[list[list], PositionBlock | None]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` for a whole inbox
+    at once, with the same counters, the GLOBAL_POSITION_INT samples (nearly all of a big
+    fleet's traffic) left out of the per-sample lists and returned as one ``PositionBlock``
+    (columns, arrival order; None if there are none): they are checked and decoded with numpy
+    over the concatenated bytes (CRC column-wise, fields from one structured view); signed
+    ones checked frame by frame in arrival order; every other sample goes through the
+    codec's ``feed``. Fewer than ``min_batch`` samples: all one by one (no block)."""
     if len(datas) < min_batch:
-        return [codecs[link].feed(data) for link, data in zip(links, datas)]
-    ok, signed, cols = _positions(datas)
-    out: list[list] = []
+        return [codecs[link].feed(data) for link, data in zip(links, datas)], None
+    ok, signed, cols, flen = _positions(datas)
     if cols is None:
-        return [codecs[link].feed(data) for link, data in zip(links, datas)]
-    rows = zip(*cols)
+        return [codecs[link].feed(data) for link, data in zip(links, datas)], None
+    out: list = [_EMPTY] * len(datas)
+    tail = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas)) > flen  # frames after the position  # a block's samples and refused ones: no events (one shared empty tuple)
+    fast = np.flatnonzero(ok)
+    link_a = np.asarray(links, dtype=np.int64)
+    fl = link_a[fast].tolist()
+    # a plain position on a plain datagram link: counted in bulk below; anything else in arrival order
+    plain = np.fromiter(((c := codecs[link]).signing is None and c.datagrams and c.fast_path for link in fl),
+                        dtype=bool, count=len(fl)) & ~signed[fast] & ~tail[fast]
+    keep = plain.copy()
     mid = _GP.id
-    make = GlobalPosition
-    for link, data, fast, sig in zip(links, datas, ok.tolist(), signed.tolist()):
-        codec = codecs[link]
-        if not fast:
-            out.append(codec.feed(data))
+    rest = np.ones(len(datas), dtype=bool)
+    rest[fast[plain]] = False
+    row_of = np.full(len(datas), -1, dtype=np.int64)
+    row_of[fast] = np.arange(len(fast))
+    src, comp = cols[0], cols[1]
+    for k in np.flatnonzero(rest).tolist():
+        codec = codecs[links[k]]
+        r = int(row_of[k])
+        if r < 0:
+            out[k] = codec.feed(datas[k])
             continue
-        row = next(rows)
         sg = codec.signing
         # (a datagram codec never holds bytes between two feeds: Receiver.feed drops a cut frame's rest)
-        if not (codec.datagrams and codec.fast_path) or (sig and sg is None):
-            out.append(codec.feed(data))  # the codec's own path (pymavlink checks signed frames without a key)
+        if not (codec.datagrams and codec.fast_path) or (signed[k] and sg is None) or (sg is not None and not signed[k]):
+            out[k] = codec.feed(datas[k])  # the codec's own path (pymavlink checks signed frames without a key)
             continue
-        if sg is not None and codec._signature_drop(data, row[0], row[1], mid):
-            out.append([])
+        data, end = datas[k], int(flen[k])
+        if sg is not None and codec._signature_drop(data[:end], int(src[r]), int(comp[r]), mid):
+            if end < len(data):
+                out[k] = codec.feed(data[end:])
             continue
         n = codec._n
         n["frames"] += 1
         n["events"] += 1
-        out.append([make(*row)])
+        keep[r] = True
+        if end < len(data):  # the frames after the position: the codec's own path (their events after it)
+            out[k] = codec.feed(data[end:])
+    rows = np.flatnonzero(keep)
+    if rows.size == 0:
+        return out, None
+    uniq, counts = np.unique(link_a[fast[rows[plain[rows]]]], return_counts=True)
+    for link, c in zip(uniq.tolist(), counts.tolist()):
+        n = codecs[link]._n
+        n["frames"] += c
+        n["events"] += c
+    block = PositionBlock(fast[rows], link_a[fast[rows]], *(c[rows] for c in cols))
+    return out, block
+
+
+def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
+    events and the same counters, for a whole inbox of datagrams at once (``feed_columns``
+    with the positions as events in their places)."""
+    out, block = feed_columns(codecs, links, datas, min_batch)
+    out = [list(evs) if evs is _EMPTY else evs for evs in out]
+    if block is not None:
+        for k, ev in zip(block.order.tolist(), block.events()):
+            out[k] = [ev, *out[k]]  # the position first, then what followed it in the sample
     return out
+
+
+# ------------------------------------------------------------------ setpoints received (the rover's side)
+
+_SP_ROW_SIGNED = 13  # bytes of a MAVLink 2 signature after the CRC
+
+
+def setpoint_frames(datas: Sequence[bytes]):
+    """The samples of ``datas`` that are exactly one MAVLink 2 SET_POSITION_TARGET_LOCAL_NED
+    frame as ``pack_setpoints`` makes them (the full 53-byte payload, plain or signed: the
+    signature is the caller's to check, frame by frame), with a good CRC and the canonical
+    speed + turn-rate shape the decoder passes unchanged: type_mask SPEED_TURN_RATE_TYPE_MASK,
+    an accepted frame, vy = vz = 0, vx and yaw_rate finite and within the profile's bounds.
+    Returns ``(mask, signed, cols)``: cols = (sysid, compid, target_system, time_boot_ms,
+    vx_m_s, yaw_rate_rad_s) of the masked samples as arrays (float64 for the speeds, the
+    float32 wire values exactly). Anything else is left to the codec's own path, which counts it."""
+    n = len(datas)
+    size = SETPOINT_ROW.itemsize
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    cand = (lens == size) | (lens == size + _SP_ROW_SIGNED)
+    if not cand.any():
+        return cand, None, None
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    starts = np.zeros(n, dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    idx = np.flatnonzero(cand)
+    rows = buf[starts[idx][:, None] + np.arange(size)]
+    a = rows.view(SETPOINT_ROW).reshape(-1)
+    signed = a["incompat"] == 1
+    ok = ((a["magic"] == 0xFD) & (a["len"] == _SP.unpacker.size) & (a["msgid"] == _SP.id) & (a["msgid_hi"] == 0)
+          & (signed == (lens[idx] == size + _SP_ROW_SIGNED)) & ((a["incompat"] == 0) | signed))
+    ok &= crc16_rows(rows[:, 1:63], _SP.crc_extra) == a["crc"]
+    vx, yr = a["vx"].astype(np.float64), a["yaw_rate"].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        ok &= ((a["type_mask"] == P.SPEED_TURN_RATE_TYPE_MASK)
+               & np.isin(a["coordinate_frame"], sorted(P.SETPOINT_ACCEPTED_FRAMES))
+               & (a["vy"] == 0) & (a["vz"] == 0)
+               & (np.abs(vx) <= P.SETPOINT_MAX_SPEED_M_S) & (np.abs(yr) <= P.SETPOINT_MAX_YAW_RATE_RAD_S))
+    mask = np.zeros(n, dtype=bool)
+    mask[idx[ok]] = True
+    sig = np.zeros(n, dtype=bool)
+    sig[idx] = signed
+    a = a[ok]
+    cols = (a["sysid"].astype(np.int64), a["compid"].astype(np.int64), a["target_system"].astype(np.int64),
+            a["time_boot_ms"].astype(np.int64), vx[ok], yr[ok])
+    return mask, sig, cols
+
+
+# ------------------------------------------------------------------ positions sent (the rover's side)
+
+_GP_FRAME = np.dtype([("magic", "u1"), ("len", "u1"), ("incompat", "u1"), ("compat", "u1"), ("seq", "u1"),
+                      ("sysid", "u1"), ("compid", "u1"), ("msgid", "<u2"), ("msgid_hi", "u1"),
+                      *_GP_ROW.descr, ("crc", "<u2")])
+assert _GP_FRAME.itemsize == 12 + _GP_ROW.itemsize
+
+
+def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_deg, lon_deg, alt_m: float,
+                   vn_m_s, ve_m_s, heading_rad) -> tuple[np.ndarray, list[bytes]]:
+    """Unsigned GLOBAL_POSITION_INT frames, one per row, as ``RoverEncoder.global_position_int``
+    packs them (relative_alt and vd 0) with sequence numbers ``seqs``, from arrays. Only rows
+    whose frame keeps the full 28-byte payload (heading >= 2.56 deg: its last byte nonzero)
+    and whose values are finite and in range are packed here: returns (mask of those rows,
+    their frames); the caller packs the others one by one (which also raises on bad values)."""
+    lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
+    vn, ve, yaw = (np.asarray(a, dtype=float) for a in (vn_m_s, ve_m_s, heading_rad))
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(lat) & np.isfinite(lon) & np.isfinite(vn) & np.isfinite(ve) & np.isfinite(yaw)
+              & (np.abs(lat) <= 90.0) & (np.abs(lon) <= 180.0) & bool(np.isfinite(alt_m)))
+        hdg = np.where(ok, np.round(np.degrees(np.mod(yaw, 2 * np.pi)) * 100), 0.0) % 36000
+    ok &= hdg >= 256
+    k = np.flatnonzero(ok)
+    a = np.zeros(len(k), dtype=_GP_FRAME)
+    a["magic"], a["len"] = 0xFD, _GP_ROW.itemsize
+    a["seq"] = np.asarray(seqs, dtype=np.int64)[k] % 256
+    a["sysid"], a["compid"] = np.asarray(system_ids, dtype=np.int64)[k], component_id
+    a["msgid"], a["msgid_hi"] = _GP.id & 0xFFFF, _GP.id >> 16
+    a["time_boot_ms"] = int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS
+    a["lat"], a["lon"] = np.round(lat[k] * 1e7), np.round(lon[k] * 1e7)
+    a["alt"] = round(alt_m * 1000)
+    a["vx"] = np.clip(np.round(vn[k] * 100), -32768, 32767)
+    a["vy"] = np.clip(np.round(ve[k] * 100), -32768, 32767)
+    a["hdg"] = hdg[k]
+    size = _GP_FRAME.itemsize
+    raw = a.view(np.uint8).reshape(len(k), size)
+    a["crc"] = crc16_rows(raw[:, 1:size - 2], _GP.crc_extra)
+    buf = a.tobytes()
+    return ok, [buf[j: j + size] for j in range(0, len(k) * size, size)]
