@@ -161,7 +161,8 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)
     leave = (d < p.radius_in) & (abs_the < p.heading_in_rad)
     rejoining = np.where(was_rejoining, ~leave, enter)
-    pull = v_d * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
+    v_pull = v_d if p.max_speed is None else np.maximum(v_d, p.max_speed - v_ff)  # the closing speed, far out
+    pull = v_pull * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
     ax = v_ff * np.cos(th_ref) + pull * wx
     ay = v_ff * np.sin(th_ref) + pull * wy
     herr = wrap_angle(np.arctan2(ay, ax) - th2)
@@ -177,16 +178,24 @@ class RejoinParams:
     A follower farther than radius_out from its slot, or with |theta_e2| above
     heading_out, rejoins along the line of sight; it hands back to the fuzzy law
     once within radius_in and heading_in. Units: world units, radians, 1/s. The radii left at None
-    are the paper's 150 / 100 units times the formation's length ratio (gcs.control.scale)."""
+    are the paper's 150 / 100 units times the formation's length ratio (gcs.control.scale).
+
+    ``max_speed``: far from the slot the follower closes at the vehicle's spare speed, max_speed minus
+    its slot's speed (at least v_d), instead of v_d alone: at v_d = 2.2 a follower 700 units out
+    closed at ~2.2 units/s and never rejoined within 200 s (docs/generalisation.md, "Why fuzzy lost").
+    None: v_d (as before); FuzzyFormationController fills it from its actuator."""
 
     radius_out: float | None = None
     radius_in: float | None = None
     heading_out_rad: float = 1.2
     heading_in_rad: float = 0.6
     heading_gain: float = 0.5
+    max_speed: float | None = None
 
-    def scaled(self, length_ratio: float) -> "RejoinParams":
-        """These parameters with the default radii resolved for a formation of ``length_ratio``."""
+    def scaled(self, length_ratio: float, max_speed: float | None = None) -> "RejoinParams":
+        """These parameters with the default radii resolved for a formation of ``length_ratio``
+        (and ``max_speed``, when given and not set here, the vehicle's)."""
         out = 150.0 * length_ratio if self.radius_out is None else self.radius_out
         rin = 100.0 * length_ratio if self.radius_in is None else self.radius_in
-        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain)
+        vmax = max_speed if self.max_speed is None else self.max_speed
+        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain, vmax)

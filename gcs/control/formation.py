@@ -173,7 +173,7 @@ class FuzzyFormationController:
         # the followers' slots, (1, F) each, or (B, F) when the offsets are per formation (B, R)
         self._slots = (np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:])
         self._ratio = f.length_ratio
-        self._rejoin_scaled = None if self._rejoin is None else self._rejoin.scaled(self._ratio)
+        self._rejoin_scaled = None if self._rejoin is None else self._rejoin.scaled(self._ratio, f.actuator.max_speed)
 
     @property
     def rejoin(self) -> RejoinParams | None:
@@ -184,7 +184,7 @@ class FuzzyFormationController:
     def rejoin(self, p: RejoinParams | None) -> None:
         self._rejoin = p
         if hasattr(self, "_ratio"):
-            self._rejoin_scaled = None if p is None else p.scaled(self._ratio)
+            self._rejoin_scaled = None if p is None else p.scaled(self._ratio, self._formation.actuator.max_speed)
 
     @property
     def gains(self) -> Gains:
