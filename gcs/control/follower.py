@@ -161,10 +161,16 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)
     leave = (d < p.radius_in) & (abs_the < p.heading_in_rad)
     rejoining = np.where(was_rejoining, ~leave, enter)
-    v_pull = v_d if p.max_speed is None else np.maximum(v_d, p.max_speed - v_ff)  # the closing speed, far out
-    pull = v_pull * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
-    ax = v_ff * np.cos(th_ref) + pull * wx
-    ay = v_ff * np.sin(th_ref) + pull * wy
+    fx, fy = v_ff * np.cos(th_ref), v_ff * np.sin(th_ref)  # the slot's velocity
+    d_safe = np.maximum(d, 1e-9)
+    if p.max_speed is None:
+        v_pull = v_d
+    else:  # the closing speed that makes |slot velocity + pull| = max_speed (at least v_d)
+        along = (fx * wx + fy * wy) / d_safe
+        v_pull = np.maximum(v_d, -along + np.sqrt(np.maximum(along ** 2 - v_ff ** 2 + p.max_speed ** 2, 0.0)))
+    pull = v_pull * np.minimum(d / p.radius_in, 1.0) / d_safe
+    ax = fx + pull * wx
+    ay = fy + pull * wy
     herr = wrap_angle(np.arctan2(ay, ax) - th2)
     v_rj = np.hypot(ax, ay) * np.maximum(np.cos(herr), 0.1)
     return (np.where(rejoining, v_rj, v2), np.where(rejoining, 0.0, delta),
@@ -180,8 +186,9 @@ class RejoinParams:
     once within radius_in and heading_in. Units: world units, radians, 1/s. The radii left at None
     are the paper's 150 / 100 units times the formation's length ratio (gcs.control.scale).
 
-    ``max_speed``: far from the slot the follower closes at the vehicle's spare speed, max_speed minus
-    its slot's speed (at least v_d), instead of v_d alone: at v_d = 2.2 a follower 700 units out
+    ``max_speed``: far from the slot the follower closes at the vehicle's spare speed (the closing speed
+    that, added to the slot's velocity, gives max_speed; at least v_d), instead of v_d alone: at v_d = 2.2 a
+    follower 700 units out
     closed at ~2.2 units/s and never rejoined within 200 s (docs/generalisation.md, "Why fuzzy lost").
     None: v_d (as before); FuzzyFormationController fills it from its actuator."""
 
