@@ -148,7 +148,9 @@ def write_results(result, cfg, out: Path, figures: bool = True) -> dict | None:
     m = summarize(tr, sc)
     m["controller"] = "fuzzy"
     m["scenario"] = str(cfg.scenario)
-    m["gains"] = str(cfg.gains) if cfg.gains else "Table III, 50 generations (default)"
+    from gcs.data import DEFAULT_GAINS_NAME, gains_path
+
+    m["gains"] = str(cfg.gains) if cfg.gains else f"{gains_path(DEFAULT_GAINS_NAME)} (default)"
     m["source"] = "telemetry received over the wire (poses dead-reckoned to tick times)" if cfg.predict \
         else "telemetry received over the wire"
     st = fleet.status(fleet.last_tick_s)

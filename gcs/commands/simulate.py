@@ -5,10 +5,11 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from gcs.data import DEFAULT_GAINS_NAME  # bundled name, shared with `gcs run`
+
 log = logging.getLogger("gcs.simulate")
 
 DEFAULT_SCENARIO = "paper"  #: bundled name (gcs/data/scenarios/paper.toml)
-DEFAULT_GAINS_NAME = "fleet"  #: bundled name (gcs/data/gains/fleet.toml): the best general set shipped
 
 
 def register(sub):

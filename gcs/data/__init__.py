@@ -29,6 +29,11 @@ class DataError(UsageError):
     """A bundled name that does not exist (exit code 2); the message lists the names there are."""
 
 
+#: The bundled gains `gcs simulate` and `gcs run` use when none are named (gcs/data/gains/fleet.toml: the
+#: best general set shipped, docs/scenario_grid.md); the paper's Table III is ``--gains paper50`` /
+#: ``gains = "gains/paper50.toml"``.
+DEFAULT_GAINS_NAME = "fleet"
+
 #: kind -> (folder inside gcs/data, file-name prefix)
 _KINDS = {"scenario": ("scenarios", ""), "gains": ("gains", ""), "config": ("", "fleet-")}
 

@@ -106,14 +106,27 @@ def build_fleet(cfg: RunConfig):
                          record_ticks=recording_ticks(cfg.limits, len(entries)), param_policy=cfg.mission.param_policy,
                          **authority_params(cfg, sc))
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
-    gains = load_gains(cfg.gains) if cfg.gains else None
+    gains = load_gains(default_gains_path(cfg))  # [fleet] gains, else the bundled default (gcs.data)
     fleet = fleet_from_scenario(sc, slots, frame=frame, params=params, gains=gains,
                                 plausibility=plausibility_params(cfg, sc), controller=cfg.controller)
     from .operator import attach_operations
     attach_operations(cfg, sc, fleet)  # mission commands; kind "none": a service with no mission yet
     if cfg.mission.kind == "explore":
-        fleet.mission = explore_mission(cfg, sc, gains, params)
+        # exploration keeps its own default (DEFAULT_GAINS, what gcs.lab.explore and its tests use)
+        fleet.mission = explore_mission(cfg, sc, load_gains(cfg.gains) if cfg.gains else None, params)
     return fleet, sc, entries
+
+
+def default_gains_path(cfg: RunConfig):
+    """The gains file the fleet runs: ``[fleet] gains``, else the bundled DEFAULT_GAINS_NAME (the same
+    default as `gcs simulate`; logged once)."""
+    from gcs.data import DEFAULT_GAINS_NAME, gains_path
+
+    if cfg.gains:
+        return cfg.gains
+    path = gains_path(DEFAULT_GAINS_NAME)
+    log.info("gains: %s (the default; Table III: [fleet] gains = \"gains/paper50.toml\")", path)
+    return path
 
 
 def plausibility_params(cfg: RunConfig, sc):
