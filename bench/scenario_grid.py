@@ -24,13 +24,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:
-    from gcs.control.gains import DEFAULT_GAINS, GainsError, load_gains
-    from gcs.data import arg_type
+    from gcs.control.gains import GainsError, load_gains
+    from gcs.data import DEFAULT_GAINS_NAME, arg_type, gains_path
     from gcs.tuning import grid
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--gains", type=arg_type("gains"), default=None, help="gains file or bundled name "
-                    "(default: gcs.control.gains.DEFAULT_GAINS)")
+                    "(default: the default of gcs simulate and gcs run, gcs.data.DEFAULT_GAINS_NAME)")
     ap.add_argument("--duration", type=float, default=200.0, help="seconds per case (default 200)")
     ap.add_argument("--exact", action="store_true", help="exact Mamdani engine instead of the surface tables")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "scenario_grid.md")
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
         print(f"scenario_grid: error: --duration must be in [10, 3600] s, got {args.duration:g}", file=sys.stderr)
         return 2
     try:
-        gains = DEFAULT_GAINS if args.gains is None else load_gains(args.gains)
+        gains = load_gains(gains_path(DEFAULT_GAINS_NAME) if args.gains is None else args.gains)
     except GainsError as e:
         print(f"scenario_grid: error: {e}", file=sys.stderr)
         return 2
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     rows = grid.run_grid(specs, args.duration, gains, surface=not args.exact)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     s = grid.summary(rows)
-    gname = "DEFAULT_GAINS (Table III, 50 gen.)" if args.gains is None else os.path.relpath(args.gains, ROOT)
+    gname = (f"{DEFAULT_GAINS_NAME} (the default)" if args.gains is None else os.path.relpath(args.gains, ROOT))
     note = (f"Gains: {gname}; {'exact engine' if args.exact else 'surface tables'}; {args.duration:g} s per case, "
             f"start at rest near the slots (seed {grid.GRID_SEED}); {wall:.0f} s wall, {cpu:.0f} CPU s.")
     head = ("# Scenario grid: fuzzy formation control vs the classical baseline\n\n"
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
             "rovers over the run. Infeasible: a slot needs more than max speed 10, or a tighter turn than the "
             "vehicle's, on that arc (gcs/tuning/cases.py feasibility: flagged, run, not counted in the 2 % "
             "target). out/general_tuned.toml: `bench/generalisation.py --tune` (its factors are listed in "
-            "generalisation.md).\n\n")
+            "generalisation.md). Why fuzzy lost, and the rejoin fix: generalisation.md.\n\n")
     head += also_table(args, specs, gains, gname, s)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(head + grid.markdown(rows, note))

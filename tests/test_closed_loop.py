@@ -7,6 +7,7 @@ import pytest
 
 from gcs.lab.closedloop import run
 from gcs.control.formation import BaselineFormationController, FuzzyFormationController, fuzzy_function
+from gcs.control.follower import RejoinParams
 from gcs.control.fuzzy import SurfaceTable
 from gcs.control.gains import DEFAULT_GAINS, Gains, load_gains
 from gcs.metrics import summarize
@@ -78,6 +79,9 @@ def test_limits_are_respected():
     assert np.abs(dv).max() <= a.max_accel * sc.dt_s + 1e-9
 
 
+#: The rejoin as it was when the records below were made: closing at v_d (gcs.control.follower.RejoinParams).
+V_D_REJOIN = RejoinParams(spare_speed=False)
+
 #: Step 200 (20 s) of the paper and arc runs with fleet.toml gains and the exact engine, recorded from
 #: the code before the one formation step (robots paper order): the one step must reproduce them.
 RECORDED_EXACT_20S = {
@@ -101,7 +105,8 @@ RECORDED_EXACT_20S = {
 @pytest.mark.parametrize("scenario", ["paper", "arc"])
 def test_one_step_reproduces_the_recorded_exact_engine_runs(scenario):
     sc = load_scenario(SCEN / f"{scenario}.toml")
-    tr = run(sc, FuzzyFormationController(sc.formation(), FLEET_GAINS), duration_s=20)
+    # the record predates the rejoin's spare-speed closing (issue 13): replay it with the v_d closing
+    tr = run(sc, FuzzyFormationController(sc.formation(), FLEET_GAINS, rejoin=V_D_REJOIN), duration_s=20)
     for k, want in RECORDED_EXACT_20S[scenario].items():
         np.testing.assert_allclose(getattr(tr, k)[200, 0], want, rtol=1e-9, atol=1e-9, err_msg=k)
 
@@ -134,7 +139,7 @@ def _governed_run(ctrl, sc, v_lead, shape_of_v_lead, steps=201):
 @pytest.mark.parametrize("shape", [(-1,), (-1, 1)])
 def test_leader_speed_per_formation_reproduces_the_recorded_governed_step(shape):
     sc = load_scenario(SCEN / "paper.toml")
-    ctrl = FuzzyFormationController(sc.formation(), FLEET_GAINS, surface=True)
+    ctrl = FuzzyFormationController(sc.formation(), FLEET_GAINS, surface=True, rejoin=V_D_REJOIN)  # as recorded
     got = _governed_run(ctrl, sc, sc.v_d * np.array([1.0, 0.5, 0.2]), shape)
     for k, want in RECORDED_GOVERNED_200.items():
         np.testing.assert_allclose(got[k], want, rtol=1e-9, atol=1e-9, err_msg=k)

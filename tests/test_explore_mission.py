@@ -33,7 +33,7 @@ def mission_of(path=SMALL, **kw):
     from dataclasses import replace
 
     from gcs.control.follower import RejoinParams
-    rejoin = replace(RejoinParams(), radius_out=cfg.rejoin_out_m, radius_in=cfg.rejoin_in_m)
+    rejoin = replace(RejoinParams(spare_speed=False), radius_out=cfg.rejoin_out_m, radius_in=cfg.rejoin_in_m)
     ctl = FuzzyFormationController(sc.formation(), surface=True, rejoin=rejoin)
     size = float(sc.world["size"])
     m = ExploreMission(controller=ctl, cfg=cfg, area=default_area(cfg, size), nominal_dt_s=sc.dt_s, **kw)

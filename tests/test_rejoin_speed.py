@@ -48,3 +48,9 @@ def test_the_controller_fills_max_speed_from_its_actuator():
     assert ctl.rejoin.max_speed == VEHICLE.max_speed
     ctl.rejoin = RejoinParams(max_speed=4.0)  # an explicit one wins
     assert ctl.rejoin.max_speed == 4.0
+
+
+def test_exploration_keeps_closing_at_v_d():
+    f = Formation(np.array([0.0, -400.0]), np.array([0.0, 0.0]), V_D, VEHICLE)
+    ctl = FuzzyFormationController(f, DEFAULT_GAINS, surface=True, rejoin=RejoinParams(spare_speed=False))
+    assert ctl.rejoin.max_speed is None

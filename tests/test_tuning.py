@@ -35,7 +35,11 @@ def cases() -> CaseSet:
 
 @pytest.fixture(scope="module")
 def template(cases):
-    return FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True)
+    # the records below predate the rejoin's spare-speed closing (issue 13): replay them with the v_d closing
+    from gcs.control.follower import RejoinParams
+
+    return FuzzyFormationController(cases.cases[0].scenario.formation(), surface=True,
+                                    rejoin=RejoinParams(spare_speed=False))
 
 
 

@@ -188,9 +188,11 @@ class RejoinParams:
 
     ``max_speed``: far from the slot the follower closes at the vehicle's spare speed (the closing speed
     that, added to the slot's velocity, gives max_speed; at least v_d), instead of v_d alone: at v_d = 2.2 a
-    follower 700 units out
-    closed at ~2.2 units/s and never rejoined within 200 s (docs/generalisation.md, "Why fuzzy lost").
-    None: v_d (as before); FuzzyFormationController fills it from its actuator."""
+    follower 700 units out closed at ~2.2 units/s and never rejoined within 200 s (docs/generalisation.md,
+    "Why fuzzy lost").
+    None: v_d (as before); FuzzyFormationController fills it from its actuator unless ``spare_speed`` is
+    False (exploration keeps closing at v_d: with the spare speed one more mined-field avoidance of
+    tests/test_explore.py never brought the leader back to its path, 2 instead of 1 of 55)."""
 
     radius_out: float | None = None
     radius_in: float | None = None
@@ -198,11 +200,13 @@ class RejoinParams:
     heading_in_rad: float = 0.6
     heading_gain: float = 0.5
     max_speed: float | None = None
+    spare_speed: bool = True
 
     def scaled(self, length_ratio: float, max_speed: float | None = None) -> "RejoinParams":
         """These parameters with the default radii resolved for a formation of ``length_ratio``
         (and ``max_speed``, when given and not set here, the vehicle's)."""
         out = 150.0 * length_ratio if self.radius_out is None else self.radius_out
         rin = 100.0 * length_ratio if self.radius_in is None else self.radius_in
-        vmax = max_speed if self.max_speed is None else self.max_speed
-        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain, vmax)
+        vmax = (max_speed if self.spare_speed else None) if self.max_speed is None else self.max_speed
+        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain, vmax,
+                            self.spare_speed)

@@ -159,7 +159,7 @@ def explore_mission(cfg: RunConfig, sc, gains, params):
         raise ScenarioError(f"{sc.source}: key 'world.size' missing: {cfg.source} has [mission] kind = \"explore\", "
                             f"which needs the scenario's [world] (size, explore, sensors)")
     ex = explore_settings(world, source=str(sc.source), error=ScenarioError)
-    rejoin = RejoinParams()
+    rejoin = RejoinParams(spare_speed=False)  # as gcs.lab.explore: close at v_d
     if ex.rejoin_out_m > 0:
         rejoin = replace(rejoin, radius_out=ex.rejoin_out_m, radius_in=ex.rejoin_in_m)
     ctl = FuzzyFormationController(sc.formation(), gains or DEFAULT_GAINS, surface=True, rejoin=rejoin)

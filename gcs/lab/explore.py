@@ -336,7 +336,7 @@ class ExploreLoop:
         self.avoid = avoid or EXPLORE_AVOIDANCE
         self.limits = VehicleLimits(min_speed=sc.actuator.min_speed, max_speed=sc.actuator.max_speed,
                                     max_turn_rate=sc.actuator.max_turn_rate, max_accel=sc.actuator.max_accel)
-        rejoin = RejoinParams()
+        rejoin = RejoinParams(spare_speed=False)  # exploration closes at v_d (gcs.control.follower)
         if cfg.rejoin_out_m > 0:
             rejoin = replace(rejoin, radius_out=cfg.rejoin_out_m, radius_in=cfg.rejoin_in_m)
         self.ctrl = FuzzyFormationController(sc.formation(), gains, surface=True, rejoin=rejoin)
