@@ -165,9 +165,13 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     d_safe = np.maximum(d, 1e-9)
     if p.max_speed is None:
         v_pull = v_d
-    else:  # the closing speed that makes |slot velocity + pull| = max_speed (at least v_d)
+    else:  # the closing speed that makes |slot velocity + pull| = max_speed (at least v_d) ...
         along = (fx * wx + fy * wy) / d_safe
-        v_pull = np.maximum(v_d, -along + np.sqrt(np.maximum(along ** 2 - v_ff ** 2 + p.max_speed ** 2, 0.0)))
+        spare = -along + np.sqrt(np.maximum(along ** 2 - v_ff ** 2 + p.max_speed ** 2, 0.0))
+        # ... only towards a slot abeam or ahead: a follower ahead of its slot must not turn round and
+        # drive back to it, so from abeam to straight behind the closing speed fades back to v_d (as before)
+        cos_ls = along / np.maximum(v_ff, 1e-9)  # cos(slot velocity, line of sight to the slot)
+        v_pull = v_d + np.maximum(spare - v_d, 0.0) * np.clip(1.0 + cos_ls, 0.0, 1.0)
     pull = v_pull * np.minimum(d / p.radius_in, 1.0) / d_safe
     ax = fx + pull * wx
     ay = fy + pull * wy
