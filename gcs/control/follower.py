@@ -161,9 +161,20 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)
     leave = (d < p.radius_in) & (abs_the < p.heading_in_rad)
     rejoining = np.where(was_rejoining, ~leave, enter)
-    pull = v_d * np.minimum(d / p.radius_in, 1.0) / np.maximum(d, 1e-9)
-    ax = v_ff * np.cos(th_ref) + pull * wx
-    ay = v_ff * np.sin(th_ref) + pull * wy
+    fx, fy = v_ff * np.cos(th_ref), v_ff * np.sin(th_ref)  # the slot's velocity
+    d_safe = np.maximum(d, 1e-9)
+    if p.max_speed is None:
+        v_pull = v_d
+    else:  # the closing speed that makes |slot velocity + pull| = max_speed (at least v_d) ...
+        along = (fx * wx + fy * wy) / d_safe
+        spare = -along + np.sqrt(np.maximum(along ** 2 - v_ff ** 2 + p.max_speed ** 2, 0.0))
+        # ... only towards a slot abeam or ahead: a follower ahead of its slot must not turn round and
+        # drive back to it, so from abeam to straight behind the closing speed fades back to v_d (as before)
+        cos_ls = along / np.maximum(v_ff, 1e-9)  # cos(slot velocity, line of sight to the slot)
+        v_pull = v_d + np.maximum(spare - v_d, 0.0) * np.clip(1.0 + cos_ls, 0.0, 1.0)
+    pull = v_pull * np.minimum(d / p.radius_in, 1.0) / d_safe
+    ax = fx + pull * wx
+    ay = fy + pull * wy
     herr = wrap_angle(np.arctan2(ay, ax) - th2)
     v_rj = np.hypot(ax, ay) * np.maximum(np.cos(herr), 0.1)
     return (np.where(rejoining, v_rj, v2), np.where(rejoining, 0.0, delta),
@@ -177,16 +188,29 @@ class RejoinParams:
     A follower farther than radius_out from its slot, or with |theta_e2| above
     heading_out, rejoins along the line of sight; it hands back to the fuzzy law
     once within radius_in and heading_in. Units: world units, radians, 1/s. The radii left at None
-    are the paper's 150 / 100 units times the formation's length ratio (gcs.control.scale)."""
+    are the paper's 150 / 100 units times the formation's length ratio (gcs.control.scale).
+
+    ``max_speed``: far from the slot the follower closes at the vehicle's spare speed (the closing speed
+    that, added to the slot's velocity, gives max_speed; at least v_d), instead of v_d alone: at v_d = 2.2 a
+    follower 700 units out closed at ~2.2 units/s and never rejoined within 200 s (docs/generalisation.md,
+    "Why fuzzy lost").
+    None: v_d (as before); FuzzyFormationController fills it from its actuator unless ``spare_speed`` is
+    False (exploration keeps closing at v_d: with the spare speed one more mined-field avoidance of
+    tests/test_explore.py never brought the leader back to its path, 2 instead of 1 of 55)."""
 
     radius_out: float | None = None
     radius_in: float | None = None
     heading_out_rad: float = 1.2
     heading_in_rad: float = 0.6
     heading_gain: float = 0.5
+    max_speed: float | None = None
+    spare_speed: bool = True
 
-    def scaled(self, length_ratio: float) -> "RejoinParams":
-        """These parameters with the default radii resolved for a formation of ``length_ratio``."""
+    def scaled(self, length_ratio: float, max_speed: float | None = None) -> "RejoinParams":
+        """These parameters with the default radii resolved for a formation of ``length_ratio``
+        (and ``max_speed``, when given and not set here, the vehicle's)."""
         out = 150.0 * length_ratio if self.radius_out is None else self.radius_out
         rin = 100.0 * length_ratio if self.radius_in is None else self.radius_in
-        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain)
+        vmax = (max_speed if self.spare_speed else None) if self.max_speed is None else self.max_speed
+        return RejoinParams(out, rin, self.heading_out_rad, self.heading_in_rad, self.heading_gain, vmax,
+                            self.spare_speed)
