@@ -75,7 +75,11 @@ class Wire:
         sub = self.session.declare_subscriber(keys.status("t"), lambda s: self.statuses.put(s.payload.to_bytes()))
         self.stack.callback(sub.undeclare)
         self.pubs = {s: self.session.declare_publisher(keys.mavlink_down("t", s)) for s in (1, 2, 3)}
-        self.wait(lambda st: st["mission"]["started"], 40.0, "the mission started")
+        # armed by their own heartbeats too: the GCS makes a rover ACTIVE on the arm's COMMAND_ACK, and the
+        # status's `armed` follows the next heartbeat, so right after the start a status can still say
+        # disarmed (read as "disarmed by a dropped attack" below)
+        self.wait(lambda st: st["mission"]["started"] and all(r["armed"] for r in st["rovers"]), 40.0,
+                  "the mission started, every rover armed")
         return self
 
     def wait(self, pred, timeout_s, what):
