@@ -161,18 +161,7 @@ def _from_cells(field: MapField, idx: np.ndarray, row, col, x, y, margin, influe
     nr, nc = idx[0, row, col], idx[1, row, col]
     cx = field.origin_x_m + (nc + 0.5) * c
     cy = field.origin_y_m + (nr + 0.5) * c
-    dx, dy = x - cx, y - cy
-    qx = np.sign(dx) * np.maximum(np.abs(dx) - 0.5 * c, 0.0)
-    qy = np.sign(dy) * np.maximum(np.abs(dy) - 0.5 * c, 0.0)
-    d = np.hypot(qx, qy)
-    # inside the source cell: push from its centre (or nowhere if exactly at it)
-    inside = d <= 0
-    ux = np.where(inside, dx, qx)
-    uy = np.where(inside, dy, qy)
-    un = np.hypot(ux, uy)
-    un = np.where(un > 0, un, 1.0)
-    f = _magnitude(d, margin, influence, gain, cap)
-    return np.stack([f * ux / un, f * uy / un], axis=1)
+    return _push_from_cell(cx, cy, x, y, c, margin, influence, gain, cap)
 
 
 def repulsion_components(field: MapField | None, x, y, theta, params: AvoidanceParams, *,
@@ -334,11 +323,13 @@ class FieldStack:
 
 
 def _push_from_cell(cx, cy, x, y, c, margin, influence, gain, cap):
-    """:func:`_from_cells` from given nearest-cell centres (the same arithmetic)."""
+    """Push away from a source cell of side ``c`` centred at (cx, cy), for the single-world
+    (:func:`_from_cells`) and the stacked paths alike."""
     dx, dy = x - cx, y - cy
     qx = np.sign(dx) * np.maximum(np.abs(dx) - 0.5 * c, 0.0)
     qy = np.sign(dy) * np.maximum(np.abs(dy) - 0.5 * c, 0.0)
     d = np.hypot(qx, qy)
+    # inside the source cell: push from its centre (or nowhere if exactly at it)
     inside = d <= 0
     ux = np.where(inside, dx, qx)
     uy = np.where(inside, dy, qy)
