@@ -5,6 +5,7 @@
     python bench/fleet_scale.py --sizes 1000 --mission-s 20
     python bench/fleet_scale.py --sizes 200 --compare     # insecure vs secure, same run, per size
     python bench/fleet_scale.py --sizes 1000 --secure     # TLS + mTLS + usrpwd + router ACL + signing
+    python bench/fleet_scale.py --sizes 1000 --ab         # host links vs per-rover keys, interleaved
 
 Per size, as separate process groups: a Zenoh router (python -m gcs.io.router),
 ceil(N / 250) sim processes (python -m sim.rover, one Zenoh fleet each: a
@@ -18,6 +19,12 @@ rovers write setpoint receipts (`--receipts`: sysid, GCS stamp, receive time,
 both on this machine's monotonic clock); latency = receive - stamp for the
 setpoints stamped inside the mission window. CPU of the sims and the router
 comes from /proc/<pid>/stat over the same window.
+
+Wire: each sim process is a rover host (``--host <its fleet>``, the GCS lists its rovers as
+zenoh://F/N?host=F): one Zenoh sample per sim tick up and one per GCS tick down carry all its
+rovers' frames (protocols.hostwire). ``--per-rover``: one sample per rover and key instead (the
+form before host links). ``--ab``: per size host, per-rover, host, per-rover (``--rounds``
+pairs), same run, with the host / per-rover ratios.
 
 ``--secure``: throwaway secrets (gcs.io.secrets.init_secrets: one rover host
 credential per sim process, one Zenoh fleet each), the router with TLS, mutual
@@ -120,7 +127,7 @@ def fleets(n: int) -> list[tuple[str, int]]:
 
 
 def gcs_toml(n: int, port: int, scenario: Path, mission_s: float, stats: Path, telemetry_s: float = 0.1,
-             secrets: Path | None = None) -> str:
+             secrets: Path | None = None, host: bool = True) -> str:
     scheme, security = ("tcp", "[security]\ninsecure = true\n") if secrets is None else \
         ("tls", f'[security]\nsecrets_dir = "{secrets}"\nrole = "gcs"\n'
                 f'[signing]\nkey_file = "{signing_key(secrets)}"\n')
@@ -141,7 +148,7 @@ connect = ["{scheme}/127.0.0.1:{port}"]
 {security}
 [[rovers]]
 role = "leader"
-url = "zenoh://b0/1"
+url = "zenoh://b0/1{'?host=b0' if host else ''}"
 """]
     index = 1  # follower f1 is the second rover
     for j, (fleet, count) in enumerate(fleets(n)):
@@ -150,7 +157,7 @@ url = "zenoh://b0/1"
         if cnt <= 0:
             continue
         parts.append(f'\n[[rover_range]]\nfleet = "{fleet}"\nfirst_sysid = {first}\ncount = {cnt}\n'
-                     f'role_prefix = "f"\nfirst_index = {index}\n')
+                     f'role_prefix = "f"\nfirst_index = {index}\n' + (f'host = "{fleet}"\n' if host else ""))
         index += cnt
     return "".join(parts)
 
@@ -200,8 +207,9 @@ def signing_args(secrets: Path | None) -> list[str]:
 
 
 def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float,
-             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0, secure: bool = False) -> dict:
-    d = work / (f"n{n}" + ("-secure" if secure else ""))
+             profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0, secure: bool = False,
+             host: bool = True, tag: str = "") -> dict:
+    d = work / (f"n{n}" + ("-secure" if secure else "") + ("" if host else "-per-rover") + tag)
     d.mkdir(parents=True, exist_ok=True)
     load_before = round(os.getloadavg()[0], 2)  # how busy the machine was (shared: say so with the numbers)
     slots = formation(n)
@@ -212,7 +220,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     cfg = d / "fleet.toml"
     secrets = make_secrets(d, n) if secure else None
     scheme = "tls" if secure else "tcp"
-    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s, secrets))
+    cfg.write_text(gcs_toml(n, port, scenario, mission_s, stats, telemetry_s, secrets, host))
     sign = signing_args(secrets)
     receipts = []
     with ExitStack() as stack:
@@ -232,7 +240,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
                                                            str(d / f"sim-{fleet}.prof")]
             sims.append(start(stack, [*nice, *sim_py, "-m", "sim.rover", "--fleet", fleet, "--count", str(count),
                                       *starts, "--zenoh-mode", "client", "--zenoh-connect", f"{scheme}/127.0.0.1:{port}",
-                                      *cred(secrets, fleet), *sign,
+                                      *cred(secrets, fleet), *sign, *(["--host", fleet] if host else []),
                                       "--rate-hz", str(sim_rate_hz), "--receipts", str(rc),
                                       "--log-level", "WARNING"], d / f"sim-{fleet}.log"))
         gcs_log = d / "gcs.log"
@@ -273,7 +281,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
     gcs_out_ms = per_tick[:, 3] + per_tick[:, 4]
     gcs_cpu_s = st["cpu_percent"] / 100.0 * st["wall_s"]
     return {
-        "rovers": n, "secure": secure, "signing": bool(sign), "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
+        "rovers": n, "wire": "host" if host else "per-rover", "secure": secure, "signing": bool(sign), "sim_processes": len(sims), "telemetry_interval_s": telemetry_s, "sim_rate_hz": sim_rate_hz,
         "achieved_rate_hz": round(st["achieved_rate_hz"], 3),
         "latency_p50_ms": round(float(np.percentile(lat_ms, 50)), 2) if len(lat_ms) else None,
         "latency_p99_ms": round(float(np.percentile(lat_ms, 99)), 2) if len(lat_ms) else None,
@@ -305,7 +313,7 @@ def ratios(insecure: dict, secure: dict) -> dict:
     """secure / insecure for the headline numbers of one size (same run)."""
     out = {"rovers": insecure["rovers"]}
     for k in ("achieved_rate_hz", "latency_p50_ms", "latency_p99_ms", "gcs_cpu_percent", "gcs_us_per_rover_tick", "sims_cpu_percent",
-              "router_cpu_percent"):
+              "sims_us_per_rover_tick", "router_cpu_percent", "events_per_tick"):
         a, b = insecure.get(k), secure.get(k)
         out[k] = round(b / a, 3) if a and b is not None else None
     return out
@@ -321,12 +329,12 @@ def table(results) -> str:
             rows.append(f"{r['rovers']:>6}  FAILED: {r['error']}")
             continue
         m = r["tick_ms_mean"]
-        rows.append(f"{r['rovers']:>6}{'s' if r.get('secure') else ' '}{r['sim_processes']:>5} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
+        rows.append(f"{r['rovers']:>6}{'s' if r.get('secure') else ' '}{r['sim_processes']:>4}{'r' if r.get('wire') == 'per-rover' else 'h'} {r['achieved_rate_hz']:>7.2f} {m['inputs']:>6.1f} "
                     f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
                     f"{r['tick_ms_p99']['total']:>8.1f} {r['latency_p50_ms']:>7.1f} {r['latency_p99_ms']:>7.1f} "
                     f"{r['setpoints_delivered']:>6.3f} {r['gcs_cpu_percent']:>6.0f} {r['sims_cpu_percent']:>6.0f} "
                     f"{r['router_cpu_percent']:>6.0f} {r['gcs_us_per_rover_tick']:>6.1f}")
-    rows.append("in/ctl/enc/send/stat: mean ms per tick spent on inputs (parse + ingest since the previous tick), "
+    rows.append("rovers s: secure; procs h / r: host links / per-rover keys; in/ctl/enc/send/stat: mean ms per tick spent on inputs (parse + ingest since the previous tick), "
                 "control (fleet.tick), encoding, sending, status; tick p99: their sum; lat: setpoint receive - GCS "
                 "stamp (ms); deliv: receipts / (ticks x rovers); CPU % of one core over the mission window; us/rt: GCS CPU "
                 "microseconds per rover per tick")
@@ -399,21 +407,31 @@ def main(argv=None) -> int:
     p.add_argument("--secure", action="store_true",
                    help="TLS + mTLS + user/password + router ACL + MAVLink signing")
     p.add_argument("--compare", action="store_true", help="each size insecure, then secure; prints the ratios")
+    p.add_argument("--per-rover", action="store_true",
+                   help="one Zenoh sample per rover and key (the form before host links); default: host links")
+    p.add_argument("--ab", action="store_true",
+                   help="each size with host links, then per-rover keys, --rounds times (interleaved); prints the ratios")
+    p.add_argument("--rounds", type=int, default=2, help="with --ab: host / per-rover pairs per size")
     p.add_argument("--plot", type=Path, help="write the latency CDF and tick breakdown PNGs into this directory")
     p.add_argument("--keep", type=Path, help="keep configs, logs, receipts and stats here (default: a temp dir)")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
     results = []
-    modes = [False, True] if a.compare else [a.secure]
+    host = not a.per_rover
+    modes = [(False, host), (True, host)] if a.compare else [(a.secure, host)]
+    if a.ab:
+        modes = [(a.secure, True), (a.secure, False)] * a.rounds
     with tempfile.TemporaryDirectory(prefix="fleet-scale-") as tmp:
         work = a.keep or Path(tmp)
-        for n, secure in ((n, m) for n in sizes for m in modes):
-            print(f"{n} rovers{' (secure)' if secure else ''} ...", file=sys.stderr, flush=True)
+        for j, (n, (secure, wire)) in enumerate((n, m) for n in sizes for m in modes):
+            print(f"{n} rovers{' (secure)' if secure else ''}, {'host links' if wire else 'per-rover keys'} ...",
+                  file=sys.stderr, flush=True)
             try:
                 results.append(run_size(n, a.mission_s, a.sim_rate_hz, work, a.bringup_s, a.profile,
-                                        a.telemetry_interval_s, a.sim_nice, secure))
+                                        a.telemetry_interval_s, a.sim_nice, secure, wire, f"-{j}"))
             except RuntimeError as exc:  # reported in the table and the JSON line, the other sizes still run
-                results.append({"rovers": n, "secure": secure, "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
+                results.append({"rovers": n, "wire": "host" if wire else "per-rover", "secure": secure,
+                                "error": str(exc), "achieved_rate_hz": None, "latency_p50_ms": None,
                                 "latency_p99_ms": None, "gcs_cpu_percent": None})
             print(f"  {json.dumps(public(results[-1]))}", file=sys.stderr, flush=True)
     print(table(results))
@@ -422,6 +440,12 @@ def main(argv=None) -> int:
             print(f"wrote {f}", file=sys.stderr)
     results = [public(r) for r in results]
     out = {"results": results}
+    if a.ab:
+        pairs = [(results[i + 1], results[i]) for i in range(0, len(results) - 1, 2)]  # (per-rover, host)
+        out["host_vs_per_rover"] = [ratios(x, y) for x, y in pairs if "error" not in x and "error" not in y]
+        for r in out["host_vs_per_rover"]:
+            print(f"host / per-rover at {r['rovers']} rovers: " + ", ".join(f"{k} x{v}" for k, v in r.items()
+                                                                           if k != "rovers"))
     if a.compare:
         pairs = [(results[i], results[i + 1]) for i in range(0, len(results) - 1, 2)]
         out["secure_vs_insecure"] = [ratios(x, y) for x, y in pairs if "error" not in x and "error" not in y]

@@ -34,7 +34,10 @@ class LinkError(Exception):
 
 
 class ZenohRoverLink:
-    """``zenoh://F/N``: subscribe to the rover's up key, publish (BLOCK) on its down key."""
+    """``zenoh://F/N``: subscribe to the rover's up key, publish (BLOCK) on its down key.
+    ``zenoh://F/N?host=H``: what is sent goes into rover host H's next sample (``host_out``, a
+    ``fleetbase.zenoh_fleet.ZenohHostSender`` set before ``start``; its owner flushes it), what
+    the rover sends comes in H's samples (``ZenohHostReceiver``); the liveliness token is the rover's own."""
 
     datagrams = True
 
@@ -47,6 +50,8 @@ class ZenohRoverLink:
         self.on_presence: Callable[[bool, float], None] | None = None
         #: attached to every sample sent (a hot-standby GCS's fencing token, fleetbase.fence); None: none
         self.attachment: bytes | None = None
+        #: the rover host's sender (``?host=H``), set by the owner before ``start``
+        self.host_out = None
 
     def start(self, deliver: Deliver | None) -> None:
         """Publish on the down key; with ``deliver``, subscribe to the up key with a
@@ -55,7 +60,12 @@ class ZenohRoverLink:
         import zenoh
 
         up, down = keys.mavlink_up(self.url.fleet, self.url.sysid), keys.mavlink_down(self.url.fleet, self.url.sysid)
-        self._pub = self._session.declare_publisher(down, congestion_control=zenoh.CongestionControl.BLOCK)
+        if self.url.host is not None:
+            if self.host_out is None or deliver is not None:
+                raise LinkError(f"{self.url}: a rover-host link is sent through its host's sender and received "
+                                "by its fleet's host receiver")
+        else:
+            self._pub = self._session.declare_publisher(down, congestion_control=zenoh.CongestionControl.BLOCK)
 
         if deliver is not None:
             def on_sample(sample):
@@ -72,6 +82,11 @@ class ZenohRoverLink:
                                                                    on_token, history=True)
 
     def send(self, data: bytes) -> None:
+        h = self.host_out
+        if h is not None:
+            h.attachment = self.attachment
+            h.add(self.url.sysid, data)
+            return
         if self._pub is not None:
             if self.attachment is None:
                 self._pub.put(data)

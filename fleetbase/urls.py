@@ -5,6 +5,8 @@ url``), ``gcs bridge --mavlink`` and the simulated rover's ``--mavlink`` all go
 through :func:`parse_url`; each caller then checks which endpoint kinds it can use.
 
     zenoh://<fleet>/<sysid>          the rover's MAVLink keys on the Zenoh key space
+    zenoh://<fleet>/<sysid>?host=H   the rover is one of rover host H's: its frames travel in H's one
+                                     sample per tick and direction (fleet/F/host/H/mavlink/up|down)
     udp://HOST:PORT[?bind=ADDR]      we send to HOST:PORT (the vehicle listens there), from ADDR
                                      (default 127.0.0.1 for a loopback HOST); only its replies count
     udpin://HOST:PORT                we listen on HOST:PORT (the vehicle sends to us; the link locks
@@ -35,10 +37,12 @@ class UrlError(UserError, ValueError):
 class ZenohUrl:
     fleet: str
     sysid: int
+    #: the rover host whose samples carry this rover (protocols.hostwire); None: the rover's own keys
+    host: str | None = None
     datagrams = True
 
     def __str__(self) -> str:
-        return f"zenoh://{self.fleet}/{self.sysid}"
+        return f"zenoh://{self.fleet}/{self.sysid}" + ("" if self.host is None else f"?host={self.host}")
 
 
 @dataclass(frozen=True)
@@ -121,11 +125,19 @@ def parse_url(url: str) -> Endpoint:
     if scheme == "zenoh":
         if not slashed:
             raise UrlError(f"connection URL {url!r}: expected zenoh://FLEET/SYSID")
+        rest, _, query = rest.partition("?")
         fleet, sep, sysid_s = rest.partition("/")
         if not sep:
             raise UrlError(f"connection URL {url!r}: expected zenoh://FLEET/SYSID")
+        host = None
+        if query:
+            q = parse_qs(query, keep_blank_values=True)
+            if set(q) != {"host"} or len(q["host"]) != 1:
+                raise UrlError(f"connection URL {url!r}: unexpected query (only ?host=NAME)")
+            host = q["host"][0]
         try:
-            return ZenohUrl(keys.validate_fleet(fleet), keys.parse_sysid(sysid_s))
+            return ZenohUrl(keys.validate_fleet(fleet), keys.parse_sysid(sysid_s),
+                            None if host is None else keys.validate_host(host))
         except ValueError as exc:
             raise UrlError(f"connection URL {url!r}: {exc}") from None
     if scheme == "serial":

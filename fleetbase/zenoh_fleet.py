@@ -5,6 +5,14 @@
                         a BLOCK publisher per rover on .../mavlink/up and a
                         liveliness token .../alive
 
+and the rover-host form (protocols.hostwire: one sample per host and tick, both ways):
+
+    ground side (gcs):  ZenohHostReceiver   <- fleet/F/host/*/mavlink/up (records demultiplexed
+                                               to the rovers configured on each host, the rest counted)
+                        ZenohHostSender     -> fleet/F/host/H/mavlink/down (one put per flush)
+    vehicle side (sim): HostVehicles        <- fleet/F/host/H/mavlink/down, one publisher on
+                                               .../host/H/mavlink/up, a liveliness token per rover
+
 Each receives through ONE wildcard subscriber whose samples wait in a FIFO
 inside Zenoh (not in Python callbacks), drained by the owner's loop thread with
 ``poll()``. Why: with a Python callback per sample, Zenoh's threads take the
@@ -17,14 +25,16 @@ drops. The sessions come from ``fleetbase.zenoh_session.open_zenoh``.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Iterable
 
-from protocols import keys
+from protocols import hostwire, keys
 
 from .fence import Fence
 
 FIFO_CAPACITY = 1 << 16
+log = logging.getLogger("fleetbase.zenoh_fleet")
 
 
 def _undeclare(*decls) -> None:
@@ -157,9 +167,218 @@ class ZenohVehicles:
         """Put ``payload`` (whole frames) on rover ``sysid``'s up key."""
         self._pubs[sysid].put(payload)
 
+    def send_many(self, sysids: list[int], payloads: list[bytes]) -> None:
+        """``send`` for each (sysid, payload): one sample per rover."""
+        pubs = self._pubs
+        for sysid, payload in zip(sysids, payloads):
+            pubs[sysid].put(payload)
+
     def close(self) -> None:
         """Undeclare everything (idempotent); the session stays the caller's."""
         if self._fifo is not None:
             self._fifo.close()
         _undeclare(*self._tokens, *self._pubs.values())
         self._tokens, self._pubs, self._fifo = [], {}, None
+
+
+# ------------------------------------------------------------------ rover hosts (protocols.hostwire)
+
+
+class _HostDemux:
+    """Host samples -> per-rover datagrams; per host the counters of protocols.hostwire.demux,
+    each reason logged once per host."""
+
+    def __init__(self, tables: dict[int, tuple[str, object]]) -> None:
+        self._tables = tables  # fifo slot -> (host name, sysid -> slot lookup array)
+        self.counts = {name: hostwire.new_counts() for name, _ in tables.values()}
+        self._logged: set[tuple[str, str]] = set()
+
+    def split(self, fifo_slots: list[int], payloads: list[bytes]) -> tuple[list[int], list[bytes]]:
+        slots: list[int] = []
+        datas: list[bytes] = []
+        for k, payload in zip(fifo_slots, payloads):
+            name, table = self._tables[k]
+            c = self.counts[name]
+            bad = c["malformed"], c["foreign_rover"]
+            s, d = hostwire.demux(payload, table, c)
+            slots += s
+            datas += d
+            if bad != (c["malformed"], c["foreign_rover"]):
+                self._log(name, c)
+        return slots, datas
+
+    def _log(self, name: str, c: dict) -> None:
+        for reason in ("malformed", "foreign_rover"):
+            if c[reason] and (name, reason) not in self._logged:
+                self._logged.add((name, reason))
+                log.warning("rover host %r: dropped %s (%s so far; counted in its host counters)", name,
+                            "a malformed host sample" if reason == "malformed" else
+                            "records for rovers that are not on this host", c[reason])
+
+
+class ZenohHostReceiver:
+    """Ground side: the up keys of the rover hosts of one fleet; ``hosts``: host name ->
+    {sysid: slot} of the rovers configured on it. ``take`` / ``poll`` hand the records of
+    those rovers as (slot, datagram), exactly what the rovers' own up keys would have
+    carried; records for other sysids are dropped and counted in ``counts[host]``
+    (protocols.hostwire.demux), samples on hosts not configured in ``unknown``."""
+
+    def __init__(self, session, fleet: str, hosts: dict[str, dict[int, int]], capacity: int = FIFO_CAPACITY) -> None:
+        self.fleet = fleet
+        names = sorted(hosts)
+        self._demux = _HostDemux({k: (h, hostwire.slot_table(hosts[h])) for k, h in enumerate(names)})
+        self._fifo = _KeyFifo(session, keys.all_host_up(fleet), {keys.host_up(fleet, h): k for k, h in enumerate(names)},
+                              capacity)
+
+    @property
+    def counts(self) -> dict[str, dict[str, int]]:
+        return self._demux.counts
+
+    @property
+    def unknown(self) -> int:
+        return self._fifo.unknown
+
+    def take(self, limit: int) -> tuple[list[int], list[bytes]]:
+        """The records of up to ``limit`` waiting host samples, as (slots, datagrams) in arrival order."""
+        return self._demux.split(*self._fifo.take(limit))
+
+    def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
+        """Hand the records of up to ``limit`` waiting host samples to ``handle(slot, data, rx)``."""
+        slots, datas = self.take(limit)
+        rx = time.monotonic()
+        for slot, data in zip(slots, datas):
+            handle(slot, data, rx)
+        return len(slots)
+
+    def close(self) -> None:
+        self._fifo.close()
+
+
+class ZenohHostSender:
+    """Ground side, one rover host: ``add(sysid, data)`` buffers what a rover's own down key
+    would have carried (one record per call, in order), ``flush()`` puts it all as ONE sample
+    (congestion control BLOCK) on ``fleet/F/host/H/mavlink/down``, with ``attachment`` (a
+    hot-standby GCS's fencing token, fleetbase.fence) when set."""
+
+    def __init__(self, session, fleet: str, host: str) -> None:
+        import zenoh
+
+        self.key = keys.host_down(fleet, host)
+        self.attachment: bytes | None = None
+        self._sysids: list[int] = []
+        self._datas: list[bytes] = []
+        self._pub = session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def add(self, sysid: int, data: bytes) -> None:
+        self._sysids.append(sysid)
+        self._datas.append(data)
+
+    def flush(self) -> None:
+        if not self._datas or self._pub is None:
+            return
+        payload = hostwire.pack(self._sysids, self._datas)
+        self._sysids, self._datas = [], []
+        if self.attachment is None:
+            self._pub.put(payload)
+        else:
+            self._pub.put(payload, attachment=self.attachment)
+
+    def close(self) -> None:
+        _undeclare(self._pub)
+        self._pub = None
+
+
+class HostVehicles:
+    """Vehicle side, rover-host form: the rovers ``sysids`` of rover host ``host`` of one fleet.
+    One publisher (BLOCK) on the host's up key: ``send_many`` puts the datagrams of all its
+    rovers as one sample; a liveliness token per rover; one FIFO subscriber on the host's own
+    down key whose ``take`` hands (sysid, datagram) per record. Records for other sysids are
+    dropped and counted (``counts``, ``foreign``); the fencing token (fleetbase.fence) is checked
+    once per sample, for the host as a whole (``fence.counts``)."""
+
+    def __init__(self, session, fleet: str, host: str, sysids: Iterable[int], capacity: int = FIFO_CAPACITY) -> None:
+        import zenoh
+
+        sysids = tuple(sysids)
+        self.host = host
+        self._pub = None
+        self._tokens: list = []
+        self._fifo: _KeyFifo | None = None
+        self._demux = _HostDemux({0: (host, hostwire.slot_table({s: s for s in sysids}))})
+        self.fence: Fence | None = None
+        try:
+            self._pub = session.declare_publisher(keys.host_up(fleet, host),
+                                                  congestion_control=zenoh.CongestionControl.BLOCK)
+            for sysid in sysids:
+                self._tokens.append(session.liveliness().declare_token(keys.alive(fleet, sysid)))
+            down = keys.host_down(fleet, host)
+            self._fifo = _KeyFifo(session, down, {down: 0}, capacity)
+            self._fifo.fence = self.fence = Fence()  # one epoch state for the host's samples
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self._demux.counts[self.host]
+
+    @property
+    def foreign(self) -> int:
+        return self.counts["foreign_rover"]
+
+    def take(self, limit: int) -> tuple[list[int], list[bytes]]:
+        """The records of up to ``limit`` waiting down samples, as (sysids, datagrams) in arrival order."""
+        return ([], []) if self._fifo is None else self._demux.split(*self._fifo.take(limit))
+
+    def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
+        vias, datas = self.take(limit)
+        rx = time.monotonic()
+        for via, data in zip(vias, datas):
+            handle(via, data, rx)
+        return len(vias)
+
+    def send_many(self, sysids: list[int], payloads: list[bytes]) -> None:
+        """One sample: ``payloads[k]`` (whole frames) for rover ``sysids[k]``, what each rover's up key
+        would have carried."""
+        if payloads:
+            self._pub.put(hostwire.pack(sysids, payloads))
+
+    def send(self, sysid: int, payload: bytes) -> None:
+        self.send_many([sysid], [payload])
+
+    def close(self) -> None:
+        if self._fifo is not None:
+            self._fifo.close()
+        _undeclare(*self._tokens, self._pub)
+        self._tokens, self._pub, self._fifo = [], None, None
+
+
+def ground_wiring(session, rovers: Iterable[tuple[int, object, int]], capacity: int = FIFO_CAPACITY):
+    """The ground side's Zenoh receivers and rover-host senders for ``rovers``: (slot, ZenohUrl,
+    sysid) each. Rovers on their own keys: one ``ZenohFleetReceiver`` per fleet; rovers of a host
+    (``?host=H``): one ``ZenohHostReceiver`` per fleet and one ``ZenohHostSender`` per host.
+    Returns (receivers, {slot: its host's sender})."""
+    own: dict[str, dict[int, int]] = {}
+    hosted: dict[str, dict[str, dict[int, int]]] = {}
+    for slot, url, sysid in rovers:
+        if url.host is None:
+            own.setdefault(url.fleet, {})[sysid] = slot
+        else:
+            hosted.setdefault(url.fleet, {}).setdefault(url.host, {})[sysid] = slot
+    receivers: list = []
+    senders: dict[int, ZenohHostSender] = {}
+    try:
+        for fleet, slot_of in own.items():
+            receivers.append(ZenohFleetReceiver(session, fleet, slot_of, capacity=capacity))
+        for fleet, hosts in hosted.items():
+            receivers.append(ZenohHostReceiver(session, fleet, hosts, capacity=capacity))
+            for host, slot_of in hosts.items():
+                sender = ZenohHostSender(session, fleet, host)
+                senders.update((slot, sender) for slot in slot_of.values())
+    except BaseException:
+        for r in receivers:
+            r.close()
+        for s in set(senders.values()):
+            s.close()
+        raise
+    return receivers, senders

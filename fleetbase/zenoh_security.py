@@ -136,11 +136,15 @@ def read_roles(secrets_dir: str | Path) -> dict:
         raise SecurityError(f"cannot read {path}: {exc}; {HOW_TO_CREATE}") from None
 
 
-def check_rover_host(security: ZenohSecurity, fleet: str, sysids) -> None:
+def check_rover_host(security: ZenohSecurity, fleet: str, sysids, host: str | None = None) -> None:
     """SecurityError when the rover-host role of ``security`` does not serve every sysid of ``sysids``
-    in ``fleet`` (per DIR/roles.json): the router would drop their frames without a word."""
+    in ``fleet`` (per DIR/roles.json), or when rover host ``host`` (``--host``) is not the role's own
+    name: the router would drop their frames without a word."""
     if security.insecure or security.secrets_dir is None:
         return
+    if host is not None and host != security.role:
+        raise SecurityError(f"--host {host!r} with role {security.role!r}: the router lets a rover host put only "
+                            f"on its own host key (fleet/{fleet}/host/{security.role}/...); use --host {security.role}")
     roles = read_roles(security.secrets_dir)
     hosts = roles.get("rover_hosts", {})
     if security.role not in hosts:
@@ -181,21 +185,22 @@ def cmd_key(fleet: str) -> str:
 
 def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
     up, down, alive = keys.all_mavlink_up(fleet), keys.all_mavlink_down(fleet), keys.all_alive(fleet)
+    hup, hdown = keys.all_host_up(fleet), keys.all_host_down(fleet)  # rover hosts (protocols.hostwire)
     status, map_, cmd = keys.status(fleet), keys.map_key(fleet), cmd_key(fleet)
     everything = f"{keys.ROOT}/{fleet}/**"
-    reads = [up, status, map_, keys.map_rovers_key(fleet)]
+    reads = [up, hup, status, map_, keys.map_rovers_key(fleet)]
     r = lambda flow, msgs, kes: _rule(f"{role}-{fleet}-{flow}-{msgs[0]}", flow, msgs, kes)  # noqa: E731
     if role == "router":  # a peer router of the mesh: it enforces this ACL on its own clients
         return [_rule(f"router-{fleet}-{flow}", flow, ROUTER_PEER_MESSAGES, [everything])
                 for flow in ("ingress", "egress")]
     if role == "gcs":  # gcs_all: a hot-standby pair's tokens and mission state (gcs.io.standby)
         pair = keys.gcs_all(fleet)
-        return [r("ingress", ["put"], [down, status, map_, keys.map_rovers_key(fleet), pair]),
-                r("ingress", ["declare_subscriber"], [up, pair]),
+        return [r("ingress", ["put"], [down, hdown, status, map_, keys.map_rovers_key(fleet), pair]),
+                r("ingress", ["declare_subscriber"], [up, hup, pair]),
                 r("ingress", ["declare_liveliness_subscriber", "liveliness_query"], [alive, pair]),
                 r("ingress", ["liveliness_token"], [pair]),
                 r("ingress", ["declare_queryable", "reply"], [cmd, map_]),
-                r("egress", ["put"], [up, pair]), r("egress", ["query"], [cmd, map_]),
+                r("egress", ["put"], [up, hup, pair]), r("egress", ["query"], [cmd, map_]),
                 r("egress", _DECLS_EGRESS + ["reply"], [everything])]
     if role == "operator":
         return [r("ingress", ["declare_subscriber"], [everything]), r("ingress", ["query"], [cmd, map_]),
@@ -208,10 +213,14 @@ def _role_rules(fleet: str, role: str, sysids: tuple[int, ...]) -> list[dict]:
     own_up = [keys.mavlink_up(fleet, s) for s in sysids]
     own_down = [keys.mavlink_down(fleet, s) for s in sysids]
     # a rover host declares ONE wildcard subscriber on the fleet's down keys (zenoh_fleet's
-    # FIFO); the router forwards it only the puts of its own down keys (egress rule)
-    return [r("ingress", ["put"], own_up), r("ingress", ["liveliness_token"], [keys.alive(fleet, s) for s in sysids]),
-            r("ingress", ["declare_subscriber"], [down, *own_down]),
-            r("egress", ["put"], own_down), r("egress", _DECLS_EGRESS, [everything])]
+    # FIFO); the router forwards it only the puts of its own down keys (egress rule). In the
+    # rover-host form (protocols.hostwire) it puts only on its own host up key (host = role) and
+    # receives only its own host down key.
+    host_up, host_down = keys.host_up(fleet, role), keys.host_down(fleet, role)
+    return [r("ingress", ["put"], [*own_up, host_up]),
+            r("ingress", ["liveliness_token"], [keys.alive(fleet, s) for s in sysids]),
+            r("ingress", ["declare_subscriber"], [down, *own_down, host_down]),
+            r("egress", ["put"], [*own_down, host_down]), r("egress", _DECLS_EGRESS, [everything])]
 
 
 def access_control(fleets: str | list[str], rover_hosts: dict) -> dict:

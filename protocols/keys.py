@@ -4,11 +4,15 @@
                                                one or more whole frames per sample
     fleet/<fleet>/rover/<sysid>/mavlink/down   GCS -> rover: same framing
     fleet/<fleet>/rover/<sysid>/alive          liveliness token: the rover is present
+    fleet/<fleet>/host/<host>/mavlink/up       rover host -> GCS: one sample per host and tick carrying
+                                               the frames of all its rovers (protocols.hostwire)
+    fleet/<fleet>/host/<host>/mavlink/down     GCS -> rover host: one sample per GCS tick, the frames
+                                               for all its rovers (protocols.hostwire)
     fleet/<fleet>/status                       fleet status, JSON, schema "fleet-status/1"
     fleet/<fleet>/map                          reserved for the map (payload defined
                                                by the mapping side)
 
-``<fleet>`` is 1-64 characters of ``[A-Za-z0-9_-]`` (no ``/``, ``*``, ``$``,
+``<fleet>`` and ``<host>`` are 1-64 characters of ``[A-Za-z0-9_-]`` (no ``/``, ``*``, ``$``,
 ``?``, ``#`` or spaces, so it can never widen a key expression); ``<sysid>`` is
 a decimal MAVLink system id 1..255 without leading zeros. Samples on the
 ``mavlink`` keys always contain whole frames, so receivers use a datagram-mode
@@ -63,6 +67,13 @@ def parse_sysid(text: str) -> int:
     return validate_sysid(int(text))
 
 
+def validate_host(host: str) -> str:
+    """Return ``host`` if it is a valid rover-host name (the fleet rules), else raise ValueError."""
+    if not isinstance(host, str) or not _FLEET_RE.fullmatch(host):
+        raise ValueError(f"invalid host name {host!r}: use 1-64 characters from A-Z a-z 0-9 _ -")
+    return host
+
+
 def _rover(fleet: str, sysid: int) -> str:
     return f"{ROOT}/{validate_fleet(fleet)}/rover/{validate_sysid(sysid)}"
 
@@ -80,6 +91,16 @@ def mavlink_down(fleet: str, sysid: int) -> str:
 def alive(fleet: str, sysid: int) -> str:
     """Liveliness token key of rover ``sysid``."""
     return _rover(fleet, sysid) + "/alive"
+
+
+def host_up(fleet: str, host: str) -> str:
+    """Key on which rover host ``host`` publishes the frames of all its rovers (protocols.hostwire)."""
+    return f"{ROOT}/{validate_fleet(fleet)}/host/{validate_host(host)}/mavlink/up"
+
+
+def host_down(fleet: str, host: str) -> str:
+    """Key on which the GCS publishes the frames for all the rovers of host ``host``."""
+    return f"{ROOT}/{validate_fleet(fleet)}/host/{validate_host(host)}/mavlink/down"
 
 
 def status(fleet: str) -> str:
@@ -121,6 +142,14 @@ def all_mavlink_up(fleet: str) -> str:
 
 def all_mavlink_down(fleet: str) -> str:
     return f"{ROOT}/{validate_fleet(fleet)}/rover/*/mavlink/down"
+
+
+def all_host_up(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/host/*/mavlink/up"
+
+
+def all_host_down(fleet: str) -> str:
+    return f"{ROOT}/{validate_fleet(fleet)}/host/*/mavlink/down"
 
 
 def all_alive(fleet: str) -> str:

@@ -57,7 +57,7 @@ from fleetbase.links import LinkError, UdpLink
 from fleetbase.signing_key import load_key_file
 from fleetbase.queues import BoundedQueue
 from fleetbase.urls import UdpInUrl, UdpOutUrl, UrlError, parse_url
-from fleetbase.zenoh_fleet import ZenohVehicles
+from fleetbase.zenoh_fleet import HostVehicles, ZenohVehicles
 from fleetbase import zenoh_security
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
@@ -111,6 +111,7 @@ class RoverConfig:
     zenoh_role: str | None = None
     zenoh_insecure: bool = False       # --insecure: plain tcp, no auth (loud)
     zenoh_allow_wildcard_listen: bool = False
+    host: str | None = None  # --host H: one sample per tick and direction on fleet/F/host/H (protocols.hostwire)
     mavlink: UdpOutUrl | UdpInUrl | None = None
     rate_hz: float = 50.0
     time_factor: float = 1.0
@@ -155,6 +156,10 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="default client (through a router); peer when only --zenoh-listen is given")
     z.add_argument("--zenoh-open-timeout-s", type=float, default=10.0, help="keep retrying zenoh.open() this long")
     z.add_argument("--no-zenoh", action="store_true", help="UDP only")
+    z.add_argument("--host", metavar="NAME",
+                   help="be rover host NAME: ONE sample per tick carries the frames of all these rovers "
+                        "(fleet/F/host/NAME/mavlink/up), one per GCS tick the frames for them (.../down); the GCS "
+                        "lists them as zenoh://F/SYSID?host=NAME. Secure: NAME is the --role. Default: per-rover keys")
     zenoh_security.add_arguments(p)
     p.add_argument("--mavlink", metavar="udpout:HOST:PORT|udpin:HOST:PORT",
                    help="also speak MAVLink over UDP (one socket for all rovers)")
@@ -301,6 +306,7 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         zenoh_role=a.role,
         zenoh_insecure=a.insecure,
         zenoh_allow_wildcard_listen=a.allow_wildcard_listen,
+        host=_host(a),
         zenoh_open_timeout_s=_positive("--zenoh-open-timeout-s", a.zenoh_open_timeout_s),
         mavlink=parse_mavlink_url(a.mavlink) if a.mavlink else None,
         rate_hz=_positive("--rate-hz", a.rate_hz),
@@ -315,6 +321,14 @@ def _config_from(a: argparse.Namespace) -> RoverConfig:
         signing_key=_signing_key(a),
         plant=a.plant,
     )
+
+
+def _host(a) -> str | None:
+    if a.host is None:
+        return None
+    if a.no_zenoh:
+        raise ValueError("--host needs Zenoh (it names the rover host's keys); drop --no-zenoh")
+    return keys.validate_host(a.host)
 
 
 def _signing_key(a) -> bytes | None:
@@ -422,7 +436,7 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
         cfg.zenoh_secrets, cfg.zenoh_role, cfg.zenoh_insecure, who="python -m sim.rover",
         allow_wildcard_listen=cfg.zenoh_allow_wildcard_listen)  # neither secrets nor --insecure: exit 2
     if security is not None:
-        zenoh_security.check_rover_host(security, cfg.fleet, cfg.sysids)
+        zenoh_security.check_rover_host(security, cfg.fleet, cfg.sysids, host=cfg.host)
     fleet, endpoint = build_endpoint(cfg, sim_now(t0))
     session = zlink = udp = None
     receipts_file = open(cfg.receipts, "a", encoding="utf-8") if cfg.receipts else None
@@ -430,12 +444,14 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
         if cfg.zenoh_mode is not None:
             session = open_zenoh(cfg.zenoh_mode, cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_open_timeout_s, stop,
                                  security=security)
-            zlink = ZenohVehicles(session, cfg.fleet, cfg.sysids)
+            zlink = ZenohVehicles(session, cfg.fleet, cfg.sysids) if cfg.host is None else \
+                HostVehicles(session, cfg.fleet, cfg.host, cfg.sysids)
         if cfg.mavlink is not None:
             udp = UdpLink(cfg.mavlink)  # one socket for all rovers; its reader thread feeds the inbox
             udp.start(lambda data, rx: inbox.put((None, data, rx)))
-        log.info("%d rover(s) sysid %s fleet %r up: zenoh %s connect=%s listen=%s; udp %s%s; %.0f Hz x%.2f; "
-                 "MAVLink signing %s", len(cfg.sysids), _ids(cfg.sysids), cfg.fleet, cfg.zenoh_mode or "off",
+        log.info("%d rover(s) sysid %s fleet %r%s up: zenoh %s connect=%s listen=%s; udp %s%s; %.0f Hz x%.2f; "
+                 "MAVLink signing %s", len(cfg.sysids), _ids(cfg.sysids), cfg.fleet,
+                 "" if cfg.host is None else f" host {cfg.host!r}", cfg.zenoh_mode or "off",
                  list(cfg.zenoh_connect), list(cfg.zenoh_listen), cfg.mavlink if udp else "off",
                  f" (local port {udp.local_port})" if udp else "", cfg.rate_hz, cfg.time_factor,
                  "off" if cfg.signing_key is None else "on (unsigned frames dropped)")
@@ -446,11 +462,11 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             batches: dict[int, list[bytes]] = defaultdict(list)
             for sysid, frame in out:
                 batches[sysid].append(frame)
-            for sysid, frames in batches.items():
-                payload = b"".join(frames)
-                if zlink is not None:
-                    zlink.send(sysid, payload)
-                if udp is not None:
+            payloads = [b"".join(frames) for frames in batches.values()]
+            if zlink is not None:  # per rover a sample on its own key, or with --host one sample for all
+                zlink.send_many(list(batches), payloads)
+            if udp is not None:
+                for payload in payloads:
                     udp.send(payload)
 
         def on_bytes(via, data, rx) -> None:
@@ -497,8 +513,8 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
                 next_flush = now + 1.0
         log.info("stopping: %d tick(s) skipped as late; link counters %s; inbox dropped %d", overruns,
                  fleet.link_counters(), inbox.dropped)
-        log.info("setpoint timeouts %d; fence %s", fleet.stats["in_SETPOINT_TIMEOUT"],
-                 None if zlink is None or zlink.fence is None else zlink.fence.counts)
+        log.info("setpoint timeouts %d; fence %s; host %s", fleet.stats["in_SETPOINT_TIMEOUT"],
+                 None if zlink is None or zlink.fence is None else zlink.fence.counts, getattr(zlink, "counts", None))
         return EXIT_OK
     finally:
         if receipts_file is not None:

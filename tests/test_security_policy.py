@@ -66,7 +66,7 @@ def test_acl_default_deny_and_a_rover_host_only_speaks_for_its_sysids():
     assert subj["subject-r2"] == {"id": "subject-r2", "cert_common_names": ["r2"], "usernames": ["r2"]}
     r2 = [rules[i] for p in acl["policies"] if p["subjects"] == ["subject-r2"] for i in p["rules"]]
     puts = {k for r in r2 if "put" in r["messages"] and r["flows"] == ["ingress"] for k in r["key_exprs"]}
-    assert puts == {"fleet/f/rover/2/mavlink/up"}
+    assert puts == {"fleet/f/rover/2/mavlink/up", "fleet/f/host/r2/mavlink/up"}  # its own keys only
     watcher = [rules[i] for p in acl["policies"] if p["subjects"] == ["subject-watcher"] for i in p["rules"]]
     assert not any(set(r["messages"]) & {"put", "delete"} and r["flows"] == ["ingress"] for r in watcher)
     assert not any("query" in r["messages"] and "fleet/f/cmd" in r["key_exprs"] for r in watcher)

@@ -8,7 +8,8 @@
     [[rovers]] role (a scenario robot name), url, sysid (required unless zenoh://F/N)
     [[rover_range]] compact form for big simulated fleets: ``count`` Zenoh rovers
               zenoh://<fleet>/<first_sysid + k> with roles <role_prefix><first_index + k>,
-              k = 0..count-1 (RoverRange)
+              k = 0..count-1 (RoverRange); ``host = "H"``: they are rover host H's
+              (zenoh://<fleet>/<sysid>?host=H: one sample per tick and direction, protocols.hostwire)
     [map]     optional: build the occupancy map T from the rovers' sensor reports (see
               gcs/io/mapservice.py; MapSettings). Without [map] no map is built.
     [telemetry] optional: plausibility checks of positions and sensor reports
@@ -219,6 +220,7 @@ class RoverRange:
     role_prefix: str
     first_sysid: int = 1
     first_index: int = 1
+    host: str | None = None          # the rover host serving them: zenoh://F/N?host=H (protocols.hostwire)
 
 
 @dataclass(frozen=True)
@@ -393,8 +395,14 @@ def _rovers(f: RunFile, src: str) -> tuple[RoverEntry, ...]:
         if not (keys.SYSID_MIN <= g.first_sysid and last <= keys.SYSID_MAX):
             raise ConfigError(f"{src}: [[rover_range[{i}]]] sysids {g.first_sysid}..{last} leave "
                               f"{keys.SYSID_MIN}..{keys.SYSID_MAX}: split the rovers over more Zenoh fleets")
-        tables += [RoverTable(role=f"{g.role_prefix}{g.first_index + k}", url=f"zenoh://{g.fleet}/{g.first_sysid + k}")
-                   for k in range(g.count)]
+        host = ""
+        if g.host is not None:
+            try:
+                host = f"?host={keys.validate_host(g.host)}"
+            except ValueError as exc:
+                raise ConfigError(f"{src}: key 'rover_range[{i}].host': {exc}") from None
+        tables += [RoverTable(role=f"{g.role_prefix}{g.first_index + k}",
+                              url=f"zenoh://{g.fleet}/{g.first_sysid + k}{host}") for k in range(g.count)]
     rovers = []
     for i, r in enumerate(tables):
         sec = f"rovers[{i}]"

@@ -35,7 +35,7 @@ import numpy as np
 
 from fleetbase.links import open_link
 from fleetbase.urls import ZenohUrl
-from fleetbase.zenoh_fleet import ZenohFleetReceiver
+from fleetbase.zenoh_fleet import ZenohFleetReceiver, ground_wiring
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols import profile as P
@@ -230,7 +230,9 @@ class _Shell:
         self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = self.operator = None
         self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
-        self.receivers: list[ZenohFleetReceiver] = []
+        self.receivers: list[ZenohFleetReceiver] = []  # and ZenohHostReceiver (rover hosts)
+        self.host_out: dict = {}  # slot -> its rover host's ZenohHostSender (zenoh://F/N?host=H)
+        self.host_senders: list = []
         self.tlog = open_tlog(cfg, self.guard) if cfg.tlog else None
         self.splitters = [FrameSplitter(stream=not e.url.datagrams) for e in self.entries]
         self.ticks = self.late_total = 0
@@ -276,12 +278,10 @@ class _Shell:
                  "on (" + ("unsigned frames dropped" if cfg.signing.require else "unsigned frames accepted") + ")")
         if self.session is not None and cfg.standby is None:  # operator commands on fleet/<name>/cmd (gcs.io.operator)
             self.on_role(True)
-        by_fleet: dict[str, dict[int, int]] = {}
-        for i, e in enumerate(entries):
-            if isinstance(e.url, ZenohUrl):
-                by_fleet.setdefault(e.url.fleet, {})[e.sysid] = i
-        for fleet_name, slot_of in by_fleet.items():
-            self.receivers.append(ZenohFleetReceiver(self.session, fleet_name, slot_of, capacity=cfg.limits.zenoh_fifo))
+        zrovers = [(i, e.url, e.sysid) for i, e in enumerate(entries) if isinstance(e.url, ZenohUrl)]
+        if zrovers:  # per fleet a receiver of the rovers' own up keys and / or of its rover hosts' up keys
+            self.receivers, self.host_out = ground_wiring(self.session, zrovers, cfg.limits.zenoh_fifo)
+            self.host_senders = list({id(s): s for s in self.host_out.values()}.values())
         inbox = self.inbox
         # a udpin link locks to the first peer with the rover's sysid (and our signature when required)
         key = cfg.signing.key if cfg.signing is not None and cfg.signing.require else None
@@ -292,6 +292,7 @@ class _Shell:
                 link.on_presence = lambda present, rx, _i=i: inbox.put((_i, None if present else ABSENT, rx),
                                                                        essential=True)
             if isinstance(e.url, ZenohUrl):
+                link.host_out = self.host_out.get(i)  # ?host=H: sent in the host's sample (flush_hosts)
                 link.start(None)  # received by the fleet's receiver
             else:
                 link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
@@ -329,6 +330,12 @@ class _Shell:
             return  # a standby says nothing to the rovers
         for i, frames in out:
             self.send(i, frames)
+        self.flush_hosts()
+
+    def flush_hosts(self) -> None:
+        """What was sent to rover-host rovers since the last flush: one sample per host."""
+        for sender in self.host_senders:
+            sender.flush()
 
     # ------------------------------------------------------------ inputs
 
@@ -484,6 +491,9 @@ class _Shell:
             self.send(i, frames)
             t_e = clock()
             send_s += t_e - t_s
+        if self.host_senders:  # the tick's frames for rover hosts: one put per host
+            self.flush_hosts()
+            send_s += clock() - t_e
         c3 = clock()
         if self.status_at is not None:  # still pending (no idle time in the last period): publish now
             self.publish_status(now)
@@ -579,6 +589,8 @@ class _Shell:
             g.call("close", self.operator.close, always=True)
         for link in self.links:
             g.call("close", link.close, always=True)
+        for sender in self.host_senders:
+            g.call("close", sender.close, always=True)
         if self.mapsvc is not None:
             g.call("map", self.mapsvc.close, always=True)  # last save + publish
         if self.session is not None:
@@ -623,6 +635,7 @@ class _Shell:
             except Exception as exc:  # noqa: BLE001 - one rover's link must not keep HOLD from the others
                 failed += 1
                 self.guard.failed("hold", exc)
+        self.guard.call("hold", self.flush_hosts)
         log.info("sent HOLD to %d rover(s)%s", len(hold), f" ({failed} sends failed)" if failed else "")
         return hold
 
@@ -647,6 +660,7 @@ class _Shell:
                     resent = True
                     for i in slots[~ok].tolist():
                         self.guard.call("hold", self.links[i].send, b"".join(hold[i][0]))
+                    self.guard.call("hold", self.flush_hosts)
                 self._drain_inputs(min(t0 + wait_s, now + 0.02))
             missing = [self.fleet.slots[i].name for i in slots[~ok].tolist()]
             log.info("HOLD confirmed by %d of %d rover(s) from their heartbeats in %.2f s%s", int(ok.sum()),

@@ -1,0 +1,105 @@
+"""The payload of a rover-host sample (``fleet/F/host/H/mavlink/up|down``, protocols.keys),
+schema "host-frames/1": the datagrams of several rovers in one Zenoh sample.
+
+A rover host (a sim process with many rovers, a bridge in front of a multi-vehicle radio
+network) and the GCS exchange ONE sample per tick and direction instead of one per rover.
+Each record is what one sample on the rover's own key (``rover/<sysid>/mavlink/up|down``)
+would have carried: whole MAVLink frames, as the sender packed them. The record's tag names
+the rover link, as the per-rover key did; the frames inside are checked against it exactly as
+on a per-rover key (the GCS fleet counts a frame of another sysid, ``foreign_sysid``; a rover
+acts only on frames for itself). A receiver takes only records tagged with one of the host's
+configured rovers and counts the others (``demux``). Wire layout, little endian::
+
+    u8   version (1)
+    u16  n, the number of records (1..65535; a sysid may repeat: records keep their order)
+    n x u8   sysid of each record (1..255)
+    n x u16  length of each record
+    the n records' bytes, one after the other
+
+The lengths make splitting a column operation (numpy over the table), not a walk over
+frame headers. No I/O here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from protocols.profile import SYSID_MAX, SYSID_MIN
+
+SCHEMA = "host-frames/1"
+VERSION = 1
+_HEAD = 3
+MAX_RECORDS = 0xFFFF
+MAX_RECORD_BYTES = 0xFFFF
+
+
+def pack(sysids: Sequence[int], datas: Sequence[bytes]) -> bytes:
+    """One host sample from per-rover datagrams (``datas[k]`` for rover ``sysids[k]``), in order.
+    Bad arguments are our own bug: ValueError."""
+    n = len(datas)
+    if n != len(sysids) or not 0 < n <= MAX_RECORDS:
+        raise ValueError(f"host-frames/1: {len(sysids)} sysids for {n} records (1..{MAX_RECORDS})")
+    ids = np.asarray(sysids, dtype=np.int64)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    if ((ids < SYSID_MIN) | (ids > SYSID_MAX)).any() or (lens > MAX_RECORD_BYTES).any():
+        raise ValueError("host-frames/1: sysids must be 1..255 and records at most 65535 bytes")
+    head = bytes((VERSION, n & 0xFF, n >> 8))
+    return b"".join((head, ids.astype(np.uint8).tobytes(), lens.astype("<u2").tobytes(), *datas))
+
+
+def unpack(payload: bytes) -> tuple[np.ndarray, list[bytes]]:
+    """``(sysids, datas)`` of a host sample; ValueError naming what is wrong (the peer's junk:
+    the caller counts it)."""
+    size = len(payload)
+    if size < _HEAD or payload[0] != VERSION:
+        raise ValueError("not a host-frames/1 sample")
+    n = payload[1] | payload[2] << 8
+    body = _HEAD + 3 * n
+    if n == 0 or size < body:
+        raise ValueError(f"host-frames/1: {n} records need a {body}-byte table, sample has {size} bytes")
+    ids = np.frombuffer(payload, dtype=np.uint8, count=n, offset=_HEAD).astype(np.int64)
+    lens = np.frombuffer(payload, dtype="<u2", count=n, offset=_HEAD + n).astype(np.int64)
+    ends = np.cumsum(lens) + body
+    if int(ends[-1]) != size:
+        raise ValueError(f"host-frames/1: records of {int(ends[-1]) - body} bytes, sample carries {size - body}")
+    if (ids < SYSID_MIN).any():
+        raise ValueError("host-frames/1: sysid 0 in the record table")
+    starts = (ends - lens).tolist()
+    return ids, [payload[a:b] for a, b in zip(starts, ends.tolist())]
+
+
+def slot_table(slot_of_sysid: dict[int, int]) -> np.ndarray:
+    """A lookup array sysid -> slot (-1: not one of the host's rovers) for :func:`demux`."""
+    t = np.full(SYSID_MAX + 1, -1, dtype=np.int64)
+    for s, i in slot_of_sysid.items():
+        t[s] = i
+    return t
+
+
+def demux(payload: bytes, table: np.ndarray, counts: dict[str, int]) -> tuple[list[int], list[bytes]]:
+    """The records of a host sample whose sysid is one of the host's (``table``, see
+    :func:`slot_table`) as ``(slots, datas)`` in order; the others are dropped and counted in
+    ``counts`` by reason: ``malformed`` (the whole sample), ``foreign_rover`` (a record for a
+    rover that is not on this host), ``samples`` and ``records`` taken."""
+    try:
+        ids, datas = unpack(payload)
+    except ValueError:
+        counts["malformed"] += 1
+        return [], []
+    counts["samples"] += 1
+    slots = table[ids]
+    good = slots >= 0
+    n_bad = len(datas) - int(np.count_nonzero(good))
+    counts["records"] += len(datas) - n_bad
+    if not n_bad:
+        return slots.tolist(), datas
+    counts["foreign_rover"] += n_bad
+    keep = np.flatnonzero(good).tolist()
+    return slots[keep].tolist(), [datas[k] for k in keep]
+
+
+def new_counts() -> dict[str, int]:
+    """The counters :func:`demux` fills."""
+    return {"samples": 0, "records": 0, "malformed": 0, "foreign_rover": 0}
