@@ -456,18 +456,7 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
                  f" (local port {udp.local_port})" if udp else "", cfg.rate_hz, cfg.time_factor,
                  "off" if cfg.signing_key is None else "on (unsigned frames dropped)")
 
-        def send(out) -> None:
-            if not out:
-                return
-            batches: dict[int, list[bytes]] = defaultdict(list)
-            for sysid, frame in out:
-                batches[sysid].append(frame)
-            payloads = [b"".join(frames) for frames in batches.values()]
-            if zlink is not None:  # per rover a sample on its own key, or with --host one sample for all
-                zlink.send_many(list(batches), payloads)
-            if udp is not None:
-                for payload in payloads:
-                    udp.send(payload)
+        send = _sender(zlink, udp)
 
         def on_bytes(via, data, rx) -> None:
             send(endpoint.receive(data, sim_now(rx), via=via))
@@ -526,6 +515,25 @@ def run(cfg: RoverConfig, stop: threading.Event | None = None) -> int:
             zlink.close()
         if session is not None:
             session.close()
+
+
+def _sender(zlink, udp):
+    """``send(out)``: the (sysid, frame) pairs of ``out`` joined per rover, on Zenoh (per rover a sample
+    on its own key, or with --host one sample for all) and / or the UDP socket."""
+    def send(out) -> None:
+        if not out:
+            return
+        batches: dict[int, list[bytes]] = defaultdict(list)
+        for sysid, frame in out:
+            batches[sysid].append(frame)
+        payloads = [b"".join(frames) for frames in batches.values()]
+        if zlink is not None:
+            zlink.send_many(list(batches), payloads)
+        if udp is not None:
+            for payload in payloads:
+                udp.send(payload)
+
+    return send
 
 
 def _log_timeouts(fleet: RoverFleet) -> None:
