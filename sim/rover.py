@@ -555,8 +555,9 @@ def _take_down(zlink: ZenohVehicles, fleet: RoverFleet, send, sim_now) -> int:
 
 def _write_receipts(f, fleet: RoverFleet) -> None:
     r = fleet.drain_receipts()
-    for sysid, stamp, rx in r:
-        f.write(f"{int(sysid)},{int(stamp)},{rx:.6f}\n")
+    if len(r):  # one write, Python ints and floats (a loop over numpy rows cost the bench's sims ~10 %)
+        ids, stamps = r[:, 0].astype(np.int64).tolist(), r[:, 1].astype(np.int64).tolist()
+        f.write("".join(f"{s},{t},{x:.6f}\n" for s, t, x in zip(ids, stamps, r[:, 2].tolist())))
     f.flush()
 
 

@@ -582,6 +582,8 @@ class _Shell:
                 g.call("tlog", self._tlog_frames, hold)
             self.publish_status(time.monotonic())
         for rc in self.receivers:
+            if hasattr(rc, "counts"):  # rover hosts: samples and records taken, dropped by reason
+                log.info("rover hosts of fleet %r: %s", rc.fleet, rc.counts)
             g.call("close", rc.close, always=True)
         if self.router_watch is not None:
             g.call("close", self.router_watch.close, always=True)
