@@ -415,8 +415,9 @@ class _Shell:
             self.operator.serve(self.station, self.fleet_now(time.monotonic()), self.send_all)
         if not backlog:  # everything that arrived before this pass is handled
             self.drained = pass_start
-        if n_items:
+        if n_items or counts["events"] != n_ev0:  # a coalesced flush of earlier passes' items counts too
             self.stats.add_inputs(clock() - c0, counts["events"] - n_ev0)
+        if n_items:
             return
         try:
             item = self.inbox.get(timeout=min(due - now, POLL_S if self.receivers else 0.05))
