@@ -147,6 +147,9 @@ def test_a_rover_host_credential_names_the_sysids_it_serves(fleet_secrets, capsy
         check_rover_host(load_role(fleet_secrets, "rover-2"), "sec", (1, 2))
     with pytest.raises(SecurityError, match="not a rover host"):
         check_rover_host(load_role(fleet_secrets, "gcs"), "sec", (1,))
+    check_rover_host(load_role(fleet_secrets, "sim"), "sec", (1, 2, 3), host="sim")  # host links: host = role
+    with pytest.raises(SecurityError, match="--host 'other' with role 'sim'"):
+        check_rover_host(load_role(fleet_secrets, "sim"), "sec", (1, 2, 3), host="other")
     assert main(["bridge", "--mavlink", "udpin:127.0.0.1:0", "--fleet", "sec", "--sysid", "3",
                  "--secrets", str(fleet_secrets), "--role", "rover-2"]) == 2
     assert "serves sysids [2]" in capsys.readouterr().err
