@@ -1,7 +1,8 @@
 """The operator's station over the wire (issue 12 items 1-3): `gcs run` as a long-running service
 ([mission] kind = "none") on one shared secure fleet of real processes (TLS router with the ACL,
-one sim process for rovers 1-3, `gcs run`), commanded through the Zenoh queryable
-``fleet/<name>/cmd`` with the operator's credentials (in-process, as `gcs ctl` does it; `gcs ctl`
+one sim process for rovers 1-3, `gcs run`; the sim is rover host ``sim``: one Zenoh sample per
+tick and direction for its three rovers, protocols.hostwire, through the ACL's host keys),
+commanded through the Zenoh queryable ``fleet/<name>/cmd`` with the operator's credentials (in-process, as `gcs ctl` does it; `gcs ctl`
 itself for pause and for the watcher). The rovers' side is checked from their own heartbeats
 and positions in fleet status (mode, armed, speed), the service's side from its audit log.
 
@@ -45,10 +46,10 @@ class Service:
         self.endpoint = f"tls/127.0.0.1:{free_port()}"
         self.procs.router(self.endpoint, secrets)
         self.procs.start("sim", [sys.executable, "-m", "sim.rover", "--fleet", FLEET, "--sysid", "1", "--sysid", "2",
-                                 "--sysid", "3", "--zenoh-connect", self.endpoint, *secure_args(secrets, "sim"),
+                                 "--sysid", "3", "--host", "sim", "--zenoh-connect", self.endpoint, *secure_args(secrets, "sim"),
                                  "--home-lat", str(HOME[0]), "--home-lon", str(HOME[1]), "--rate-hz", "20",
                                  "--log-level", "WARNING"])
-        rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://{FLEET}/{i + 1}"\n'
+        rovers = "".join(f'[[rovers]]\nrole = "{n}"\nurl = "zenoh://{FLEET}/{i + 1}?host=sim"\n'
                          for i, n in enumerate(("leader", "right", "left")))
         self.audit = tmp / "audit.jsonl"
         cfg = tmp / "service.toml"
