@@ -3,8 +3,9 @@
 one sim process for rovers 1-3, `gcs run`; the sim is rover host ``sim``: one Zenoh sample per
 tick and direction for its three rovers, protocols.hostwire, through the ACL's host keys),
 commanded through the Zenoh queryable ``fleet/<name>/cmd`` with the operator's credentials
-(in-process, as `gcs ctl` does it; `gcs ctl` itself for pause and for the watcher). The rovers' side is checked from their own heartbeats
-and positions in fleet status (mode, armed, speed), the service's side from its audit log.
+(in-process, as `gcs ctl` does it; `gcs ctl` itself for pause and for the watcher). The rovers'
+side is checked from their own heartbeats and positions in fleet status (mode, armed, speed), the
+service's side from its audit log.
 
 The tests run in file order on one fleet (module fixture): idle (HELD, not armed) -> commands
 refused without a mission -> start (refused twice, then accepted) -> the formation's commands
