@@ -632,6 +632,8 @@ class _Shell:
         hold: dict[int, list[list[bytes]]] = {}
         failed = 0
         for i, frames in out.control:
+            if hold and i == out.control[0][0]:  # the next copy (station.stop): in its own host samples
+                self.guard.call("hold", self.flush_hosts)
             hold.setdefault(i, []).append(frames)
             try:
                 self.links[i].send(b"".join(frames))
