@@ -359,7 +359,8 @@ def plot(results, out: Path) -> list[Path]:
     for r in ok:
         lat = np.sort(r["_lat_ms"])
         ax.plot(lat, np.arange(1, len(lat) + 1) / len(lat),
-                label=f"{r['rovers']} rovers{' secure' if r['secure'] else ''} (p99 {r['latency_p99_ms']:.0f} ms)")
+                label=f"{r['rovers']} rovers{' secure' if r['secure'] else ''}{' per-rover keys' if r.get('wire') == 'per-rover' else ''} "
+                      f"(p99 {r['latency_p99_ms']:.0f} ms)")
     ax.axvline(50, color="grey", ls=":", lw=1)
     ax.set_xscale("log")
     ax.set_xlabel("setpoint latency, GCS stamp -> rover receive (ms, log)")
@@ -373,7 +374,8 @@ def plot(results, out: Path) -> list[Path]:
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     parts = ("inputs", "control", "encode", "send", "status")
-    labels = [f"{r['rovers']}{' s' if r['secure'] else ''}" for r in ok]
+    labels = [f"{r['rovers']}{' s' if r['secure'] else ''}{' r' if r.get('wire') == 'per-rover' else ''} #{k}"
+              for k, r in enumerate(ok)]
     bottom = np.zeros(len(ok))
     for p in parts:
         v = np.array([r["tick_ms_mean"][p] for r in ok])
@@ -382,7 +384,7 @@ def plot(results, out: Path) -> list[Path]:
     for k, r in enumerate(ok):
         ax.text(k, bottom[k], f"{r['gcs_us_per_rover_tick']:.1f} us/rover", ha="center", va="bottom", fontsize=8)
     ax.axhline(100, color="grey", ls=":", lw=1)
-    ax.set_xlabel("rovers (s: TLS + auth + signing)")
+    ax.set_xlabel("rovers (s: TLS + auth + signing; r: per-rover keys, else host links), run #")
     ax.set_ylabel("GCS loop time per 100 ms tick (ms, mean)")
     ax.set_title("bench/fleet_scale.py: where the GCS tick goes")
     ax.legend(fontsize=8)
