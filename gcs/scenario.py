@@ -83,6 +83,7 @@ class Scenario:
     length_scale: float | None = None  # units, gcs.control.scale (None: derived from the slots)
     damping_horizon_s: float = 0.0     # s, gcs.control.scale
     along_damping_horizon_s: float = 0.0  # s, gcs.control.scale
+    slot_frame: bool = False           # gcs.control.slot_frame (False: the leader's body frame, eq. 8)
 
     @property
     def names(self) -> list[str]:
@@ -97,6 +98,7 @@ class Scenario:
             length_scale=self.length_scale,
             damping_horizon_s=self.damping_horizon_s,
             along_damping_horizon_s=self.along_damping_horizon_s,
+            slot_frame=self.slot_frame,
         )
 
     def start_poses(self, rng: np.random.Generator | None = None):
@@ -127,6 +129,7 @@ class ScenarioSection:
     length_scale: float | None = setting(None, gt=0, le=MAX_COORD)  # units; None: the nearest slot's distance
     damping_horizon_s: float = setting(0.0, ge=0, le=60)  # follower damping for lagging vehicles
     along_damping_horizon_s: float = setting(0.0, ge=0, le=60)  # the same along track (speed loop)
+    slot_frame: bool = False  # slots in frames that turn no faster than they can be followed (gcs.control.slot_frame)
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
@@ -339,6 +342,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         robots=tuple(robots), world=f.world, plant=f.vehicle.plant,
         plant_metres_per_unit=f.vehicle.plant_metres_per_unit, length_scale=sc.length_scale,
         damping_horizon_s=sc.damping_horizon_s, along_damping_horizon_s=sc.along_damping_horizon_s,
+        slot_frame=sc.slot_frame,
     )
     plan = mission_speed_plan(scn)
     return scn if plan.constant else dataclasses.replace(scn, speed_plan=plan)

@@ -278,7 +278,7 @@ def test_feasibility_flags_the_issue_arc_of_radius_300():
 
 def test_scenario_grid_reports_every_case_and_flags_infeasible_ones(template):
     specs = [gcases.CaseSpec("line", 3, 8.5, 1000.0, True), gcases.CaseSpec("v", 5, 2.2, None)]
-    rows = grid.run_grid(specs, 6.0, template=template)
+    rows = grid.run_grid(specs, 6.0, template=template, plan=False)  # every case at its v_d
     assert [r["infeasible"] != "" for r in rows] == [True, False]
     for r in rows:
         for ctrl in ("fuzzy", "baseline"):
@@ -288,7 +288,21 @@ def test_scenario_grid_reports_every_case_and_flags_infeasible_ones(template):
     s = grid.summary(rows)
     assert (s["cases"], s["feasible"], s["infeasible"]) == (2, 1, 1)
     md = grid.markdown(rows)
-    assert "| line3-v8.5-R1000ccw | slot f" in md and "infeasible |" in md
+    assert "| line3-v8.5-R1000ccw | 8.50 | slot f" in md and "infeasible |" in md
+
+
+def test_scenario_grid_runs_each_case_at_the_planners_speed(template):
+    # as gcs simulate runs such a scenario: slowed until every slot keeps 20 % of max speed (gcs.control.speed_plan)
+    specs = [gcases.CaseSpec("line", 3, 8.5, 1000.0, True), gcases.CaseSpec("v", 5, 2.2, None)]
+    rows = grid.run_grid(specs, 6.0, template=template)
+    assert [r["infeasible"] for r in rows] == ["", ""]
+    assert rows[0]["slowed"] == "slot f1 needs 11.9 at v_d 8.5" and rows[1]["slowed"] == ""
+    assert rows[0]["v_run"] == pytest.approx(gcases.planned_speed(specs[0])) and rows[1]["v_run"] == 2.2
+    fastest = gcases.slot_speeds(replace(specs[0], v_d=rows[0]["v_run"])).max()
+    assert fastest == pytest.approx(0.8 * gcases.VEHICLE.max_speed, rel=1e-12)
+    assert gcases.planned_speed(gcases.CaseSpec("line", 7, 8.5, None)) == pytest.approx(8.0)
+    assert grid.summary(rows)["speed_planned"] == 1
+    assert "| line3-v8.5-R1000ccw | 5.71 (planned: slot f1 needs 11.9 at v_d 8.5) | yes |" in grid.markdown(rows)
 
 
 #: The same kind of record on the general training set (seed 2, 3 x 4, 4 s): later speed work on the

@@ -56,6 +56,7 @@ import numpy as np
 
 from .angles import to_body, wrap_angle
 from .fuzzy import MamdaniEngine
+from .slot_frame import frame_step
 
 
 #: The odd surface's inputs and outputs, in the order :func:`follower_step` passes them.
@@ -85,6 +86,7 @@ class FollowerState:
     prev_u_v: np.ndarray
     started: bool  # False before the first step (all formations of a batch start together)
     rejoining: np.ndarray
+    frame_th: np.ndarray | None = None  # the slot frames' headings (gcs.control.slot_frame), None without
 
     @classmethod
     def initial(cls, shape) -> "FollowerState":
@@ -107,7 +109,7 @@ def feed_forward(v1, omega1, dx, dy):
 
 def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, odd_fuzzy, v_d,
                   rejoin: "RejoinParams | None" = None, length_ratio: float = 1.0, derivative_scale: float = 1.0,
-                  along_derivative_scale: float = 1.0):
+                  along_derivative_scale: float = 1.0, frame: "tuple[float, float] | None" = None):
     """leader_pose = (x1, y1, th1), leader_cmd = (v1, omega1) broadcastable to the
     followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy); gains floats or (B, 1) columns.
     ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the Table II surface averaged over
@@ -118,15 +120,24 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     ``derivative_scale`` (>= 1) multiplies the lateral K_dEy term: 1 + damping_horizon_s / dt_s,
     damping for a vehicle whose speed and steering loops lag (gcs.control.scale; 1.0: as printed);
     ``along_derivative_scale`` the same for the along-track K_dEx term (1 + along_damping_horizon_s / dt_s).
+    ``frame`` (max_speed, dt_s): read each slot in its slot frame (gcs.control.slot_frame: the leader's
+    heading, turning no faster than the slot can be followed at max_speed); None: the leader's body frame
+    (eq. 8 as printed).
     Returns (v_2, delta_2, omega_ff, new_state); omega_ff may be the leader's (B, 1) column."""
     x1, y1, th1 = leader_pose
     v1, w1 = leader_cmd
     x2, y2, th2 = pose
     dx, dy = offsets
+    frame_th = None
+    if frame is None:
+        v_ff, dth = feed_forward(v1, w1, dx, dy)
+    else:
+        frame_th, w1, v_ff, dth = frame_step(leader_pose, leader_cmd, offsets, state.frame_th,
+                                             state.started and state.frame_th is not None, *frame)
+        th1 = frame_th  # the slots are read in their frames; w1 is now the frames' turn rate (omega_ff)
     c, sn = np.cos(th1), np.sin(th1)  # once, for eq. 8 and the rejoin supervisor
     rel_x, rel_y = x2 - x1, y2 - y1
     ex, ey = rel_x * c + rel_y * sn - dx, -rel_x * sn + rel_y * c - dy  # formation_errors, eq. 8
-    v_ff, dth = feed_forward(v1, w1, dx, dy)
     th_ref = th1 + dth
     the = wrap_angle(th_ref - th2)
     inv = 1.0 / length_ratio  # errors in the paper's units (exactly 1.0 there)
@@ -146,7 +157,7 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     if rejoin is not None:
         v2, delta, w_out, rejoining = _rejoin(rejoin, (c, sn, th2, th_ref, the), (ex, ey), v_ff, v_d,
                                               state.rejoining, (v2, delta, w_out))
-    return v2, delta, w_out, FollowerState(ex, ey, u_d, u_v, True, rejoining)
+    return v2, delta, w_out, FollowerState(ex, ey, u_d, u_v, True, rejoining, frame_th)
 
 
 def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_cmd):

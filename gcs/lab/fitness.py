@@ -137,9 +137,11 @@ class BatchScenario:
     plant: str = "unicycle"            # one plant for the whole batch (sim/plant.py), as the cases' scenarios
     plant_metres_per_unit: float = 1.0
     speed_plan: None = None            # the batch runs every row at its constant v_d (no per-row speed plan)
+    slot_frame: bool = False           # as the cases' scenarios (gcs.control.slot_frame)
 
     def formation(self) -> Formation:
-        return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator)
+        return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator,
+                         slot_frame=self.slot_frame)
 
 
 def _pad(a: np.ndarray, r: int) -> np.ndarray:
@@ -170,9 +172,17 @@ def batch_scenario(cases: CaseSet, p: int):
         actuator=first.actuator, offsets_x=per_row([_pad(f.offsets_x, r) for f in fs]),
         offsets_y=per_row([_pad(f.offsets_y, r) for f in fs]),
         real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names,
-        **_batch_plant(cases))
+        slot_frame=_batch_slot_frame(cases, fs), **_batch_plant(cases))
     start = tuple(per_row([_pad(c.start[i], r) for c in cases.cases]) for i in range(3))
     return sc, start
+
+
+def _batch_slot_frame(cases: CaseSet, formations) -> bool:
+    """The cases' one slot-frame setting (gcs.control.slot_frame): a batch runs one follower law."""
+    modes = {f.slot_frame for f in formations}
+    if len(modes) != 1:
+        raise ValueError(f"a case set mixes slot_frame settings ({cases.cases[0].label!r} ...): batch them separately")
+    return modes.pop()
 
 
 def _batch_plant(cases: CaseSet) -> dict:

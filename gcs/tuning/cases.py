@@ -30,6 +30,7 @@ import numpy as np
 
 from gcs.control.actuator import ActuatorModel
 from gcs.control.path import ArcPath, LinePath
+from gcs.control.speed_plan import HEADROOM, slot_factors
 from gcs.scenario import Robot, Scenario
 
 SHAPES = ("v", "column", "line", "echelon", "wide_v")
@@ -38,6 +39,9 @@ VEHICLE = ActuatorModel(wheelbase=2.0, max_steer_rad=math.radians(35.0), min_spe
                         max_turn_rate=0.5, max_accel=2.0)
 DT_S = 0.1
 REF_LEAD = 150.0
+#: Whether the generated cases read every slot in its slot frame (gcs.control.slot_frame: a frame that turns no
+#: faster than the slot can be followed). Off: the leader's body frame of eq. 8, as every shipped scenario.
+SLOT_FRAME = False
 
 
 @dataclass(frozen=True)
@@ -80,14 +84,17 @@ def make_path(radius_m: float | None, ccw: bool = True):
     return ArcPath(0.0, sign * radius_m, radius_m, -sign * math.pi / 2, ccw)
 
 
-def make_scenario(spec: CaseSpec, duration_s: float, spacing: float = DEFAULT_SPACING) -> Scenario:
-    """The scenario of a case: every robot starts at its slot of a leader at the origin heading +x."""
+def make_scenario(spec: CaseSpec, duration_s: float, spacing: float = DEFAULT_SPACING,
+                  slot_frame: bool | None = None, v_d: float | None = None) -> Scenario:
+    """The scenario of a case: every robot starts at its slot of a leader at the origin heading +x.
+    ``slot_frame`` None: :data:`SLOT_FRAME`; ``v_d`` None: the spec's (else e.g. its :func:`planned_speed`)."""
     ox, oy = shape_offsets(spec.shape, spec.rovers, spacing)
     robots = tuple(Robot("leader" if i == 0 else f"f{i}", (float(x), float(y)), (float(x), float(y), 0.0))
                    for i, (x, y) in enumerate(zip(ox, oy)))
     return Scenario(name=spec.label, source=f"<generated {spec.label}>", duration_s=duration_s, dt_s=DT_S,
-                    v_d=spec.v_d, seed=0, start_jitter=0.0, path=make_path(spec.radius_m, spec.ccw),
-                    ref_lead=REF_LEAD, actuator=VEHICLE, robots=robots)
+                    v_d=spec.v_d if v_d is None else v_d, seed=0, start_jitter=0.0, path=make_path(spec.radius_m, spec.ccw),
+                    ref_lead=REF_LEAD, actuator=VEHICLE, robots=robots,
+                    slot_frame=SLOT_FRAME if slot_frame is None else slot_frame)
 
 
 def slot_speeds(spec: CaseSpec, spacing: float = DEFAULT_SPACING) -> np.ndarray:
@@ -113,3 +120,16 @@ def feasibility(spec: CaseSpec, actuator: ActuatorModel = VEHICLE, spacing: floa
         if actuator.wheelbase * w > math.tan(actuator.max_steer_rad) * v:  # turn radius v / w too tight
             return f"slot f{i + 1} needs a turn radius {v / w:.3g} below the vehicle's minimum"
     return ""
+
+
+def planned_speed(spec: CaseSpec, actuator: ActuatorModel = VEHICLE, spacing: float = DEFAULT_SPACING) -> float:
+    """The formation speed the mission planner gives the case (gcs.control.speed_plan on a path of constant
+    curvature: one speed all along): v_d, lowered until every slot keeps within HEADROOM of max_speed and the
+    turn rate within HEADROOM of max_turn_rate, so that the followers keep speed to correct their slot errors."""
+    ox, oy = shape_offsets(spec.shape, spec.rovers, spacing)
+    k = 0.0 if spec.radius_m is None else (1.0 if spec.ccw else -1.0) / spec.radius_m
+    f = float(slot_factors([k], ox, oy).max())
+    v_hi = actuator.max_speed / f if f > 0 else math.inf
+    if k:
+        v_hi = min(v_hi, actuator.max_turn_rate / abs(k))
+    return min(spec.v_d, HEADROOM * v_hi)

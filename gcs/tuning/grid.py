@@ -14,12 +14,20 @@ poses, at rest. Per case and controller:
 * ``min_gap``: the smallest distance between two rovers over the whole run (units);
 * ``infeasible``: the reason a slot cannot be held (gcs.tuning.cases.feasibility), '' if it can;
   infeasible cases are run and reported, flagged, and left out of the 2 % target.
+
+Speed planning (``plan=True``, the default): every case runs at the formation speed the mission planner
+gives it (gcs.tuning.cases.planned_speed, gcs.control.speed_plan: every slot within 80 % of max speed and
+turn rate), as `gcs simulate` runs such a scenario; ``v_run`` is that speed, ``slowed`` says which slot
+needed it (''), and feasibility is judged at it. ``plan=False``: at the spec's v_d, feasibility with no
+margin (the grid before the planner was applied to it).
 """
 
 from __future__ import annotations
 
 import copy
 import itertools
+from dataclasses import replace
+
 import numpy as np
 
 from gcs.control.formation import BaselineFormationController, FuzzyFormationController
@@ -27,7 +35,7 @@ from gcs.control.gains import DEFAULT_GAINS, Gains
 from gcs.lab.closedloop import run
 from gcs.lab.fitness import Case, CaseSet, batch_scenario, jittered_start, slot_distance
 from gcs.metrics import settling_time
-from gcs.tuning.cases import CaseSpec, feasibility, make_scenario
+from gcs.tuning.cases import CaseSpec, feasibility, make_scenario, planned_speed, slot_speeds
 
 DIRECTIONS = ("ccw", "cw")
 RADII = (None, 1000.0, 2000.0, 4000.0)  # None: straight line (no direction)
@@ -46,11 +54,11 @@ def grid_specs(radii=RADII, speeds=SPEEDS, shapes=SHAPES, sizes=SIZES, direction
     return [CaseSpec(shape, n, v, r, ccw) for (r, ccw), v, shape, n in itertools.product(paths, speeds, shapes, sizes)]
 
 
-def grid_cases(specs, duration_s: float, seed: int = GRID_SEED) -> CaseSet:
+def grid_cases(specs, duration_s: float, seed: int = GRID_SEED, plan: bool = True) -> CaseSet:
     rng = np.random.default_rng(seed)
     cases = []
     for spec in specs:
-        sc = make_scenario(spec, duration_s)
+        sc = make_scenario(spec, duration_s, v_d=planned_speed(spec) if plan else None)
         cases.append(Case(spec.label, sc, jittered_start(sc, rng, **START)))
     return CaseSet(tuple(cases), duration_s)
 
@@ -88,10 +96,10 @@ def metrics(traj, sc) -> dict[str, np.ndarray]:
 
 
 def run_grid(specs, duration_s: float, gains: Gains = DEFAULT_GAINS, surface: bool = True,
-             seed: int = GRID_SEED, template: FuzzyFormationController | None = None) -> list[dict]:
+             seed: int = GRID_SEED, template: FuzzyFormationController | None = None, plan: bool = True) -> list[dict]:
     """One row per spec: its feasibility and the metrics of the fuzzy controller and the baseline.
     ``template``: a FuzzyFormationController whose engines / tables are reused (``surface`` is then its)."""
-    cases = grid_cases(specs, duration_s, seed)
+    cases = grid_cases(specs, duration_s, seed, plan)
     sc, start = batch_scenario(cases, 1)
     f = sc.formation()
     if template is None:
@@ -106,13 +114,22 @@ def run_grid(specs, duration_s: float, gains: Gains = DEFAULT_GAINS, surface: bo
         del traj
     rows = []
     for i, spec in enumerate(specs):
-        row = {"case": spec.label, "shape": spec.shape, "rovers": spec.rovers, "v_d": spec.v_d,
+        v_run = cases.cases[i].scenario.v_d
+        row = {"case": spec.label, "shape": spec.shape, "rovers": spec.rovers, "v_d": spec.v_d, "v_run": v_run,
+               "slowed": _slowed(spec) if v_run < spec.v_d else "",
                "radius": spec.radius_m, "direction": None if spec.radius_m is None else ("ccw" if spec.ccw else "cw"),
-               "infeasible": feasibility(spec)}
+               "infeasible": feasibility(replace(spec, v_d=v_run))}
         for name, m in out.items():
             row[name] = {k: _num(v[i]) for k, v in m.items()}
         rows.append(row)
     return rows
+
+
+def _slowed(spec: CaseSpec) -> str:
+    """Which slot made the planner slow the case: its speed at the spec's v_d."""
+    v = slot_speeds(spec)
+    j = int(np.argmax(v))
+    return f"slot f{j + 1} needs {v[j]:.3g} at v_d {spec.v_d:g}"
 
 
 def _num(v) -> float | None:
@@ -128,6 +145,7 @@ def summary(rows: list[dict]) -> dict:
     loses = [r for r in feas if _worse(r["fuzzy"]["rms_pct"], r["baseline"]["rms_pct"])]
     return {
         "cases": len(rows), "feasible": len(feas), "infeasible": len(rows) - len(feas),
+        "speed_planned": sum(1 for r in rows if r.get("slowed")),
         "fuzzy_target_met": int(sum(met)), "fuzzy_target_missed": len(feas) - int(sum(met)),
         "baseline_target_met": int(sum(r["baseline"]["rms_pct"] is not None
                                        and r["baseline"]["rms_pct"] < TARGET_PCT for r in feas)),
@@ -152,12 +170,12 @@ def markdown(rows: list[dict], title_note: str = "") -> str:
     s = summary(rows)
     lines = [
         f"{s['cases']} cases ({s['feasible']} feasible, {s['infeasible']} infeasible, flagged and not counted in the "
-        f"target). Formation RMS < {TARGET_PCT:g} % of slot on {s['fuzzy_target_met']} / {s['feasible']} feasible "
+        f"target; {s['speed_planned']} run below their v_d at the planner's speed). Formation RMS < {TARGET_PCT:g} % of slot on {s['fuzzy_target_met']} / {s['feasible']} feasible "
         f"cases with the fuzzy controller, {s['baseline_target_met']} / {s['feasible']} with the baseline; the fuzzy "
         f"controller loses to the baseline on {s['fuzzy_loses_to_baseline']} feasible cases. {title_note}", "",
-        "| case | feasible | fuzzy settle [s] | fuzzy RMS worst / mean [% slot] | fuzzy worst [% slot] | "
+        "| case | v run | feasible | fuzzy settle [s] | fuzzy RMS worst / mean [% slot] | fuzzy worst [% slot] | "
         "fuzzy min gap | baseline settle [s] | baseline RMS worst [% slot] | baseline min gap | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         f, b = r["fuzzy"], r["baseline"]
@@ -168,7 +186,8 @@ def markdown(rows: list[dict], title_note: str = "") -> str:
         else:
             verdict = "MISSED" + ("; fuzzy loses to baseline" if _worse(f["rms_pct"], b["rms_pct"]) else "")
         lines.append(
-            f"| {r['case']} | {r['infeasible'] or 'yes'} | {_fmt(f['settling_s'], '.1f')} | "
+            f"| {r['case']} | {_fmt(r.get('v_run', r['v_d']), '.2f')}{' (planned: ' + r['slowed'] + ')' if r.get('slowed') else ''}"
+            f" | {r['infeasible'] or 'yes'} | {_fmt(f['settling_s'], '.1f')} | "
             f"{_fmt(f['rms_pct'], '.2f')} / {_fmt(f['rms_mean_pct'], '.2f')} | {_fmt(f['worst_pct'], '.2f')} | "
             f"{_fmt(f['min_gap'], '.0f')} | {_fmt(b['settling_s'], '.1f')} | {_fmt(b['rms_pct'], '.2f')} | "
             f"{_fmt(b['min_gap'], '.0f')} | {verdict} |")
