@@ -75,9 +75,11 @@ def main(argv=None) -> int:
             " (gcs/tuning/grid.py). RMS and worst error: distance of a follower to its slot over the second half "
             "of the run, % of that follower's slot distance (worst follower / mean over followers); settle: leader "
             f"cross-track error within {grid.SETTLE_TOL:g} unit for good; min gap: smallest distance between two "
-            "rovers over the run. Infeasible: a slot needs more than max speed 10, or a tighter turn than the "
-            "vehicle's, on that arc (gcs/tuning/cases.py feasibility: flagged, run, not counted in the 2 % "
-            "target). out/general_tuned.toml: `bench/generalisation.py --tune` (its factors are listed in "
+            "rovers over the run. v run: the speed the case runs at, the mission planner's (gcs.control.speed_plan, "
+            "gcs/tuning/cases.py planned_speed: v_d lowered until every slot keeps within 80 % of max speed 10 and of "
+            "the max turn rate, as `gcs simulate` runs such a scenario; `--no-speed-plan`: the case's v_d). "
+            "Infeasible: at that speed a slot needs more than max speed, or a tighter turn than the vehicle's "
+            "(gcs/tuning/cases.py feasibility: flagged, run, not counted in the 2 % target). out/general_tuned.toml: `bench/generalisation.py --tune` (its factors are listed in "
             "generalisation.md). Why fuzzy lost, and the rejoin fix: generalisation.md.\n\n")
     head += also_table(args, specs, gains, gname, s)
     args.out.parent.mkdir(parents=True, exist_ok=True)
