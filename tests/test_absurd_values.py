@@ -129,3 +129,24 @@ def test_metrics_json_is_standard_json_even_with_non_finite_values():
     text = dumps(m)
     assert not re.search(r"NaN|Infinity", text)
     assert json.loads(text) == {"leader": {"settling_time_s": None, "x": None}, "v": None, "n": 3}
+
+
+def test_a_map_sized_by_the_scenarios_world_too_big_to_allocate_is_refused_at_load(tmp_path):
+    # [map] without area_size takes the scenario's [world] size: checked when the config loads (before: only
+    # when the map grid was built), exit 2 naming both keys and both files
+    scen = _edited(tmp_path, "huge_world.toml", (DATA / "scenarios" / "map_small.toml").read_text(),
+                   "size = 60.0", "size = 1e6")
+    text = (DATA / "fleet-sim-map.toml").read_text()
+    assert 'scenario = "scenarios/map_small.toml"' in text and "area_size" not in text.split("[map]")[1].split("\n[")[0]
+    cfg = _edited(tmp_path, "fleet.toml", text, 'scenario = "scenarios/map_small.toml"', f'scenario = "{scen}"')
+    cfg.write_text(cfg.read_text().replace('gains = "gains/fleet.toml"', f'gains = "{DATA / "gains" / "fleet.toml"}"')
+                   .replace('state = "../out/map-run/map_state.npz"', f'state = "{tmp_path / "s.npz"}"'))
+    from gcs.io.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match=r"fleet.toml: key 'map.cell_size' = 1 with the scenario's key 'world.size' "
+                                          r"= 1e\+06 \(.*huge_world.toml; .*1000000 x 1000000 cells"):
+        load_config(cfg)
+    line = _refused(_gcs("run", "--config", str(cfg), timeout=60), cfg, "'map.cell_size'", "'world.size'", "cells")
+    assert "huge_world.toml" in line
+    ok = _edited(tmp_path, "ok.toml", cfg.read_text(), "cell_size = 1.0", "cell_size = 200.0")  # 5000^2 cells
+    assert load_config(ok).map.cell_size == 200.0

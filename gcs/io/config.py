@@ -35,6 +35,7 @@ sees it); every other Zenoh fleet named in a URL is a sysid space of its own.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
@@ -332,6 +333,7 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
         raise ConfigError(f"{src}: key 'fleet.stale_timeout_s' = {f.fleet.stale_timeout_s!r} must be above "
                           f"'fleet.telemetry_interval_s' = {f.fleet.telemetry_interval_s!r}")
     _check_standby(f, rovers, src)
+    _check_derived_map(f, src)
     if f.mission.path is not None:
         from gcs.scenario import homed, path_section
 
@@ -352,6 +354,28 @@ def config_from_dict(data: dict, path: Path, **overrides) -> RunConfig:
 
 
 MAX_WALL_TICK_HZ = 1000.0  #: ticks per wall second (tick_rate_hz x time_factor) above this are refused
+
+
+def _check_derived_map(f: RunFile, src: str) -> None:
+    """A [map] without area_size takes the scenario's [world] size: refuse at load a map whose grid could not
+    be allocated (naming both keys and both files), not when the map is built. A scenario that cannot be read,
+    or has no usable size, is left to its own load (which names it)."""
+    if f.map is None or f.map.area_size is not None:
+        return
+    try:
+        world = read_toml(Path(f.fleet.scenario), error=ConfigError).get("world")
+    except (ConfigError, OSError):
+        return
+    size = world.get("size") if isinstance(world, dict) else None
+    if isinstance(size, bool) or not isinstance(size, (int, float)) or not 0 < size < float("inf"):
+        return
+    from gcs.mapping.grid import MAX_CELLS
+
+    n = max(1, math.ceil(size / f.map.cell_size - 1e-9))  # GridSpec.n, without building one
+    if n * n > MAX_CELLS:
+        raise ConfigError(f"{src}: key 'map.cell_size' = {f.map.cell_size:g} with the scenario's key 'world.size' = "
+                          f"{size:g} ({f.fleet.scenario}; [map] has no area_size) gives {n} x {n} cells, more than "
+                          f"{MAX_CELLS:,}: the map layers could not be allocated")
 
 
 def _check_standby(f: RunFile, rovers, src: str) -> None:
