@@ -24,7 +24,7 @@ from gcs.scenario import load_scenario
 import numpy as np
 
 from gcs.lab.fitness import Case, CaseSet, case_set, jittered_start
-from gcs.tuning.cases import CaseSpec, feasibility, make_scenario
+from gcs.tuning.cases import CaseSpec, feasibility, make_scenario, planned_speed
 TRAIN_SCENARIOS = ("paper", "arc")
 DEFAULT_HORIZON_S = 120.0
 DEFAULT_JITTER = 2
@@ -92,12 +92,13 @@ def heldout_specs() -> tuple[CaseSpec, ...]:
     return tuple(out)
 
 
-def general_cases(specs, seed: int, duration_s: float, near_slot=NEAR_SLOT) -> CaseSet:
-    """One case per spec, its start poses jittered near the slots from default_rng(seed)."""
+def general_cases(specs, seed: int, duration_s: float, near_slot=NEAR_SLOT, plan: bool = False) -> CaseSet:
+    """One case per spec, its start poses jittered near the slots from default_rng(seed); ``plan``: each at
+    the mission planner's speed (gcs.tuning.cases.planned_speed), else at its v_d."""
     rng = np.random.default_rng(seed)
     cases = []
     for spec in specs:
-        sc = make_scenario(spec, duration_s)
+        sc = make_scenario(spec, duration_s, v_d=planned_speed(spec) if plan else None)
         cases.append(Case(f"{spec.label}#{seed}", sc, jittered_start(sc, rng, **near_slot)))
     return CaseSet(tuple(cases), duration_s, moving_start=True)
 
@@ -108,8 +109,10 @@ def training_cases(seed: int, horizon_s: float = GENERAL_HORIZON_S, n_jitter: in
     return CaseSet(tuple(c for cs in sets for c in cs.cases), horizon_s, moving_start=True)
 
 
-def general_heldout_cases(duration_s: float = GENERAL_HELDOUT_S) -> CaseSet:
-    return general_cases(heldout_specs(), GENERAL_HELDOUT_SEED, duration_s)
+def general_heldout_cases(duration_s: float = GENERAL_HELDOUT_S, plan: bool = True) -> CaseSet:
+    """The held-out set, each case at the mission planner's speed as `gcs simulate` would run it (``plan``
+    False: at its v_d, the held-out set before the planner was applied to it)."""
+    return general_cases(heldout_specs(), GENERAL_HELDOUT_SEED, duration_s, plan=plan)
 
 
 def heldout_cases() -> list[CaseSet]:
