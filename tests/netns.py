@@ -287,9 +287,10 @@ class Mesh:
     ``gcs`` namespace on 127.0.0.1 (ports 7447, 7457, 7467): the same run without a network."""
 
     def __init__(self, bed: Bed, procs, secrets, tmp, *, delay=None, loopback: bool = False,
-                 lease_ms: int | None = LEASE_MS) -> None:
+                 lease_ms: int | None = LEASE_MS, keep_linger: bool = False) -> None:
         self.bed, self.procs, self.secrets, self.tmp = bed, procs, secrets, tmp
         self.delay, self.loopback, self.lease_ms = delay, loopback, lease_ms
+        self.keep_linger = keep_linger  # `gcs router --keep-linger`: zenoh's 10 s SO_LINGER (fleetbase.linger)
         self.where = {h: ("gcs", "127.0.0.1", PORT + 10 * i) if loopback else (h, bed.addr[h], PORT)
                       for i, h in enumerate(bed.hosts)}
         #: which routers each site's router dials (one link per pair): a full mesh, each site dials the
@@ -320,6 +321,7 @@ class Mesh:
         listen = ["--listen", f"tls/{addr}:{port}"] + ([] if addr == "127.0.0.1" else ["--listen", self.local(host)])
         p = self.run(host, f"router-{host}", [sys.executable, "-m", "gcs.io.router", *listen, *connect,
                                               *(["--lease-ms", self.lease_ms] if self.lease_ms else []),
+                                              *(["--keep-linger"] if self.keep_linger else []),
                                               "--secrets", self.secrets, "--log-level", "WARNING"],
                      stdout=subprocess.PIPE, text=True)
         self._ready(p, f"router-{host}")
@@ -424,12 +426,13 @@ class Mesh:
         self.bed.cut("rovers")
         t_cut = time.monotonic()  # `ip link set down` has returned: the cut is in effect (the command takes ~10-60 ms)
         try:
-            _wait(lambda: time.monotonic() >= t_cut + cut_s, cut_s + 1, "the end of the cut")
+            time.sleep(max(0.0, t_cut + cut_s - time.monotonic()))  # the length of the fault, not a wait for an outcome
         finally:
             self.bed.repair("rovers")
         t_rep = time.monotonic()
         resumed = self.wait_formation(resume_timeout_s, "the formation running again after the repair")
-        out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep, "cut_command_s": t_cut - t_cmd}
+        out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep, "cut_command_s": t_cut - t_cmd,
+               "t_cut": t_cut, "t_rep": t_rep}
         last_sp = max((e["t"] for e in self.rover_probe.since(t_cut - 1.0, "sp") if e["t"] < t_cut), default=t_cut)
         cruise = [e["v"] for e in self.rover_probe.since(t_cut - 0.5, "pos") if e["t"] < t_cut]
         slowing = self._speed_below(t_cut, 0.95 * float(np.median(cruise))) if cruise else None

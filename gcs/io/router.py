@@ -9,6 +9,9 @@ mutual authentication, user/password, access control by role; made by
 ``gcs secrets init DIR``); only ``--insecure`` runs it on plain tcp, loudly.
 Processes going through it should be Zenoh *clients* (a router does not
 forward peer-to-peer traffic). Ends cleanly on SIGINT/SIGTERM (session closed).
+zenoh's 10 s SO_LINGER is turned off on every link (fleetbase.linger: a dead peer
+link's close would otherwise block the router's receive threads; --keep-linger
+keeps it).
 """
 
 from __future__ import annotations
@@ -36,6 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="transport lease: a silent (cut) link is closed after MS without traffic, keep-alives "
                         "every MS/6, peers redialled every <= 1 s (zenoh default: 10000 ms, redial <= 4 s); "
                         "a router mesh across sites uses 1500 (docs/multihost.md)")
+    p.add_argument("--keep-linger", action="store_true",
+                   help="keep zenoh's 10 s SO_LINGER on the links: closing a dead peer link then blocks one of the "
+                        "router's two receive threads until the peer answers or 10 s pass, and with two dead links "
+                        "the router forwards nothing, not even between its local clients (docs/multihost.md); "
+                        "default: turned off on every link (fleetbase.linger)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     zenoh_security.add_arguments(p, default_role="router")
 
@@ -76,6 +84,7 @@ def main(argv=None) -> int:
 def serve(a) -> int:
     """Run the router until SIGINT/SIGTERM; prints ``ready`` once listening. Exit code 1 if it cannot open."""
     from fleetbase import zenoh_security
+    from fleetbase.linger import LingerGuard
     from fleetbase.links import LinkError
     from fleetbase.zenoh_session import open_zenoh
 
@@ -84,6 +93,7 @@ def serve(a) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
     listen = a.listen or [DEFAULT_LISTEN.replace("tls/", f"{security.scheme}/")]
+    guard = None if getattr(a, "keep_linger", False) else LingerGuard().start()  # before the first link
     try:
         session = open_zenoh("router", a.connect, listen, open_timeout_s=1.0, security=security, tuning=_tuning(a))
     except LinkError as exc:
@@ -99,6 +109,9 @@ def serve(a) -> int:
         return 0
     finally:
         session.close()
+        if guard is not None:
+            guard.stop()
+            log.info("SO_LINGER turned off on %d link socket(s)", guard.cleared)
 
 
 def _tuning(a):
