@@ -176,12 +176,14 @@ def test_rover_link_cut_for_6_s(mesh):
     r = mesh.cut_and_repair(CUT_S)
     report("cut 6 s: rovers decelerating / standing / GCS STALE / LOST after the cut; formation after the repair (s)",
            {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items() if k != "cells_at_cut"})
-    # the rovers' own record (their log): each one's setpoint timeout fired during the cut, none before
-    # it. The probe's view of the standstill (stopped_s) is printed, not asserted: in 6 of 9 runs the
-    # probe on the rover site saw no position report during the cut (until the repair) while the sim
-    # ran on and logged its timeouts at 2.97-2.98 s: docs/multihost.md, "What does not hold"
+    # the rovers' own record (their log): each one's setpoint timeout fired during the cut, none before it
     assert r["rovers_timed_out"] == list(netns.SYSIDS) and r["timeouts_during_cut"] == len(netns.SYSIDS), r
     assert r["timeouts_before_cut"] == 0 and r["timeout_entry_first_s"] > 0, r
+    # ... and the probe on the rover site (a client of the rovers' own router) saw them slow down and
+    # stand still before the repair. With zenoh's 10 s SO_LINGER on the router's links (`gcs router
+    # --keep-linger`) it saw no position from the lease's close of the dead links until the repair in
+    # 5 of 10 cuts (bench/netstall.py, docs/multihost.md): stopped_s None
+    assert r["decelerating_s"] is not None and r["stopped_s"] is not None, r
     assert r["stale_s"] is not None and r["lost_s"] is not None, "the GCS did not report the loss during the cut"
     before = r["cells_at_cut"]
     assert before is not None and before["swept"].any(), "the GCS had mapped nothing before the cut"
