@@ -108,8 +108,8 @@ def pos_gaps(probe, t0: float, t1: float) -> dict:
             "first_report_s": round(evs[0]["t"] - t0, 3) if evs else None}
 
 
-def one_cut(mesh, cut_s: float, quiet_s: float, threads: ThreadSampler) -> dict:
-    r = mesh.cut_and_repair(cut_s)
+def one_cut(mesh, cut_s: float, quiet_s: float, threads: ThreadSampler, host: str = "rovers") -> dict:
+    r = mesh.cut_and_repair(cut_s, host=host)
     t_cut, t_rep = r["t_cut"], r["t_rep"]
     # the nominal window: `ip link set up` itself can take a second or more on a loaded machine
     out = pos_gaps(mesh.rover_probe, t_cut, t_cut + cut_s) | threads.closing(t_cut, t_rep + 1.0)
@@ -128,6 +128,8 @@ def main(argv=None) -> int:
     p.add_argument("--cuts", type=int, default=10)
     p.add_argument("--cut-s", type=float, default=6.0)
     p.add_argument("--quiet-s", type=float, default=2.0)
+    p.add_argument("--cut-host", default="rovers", choices=netns.HOSTS,
+                   help="whose link to cut (gcs: the rover router loses one peer link, as in a hot-standby host cut)")
     p.add_argument("--loss-first", action="store_true")
     p.add_argument("--keep-linger", action="store_true", help="routers keep zenoh's 10 s SO_LINGER (before the fix)")
     p.add_argument("--ss", action="store_true", help="ss -tin in the rover namespace every 0.25 s")
@@ -158,7 +160,7 @@ def main(argv=None) -> int:
                     time.sleep(5.0)  # the length of the loss episode
                     bed.clear_loss("rovers")
                 for i in range(a.cuts):
-                    c = one_cut(mesh, a.cut_s, a.quiet_s, threads)
+                    c = one_cut(mesh, a.cut_s, a.quiet_s, threads, a.cut_host)
                     print(f"cut {i + 1}", json.dumps(c), file=sys.stderr, flush=True)
                     cuts.append(c)
                 stop.set()
@@ -173,7 +175,8 @@ def main(argv=None) -> int:
                 for f in tmp.glob("*.log"):
                     shutil.copy(f, a.keep / f.name)
     quiet = sum(c["quiet"] for c in cuts)
-    print(json.dumps({"bench": "netstall", "keep_linger": a.keep_linger, "cuts": len(cuts), "cut_s": a.cut_s,
+    print(json.dumps({"bench": "netstall", "keep_linger": a.keep_linger, "cut_host": a.cut_host, "cuts": len(cuts),
+                      "cut_s": a.cut_s,
                       "quiet": quiet, "closing_threads_max": [c["closing_threads_max"] for c in cuts],
                       "closing_s": [c["closing_s"] for c in cuts],
                       "gap_max_s": [c["gap_max_s"] for c in cuts], "lost_s": [c["lost_s"] for c in cuts],

@@ -413,8 +413,8 @@ class Mesh:
         _wait(lambda: self.in_formation(t), timeout_s, what)
         return time.monotonic()
 
-    def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 60.0) -> dict:
-        """Cut the rover site's link for ``cut_s``, repair it; seconds after the cut until the rovers
+    def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 60.0, host: str = "rovers") -> dict:
+        """Cut ``host``'s link (the rover site's) for ``cut_s``, repair it; seconds after the cut until the rovers
         slowed (after their last setpoint) / decelerated / stood still / the GCS reported STALE / LOST,
         after the repair until the formation ran again; the longest gap between two statuses at the
         watcher; the map state the GCS had at the cut (``cells_at_cut``)."""
@@ -423,12 +423,12 @@ class Mesh:
         self.wait_formation(60, "formation before the cut")
         cells = load_cells(self.map_state)
         t_cmd = time.monotonic()
-        self.bed.cut("rovers")
+        self.bed.cut(host)
         t_cut = time.monotonic()  # `ip link set down` has returned: the cut is in effect (the command takes ~10-60 ms)
         try:
             time.sleep(max(0.0, t_cut + cut_s - time.monotonic()))  # the length of the fault, not a wait for an outcome
         finally:
-            self.bed.repair("rovers")
+            self.bed.repair(host)
         t_rep = time.monotonic()
         resumed = self.wait_formation(resume_timeout_s, "the formation running again after the repair")
         out = {"cells_at_cut": cells, "resumed_s": resumed - t_rep, "cut_command_s": t_cut - t_cmd,
