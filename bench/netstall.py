@@ -9,7 +9,8 @@ Per cut: the longest gap between two position reports of any rover at the probe 
 window (cut .. cut + --cut-s), the first report after the cut, the threads of the rover site's
 router blocked in a lingering close() (its /proc stacks every 0.1 s; fleetbase.linger), the rovers'
 own setpoint timeouts (their log), the GCS's STALE / LOST and the longest gap between two statuses
-at the watcher (that path does not cross the rover site: a gap there is the machine); with ``--ss`` a ``ss -tin`` snapshot of the rover site's TCP
+at the watcher (that path does not cross the rover site: a gap there longer than ``--quiet-s`` is the
+machine stalling, counted in ``quiet_with_machine_stall``); with ``--ss`` a ``ss -tin`` snapshot of the rover site's TCP
 sockets every 0.25 s (send queues towards the cut peers), with ``--zenoh-log`` the routers' zenoh
 log at that level for zenoh_transport (RUST_LOG), both kept in ``--keep DIR``. A cut is "quiet"
 when that gap is longer than ``--quiet-s`` (2 s; reports come every 0.1 s per rover).
@@ -113,8 +114,10 @@ def one_cut(mesh, cut_s: float, quiet_s: float, threads: ThreadSampler, host: st
     t_cut, t_rep = r["t_cut"], r["t_rep"]
     # the nominal window: `ip link set up` itself can take a second or more on a loaded machine
     out = pos_gaps(mesh.rover_probe, t_cut, t_cut + cut_s) | threads.closing(t_cut, t_rep + 1.0)
-    out["status_gap_max_s"] = r["status_gap_max_s"]  # gcs -> watch does not cross the rover site: a machine stall
+    out["status_gap_max_s"] = r["status_gap_max_s"]  # gcs -> watch does not cross the rover site
     out["quiet"] = out["gap_max_s"] > quiet_s
+    # the watcher's statuses stalled too (meaningful when the cut is not on their path: host rovers)
+    out["machine_stall"] = host == "rovers" and (r["status_gap_max_s"] or 0.0) > quiet_s
     out["t_cut"] = round(t_cut, 3)
     for k in ("stale_s", "lost_s", "stopped_s", "timeout_entry_first_s", "timeout_entry_s", "resumed_s"):
         v = r.get(k)
@@ -177,7 +180,9 @@ def main(argv=None) -> int:
     quiet = sum(c["quiet"] for c in cuts)
     print(json.dumps({"bench": "netstall", "keep_linger": a.keep_linger, "cut_host": a.cut_host, "cuts": len(cuts),
                       "cut_s": a.cut_s,
-                      "quiet": quiet, "closing_threads_max": [c["closing_threads_max"] for c in cuts],
+                      "quiet": quiet, "quiet_with_machine_stall": sum(c["quiet"] and c["machine_stall"] for c in cuts),
+                      "status_gap_max_s": [round(c["status_gap_max_s"] or 0.0, 2) for c in cuts],
+                      "closing_threads_max": [c["closing_threads_max"] for c in cuts],
                       "closing_s": [c["closing_s"] for c in cuts],
                       "gap_max_s": [c["gap_max_s"] for c in cuts], "lost_s": [c["lost_s"] for c in cuts],
                       "resumed_s": [c["resumed_s"] for c in cuts]}))
