@@ -5,7 +5,7 @@ zenoh 1.x sets SO_LINGER to 10 s on every TCP and TLS link it opens (``TCP_LINGE
 config). When the lease closes a link whose peer went silent (a cut cable, a radio out of range)
 the socket still holds unsent data, and Linux's close() then waits in ``sk_stream_wait_close``
 until that data is acknowledged or the 10 s pass, non-blocking socket or not. zenoh drops the
-socket on a worker thread of its RX runtime (two threads by default). In a router with two dead
+socket on a thread of one of its runtimes, mostly a worker of the RX runtime (two by default). In a router with two dead
 peer links both threads can block at once: the router then reads none of its links, its own
 local clients' included, until the peer comes back or 10 s pass. Measured in the netns bed
 (``bench/netstall.py``, docs/multihost.md); upstream: eclipse-zenoh/zenoh#2718, #1101, #2350.
