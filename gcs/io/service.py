@@ -48,6 +48,7 @@ from .guard import Guard
 from .limits import MIB, recording_ticks
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
+from .zenoh_routes import RouteKeys
 
 log = logging.getLogger("gcs.service")
 
@@ -228,6 +229,7 @@ class _Shell:
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
         self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = self.operator = None
+        self.route_keys = None  # the Zenoh rovers' up keys declared in the session (gcs.io.zenoh_routes)
         self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
         self.receivers: list[ZenohFleetReceiver] = []
@@ -282,6 +284,8 @@ class _Shell:
                 by_fleet.setdefault(e.url.fleet, {})[e.sysid] = i
         for fleet_name, slot_of in by_fleet.items():
             self.receivers.append(ZenohFleetReceiver(self.session, fleet_name, slot_of, capacity=cfg.limits.zenoh_fifo))
+        if by_fleet:  # their samples routed from Zenoh's cache, not matched against every key (gcs.io.zenoh_routes)
+            self.route_keys = RouteKeys(self.session, [(f, s) for f, slot_of in by_fleet.items() for s in slot_of])
         inbox = self.inbox
         # a udpin link locks to the first peer with the rover's sysid (and our signature when required)
         key = cfg.signing.key if cfg.signing is not None and cfg.signing.require else None
@@ -573,6 +577,8 @@ class _Shell:
             self.publish_status(time.monotonic())
         for rc in self.receivers:
             g.call("close", rc.close, always=True)
+        if self.route_keys is not None:
+            g.call("close", self.route_keys.close, always=True)
         if self.router_watch is not None:
             g.call("close", self.router_watch.close, always=True)
         if self.operator is not None:
