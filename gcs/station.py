@@ -51,7 +51,9 @@ from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
 from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
-from protocols.codec.batch import feed_columns
+from protocols.codec.batch import _slow_into, feed_columns, feed_streams
+from protocols.codec.batch_slow import with_events
+from protocols.codec.events import Attitude, Heartbeat, LocalPosition, SysStatus
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
 
@@ -122,6 +124,28 @@ class MapAvoidance:
         return np.where(use, vb, v), np.where(use, wb, w)
 
 
+SLOW_EVENTS = frozenset({Attitude, Heartbeat, LocalPosition, SysStatus})  # the event kinds of a SlowBlock
+
+
+def _slow_lead(evs) -> int:
+    """How many events lead ``evs`` that are positions or of a SlowBlock's kinds."""
+    for j, ev in enumerate(evs):
+        cls = ev.__class__
+        if cls is not GlobalPosition and cls not in SLOW_EVENTS:
+            return j
+    return len(evs)
+
+
+def _pending_slow(pending: list, slow, times, start: int, k: int) -> int:
+    """The SlowBlock rows from ``start`` of the samples up to ``k`` (inclusive) into ``pending`` as one
+    item ``(None, rows, their times)``; returns where the next rows start."""
+    cut = int(np.searchsorted(slow.order, k, side="right"))
+    if cut > start:
+        rows = slow.rows(start, cut)
+        pending.append((None, rows, times[rows.order]))
+    return max(cut, start)
+
+
 class Station:
     """Codecs, fleet, map and avoidance of one ground station; no I/O, no clock.
 
@@ -181,11 +205,18 @@ class Station:
         (``protocols.codec.batch.feed_many``: same events, same counters). Returns the number of events."""
         pending, n = self._pending, 0
         times = [now_s] * len(links) if isinstance(now_s, (int, float)) else now_s
-        outs, block = feed_columns(self.codecs, links, datas)
-        if block is not None and self.map is not None:  # sensor reports to place: every position as an event
-            for k, ev in zip(block.order.tolist(), block.events()):
-                outs[k] = [ev, *outs[k]]
-            block = None
+        if self.map is not None:  # sensor reports to place: every position and slow stream as an event
+            outs, block = feed_columns(self.codecs, links, datas)
+            if block is not None:
+                for k, ev in zip(block.order.tolist(), block.events()):
+                    outs[k] = [ev, *outs[k]]
+                block = None
+            slow = None
+        else:  # the slow streams as columns too (gcs.fleet.slow_columns applies them)
+            outs, block, slow = feed_streams(self.codecs, links, datas)
+        if block is None and slow is not None:
+            _slow_into(outs, slow)
+            slow = None
         if block is None:
             for link, evs, t in zip(links, outs, times):
                 if evs:
@@ -195,15 +226,33 @@ class Station:
         # The fleet applies a batch's positions after its other events, in arrival order (Fleet.on_events):
         # the block's and those decoded one by one (in samples of several frames) are merged in sample order.
         deferred = []  # (sample index, item): positions the codec decoded
+        times_a = np.asarray(times, dtype=float)
+        slow_at = 0  # the slow rows before each sample's own events (arrival order), the rest at the end
+        if slow is not None:
+            n += int(np.count_nonzero(slow.valid))
+            # the slow streams the codecs decoded (e.g. after a heartbeat that came before the position) join
+            # the block in their places: the block is cut only where another kind of event arrived
+            # (those before any other kind of event in their sample)
+            extra = [(k, link, ev) for k, (link, evs) in enumerate(zip(links, outs)) if evs
+                     for ev in evs[:_slow_lead(evs)] if ev.__class__ in SLOW_EVENTS]
+            if extra:
+                slow = with_events(slow, extra)
         for k, (link, evs, t) in enumerate(zip(links, outs, times)):
             if evs:
                 n += len(evs)
-                for ev in evs:
-                    if ev.__class__ is GlobalPosition:
+                lead = 0 if slow is None else _slow_lead(evs)
+                for j, ev in enumerate(evs):
+                    cls = ev.__class__
+                    if cls is GlobalPosition:
                         deferred.append((k, (link, ev, t)))
-                    else:
+                    elif slow is None:
                         pending.append((link, ev, t))
-        block_t = np.asarray(times, dtype=float)[block.order]
+                    elif j >= lead:  # after the slow rows of the samples up to this one
+                        slow_at = _pending_slow(pending, slow, times_a, slow_at, k)
+                        pending.append((link, ev, t))
+        if slow is not None:
+            _pending_slow(pending, slow, times_a, slow_at, len(links))
+        block_t = times_a[block.order]
         n += len(block)
         prev = 0
         for k, item in deferred:

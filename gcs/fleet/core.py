@@ -33,6 +33,7 @@ from protocols import profile as P
 from protocols.codec import (Attitude, CommandAck, EkfStatus, GlobalPosition, Heartbeat, LocalPosition, ParamValue,
                              StatusText, SysStatus)
 from gcs.control.path import leader_progress, reference_curvature
+from protocols.codec.batch_slow import SlowBlock
 from protocols.frames import WorldFrame, yaw_ned_to_theta
 
 from . import telemetry_checks as checks
@@ -41,6 +42,7 @@ from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
 from .leader_loss import FormationRoles
 from .plausibility import PlausibilityParams
 from .recording import DEFAULT_CAPACITY, Recording
+from .slow_columns import apply_slow
 from .vehicle import VehicleView
 
 log = logging.getLogger("gcs.fleet")
@@ -447,6 +449,9 @@ class Fleet:
             if slot is None:  # a PositionBlock (no sensor reports to place in that batch), times in now_s
                 if passed is not None:
                     raise ValueError("a position block in a batch with sensor reports to place")  # a bug of ours
+                if ev.__class__ is SlowBlock:  # the slow streams as columns (gcs.fleet.slow_columns)
+                    sends += apply_slow(self, ev, now_s)
+                    continue
                 chunks += [(pos_slots, pos_evs, pos_t), self._own_positions(ev, now_s)]
                 pos_slots, pos_evs, pos_t = [], [], []
                 continue

@@ -38,38 +38,7 @@ assert SETPOINT_ROW.itemsize == 10 + _SP.unpacker.size + 2 == 65
 assert P.MAV_FRAME_BODY_NED != 0
 
 
-def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
-    """CRC-16/MCRF4XX (reflected, poly 0x8408) lookup tables: one byte at a time
-    (``crc = (crc >> 8) ^ T8[(crc ^ b) & 0xFF]``, the same step as pymavlink's
-    ``x25crc.accumulate``) and two bytes at a time (``crc = T16[crc ^ (b0 | b1 << 8)]``:
-    the 16-bit register is shifted out entirely by two bytes)."""
-    x = np.arange(256, dtype=np.uint32)
-    t = (x ^ (x << 4)) & 0xFF
-    t8 = ((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
-    v = np.arange(1 << 16, dtype=np.uint32)
-    c = (v >> 8) ^ t8[v & 0xFF]
-    c = (c >> 8) ^ t8[c & 0xFF]
-    return t8.astype(np.uint16), c.astype(np.uint16)
-
-
-_T8, _T16 = _crc_tables()
-
-
-def crc16_rows(rows: np.ndarray, extra: int) -> np.ndarray:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of every row of the uint8 array ``rows``
-    (N, L), followed by the byte ``extra`` (the message's crc_extra): (N,) uint16.
-    One table lookup per two columns over all rows."""
-    n, width = rows.shape
-    crc = np.full(n, 0xFFFF, dtype=np.uint16)
-    pairs = width // 2
-    if pairs:
-        words = np.ascontiguousarray(rows[:, : 2 * pairs]).view("<u2")
-        t16 = _T16
-        for j in range(pairs):
-            crc = t16[crc ^ words[:, j]]
-    if width % 2:  # the last column and crc_extra as one more pair
-        return _T16[crc ^ (rows[:, -1].astype(np.uint16) | np.uint16(extra << 8))]
-    return (crc >> 8) ^ _T8[(crc ^ np.uint16(extra)) & 0xFF]
+from .crc_rows import _T8, _T16, crc16_rows  # noqa: E402,F401  (the column-wise CRC, shared with batch_slow)
 
 
 def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
@@ -130,8 +99,9 @@ _GP_ROW = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("a
 assert _GP_ROW.itemsize == _GP.unpacker.size == 28
 
 
-def _positions(datas: Sequence[bytes]):
-    """The samples of ``datas`` that begin with one MAVLink 2 GLOBAL_POSITION_INT frame
+def _positions(datas: Sequence[bytes], skip: np.ndarray | None = None):
+    """The samples of ``datas`` that begin (after their first ``skip`` bytes, if given) with one
+    MAVLink 2 GLOBAL_POSITION_INT frame
     (plain, or signed: the signature is checked later, frame by frame) with a good CRC
     and a position in range: (mask, signed, decoded columns, length of that first frame;
     what follows it is the caller's to feed). Anything else
@@ -144,6 +114,8 @@ def _positions(datas: Sequence[bytes]):
         return np.zeros(n, bool), None, None, None
     starts = np.zeros(n, dtype=np.int64)
     np.cumsum(lens[:-1], out=starts[1:])
+    if skip is not None:
+        starts, lens = starts + skip, lens - skip
     last = buf.size - 1
 
     def at(off):
@@ -241,14 +213,46 @@ def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
     (columns, arrival order; None if there are none): they are checked and decoded with numpy
     over the concatenated bytes (CRC column-wise, fields from one structured view); signed
     ones checked frame by frame in arrival order; every other sample goes through the
-    codec's ``feed``. Fewer than ``min_batch`` samples: all one by one (no block)."""
+    codec's ``feed``. Fewer than ``min_batch`` samples: all one by one (no block).
+    (``feed_streams`` with the slow streams as events in their places.)"""
+    out, block, _ = feed_streams(codecs, links, datas, min_batch, slow=False)
+    return out, block
+
+
+def _slow_into(out: list, slow, block: PositionBlock | None = None) -> None:
+    """A SlowBlock's events (and a PositionBlock's) into the per-sample lists in sample order: the
+    slow rows before the sample's position, the position, the rows after it, what the codec decoded."""
+    valid = slow.valid
+    evs = slow.events()
+    by_sample: dict[int, tuple[list, list]] = {}
+    for k, lead, ev in zip(slow.order[valid].tolist(), slow.lead[valid].tolist(), evs):
+        by_sample.setdefault(k, ([], []))[0 if lead else 1].append(ev)
+    pos = {} if block is None else dict(zip(block.order.tolist(), block.events()))
+    for k in by_sample.keys() | pos.keys():
+        pre, post = by_sample.get(k, ((), ()))
+        p = pos.get(k)
+        out[k] = [*pre, *(() if p is None else (p,)), *post, *out[k]]
+
+
+def feed_streams(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN,
+                 slow: bool = True) -> tuple[list, PositionBlock | None, object]:
+    """``feed_columns`` with, on plain datagram codecs, the slow streams (HEARTBEAT, ATTITUDE,
+    LOCAL_POSITION_NED, SYS_STATUS) that lead a sample or follow its position also as columns
+    (``protocols.codec.batch_slow.SlowBlock``, arrival order; None if none; ``slow`` False: not
+    taken): returns (per-sample events the codecs decoded, PositionBlock or None, SlowBlock or None).
+    A sample's events come in this order: its position, its SlowBlock rows, its list."""
     if len(datas) < min_batch:
-        return [codecs[link].feed(data) for link, data in zip(links, datas)], None
-    ok, signed, cols, flen = _positions(datas)
+        return [codecs[link].feed(data) for link, data in zip(links, datas)], None, None
+    pre, lead_block = _lead_slow(codecs, links, datas) if slow else (None, None)
+    ok, signed, cols, flen = _positions(datas, pre)
     if cols is None:
-        return [codecs[link].feed(data) for link, data in zip(links, datas)], None
-    out: list = [_EMPTY] * len(datas)
-    tail = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas)) > flen  # frames after the position  # a block's samples and refused ones: no events (one shared empty tuple)
+        if lead_block is not None:  # (a batch without positions: the rare case, one by one)
+            _uncount(codecs, lead_block)
+        return [codecs[link].feed(data) for link, data in zip(links, datas)], None, None
+    if pre is not None:
+        flen = flen + pre  # each fast sample's position frame: where it ends in the sample
+    out: list = [_EMPTY] * len(datas)  # a block's samples and refused ones: no events (one shared empty tuple)
+    tail = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas)) > flen  # frames after the position
     fast = np.flatnonzero(ok)
     link_a = np.asarray(links, dtype=np.int64)
     fl = link_a[fast].tolist()
@@ -262,19 +266,26 @@ def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
     row_of = np.full(len(datas), -1, dtype=np.int64)
     row_of[fast] = np.arange(len(fast))
     src, comp = cols[0], cols[1]
+    skip, block_slow = (_slow_parts(codecs, links, datas, np.flatnonzero(rest), row_of, signed, flen) if slow
+                        else ({}, None))
+    if lead_block is not None:
+        block_slow = lead_block if block_slow is None else _joined(lead_block, block_slow)
     for k in np.flatnonzero(rest).tolist():
         codec = codecs[links[k]]
         r = int(row_of[k])
+        at = skip.get(k, 0)  # bytes of the sample taken as slow-stream columns (after its position)
+        lead = 0 if pre is None else int(pre[k])  # and before it
         if r < 0:
-            out[k] = codec.feed(datas[k])
+            if lead < len(datas[k]):
+                out[k] = codec.feed(datas[k][lead:] if lead else datas[k])
             continue
         sg = codec.signing
         # (a datagram codec never holds bytes between two feeds: Receiver.feed drops a cut frame's rest)
         if not (codec.datagrams and codec.fast_path) or (signed[k] and sg is None) or (sg is not None and not signed[k]):
-            out[k] = codec.feed(datas[k])  # the codec's own path (pymavlink checks signed frames without a key)
-            continue
-        data, end = datas[k], int(flen[k])
-        if sg is not None and codec._signature_drop(data[:end], int(src[r]), int(comp[r]), mid):
+            out[k] = codec.feed(datas[k][lead:] if lead else datas[k])  # the codec's own path (pymavlink checks
+            continue  # signed frames without a key)
+        data, end = datas[k], int(flen[k]) + at
+        if sg is not None and codec._signature_drop(data[lead:end], int(src[r]), int(comp[r]), mid):
             if end < len(data):
                 out[k] = codec.feed(data[end:])
             continue
@@ -286,23 +297,88 @@ def feed_columns(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
             out[k] = codec.feed(data[end:])
     rows = np.flatnonzero(keep)
     if rows.size == 0:
-        return out, None
+        return out, None, block_slow
     uniq, counts = np.unique(link_a[fast[rows[plain[rows]]]], return_counts=True)
     for link, c in zip(uniq.tolist(), counts.tolist()):
         n = codecs[link]._n
         n["frames"] += c
         n["events"] += c
     block = PositionBlock(fast[rows], link_a[fast[rows]], *(c[rows] for c in cols))
-    return out, block
+    return out, block, block_slow
+
+
+def _plain(codec) -> bool:
+    """A codec whose slow streams the columns may take: plain datagrams, the fast path, nothing held."""
+    return codec.signing is None and codec.datagrams and codec.fast_path and not codec._parser.buf_len()
+
+
+def _lead_slow(codecs, links, datas):
+    """The slow-stream frames that begin the samples of plain codecs (e.g. a heartbeat before the
+    position): (bytes taken per sample, SlowBlock of those rows with ``lead`` set, counted) or (None, None)."""
+    from .batch_slow import count_frames, decode_groups, leading_frames
+
+    ks = [k for k, link in enumerate(links) if _plain(codecs[link])]
+    if not ks:
+        return None, None
+    groups, used = leading_frames([datas[k] for k in ks])
+    ks_a = np.asarray(ks, dtype=np.int64)
+    block = decode_groups(groups, ks_a, np.asarray(links, dtype=np.int64)[ks_a], lead=True)
+    if block is None:
+        return None, None
+    count_frames(codecs, block)
+    pre = np.zeros(len(datas), dtype=np.int64)
+    pre[ks_a] = used
+    return pre, block
+
+
+def _uncount(codecs, block) -> None:
+    from .batch_slow import count_frames
+
+    count_frames(codecs, block, -1)
+
+
+def _joined(a, b):
+    """Two SlowBlocks as one, arrival order (a sample's leading rows before its later ones)."""
+    from .batch_slow import joined
+
+    return joined(a, b)
+
+
+def _slow_parts(codecs, links, datas, rest, row_of, signed, flen):
+    """The slow-stream frames that lead the samples ``rest`` of plain datagram codecs (after the
+    sample's position, if it has one the columns take): (sample -> bytes taken after the position
+    or from the start, SlowBlock or None), the codecs' counters of those frames counted."""
+    from .batch_slow import count_frames, decode_groups, leading_frames
+
+    ks, parts = [], []
+    for k in rest.tolist():
+        r = int(row_of[k])
+        if r < 0 or signed[k] or not _plain(codecs[links[k]]):
+            continue  # (no position: its leading frames were taken already; a signed one: pymavlink's path)
+        part = datas[k][int(flen[k]):]
+        if len(part) >= 12:
+            ks.append(k)
+            parts.append(part)
+    if not parts:
+        return {}, None
+    groups, used = leading_frames(parts)
+    ks_a = np.asarray(ks, dtype=np.int64)
+    block = decode_groups(groups, ks_a, np.asarray(links, dtype=np.int64)[ks_a])
+    if block is None:
+        return {}, None
+    count_frames(codecs, block)
+    return {k: u for k, u in zip(ks, used.tolist()) if u}, block
 
 
 def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
     """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
     events and the same counters, for a whole inbox of datagrams at once (``feed_columns``
     with the positions as events in their places)."""
-    out, block = feed_columns(codecs, links, datas, min_batch)
+    out, block, slow = feed_streams(codecs, links, datas, min_batch)
     out = [list(evs) if evs is _EMPTY else evs for evs in out]
-    if block is not None:
+    if slow is not None:
+        _slow_into(out, slow, block)
+    elif block is not None:
         for k, ev in zip(block.order.tolist(), block.events()):
             out[k] = [ev, *out[k]]  # the position first, then what followed it in the sample
     return out
