@@ -48,6 +48,7 @@ from .guard import Guard
 from .limits import MIB, recording_ticks
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
+from .status_gate import StatusGate
 from .zenoh_routes import RouteKeys
 
 log = logging.getLogger("gcs.service")
@@ -229,6 +230,7 @@ class _Shell:
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
         self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = self.operator = None
+        self.status_gate = None  # whether the status is worth building (gcs.io.status_gate)
         self.route_keys = None  # the Zenoh rovers' up keys declared in the session (gcs.io.zenoh_routes)
         self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
@@ -266,6 +268,7 @@ class _Shell:
             self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop,
                                       security=zenoh_security(cfg))
             self.status_pub = self.session.declare_publisher(keys.status(cfg.fleet))
+            self.status_gate = StatusGate(self.status_pub)
             from .router_watch import RouterWatch
 
             self.router_watch = RouterWatch(self.session, lambda up, rx: self.inbox.put(
@@ -511,9 +514,10 @@ class _Shell:
         self.stats.late += late if in_mission else 0
         return out.done, late
 
-    def publish_status(self, now_mono: float) -> None:
+    def publish_status(self, now_mono: float, always: bool = False) -> None:
         if self.status_pub is not None and (self.standby is None or self.standby.active):
-            self.guard.call("status", self._publish_status, now_mono)
+            if always or self.status_gate.due(now_mono):  # built only while someone subscribes (gcs.io.status_gate)
+                self.guard.call("status", self._publish_status, now_mono)
 
     def _publish_status(self, now_mono: float) -> None:
         # The status of a big fleet is tens of thousands of short-lived dicts, lists and floats, all freed
@@ -574,7 +578,7 @@ class _Shell:
         if hold:
             if self.tlog is not None:
                 g.call("tlog", self._tlog_frames, hold)
-            self.publish_status(time.monotonic())
+            self.publish_status(time.monotonic(), always=True)
         for rc in self.receivers:
             g.call("close", rc.close, always=True)
         if self.route_keys is not None:
