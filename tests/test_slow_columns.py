@@ -3,7 +3,8 @@ HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED and SYS_STATUS leading a sample or ridin
 GLOBAL_POSITION_INT give, batch by batch, the same fleet state, fleet and codec counters and sends
 as the events path (Station.feed one by one), on random inboxes: several frames per sample, foreign
 sysids, the GCS's own heartbeat, values the decoder refuses (NaN), truncated payloads, junk, cut
-frames, bad CRCs, frames of other types after them, signed or not. The decoded events match the
+frames, bad CRCs, frames of other types after them, heartbeats before the position, rovers ACTIVE
+or not (an ACTIVE rover's armed GUIDED heartbeat is applied as columns), signed or not. The decoded events match the
 codec's (feed_many). A broken variant (the first report per rover winning) fails the same check."""
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ def station(signed: bool) -> Station:
     return Station(fleet, [True] * 3, signing=sg)
 
 
-def slow_frame(draw, rover: MavCodec) -> bytes:
-    kind = draw(st.integers(0, 5))
+def slow_frame(draw, rover: MavCodec, steady: bool = False) -> bytes:
+    kind = draw(st.integers(0, 4 if steady else 5))
     f = st.floats(-3, 3)
     if kind == 0:
+        if steady:  # an ACTIVE rover's heartbeat, as nearly all are in a mission
+            return rover.rover_heartbeat(mode=int(P.RoverMode.GUIDED), armed=True)
         return rover.rover_heartbeat(mode=int(draw(st.sampled_from([P.RoverMode.GUIDED, P.RoverMode.HOLD]))),
                                      armed=draw(st.booleans()))
     if kind == 1:  # yaw rate 0: a truncated payload (trailing zeros)
@@ -62,20 +65,20 @@ def slow_frame(draw, rover: MavCodec) -> bytes:
 
 
 @st.composite
-def sample(draw, signed):
+def sample(draw, signed, steady=False):
     link = draw(st.integers(0, 2))
-    sysid = link + 1 if draw(st.integers(0, 9)) else draw(st.sampled_from([1, 2, 3, 7]))
+    sysid = link + 1 if steady or draw(st.integers(0, 9)) else draw(st.sampled_from([1, 2, 3, 7]))
     sg = Signing(KEY, timestamp=draw(st.integers(2, 2**30))) if signed and draw(st.integers(0, 7)) else None
     rover = MavCodec(system_id=sysid, component_id=P.AUTOPILOT_COMPONENT_ID, signing=sg)
     rover._packer.seq = draw(st.integers(0, 255))
-    data = b""
+    data = slow_frame(draw, rover, steady) if draw(st.integers(0, 3)) == 0 else b""  # before the position (as the sims send)
     if draw(st.integers(0, 4)):
         lat, lon, yaw = FRAME.world_to_global(draw(st.floats(-50, 50)), draw(st.floats(-50, 50)), draw(st.floats(-3, 3)))
         data = rover.global_position_int(time_boot_ms=1000, lat_deg=float(lat), lon_deg=float(lon), alt_m=0.0,
                                          relative_alt_m=0.0, vn_m_s=0.5, ve_m_s=0.5, vd_m_s=0.0,
                                          heading_rad=float(yaw) if draw(st.integers(0, 3)) else None)
     for _ in range(draw(st.integers(0, 4))):
-        data += slow_frame(draw, rover)
+        data += slow_frame(draw, rover, steady)
     damage = draw(st.integers(0, 12))
     if damage == 0 and data:
         data = data[: draw(st.integers(0, len(data) - 1))]  # cut
@@ -90,14 +93,22 @@ def sample(draw, signed):
 def state(s: Station, sends) -> list:
     f = s.fleet
     arrays = [f.x, f.y, f.th, f.v, f.omega, f.pose_s, f.have_pose, f.heading_boot_ms, f.gpi_heading, f.phase,
-              f.last_heartbeat_s, f.mode, f.armed, f.have_attitude, f.local_ne]
+              f.last_heartbeat_s, f.mode, f.armed, f.have_attitude, f.local_ne, f.retry_due_s, f.attempts]
     arrays = [np.where(np.isnan(a), 1e300, a) if a.dtype.kind == "f" else a for a in map(np.asarray, arrays)]  # NaN == NaN
     return ([a.tolist() for a in arrays], list(f.sys_status), dict(f.counts), f.last_text,
-            [c.counters for c in s.codecs], [(link, frames) for link, frames in sends.by_link().items()])
+            [c.counters for c in s.codecs], [(link, frames) for link, frames in sends.by_link().items()],
+            {k: dict(sorted(v.items())) for k, v in f._heard.items()})
 
 
-def run(batches, signed: bool):
+def run(batches, signed: bool, active=()):
     one, cols = station(signed), station(signed)
+    for s in (one, cols):  # rovers ACTIVE already (their heartbeats: the steady ones as columns)
+        from gcs.fleet.core import _CODE
+        from gcs.fleet.bringup import Phase
+
+        for i in active:
+            s.fleet.phase[i] = _CODE[Phase.ACTIVE]
+            s.fleet.retry_due_s[i] = 5.0
     for k, batch in enumerate(batches):
         now = [1.0 + k + dt for _, _, dt in batch]
         for (link, data, _), t in zip(batch, now):
@@ -109,9 +120,9 @@ def run(batches, signed: bool):
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_slow_streams_as_columns_match_the_events_one_by_one(data):
-    signed = data.draw(st.booleans())
-    batches = data.draw(st.lists(st.lists(sample(signed), min_size=16, max_size=40), min_size=1, max_size=3))
-    run(batches, signed)
+    signed, steady = data.draw(st.booleans()), data.draw(st.booleans())
+    batches = data.draw(st.lists(st.lists(sample(signed, steady), min_size=16, max_size=40), min_size=1, max_size=3))
+    run(batches, signed, data.draw(st.sets(st.integers(0, 2))))
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])

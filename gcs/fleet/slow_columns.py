@@ -11,8 +11,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from protocols import profile as P
 from protocols.codec.batch_slow import ATTITUDE, HEARTBEAT, LOCAL_POSITION, SYS_STATUS
 from protocols.frames import yaw_ned_to_theta
+
+from .bringup import Action, Input, Phase, transition
+
+_ACTIVE = list(Phase).index(Phase.ACTIVE)  # the fleet core's phase code
+#: an ACTIVE rover's heartbeat, armed in GUIDED, changes nothing but its heartbeat fields (and the
+#: retry deadline it clears): applied as columns when the bring-up table still says so
+_STEADY = transition(Phase.ACTIVE, Input.HEARTBEAT_GUIDED) == (Action.NONE, Phase.ACTIVE)
 
 
 def _last_per_link(links: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -36,7 +44,10 @@ def apply_slow(fleet, block, times) -> list:
     if sysids is None or len(sysids) != len(fleet.slots):
         sysids = fleet._slot_sysids = np.array([sl.sysid for sl in fleet.slots], dtype=np.int64)
     own = ~hb & (block.sysid == sysids[links])
-    one_by_one = np.flatnonzero(~own)  # heartbeats (in arrival order) and foreign sysids
+    steady = _steady_heartbeats(fleet, block, hb, sysids) if _STEADY else np.zeros(len(block), dtype=bool)
+    if steady.any():
+        _apply_steady(fleet, block, times, np.flatnonzero(steady))
+    one_by_one = np.flatnonzero(~own & ~steady)  # the other heartbeats (in arrival order), foreign sysids
     if one_by_one.size:
         sub = block.take(one_by_one)
         for link, ev, t in zip(sub.links.tolist(), sub.events(), times[one_by_one].tolist()):
@@ -60,3 +71,33 @@ def apply_slow(fleet, block, times) -> list:
                                "battery_remaining_pct": None if rem != rem else int(rem),
                                "drop_rate_comm_pct": drop, "errors_comm": int(errs)}
     return sends
+
+
+def _steady_heartbeats(fleet, block, hb, sysids) -> np.ndarray:
+    """The heartbeat rows of the links whose every heartbeat in the block is from the rover's own
+    sysid, armed in GUIDED (not the GCS type), the rover ACTIVE: the bring-up table leaves it ACTIVE
+    through all of them (nothing else in a block changes a phase), so only the last one's fields count."""
+    out = np.zeros(len(block), dtype=bool)
+    idx = np.flatnonzero(hb)
+    if idx.size == 0:
+        return out
+    links, v = block.links[idx], block.values[idx]
+    armed = (v[:, 3].astype(np.int64) & P.MAV_MODE_FLAG_SAFETY_ARMED) != 0
+    ok = ((v[:, 1] != P.MAV_TYPE_GCS) & (block.sysid[idx] == sysids[links]) & (fleet.phase[links] == _ACTIVE)
+          & armed & (v[:, 0] == int(P.RoverMode.GUIDED)))
+    out[idx] = ok & ~np.isin(links, links[~ok])
+    return out
+
+
+def _apply_steady(fleet, block, times, rows) -> None:
+    """What ``on_event`` does for those heartbeats, as columns."""
+    links = block.links[rows]
+    fleet.counts["events"] += len(rows)
+    heard, slots = fleet._heard, fleet.slots
+    for link, sysid, t in zip(links.tolist(), block.sysid[rows].tolist(), times[rows].tolist()):
+        heard.setdefault((slots[link].network, sysid), {})[link] = t
+    last = _last_per_link(block.links, rows)
+    fleet.last_heartbeat_s[block.links[last]] = times[last]
+    fleet.mode[links] = int(P.RoverMode.GUIDED)
+    fleet.armed[links] = True
+    fleet.retry_due_s[links] = np.inf  # (an ACTIVE rover retries nothing: what _apply sets)

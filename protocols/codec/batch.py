@@ -307,6 +307,10 @@ def feed_streams(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
     return out, block, block_slow
 
 
+SLOW_MSGIDS = np.array([_d.MAVLINK_MSG_ID_HEARTBEAT, _d.MAVLINK_MSG_ID_SYS_STATUS, _d.MAVLINK_MSG_ID_ATTITUDE,
+                        _d.MAVLINK_MSG_ID_LOCAL_POSITION_NED], dtype=np.uint8)  # (all < 256)
+
+
 def _plain(codec) -> bool:
     """A codec whose slow streams the columns may take: plain datagrams, the fast path, nothing held."""
     return codec.signing is None and codec.datagrams and codec.fast_path and not codec._parser.buf_len()
@@ -317,7 +321,17 @@ def _lead_slow(codecs, links, datas):
     position): (bytes taken per sample, SlowBlock of those rows with ``lead`` set, counted) or (None, None)."""
     from .batch_slow import count_frames, decode_groups, leading_frames
 
-    ks = [k for k, link in enumerate(links) if _plain(codecs[link])]
+    n = len(datas)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    if buf.size == 0:
+        return None, None
+    starts = np.zeros(n, dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    head = buf[np.minimum(starts[:, None] + np.array([0, 7, 8, 9]), buf.size - 1)]
+    cand = ((lens >= 12) & (head[:, 0] == 0xFD) & np.isin(head[:, 1], SLOW_MSGIDS) & (head[:, 2] == 0)
+            & (head[:, 3] == 0))  # a slow-stream frame first: the only samples worth a look
+    ks = [k for k in np.flatnonzero(cand).tolist() if _plain(codecs[links[k]])]
     if not ks:
         return None, None
     groups, used = leading_frames([datas[k] for k in ks])
