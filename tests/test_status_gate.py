@@ -1,9 +1,15 @@
 """gcs.io.status_gate: the fleet status is built at the status rate while a subscriber matches the
-status key, else once every UNWATCHED_S; a publisher that cannot tell: always."""
+status key, else once every UNWATCHED_S; a publisher that cannot tell: always. The last test asks a
+real Zenoh publisher (through a router) whether a subscriber matches."""
 
 from __future__ import annotations
 
 from gcs.io.status_gate import StatusGate
+
+
+class MatchingStatus:  # as zenoh 1.x returns it: an object (truthy) with .matching
+    def __init__(self, matching):
+        self.matching = matching
 
 
 class Pub:
@@ -14,7 +20,7 @@ class Pub:
     def matching_status(self):
         if isinstance(self.matching, Exception):
             raise self.matching
-        return self.matching
+        return MatchingStatus(self.matching)
 
 
 def test_built_every_time_while_watched_and_rarely_otherwise():
@@ -33,3 +39,38 @@ def test_a_publisher_that_cannot_tell_always_builds():
     g = StatusGate(Pub(RuntimeError("no matching")))
     assert all(g.due(float(t)) for t in range(5))
     assert g.skipped == 0
+
+
+def test_zenoh_matching_status_tells_a_subscriber():
+    """The real API: no subscriber -> not watched; a subscriber on the key -> watched."""
+    import json
+    import time
+
+    import zenoh
+
+    from fleetbase.ports import free_port
+    from tests.helpers import wait_for
+
+    port = free_port()
+
+    def cfg(**eps):
+        c = zenoh.Config()
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        for k, v in eps.items():
+            c.insert_json5(f"{k}/endpoints", json.dumps([v]))
+        return c
+
+    a = zenoh.open(cfg(listen=f"tcp/127.0.0.1:{port}"))
+    b = zenoh.open(cfg(connect=f"tcp/127.0.0.1:{port}"))
+    try:
+        g = StatusGate(a.declare_publisher("fleet/t/status"))
+        time.sleep(0.3)
+        assert not g.watched()
+        sub = b.declare_subscriber("fleet/t/status", lambda s: None)
+        wait_for(g.watched, 10.0, "the subscriber to match")
+        sub.undeclare()
+        wait_for(lambda: not g.watched(), 10.0, "the subscriber to go")
+    finally:
+        b.close()
+        a.close()

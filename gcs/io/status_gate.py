@@ -18,7 +18,8 @@ class StatusGate:
 
     def watched(self) -> bool:
         try:
-            return bool(self.pub.matching_status)
+            st = self.pub.matching_status  # zenoh 1.x: a MatchingStatus (always truthy): its .matching
+            return bool(getattr(st, "matching", st))
         except Exception:  # noqa: BLE001 - a publisher without it (older zenoh, a stub): always build
             return True
 
