@@ -32,6 +32,16 @@ FRAME = WorldFrame(home_lat_deg=47.0, home_lon_deg=8.0)
 KEY = bytes(range(32))
 
 
+@pytest.fixture(autouse=True, scope="module")
+def slow_path_for_small_batches():
+    """The columns path from the first sample (production: batches of SLOW_MIN samples and more)."""
+    import protocols.codec.batch as batch
+
+    old, batch.SLOW_MIN = batch.SLOW_MIN, 1
+    yield
+    batch.SLOW_MIN = old
+
+
 def station(signed: bool) -> Station:
     slots = [RoverSlot(n, s, f"mem://{s}") for n, s in zip(SC.names, (1, 2, 3))]
     sg = Signing(KEY, timestamp=1) if signed else None

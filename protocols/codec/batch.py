@@ -161,6 +161,9 @@ def _positions(datas: Sequence[bytes], skip: np.ndarray | None = None):
 
 #: fewer samples than this: one by one (the numpy pass costs about as much as ~10 frames)
 BATCH_MIN = 16
+#: fewer samples than this: the slow streams one by one (their numpy passes, ~0.2 ms a batch, pay off
+#: from a few hundred samples: offline at 1000 rovers, 1 batch a tick: inputs 0.6x; 10: 1.2x)
+SLOW_MIN = 256
 
 
 @dataclass(frozen=True)
@@ -243,6 +246,7 @@ def feed_streams(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes],
     A sample's events come in this order: its position, its SlowBlock rows, its list."""
     if len(datas) < min_batch:
         return [codecs[link].feed(data) for link, data in zip(links, datas)], None, None
+    slow = slow and len(datas) >= SLOW_MIN
     pre, lead_block = _lead_slow(codecs, links, datas) if slow else (None, None)
     ok, signed, cols, flen = _positions(datas, pre)
     if cols is None:
@@ -384,11 +388,12 @@ def _slow_parts(codecs, links, datas, rest, row_of, signed, flen):
     return {k: u for k, u in zip(ks, used.tolist()) if u}, block
 
 
-def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN) -> list[list]:
+def feed_many(codecs: Sequence, links: Sequence[int], datas: Sequence[bytes], min_batch: int = BATCH_MIN,
+              slow: bool = True) -> list[list]:
     """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` with the same
     events and the same counters, for a whole inbox of datagrams at once (``feed_columns``
     with the positions as events in their places)."""
-    out, block, slow = feed_streams(codecs, links, datas, min_batch)
+    out, block, slow = feed_streams(codecs, links, datas, min_batch, slow)
     out = [list(evs) if evs is _EMPTY else evs for evs in out]
     if slow is not None:
         _slow_into(out, slow, block)
