@@ -409,14 +409,16 @@ class _Shell:
             n_items += 1
         waiting = n_items or self.taken_links or self.station.has_pending
         command = self.operator is not None and not self.operator.queries.empty()
-        if waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S):
+        flushed = bool(waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S))
+        if flushed:
             self.flush()  # coalesced: each batch has a fixed cost (numpy passes), applied at most every FLUSH_S
         if command:  # commands are applied on this thread, between two batches
             self.operator.serve(self.station, self.fleet_now(time.monotonic()), self.send_all)
         if not backlog:  # everything that arrived before this pass is handled
             self.drained = pass_start
-        if n_items:
+        if n_items or flushed:  # (a flush of what earlier passes took is inputs time too, and its events)
             self.stats.add_inputs(clock() - c0, counts["events"] - n_ev0)
+        if n_items:
             return
         try:
             item = self.inbox.get(timeout=min(due - now, POLL_S if self.receivers else 0.05))
