@@ -48,6 +48,8 @@ from .guard import Guard
 from .limits import MIB, recording_ticks
 from .stats import LoopStats
 from .tlog import FrameSplitter, TlogWriter
+from .status_gate import StatusGate
+from .zenoh_routes import RouteKeys
 
 log = logging.getLogger("gcs.service")
 
@@ -228,6 +230,8 @@ class _Shell:
         self.t0 = time.monotonic()
         self.factor = cfg.time_factor
         self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = self.operator = None
+        self.status_gate = None  # whether the status is worth building (gcs.io.status_gate)
+        self.route_keys = None  # the Zenoh rovers' up keys declared in the session (gcs.io.zenoh_routes)
         self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
         self.receivers: list[ZenohFleetReceiver] = []  # and ZenohHostReceiver (rover hosts)
@@ -266,6 +270,7 @@ class _Shell:
             self.session = open_zenoh(z.mode, z.connect, z.listen, z.open_timeout_s, self.stop,
                                       security=zenoh_security(cfg))
             self.status_pub = self.session.declare_publisher(keys.status(cfg.fleet))
+            self.status_gate = StatusGate(self.status_pub)
             from .router_watch import RouterWatch
 
             self.router_watch = RouterWatch(self.session, lambda up, rx: self.inbox.put(
@@ -282,6 +287,9 @@ class _Shell:
         if zrovers:  # per fleet a receiver of the rovers' own up keys and / or of its rover hosts' up keys
             self.receivers, self.host_out = ground_wiring(self.session, zrovers, cfg.limits.zenoh_fifo)
             self.host_senders = list({id(s): s for s in self.host_out.values()}.values())
+            # their samples routed from Zenoh's cache, not matched against every key (gcs.io.zenoh_routes)
+            self.route_keys = RouteKeys(self.session, [(u.fleet, s) for _, u, s in zrovers if u.host is None],
+                                        hosts=sorted({(u.fleet, u.host) for _, u, _ in zrovers if u.host is not None}))
         inbox = self.inbox
         # a udpin link locks to the first peer with the rover's sysid (and our signature when required)
         key = cfg.signing.key if cfg.signing is not None and cfg.signing.require else None
@@ -409,13 +417,14 @@ class _Shell:
             n_items += 1
         waiting = n_items or self.taken_links or self.station.has_pending
         command = self.operator is not None and not self.operator.queries.empty()
-        if waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S):
+        flushed = bool(waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S))
+        if flushed:
             self.flush()  # coalesced: each batch has a fixed cost (numpy passes), applied at most every FLUSH_S
         if command:  # commands are applied on this thread, between two batches
             self.operator.serve(self.station, self.fleet_now(time.monotonic()), self.send_all)
         if not backlog:  # everything that arrived before this pass is handled
             self.drained = pass_start
-        if n_items or counts["events"] != n_ev0:  # a coalesced flush of earlier passes' items counts too
+        if n_items or flushed:  # (a flush of what earlier passes took is inputs time too, and its events)
             self.stats.add_inputs(clock() - c0, counts["events"] - n_ev0)
         if n_items:
             return
@@ -518,9 +527,10 @@ class _Shell:
         self.stats.late += late if in_mission else 0
         return out.done, late
 
-    def publish_status(self, now_mono: float) -> None:
+    def publish_status(self, now_mono: float, always: bool = False) -> None:
         if self.status_pub is not None and (self.standby is None or self.standby.active):
-            self.guard.call("status", self._publish_status, now_mono)
+            if always or self.status_gate.due(now_mono):  # built only while someone subscribes (gcs.io.status_gate)
+                self.guard.call("status", self._publish_status, now_mono)
 
     def _publish_status(self, now_mono: float) -> None:
         # The status of a big fleet is tens of thousands of short-lived dicts, lists and floats, all freed
@@ -581,11 +591,13 @@ class _Shell:
         if hold:
             if self.tlog is not None:
                 g.call("tlog", self._tlog_frames, hold)
-            self.publish_status(time.monotonic())
+            self.publish_status(time.monotonic(), always=True)
         for rc in self.receivers:
             if hasattr(rc, "counts"):  # rover hosts: samples and records taken, dropped by reason
                 log.info("rover hosts of fleet %r: %s", rc.fleet, rc.counts)
             g.call("close", rc.close, always=True)
+        if self.route_keys is not None:
+            g.call("close", self.route_keys.close, always=True)
         if self.router_watch is not None:
             g.call("close", self.router_watch.close, always=True)
         if self.operator is not None:
