@@ -22,23 +22,15 @@ def main(argv=None) -> int:
     import zenoh
 
     from fleetbase.ports import free_port
+    from fleetbase.zenoh_session import open_zenoh
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--keys", type=int, default=1000)
     p.add_argument("--rounds", type=int, default=10)
     a = p.parse_args(argv)
     port = free_port()
-
-    def cfg(**eps):
-        c = zenoh.Config()
-        c.insert_json5("mode", '"peer"')
-        c.insert_json5("scouting/multicast/enabled", "false")
-        for k, v in eps.items():
-            c.insert_json5(f"{k}/endpoints", json.dumps([v]))
-        return c
-
-    tx = zenoh.open(cfg(listen=f"tcp/127.0.0.1:{port}"))
-    rx = zenoh.open(cfg(connect=f"tcp/127.0.0.1:{port}"))
+    tx = open_zenoh("peer", listen=[f"tcp/127.0.0.1:{port}"])  # the project's session policy (fleetbase.zenoh_session)
+    rx = open_zenoh("peer", connect=[f"tcp/127.0.0.1:{port}"])
     try:
         time.sleep(1.0)
         sub = rx.declare_subscriber("bench/rover/*/up", zenoh.handlers.FifoChannel(1 << 16))

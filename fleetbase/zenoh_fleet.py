@@ -15,7 +15,7 @@ and the rover-host form (protocols.hostwire: one sample per host and tick, both 
 
 Each receives through ONE wildcard subscriber whose samples wait in a FIFO
 inside Zenoh (not in Python callbacks), drained by the owner's loop thread with
-``poll()``. Why: with a Python callback per sample, Zenoh's threads take the
+``take()``. Why: with a Python callback per sample, Zenoh's threads take the
 GIL for every sample (tens of thousands per second for a big fleet) and the
 loop thread's own work, publisher puts above all, waits for it. Here Zenoh's
 threads never run Python for MAVLink. The receive time is the time the loop
@@ -46,6 +46,16 @@ def _undeclare(*decls) -> None:
                 pass
 
 
+def _hand(taken: tuple[list[int], list[bytes]], handle: Callable[[int, bytes, float], object]) -> int:
+    """``take``'s (slots, payloads) handed one by one to ``handle(slot, data, rx_monotonic_s)``, all
+    with one receive time (as the loop stamps a batch); how many were handed."""
+    slots, datas = taken
+    rx = time.monotonic()
+    for slot, data in zip(slots, datas):
+        handle(slot, data, rx)
+    return len(slots)
+
+
 class _KeyFifo:
     """One wildcard subscriber into a Zenoh FIFO; samples are mapped to a slot
     by their exact key, samples on other keys of the wildcard are counted."""
@@ -60,26 +70,9 @@ class _KeyFifo:
         self.fence = None
 
     def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
-        """Hand up to ``limit`` waiting samples to ``handle(slot, data, rx_monotonic_s)``;
-        returns how many were taken (the unknown and fenced ones included)."""
-        sub, slots, n, fence = self._sub, self._slot_of_key, 0, self.fence
-        if sub is None:
-            return 0
-        while n < limit:
-            sample = sub.try_recv()
-            if sample is None:
-                break
-            n += 1
-            slot = slots.get(str(sample.key_expr))
-            if slot is None:
-                self.unknown += 1
-                continue
-            if fence is not None:
-                att = sample.attachment
-                if not fence.accept(slot, None if att is None else att.to_bytes()):
-                    continue
-            handle(slot, sample.payload.to_bytes(), time.monotonic())
-        return n
+        """Hand up to ``limit`` waiting samples to ``handle(slot, data, rx_monotonic_s)`` (``take``,
+        one receive time); returns how many were handed."""
+        return _hand(self.take(limit), handle)
 
     def take(self, limit: int) -> tuple[list[int], list[bytes]]:
         """Up to ``limit`` waiting samples at once, as (slots, payloads) in arrival order
@@ -127,7 +120,7 @@ class ZenohVehicles:
     """Vehicle side for the rovers ``sysids`` of one fleet hosted in this process:
     per rover a publisher (congestion control BLOCK) on its up key and a
     liveliness token; one FIFO subscriber on the fleet's down keys, whose
-    ``poll`` hands ``(sysid, data, rx)``. Down samples for rovers of the fleet
+    ``take`` hands ``(sysids, payloads)``. Down samples for rovers of the fleet
     hosted elsewhere are counted in ``foreign``; samples of a ground station that lost
     its fencing epoch are dropped and counted in ``fence.counts`` (fleetbase.fence)."""
 
@@ -154,10 +147,6 @@ class ZenohVehicles:
     @property
     def foreign(self) -> int:
         return 0 if self._fifo is None else self._fifo.unknown
-
-    def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
-        """Hand up to ``limit`` waiting down samples to ``handle(sysid, data, rx_monotonic_s)``."""
-        return 0 if self._fifo is None else self._fifo.poll(handle, limit)
 
     def take(self, limit: int) -> tuple[list[int], list[bytes]]:
         """Up to ``limit`` waiting down samples at once, as (sysids, payloads) in arrival order."""
@@ -244,11 +233,7 @@ class ZenohHostReceiver:
 
     def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
         """Hand the records of up to ``limit`` waiting host samples to ``handle(slot, data, rx)``."""
-        slots, datas = self.take(limit)
-        rx = time.monotonic()
-        for slot, data in zip(slots, datas):
-            handle(slot, data, rx)
-        return len(slots)
+        return _hand(self.take(limit), handle)
 
     def close(self) -> None:
         self._fifo.close()
@@ -329,13 +314,6 @@ class HostVehicles:
     def take(self, limit: int) -> tuple[list[int], list[bytes]]:
         """The records of up to ``limit`` waiting down samples, as (sysids, datagrams) in arrival order."""
         return ([], []) if self._fifo is None else self._demux.split(*self._fifo.take(limit))
-
-    def poll(self, handle: Callable[[int, bytes, float], object], limit: int) -> int:
-        vias, datas = self.take(limit)
-        rx = time.monotonic()
-        for via, data in zip(vias, datas):
-            handle(via, data, rx)
-        return len(vias)
 
     def send_many(self, sysids: list[int], payloads: list[bytes]) -> None:
         """One sample: ``payloads[k]`` (whole frames) for rover ``sysids[k]``, what each rover's up key

@@ -43,26 +43,15 @@ def test_a_publisher_that_cannot_tell_always_builds():
 
 def test_zenoh_matching_status_tells_a_subscriber():
     """The real API: no subscriber -> not watched; a subscriber on the key -> watched."""
-    import json
     import time
 
-    import zenoh
-
     from fleetbase.ports import free_port
+    from fleetbase.zenoh_session import open_zenoh
     from tests.helpers import wait_for
 
     port = free_port()
-
-    def cfg(**eps):
-        c = zenoh.Config()
-        c.insert_json5("mode", '"peer"')
-        c.insert_json5("scouting/multicast/enabled", "false")
-        for k, v in eps.items():
-            c.insert_json5(f"{k}/endpoints", json.dumps([v]))
-        return c
-
-    a = zenoh.open(cfg(listen=f"tcp/127.0.0.1:{port}"))
-    b = zenoh.open(cfg(connect=f"tcp/127.0.0.1:{port}"))
+    a = open_zenoh("peer", listen=[f"tcp/127.0.0.1:{port}"])
+    b = open_zenoh("peer", connect=[f"tcp/127.0.0.1:{port}"])
     try:
         g = StatusGate(a.declare_publisher("fleet/t/status"))
         time.sleep(0.3)
