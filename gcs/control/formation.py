@@ -29,6 +29,7 @@ from .fuzzy import MamdaniEngine, RuleFileError, SurfaceTable, load_rulebase
 from .gains import DEFAULT_GAINS, Gains
 from .follower_table import FOLLOWER_TABLE_POINTS, load_or_build
 from .scale import formation_length_scale, length_ratio
+from .leader_sweep import limit_turn_rate
 from .leader import LEADER_INPUTS, LEADER_OUTPUTS, LeaderState, heading_error, leader_step
 
 RULES_DIR = Path(__file__).resolve().parent / "rules"
@@ -44,6 +45,7 @@ class Formation:
     damping_horizon_s: float = 0.0  # the follower's K_dEy term looks this far ahead (gcs.control.scale)
     along_damping_horizon_s: float = 0.0  # and its K_dEx term (along track)
     slot_frame: bool = False  # slots read in frames that turn no faster than they can be followed (slot_frame.py)
+    leader_sweep: float | None = None  # the leader turns no faster than its slots can follow (leader_sweep.py)
 
     @property
     def length_ratio(self) -> float:
@@ -219,6 +221,9 @@ class FuzzyFormationController:
         else:
             v1 = np.broadcast_to(np.reshape(np.asarray(v_lead, dtype=float), (-1, 1)), (b, 1))
         w1 = act.turn_rate(v1, delta1)
+        if f.leader_sweep is not None and x.shape[1] > 1:  # the leader waits for its followers (leader_sweep.py)
+            rate = v1 * (0.0 if ref_curvature is None else np.reshape(ref_curvature, (-1, 1)))
+            w1 = limit_turn_rate(w1, v1, rate, *self._slots, f.leader_sweep * act.max_speed)
         v1, w1 = act.limit(v1, w1, v_prev[:, :1], dt_s)
         if x.shape[1] == 1:
             return v1, w1, FormationState(ls, state.follower)

@@ -138,10 +138,11 @@ class BatchScenario:
     plant_metres_per_unit: float = 1.0
     speed_plan: None = None            # the batch runs every row at its constant v_d (no per-row speed plan)
     slot_frame: bool = False           # as the cases' scenarios (gcs.control.slot_frame)
+    leader_sweep: float | None = None  # as the cases' scenarios (gcs.control.leader_sweep)
 
     def formation(self) -> Formation:
         return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator,
-                         slot_frame=self.slot_frame)
+                         slot_frame=self.slot_frame, leader_sweep=self.leader_sweep)
 
 
 def _pad(a: np.ndarray, r: int) -> np.ndarray:
@@ -172,7 +173,7 @@ def batch_scenario(cases: CaseSet, p: int):
         actuator=first.actuator, offsets_x=per_row([_pad(f.offsets_x, r) for f in fs]),
         offsets_y=per_row([_pad(f.offsets_y, r) for f in fs]),
         real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names,
-        slot_frame=_batch_slot_frame(cases, fs), **_batch_plant(cases))
+        slot_frame=_batch_slot_frame(cases, fs), leader_sweep=_batch_one(fs, 'leader_sweep'), **_batch_plant(cases))
     start = tuple(per_row([_pad(c.start[i], r) for c in cases.cases]) for i in range(3))
     return sc, start
 
@@ -182,6 +183,14 @@ def _batch_slot_frame(cases: CaseSet, formations) -> bool:
     modes = {f.slot_frame for f in formations}
     if len(modes) != 1:
         raise ValueError(f"a case set mixes slot_frame settings ({cases.cases[0].label!r} ...): batch them separately")
+    return modes.pop()
+
+
+def _batch_one(formations, key: str):
+    """The cases' one setting ``key`` of their formations (a batch runs one control law)."""
+    modes = {getattr(f, key) for f in formations}
+    if len(modes) != 1:
+        raise ValueError(f"a case set mixes {key} settings {sorted(modes, key=str)}: batch them separately")
     return modes.pop()
 
 

@@ -42,6 +42,15 @@ REF_LEAD = 150.0
 #: Whether the generated cases read every slot in its slot frame (gcs.control.slot_frame: a frame that turns no
 #: faster than the slot can be followed). Off: the leader's body frame of eq. 8, as every shipped scenario.
 SLOT_FRAME = False
+#: The generated cases' leader sweep limit (gcs.control.leader_sweep: the fraction of max speed every slot keeps
+#: within while the leader turns); None: the leader turns as eq. 2-5.
+LEADER_SWEEP = None
+#: The generated cases' leader look-ahead, as a fraction of the formation's span (the farthest slot's distance from
+#: the leader): ref_lead = max(REF_LEAD, LEAD_SPAN * span). 0: REF_LEAD for every formation, as before. The
+#: leader's turn rate towards its path scales with v / ref_lead, so a far slot sweeps at ~ v * span / ref_lead: with
+#: the look-ahead proportional to the span that sweep no longer grows with the formation's size
+#: (docs/generalisation.md, "The leader's start transient").
+LEAD_SPAN = 0.0
 
 
 @dataclass(frozen=True)
@@ -93,8 +102,8 @@ def make_scenario(spec: CaseSpec, duration_s: float, spacing: float = DEFAULT_SP
                    for i, (x, y) in enumerate(zip(ox, oy)))
     return Scenario(name=spec.label, source=f"<generated {spec.label}>", duration_s=duration_s, dt_s=DT_S,
                     v_d=spec.v_d if v_d is None else v_d, seed=0, start_jitter=0.0, path=make_path(spec.radius_m, spec.ccw),
-                    ref_lead=REF_LEAD, actuator=VEHICLE, robots=robots,
-                    slot_frame=SLOT_FRAME if slot_frame is None else slot_frame)
+                    ref_lead=max(REF_LEAD, LEAD_SPAN * float(np.hypot(ox, oy).max())), actuator=VEHICLE, robots=robots,
+                    slot_frame=SLOT_FRAME if slot_frame is None else slot_frame, leader_sweep=LEADER_SWEEP)
 
 
 def slot_speeds(spec: CaseSpec, spacing: float = DEFAULT_SPACING) -> np.ndarray:
