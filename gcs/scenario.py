@@ -85,6 +85,7 @@ class Scenario:
     along_damping_horizon_s: float = 0.0  # s, gcs.control.scale
     slot_frame: bool = False           # gcs.control.slot_frame (False: the leader's body frame, eq. 8)
     leader_sweep: float | None = None  # gcs.control.leader_sweep (None: the leader turns as eq. 2-5)
+    motion_frame: bool = False         # gcs.control.motion_frame (False: eq. 8's errors as printed)
 
     @property
     def names(self) -> list[str]:
@@ -101,6 +102,7 @@ class Scenario:
             along_damping_horizon_s=self.along_damping_horizon_s,
             slot_frame=self.slot_frame,
             leader_sweep=self.leader_sweep,
+            motion_frame=self.motion_frame,
         )
 
     def start_poses(self, rng: np.random.Generator | None = None):
@@ -133,6 +135,7 @@ class ScenarioSection:
     along_damping_horizon_s: float = setting(0.0, ge=0, le=60)  # the same along track (speed loop)
     slot_frame: bool = False  # slots in frames that turn no faster than they can be followed (gcs.control.slot_frame)
     leader_sweep: float | None = setting(None, gt=0, le=1)  # the leader turns no faster than its slots can follow
+    motion_frame: bool = False  # the follower's errors along / across its slot's motion (gcs.control.motion_frame)
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
@@ -345,7 +348,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         robots=tuple(robots), world=f.world, plant=f.vehicle.plant,
         plant_metres_per_unit=f.vehicle.plant_metres_per_unit, length_scale=sc.length_scale,
         damping_horizon_s=sc.damping_horizon_s, along_damping_horizon_s=sc.along_damping_horizon_s,
-        slot_frame=sc.slot_frame, leader_sweep=sc.leader_sweep,
+        slot_frame=sc.slot_frame, leader_sweep=sc.leader_sweep, motion_frame=sc.motion_frame,
     )
     plan = mission_speed_plan(scn)
     return scn if plan.constant else dataclasses.replace(scn, speed_plan=plan)

@@ -46,6 +46,7 @@ class Formation:
     along_damping_horizon_s: float = 0.0  # and its K_dEx term (along track)
     slot_frame: bool = False  # slots read in frames that turn no faster than they can be followed (slot_frame.py)
     leader_sweep: float | None = None  # the leader turns no faster than its slots can follow (leader_sweep.py)
+    motion_frame: bool = False  # the follower's errors along / across its slot's motion (motion_frame.py)
 
     @property
     def length_ratio(self) -> float:
@@ -232,7 +233,7 @@ class FuzzyFormationController:
             self.follower_odd, f.v_d, self._rejoin_scaled, self._ratio,
             1.0 + f.damping_horizon_s / dt_s if f.damping_horizon_s else 1.0,
             1.0 + f.along_damping_horizon_s / dt_s if f.along_damping_horizon_s else 1.0,
-            (act.max_speed, dt_s) if f.slot_frame else None,
+            (act.max_speed, dt_s) if f.slot_frame else None, f.motion_frame,
         )
         w2 = wff + act.turn_rate(np.minimum(np.maximum(v2, act.min_speed), act.max_speed), delta2)  # == np.clip
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)

@@ -139,10 +139,12 @@ class BatchScenario:
     speed_plan: None = None            # the batch runs every row at its constant v_d (no per-row speed plan)
     slot_frame: bool = False           # as the cases' scenarios (gcs.control.slot_frame)
     leader_sweep: float | None = None  # as the cases' scenarios (gcs.control.leader_sweep)
+    motion_frame: bool = False         # as the cases' scenarios (gcs.control.motion_frame)
 
     def formation(self) -> Formation:
         return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator,
-                         slot_frame=self.slot_frame, leader_sweep=self.leader_sweep)
+                         slot_frame=self.slot_frame, leader_sweep=self.leader_sweep,
+                         motion_frame=self.motion_frame)
 
 
 def _pad(a: np.ndarray, r: int) -> np.ndarray:
@@ -173,7 +175,8 @@ def batch_scenario(cases: CaseSet, p: int):
         actuator=first.actuator, offsets_x=per_row([_pad(f.offsets_x, r) for f in fs]),
         offsets_y=per_row([_pad(f.offsets_y, r) for f in fs]),
         real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names,
-        slot_frame=_batch_slot_frame(cases, fs), leader_sweep=_batch_one(fs, 'leader_sweep'), **_batch_plant(cases))
+        slot_frame=_batch_slot_frame(cases, fs), leader_sweep=_batch_one(fs, 'leader_sweep'),
+        motion_frame=_batch_one(fs, 'motion_frame'), **_batch_plant(cases))
     start = tuple(per_row([_pad(c.start[i], r) for c in cases.cases]) for i in range(3))
     return sc, start
 

@@ -51,6 +51,8 @@ LEADER_SWEEP = None
 #: the look-ahead proportional to the span that sweep no longer grows with the formation's size
 #: (docs/generalisation.md, "The leader's start transient").
 LEAD_SPAN = 0.0
+#: Whether the generated cases' followers read their errors in their slots' direction of motion (gcs.control.motion_frame).
+MOTION_FRAME = False
 
 
 @dataclass(frozen=True)
@@ -103,7 +105,8 @@ def make_scenario(spec: CaseSpec, duration_s: float, spacing: float = DEFAULT_SP
     return Scenario(name=spec.label, source=f"<generated {spec.label}>", duration_s=duration_s, dt_s=DT_S,
                     v_d=spec.v_d if v_d is None else v_d, seed=0, start_jitter=0.0, path=make_path(spec.radius_m, spec.ccw),
                     ref_lead=max(REF_LEAD, LEAD_SPAN * float(np.hypot(ox, oy).max())), actuator=VEHICLE, robots=robots,
-                    slot_frame=SLOT_FRAME if slot_frame is None else slot_frame, leader_sweep=LEADER_SWEEP)
+                    slot_frame=SLOT_FRAME if slot_frame is None else slot_frame, leader_sweep=LEADER_SWEEP,
+                    motion_frame=MOTION_FRAME)
 
 
 def slot_speeds(spec: CaseSpec, spacing: float = DEFAULT_SPACING) -> np.ndarray:
