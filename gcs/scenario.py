@@ -85,7 +85,7 @@ class Scenario:
     along_damping_horizon_s: float = 0.0  # s, gcs.control.scale
     slot_frame: bool = False           # gcs.control.slot_frame (False: the leader's body frame, eq. 8)
     leader_sweep: float | None = None  # gcs.control.leader_sweep (None: the leader turns as eq. 2-5)
-    motion_frame: bool = False         # gcs.control.motion_frame (False: eq. 8's errors as printed)
+    motion_frame: bool = True          # gcs.control.motion_frame (False: eq. 8's errors as printed, the paper's)
 
     @property
     def names(self) -> list[str]:
@@ -135,7 +135,7 @@ class ScenarioSection:
     along_damping_horizon_s: float = setting(0.0, ge=0, le=60)  # the same along track (speed loop)
     slot_frame: bool = False  # slots in frames that turn no faster than they can be followed (gcs.control.slot_frame)
     leader_sweep: float | None = setting(None, gt=0, le=1)  # the leader turns no faster than its slots can follow
-    motion_frame: bool = False  # the follower's errors along / across its slot's motion (gcs.control.motion_frame)
+    motion_frame: bool = True  # the follower's errors along / across its slot's motion (gcs.control.motion_frame)
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:

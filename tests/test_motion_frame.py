@@ -3,7 +3,7 @@
 Pure checks (eq. 8 exactly on a straight path, a rotation that keeps the error's length, mirror symmetry of
 the follower step) and one grid case (v7-v5.5-R1000ccw, at the planner's 3.81: its far slots, 1200 units behind
 on an arc of radius 1000, move at up to 50 degrees to the leader's heading) that misses 2 % with eq. 8's errors
-(5.4 %) and meets it in the motion frame (0.2 %). ~2 s.
+(5.4 %) and meets it in the motion frame. ~2 s.
 """
 
 from dataclasses import replace
@@ -43,7 +43,7 @@ def _step(mirror: bool, motion: bool, w1: float):
     st = FollowerState.initial((1, 2))
     out = None
     for _ in range(3):
-        out = follower_step(*args, st, DEFAULT_GAINS, fuzzy, 5.0, motion_frame=motion)
+        out = follower_step(*args, st, DEFAULT_GAINS, fuzzy, 5.0, motion_dth=None if not motion else np.arctan2(s * w1 * args[3][0], 5.0 - s * w1 * args[3][1]))
         st = out[3]
     return out
 

@@ -195,10 +195,18 @@ RECORDED_GA_SEED3 = (
 )
 
 
+def _eq8_errors(cs: CaseSet) -> CaseSet:
+    """The case set with eq. 8's follower errors (the records predate the motion frame, gcs.control.motion_frame)."""
+    from dataclasses import replace
+
+    return CaseSet(tuple(replace(c, scenario=replace(c.scenario, motion_frame=False)) for c in cs.cases),
+                   cs.duration_s, cs.moving_start)
+
+
 def test_ga_result_for_a_seed_is_the_recorded_one(template):
     from gcs.tuning.sets import paper_arc_cases
 
-    cs = paper_arc_cases(seed=3, horizon_s=20.0, n_jitter=1)
+    cs = _eq8_errors(paper_arc_cases(seed=3, horizon_s=20.0, n_jitter=1))
     r = tune(cs, generations=4, population=6, criterion="itae", seed=3, controller=template)
     np.testing.assert_allclose(r.best_gains.as_vector(), RECORDED_GA_SEED3[0], rtol=0, atol=0)
     assert r.best_J == pytest.approx(RECORDED_GA_SEED3[1], rel=1e-9)
@@ -315,7 +323,7 @@ RECORDED_GENERAL_GA_SEED2 = (
 
 
 def test_ga_result_on_the_general_set_for_a_seed_is_the_recorded_one(template):
-    r = tune(sets.training_cases(seed=2, horizon_s=4.0), generations=3, population=4, criterion="itae", seed=2,
-             controller=template)
+    r = tune(_eq8_errors(sets.training_cases(seed=2, horizon_s=4.0)), generations=3, population=4, criterion="itae",
+             seed=2, controller=template)
     np.testing.assert_allclose(r.best_gains.as_vector(), RECORDED_GENERAL_GA_SEED2[0], rtol=0, atol=0)
     assert r.best_J == pytest.approx(RECORDED_GENERAL_GA_SEED2[1], rel=1e-9)

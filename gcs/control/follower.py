@@ -111,7 +111,7 @@ def feed_forward(v1, omega1, dx, dy):
 def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, gains, odd_fuzzy, v_d,
                   rejoin: "RejoinParams | None" = None, length_ratio: float = 1.0, derivative_scale: float = 1.0,
                   along_derivative_scale: float = 1.0, frame: "tuple[float, float] | None" = None,
-                  motion_frame: bool = False):
+                  motion_dth=None):
     """leader_pose = (x1, y1, th1), leader_cmd = (v1, omega1) broadcastable to the
     followers' shape; pose = (x2, y2, th2); offsets = (Dx, Dy); gains floats or (B, 1) columns.
     ``odd_fuzzy(Ex2, Ey2, theta_e2) -> [u_delta, u_v]``: the Table II surface averaged over
@@ -125,9 +125,9 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     ``frame`` (max_speed, dt_s): read each slot in its slot frame (gcs.control.slot_frame: the leader's
     heading, turning no faster than the slot can be followed at max_speed); None: the leader's body frame
     (eq. 8 as printed).
-    ``motion_frame``: the errors enter the fuzzy law along and across the slot's own direction of motion
-    (eq. 8's errors turned by the feed-forward's direction offset dth: gcs.control.motion_frame); False: as
-    printed. The same on a straight path (dth = 0).
+    ``motion_dth``: the errors enter the fuzzy law along and across the slot's direction of motion on the path,
+    eq. 8's errors turned by this angle from the leader's heading (gcs.control.motion_frame.path_motion_offset);
+    None: as printed. 0 on a straight path.
     Returns (v_2, delta_2, omega_ff, new_state); omega_ff may be the leader's (B, 1) column."""
     x1, y1, th1 = leader_pose
     v1, w1 = leader_cmd
@@ -146,8 +146,8 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
     th_ref = th1 + dth
     the = wrap_angle(th_ref - th2)
     ex_b, ey_b = ex, ey  # eq. 8 (the rejoin supervisor's line of sight)
-    if motion_frame:
-        ex, ey = motion_errors(ex, ey, dth)
+    if motion_dth is not None:
+        ex, ey = motion_errors(ex, ey, motion_dth)
     inv = 1.0 / length_ratio  # errors in the paper's units (exactly 1.0 there)
     if state.started:
         kdy = gains.K_dEy * derivative_scale  # lateral damping

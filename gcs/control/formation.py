@@ -30,6 +30,7 @@ from .gains import DEFAULT_GAINS, Gains
 from .follower_table import FOLLOWER_TABLE_POINTS, load_or_build
 from .scale import formation_length_scale, length_ratio
 from .leader_sweep import limit_turn_rate
+from .motion_frame import path_motion_offset
 from .leader import LEADER_INPUTS, LEADER_OUTPUTS, LeaderState, heading_error, leader_step
 
 RULES_DIR = Path(__file__).resolve().parent / "rules"
@@ -233,7 +234,8 @@ class FuzzyFormationController:
             self.follower_odd, f.v_d, self._rejoin_scaled, self._ratio,
             1.0 + f.damping_horizon_s / dt_s if f.damping_horizon_s else 1.0,
             1.0 + f.along_damping_horizon_s / dt_s if f.along_damping_horizon_s else 1.0,
-            (act.max_speed, dt_s) if f.slot_frame else None, f.motion_frame,
+            (act.max_speed, dt_s) if f.slot_frame else None,
+            None if not f.motion_frame else path_motion_offset(v1, ref_curvature, *self._slots),
         )
         w2 = wff + act.turn_rate(np.minimum(np.maximum(v2, act.min_speed), act.max_speed), delta2)  # == np.clip
         v2, w2 = act.limit(v2, w2, v_prev[:, 1:], dt_s)

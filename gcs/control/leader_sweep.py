@@ -24,10 +24,11 @@ sense of gcs.control.scale (omega * |D| is a speed). Off by default (``Formation
 as printed, the paper's runs unchanged); ``[scenario] leader_sweep = 1.0`` (v_lim as a fraction of max speed),
 ``bench/scenario_grid.py --leader-sweep 1.0``, ``bench/generalisation.py --leader-sweep 1.0``.
 
-Measured (docs/generalisation.md, "The leader's start transient"): it keeps the far followers on their slots
-(held-out 20 -> 28 / 32 cases under 2 %), but the clipped leader turns bang-bang, overshoots its path and, where
-the window is narrow (slots near the speed cap), drifts away from it for minutes (up to 348 units at 200 s on
-the grid). That is why it is an option and not the default.
+Measured (docs/generalisation.md, "Errors in the slot's direction of motion, and the leader's start transient"):
+with ``leader_sweep = 1`` it keeps the far followers on their slots (held-out 24 -> 30 / 32 cases under 2 %, grid
+180 -> 186 / 189), but the clipped leader turns bang-bang, overshoots its path and, where the window is narrow
+(slots near the speed cap), drifts away from it for minutes (up to 265 units at 200 s on the grid). That is why
+it is an option and not the default.
 """
 
 from __future__ import annotations

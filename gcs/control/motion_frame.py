@@ -12,9 +12,16 @@ With the motion frame the same error vector is read along and across the slot's 
 
     Ex_m =  Ex2 cos(dth) + Ey2 sin(dth),   Ey_m = -Ex2 sin(dth) + Ey2 cos(dth)
 
-which is eq. 8 exactly on a straight path (dth = 0), mirror-symmetric (dth flips sign under the mirror with
-Ey2), and consistent with the heading error theta_e2, which is already taken against the slot's direction of
-motion (th_ref = theta_1 + dth). Off by default (``Formation.motion_frame`` False: eq. 8 as printed).
+with dth taken at the path's turn rate omega = v_1 kappa (:func:`path_motion_offset`), not the leader's commanded
+one: the leader's transients (its start turn, a lagging plant's weave) do not shake the frame, and on a straight
+path the errors are eq. 8's exactly, whatever the leader does. Mirror-symmetric (dth flips sign under the mirror
+with Ey2); the heading error theta_e2 is already taken against the slot's direction of motion. On in every scenario file that does not say otherwise (``[scenario]
+motion_frame``, default true) and in the generated grid / held-out cases (gcs.tuning.cases.MOTION_FRAME);
+``motion_frame = false``: eq. 8 as printed. The paper's run is a straight line, where the two are the same bit
+for bit, so ``gcs simulate --gains paper50`` still reproduces it to the digit. ``Formation.motion_frame`` itself
+defaults to False (the core law as printed for code that builds a Formation directly).
+Measured (docs/generalisation.md, "Errors in the slot's direction of motion"): s_curve with fleet 10.94 / 1.01 ->
+1.08 / 0.61 % of slot, grid 173 -> 180 / 189 cases under 2 %, held-out 20 -> 24 / 32.
 """
 
 from __future__ import annotations
@@ -26,3 +33,14 @@ def motion_errors(ex, ey, dth):
     """(Ex, Ey) of eq. 8 turned into the frame of the slot's direction of motion (dth from the leader's heading)."""
     c, s = np.cos(dth), np.sin(dth)
     return ex * c + ey * s, -ex * s + ey * c
+
+
+def path_motion_offset(v1, ref_curvature, dx, dy):
+    """dth of each slot (dx, dy) ((1 or B, F)) of a leader at speed v1 (B, 1) moving along its path's curvature
+    ``ref_curvature`` ((B,) or None: a straight path, dth = 0): atan2(omega Dx, v1 - omega Dy), omega = v1 kappa.
+    The path's turn rate, not the leader's commanded one: the leader's transients (its start turn, a lagging
+    plant's weave) do not shake the frame, and on a straight path the errors are eq. 8's exactly."""
+    if ref_curvature is None:
+        return None
+    w = v1 * np.reshape(np.asarray(ref_curvature, dtype=float), (-1, 1))
+    return np.arctan2(w * dx, v1 - w * dy)

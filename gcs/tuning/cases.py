@@ -51,8 +51,9 @@ LEADER_SWEEP = None
 #: the look-ahead proportional to the span that sweep no longer grows with the formation's size
 #: (docs/generalisation.md, "The leader's start transient").
 LEAD_SPAN = 0.0
-#: Whether the generated cases' followers read their errors in their slots' direction of motion (gcs.control.motion_frame).
-MOTION_FRAME = False
+#: Whether the generated cases' followers read their errors in their slots' direction of motion (gcs.control.motion_frame;
+#: on, as in every scenario file that does not say `motion_frame = false`).
+MOTION_FRAME = True
 
 
 @dataclass(frozen=True)
