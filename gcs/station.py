@@ -51,7 +51,8 @@ from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
 from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
-from protocols.codec.batch import _slow_into, feed_columns, feed_streams
+from protocols.codec.batch import _slow_into, feed_columns
+from protocols.codec.batch_walk import feed_inbox
 from protocols.codec.batch_slow import with_events
 from protocols.codec.events import Attitude, Heartbeat, LocalPosition, SysStatus
 
@@ -213,7 +214,7 @@ class Station:
                 block = None
             slow = None
         else:  # the slow streams as columns too (gcs.fleet.slow_columns applies them)
-            outs, block, slow = feed_streams(self.codecs, links, datas)
+            outs, block, slow = feed_inbox(self.codecs, links, datas)  # one columnar walk when plain
         if block is None and slow is not None:
             _slow_into(outs, slow)
             slow = None

@@ -147,16 +147,21 @@ def _positions(datas: Sequence[bytes], skip: np.ndarray | None = None):
     good = (crc == got) & (v["lat"] >= -900_000_000) & (v["lat"] <= 900_000_000) \
         & (v["lon"] >= -1_800_000_000) & (v["lon"] <= 1_800_000_000)
     ok[idx[~good]] = False
-    v, s = v[good], s[good]
-    hdg = v["hdg"]
-    heading = np.radians(hdg / 100.0) % (2 * np.pi)
-    heading[(hdg == 65535) | (hdg > 36000)] = np.nan  # unknown: None in the event
-    cols_out = (buf[s + 5].astype(np.int64), buf[s + 6].astype(np.int64), v["time_boot_ms"].astype(np.int64),
-                v["lat"] / 1e7, v["lon"] / 1e7, v["alt"] / 1000.0, v["relative_alt"] / 1000.0,
-                v["vx"] / 100.0, v["vy"] / 100.0, v["vz"] / 100.0, heading)
+    cols_out = position_columns(buf, s[good], v[good])
     flen = np.zeros(n, dtype=np.int64)  # each fast sample's first frame (the position): its length
     flen[ok] = 12 + plen[ok].astype(np.int64) + 13 * signed[ok]
     return ok, signed, cols_out, flen
+
+
+def position_columns(buf: np.ndarray, s: np.ndarray, v: np.ndarray) -> tuple:
+    """The PositionBlock columns (sysid .. heading_rad) of the GLOBAL_POSITION_INT frames starting at
+    ``s`` in ``buf`` with payloads ``v`` (``_GP_ROW``), as ``decode._global_position`` converts them."""
+    hdg = v["hdg"]
+    heading = np.radians(hdg / 100.0) % (2 * np.pi)
+    heading[(hdg == 65535) | (hdg > 36000)] = np.nan  # unknown: None in the event
+    return (buf[s + 5].astype(np.int64), buf[s + 6].astype(np.int64), v["time_boot_ms"].astype(np.int64),
+            v["lat"] / 1e7, v["lon"] / 1e7, v["alt"] / 1000.0, v["relative_alt"] / 1000.0,
+            v["vx"] / 100.0, v["vy"] / 100.0, v["vz"] / 100.0, heading)
 
 
 #: fewer samples than this: one by one (the numpy pass costs about as much as ~10 frames)

@@ -158,11 +158,14 @@ def leading_frames(parts) -> tuple[list[tuple], np.ndarray]:
 
 def decode_groups(groups, order_of_part, link_of_part, lead: bool = False) -> SlowBlock | None:
     """The rows of ``leading_frames``' groups as one SlowBlock in arrival order: part p is sample
-    ``order_of_part[p]`` of the batch, on link ``link_of_part[p]``."""
+    ``order_of_part[p]`` of the batch, on link ``link_of_part[p]``; ``lead`` for every row, or per row
+    from a group's optional seventh element (a bool array)."""
     if not groups:
         return None
     cols: dict[str, list] = {f: [] for f in (*_FIELDS[:-1], "pos")}
-    for kind, parts, pos, p, plen, buf in groups:
+    leads: list = []
+    for kind, parts, pos, p, plen, buf, *row_lead in groups:
+        leads.append(np.full(len(p), lead, dtype=bool) if not row_lead else row_lead[0])
         size = int(_SIZES[kind])
         raw = buf[np.minimum(p[:, None] + 10 + np.arange(size), buf.size - 1)]
         raw[np.arange(size)[None, :] >= plen[:, None]] = 0  # MAVLink 2 trailing-zero truncation
@@ -197,7 +200,7 @@ def decode_groups(groups, order_of_part, link_of_part, lead: bool = False) -> Sl
         cols["time_boot_ms"].append(tb)
         cols["values"].append(vals)
     a = {f: np.concatenate(c) for f, c in cols.items() if c}
-    a["lead"] = np.full(len(a["order"]), lead, dtype=bool)
+    a["lead"] = np.concatenate(leads)
     rank = np.lexsort((a.pop("pos"), a["order"]))  # arrival order: sample, then position in it
     return SlowBlock(*(a[f][rank] for f in _FIELDS))
 

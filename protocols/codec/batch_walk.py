@@ -1,0 +1,204 @@
+"""A whole inbox of plain datagrams decoded column-wise in one walk: every sample's leading run
+of GLOBAL_POSITION_INT, HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED and SYS_STATUS frames, wherever
+they sit in the sample (a heartbeat before the position, the slow streams after it), found frame
+position by frame position over the concatenated bytes, the X.25 CRC checked per (type, payload
+length) group with one table lookup per two bytes over the group, the fields read through
+structured views. No Python per frame: the work per batch is O(frame positions x groups) numpy calls.
+
+``walk(codecs, links, datas)`` returns what ``protocols.codec.batch.feed_streams`` returns
+(per-sample event lists, a PositionBlock, a SlowBlock) with the same events in the same order and
+the same codec counters as each codec's own ``feed`` (tests/test_batch_walk.py checks it against
+the codecs and pymavlink on random inboxes). A sample's walk stops at the first frame it does not
+take: another type (COMMAND_ACK, PARAM_VALUE, STATUSTEXT, ...), a second position, a signed or
+cut frame, a bad CRC, a position the decoder refuses, junk. From there the sample's codec takes
+over (``MavCodec.feed`` of the rest, which starts with its own fast path exactly where the walk
+stopped), so whatever is not the common case is decoded and counted by the per-frame codec for
+that sample only. Only for plain datagram codecs (no signing, no bytes held between feeds); the
+caller (``feed_streams``) checks that.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocols.mavlink import fleet_v20 as _d
+
+from . import batch_slow as bs
+from .batch import _EMPTY, _GP_ROW, BATCH_MIN, PositionBlock, _slow_into, feed_streams, position_columns
+from .crc_rows import crc16_rows
+
+_GP = _d.MAVLink_global_position_int_message
+POSITION = 4  # the kind of a GLOBAL_POSITION_INT row (after batch_slow's four)
+_MIDS = [*bs._MIDS.tolist(), _GP.id]
+_SIZES = np.array([*bs._SIZES.tolist(), _GP.unpacker.size, 0], dtype=np.int64)  # [-1]: not a kind taken
+_EXTRA = [*bs._EXTRA, _GP.crc_extra]
+_KIND_OF = np.full(256, -1, dtype=np.int64)  # msgid (< 256, high bytes 0) -> kind
+for _k, _m in enumerate(_MIDS):
+    assert _m < 256
+    _KIND_OF[_m] = _k
+_HDR = np.arange(10)
+MAX_FRAMES = bs.MAX_FRAMES
+#: plain datagram codecs: the whole batch in one columnar walk (False: ``feed_streams``, the positions
+#: and the slow streams around them; kept for the comparison benches)
+WALK = True
+#: fewer samples than this: ``feed_streams`` (one by one below its own BATCH_MIN)
+WALK_MIN = BATCH_MIN
+
+
+def feed_inbox(codecs, links, datas):
+    """``feed_streams(codecs, links, datas)`` (same result form, same events and counters), as one
+    columnar walk when every link of the batch has a plain datagram codec."""
+    if WALK and len(datas) >= WALK_MIN and _all_plain(codecs, links):
+        return walk(codecs, links, datas)
+    return feed_streams(codecs, links, datas)
+
+
+def feed_many(codecs, links, datas) -> list[list]:
+    """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` through :func:`feed_inbox`:
+    the events put back in their places (for the equivalence tests)."""
+    out, block, slow = feed_inbox(codecs, links, datas)
+    out = [list(evs) if evs is _EMPTY else evs for evs in out]
+    if slow is not None:
+        _slow_into(out, slow, block)
+    elif block is not None:
+        for k, ev in zip(block.order.tolist(), block.events()):
+            out[k] = [ev, *out[k]]
+    return out
+
+
+def _all_plain(codecs, links) -> bool:
+    """Every link of the batch has a plain datagram codec (no signing, the fast path). (A datagram
+    codec never holds bytes between two feeds: ``Receiver.feed`` drops a cut frame's rest.)"""
+    get = codecs.__getitem__
+    return all(c.signing is None and c.datagrams and c.fast_path for c in map(get, set(links)))
+
+
+def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray):
+    """The walk: per frame position, the frames taken. Returns (groups, cur): groups of
+    ``(kind, samples, position, frame starts, payload length, lead)`` (``lead``: before the sample's
+    position), ``cur[k]`` the bytes of sample k taken."""
+    n = len(lens)
+    cur = np.zeros(n, dtype=np.int64)
+    live = lens >= 12
+    has_pos = np.zeros(n, dtype=bool)
+    last = max(buf.size - 1, 0)
+    groups: list[tuple] = []
+    for pos in range(MAX_FRAMES):
+        idx = np.flatnonzero(live)
+        if idx.size == 0:
+            break
+        p = starts[idx] + cur[idx]
+        h = buf[np.minimum(p[:, None] + _HDR, last)].astype(np.int64)
+        plen = h[:, 1]
+        kind = np.where((h[:, 8] == 0) & (h[:, 9] == 0), _KIND_OF[h[:, 7]], -1)
+        before = ~has_pos[idx]
+        kind[(kind == POSITION) & ~before] = -1  # a second position: the codec's
+        ok = ((h[:, 0] == 0xFD) & (h[:, 2] == 0) & (kind >= 0) & (plen >= 1) & (plen <= _SIZES[kind])
+              & (lens[idx] - cur[idx] >= 12 + plen))
+        good = np.zeros(idx.size, dtype=bool)
+        code = kind * 256 + plen
+        for c in np.flatnonzero(np.bincount(code[ok], minlength=1)).tolist():  # the (kind, length) groups
+            k, length = divmod(c, 256)
+            sel = np.flatnonzero(ok & (code == c))
+            ps = p[sel]
+            rows = buf[ps[:, None] + (1 + np.arange(9 + length))]
+            got = buf[ps + 10 + length].astype(np.uint16) | (buf[ps + 11 + length].astype(np.uint16) << 8)
+            fine = crc16_rows(rows, _EXTRA[k]) == got
+            if k == POSITION:
+                fine &= _in_range(rows[:, 9:], length)
+            sel = sel[fine]
+            if sel.size:
+                good[sel] = True
+                lead = None if k == POSITION else before[sel]
+                groups.append((k, idx[sel], pos, ps[fine], length, lead))
+                if k == POSITION:
+                    has_pos[idx[sel]] = True
+        live[idx[~good]] = False
+        taken = idx[good]
+        cur[taken] += 12 + plen[good]
+        live[taken] = lens[taken] - cur[taken] >= 12
+    return groups, cur
+
+
+def _payload(rows: np.ndarray, length: int, size: int) -> np.ndarray:
+    """Payload bytes (N, length) padded with zeros to ``size`` (MAVLink 2 trailing-zero truncation)."""
+    if length == size:
+        return np.ascontiguousarray(rows)
+    out = np.zeros((len(rows), size), dtype=np.uint8)
+    out[:, :length] = rows[:, :size]
+    return out
+
+
+def _in_range(payload: np.ndarray, length: int) -> np.ndarray:
+    """Positions the decoder accepts (lat, lon in range), as ``decode._global_position``."""
+    v = _payload(payload, length, _GP_ROW.itemsize).view(_GP_ROW).reshape(-1)
+    return ((v["lat"] >= -900_000_000) & (v["lat"] <= 900_000_000)
+            & (v["lon"] >= -1_800_000_000) & (v["lon"] <= 1_800_000_000))
+
+
+def _position_block(buf, groups, link_a):
+    order, starts, pays = [], [], []
+    for _, samples, _, ps, length, _ in groups:
+        order.append(samples)
+        starts.append(ps)
+        pays.append(_payload(buf[ps[:, None] + (10 + np.arange(length))], length, _GP_ROW.itemsize))
+    order, s, pay = np.concatenate(order), np.concatenate(starts), np.concatenate(pays)
+    rank = np.argsort(order, kind="stable")
+    order, s, pay = order[rank], s[rank], pay[rank]
+    cols = position_columns(buf, s, pay.view(_GP_ROW).reshape(-1))
+    return PositionBlock(order, link_a[order], *cols)
+
+
+def _slow_block(buf, groups, link_a):
+    """The slow rows as one SlowBlock (arrival order; ``lead``: before the sample's position)."""
+    gs = [(k, samples, pos, ps, np.full(len(ps), length, dtype=np.int64), buf, before)
+          for k, samples, pos, ps, length, before in groups]
+    return bs.decode_groups(gs, np.arange(len(link_a), dtype=np.int64), link_a)
+
+
+def _count(codecs, taken: np.ndarray, invalid: np.ndarray | None) -> None:
+    """Each link's codec counters of the frames taken (links ``taken``, one per frame), as ``_deliver``
+    counts them: frames, and events or (links ``invalid``) invalid_value."""
+    if taken.size == 0:
+        return
+    frames = np.bincount(taken)
+    links = np.flatnonzero(frames)
+    got = frames[links]
+    if invalid is None or invalid.size == 0:
+        for link, c in zip(links.tolist(), got.tolist()):
+            n = codecs[link]._n
+            n["frames"] += c
+            n["events"] += c
+        return
+    bad = np.bincount(invalid, minlength=frames.size)[links]
+    for link, c, b in zip(links.tolist(), got.tolist(), bad.tolist()):
+        n = codecs[link]._n
+        n["frames"] += c
+        n["events"] += c - b
+        if b:
+            n["invalid_value"] += b
+
+
+def walk(codecs, links, datas):
+    """``feed_streams`` of a batch of plain datagram codecs (see the module docstring): (per-sample
+    event lists of what the codecs decoded after the walk, PositionBlock or None, SlowBlock or None)."""
+    n = len(datas)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    starts = np.zeros(n, dtype=np.int64)
+    if n:
+        np.cumsum(lens[:-1], out=starts[1:])
+    link_a = np.asarray(links, dtype=np.int64)
+    groups, cur = _frames(buf, starts, lens) if buf.size else ([], np.zeros(n, dtype=np.int64))
+    pos_g = [g for g in groups if g[0] == POSITION]
+    slow_g = [g for g in groups if g[0] != POSITION]
+    block = _position_block(buf, pos_g, link_a) if pos_g else None
+    slow = _slow_block(buf, slow_g, link_a) if slow_g else None
+    taken = [b.links for b in (block, slow) if b is not None]
+    if taken:
+        _count(codecs, np.concatenate(taken), None if slow is None or slow.valid.all() else slow.links[~slow.valid])
+    out: list = [_EMPTY] * n  # no events past the walk (one shared empty tuple)
+    for k in np.flatnonzero(cur < lens).tolist():
+        c = int(cur[k])
+        out[k] = codecs[links[k]].feed(datas[k][c:] if c else datas[k])
+    return out, block, slow
