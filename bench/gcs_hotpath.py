@@ -5,6 +5,7 @@ no Zenoh: the loop stages timed in CPU time (process_time), per rover and tick.
 
     python bench/gcs_hotpath.py                       # 1000 rovers, 60 mission ticks
     python bench/gcs_hotpath.py --rovers 1000 --profile /tmp/gcs.prof
+    python bench/gcs_hotpath.py --batches 4 --no-walk   # 4 batches a tick (one per rover host of 250), no walk
 
 Stages as `gcs run --stats` names them: inputs (Station.feed_batch + flush of one tick's
 telemetry), control (Station.tick), encode (the setpoint frames), status (one fleet status
@@ -140,8 +141,14 @@ def main(argv=None) -> int:
     p.add_argument("--ticks", type=int, default=60)
     p.add_argument("--profile", help="write a cProfile of the mission ticks here")
     p.add_argument("--batches", type=int, default=1, help="apply each tick's telemetry in this many batches")
+    p.add_argument("--no-walk", action="store_true",
+                   help="decode without the columnar walk (protocols.codec.batch_walk.WALK off: the path before it)")
     a = p.parse_args(argv)
-    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches) | {"batches": a.batches}))
+    if a.no_walk:
+        import protocols.codec.batch_walk as bw
+
+        bw.WALK = False
+    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches) | {"batches": a.batches, "walk": not a.no_walk}))
     return 0
 
 

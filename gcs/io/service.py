@@ -64,6 +64,10 @@ INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time
 #: loop's passes come every few ms (up to ~50 per tick; offline, 20-sample batches cost ~7x per
 #: event what one 1000-sample batch does)
 FLUSH_S = 0.01
+#: fleets this big apply what they took once per tick, just before control (Shell.tick), not every
+#: FLUSH_S: a batch's fixed cost (~1-2 ms: the columnar walk, the position gate, the slow columns) is
+#: then paid once per tick, not once per rover-host sample (bench/gcs_hotpath.py --batches; docs/scale.md)
+FLUSH_PER_TICK_ROVERS = 256
 #: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
 COMPACT_STATUS_ROVERS = 50
 
@@ -220,9 +224,12 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
 class _Shell:
     """The I/O around one Station: links, inbox, clock, tlog, map I/O, status, loop stats."""
 
+    flush_per_tick = False  # (FLUSH_PER_TICK_ROVERS)
+
     def __init__(self, cfg: RunConfig, stop: threading.Event) -> None:
         self.cfg, self.stop = cfg, stop
         self.fleet, self.sc, self.entries = build_fleet(cfg)
+        self.flush_per_tick = self.fleet.n >= FLUSH_PER_TICK_ROVERS
         lim = cfg.limits
         # the boundary the optional parts (map, tlog, status) run behind (gcs.io.guard)
         self.guard = Guard(retry_min_s=lim.retry_min_s, retry_max_s=lim.retry_max_s)
@@ -417,7 +424,8 @@ class _Shell:
             n_items += 1
         waiting = n_items or self.taken_links or self.station.has_pending
         command = self.operator is not None and not self.operator.queries.empty()
-        flushed = bool(waiting and (command or pass_start >= self.next_flush or due - pass_start <= FLUSH_S))
+        due_now = pass_start >= self.next_flush or due - pass_start <= FLUSH_S
+        flushed = bool(waiting and (command or (due_now and not self.flush_per_tick)))
         if flushed:
             self.flush()  # coalesced: each batch has a fixed cost (numpy passes), applied at most every FLUSH_S
         if command:  # commands are applied on this thread, between two batches

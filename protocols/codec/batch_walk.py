@@ -74,15 +74,17 @@ def _all_plain(codecs, links) -> bool:
 
 
 def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray):
-    """The walk: per frame position, the frames taken. Returns (groups, cur): groups of
-    ``(kind, samples, position, frame starts, payload length, lead)`` (``lead``: before the sample's
-    position), ``cur[k]`` the bytes of sample k taken."""
+    """The walk: frame headers position by position (cheap), then the CRC of every frame found, one
+    group per (type, payload length) over all positions, then each sample cut at its first frame that
+    fails. Returns (groups, cur): groups of ``(kind, samples, positions, frame starts, payload length,
+    lead)`` (``lead``: before the sample's position; None for positions), ``cur[k]`` the bytes of
+    sample k taken."""
     n = len(lens)
     cur = np.zeros(n, dtype=np.int64)
     live = lens >= 12
     has_pos = np.zeros(n, dtype=bool)
     last = max(buf.size - 1, 0)
-    groups: list[tuple] = []
+    found: list[tuple] = []  # per position: (samples, starts, kind, plen, before)
     for pos in range(MAX_FRAMES):
         idx = np.flatnonzero(live)
         if idx.size == 0:
@@ -95,28 +97,43 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray):
         kind[(kind == POSITION) & ~before] = -1  # a second position: the codec's
         ok = ((h[:, 0] == 0xFD) & (h[:, 2] == 0) & (kind >= 0) & (plen >= 1) & (plen <= _SIZES[kind])
               & (lens[idx] - cur[idx] >= 12 + plen))
-        good = np.zeros(idx.size, dtype=bool)
-        code = kind * 256 + plen
-        for c in np.flatnonzero(np.bincount(code[ok], minlength=1)).tolist():  # the (kind, length) groups
-            k, length = divmod(c, 256)
-            sel = np.flatnonzero(ok & (code == c))
-            ps = p[sel]
-            rows = buf[ps[:, None] + (1 + np.arange(9 + length))]
-            got = buf[ps + 10 + length].astype(np.uint16) | (buf[ps + 11 + length].astype(np.uint16) << 8)
-            fine = crc16_rows(rows, _EXTRA[k]) == got
-            if k == POSITION:
-                fine &= _in_range(rows[:, 9:], length)
-            sel = sel[fine]
-            if sel.size:
-                good[sel] = True
-                lead = None if k == POSITION else before[sel]
-                groups.append((k, idx[sel], pos, ps[fine], length, lead))
-                if k == POSITION:
-                    has_pos[idx[sel]] = True
-        live[idx[~good]] = False
-        taken = idx[good]
-        cur[taken] += 12 + plen[good]
-        live[taken] = lens[taken] - cur[taken] >= 12
+        if not ok.all():
+            live[idx[~ok]] = False
+            idx, p, plen, kind, before = idx[ok], p[ok], plen[ok], kind[ok], before[ok]
+        found.append((idx, p, kind, plen, before, np.full(idx.size, pos, dtype=np.int64)))
+        has_pos[idx[kind == POSITION]] = True
+        cur[idx] += 12 + plen
+        live[idx] = lens[idx] - cur[idx] >= 12
+    if not found:
+        return [], np.zeros(n, dtype=np.int64)
+    smp, ps, kind, plen, before, fpos = (np.concatenate(c) for c in zip(*found))
+    fine = np.zeros(smp.size, dtype=bool)
+    code = kind * 256 + plen
+    sels = []
+    for c in np.flatnonzero(np.bincount(code)).tolist():  # the (kind, length) groups
+        k, length = divmod(c, 256)
+        sel = np.flatnonzero(code == c)
+        q = ps[sel]
+        rows = buf[q[:, None] + (1 + np.arange(9 + length))]
+        got = buf[q + 10 + length].astype(np.uint16) | (buf[q + 11 + length].astype(np.uint16) << 8)
+        f = crc16_rows(rows, _EXTRA[k]) == got
+        if k == POSITION:
+            f &= _in_range(rows[:, 9:], length)
+        fine[sel] = f
+        sels.append((k, length, sel))
+    if not fine.all():  # cut each sample at its first refused frame: the rest is its codec's
+        stop = np.full(n, MAX_FRAMES, dtype=np.int64)
+        np.minimum.at(stop, smp[~fine], fpos[~fine])
+        first = ~fine & (fpos == stop[smp])
+        cur[smp[first]] = ps[first] - starts[smp[first]]
+        keep = fpos < stop[smp]
+    else:
+        keep = fine
+    groups = []
+    for k, length, sel in sels:
+        sel = sel[keep[sel]]
+        if sel.size:
+            groups.append((k, smp[sel], fpos[sel], ps[sel], length, None if k == POSITION else before[sel]))
     return groups, cur
 
 
@@ -150,9 +167,16 @@ def _position_block(buf, groups, link_a):
 
 
 def _slow_block(buf, groups, link_a):
-    """The slow rows as one SlowBlock (arrival order; ``lead``: before the sample's position)."""
-    gs = [(k, samples, pos, ps, np.full(len(ps), length, dtype=np.int64), buf, before)
-          for k, samples, pos, ps, length, before in groups]
+    """The slow rows as one SlowBlock (arrival order; ``lead``: before the sample's position), decoded
+    one group per type (payload lengths per row)."""
+    by_kind: dict[int, list] = {}
+    for g in groups:
+        by_kind.setdefault(g[0], []).append(g)
+    gs = []
+    for k, kg in by_kind.items():
+        cols = [np.concatenate(c) for c in zip(*[(g[1], g[2], g[3], np.full(len(g[3]), g[4], dtype=np.int64), g[5])
+                                                   for g in kg])]
+        gs.append((k, cols[0], cols[1], cols[2], cols[3], buf, cols[4]))
     return bs.decode_groups(gs, np.arange(len(link_a), dtype=np.int64), link_a)
 
 
