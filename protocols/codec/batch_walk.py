@@ -45,10 +45,11 @@ WALK = True
 WALK_MIN = BATCH_MIN
 
 
-def feed_inbox(codecs, links, datas):
+def feed_inbox(codecs, links, datas, plain: bool | None = None):
     """``feed_streams(codecs, links, datas)`` (same result form, same events and counters), as one
-    columnar walk when every link of the batch has a plain datagram codec."""
-    if WALK and len(datas) >= WALK_MIN and _all_plain(codecs, links):
+    columnar walk when every link of the batch has a plain datagram codec (``plain``: the caller
+    knows that every codec of ``codecs`` is one, or is not; None: checked per batch)."""
+    if WALK and len(datas) >= WALK_MIN and (_all_plain(codecs, links) if plain is None else plain):
         return walk(codecs, links, datas)
     return feed_streams(codecs, links, datas)
 
@@ -189,8 +190,9 @@ def _count(codecs, taken: np.ndarray, invalid: np.ndarray | None) -> None:
     links = np.flatnonzero(frames)
     got = frames[links]
     if invalid is None or invalid.size == 0:
-        for link, c in zip(links.tolist(), got.tolist()):
-            n = codecs[link]._n
+        get = codecs.__getitem__
+        for codec, c in zip(map(get, links.tolist()), got.tolist()):
+            n = codec._n
             n["frames"] += c
             n["events"] += c
         return
