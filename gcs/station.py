@@ -184,6 +184,7 @@ class Station:
             fleet.avoid = self._avoid_stage
         #: every link a plain datagram codec (no signing, the fast path; fixed at construction)
         self._plain = signing is None and all(c.datagrams and c.fast_path for c in self.codecs)
+        self._signed_walk = signing is not None and all(c.datagrams and c.fast_path for c in self.codecs)
         self._pending: list[tuple] = []  # (link, event, now_s) decoded, applied by flush()
         self._passed: list[tuple] = []  # scratch: events the fleet passes on (sensor reports)
 
@@ -216,7 +217,7 @@ class Station:
                 block = None
             slow = None
         else:  # the slow streams as columns too (gcs.fleet.slow_columns applies them)
-            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain)  # one columnar walk when plain
+            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain, self._signed_walk)  # one columnar walk when plain
         if block is None and slow is not None:
             _slow_into(outs, slow)
             slow = None

@@ -15,23 +15,29 @@ from hypothesis import strategies as st
 
 from protocols import hostwire
 from protocols import profile as P
-from protocols.codec import MavCodec
+from protocols.codec import MavCodec, Signing
 from protocols.codec import batch_walk as bw
 from tests.test_protocols_codec_fast import frame, junk
 
 LINKS = 3
+KEY = bytes(range(32))
 
 
-def gcs_codecs(fast: bool = True) -> list[MavCodec]:
+def gcs_codecs(fast: bool = True, signed: bool = False) -> list[MavCodec]:
+    sg = Signing(KEY, timestamp=20) if signed else None  # one Signing shared by the links, as a Station's
     return [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, datagrams=True,
-                     accept_targets={1, 2, 255}, fast_path=fast) for _ in range(LINKS)]
+                     accept_targets={1, 2, 255}, fast_path=fast, signing=sg, signing_space=i) for i in range(LINKS)]
 
 
 @st.composite
-def sim_sample(draw):
-    """What a sim puts in one rover's record: [HEARTBEAT] GLOBAL_POSITION_INT [slow streams], maybe damaged."""
+def sim_sample(draw, signed: bool = False):
+    """What a sim puts in one rover's record: [HEARTBEAT] GLOBAL_POSITION_INT [slow streams], maybe damaged;
+    ``signed``: mostly signed, with the fleet's key (timestamps at random: some old, some replayed) or another."""
     sysid = draw(st.sampled_from([1, 2, 3, 9]))
-    r = MavCodec(system_id=sysid, component_id=P.AUTOPILOT_COMPONENT_ID)
+    sg = None
+    if signed and draw(st.integers(0, 5)):
+        sg = Signing(KEY if draw(st.integers(0, 7)) else bytes(range(1, 33)), timestamp=draw(st.integers(1, 40)))
+    r = MavCodec(system_id=sysid, component_id=P.AUTOPILOT_COMPONENT_ID, signing=sg)
     r._packer.seq = draw(st.integers(0, 255))
     data = r.rover_heartbeat(mode=int(P.RoverMode.GUIDED), armed=draw(st.booleans())) if draw(st.booleans()) else b""
     for _ in range(draw(st.integers(0, 2))):  # (a second position: the codec's)
@@ -105,6 +111,20 @@ def test_host_samples_walked_match_the_records_one_by_one(records, hosts):
     assert counts["foreign_rover"] == sum(r[0] == 4 for r in records)
     if len(datas) >= bw.WALK_MIN:
         check(links, datas)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(inbox=st.lists(st.tuples(st.integers(0, LINKS - 1), st.one_of(sim_sample(True), sim_sample(True), any_sample)),
+                      min_size=bw.WALK_MIN, max_size=50))
+def test_the_signed_walk_matches_the_codecs_one_by_one(inbox):
+    """Signing on (one Signing for all links): signatures checked in arrival order, between the samples'
+    own feeds; bad signatures, other keys, old and replayed timestamps, unsigned frames refused alike."""
+    links, datas = [k for k, _ in inbox], [d for _, d in inbox]
+    a, b = gcs_codecs(signed=True), gcs_codecs(signed=True)
+    got = [[repr(e) for e in evs] for evs in bw.feed_many(a, links, datas, signed=True)]
+    assert got == per_sample(b, links, datas)
+    assert [c.counters for c in a] == [c.counters for c in b]
+    assert a[0].signing.timestamp == b[0].signing.timestamp and a[0].signing.streams == b[0].signing.streams
 
 
 def steady():

@@ -45,19 +45,23 @@ WALK = True
 WALK_MIN = BATCH_MIN
 
 
-def feed_inbox(codecs, links, datas, plain: bool | None = None):
+def feed_inbox(codecs, links, datas, plain: bool | None = None, signed: bool = False):
     """``feed_streams(codecs, links, datas)`` (same result form, same events and counters), as one
     columnar walk when every link of the batch has a plain datagram codec (``plain``: the caller
-    knows that every codec of ``codecs`` is one, or is not; None: checked per batch)."""
-    if WALK and len(datas) >= WALK_MIN and (_all_plain(codecs, links) if plain is None else plain):
-        return walk(codecs, links, datas)
+    knows that every codec of ``codecs`` is one, or is not; None: checked per batch), or (``signed``,
+    the caller knows) every codec is a datagram codec that checks signatures with one shared Signing."""
+    if WALK and len(datas) >= WALK_MIN:
+        if signed:
+            return walk(codecs, links, datas, signed=True)
+        if _all_plain(codecs, links) if plain is None else plain:
+            return walk(codecs, links, datas)
     return feed_streams(codecs, links, datas)
 
 
-def feed_many(codecs, links, datas) -> list[list]:
+def feed_many(codecs, links, datas, signed: bool = False) -> list[list]:
     """``[codecs[link].feed(data) for link, data in zip(links, datas)]`` through :func:`feed_inbox`:
     the events put back in their places (for the equivalence tests)."""
-    out, block, slow = feed_inbox(codecs, links, datas)
+    out, block, slow = feed_inbox(codecs, links, datas, signed=signed)
     out = [list(evs) if evs is _EMPTY else evs for evs in out]
     if slow is not None:
         _slow_into(out, slow, block)
@@ -74,12 +78,12 @@ def _all_plain(codecs, links) -> bool:
     return all(c.signing is None and c.datagrams and c.fast_path for c in map(get, set(links)))
 
 
-def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray):
+def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, max_flags: int = 0):
     """The walk: frame headers position by position (cheap), then the CRC of every frame found, one
     group per (type, payload length) over all positions, then each sample cut at its first frame that
     fails. Returns (groups, cur): groups of ``(kind, samples, positions, frame starts, payload length,
-    lead)`` (``lead``: before the sample's position; None for positions), ``cur[k]`` the bytes of
-    sample k taken."""
+    lead, frame lengths)`` (``lead``: before the sample's position; None for positions), ``cur[k]`` the
+    bytes of sample k taken. ``max_flags`` 1: signed frames too (their signature is the caller's)."""
     n = len(lens)
     cur = np.zeros(n, dtype=np.int64)
     live = lens >= 12
@@ -96,18 +100,19 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray):
         kind = np.where((h[:, 8] == 0) & (h[:, 9] == 0), _KIND_OF[h[:, 7]], -1)
         before = ~has_pos[idx]
         kind[(kind == POSITION) & ~before] = -1  # a second position: the codec's
-        ok = ((h[:, 0] == 0xFD) & (h[:, 2] == 0) & (kind >= 0) & (plen >= 1) & (plen <= _SIZES[kind])
-              & (lens[idx] - cur[idx] >= 12 + plen))
+        flen = 12 + plen + 13 * (h[:, 2] == 1)
+        ok = ((h[:, 0] == 0xFD) & (h[:, 2] <= max_flags) & (kind >= 0) & (plen >= 1) & (plen <= _SIZES[kind])
+              & (lens[idx] - cur[idx] >= flen))
         if not ok.all():
             live[idx[~ok]] = False
-            idx, p, plen, kind, before = idx[ok], p[ok], plen[ok], kind[ok], before[ok]
-        found.append((idx, p, kind, plen, before, np.full(idx.size, pos, dtype=np.int64)))
+            idx, p, plen, kind, before, flen = idx[ok], p[ok], plen[ok], kind[ok], before[ok], flen[ok]
+        found.append((idx, p, kind, plen, before, np.full(idx.size, pos, dtype=np.int64), flen))
         has_pos[idx[kind == POSITION]] = True
-        cur[idx] += 12 + plen
+        cur[idx] += flen
         live[idx] = lens[idx] - cur[idx] >= 12
     if not found:
         return [], np.zeros(n, dtype=np.int64)
-    smp, ps, kind, plen, before, fpos = (np.concatenate(c) for c in zip(*found))
+    smp, ps, kind, plen, before, fpos, flen = (np.concatenate(c) for c in zip(*found))
     fine = np.zeros(smp.size, dtype=bool)
     code = kind * 256 + plen
     sels = []
@@ -134,7 +139,7 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray):
     for k, length, sel in sels:
         sel = sel[keep[sel]]
         if sel.size:
-            groups.append((k, smp[sel], fpos[sel], ps[sel], length, None if k == POSITION else before[sel]))
+            groups.append((k, smp[sel], fpos[sel], ps[sel], length, None if k == POSITION else before[sel], flen[sel]))
     return groups, cur
 
 
@@ -156,7 +161,7 @@ def _in_range(payload: np.ndarray, length: int) -> np.ndarray:
 
 def _position_block(buf, groups, link_a):
     order, starts, pays = [], [], []
-    for _, samples, _, ps, length, _ in groups:
+    for _, samples, _, ps, length, *_ in groups:
         order.append(samples)
         starts.append(ps)
         pays.append(_payload(buf[ps[:, None] + (10 + np.arange(length))], length, _GP_ROW.itemsize))
@@ -176,7 +181,7 @@ def _slow_block(buf, groups, link_a):
     gs = []
     for k, kg in by_kind.items():
         cols = [np.concatenate(c) for c in zip(*[(g[1], g[2], g[3], np.full(len(g[3]), g[4], dtype=np.int64), g[5])
-                                                   for g in kg])]
+                                                   for g in kg])]  # (samples, positions, starts, lengths, lead)
         gs.append((k, cols[0], cols[1], cols[2], cols[3], buf, cols[4]))
     return bs.decode_groups(gs, np.arange(len(link_a), dtype=np.int64), link_a)
 
@@ -205,17 +210,29 @@ def _count(codecs, taken: np.ndarray, invalid: np.ndarray | None) -> None:
             n["invalid_value"] += b
 
 
-def walk(codecs, links, datas):
+def walk(codecs, links, datas, signed: bool = False):
     """``feed_streams`` of a batch of plain datagram codecs (see the module docstring): (per-sample
-    event lists of what the codecs decoded after the walk, PositionBlock or None, SlowBlock or None)."""
+    event lists of what the codecs decoded after the walk, PositionBlock or None, SlowBlock or None).
+    ``signed``: the codecs check signatures (one shared ``Signing``): signed and plain frames are
+    walked alike, then each frame's signature is checked by its codec in arrival order, between the
+    samples' own codec feeds (the replay windows and our timestamp are order dependent)."""
     n = len(datas)
     lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-    buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+    joined = b"".join(datas)
+    buf = np.frombuffer(joined, dtype=np.uint8)
     starts = np.zeros(n, dtype=np.int64)
     if n:
         np.cumsum(lens[:-1], out=starts[1:])
     link_a = np.asarray(links, dtype=np.int64)
-    groups, cur = _frames(buf, starts, lens) if buf.size else ([], np.zeros(n, dtype=np.int64))
+    groups, cur = _frames(buf, starts, lens, int(signed)) if buf.size else ([], np.zeros(n, dtype=np.int64))
+    out: list = [_EMPTY] * n  # no events past the walk (one shared empty tuple)
+    rest = np.flatnonzero(cur < lens).tolist()
+    if signed:
+        groups = _signatures(codecs, links, datas, joined, buf, groups, cur, rest, out)
+    else:
+        for k in rest:
+            c = int(cur[k])
+            out[k] = codecs[links[k]].feed(datas[k][c:] if c else datas[k])
     pos_g = [g for g in groups if g[0] == POSITION]
     slow_g = [g for g in groups if g[0] != POSITION]
     block = _position_block(buf, pos_g, link_a) if pos_g else None
@@ -223,8 +240,42 @@ def walk(codecs, links, datas):
     taken = [b.links for b in (block, slow) if b is not None]
     if taken:
         _count(codecs, np.concatenate(taken), None if slow is None or slow.valid.all() else slow.links[~slow.valid])
-    out: list = [_EMPTY] * n  # no events past the walk (one shared empty tuple)
-    for k in np.flatnonzero(cur < lens).tolist():
-        c = int(cur[k])
-        out[k] = codecs[links[k]].feed(datas[k][c:] if c else datas[k])
     return out, block, slow
+
+
+def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out) -> list:
+    """Every walked frame's signature checked by its codec (``_signature_drop``: refused frames counted
+    there) in arrival order, each sample's codec feed of its rest (``rest``: samples, into ``out``) after
+    its walked frames; returns the groups without the refused frames."""
+    if not groups:
+        for k in rest:
+            out[k] = codecs[links[k]].feed(datas[k][int(cur[k]):])
+        return groups
+    smp = np.concatenate([g[1] for g in groups])
+    fpos = np.concatenate([g[2] for g in groups])
+    ps = np.concatenate([g[3] for g in groups])
+    fl = np.concatenate([g[6] for g in groups])
+    mid = np.concatenate([np.full(len(g[1]), _MIDS[g[0]], dtype=np.int64) for g in groups])
+    order = np.lexsort((fpos, smp))
+    drop = np.zeros(smp.size, dtype=bool)
+    fb, fi, nfb = rest, 0, len(rest)
+    for j, k, a, e, m in zip(order.tolist(), smp[order].tolist(), ps[order].tolist(), (ps + fl)[order].tolist(),
+                             mid[order].tolist()):
+        while fi < nfb and fb[fi] < k:  # the samples before this one: their rest first
+            r = fb[fi]
+            out[r] = codecs[links[r]].feed(datas[r][int(cur[r]):])
+            fi += 1
+        if codecs[links[k]]._signature_drop(joined[a:e], joined[a + 5], joined[a + 6], m):
+            drop[j] = True
+    for r in fb[fi:]:
+        out[r] = codecs[links[r]].feed(datas[r][int(cur[r]):])
+    if not drop.any():
+        return groups
+    kept, at = [], 0
+    for g in groups:
+        keep = ~drop[at: at + len(g[1])]
+        at += len(g[1])
+        if keep.any():
+            kept.append((g[0], g[1][keep], g[2][keep], g[3][keep], g[4], None if g[5] is None else g[5][keep],
+                         g[6][keep]))
+    return kept
