@@ -483,6 +483,8 @@ class _Shell:
         """One tick at wall time ``now``: control, setpoints, heartbeats (1 Hz wall), status
         scheduling, map I/O, timings. Returns (mission over, ticks skipped as late)."""
         if self.standby is not None and not self.standby.poll(now):
+            if self.flush_per_tick and (self.taken_links or self.station.has_pending):
+                self.flush()  # a standby's telemetry is applied once per tick too
             return False, int((now - due) / self.period)  # standby: telemetry only, no tick
         clock = time.perf_counter
         if self.taken_links or self.station.has_pending:  # what arrived is applied before control
