@@ -51,7 +51,7 @@ from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
 from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
-from protocols.codec.batch import _slow_into, feed_columns
+from protocols.codec.batch import _slow_into, feed_columns, gcs_heartbeats
 from protocols.codec.batch_walk import feed_inbox
 from protocols.codec.batch_slow import with_events
 from protocols.codec.events import Attitude, Heartbeat, LocalPosition, SysStatus
@@ -428,6 +428,6 @@ class Station:
     def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
         for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):
             yield i, [frame]
-        if heartbeat:
-            for i, codec in enumerate(self.codecs):
-                yield i, [codec.gcs_heartbeat()]
+        if heartbeat:  # (one table lookup per link: gcs_heartbeats)
+            for i, frame in enumerate(gcs_heartbeats(self.codecs)):
+                yield i, [frame]

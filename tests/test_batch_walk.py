@@ -167,3 +167,23 @@ def test_the_check_fails_against_a_walk_that_takes_refused_positions(monkeypatch
     monkeypatch.setattr(bw, "_in_range", lambda payload, length: np.ones(len(payload), dtype=bool))
     with pytest.raises(AssertionError):
         check(links, datas)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seqs=st.lists(st.integers(0, 255), min_size=1, max_size=8), signed=st.booleans(), ts=st.integers(1, 2**40))
+def test_the_heartbeats_from_a_table_equal_the_codecs_one_by_one(seqs, signed, ts):
+    """protocols.codec.batch.gcs_heartbeats: the GCS HEARTBEAT to every link, same bytes, sequence numbers
+    and signing timestamps as ``gcs_heartbeat`` one by one."""
+    from protocols.codec.batch import gcs_heartbeats
+
+    def codecs():
+        sg = Signing(KEY, timestamp=ts) if signed else None
+        cs = [MavCodec(system_id=P.GCS_SYSTEM_ID, component_id=P.GCS_COMPONENT_ID, signing=sg) for _ in seqs]
+        for c, q in zip(cs, seqs):
+            c._packer.seq = q
+        return cs
+
+    a, b = codecs(), codecs()
+    assert gcs_heartbeats(a) == [c.gcs_heartbeat() for c in b]
+    assert [c._packer.seq for c in a] == [c._packer.seq for c in b]
+    assert (a[0].signing is None) or a[0].signing.timestamp == b[0].signing.timestamp

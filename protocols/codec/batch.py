@@ -493,3 +493,50 @@ def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_d
     a["crc"] = crc16_rows(raw[:, 1:size - 2], _GP.crc_extra)
     buf = a.tobytes()
     return ok, [buf[j: j + size] for j in range(0, len(k) * size, size)]
+
+
+# ------------------------------------------------------------------ the GCS's heartbeat to every link
+
+_HB_TABLES: dict[tuple, list[bytes]] = {}  # (sysid, compid, signed) -> the frame for each sequence number
+
+
+def _heartbeat_table(sysid: int, compid: int, signed: bool) -> list[bytes]:
+    """The GCS HEARTBEAT frame (``GcsEncoder.gcs_heartbeat``) for every sequence number 0..255, before
+    its signature (``signed``: incompat_flags 1)."""
+    from .fastpath import CRC, FAST, HEADER_V2, crc16
+
+    hb = _d.MAVLink_heartbeat_message
+    payload = hb.unpacker.pack(0, P.MAV_TYPE_GCS, P.MAV_AUTOPILOT_INVALID, 0, P.MAV_STATE_ACTIVE, 3)
+    assert payload[-1] != 0  # (the version byte: never a truncated payload)
+    out = []
+    for seq in range(256):
+        body = HEADER_V2.pack(0xFD, len(payload), int(signed), 0, seq, sysid, compid, hb.id, 0) + payload
+        out.append(body + CRC.pack(crc16(body[1:] + FAST[hb.id][2])))
+    return out
+
+
+def gcs_heartbeats(codecs: Sequence) -> list[bytes]:
+    """``[c.gcs_heartbeat() for c in codecs]`` (same bytes, each codec's sequence number advanced, signed
+    with the shared Signing's next timestamps in order) from a table per source id and sequence number,
+    when the codecs share their identity and signing and speak the fast path (a station's do); else
+    one by one."""
+    if not codecs:
+        return []
+    first = codecs[0]
+    sg = first.signing
+    ident = (first.system_id, first.component_id)
+    if not all(c.fast_path and c.signing is sg and (c.system_id, c.component_id) == ident for c in codecs):
+        return [c.gcs_heartbeat() for c in codecs]
+    signing = sg if sg is not None and sg.sign_outgoing else None
+    key = (*ident, signing is not None)
+    table = _HB_TABLES.get(key)
+    if table is None:
+        table = _HB_TABLES[key] = _heartbeat_table(*key)
+    packers = [c._packer for c in codecs]
+    frames = [table[m.seq] for m in packers]
+    for m in packers:
+        m.seq = (m.seq + 1) % 256
+    if signing is not None:
+        sign = signing.signature
+        frames = [f + sign(f) for f in frames]
+    return frames
