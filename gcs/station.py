@@ -51,7 +51,8 @@ from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
 from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
-from protocols.codec.batch import _slow_into, feed_columns, feed_streams
+from protocols.codec.batch import _slow_into, feed_columns, gcs_heartbeats
+from protocols.codec.batch_walk import feed_inbox
 from protocols.codec.batch_slow import with_events
 from protocols.codec.events import Attitude, Heartbeat, LocalPosition, SysStatus
 
@@ -181,6 +182,9 @@ class Station:
         if avoid is not None:
             self.avoidance = MapAvoidance(live_map, avoid, avoid_rebuild_s)
             fleet.avoid = self._avoid_stage
+        #: every link a plain datagram codec (no signing, the fast path; fixed at construction)
+        self._plain = signing is None and all(c.datagrams and c.fast_path for c in self.codecs)
+        self._signed_walk = signing is not None and all(c.datagrams and c.fast_path for c in self.codecs)
         self._pending: list[tuple] = []  # (link, event, now_s) decoded, applied by flush()
         self._passed: list[tuple] = []  # scratch: events the fleet passes on (sensor reports)
 
@@ -213,7 +217,7 @@ class Station:
                 block = None
             slow = None
         else:  # the slow streams as columns too (gcs.fleet.slow_columns applies them)
-            outs, block, slow = feed_streams(self.codecs, links, datas)
+            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain, self._signed_walk)  # one columnar walk when plain
         if block is None and slow is not None:
             _slow_into(outs, slow)
             slow = None
@@ -424,6 +428,6 @@ class Station:
     def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
         for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):
             yield i, [frame]
-        if heartbeat:
-            for i, codec in enumerate(self.codecs):
-                yield i, [codec.gcs_heartbeat()]
+        if heartbeat:  # (one table lookup per link: gcs_heartbeats)
+            for i, frame in enumerate(gcs_heartbeats(self.codecs)):
+                yield i, [frame]
