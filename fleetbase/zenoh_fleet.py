@@ -258,6 +258,11 @@ class ZenohHostSender:
         self._sysids.append(sysid)
         self._datas.append(data)
 
+    def add_many(self, sysids, datas) -> None:
+        """``add`` for each pair, in order (one call for a tick's frames of this host)."""
+        self._sysids.extend(sysids)
+        self._datas.extend(datas)
+
     def flush(self) -> None:
         if not self._datas or self._pub is None:
             return

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.fleet.core import Fleet, Send, TickOutput
-from gcs.fleet.wire import encode_send, iter_setpoints
+from gcs.fleet.wire import encode_send, iter_setpoints, setpoint_frames
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
@@ -72,11 +72,24 @@ class Outgoing:
     #: the setpoints' time_boot_ms; read when iteration reaches them (the shell may stamp late)
     stamp_ms: int = 0
     _lazy: Callable[[Outgoing], Iterator[tuple[int, list[bytes]]]] | None = None
+    _chunks: Callable[[Outgoing], Iterator[tuple[list[int], list[bytes]]]] | None = None
 
     def __iter__(self) -> Iterator[tuple[int, list[bytes]]]:
         yield from self.control
         if self._lazy is not None:
             yield from self._lazy(self)
+
+    def chunks(self) -> Iterator[tuple[list[int], list[bytes]]]:
+        """What iterating yields, grouped: ``(links, datas)`` with ``datas[k]`` the joined
+        frames for ``links[k]``, in the same order (the whole tick's setpoints, then its
+        heartbeats, as one chunk each: the shell hands them to a rover host in one call)."""
+        for link, frames in self.control:
+            yield [link], [b"".join(frames)]
+        if self._chunks is not None:
+            yield from self._chunks(self)
+        elif self._lazy is not None:
+            for link, frames in self._lazy(self):
+                yield [link], [b"".join(frames)]
 
     def by_link(self) -> dict[int, list[bytes]]:
         """Everything, encoded now: link -> its frames in sending order."""
@@ -342,7 +355,10 @@ class Station:
         def lazy(o: Outgoing):
             return self._lazy_frames(out, o.stamp_ms, heartbeat)
 
-        return Outgoing(self._encode(out.sends), out, out.done, stamp_ms, lazy)
+        def chunks(o: Outgoing):
+            return self._lazy_chunks(out, o.stamp_ms, heartbeat)
+
+        return Outgoing(self._encode(out.sends), out, out.done, stamp_ms, lazy, chunks)
 
     def stop(self, now_s: float, copies: int = 2) -> Outgoing:
         """Shutdown: HOLD to every rover we may have armed or steered, ``copies``
@@ -424,6 +440,14 @@ class Station:
     def _encode(self, sends: Iterable[Send]) -> list[tuple[int, list[bytes]]]:
         iv = self.fleet.params.telemetry_intervals_s
         return [(s.slot, encode_send(self.codecs[s.slot], self.sysids[s.slot], s.action, iv)) for s in sends]
+
+    def _lazy_chunks(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
+        """``_lazy_frames`` as two chunks: the setpoints, then the heartbeats."""
+        idx, frames = setpoint_frames(self.codecs, self.sysids, out, stamp_ms, self.signing)
+        if idx:
+            yield idx, frames
+        if heartbeat:
+            yield list(range(len(self.codecs))), gcs_heartbeats(self.codecs)
 
     def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
         for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):

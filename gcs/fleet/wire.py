@@ -40,20 +40,22 @@ def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[i
     raise ValueError(f"action {action} has no frames")  # a bug on our side
 
 
-def iter_setpoints(codecs, sysids, out, stamp_ms: int, signing=None):
-    """Yield (slot, frame) for every slot in ``out.send_mask``: the frames of the
-    whole tick built at once from the setpoint arrays (``protocols.codec.batch``),
-    when every codec of the station speaks with the fast path and the station's
-    ``signing``; else one at a time (the reference, ``MavCodec.setpoint``)."""
+def setpoint_frames(codecs, sysids, out, stamp_ms: int, signing=None) -> tuple[list[int], list[bytes]]:
+    """``(slots, frames)``: one setpoint frame for every slot in ``out.send_mask``, the
+    whole tick built at once from the setpoint arrays (``protocols.codec.batch``) when
+    every codec of the station speaks with the fast path and the station's ``signing``;
+    else one at a time (the reference, ``MavCodec.setpoint``)."""
     idx = np.flatnonzero(out.send_mask).tolist()
     sel = [codecs[i] for i in idx]
     # (C-level iteration: at 1000 rovers a generator over the codecs cost ~1 us per rover and tick)
     if all(map(_FAST_PATH, sel)) and all(map(operator.is_, map(_SIGNING, sel), itertools.repeat(signing))):
-        frames = pack_setpoints(sel, [sysids[i] for i in idx], out.forward_m_s[idx], out.yaw_rate_rad_s[idx],
-                                stamp_ms)
-        yield from zip(idx, frames)
-        return
+        return idx, pack_setpoints(sel, [sysids[i] for i in idx], out.forward_m_s[idx], out.yaw_rate_rad_s[idx],
+                                   stamp_ms)
     fwd, yr = out.forward_m_s.tolist(), out.yaw_rate_rad_s.tolist()
-    for i in idx:
-        yield i, codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
-                                    time_boot_ms=stamp_ms)
+    return idx, [codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
+                                    time_boot_ms=stamp_ms) for i in idx]
+
+
+def iter_setpoints(codecs, sysids, out, stamp_ms: int, signing=None):
+    """Yield (slot, frame) for every slot in ``out.send_mask`` (``setpoint_frames``)."""
+    yield from zip(*setpoint_frames(codecs, sysids, out, stamp_ms, signing))

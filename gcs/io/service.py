@@ -47,6 +47,7 @@ from .config import ConfigError, RunConfig, zenoh_security
 from .guard import Guard
 from .limits import MIB, recording_ticks
 from .stats import LoopStats
+from .send_batch import LinkSender
 from .tlog import FrameSplitter, TlogWriter
 from .status_gate import StatusGate
 from .zenoh_routes import RouteKeys
@@ -241,6 +242,7 @@ class _Shell:
         self.route_keys = None  # the Zenoh rovers' up keys declared in the session (gcs.io.zenoh_routes)
         self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
+        self.sender: LinkSender | None = None  # gcs.io.send_batch (after the links are open)
         self.receivers: list[ZenohFleetReceiver] = []  # and ZenohHostReceiver (rover hosts)
         self.host_out: dict = {}  # slot -> its rover host's ZenohHostSender (zenoh://F/N?host=H)
         self.host_senders: list = []
@@ -311,6 +313,7 @@ class _Shell:
                 link.start(None)  # received by the fleet's receiver
             else:
                 link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
+        self.sender = LinkSender(self.links)  # a tick's setpoints handed to each rover host in one call
         log.info("fleet %r: %d rovers %s; tick %.1f Hz, time factor %.2f, lost after %.1f s",
                  cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries[:20])
                  + (f", ... ({len(entries) - 20} more)" if len(entries) > 20 else ""), cfg.tick_rate_hz,
@@ -505,12 +508,20 @@ class _Shell:
         # encoded (the two parts are still timed apart)
         enc_s = send_s = 0.0
         t_e = c1
-        for i, frames in out:
-            t_s = clock()
-            enc_s += t_s - t_e
-            self.send(i, frames)
-            t_e = clock()
-            send_s += t_e - t_s
+        if self.tlog is None:  # per chunk: the tick's setpoints go to each rover host in one call
+            for idx, datas in out.chunks():
+                t_s = clock()
+                enc_s += t_s - t_e
+                self.sender.send(idx, datas)
+                t_e = clock()
+                send_s += t_e - t_s
+        else:  # link by link, each send written to the tlog
+            for i, frames in out:
+                t_s = clock()
+                enc_s += t_s - t_e
+                self.send(i, frames)
+                t_e = clock()
+                send_s += t_e - t_s
         if self.host_senders:  # the tick's frames for rover hosts: one put per host
             self.flush_hosts()
             send_s += clock() - t_e
