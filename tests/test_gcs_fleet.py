@@ -50,6 +50,8 @@ EXPECTED = {
     (Phase.REFUSED, Input.DUPLICATE_CLEARED): (Action.NONE, Phase.WAIT_HEARTBEAT),
     (Phase.ACTIVE, Input.POSE_STALE): (Action.HOLD_STILL, Phase.STALE),
     (Phase.STALE, Input.POSE_FRESH): (Action.START_COMMANDING, Phase.ACTIVE),
+    # back from LOST on its first position (gcs.fleet.resume)
+    (Phase.LOST, Input.POSE_FRESH): (Action.START_COMMANDING, Phase.ACTIVE),
     (Phase.STALE, Input.HEARTBEAT_OTHER): (Action.STOP_COMMANDING, Phase.WAITING_OPERATOR),
     (Phase.STALE, Input.REBOOTED): (Action.REQUEST_STREAMS, Phase.WAITING_OPERATOR),
     (Phase.STALE, Input.HOLD): (Action.HOLD, Phase.HELD),

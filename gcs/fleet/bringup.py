@@ -136,6 +136,8 @@ def _build() -> dict[tuple[Phase, Input], tuple[Action, Phase]]:
     # Stale telemetry: held still until a fresh position.
     t[Phase.ACTIVE, Input.POSE_STALE] = (Action.HOLD_STILL, Phase.STALE)
     t[Phase.STALE, Input.POSE_FRESH] = (Action.START_COMMANDING, Phase.ACTIVE)
+    # Back from LOST streaming, armed in GUIDED at its last heartbeat (gcs.fleet.core feeds it: gcs.fleet.resume)
+    t[Phase.LOST, Input.POSE_FRESH] = (Action.START_COMMANDING, Phase.ACTIVE)
     # The operator's commands.
     t[Phase.WAITING_OPERATOR, Input.READMIT] = (Action.REQUEST_STREAMS, Phase.REQUEST_STREAMS)
     for ph in (*BRINGUP, Phase.ACTIVE, Phase.STALE, Phase.WAITING_OPERATOR):

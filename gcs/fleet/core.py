@@ -42,6 +42,7 @@ from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
 from .leader_loss import FormationRoles
 from .plausibility import PlausibilityParams
 from .recording import DEFAULT_CAPACITY, Recording
+from .resume import Resume
 from .slow_columns import apply_slow
 from .vehicle import VehicleView
 
@@ -54,6 +55,7 @@ _SUPERVISED_CODES = np.array([_CODE[p] for p in SUPERVISED])
 ACTIVE = _CODE[Phase.ACTIVE]
 STALE = _CODE[Phase.STALE]
 REFUSED = _CODE[Phase.REFUSED]
+LOST = _CODE[Phase.LOST]
 #: the event types the fleet uses; ``on_events`` passes every other one on (sensor reports)
 FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPosition, CommandAck, StatusText,
                                SysStatus, ParamValue, EkfStatus})
@@ -285,6 +287,9 @@ class Fleet:
         self.authority = Authority(r, params.rearm, params.rejoin_speed_max)
         self.vehicle = VehicleView(r, [s.sysid for s in slots], params.param_policy)  # readiness, answers, params
         self._rebooted: list[tuple[int, float]] = []  # (slot, time) reboots seen in positions, to apply
+        # back from LOST on the first position (gcs.fleet.resume); (slot, time) resumes to apply
+        self.resume = Resume(r, params.retry_s)
+        self._resuming: list[tuple[int, float]] = []
         self.last_text: list[str | None] = [None] * r
         self.sys_status: list[dict | None] = [None] * r
         # (network, sysid) -> {slot whose link heard it: last heartbeat time}
@@ -317,9 +322,13 @@ class Fleet:
             inp, why = Input.HOLD, "no mission: held, not armed"
         action, after = transition(before, inp)
         self.phase[i] = _CODE[after]
+        # resumed on a position, and its first heartbeat since says it is no longer ours: back after LOST
+        seen_before = Phase.LOST if inp is Input.HEARTBEAT_OTHER and self.resume.unconfirmed[i] else before
         if after is not before:
             log.info("%s: %s -> %s (%s)", self._label(i), before.name, after.name, why or inp.value)
             self.checks.on_phase(i, before, after, why or inp.value, now_s)
+            self.resume.on_transition(i, before, after, bool(self.armed[i]) and int(self.mode[i]) == P.RoverMode.GUIDED,
+                                      now_s)
         sends: list[Send] = []
         if action in (Action.REQUEST_STREAMS, Action.ARM, Action.SET_GUIDED, Action.HOLD):
             sends.append(Send(i, action))
@@ -350,7 +359,7 @@ class Fleet:
         elif action is Action.STOP_COMMANDING:
             log.warning("%s is no longer armed in GUIDED (mode %d, armed %s): setpoints paused", self._label(i),
                         self.mode[i], bool(self.armed[i]))
-        if self.authority.on_transition(i, before, inp, after, armed=bool(self.armed[i]), mode_name=_mode_name(
+        if self.authority.on_transition(i, seen_before, inp, after, armed=bool(self.armed[i]), mode_name=_mode_name(
                 int(self.mode[i])), mission_started=self.mission.start_s is not None, now_s=now_s):
             log.warning("%s: %s; %s", self._label(i), self.authority.reason[i], "rearm = \"auto\": re-admitted"
                         if self.authority.rearm == "auto" else "not active yet since the operator's consent: bring-up "
@@ -366,7 +375,12 @@ class Fleet:
         return self._apply(slot, inp, now_s)
 
     def _apply_reboots(self) -> list[Send]:
+        """The resumes (gcs.fleet.resume) and reboots seen in the positions just applied."""
         sends: list[Send] = []
+        for i, t in self._resuming:
+            sends += self._apply(i, Input.POSE_FRESH, t, "resumed on its first position after the loss (armed in "
+                                 "GUIDED at its last heartbeat, streaming)")
+        self._resuming = []
         for i, t in self._rebooted:
             log.warning("%s rebooted (boot time went back)", self._label(i))
             sends += self._apply(i, Input.REBOOTED, t)
@@ -394,7 +408,11 @@ class Fleet:
             self.last_heartbeat_s[i] = now_s
             self.mode[i], self.armed[i] = ev.custom_mode, ev.armed
             guided = ev.armed and ev.custom_mode == P.RoverMode.GUIDED
-            return self._apply(i, Input.HEARTBEAT_GUIDED if guided else Input.HEARTBEAT_OTHER, now_s)
+            if self.resume.hold_heartbeat(i, self.phase[i] == LOST, guided, now_s):
+                return []  # back from LOST: resumes on its first position (gcs.fleet.resume)
+            sends = self._apply(i, Input.HEARTBEAT_GUIDED if guided else Input.HEARTBEAT_OTHER, now_s)
+            self.resume.heard(i)
+            return sends
         if isinstance(ev, GlobalPosition):
             self._positions([i], [ev], [now_s])
             return self._apply_reboots()
@@ -551,6 +569,10 @@ class Fleet:
         rebooted = self.authority.reboots_in(s, boot)
         if rebooted.any():
             self._rebooted += [(int(k), t) for k, t, b in zip(s.tolist(), times.tolist(), rebooted.tolist()) if b]
+        lost = self.phase[s] == LOST
+        if lost.any():  # back from LOST (gcs.fleet.resume): applied with the reboots
+            back = self.resume.on_positions(s, lost, rebooted)
+            self._resuming += [(int(k), t) for k, t, b in zip(s.tolist(), times.tolist(), back.tolist()) if b]
         self.x[s], self.y[s] = x, y
         # turn rate from two headings
         dt = ((boot - self.heading_boot_ms[s]) % P.TIME_BOOT_MS_MODULUS) / 1000.0
@@ -641,11 +663,14 @@ class Fleet:
         # lost links
         t_lost = self.params.lost_timeout_s
         ref_s = now_s if drained_s is None else min(now_s, drained_s)
-        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - self.last_heartbeat_s > t_lost)
-                                                          | (now_s - self.last_heartbeat_s > 2 * t_lost))
+        heard = np.maximum(self.last_heartbeat_s, self.resume.resumed_s)  # a resume counts as a heartbeat
+        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - heard > t_lost) | (now_s - heard > 2 * t_lost))
         for i in np.flatnonzero(lost):
             sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
                                  f"(lost_timeout_s {t_lost:g}, fleet clock)")
+        for i in self.resume.due(now_s).tolist():  # heard armed in GUIDED while LOST, but no position came
+            sends += self._apply(i, Input.HEARTBEAT_GUIDED, now_s, f"heartbeat but no position for "
+                                 f"{self.resume.wait_s:g} s after the loss: streams requested again")
         sends += self.checks.supervise(now_s, ref_s)
         # the vehicle ready (gcs.fleet.vehicle): arm it
         waiting = self.phase == WAIT_READY
