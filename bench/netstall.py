@@ -109,6 +109,16 @@ def pos_gaps(probe, t0: float, t1: float) -> dict:
             "first_report_s": round(evs[0]["t"] - t0, 3) if evs else None}
 
 
+def _gcs_probe(mesh) -> "netns.Probe":
+    """A probe on host ``gcs`` (a client of the GCS site's router): every rover position that reaches
+    the ground station's site, with the monotonic time (bench/resume_timeline.py)."""
+    cmd = [sys.executable, "-m", "tests.netns", "probe", "--fleet", netns.FLEET, "--connect", mesh.local("gcs"),
+           *[a for s in netns.SYSIDS for a in ("--sysid", s)], "--secrets", mesh.secrets, "--role", "operator"]
+    probe = netns.Probe(mesh.run("gcs", "probe-gcs", cmd, stdout=subprocess.PIPE, text=True))
+    netns._wait(lambda: probe.since(0.0, "pos"), 60, "positions at the GCS site's probe")
+    return probe
+
+
 def one_cut(mesh, cut_s: float, quiet_s: float, threads: ThreadSampler, host: str = "rovers") -> dict:
     r = mesh.cut_and_repair(cut_s, host=host)
     t_cut, t_rep = r["t_cut"], r["t_rep"]
@@ -118,7 +128,7 @@ def one_cut(mesh, cut_s: float, quiet_s: float, threads: ThreadSampler, host: st
     out["quiet"] = out["gap_max_s"] > quiet_s
     # the watcher's statuses stalled too (meaningful when the cut is not on their path: host rovers)
     out["machine_stall"] = host == "rovers" and (r["status_gap_max_s"] or 0.0) > quiet_s
-    out["t_cut"] = round(t_cut, 3)
+    out["t_cut"], out["t_rep"] = round(t_cut, 3), round(t_rep, 3)
     for k in ("stale_s", "lost_s", "stopped_s", "timeout_entry_first_s", "timeout_entry_s", "resumed_s"):
         v = r.get(k)
         out[k] = round(v, 3) if isinstance(v, float) else v
@@ -158,6 +168,7 @@ def main(argv=None) -> int:
                 threads = ThreadSampler(mesh.routers["rovers"].pid, tmp / "threads-router-rovers.log", stop)
                 if a.ss:
                     _ss_sampler(bed, "rovers", tmp / "ss-rovers.log", stop)
+                gcs_probe = _gcs_probe(mesh) if a.keep else None  # when rover data reaches the GCS site
                 if a.loss_first and not netns.ensure_nft():
                     bed.loss("rovers", 5)
                     time.sleep(5.0)  # the length of the loss episode
@@ -165,18 +176,23 @@ def main(argv=None) -> int:
                 for i in range(a.cuts):
                     c = one_cut(mesh, a.cut_s, a.quiet_s, threads, a.cut_host)
                     print(f"cut {i + 1}", json.dumps(c), file=sys.stderr, flush=True)
+                    if a.keep:
+                        with open(tmp / "cuts.jsonl", "a") as f:
+                            f.write(json.dumps(c) + "\n")
                     cuts.append(c)
                 stop.set()
                 if a.keep:
                     a.keep.mkdir(parents=True, exist_ok=True)
-                    with mesh.rover_probe.lock:
-                        (a.keep / "probe-rovers.jsonl").write_text("".join(json.dumps(e) + "\n"
-                                                                          for e in mesh.rover_probe.events))
+                    for name, pr in (("rovers", mesh.rover_probe), ("gcs", gcs_probe), ("watch", mesh.watch_probe)):
+                        with pr.lock:
+                            (a.keep / f"probe-{name}.jsonl").write_text("".join(json.dumps(e) + "\n"
+                                                                                for e in pr.events))
         finally:
             if a.keep:
                 a.keep.mkdir(parents=True, exist_ok=True)
-                for f in tmp.glob("*.log"):
+                for f in [*tmp.glob("*.log"), *tmp.glob("cuts.jsonl")]:
                     shutil.copy(f, a.keep / f.name)
+                (a.keep / "clock.json").write_text(json.dumps({"wall_minus_monotonic_s": time.time() - time.monotonic()}))
     quiet = sum(c["quiet"] for c in cuts)
     print(json.dumps({"bench": "netstall", "keep_linger": a.keep_linger, "cut_host": a.cut_host, "cuts": len(cuts),
                       "cut_s": a.cut_s,

@@ -103,7 +103,9 @@ def main(argv=None) -> int:
     p.add_argument("--cuts", type=Path, default=None, help="the cuts (default DIR/cuts.jsonl)")
     p.add_argument("--offset", type=float, default=None, help="wall minus monotonic clock of the run (s)")
     a = p.parse_args(argv)
-    offset = time.time() - time.monotonic() if a.offset is None else a.offset
+    clock = a.dir / "clock.json"
+    offset = (a.offset if a.offset is not None else json.loads(clock.read_text())["wall_minus_monotonic_s"]
+              if clock.exists() else time.time() - time.monotonic())
     cuts = []
     for ln in (a.cuts or a.dir / "cuts.jsonl").read_text().splitlines():
         ln = ln.split(" ", 2)[2] if ln.startswith("cut ") else ln

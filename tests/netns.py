@@ -253,12 +253,15 @@ size = 1000.0
 
 
 class Probe:
-    """A ``python -m tests.netns probe`` child: its JSON lines collected by a thread."""
+    """A ``python -m tests.netns probe`` child: its JSON lines collected by a thread. The probe stamps
+    its lines in order (under its lock), so :meth:`since` finds its window by bisection: the waits
+    poll it often, and a full scan of a long run's events took a share of a core from the fleet."""
 
     def __init__(self, proc) -> None:
         import threading
 
         self.proc, self.events, self.lock = proc, [], threading.Lock()
+        self.times: list[float] = []
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
 
@@ -270,10 +273,13 @@ class Probe:
                 continue
             with self.lock:
                 self.events.append(ev)
+                self.times.append(max(ev["t"], self.times[-1]) if self.times else ev["t"])
 
     def since(self, t: float, kind: str) -> list[dict]:
+        import bisect
+
         with self.lock:
-            return [e for e in self.events if e["t"] >= t and e["k"] == kind]
+            return [e for e in self.events[bisect.bisect_left(self.times, t):] if e["t"] >= t and e["k"] == kind]
 
     def last(self, kind: str) -> dict | None:
         with self.lock:
@@ -408,10 +414,26 @@ class Mesh:
     # ------------------------------------------------------------------ the faults, measured
 
     def wait_formation(self, timeout_s: float, what: str) -> float:
-        """Wait until :meth:`in_formation` holds from now on; the time it did."""
+        """Wait until :meth:`in_formation` holds from now on; the time it did (checked every 20 ms:
+        statuses come every 0.2 s, setpoints and positions every 0.1 s per rover)."""
         t = time.monotonic()
-        _wait(lambda: self.in_formation(t), timeout_s, what)
+        _wait(lambda: self.in_formation(t), timeout_s, what, poll_s=0.02)
         return time.monotonic()
+
+    def keep_logs(self) -> Path:
+        """Copy every process's log and the probes' events to a new directory outside pytest's
+        rotation of temporary directories; its path (for a failure's message)."""
+        import tempfile
+
+        out = Path(tempfile.mkdtemp(prefix="netns-kept-"))
+        for f in self.tmp.glob("*.log"):
+            shutil.copy(f, out / f.name)
+        for name in ("rover_probe", "watch_probe"):
+            pr = getattr(self, name, None)
+            if pr is not None:
+                with pr.lock:
+                    (out / f"{name}.jsonl").write_text("".join(json.dumps(e) + "\n" for e in pr.events))
+        return out
 
     def cut_and_repair(self, cut_s: float = 6.0, resume_timeout_s: float = 60.0, host: str = "rovers") -> dict:
         """Cut ``host``'s link (the rover site's) for ``cut_s``, repair it; seconds after the cut until the rovers
@@ -524,10 +546,10 @@ class Mesh:
         return next((st["t"] for st in self.watch_probe.since(t0, "status") if set(st["phase"]) & set(phases)), None)
 
 
-def _wait(pred, timeout_s: float, what: str):
+def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.01):
     from tests.helpers import wait_for
 
-    return wait_for(pred, timeout_s, what)
+    return wait_for(pred, timeout_s, what, poll_s)
 
 
 def load_cells(path) -> dict | None:
@@ -610,7 +632,7 @@ def probe(a) -> int:
     from fleetbase.zenoh_security import session_security
     from fleetbase.zenoh_session import open_zenoh
     from protocols import keys
-    from protocols.codec import GlobalPosition, MavCodec, PositionTargetLocalNed
+    from protocols.codec import CommandLong, GlobalPosition, MavCodec, PositionTargetLocalNed, SetMode
 
     sec = session_security(a.secrets, a.role, a.secrets is None, who="netns probe")
     session = open_zenoh("client", a.connect, (), 20.0, security=sec)
@@ -627,8 +649,12 @@ def probe(a) -> int:
                 out({"k": "pos", "s": s, "v": round(float((ev.vn_m_s ** 2 + ev.ve_m_s ** 2) ** 0.5), 3)})
 
     def on_down(s, codec, sample) -> None:
-        if any(isinstance(ev, PositionTargetLocalNed) for ev in codec.feed(sample.payload.to_bytes())):
+        evs = codec.feed(sample.payload.to_bytes())
+        if any(isinstance(ev, PositionTargetLocalNed) for ev in evs):
             out({"k": "sp", "s": s})
+        cmds = [type(ev).__name__ for ev in evs if isinstance(ev, (CommandLong, SetMode))]
+        if cmds:  # the bring-up's commands (stream requests, GUIDED, arm)
+            out({"k": "cmd", "s": s, "m": cmds})
 
     def on_status(sample) -> None:
         st = keys.check_status_schema(sample.payload.to_bytes())

@@ -171,8 +171,19 @@ def test_five_percent_loss_on_the_rover_link_keeps_the_formation(mesh):
 
 
 def test_rover_link_cut_for_6_s(mesh):
-    """Cut: rovers stop (their own 3 s timeout), the GCS reports the loss; repair: formation resumes;
-    no map cell the GCS had before the cut is missing at the watcher."""
+    """Cut: rovers stop (their own 3 s timeout), the GCS reports the loss; repair: formation resumes
+    (back from LOST on their first position, gcs.fleet.resume: no bring-up again); no map cell the
+    GCS had before the cut is missing at the watcher. On a failure every log is kept (its path in
+    the message): pytest rotates its temporary directories."""
+    try:
+        _cut_for_6_s(mesh)
+    except AssertionError as exc:
+        kept = mesh.keep_logs()
+        tail = "".join(mesh.procs.log("gcs").splitlines(True)[-30:])
+        raise AssertionError(f"{exc}\n[netns] every log kept in {kept}; gcs run's last lines:\n{tail}") from None
+
+
+def _cut_for_6_s(mesh) -> None:
     r = mesh.cut_and_repair(CUT_S)
     report("cut 6 s: rovers decelerating / standing / GCS STALE / LOST after the cut; formation after the repair (s)",
            {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items() if k != "cells_at_cut"})
@@ -191,6 +202,8 @@ def test_rover_link_cut_for_6_s(mesh):
     for layer, cells in before.items():
         missing = cells & ~watched[layer]
         assert not missing.any(), f"{int(missing.sum())} {layer} cells the GCS had at the cut are not at the watcher"
+    # the rovers came back on their positions (gcs.fleet.resume), not through the bring-up again
+    assert "resumed on its first position" in mesh.procs.log("gcs"), "no rover resumed on its first position"
 
 
 def test_rover_site_router_killed_and_restarted(mesh):
