@@ -4,9 +4,10 @@ repair at which each step of the recovery happened, from every side's own record
 
 - ``links``: the rover site's router has its transports to both peer routers again (its zenoh log:
   "New transport opened ... whatami: router");
-- ``gcs_pos``: the first rover position at the GCS site (``probe-gcs.jsonl``, a probe there; only in
-  runs of this branch's netstall) and ``gcs_cmd``: the first bring-up command or setpoint of the GCS
-  at the rover site (``probe-rovers.jsonl`` ``cmd`` / ``sp``);
+- ``gcs_pos``: the first rover position at the GCS site (``probe-gcs.jsonl``, a probe there; runs of
+  netstall with ``--keep`` since this file exists) and ``gcs_cmd``: the first bring-up command or
+  setpoint of the GCS at the rover site (``probe-rovers.jsonl`` ``cmd`` / ``sp``; before this file,
+  the probe printed setpoints only);
 - ``back``: the GCS's log "is back after" (the rover leaves LOST), per rover the last one;
   ``retries``: its "no answer while ..." lines in the window; ``active``: the last "-> ACTIVE";
 - ``sp``: every rover received a setpoint again (the probe on host ``rovers``);
@@ -109,8 +110,8 @@ def main(argv=None) -> int:
     cuts = []
     for ln in (a.cuts or a.dir / "cuts.jsonl").read_text().splitlines():
         ln = ln.split(" ", 2)[2] if ln.startswith("cut ") else ln
-        if ln.strip().startswith("{"):
-            cuts.append(json.loads(ln))
+        if ln.strip().startswith("{") and "t_cut" in (c := json.loads(ln)):  # not the bench's last line
+            cuts.append(c)
     opens = router_opens(a.dir / "router-rovers.log")
     lines = gcs_lines(a.dir / "gcs.log")
     probe, gprobe = jsonl(a.dir / "probe-rovers.jsonl"), jsonl(a.dir / "probe-gcs.jsonl")
@@ -119,7 +120,12 @@ def main(argv=None) -> int:
     print("cut  " + "  ".join(f"{k:>8}" for k in keys))
     for i, r in enumerate(rows, 1):
         print(f"{i:3d}  " + "  ".join(f"{'-' if r[k] is None else r[k]:>8}" for k in keys))
-    print(json.dumps({"bench": "resume_timeline", "rows": rows}))
+    summary = {}
+    for k in keys:
+        v = sorted(r[k] for r in rows if r[k] is not None)
+        summary[k] = {"min": v[0], "median": v[len(v) // 2], "max": v[-1]} if v else None
+        print(f"{k:>8}: " + ("-" if not v else f"{v[0]} .. {v[-1]} (median {v[len(v) // 2]})"))
+    print(json.dumps({"bench": "resume_timeline", "summary": summary, "rows": rows}))
     return 0
 
 

@@ -482,7 +482,7 @@ class Mesh:
         """The rovers' own record of a cut from ``t_cut`` to ``t_rep``: seconds from the cut to the first
         and the last rover's timeout entry, from each rover's last setpoint to the cut (max), from the
         last setpoint to the entry (the timeout itself), and the entries in the 3 s before the cut (0)."""
-        t_end = time.monotonic() + 2.0  # the lines are written at the rovers' next tick
+        t_end = time.monotonic() + 10.0  # the lines are written at the rovers' next tick (late on a loaded machine)
         while len(self.rover_timeouts(t_cut - 3.5, t_rep)) < len(SYSIDS) and time.monotonic() < t_end:
             time.sleep(0.1)
         during = self.rover_timeouts(t_cut, t_rep)
