@@ -669,8 +669,8 @@ class Fleet:
             sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
                                  f"(lost_timeout_s {t_lost:g}, fleet clock)")
         for i in self.resume.due(now_s).tolist():  # heard armed in GUIDED while LOST, but no position came
-            sends += self._apply(i, Input.HEARTBEAT_GUIDED, now_s, f"heartbeat but no position for "
-                                 f"{self.resume.wait_s:g} s after the loss: streams requested again")
+            sends += self._apply(i, Input.HEARTBEAT_GUIDED, now_s, f"heard again, but no position within "
+                                 f"{self.resume.wait_s:g} s of its heartbeat: streams requested again")
         sends += self.checks.supervise(now_s, ref_s)
         # the vehicle ready (gcs.fleet.vehicle): arm it
         waiting = self.phase == WAIT_READY
