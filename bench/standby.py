@@ -120,7 +120,12 @@ def run_netns(a, work: Path) -> dict:
     active (restarted: back as standby), the active host's link cut for --cut-s (its process runs on;
     on the repair it steps down), and a cut shorter than the mesh's 1.5 s lease (--short-cut-s: the
     links survive it, the old active's samples reach the rovers before it hears the new one: fenced)."""
+    import threading
+
     from tests import netns, netns_standby
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from netstall import ThreadSampler, pos_gaps  # the rover router's blocked threads, the rover site's view
 
     with ExitStack() as stack:
         bed, procs, secrets = netns.bed_with_secrets(stack, work, netns_standby.HOSTS)
@@ -128,12 +133,18 @@ def run_netns(a, work: Path) -> dict:
         mesh.start(plain_gcs=False)
         pair = netns_standby.Pair(mesh, takeover_s=a.takeover_s)
         pair.take_fleet()
+        stop = threading.Event()
+        stack.callback(stop.set)
+        threads = ThreadSampler(mesh.routers["rovers"].pid, work / "threads-router-rovers.log", stop)
         out = []
         for _ in range(a.cycles):
             for kind, fault in (("kill", lambda: pair.kill_case(a.window_s)),
                                 ("cut", lambda: pair.cut_case(a.cut_s, a.window_s)),
                                 ("short_cut", lambda: pair.cut_case(a.short_cut_s, a.window_s))):
                 r = fault()
+                if "t_cut" in r:  # a host cut: did the rover site keep hearing its own rovers (stall b)?
+                    r |= {"rover_site": pos_gaps(mesh.rover_probe, r["t_cut"], r["t_rep"] + 2.0)}
+                    r |= threads.closing(r["t_cut"], r["t_rep"] + 1.0)
                 out.append({"kind": kind, **r})
                 print(kind, json.dumps(r), file=sys.stderr, flush=True)
         split = [pair.split_case(a.split_s) for _ in range(a.cycles if a.split_s > 0 else 0)]
@@ -156,6 +167,8 @@ def run_netns(a, work: Path) -> dict:
             res[kind]["returned_as_standby"] = sum(r["returned_as_standby"] for r in rs)
         else:
             res[kind]["stepped_down_after_repair_s"] = [r["stepped_down_after_repair_s"] for r in rs]
+            res[kind]["rover_site_gap_max_s"] = [r["rover_site"]["gap_max_s"] for r in rs]
+            res[kind]["closing_threads_max"] = [r["closing_threads_max"] for r in rs]
     return res
 
 

@@ -203,7 +203,8 @@ class Pair:
         t_rep = time.monotonic()
         out = self._window(t0, st["t"], window_s)
         _wait(lambda: self.log(active).count("steps down") > downs, 30, f"gcs-{active} stepping down after the repair")
-        out |= {"cut_s": round(t_rep - t0, 2), "stepped_down_after_repair_s": round(time.monotonic() - t_rep, 2),
+        out |= {"t_cut": round(t0, 3), "t_rep": round(t_rep, 3),
+                "cut_s": round(t_rep - t0, 2), "stepped_down_after_repair_s": round(time.monotonic() - t_rep, 2),
                 "old_active_alive": self.procs[active].poll() is None,
                 "rover_timeouts_until_stepdown": len(m.rover_timeouts(t0 - 1.0, time.monotonic()))}
         out["active_after"] = self.settled()
