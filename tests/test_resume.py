@@ -1,5 +1,5 @@
 """A rover back from LOST resumes on its first position (gcs.fleet.resume, issue 14), in memory:
-the station against sim's in-memory rovers (StationPair, fake clock), one rover's link cut for 6 s
+the station against sim's in-memory rovers (StationPair, fake clock), one rover's link cut for 4.5 s
 (both ways: its own setpoint timeout stops it), then repaired. Each check runs against the old
 behaviour too (every LOST rover through the bring-up again), which it must tell apart."""
 
@@ -24,9 +24,10 @@ def _old_behaviour(p: Pair) -> None:
     p.fleet.resume.on_transition = lambda *a, _f=p.fleet.resume.on_transition: (_f(*a), p.fleet.resume.resumable.fill(False))
 
 
-def _cut_and_repair(p: Pair, cut_s: float = 6.0, no_positions: bool = False, until_s: float = 6.0) -> dict:
-    """Rover SYSID's link cut for ``cut_s``, then back; its phases and the first setpoint it gets after."""
-    p.run(8.0)
+def _cut_and_repair(p: Pair, cut_s: float = 4.5, no_positions: bool = False, until_s: float = 2.5) -> dict:
+    """Rover SYSID's link cut for ``cut_s`` (> the 3 s lost timeout), then back; its phases and the first
+    setpoint it gets after."""
+    p.run(5.0)
     assert p.fleet.phase_of(SLOT) is Phase.ACTIVE and p.fleet.mission.start_s is not None
     p.alive.discard(SYSID)
     p.run(p.t + cut_s)
@@ -77,7 +78,7 @@ def test_without_positions_the_streams_are_requested_again_after_the_wait():
     """Heartbeats come back but no position (its streams do not flow): after ``wait_s`` of its first
     heartbeat the bring-up runs (its streams requested again), and it is ACTIVE once they flow."""
     p = Pair()
-    r = _cut_and_repair(p, no_positions=True, until_s=8.0)
+    r = _cut_and_repair(p, no_positions=True, until_s=5.0)
     assert r["phases"][:2] == [Phase.LOST, Phase.REQUEST_STREAMS], r
     assert p.fleet.phase_of(SLOT) is Phase.ACTIVE and p.fleet.resume.resumed == 0
     assert np.isfinite(p.rovers.interval_s[p.rovers.index(SYSID), GPI_COLUMN])  # re-requested
@@ -87,9 +88,9 @@ def test_disarmed_during_the_cut_waits_for_the_operator_back_after_lost():
     """Disarmed during the cut (someone else, or its failsafe): its first heartbeat after the repair
     sends it to WAITING_OPERATOR with the reason a rover back from LOST gets, never re-armed."""
     p = Pair()
-    p.run(8.0)
+    p.run(5.0)
     p.alive.discard(SYSID)
-    p.run(p.t + 6.0)
+    p.run(p.t + 4.5)
     i = p.rovers.index(SYSID)
     p.rovers.mode[i], p.rovers.armed[i] = int(P.RoverMode.HOLD), False
     p.alive.add(SYSID)
