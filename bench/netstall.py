@@ -148,6 +148,8 @@ def main(argv=None) -> int:
     p.add_argument("--ss", action="store_true", help="ss -tin in the rover namespace every 0.25 s")
     p.add_argument("--zenoh-log", default=None, help="RUST_LOG level for zenoh_transport in the routers")
     p.add_argument("--keep", type=Path, default=None, help="copy the logs here")
+    p.add_argument("--arp-retrans-ms", type=int, default=None,
+                   help="the hosts' net.ipv4.neigh.eth0.retrans_time_ms (Linux default 1000)")
     a = p.parse_args(argv)
     reason = netns.skip_reason()
     if reason:
@@ -160,7 +162,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         try:
             with ExitStack() as stack:
-                bed, procs, secrets = netns.bed_with_secrets(stack, tmp)
+                bed, procs, secrets = netns.bed_with_secrets(stack, tmp, arp_retrans_ms=a.arp_retrans_ms)
                 mesh = netns.Mesh(bed, procs, secrets, tmp, delay=(50, 10), keep_linger=a.keep_linger)
                 mesh.start()
                 mesh.wait_formation(120, "the fleet in formation")
@@ -192,9 +194,11 @@ def main(argv=None) -> int:
                 a.keep.mkdir(parents=True, exist_ok=True)
                 for f in [*tmp.glob("*.log"), *tmp.glob("cuts.jsonl")]:
                     shutil.copy(f, a.keep / f.name)
-                (a.keep / "clock.json").write_text(json.dumps({"wall_minus_monotonic_s": time.time() - time.monotonic()}))
+                offset = time.time() - time.monotonic()  # bench/resume_timeline.py: logs are wall clock, probes not
+                (a.keep / "clock.json").write_text(json.dumps({"wall_minus_monotonic_s": offset}))
     quiet = sum(c["quiet"] for c in cuts)
     print(json.dumps({"bench": "netstall", "keep_linger": a.keep_linger, "cut_host": a.cut_host, "cuts": len(cuts),
+                      "arp_retrans_ms": a.arp_retrans_ms,
                       "cut_s": a.cut_s,
                       "quiet": quiet, "quiet_with_machine_stall": sum(c["quiet"] and c["machine_stall"] for c in cuts),
                       "status_gap_max_s": [round(c["status_gap_max_s"] or 0.0, 2) for c in cuts],

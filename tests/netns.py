@@ -94,8 +94,11 @@ class Bed:
     """Hosts in namespaces on one bridge. ``addr[host]``: its eth0 address; ``exec(host, cmd)``: the
     command line that runs ``cmd`` there. A context manager: the bed is removed on exit."""
 
-    def __init__(self, hosts=HOSTS) -> None:
+    def __init__(self, hosts=HOSTS, arp_retrans_ms: int | None = None) -> None:
         self.hosts = tuple(hosts)
+        #: the hosts' neighbour (ARP) retransmission time (Linux: 1000 ms): after a cut the first packets
+        #: to a peer wait for the next ARP probe (docs/multihost.md, "After the repair"); None: the default
+        self.arp_retrans_ms = arp_retrans_ms
         self.tag = f"{PREFIX}{os.getpid()}-{random.randrange(1 << 24):06x}"
         self.ns = {h: f"{self.tag}-{h}" for h in self.hosts}
         self.bridge_ns = f"{self.tag}-br"
@@ -127,6 +130,9 @@ class Bed:
             _run(["ip", "-n", br, "link", "set", f"v-{h}", "master", "br0", "up"])
             _run(["ip", "-n", ns, "addr", "add", f"{self.addr[h]}/24", "dev", "eth0"])
             _run(["ip", "-n", ns, "link", "set", "eth0", "up"])
+            if self.arp_retrans_ms is not None:
+                _run(["ip", "netns", "exec", ns, "sysctl", "-qw",
+                      f"net.ipv4.neigh.eth0.retrans_time_ms={int(self.arp_retrans_ms)}"])
 
     def _add_ns(self, name: str) -> None:
         _run(["ip", "netns", "add", name])
@@ -190,7 +196,7 @@ class Bed:
         _run(["ip", "netns", "exec", self.ns[host], "nft", "delete", "table", "inet", "fgloss"], check=False)
 
 
-def bed_with_secrets(stack, tmp, hosts=HOSTS, fleet: str | None = None, rover_hosts=None):
+def bed_with_secrets(stack, tmp, hosts=HOSTS, fleet: str | None = None, rover_hosts=None, arp_retrans_ms=None):
     """For a test fixture: a :class:`Bed` entered on ``stack`` (an ExitStack), a
     ``tests.helpers.Processes`` logging to ``tmp`` and stopped before the bed goes, and a secrets
     directory whose router certificate names every host's address. Skips (pytest) with the reason
@@ -203,7 +209,7 @@ def bed_with_secrets(stack, tmp, hosts=HOSTS, fleet: str | None = None, rover_ho
     reason = skip_reason()
     if reason:
         pytest.skip(reason)
-    bed = stack.enter_context(Bed(hosts))
+    bed = stack.enter_context(Bed(hosts, arp_retrans_ms))
     secrets = tmp / "secrets"
     init_secrets(secrets, fleet or FLEET, rover_hosts or {"sim": SYSIDS}, router_addresses=tuple(bed.addr.values()))
     return bed, Processes(stack, tmp, Path(__file__).resolve().parents[1]), secrets

@@ -21,7 +21,8 @@ GPI_COLUMN = 1  # sim.rover_endpoint.STREAMS[1] is GLOBAL_POSITION_INT
 
 def _old_behaviour(p: Pair) -> None:
     """No rover is ever resumable: back from LOST through the bring-up, as before gcs.fleet.resume."""
-    p.fleet.resume.on_transition = lambda *a, _f=p.fleet.resume.on_transition: (_f(*a), p.fleet.resume.resumable.fill(False))
+    r, on_transition = p.fleet.resume, p.fleet.resume.on_transition
+    r.on_transition = lambda *a: (on_transition(*a), r.resumable.fill(False))
 
 
 def _cut_and_repair(p: Pair, cut_s: float = 4.5, no_positions: bool = False, until_s: float = 2.5) -> dict:
