@@ -55,6 +55,7 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
         results["fuzzy"]["length_scale"] = sc.length_scale if sc.length_scale is not None else \
             formation_length_scale(sc.formation().offsets_x, sc.formation().offsets_y)
         results["fuzzy"]["ref_lead"] = sc.ref_lead
+        results["fuzzy"]["follower_errors"] = sc.formation().frames_name
     if controller in ("baseline", "both"):
         trajs["baseline"] = run(sc, BaselineFormationController(sc.formation()))
         results["baseline"] = summarize(trajs["baseline"], sc)
@@ -102,13 +103,14 @@ def _print_summary(m: dict, out: Path):
         fol = ", ".join(f"{k} RMS {v['formation_rms']:.2f} ({v['formation_rms_pct_of_slot']:.2f} % of slot)"
                         for k, v in r["followers"].items())
         st = r["leader"]["settling_time_s"]
-        print(f"  {tag:8s} leader settles in {st if st is not None else 'never'} s, "
+        print(f"  {tag:8s} leader settles in {'never' if st is None else f'{st:.1f}'} s, "
               f"IAE {r['leader']['cross_track_iae']:.0f}; {fol}")
 
     print(f"scenario {m['scenario']}")
     if "engine" in m:
         print(f"  fuzzy controller: {m['engine']} (follower map mirror-symmetric, docs/symmetry.md); gains "
               f"{m['gains']}; length scale {m['length_scale']:g} units (ref_lead {m['ref_lead']:g})")
+        print(f"  follower: {m['follower_errors']}")
     for st in (m.get("speed_plan") or {}).get("stretches", ()):
         print(f"  speed plan: {st['segment']}, s {st['s_from']:.0f}..{st['s_to']:.0f}: slot {st['slot']} would need "
               f"{st['slot_speed_at_v_d']:.3g} units/s at v_d; formation slowed to {st['v_min']:.3g}")

@@ -56,6 +56,17 @@ class Formation:
                                                                                               self.offsets_y)
         return length_ratio(ls)
 
+    @property
+    def frames_name(self) -> str:
+        """In which frame the followers read their errors (what `gcs simulate` and `gcs run` print)."""
+        name = ("errors along / across the slot's motion (motion frame; eq. 8 on a straight path)"
+                if self.motion_frame else "eq. 8's errors in the leader's body frame (the paper's)")
+        if self.slot_frame:
+            name += ", slot frames"
+        if self.leader_sweep is not None:
+            name += f", leader sweep limit {self.leader_sweep:g}"
+        return name
+
 
 @dataclass(frozen=True)
 class FormationState:

@@ -324,8 +324,8 @@ class _Shell:
 
         ctl = getattr(getattr(self.fleet, "mission", None), "controller", None)
         if ctl is not None and hasattr(ctl, "engine_name"):  # what the formation controller evaluates
-            log.info("controller: fuzzy, %s (follower map mirror-symmetric), length scale ratio %.4g",
-                     ctl.engine_name, ctl.formation.length_ratio)
+            log.info("controller: fuzzy, %s (follower map mirror-symmetric), length scale ratio %.4g; follower: %s",
+                     ctl.engine_name, ctl.formation.length_ratio, ctl.formation.frames_name)
 
     def on_role(self, active: bool) -> None:
         """Active: serve operator commands; standby: not (gcs.io.standby calls this on a change)."""
