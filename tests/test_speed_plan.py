@@ -144,3 +144,56 @@ def test_the_mission_of_gcs_run_moves_its_reference_at_the_planned_speed():
     s_vd = sc.path.project(*np.array(ref["v_d"]).T)
     np.testing.assert_allclose(s_vd, sc.ref_s0() + sc.v_d * np.arange(151) * 0.1, atol=1e-6)
     assert s_vd[-1] - s[-1] > 20.0                               # 15 s at 3.1 instead of 5 units/s
+
+
+def _bands_per_sample(kappa, offsets_x, offsets_y, v_d, lim, headroom=1.0):
+    """The bands as before session 4: (M, R) matrices over every sample and slot (the reference)."""
+    f = slot_factors(kappa, offsets_x, offsets_y)
+    k = np.abs(np.asarray(kappa, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k_slot = np.where(f > 0, k[:, None] / f, np.inf)
+        hi = np.min(np.where(f > 0, lim.max_speed / f, np.inf), axis=1)
+        hi = np.minimum(hi, np.where(k > 0, lim.max_turn_rate / k, np.inf))
+        hi = np.minimum(v_d, headroom * hi)
+        lo = np.max(np.where(f > 0, lim.min_speed / f, np.where(lim.min_speed > 0, np.inf, 0.0)), axis=1)
+    steer_bad = np.arctan(lim.wheelbase * k_slot) > lim.max_steer_rad + 1e-12
+    return f, np.arange(len(k)), lo, hi, steer_bad
+
+
+def _plan_or_refusal(*args):
+    try:
+        p = plan_speed(*args)
+    except InfeasiblePath as exc:
+        return str(exc)
+    return p.s, p.v, [st.as_dict() for st in p.stretches]
+
+
+def test_the_plan_per_distinct_curvature_equals_the_plan_per_sample_on_random_formations(monkeypatch):
+    """The bands are computed once per distinct curvature of the path (start-up at 1000+ rovers): the
+    plans, their stretches and their refusals are exactly those of the per-sample matrices."""
+    import gcs.control.speed_plan as sp
+
+    rng = np.random.default_rng(15)
+    outcomes = set()
+    for case in range(40):
+        lim = VehicleBounds(float(rng.choice([0.0, 0.2, 3.0])), 10.0, float(rng.choice([0.5, 0.02])), 2.0, 2.0, 0.6)
+        r = int(rng.integers(1, 60))
+        ox, oy = rng.uniform(-120, 40, r), rng.uniform(-150, 150, r)
+        ox[0] = oy[0] = 0.0
+        pieces = [(float(rng.uniform(50, 600)), float(rng.choice([0.0, 1.0, -1.0]) / rng.uniform(150, 3000)))
+                  for _ in range(int(rng.integers(1, 6)))]
+        path = SegmentPath.build((0.0, 0.0), 0.0, pieces)
+        args = (path, ox, oy, [f"s{j}" for j in range(r)], float(rng.uniform(2, 9)), lim, -20.0,
+                path.length + 50.0, float(rng.choice([0.5, 1.0])))
+        new = _plan_or_refusal(*args)
+        with monkeypatch.context() as m:
+            m.setattr(sp, "_bands", _bands_per_sample)
+            old = _plan_or_refusal(*args)
+        outcomes.add("refused" if isinstance(new, str) else "slowed" if new[2] else "constant")
+        if isinstance(old, str):
+            assert new == old, case
+        else:
+            np.testing.assert_array_equal(new[0], old[0])
+            np.testing.assert_array_equal(new[1], old[1])
+            assert new[2] == old[2], case
+    assert outcomes == {"refused", "slowed", "constant"}  # every branch compared

@@ -131,9 +131,13 @@ def segment_name(path, s: float) -> str:
 
 
 def _bands(kappa, offsets_x, offsets_y, v_d: float, lim: VehicleBounds, headroom: float = 1.0):
-    """(f (M, R), v_lo (M,), v_hi (M,), steering-infeasible (M, R)); v_hi keeps ``headroom`` of the limits."""
-    f = slot_factors(kappa, offsets_x, offsets_y)
-    k = np.abs(np.asarray(kappa, dtype=float))
+    """(f (U, R), inv (M,), v_lo (M,), v_hi (M,), steering-infeasible (U, R)); v_hi keeps ``headroom`` of the
+    limits. Computed once per distinct curvature (U of them; a path of lines and arcs has a handful): row
+    ``inv[i]`` of ``f`` and of the steering mask is sample i's (the (M, R) matrices of every sample and
+    slot cost ~9 s at 1000 slots on a one-hour line)."""
+    ku, inv = np.unique(np.asarray(kappa, dtype=float), return_inverse=True)
+    f = slot_factors(ku, offsets_x, offsets_y)
+    k = np.abs(ku)
     with np.errstate(divide="ignore", invalid="ignore"):
         k_slot = np.where(f > 0, k[:, None] / f, np.inf)
         hi = np.min(np.where(f > 0, lim.max_speed / f, np.inf), axis=1)
@@ -141,7 +145,8 @@ def _bands(kappa, offsets_x, offsets_y, v_d: float, lim: VehicleBounds, headroom
         hi = np.minimum(v_d, headroom * hi)
         lo = np.max(np.where(f > 0, lim.min_speed / f, np.where(lim.min_speed > 0, np.inf, 0.0)), axis=1)
     steer_bad = np.arctan(lim.wheelbase * k_slot) > lim.max_steer_rad + 1e-12
-    return f, lo, hi, steer_bad
+    inv = inv.reshape(-1)
+    return f, inv, lo[inv], hi[inv], steer_bad
 
 
 def _accel_limit(v, ds: float, a: float):
@@ -165,20 +170,32 @@ def plan_speed(path, offsets_x, offsets_y, slot_names, v_d: float, lim: VehicleB
     n = int(min(MAX_SAMPLES, math.ceil(span / step_m))) + 1
     s = np.linspace(float(s_from), float(s_from) + span, n)
     kappa = np.broadcast_to(np.asarray(path.curvature(s), dtype=float), s.shape)
-    f, lo, hi, steer_bad = _bands(kappa, offsets_x, offsets_y, v_d, lim, HEADROOM)
+    fu, inv, lo, hi, steer_u = _bands(kappa, offsets_x, offsets_y, v_d, lim, HEADROOM)
+    f = _Rows(fu, inv)
     names = list(slot_names)
-    if steer_bad.any():
-        i, j = np.argwhere(steer_bad)[0]
+    if steer_u.any():
+        i = int(np.argmax(steer_u.any(axis=1)[inv]))  # the first sample (then slot) that cannot steer
+        j = int(np.argmax(steer_u[inv[i]]))
         raise InfeasiblePath(
             f"{segment_name(path, s[i])} at s = {s[i]:.0f}: slot {names[j]} ({offsets_x[j]:g}, {offsets_y[j]:g}) "
-            f"would turn on a radius of {f[i, j] / abs(kappa[i]):.3g} units, tighter than its steering allows "
+            f"would turn on a radius of {f[i][j] / abs(kappa[i]):.3g} units, tighter than its steering allows "
             f"({lim.wheelbase / math.tan(lim.max_steer_rad):.3g}); no speed helps")
     _check_band(path, s, lo, hi, f, names, offsets_x, offsets_y, kappa, lim, "")
     v = hi
     if np.any(hi < v_d):
-        v = _accel_limit(hi, float(s[1] - s[0]), lim.max_accel / max(float(f.max()), 1.0))
+        v = _accel_limit(hi, float(s[1] - s[0]), lim.max_accel / max(float(fu.max()), 1.0))
         _check_band(path, s, lo, v, f, names, offsets_x, offsets_y, kappa, lim, " once slowed within max_accel")
     return SpeedPlan(s, v, float(v_d), _stretches(path, s, v, v_d, f, names, hi < v_d - 1e-9))
+
+
+class _Rows:
+    """The slot factors of sample i as ``f[i]`` (R,), from the rows of the distinct curvatures."""
+
+    def __init__(self, fu, inv) -> None:
+        self.fu, self.inv = fu, inv
+
+    def __getitem__(self, i):
+        return self.fu[self.inv[i]]
 
 
 def _check_band(path, s, lo, hi, f, names, dx, dy, kappa, lim, why: str) -> None:
@@ -211,7 +228,7 @@ def _stretches(path, s, v, v_d: float, f, names, limited) -> tuple[Stretch, ...]
             last = segment_name(path, s[idx[-1]])
             segs += [] if last in segs else [last]
         seg = segs[0] if len(segs) == 1 else f"{segs[0]} to {segs[-1]}"
-        out.append(Stretch(float(s[a]), float(s[b - 1]), seg, names[j], float(v_d * f[i, j]), float(v[i])))
+        out.append(Stretch(float(s[a]), float(s[b - 1]), seg, names[j], float(v_d * f[i][j]), float(v[i])))
     return tuple(out)
 
 
@@ -220,7 +237,7 @@ def min_feasible_radius(offsets_x, offsets_y, v_d: float, lim: VehicleBounds) ->
     HEADROOM of the limits): the fillet radius a waypoint route gets by default. Bisection on a log scale."""
     def ok(r: float) -> bool:
         k = np.array([1.0 / r, -1.0 / r])
-        f, lo, hi, steer_bad = _bands(k, offsets_x, offsets_y, v_d, lim, HEADROOM)
+        _, _, lo, hi, steer_bad = _bands(k, offsets_x, offsets_y, v_d, lim, HEADROOM)
         return bool(not steer_bad.any() and np.all(hi >= v_d - 1e-12) and np.all(lo <= hi))
 
     lo_r, hi_r = 1e-3, 1e8
