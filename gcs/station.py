@@ -419,7 +419,7 @@ class Station:
 
     def _encode(self, sends: Iterable[Send]) -> list[tuple[int, list[bytes]]]:
         iv = self.fleet.params.telemetry_intervals_s
-        return [(s.slot, encode_send(self.codecs[s.slot], self.sysids[s.slot], s.action, iv)) for s in sends]
+        return [(s.slot, encode_send(self.codecs[s.slot], self.sysids[s.slot], s.action, iv, s.params)) for s in sends]
 
     def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
         for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):

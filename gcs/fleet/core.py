@@ -38,12 +38,13 @@ from protocols.frames import WorldFrame, yaw_ned_to_theta
 
 from . import telemetry_checks as checks
 from .authority import Authority
-from .bringup import RETRYING, SUPERVISED, Action, Input, Phase, transition
+from .bringup import BRINGUP, RETRYING, SUPERVISED, Action, Input, Phase, transition
 from .leader_loss import FormationRoles
+from .pacing import Pacer, PacingParams, host_groups
 from .plausibility import PlausibilityParams
 from .recording import DEFAULT_CAPACITY, Recording
 from .slow_columns import apply_slow
-from .vehicle import VehicleView
+from .vehicle import REQUESTED, VehicleView
 
 log = logging.getLogger("gcs.fleet")
 
@@ -58,6 +59,10 @@ REFUSED = _CODE[Phase.REFUSED]
 FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPosition, CommandAck, StatusText,
                                SysStatus, ParamValue, EkfStatus})
 WAIT_READY = _CODE[Phase.WAIT_READY]
+_BRINGUP_CODES = np.array([_CODE[p] for p in BRINGUP])
+#: inputs that answer (or end) a bring-up request: its rover is no longer in flight (gcs.fleet.pacing)
+_ANSWERS = frozenset({Input.STREAMS_DONE, Input.GUIDED_ACCEPTED, Input.ARM_ACCEPTED, Input.REJECTED, Input.TIMEOUT})
+_PACED = (Action.REQUEST_STREAMS, Action.SET_GUIDED, Action.ARM)
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,8 @@ class FleetParams:
     record_ticks: int = DEFAULT_CAPACITY
     #: parameters conflicting with the scenario (gcs.fleet.vehicle): "warn" | "refuse" (not armed)
     param_policy: str = "warn"
+    #: when the bring-up's requests go out (token budget, in flight, back-off, log lines): gcs.fleet.pacing
+    pacing: PacingParams = PacingParams()
 
     def __post_init__(self) -> None:
         checks.check_stale_timeout(self.stale_timeout_s, self.lost_timeout_s)
@@ -117,6 +124,9 @@ class Send:
 
     slot: int
     action: Action
+    #: REQUEST_STREAMS: the parameters to ask (None: all of gcs.fleet.vehicle.REQUESTED; a retry asks
+    #: only those not answered yet, gcs.fleet.pacing)
+    params: tuple[str, ...] | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -266,9 +276,12 @@ class Fleet:
         self._slot_of_sysid = {(s.network, s.sysid): i for i, s in enumerate(slots)}
         self.phase = np.full(r, _CODE[Phase.WAIT_HEARTBEAT], dtype=np.int16)
         self.retry_due_s = np.full(r, math.inf)
+        self._fresh = np.zeros(r, dtype=bool)  # the queued request is a phase's first (not a retry)
         self.attempts = np.zeros(r, dtype=np.int64)
         self.streams_answered = np.zeros(r, dtype=np.int64)
         self.last_heartbeat_s = np.full(r, -math.inf)
+        self.last_heard_s = np.full(r, -math.inf)  # any message of the rover's own sysid (not LOST in bring-up)
+        self.pacing = Pacer(host_groups(slots), params.pacing)  # when bring-up requests go out
         self.mode = np.full(r, -1, dtype=np.int64)
         self.armed = np.zeros(r, dtype=bool)
         # pose in world units, with the fleet-clock time it was received
@@ -317,29 +330,42 @@ class Fleet:
             inp, why = Input.HOLD, "no mission: held, not armed"
         action, after = transition(before, inp)
         self.phase[i] = _CODE[after]
+        pace = self.pacing
+        if after is not before or inp in _ANSWERS:
+            pace.clear(i, pending=after is not before)  # a late answer leaves a queued retry queued
         if after is not before:
-            log.info("%s: %s -> %s (%s)", self._label(i), before.name, after.name, why or inp.value)
+            pace.count("transitions")
+            if after is Phase.LOST:
+                pace.count("lost")
+            log.log(logging.INFO if pace.lines.allow() else logging.DEBUG, "%s: %s -> %s (%s)", self._label(i),
+                    before.name, after.name, why or inp.value)
             self.checks.on_phase(i, before, after, why or inp.value, now_s)
         sends: list[Send] = []
-        if action in (Action.REQUEST_STREAMS, Action.ARM, Action.SET_GUIDED, Action.HOLD):
-            sends.append(Send(i, action))
+        retrying = after in RETRYING and action in _PACED
+        if action is Action.HOLD or (action in _PACED and not retrying):
+            sends.append(self._request(i, action, now_s, after is not before, retrying=False))
         if idle and self.armed[i]:  # e.g. back armed after an abort while it was LOST
             sends.append(Send(i, Action.DISARM))
-        if after in RETRYING:
-            if action is not Action.NONE:
-                self.retry_due_s[i] = now_s + self.params.retry_s
-                self.attempts[i] = self.attempts[i] + 1 if after is before else 1
-                if action is Action.REQUEST_STREAMS:
-                    self.streams_answered[i] = 0
-                if after is before:  # what the vehicle answered, not "no answer" when it refused
-                    self.vehicle.retry_line(i, self._label(i), after.value, int(self.attempts[i]))
-                self.vehicle.on_sent(i)
-        else:
+        if retrying:
+            self.attempts[i] = self.attempts[i] + 1 if after is before else 1
+            if after is before:  # what the vehicle answered, not "no answer" when it refused
+                answered = bool(self.vehicle.answered[i]) or (after is Phase.REQUEST_STREAMS
+                                                              and self.streams_answered[i] > 0)
+                pace.on_timeout(i, answered)
+                self.vehicle.retry_line(i, self._label(i), after.value, int(self.attempts[i]), pace.lines.allow())
+            else:
+                pace.no_answer[i] = 0
+            self.retry_due_s[i] = math.inf  # the timer starts when the request goes out
+            self._fresh[i] = after is not before
+            if pace.want(i, self._frames(i, action, after is not before)):
+                sends.append(self._request(i, action, now_s, after is not before))
+        elif after not in RETRYING:
             self.retry_due_s[i] = math.inf
         if action is Action.REPORT_LOST:
             self.lost_since_s[i] = now_s
         elif before is Phase.LOST and after is not Phase.LOST:
-            log.warning("%s is back after %.1f s", self._label(i), now_s - self.lost_since_s[i])
+            log.log(self._loud(logging.WARNING), "%s is back after %.1f s", self._label(i),
+                    now_s - self.lost_since_s[i])
             self.lost_since_s[i] = math.nan
         elif action is Action.REFUSE:
             s = self.slots[i].sysid
@@ -352,14 +378,58 @@ class Fleet:
                         self.mode[i], bool(self.armed[i]))
         if self.authority.on_transition(i, before, inp, after, armed=bool(self.armed[i]), mode_name=_mode_name(
                 int(self.mode[i])), mission_started=self.mission.start_s is not None, now_s=now_s):
-            log.warning("%s: %s; %s", self._label(i), self.authority.reason[i], "rearm = \"auto\": re-admitted"
-                        if self.authority.rearm == "auto" else "not active yet since the operator's consent: bring-up "
-                        "goes on")
+            log.log(self._loud(logging.WARNING), "%s: %s; %s", self._label(i), self.authority.reason[i],
+                    "rearm = \"auto\": re-admitted" if self.authority.rearm == "auto"
+                    else "not active yet since the operator's consent: bring-up goes on")
             sends += self._apply(i, Input.READMIT, now_s)
         elif after is Phase.WAITING_OPERATOR and before is not after:
-            log.warning("%s waits for the operator (%s): `gcs ctl readmit %d`", self._label(i),
+            log.log(self._loud(logging.WARNING), "%s waits for the operator (%s): `gcs ctl readmit %d`", self._label(i),
                         self.authority.reason[i], self.slots[i].sysid)
         return sends
+
+    def _loud(self, level: int) -> int:
+        """``level`` while the fleet's budget of per-rover bring-up lines lasts, then DEBUG (gcs.fleet.pacing)."""
+        return level if self.pacing.lines.allow() else logging.DEBUG
+
+    def _frames(self, i: int, action: Action, fresh: bool) -> int:
+        """The frames of rover ``i``'s request (what the pacing budget counts)."""
+        if action is not Action.REQUEST_STREAMS:
+            return 1
+        n = len(self.params.telemetry_intervals_s)
+        return n + (len(REQUESTED) if fresh else self.vehicle.params_missing(i, self.params.pacing.param_tries))
+
+    def _request(self, i: int, action: Action, now_s: float, fresh: bool, retrying: bool = True) -> Send:
+        """Rover ``i``'s request goes out now: its retry timer (with back-off), only the parameters still
+        missing on a retry of the telemetry request."""
+        params = None
+        if action is Action.REQUEST_STREAMS:
+            params = self.vehicle.params_to_ask(i, fresh, self.params.pacing.param_tries)
+        if retrying:
+            self.retry_due_s[i] = now_s + self.pacing.delay_s(i, self.params.retry_s)
+            if action is Action.REQUEST_STREAMS:
+                self.streams_answered[i] = 0
+            self.vehicle.on_sent(i)
+            self.pacing.count("requests")
+            if not fresh:
+                self.pacing.count("retries")
+        return Send(i, action, params)
+
+    def _release(self, now_s: float) -> list[Send]:
+        """The queued bring-up requests that fit this tick's budget (gcs.fleet.pacing)."""
+        sends = []
+        for i in self.pacing.release():
+            ph = self.phase_of(i)
+            if ph in RETRYING:  # (always: leaving the phase clears the queue entry)
+                sends.append(self._request(i, RETRYING[ph], now_s, bool(self._fresh[i])))
+        return sends
+
+    def _summarise(self, now_s: float) -> None:
+        if now_s < self.pacing.next_summary_s:
+            return
+        counts = np.bincount(self.phase, minlength=len(PHASES))
+        line = self.pacing.summary(now_s, {ph.name: int(c) for ph, c in zip(PHASES, counts.tolist())})
+        if line is not None:
+            log.info("%s", line)
 
     def apply_input(self, slot: int, inp: Input, now_s: float) -> list[Send]:
         """An operator's input (Input.READMIT / HOLD / RELEASE) to one rover, through the table."""
@@ -390,6 +460,7 @@ class Fleet:
                             self.slots[slot].name, ev.sysid, self.slots[slot].sysid)
             return []
         i = slot
+        self.last_heard_s[i] = now_s
         if isinstance(ev, Heartbeat):
             self.last_heartbeat_s[i] = now_s
             self.mode[i], self.armed[i] = ev.custom_mode, ev.armed
@@ -530,6 +601,7 @@ class Fleet:
         times = np.asarray(times, dtype=float)
         has_all = ~np.isnan(hdg_all)
         xa, ya, tha = (np.atleast_1d(a) for a in self.frame.global_to_world(lat, lon, np.where(has_all, hdg_all, 0.0)))
+        self.last_heard_s[s] = times  # (arrival order: the last one per rover is the latest)
         ok = self.checks.positions(s, xa, ya, times)
         no_fix = self.vehicle.no_fix(s, lat, lon, self.frame)  # ArduPilot's 0, 0 before its first fix
         if no_fix is not None:
@@ -616,6 +688,7 @@ class Fleet:
         bring-up) do not make rovers LOST; a link is lost in any case once
         ``now_s`` is two timeouts past its last heartbeat."""
         sends: list[Send] = []
+        self.pacing.refill()
         # duplicate sysids: heard on more than one link within the lost timeout
         dup_slots: set[int] = set()
         self.duplicates = {}
@@ -641,8 +714,11 @@ class Fleet:
         # lost links
         t_lost = self.params.lost_timeout_s
         ref_s = now_s if drained_s is None else min(now_s, drained_s)
-        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - self.last_heartbeat_s > t_lost)
-                                                          | (now_s - self.last_heartbeat_s > 2 * t_lost))
+        heard = self.last_heartbeat_s  # in the bring-up, any answer of the rover's counts (not LOST)
+        bringing_up = np.isin(self.phase, _BRINGUP_CODES)
+        if bringing_up.any():
+            heard = np.where(bringing_up, np.maximum(heard, self.last_heard_s), heard)
+        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - heard > t_lost) | (now_s - heard > 2 * t_lost))
         for i in np.flatnonzero(lost):
             sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
                                  f"(lost_timeout_s {t_lost:g}, fleet clock)")
@@ -656,6 +732,8 @@ class Fleet:
         due = np.isin(self.phase, _RETRYING_CODES) & (now_s >= self.retry_due_s)
         for i in np.flatnonzero(due):
             sends += self._apply(int(i), Input.TIMEOUT, now_s)
+        sends += self._release(now_s)
+        self._summarise(now_s)
         return sends
 
     # ------------------------------------------------------------------ tick

@@ -53,6 +53,7 @@ def apply_slow(fleet, block, times) -> list:
         for link, ev, t in zip(sub.links.tolist(), sub.events(), times[one_by_one].tolist()):
             sends += fleet.on_event(link, ev, t)
     fleet.counts["events"] += int(np.count_nonzero(own))
+    fleet.last_heard_s[links[own]] = times[own]  # (arrival order: the last one per rover is the latest)
     vals = block.values
     at = _last_per_link(links, np.flatnonzero(own & (kind == ATTITUDE)))
     if at.size:
@@ -98,6 +99,7 @@ def _apply_steady(fleet, block, times, rows) -> None:
         heard.setdefault((slots[link].network, sysid), {})[link] = t
     last = _last_per_link(block.links, rows)
     fleet.last_heartbeat_s[block.links[last]] = times[last]
+    fleet.last_heard_s[block.links[last]] = np.maximum(fleet.last_heard_s[block.links[last]], times[last])
     fleet.mode[links] = int(P.RoverMode.GUIDED)
     fleet.armed[links] = True
     fleet.retry_due_s[links] = np.inf  # (an ACTIVE rover retries nothing: what _apply sets)

@@ -34,6 +34,9 @@ REQUESTED = ("MAV_SYSID", "SYSID_THISMAV", "MAV_GCS_SYSID", "SYSID_MYGCS", "FS_G
              "FS_ACTION", "CRUISE_SPEED", "WP_SPEED", "ATC_STR_RAT_MAX", "ATC_ACCEL_MAX", "ARMING_SKIPCHK",
              "ARMING_CHECK")
 PARAM_POLICIES = ("warn", "refuse")
+#: names of one parameter (new, old): the vehicle answers the one it has, so one answer settles both
+_ALIASES = (("MAV_SYSID", "SYSID_THISMAV"), ("MAV_GCS_SYSID", "SYSID_MYGCS"), ("ARMING_SKIPCHK", "ARMING_CHECK"))
+_SAME = {a: k for k, pair in enumerate(_ALIASES) for a in pair}
 #: STATUSTEXT prefixes that explain a refusal (ArduPilot's arming checks and mode changes)
 _REASON_PREFIXES = ("PreArm:", "Arm:", "Flight mode", "Mode change")
 _WHAT = {P.MAV_CMD_COMPONENT_ARM_DISARM: "arm", P.MAV_CMD_DO_SET_MODE: "GUIDED", P.SET_MODE_ACK_COMMAND: "GUIDED"}
@@ -103,6 +106,9 @@ class VehicleView:
         self.limits = dict(max_speed_m_s=None, max_turn_rate_rad_s=None, max_accel_m_s2=None)
         self._last_logged: list[tuple | None] = [None] * n
         self.no_fix_count = np.zeros(n, dtype=np.int64)   # GLOBAL_POSITION_INT at 0, 0 ignored
+        # per bring-up: the parameters answered, and how often each was asked (only the missing are asked again)
+        self.param_seen = np.zeros((n, len(REQUESTED)), dtype=bool)
+        self.param_asked = np.zeros((n, len(REQUESTED)), dtype=np.int64)
 
     def set_limits(self, *, max_speed_m_s: float, max_turn_rate_rad_s: float, max_accel_m_s2: float) -> None:
         """The scenario's vehicle limits in SI units, which the vehicle's parameters must allow."""
@@ -125,6 +131,10 @@ class VehicleView:
         if ev.name not in REQUESTED or not math.isfinite(ev.value):
             return
         self.params[i][ev.name] = ev.value
+        k = _SAME.get(ev.name)
+        for j, name in enumerate(REQUESTED):
+            if name == ev.name or (k is not None and _SAME.get(name) == k):
+                self.param_seen[i, j] = True
         found = param_conflicts(self.params[i], sysid=self.sysids[i], **self.limits)
         for rule, msg in found.items():
             if self.conflicts[i].get(rule) != msg:
@@ -143,6 +153,21 @@ class VehicleView:
             return None
         np.add.at(self.no_fix_count, np.asarray(slots)[null], 1)
         return null
+
+    def params_missing(self, i: int, tries: int) -> int:
+        """How many parameters a retry of rover ``i``'s telemetry request would ask (see params_to_ask)."""
+        return int(np.count_nonzero(~self.param_seen[i] & (self.param_asked[i] < tries)))
+
+    def params_to_ask(self, i: int, fresh: bool, tries: int) -> tuple[str, ...] | None:
+        """The PARAM_REQUEST_READ names of rover ``i``'s telemetry request: all of them (None) on a fresh
+        bring-up, else those not answered since and asked fewer than ``tries`` times."""
+        if fresh:
+            self.param_seen[i] = False
+            self.param_asked[i] = 1
+            return None
+        ask = ~self.param_seen[i] & (self.param_asked[i] < tries)
+        self.param_asked[i][ask] += 1
+        return tuple(n for n, a in zip(REQUESTED, ask.tolist()) if a)
 
     def on_sent(self, i: int) -> None:
         """A bring-up command went out: its answer (and the texts with it) are pending."""
@@ -165,17 +190,19 @@ class VehicleView:
         self.refusal[i] = f"vehicle refused {what}: result {result} {result_name}"
         self._retry_s = retry_s
 
-    def retry_line(self, i: int, label: str, doing: str, attempt: int) -> None:
+    def retry_line(self, i: int, label: str, doing: str, attempt: int, loud: bool = True) -> None:
         """Log a retry: what the vehicle answered the last attempt (once per change of answer, and every
-        RELOG_EVERY attempts), 'no answer' only if it did not answer."""
+        RELOG_EVERY attempts), 'no answer' only if it did not answer. ``loud`` False: at DEBUG (the
+        fleet's line budget is spent, gcs.fleet.pacing)."""
+        level = logging.WARNING if loud else logging.DEBUG
         if not self.answered[i]:
-            log.warning("%s: no answer while %s, retrying (attempt %d)", label, doing, attempt)
+            log.log(level, "%s: no answer while %s, retrying (attempt %d)", label, doing, attempt)
             return
         text = self.reason_text[i]
         key = (self.refusal[i], text)
         if key != self._last_logged[i] or attempt % RELOG_EVERY == 0:
             self._last_logged[i] = key
-            log.warning("%s: %s%s; retrying every %.1f s (attempt %d)", label, self.refusal[i],
+            log.log(level, "%s: %s%s; retrying every %.1f s (attempt %d)", label, self.refusal[i],
                         f" ({text})" if text else "", self._retry_s, attempt)
 
     # ---------------------------------------------------------------- readiness

@@ -23,12 +23,14 @@ _FAST_PATH = operator.attrgetter("fast_path")
 _SIGNING = operator.attrgetter("signing")
 
 
-def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[int, float]) -> list[bytes]:
-    """Frames for one bring-up/shutdown action."""
+def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[int, float],
+                params: tuple[str, ...] | None = None) -> list[bytes]:
+    """Frames for one bring-up/shutdown action (``params``: the parameters a telemetry request asks,
+    None = all the bring-up checks, gcs.fleet.vehicle.REQUESTED)."""
     if action is Action.REQUEST_STREAMS:  # + the parameters the bring-up checks (gcs.fleet.vehicle)
         return [codec.set_message_interval(target_system=sysid, message_id=mid, interval_s=iv)
                 for mid, iv in intervals_s.items()] + [codec.param_request_read(target_system=sysid, name=n)
-                                                       for n in REQUESTED]
+                                                       for n in (REQUESTED if params is None else params)]
     if action is Action.ARM:
         return [codec.arm(target_system=sysid, arm=True)]
     if action is Action.SET_GUIDED:
