@@ -253,6 +253,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         while gcs.poll() is None and time.monotonic() < deadline:
             if cpu0 is None and "mission starts" in gcs_log.read_text(errors="replace"):
                 cpu0 = ({g: [cpu_s(p.pid) for p in ps] for g, ps in others.items()}, time.monotonic())
+                bringup_wall_s = cpu0[1] - t_start  # gcs run started -> "mission starts" seen (0.1 s polls)
             if cpu0 is None and time.monotonic() > t_start + bringup_s:
                 raise RuntimeError(f"{n} rovers: the mission did not start within {bringup_s} s; see {gcs_log}")
             time.sleep(0.1)
@@ -267,6 +268,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         for p in sims:  # SIGTERM: they flush their receipts and leave
             stop_group(p)
     st = json.loads(stats.read_text())
+    log_lines = gcs_log.read_text(errors="replace").count("\n")
     wall = cpu1[1] - cpu0[1]
     cpu_pct = {g: 100.0 * sum((b or 0) - (a or 0) for a, b in zip(cpu0[0][g], cpu1[0][g])) / wall
                for g in cpu0[0]}
@@ -301,6 +303,8 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         "tick_ms_mean": {k: v["mean"] for k, v in ms.items()},
         "tick_ms_p99": {k: v["p99"] for k, v in ms.items()},
         "mission_s": round(st["wall_s"], 2),
+        # gcs run started -> "mission starts" in its log (wall, start-up and bring-up of every rover)
+        "bringup_s": round(bringup_wall_s, 1), "gcs_log_lines": log_lines,
         "_lat_ms": lat_ms, "_per_tick": per_tick,  # for --plot, not in the JSON line
     }
 
@@ -322,7 +326,7 @@ def ratios(insecure: dict, secure: dict) -> dict:
 def table(results) -> str:
     head = (f"{'rovers':>6} {'procs':>5} {'rate Hz':>7} {'in ms':>6} {'ctl ms':>6} {'enc ms':>6} {'send ms':>7} "
             f"{'stat ms':>7} {'tick p99':>8} {'lat p50':>7} {'lat p99':>7} {'deliv':>6} {'GCS %':>6} "
-            f"{'sims %':>6} {'rtr %':>6} {'us/rt':>6}")
+            f"{'sims %':>6} {'rtr %':>6} {'us/rt':>6} {'up s':>6}")
     rows = [head, "-" * len(head)]
     for r in results:
         if "error" in r:
@@ -333,11 +337,11 @@ def table(results) -> str:
                     f"{m['control']:>6.1f} {m['encode']:>6.1f} {m['send']:>7.1f} {m['status']:>7.1f} "
                     f"{r['tick_ms_p99']['total']:>8.1f} {r['latency_p50_ms']:>7.1f} {r['latency_p99_ms']:>7.1f} "
                     f"{r['setpoints_delivered']:>6.3f} {r['gcs_cpu_percent']:>6.0f} {r['sims_cpu_percent']:>6.0f} "
-                    f"{r['router_cpu_percent']:>6.0f} {r['gcs_us_per_rover_tick']:>6.1f}")
+                    f"{r['router_cpu_percent']:>6.0f} {r['gcs_us_per_rover_tick']:>6.1f} {r['bringup_s']:>6.1f}")
     rows.append("rovers s: secure; procs h / r: host links / per-rover keys; in/ctl/enc/send/stat: mean ms per tick spent on inputs (parse + ingest since the previous tick), "
                 "control (fleet.tick), encoding, sending, status; tick p99: their sum; lat: setpoint receive - GCS "
                 "stamp (ms); deliv: receipts / (ticks x rovers); CPU % of one core over the mission window; us/rt: GCS CPU "
-                "microseconds per rover per tick")
+                "microseconds per rover per tick; up s: gcs run start -> mission start (wall)")
     return "\n".join(rows)
 
 
@@ -346,48 +350,63 @@ def public(r: dict) -> dict:
     return {k: v for k, v in r.items() if not k.startswith("_")}
 
 
+def _mode(r: dict) -> str:
+    return (" secure" if r.get("secure") else "") + (" per-rover keys" if r.get("wire") == "per-rover" else "")
+
+
 def plot(results, out: Path) -> list[Path]:
-    """Latency CDF per fleet size (and mode) and the mean tick-time breakdown, as PNGs in ``out``."""
+    """Latency CDF, one curve per fleet size (and mode) of the run, and the tick-time breakdown per size
+    (ms per tick, and the same per rover), as PNGs in ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ok = [r for r in results if "error" not in r and len(r.get("_lat_ms", ()))]
+    ok = sorted((r for r in results if "error" not in r and len(r.get("_lat_ms", ()))),
+                key=lambda r: (r["rovers"], bool(r.get("secure")), r.get("wire") != "host"))
     out.mkdir(parents=True, exist_ok=True)
+    sizes = sorted({r["rovers"] for r in ok})
+    colour = {n: plt.cm.viridis(k / max(1, len(sizes) - 1) * 0.9) for k, n in enumerate(sizes)}
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for r in ok:
         lat = np.sort(r["_lat_ms"])
-        ax.plot(lat, np.arange(1, len(lat) + 1) / len(lat),
-                label=f"{r['rovers']} rovers{' secure' if r['secure'] else ''}{' per-rover keys' if r.get('wire') == 'per-rover' else ''} "
-                      f"(p99 {r['latency_p99_ms']:.0f} ms)")
+        ax.plot(lat, np.arange(1, len(lat) + 1) / len(lat), color=colour[r["rovers"]],
+                ls="--" if r.get("secure") else ":" if r.get("wire") == "per-rover" else "-",
+                label=f"{r['rovers']} rovers{_mode(r)} (p50 {r['latency_p50_ms']:.0f}, p99 {r['latency_p99_ms']:.0f} ms)")
     ax.axvline(50, color="grey", ls=":", lw=1)
     ax.set_xscale("log")
     ax.set_xlabel("setpoint latency, GCS stamp -> rover receive (ms, log)")
     ax.set_ylabel("fraction of setpoints")
-    ax.set_title("bench/fleet_scale.py: setpoint latency CDF")
+    ax.set_title("bench/fleet_scale.py: setpoint latency CDF per fleet size")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     cdf = out / "scale-latency-cdf.png"
     fig.savefig(cdf, dpi=110)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4.5))
     parts = ("inputs", "control", "encode", "send", "status")
-    labels = [f"{r['rovers']}{' s' if r['secure'] else ''}{' r' if r.get('wire') == 'per-rover' else ''} #{k}"
-              for k, r in enumerate(ok)]
-    bottom = np.zeros(len(ok))
+    labels = [f"{r['rovers']}{' s' if r.get('secure') else ''}{' r' if r.get('wire') == 'per-rover' else ''}"
+              + (f" #{k}" if sum(1 for q in ok if q["rovers"] == r["rovers"]) > 1 else "") for k, r in enumerate(ok)]
+    bottom, bottom2 = np.zeros(len(ok)), np.zeros(len(ok))
+    n = np.array([r["rovers"] for r in ok], dtype=float)
     for p in parts:
         v = np.array([r["tick_ms_mean"][p] for r in ok])
         ax.bar(labels, v, bottom=bottom, label=p)
+        ax2.bar(labels, 1000.0 * v / n, bottom=bottom2, label=p)
         bottom += v
+        bottom2 += 1000.0 * v / n
     for k, r in enumerate(ok):
-        ax.text(k, bottom[k], f"{r['gcs_us_per_rover_tick']:.1f} us/rover", ha="center", va="bottom", fontsize=8)
+        ax.text(k, bottom[k], f"{bottom[k]:.0f} ms", ha="center", va="bottom", fontsize=8)
+        ax2.text(k, bottom2[k], f"{r['gcs_us_per_rover_tick']:.1f} us CPU", ha="center", va="bottom", fontsize=8)
     ax.axhline(100, color="grey", ls=":", lw=1)
-    ax.set_xlabel("rovers (s: TLS + auth + signing; r: per-rover keys, else host links), run #")
+    ax.set_xlabel("rovers (s: TLS + auth + signing; r: per-rover keys)")
     ax.set_ylabel("GCS loop time per 100 ms tick (ms, mean)")
-    ax.set_title("bench/fleet_scale.py: where the GCS tick goes")
+    ax.set_title("where the GCS tick goes, per fleet size")
     ax.legend(fontsize=8)
+    ax2.set_xlabel("rovers (label: GCS process CPU per rover-tick)")
+    ax2.set_ylabel("loop time per rover per tick (us, mean)")
+    ax2.set_title("the same per rover")
     fig.tight_layout()
     bars = out / "scale-tick-breakdown.png"
     fig.savefig(bars, dpi=110)
