@@ -483,7 +483,7 @@ class Fleet:
         if isinstance(ev, StatusText):
             self.last_text[i] = ev.text
             self.vehicle.on_text(i, ev.text)
-            log.info("%s says: %s", self._label(i), ev.text)
+            log.log(self._loud(logging.INFO), "%s says: %s", self._label(i), ev.text)
             return []
         if isinstance(ev, ParamValue):
             self.vehicle.on_param(i, self._label(i), ev)
