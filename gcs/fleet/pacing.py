@@ -34,7 +34,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class PacingParams:
-    frames_per_tick: int = 2048     #: frames of bring-up requests sent per tick at most
+    frames_per_tick: int = 4096     #: frames of bring-up requests sent per tick at most
     max_frames_in_flight: int = 8192  #: frames of the requests sent and neither answered nor timed out
     backoff_max_factor: float = 8.0  #: the back-off on no answer grows to this many retry_s at most
     jitter: float = 0.25            #: + up to this share of the delay, drawn per retry
