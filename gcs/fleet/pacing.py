@@ -47,10 +47,10 @@ class PacingParams:
         for name in ("frames_per_tick", "max_frames_in_flight", "lines_per_interval", "param_tries"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("backoff_max_factor", "summary_interval_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 1.0 if name == "backoff_max_factor" else v > 0):
-                raise ValueError(f"{name} must be {'>= 1' if name == 'backoff_max_factor' else '> 0'}, got {v!r}")
+        if not (math.isfinite(self.backoff_max_factor) and self.backoff_max_factor >= 1.0):
+            raise ValueError(f"backoff_max_factor must be >= 1, got {self.backoff_max_factor!r}")
+        if not (math.isfinite(self.summary_interval_s) and self.summary_interval_s > 0):
+            raise ValueError(f"summary_interval_s must be > 0, got {self.summary_interval_s!r}")
         if not (math.isfinite(self.jitter) and 0.0 <= self.jitter <= 1.0):
             raise ValueError(f"jitter must be in [0, 1], got {self.jitter!r}")
 
