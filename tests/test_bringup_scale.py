@@ -216,3 +216,18 @@ def test_the_queue_serves_rover_hosts_round_robin():
     assert granted == list(range(10))  # the first tick's tokens
     pacer.refill()
     assert pacer.release() == [10, 100, 11, 101, 12, 13, 14, 15, 16, 17]  # host 1 is not behind host 0's 90
+
+
+def test_rover_alarm_lines_share_the_fleet_budget_and_the_router_alarm_never_does(caplog):
+    from gcs.fleet.alarms import Alarms
+    from gcs.fleet.pacing import LineBudget
+
+    alarms = Alarms([f"r{i}" for i in range(5)], [True] * 5, lines=LineBudget(2))
+    with caplog.at_level(logging.DEBUG, logger="gcs.fleet.alarms"):
+        for i in range(5):
+            alarms.set(f"lost{i}", f"r{i}", "LOST", 1.0)
+        alarms.set("router", "router", "Zenoh router lost", 1.0)
+    loud = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert loud == ["ALARM r0: LOST (since t=1.0 s fleet clock)", "ALARM r1: LOST (since t=1.0 s fleet clock)",
+                    "ALARM router: Zenoh router lost (since t=1.0 s fleet clock)"]
+    assert len(alarms.alarms()) == 6  # the status lists every one

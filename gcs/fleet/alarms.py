@@ -44,8 +44,10 @@ class Alarms:
     once) gets no alarm of its own; if it is still LOST ``rejoin_s`` after the group
     alarm cleared, it gets one ("not heard since ...")."""
 
-    def __init__(self, names, zenoh_mask, grace_s: float = 0.5, rejoin_s: float = 3.0) -> None:
+    def __init__(self, names, zenoh_mask, grace_s: float = 0.5, rejoin_s: float = 3.0, lines=None) -> None:
         self.names = list(names)
+        self._rover_names = set(self.names)
+        self.lines = lines  # the fleet's budget of per-rover lines (gcs.fleet.pacing.LineBudget), None: no limit
         self.zenoh = [bool(z) for z in zenoh_mask]
         self.grace_s, self.rejoin_s = float(grace_s), float(rejoin_s)
         self.active: dict[str, Alarm] = {}
@@ -64,14 +66,21 @@ class Alarms:
             return False
         self.active[key] = Alarm(rover, cause, now_s)
         self.raised += 1
-        log.warning("ALARM %s: %s (since t=%.1f s fleet clock)", rover, cause, now_s)
+        log.log(self._level(rover), "ALARM %s: %s (since t=%.1f s fleet clock)", rover, cause, now_s)
         return True
 
     def clear(self, key: str, now_s: float, why: str = "") -> None:
         a = self.active.pop(key, None)
         if a is not None:
-            log.warning("alarm cleared %s: %s%s after %.1f s", a.rover, a.cause, f" ({why})" if why else "",
+            log.log(self._level(a.rover), "alarm cleared %s: %s%s after %.1f s", a.rover, a.cause, f" ({why})" if why else "",
                         now_s - a.since_s)
+
+    def _level(self, rover: str) -> int:
+        """WARNING; a rover's own alarm line at DEBUG once the fleet's line budget is spent (5000 rovers
+        going LOST at once: the status lists them all; the fleet's summary counts the lines)."""
+        if self.lines is None or rover not in self._rover_names or self.lines.allow():
+            return logging.WARNING
+        return logging.DEBUG
 
     def alarms(self) -> list[dict]:
         return [a.as_dict() for a in sorted(self.active.values(), key=lambda a: (a.since_s, a.rover))]

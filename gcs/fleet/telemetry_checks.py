@@ -55,7 +55,8 @@ class TelemetryChecks:
         self.report_rejected = {r: np.zeros(n, dtype=np.int64) for r in REPORT_REASONS}
         self.last_reject_s = np.full(n, -math.inf)
         self.alarms = Alarms([s.name for s in fleet.slots], [s.link.startswith("zenoh://") for s in fleet.slots],
-                             fleet.params.alarm_grace_s, rejoin_s=fleet.params.lost_timeout_s)
+                             fleet.params.alarm_grace_s, rejoin_s=fleet.params.lost_timeout_s,
+                             lines=getattr(getattr(fleet, "pacing", None), "lines", None))
         self.reasons: list[str | None] = [None] * n  # why a rover is STALE / LOST (status)
         self._logged: set[tuple[int, str]] = set()
         if not params.enabled:
