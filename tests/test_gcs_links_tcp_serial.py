@@ -90,6 +90,8 @@ class Relay:
                         self.sel.register(conn, selectors.EVENT_READ, "stream")
                     elif key.data == "stream":
                         if self.listen is not None:
+                            if key.fileobj is not self.conn:  # closed or replaced earlier in this batch of events
+                                continue
                             try:
                                 data = self.conn.recv(65536)
                             except ConnectionResetError:  # the GCS closed with bytes unread (at exit)
