@@ -108,6 +108,8 @@ def main(argv=None) -> int:
                     "gcs.control.motion_frame)")
     ap.add_argument("--slot-frame", action="store_true", help="every case reads its slots in slot frames "
                     "(gcs.control.slot_frame; default: the leader's body frame, eq. 8)")
+    ap.add_argument("--approach", action="store_true", help="the leader's start joins its path on a planned "
+                    "approach every slot can follow (gcs.control.approach; default: off)")
     args = ap.parse_args(argv)
     if not (args.leader_sweep is None or 0 < args.leader_sweep <= 1) or not 0 <= args.lead_span <= 10:
         print("generalisation: error: --leader-sweep must be in (0, 1] and --lead-span in [0, 10]", file=sys.stderr)
@@ -116,6 +118,7 @@ def main(argv=None) -> int:
 
     cases.SLOT_FRAME, cases.LEADER_SWEEP, cases.LEAD_SPAN = args.slot_frame, args.leader_sweep, args.lead_span
     cases.MOTION_FRAME = not args.eq8_errors
+    cases.APPROACH = args.approach
     sets = {n: load_gains(ROOT / "deploy" / "gains" / f"{n}.toml") for n in ("paper50", "fleet", "tuned")}
     sets |= {os.path.relpath(g, ROOT): load_gains(g) for g in args.also}
     train = training_cases(1)

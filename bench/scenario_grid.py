@@ -51,6 +51,8 @@ def main(argv=None) -> int:
                     "(gcs.control.slot_frame; default: the leader's body frame, eq. 8)")
     ap.add_argument("--also", type=arg_type("gains"), nargs="*", default=[],
                     help="more gains files: one summary line each above the table")
+    ap.add_argument("--approach", action="store_true", help="the leader's start joins its path on a planned "
+                    "approach every slot can follow (gcs.control.approach; default: off)")
     args = ap.parse_args(argv)
     if not 10.0 <= args.duration <= 3600.0:
         print(f"scenario_grid: error: --duration must be in [10, 3600] s, got {args.duration:g}", file=sys.stderr)
@@ -67,6 +69,7 @@ def main(argv=None) -> int:
 
     cases.SLOT_FRAME, cases.LEADER_SWEEP, cases.LEAD_SPAN = args.slot_frame, args.leader_sweep, args.lead_span
     cases.MOTION_FRAME = not args.eq8_errors
+    cases.APPROACH = args.approach
     specs = grid.grid_specs(radii=(None, 2000.0), speeds=(5.5,), sizes=(3, 7)) if args.quick else grid.grid_specs()
     t0, c0 = time.perf_counter(), time.process_time()
     rows = grid.run_grid(specs, args.duration, gains, surface=not args.exact, plan=not args.no_speed_plan)

@@ -86,6 +86,7 @@ class Scenario:
     slot_frame: bool = False           # gcs.control.slot_frame (False: the leader's body frame, eq. 8)
     leader_sweep: float | None = None  # gcs.control.leader_sweep (None: the leader turns as eq. 2-5)
     motion_frame: bool = True          # gcs.control.motion_frame (False: eq. 8's errors as printed, the paper's)
+    approach: bool = False             # gcs.control.approach: the leader's start joins its path on a planned curve
 
     @property
     def names(self) -> list[str]:
@@ -136,6 +137,7 @@ class ScenarioSection:
     slot_frame: bool = False  # slots in frames that turn no faster than they can be followed (gcs.control.slot_frame)
     leader_sweep: float | None = setting(None, gt=0, le=1)  # the leader turns no faster than its slots can follow
     motion_frame: bool = True  # the follower's errors along / across its slot's motion (gcs.control.motion_frame)
+    approach: bool = False  # the leader's start joins its path on a curve every slot can follow (gcs.control.approach)
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:
@@ -349,6 +351,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
         plant_metres_per_unit=f.vehicle.plant_metres_per_unit, length_scale=sc.length_scale,
         damping_horizon_s=sc.damping_horizon_s, along_damping_horizon_s=sc.along_damping_horizon_s,
         slot_frame=sc.slot_frame, leader_sweep=sc.leader_sweep, motion_frame=sc.motion_frame,
+        approach=sc.approach,
     )
     plan = mission_speed_plan(scn)
     return scn if plan.constant else dataclasses.replace(scn, speed_plan=plan)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gcs.control.approach import plan_approach
 from gcs.control.path import SegmentPath, leader_progress, reference_curvature
 from gcs.scenario import Scenario
 from gcs.trajectory import Trajectory
@@ -50,6 +51,26 @@ def references(sc: Scenario, s0: np.ndarray, n_steps: int):
     return rx, ry, (kappa if np.any(kappa) else None), v_lead, s_ref
 
 
+#: The approach's sweep bound: every slot within this fraction of max speed while the leader flies it.
+APPROACH_SPEED_FRACTION = 1.0
+
+
+def approach_references(sc, x, y, th, s0, n_steps: int):
+    """As :func:`references`, with the leader's planned approach (gcs.control.approach) from its start
+    poses x, y, th (B,) prepended to the path: the reference starts ref_lead along the approach and runs at
+    v_d; the curvature is the chord's (gcs.control.path.reference_curvature) on the combined path."""
+    f = sc.formation()
+    b = len(x)
+    v = np.broadcast_to(np.reshape(np.asarray(sc.v_d, dtype=float), (-1,)), (b,))
+    lead = np.broadcast_to(np.reshape(np.asarray(sc.ref_lead, dtype=float), (-1,)), (b,))
+    dx, dy = np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:]
+    ap = plan_approach(sc.path, x, y, th, v, dx, dy, APPROACH_SPEED_FRACTION * sc.actuator.max_speed, lead)
+    t = np.arange(n_steps + 1)[:, None] * sc.dt_s
+    s_ref = lead[None, :] + v[None, :] * t
+    rx, ry, kappa = ap.reference(s_ref, lead[None, :])
+    return rx, ry, kappa, None, s_ref
+
+
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
         record: bool = True, v0=None) -> Trajectory:
     """Simulate ``controller`` on scenario ``sc``.
@@ -75,8 +96,10 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     state = controller.initial_state(batch)
     v_prev = np.zeros((batch, r)) if v0 is None else np.array(v0, dtype=float)
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
-    rx, ry, kappa, v_lead, s_ref = references(sc, s0, n)
-    segments = isinstance(sc.path, SegmentPath)  # the feed-forward follows the leader's own progress
+    planned = getattr(sc, "approach", False) and sc.speed_plan is None and r > 1  # gcs.control.approach
+    rx, ry, kappa, v_lead, s_ref = (approach_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n) if planned
+                                    else references(sc, s0, n))
+    segments = isinstance(sc.path, SegmentPath) and not planned  # the feed-forward follows the leader's progress
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
     ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))

@@ -140,6 +140,7 @@ class BatchScenario:
     slot_frame: bool = False           # as the cases' scenarios (gcs.control.slot_frame)
     leader_sweep: float | None = None  # as the cases' scenarios (gcs.control.leader_sweep)
     motion_frame: bool = False         # as the cases' scenarios (gcs.control.motion_frame)
+    approach: bool = False             # as the cases' scenarios (gcs.control.approach, in the harness)
 
     def formation(self) -> Formation:
         return Formation(self.offsets_x, self.offsets_y, self.v_d[:, None], self.actuator,
@@ -176,7 +177,8 @@ def batch_scenario(cases: CaseSet, p: int):
         offsets_y=per_row([_pad(f.offsets_y, r) for f in fs]),
         real=per_row([np.arange(r) < len(f.offsets_x) for f in fs]), names=names,
         slot_frame=_batch_slot_frame(cases, fs), leader_sweep=_batch_one(fs, 'leader_sweep'),
-        motion_frame=_batch_one(fs, 'motion_frame'), **_batch_plant(cases))
+        motion_frame=_batch_one(fs, 'motion_frame'), approach=_batch_one([c.scenario for c in cases.cases], 'approach'),
+        **_batch_plant(cases))
     start = tuple(per_row([_pad(c.start[i], r) for c in cases.cases]) for i in range(3))
     return sc, start
 

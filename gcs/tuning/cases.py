@@ -54,6 +54,8 @@ LEAD_SPAN = 0.0
 #: Whether the generated cases' followers read their errors in their slots' direction of motion (gcs.control.motion_frame;
 #: on, as in every scenario file that does not say `motion_frame = false`).
 MOTION_FRAME = True
+#: Whether the generated cases' leader starts on a planned approach to its path (gcs.control.approach).
+APPROACH = False
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ def make_scenario(spec: CaseSpec, duration_s: float, spacing: float = DEFAULT_SP
                     v_d=spec.v_d if v_d is None else v_d, seed=0, start_jitter=0.0, path=make_path(spec.radius_m, spec.ccw),
                     ref_lead=max(REF_LEAD, LEAD_SPAN * float(np.hypot(ox, oy).max())), actuator=VEHICLE, robots=robots,
                     slot_frame=SLOT_FRAME if slot_frame is None else slot_frame, leader_sweep=LEADER_SWEEP,
-                    motion_frame=MOTION_FRAME)
+                    motion_frame=MOTION_FRAME, approach=APPROACH)
 
 
 def slot_speeds(spec: CaseSpec, spacing: float = DEFAULT_SPACING) -> np.ndarray:

@@ -92,6 +92,8 @@ def metrics(traj, sc) -> dict[str, np.ndarray]:
         "rms_mean_pct": np.where(m, rms, 0.0).sum(axis=1) / m.sum(axis=1),
         "worst_pct": np.where(m, worst, -np.inf).max(axis=1),
         "min_gap": _min_gap(traj, real),
+        "leader_off_end": np.abs(ct[-1]),  # the leader's distance from its path at the end of the run
+        "leader_off_max": np.abs(ct).max(axis=0),
     }
 
 

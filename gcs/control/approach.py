@@ -1,0 +1,150 @@
+"""A planned approach: the leader's start joins its path on a curve every slot can follow (pure, vectorised).
+
+At mission start the leader may be off its path and turned (the held-out starts: up to 40 units off,
++-15 deg). Steering straight at the path with the fuzzy law turns it at up to its max turn rate, and a
+slot 2800 units away sweeps out by hundreds of units (docs/generalisation.md, "The leader's start
+transient"); clipping that turn (gcs.control.leader_sweep) keeps the slots but the clipped leader
+overshoots and drifts off its path. Here the mission plans instead: from the leader's start pose an
+approach curve, written as a lateral offset e(sigma) from the mission path over its next D units,
+
+    e(sigma) = e0 h0(u) + m0 D h1(u),   u = sigma / D,
+
+(quintic Hermite: e = e0 and de/dsigma = m0 = tan(heading error) at the start, e = e' = e'' = 0 at the
+join: position, heading and curvature continuous onto the path), so that its curvature stays within the
+band [lo, hi] / v of gcs.control.leader_sweep's turn-rate window round the path's own turn rate (every
+slot within ``v_lim``, keeping 80 % of the leader's speed forward). D is the shortest of a geometric set
+whose curvature deviation |e''| stays within SAFETY x that band (a cap of MAX_APPROACH_S x v). The
+reference point runs along the approach by its true arc length (sampled, progress continuous), then on
+along the mission path; the leader tracks it with its lean and feed-forward (the chord curvature of
+gcs.control.path.reference_curvature, on the combined path).
+
+Off by default (``[scenario] approach = false``); ``bench/generalisation.py --approach``,
+``bench/scenario_grid.py --approach``. Applied by the in-process harness (gcs.lab.closedloop) at the
+start of runs without a speed plan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .leader_sweep import FORWARD_FRACTION, forward_window, turn_rate_window
+
+#: The approach's curvature deviation keeps within this fraction of the sweep window.
+SAFETY = 0.8
+#: A side of the band narrower than this fraction of the other is widened to it (else no profile fits).
+MIN_SIDE = 0.2
+#: The longest approach, in seconds at the formation's speed.
+MAX_APPROACH_S = 600.0
+#: Largest heading error the lateral profile starts with (beyond it the leader's own law turns it).
+MAX_SLOPE = np.tan(np.radians(60.0))
+_U = np.linspace(0.0, 1.0, 65)
+_SAMPLES = 257
+
+
+def curvature_band(v, dx, dy, v_lim: float, path_kappa=0.0, forward_fraction: float = FORWARD_FRACTION):
+    """(lo, hi), each (B,): the curvatures the leader may fly at speed v (B,) so that every slot (dx, dy)
+    ((1 or B, F)) moves within v_lim (or its speed on the path, if more) and keeps forward_fraction of
+    its forward speed on the path (path_kappa (B,)) and of v; always contains path_kappa."""
+    v = np.reshape(np.asarray(v, dtype=float), (-1, 1))
+    k = np.reshape(np.broadcast_to(np.asarray(path_kappa, dtype=float), v[:, 0].shape), (-1, 1))
+    rate = v * k
+    v_path = np.hypot(v - rate * dy, rate * dx)
+    lo, hi = turn_rate_window(v, dx, dy, np.maximum(v_lim, v_path))
+    flo, fhi = forward_window(v, dy, forward_fraction * np.minimum(v, v - rate * dy))
+    vs = np.maximum(v[:, 0], 1e-9)
+    return (np.minimum(np.maximum(lo, flo)[:, 0] / vs, k[:, 0]), np.maximum(np.minimum(hi, fhi)[:, 0] / vs, k[:, 0]))
+
+
+def _profile(u):
+    """h0, h1 and their second derivatives (by u) at u."""
+    u2, u3 = u * u, u * u * u
+    h0 = 1 - 10 * u3 + 15 * u2 * u2 - 6 * u2 * u3
+    h1 = u - 6 * u3 + 8 * u2 * u2 - 3 * u2 * u3
+    return h0, h1, -60 * u + 180 * u2 - 120 * u3, -36 * u + 96 * u2 - 60 * u3
+
+
+def join_distance(e0, m0, dk_lo, dk_hi, d_min, d_max):
+    """(B,) the shortest D in a geometric set from d_min to d_max (B,) whose profile keeps its curvature
+    deviation e'' within [-dk_lo, dk_hi] (B,) (the longest, d_max, where none does)."""
+    f = np.geomspace(1.0, 1e3, 61)[:, None]  # (K, 1)
+    d = np.minimum(np.minimum(d_min, d_max)[None, :] * f, d_max[None, :])  # (K, B)
+    _, _, a, b = _profile(_U)
+    dev = (e0[None, None, :] * a[None, :, None] + (m0 * d)[:, None, :] * b[None, :, None]) / (d * d)[:, None, :]
+    ok = (dev.max(axis=1) <= dk_hi[None, :]) & (dev.min(axis=1) >= -dk_lo[None, :])  # (K, B)
+    first = np.where(ok.any(axis=0), np.argmax(ok, axis=0), len(f) - 1)
+    return d[first, np.arange(d.shape[1])]
+
+
+@dataclass(frozen=True)
+class Approach:
+    """Per row (B,): the approach sampled at its true arc length, then the mission path from ``s_join``."""
+
+    s: np.ndarray  # (N, B) arc length along the approach at the samples
+    x: np.ndarray  # (N, B)
+    y: np.ndarray
+    h: np.ndarray  # (N, B) heading, unwrapped
+    s_join: np.ndarray  # (B,) the mission path's arc length where the approach joins it
+    path: object
+
+    @property
+    def length(self) -> np.ndarray:
+        return self.s[-1]
+
+    def pose(self, s):
+        """(x, y, heading) at arc lengths s ((T, B)) of the combined path."""
+        s = np.asarray(s, dtype=float)
+        sp = self.s_join + (s - self.length)
+        px, py = self.path.point(sp)
+        x, y = np.array(np.broadcast_to(px, s.shape)), np.array(np.broadcast_to(py, s.shape))
+        h = np.array(np.broadcast_to(self.path.heading(sp), s.shape))
+        for b in range(s.shape[-1]):
+            on = s[..., b] < self.length[b]
+            if on.any():
+                q = s[..., b][on]
+                x[..., b][on] = np.interp(q, self.s[:, b], self.x[:, b])
+                y[..., b][on] = np.interp(q, self.s[:, b], self.y[:, b])
+                h[..., b][on] = np.interp(q, self.s[:, b], self.h[:, b])
+        return x, y, h
+
+    def reference(self, s_ref, window_m):
+        """(rx, ry, kappa) at reference arc lengths s_ref ((T, B)): kappa the chord curvature from the
+        nominal leader place s_ref - window_m (gcs.control.path.reference_curvature)."""
+        ax, ay, _ = self.pose(s_ref)
+        bx, by, bh = self.pose(s_ref - window_m)
+        lean = np.angle(np.exp(1j * (np.arctan2(ay - by, ax - bx) - bh)))
+        return ax, ay, 2.0 * np.sin(lean) / np.maximum(np.hypot(ax - bx, ay - by), 1e-9)
+
+
+def plan_approach(path, x, y, th, v, dx, dy, v_lim: float, d_min) -> Approach:
+    """The approach of leaders at (x, y, th) (B,) moving at v (B,) onto ``path`` (its point / heading /
+    curvature / project / cross_track take arrays whose last axis is B), slots (dx, dy) ((1 or B, F))
+    within v_lim; no shorter than d_min (B,) (the leader's look-ahead)."""
+    x, y, th = (np.asarray(a, dtype=float) for a in (x, y, th))
+    v = np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), x.shape)
+    s0 = path.project(x, y)
+    k0 = path.curvature(s0)
+    lo, hi = curvature_band(v, dx, dy, v_lim, k0)
+    up, down = np.maximum(hi - k0, 0.0), np.maximum(k0 - lo, 0.0)
+    floor = MIN_SIDE * np.maximum(up, down)  # a side pinned at the path's curvature (a slot at its limit there)
+    dk_lo, dk_hi = SAFETY * np.maximum(down, floor), SAFETY * np.maximum(up, floor)
+    e0 = path.cross_track(x, y)
+    m0 = np.clip(np.tan(np.angle(np.exp(1j * (th - path.heading(s0))))), -MAX_SLOPE, MAX_SLOPE)
+    d = join_distance(e0, m0, dk_lo, dk_hi, np.broadcast_to(d_min, x.shape).astype(float), MAX_APPROACH_S * v)
+    sig = np.linspace(0.0, 1.0, _SAMPLES)[:, None] * d[None, :]  # (N, B)
+    h0, h1, _, _ = _profile(sig / d[None, :])
+    e = e0 * h0 + m0 * d * h1
+    px, py = path.point(s0 + sig)
+    ph = path.heading(s0 + sig)
+    ax, ay = px - e * np.sin(ph), py + e * np.cos(ph)
+    seg = np.hypot(np.diff(ax, axis=0), np.diff(ay, axis=0))
+    s = np.concatenate([np.zeros((1, len(x))), np.cumsum(seg, axis=0)])
+    first = np.arctan2(ay[1] - ay[0], ax[1] - ax[0])[None, :]
+    hd = np.unwrap(np.concatenate([first, _mid_headings(ax, ay), ph[-1:]]), axis=0)
+    return Approach(s, ax, ay, hd, s0 + d, path)
+
+
+def _mid_headings(ax, ay):
+    """Headings at the inner samples: the direction of the chord between each sample's neighbours."""
+    return np.arctan2(ay[2:] - ay[:-2], ax[2:] - ax[:-2])
