@@ -55,7 +55,7 @@ def references(sc: Scenario, s0: np.ndarray, n_steps: int):
 APPROACH_SPEED_FRACTION = 1.0
 
 
-def approach_references(sc, x, y, th, s0, n_steps: int):
+def approach_references(sc, x, y, th, n_steps: int):
     """As :func:`references`, with the leader's planned approach (gcs.control.approach) from its start
     poses x, y, th (B,) prepended to the path: the reference starts ref_lead along the approach and runs at
     v_d; the curvature is the chord's (gcs.control.path.reference_curvature) on the combined path."""
@@ -97,7 +97,7 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     v_prev = np.zeros((batch, r)) if v0 is None else np.array(v0, dtype=float)
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
     planned = getattr(sc, "approach", False) and sc.speed_plan is None and r > 1  # gcs.control.approach
-    rx, ry, kappa, v_lead, s_ref = (approach_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n) if planned
+    rx, ry, kappa, v_lead, s_ref = (approach_references(sc, x[:, 0], y[:, 0], th[:, 0], n) if planned
                                     else references(sc, s0, n))
     segments = isinstance(sc.path, SegmentPath) and not planned  # the feed-forward follows the leader's progress
     T = n + 1 if record else 1
