@@ -257,6 +257,7 @@ class _Shell:
         # setpoints in the first part of the period, and the status build must not take the CPU then.
         self.status_at = None  # monotonic time the pending status is published at (None: none pending)
         self.status_s = 0.0  # time spent publishing since the previous tick (counted in the next tick's "status")
+        self.gc_frozen = False  # the heap built by the start-up and bring-up moved out of the collector's scans
         self.drained = self.t0  # monotonic time up to which every frame that arrived has been handled
         # Zenoh samples taken but not decoded yet (feed_taken), with their fleet receive times
         self.taken_links: list[int] = []
@@ -482,6 +483,17 @@ class _Shell:
                     self.send_all(self.station.mission_over(self.fleet_now(now)))
                 break
 
+    def _freeze_heap(self) -> None:
+        """Once, when the mission starts: what the start-up and the bring-up built (links, codecs,
+        the fleet's tables) lives as long as the process; ``gc.freeze`` takes it out of the cyclic
+        collector's scans (each full collection walked it; ~1-2 us per rover-tick at 1000 rovers,
+        bench/gcs_hotpath.py). Garbage made later is collected as before."""
+        gc.collect()
+        gc.freeze()
+        self.gc_frozen = True
+        log.info("mission started: %d long-lived objects frozen out of the garbage collector's scans",
+                 gc.get_freeze_count())
+
     def tick(self, now: float, due: float) -> tuple[bool, int]:
         """One tick at wall time ``now``: control, setpoints, heartbeats (1 Hz wall), status
         scheduling, map I/O, timings. Returns (mission over, ticks skipped as late)."""
@@ -540,6 +552,8 @@ class _Shell:
             self.guard.call("standby", self.standby.after_tick, now)
         c4 = clock()
         in_mission = self.fleet.mission_start_s is not None
+        if in_mission and not self.gc_frozen:
+            self._freeze_heap()
         self.stats.tick(now, c1 - c0, enc_s, send_s, c4 - c3 + self.status_s,
                         int(np.count_nonzero(out.setpoints.send_mask)), in_mission)
         self.status_s = 0.0
