@@ -97,28 +97,14 @@ def main(argv=None) -> int:
     ap.add_argument("--exact", action="store_true", help="exact Mamdani engine for the held-out runs")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "generalisation.md")
     ap.add_argument("--also", type=Path, nargs="*", default=[], help="more gains files to evaluate")
-    ap.add_argument("--leader-sweep", type=float, default=None, metavar="FRACTION",
-                    help="the leader turns no faster than every slot can follow within FRACTION of max speed "
-                    "(gcs.control.leader_sweep; default: off)")
-    ap.add_argument("--lead-span", type=float, default=0.0, metavar="K",
-                    help="the leader's look-ahead max(150, K x the formation's span) (gcs.tuning.cases.LEAD_SPAN; "
-                    "default 0: 150 for every formation)")
-    ap.add_argument("--eq8-errors", action="store_true", help="the followers read their errors as eq. 8 prints "
-                    "them, in the leader's axes (default: along and across their slots' direction of motion, "
-                    "gcs.control.motion_frame)")
-    ap.add_argument("--slot-frame", action="store_true", help="every case reads its slots in slot frames "
-                    "(gcs.control.slot_frame; default: the leader's body frame, eq. 8)")
-    ap.add_argument("--approach", action="store_true", help="the leader's start joins its path on a planned "
-                    "approach every slot can follow (gcs.control.approach; default: off)")
-    args = ap.parse_args(argv)
-    if not (args.leader_sweep is None or 0 < args.leader_sweep <= 1) or not 0 <= args.lead_span <= 10:
-        print("generalisation: error: --leader-sweep must be in (0, 1] and --lead-span in [0, 10]", file=sys.stderr)
-        return 2
     from gcs.tuning import cases
 
-    cases.SLOT_FRAME, cases.LEADER_SWEEP, cases.LEAD_SPAN = args.slot_frame, args.leader_sweep, args.lead_span
-    cases.MOTION_FRAME = not args.eq8_errors
-    cases.APPROACH = args.approach
+    cases.add_variant_flags(ap)
+    args = ap.parse_args(argv)
+    bad = cases.apply_variant_flags(args)
+    if bad is not None:
+        print(f"generalisation: error: {bad}", file=sys.stderr)
+        return 2
     sets = {n: load_gains(ROOT / "deploy" / "gains" / f"{n}.toml") for n in ("paper50", "fleet", "tuned")}
     sets |= {os.path.relpath(g, ROOT): load_gains(g) for g in args.also}
     train = training_cases(1)

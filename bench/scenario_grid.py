@@ -38,21 +38,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="an 18-case subset (smoke run)")
     ap.add_argument("--no-speed-plan", action="store_true", help="run every case at its v_d, feasibility with no "
                     "margin (default: at the mission planner's speed, gcs.tuning.cases.planned_speed)")
-    ap.add_argument("--leader-sweep", type=float, default=None, metavar="FRACTION",
-                    help="the leader turns no faster than every slot can follow within FRACTION of max speed "
-                    "(gcs.control.leader_sweep; default: off)")
-    ap.add_argument("--lead-span", type=float, default=0.0, metavar="K",
-                    help="the leader's look-ahead max(150, K x the formation's span) (gcs.tuning.cases.LEAD_SPAN; "
-                    "default 0: 150 for every formation)")
-    ap.add_argument("--eq8-errors", action="store_true", help="the followers read their errors as eq. 8 prints "
-                    "them, in the leader's axes (default: along and across their slots' direction of motion, "
-                    "gcs.control.motion_frame)")
-    ap.add_argument("--slot-frame", action="store_true", help="read every slot in its slot frame "
-                    "(gcs.control.slot_frame; default: the leader's body frame, eq. 8)")
     ap.add_argument("--also", type=arg_type("gains"), nargs="*", default=[],
                     help="more gains files: one summary line each above the table")
-    ap.add_argument("--approach", action="store_true", help="the leader's start joins its path on a planned "
-                    "approach every slot can follow (gcs.control.approach; default: off)")
+    from gcs.tuning import cases
+
+    cases.add_variant_flags(ap)
     args = ap.parse_args(argv)
     if not 10.0 <= args.duration <= 3600.0:
         print(f"scenario_grid: error: --duration must be in [10, 3600] s, got {args.duration:g}", file=sys.stderr)
@@ -62,14 +52,10 @@ def main(argv=None) -> int:
     except GainsError as e:
         print(f"scenario_grid: error: {e}", file=sys.stderr)
         return 2
-    if not (args.leader_sweep is None or 0 < args.leader_sweep <= 1) or not 0 <= args.lead_span <= 10:
-        print("scenario_grid: error: --leader-sweep must be in (0, 1] and --lead-span in [0, 10]", file=sys.stderr)
+    bad = cases.apply_variant_flags(args)
+    if bad is not None:
+        print(f"scenario_grid: error: {bad}", file=sys.stderr)
         return 2
-    from gcs.tuning import cases
-
-    cases.SLOT_FRAME, cases.LEADER_SWEEP, cases.LEAD_SPAN = args.slot_frame, args.leader_sweep, args.lead_span
-    cases.MOTION_FRAME = not args.eq8_errors
-    cases.APPROACH = args.approach
     specs = grid.grid_specs(radii=(None, 2000.0), speeds=(5.5,), sizes=(3, 7)) if args.quick else grid.grid_specs()
     t0, c0 = time.perf_counter(), time.process_time()
     rows = grid.run_grid(specs, args.duration, gains, surface=not args.exact, plan=not args.no_speed_plan)

@@ -58,6 +58,36 @@ MOTION_FRAME = True
 APPROACH = False
 
 
+def add_variant_flags(ap) -> None:
+    """The controller-variant flags of the grid and held-out benches (bench/scenario_grid.py,
+    bench/generalisation.py): they set this module's SLOT_FRAME / LEADER_SWEEP / LEAD_SPAN /
+    MOTION_FRAME / APPROACH (``apply_variant_flags``)."""
+    ap.add_argument("--leader-sweep", type=float, default=None, metavar="FRACTION",
+                    help="the leader turns no faster than every slot can follow within FRACTION of max speed "
+                    "(gcs.control.leader_sweep; default: off)")
+    ap.add_argument("--lead-span", type=float, default=0.0, metavar="K",
+                    help="the leader's look-ahead max(150, K x the formation's span) (gcs.tuning.cases.LEAD_SPAN; "
+                    "default 0: 150 for every formation)")
+    ap.add_argument("--eq8-errors", action="store_true", help="the followers read their errors as eq. 8 prints "
+                    "them, in the leader's axes (default: along and across their slots' direction of motion, "
+                    "gcs.control.motion_frame)")
+    ap.add_argument("--slot-frame", action="store_true", help="every case reads its slots in slot frames "
+                    "(gcs.control.slot_frame; default: the leader's body frame, eq. 8)")
+    ap.add_argument("--approach", action="store_true", help="the leader's start joins its path on a planned "
+                    "approach every slot can follow (gcs.control.approach; default: off)")
+
+
+def apply_variant_flags(args) -> str | None:
+    """Set the variants from ``add_variant_flags``' parsed ``args``; an error message (nothing set) when a
+    value is out of range, else None."""
+    if not (args.leader_sweep is None or 0 < args.leader_sweep <= 1) or not 0 <= args.lead_span <= 10:
+        return "--leader-sweep must be in (0, 1] and --lead-span in [0, 10]"
+    global SLOT_FRAME, LEADER_SWEEP, LEAD_SPAN, MOTION_FRAME, APPROACH
+    SLOT_FRAME, LEADER_SWEEP, LEAD_SPAN = args.slot_frame, args.leader_sweep, args.lead_span
+    MOTION_FRAME, APPROACH = not args.eq8_errors, args.approach
+    return None
+
+
 @dataclass(frozen=True)
 class CaseSpec:
     shape: str
