@@ -55,6 +55,9 @@ from .zenoh_routes import RouteKeys
 log = logging.getLogger("gcs.service")
 
 POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
+#: the same for fleets that apply their inputs once per tick (FLUSH_PER_TICK_ROVERS): the tick takes what
+#: waits in the FIFOs itself, so a longer poll adds no lag, and saves ~40 idle wake-ups per tick
+POLL_PER_TICK_S = 0.01
 ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
 ROUTER_UP, ROUTER_DOWN = object(), object()  # inbox markers: the Zenoh session's router (gcs.io.router_watch)
 HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
@@ -441,7 +444,8 @@ class _Shell:
         if n_items:
             return
         try:
-            item = self.inbox.get(timeout=min(due - now, POLL_S if self.receivers else 0.05))
+            poll_s = (POLL_PER_TICK_S if self.flush_per_tick else POLL_S) if self.receivers else 0.05
+            item = self.inbox.get(timeout=min(due - now, poll_s))
         except queue.Empty:
             if not self.receivers:
                 self.drained = time.monotonic()
@@ -502,8 +506,12 @@ class _Shell:
                 self.flush()  # a standby's telemetry is applied once per tick too
             return False, int((now - due) / self.period)  # standby: telemetry only, no tick
         clock = time.perf_counter
+        c_in = clock()
+        if self.flush_per_tick:  # what waits in the Zenoh FIFOs now is this tick's too
+            for rc in self.receivers:
+                self.take_zenoh(rc)
         if self.taken_links or self.station.has_pending:  # what arrived is applied before control
-            c_in, n_ev0 = clock(), self.fleet.counts["events"]
+            n_ev0 = self.fleet.counts["events"]
             self.flush()
             self.stats.add_inputs(clock() - c_in, self.fleet.counts["events"] - n_ev0)
         c0 = clock()
