@@ -51,7 +51,11 @@ def pack(sysids: Sequence[int], datas: Sequence[bytes]) -> bytes:
 
 def unpack(payload: bytes) -> tuple[np.ndarray, list[bytes]]:
     """``(sysids, datas)`` of a host sample; ValueError naming what is wrong (the peer's junk:
-    the caller counts it)."""
+    the caller counts it). The records are ``bytes`` of their own: a payload handed as a view of
+    a receive buffer (memoryview, bytearray) is copied first, so a later sample refilling that
+    buffer never changes records already taken (tests/test_host_backlog.py)."""
+    if payload.__class__ is not bytes:
+        payload = bytes(payload)
     size = len(payload)
     if size < _HEAD or payload[0] != VERSION:
         raise ValueError("not a host-frames/1 sample")
