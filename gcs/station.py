@@ -31,9 +31,8 @@ of its rover, with the fleet time of that rover's latest position.
 
 :class:`Outgoing` is what to send: per link, lists of frames (each list goes out
 as one write / datagram, as the codec packed it). Setpoints and heartbeats are
-encoded lazily while the shell iterates, so the first rovers' setpoints are on
-their way while the rest are encoded: iterate an Outgoing once, before the next
-call to the station. Map deltas are not in it: the live map queues them and the
+encoded when iteration reaches them (the whole tick's setpoints in one batch, then
+its heartbeats): iterate an Outgoing once, before the next call to the station. Map deltas are not in it: the live map queues them and the
 shell makes them durable, then visible (``LiveMap.take_pending``).
 """
 
@@ -46,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.fleet.core import Fleet, Send, TickOutput
-from gcs.fleet.wire import encode_send, iter_setpoints, setpoint_frames
+from gcs.fleet.wire import encode_send, setpoint_frames
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
@@ -64,20 +63,22 @@ class Outgoing:
     """Frames for the links: ``control`` (bring-up / shutdown commands, encoded),
     then the setpoints of ``setpoints`` and the heartbeats (encoded while iterated).
 
-    Iterating yields ``(link, frames)``: send ``b"".join(frames)`` on ``link``."""
+    Iterating yields ``(link, frames)``: send ``b"".join(frames)`` on ``link``; it is derived from
+    :meth:`chunks` (one representation: ``_chunks``, the lazily encoded part)."""
 
     control: list[tuple[int, list[bytes]]] = field(default_factory=list)
     setpoints: TickOutput | None = None
     done: bool = False  # the mission is over
     #: the setpoints' time_boot_ms; read when iteration reaches them (the shell may stamp late)
     stamp_ms: int = 0
-    _lazy: Callable[[Outgoing], Iterator[tuple[int, list[bytes]]]] | None = None
     _chunks: Callable[[Outgoing], Iterator[tuple[list[int], list[bytes]]]] | None = None
 
     def __iter__(self) -> Iterator[tuple[int, list[bytes]]]:
         yield from self.control
-        if self._lazy is not None:
-            yield from self._lazy(self)
+        if self._chunks is not None:
+            for links, datas in self._chunks(self):
+                for link, data in zip(links, datas):
+                    yield link, [data]  # (a setpoint or a heartbeat: one frame each)
 
     def chunks(self) -> Iterator[tuple[list[int], list[bytes]]]:
         """What iterating yields, grouped: ``(links, datas)`` with ``datas[k]`` the joined
@@ -87,9 +88,6 @@ class Outgoing:
             yield [link], [b"".join(frames)]
         if self._chunks is not None:
             yield from self._chunks(self)
-        elif self._lazy is not None:
-            for link, frames in self._lazy(self):
-                yield [link], [b"".join(frames)]
 
     def by_link(self) -> dict[int, list[bytes]]:
         """Everything, encoded now: link -> its frames in sending order."""
@@ -352,13 +350,10 @@ class Station:
         ``stamp_ms`` then (the shell may set it after the tick, as production does)."""
         out = self.fleet.tick(now_s, drained_s)
 
-        def lazy(o: Outgoing):
-            return self._lazy_frames(out, o.stamp_ms, heartbeat)
-
         def chunks(o: Outgoing):
             return self._lazy_chunks(out, o.stamp_ms, heartbeat)
 
-        return Outgoing(self._encode(out.sends), out, out.done, stamp_ms, lazy, chunks)
+        return Outgoing(self._encode(out.sends), out, out.done, stamp_ms, chunks)
 
     def stop(self, now_s: float, copies: int = 2) -> Outgoing:
         """Shutdown: HOLD to every rover we may have armed or steered, ``copies``
@@ -442,16 +437,10 @@ class Station:
         return [(s.slot, encode_send(self.codecs[s.slot], self.sysids[s.slot], s.action, iv, s.params)) for s in sends]
 
     def _lazy_chunks(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
-        """``_lazy_frames`` as two chunks: the setpoints, then the heartbeats."""
+        """The tick's frames as two chunks: the setpoints (``setpoint_frames``: the bytes and sequence
+        numbers ``iter_setpoints`` gives one by one), then a GCS HEARTBEAT on every link."""
         idx, frames = setpoint_frames(self.codecs, self.sysids, out, stamp_ms, self.signing)
         if idx:
             yield idx, frames
         if heartbeat:
             yield list(range(len(self.codecs))), gcs_heartbeats(self.codecs)
-
-    def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
-        for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):
-            yield i, [frame]
-        if heartbeat:  # (one table lookup per link: gcs_heartbeats)
-            for i, frame in enumerate(gcs_heartbeats(self.codecs)):
-                yield i, [frame]

@@ -88,6 +88,10 @@ def test_a_big_chunk_goes_to_each_host_in_one_call():
 
 
 def test_station_chunks_are_its_frames_joined_in_order():
+    """A tick's Outgoing (one representation: its chunks; iterating is derived from them) carries the
+    frames the codecs give one by one (gcs.fleet.wire.iter_setpoints, then each link's heartbeat)."""
+    from gcs.fleet.wire import iter_setpoints
+
     a, b = station(), station()
     for s in (a, b):
         for k, c in enumerate(s.codecs):
@@ -95,15 +99,19 @@ def test_station_chunks_are_its_frames_joined_in_order():
     mask = np.array([True, False, True])
     out = TickOutput((), mask, np.array([0.5, 0.0, -1.2]), np.array([0.1, 0.0, -0.3]), False)
     sends = [Send(1, Action.HOLD)]
+    reference = [(i, [b"".join(f)]) for i, f in a._encode(sends)]
+    reference += [(i, [f]) for i, f in iter_setpoints(a.codecs, a.sysids, out, 1234, a.signing)]
+    reference += [(i, [c.gcs_heartbeat()]) for i, c in enumerate(a.codecs)]
 
     def tick(s):
-        control = s._encode(sends)
-        return Outgoing(control, out, False, 1234, lambda o: s._lazy_frames(out, o.stamp_ms, True),
-                        lambda o: s._lazy_chunks(out, o.stamp_ms, True))
+        return Outgoing(s._encode(sends), out, False, 1234, lambda o: s._lazy_chunks(out, o.stamp_ms, True))
 
-    by_frames = [([i], [b"".join(f)]) for i, f in tick(a)]
     chunks = list(tick(b).chunks())
-    flat = [(i, d) for idx, datas in chunks for i, d in zip(idx, datas)]
-    assert flat == [(i[0], d[0]) for i, d in by_frames]
+    flat = [(i, [d]) for idx, datas in chunks for i, d in zip(idx, datas)]
+    assert flat == reference
     assert [len(idx) for idx, _ in chunks] == [1, 2, 3]  # the HOLD, the two setpoints, three heartbeats
     assert [c.counters for c in a.codecs] == [c.counters for c in b.codecs]
+    c = station()
+    for k, codec in enumerate(c.codecs):
+        codec._packer.seq = 250 + k
+    assert [(i, [b"".join(f)]) for i, f in tick(c)] == reference  # iterating: the same frames, link by link
