@@ -31,17 +31,22 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
+from fleetbase.config import setting
+
 
 @dataclass(frozen=True)
 class PacingParams:
-    frames_per_tick: int = 4096     #: frames of bring-up requests sent per tick at most
-    max_frames_in_flight: int = 8192  #: frames of the requests sent and neither answered nor timed out
-    backoff_max_factor: float = 8.0  #: the back-off on no answer grows to this many retry_s at most
-    jitter: float = 0.25            #: + up to this share of the delay, drawn per retry
+    """The pacing knobs; also the ``[fleet.pacing]`` table of a `gcs run` config (gcs.io.config:
+    each field a key, bounds checked by fleetbase.config, unknown keys refused)."""
+
+    frames_per_tick: int = setting(4096, ge=1)       #: frames of bring-up requests sent per tick at most
+    max_frames_in_flight: int = setting(8192, ge=1)  #: frames of the requests sent and neither answered nor timed out
+    backoff_max_factor: float = setting(8.0, ge=1)   #: the back-off on no answer grows to this many retry_s at most
+    jitter: float = setting(0.25, ge=0, le=1)        #: + up to this share of the delay, drawn per retry
     seed: int = 0                   #: the jitter's generator (deterministic in tests)
-    lines_per_interval: int = 40    #: per-rover bring-up lines at INFO per summary interval
-    summary_interval_s: float = 5.0  #: fleet seconds between two summary lines
-    param_tries: int = 3            #: a parameter the vehicle does not answer is asked this often per bring-up
+    lines_per_interval: int = setting(40, ge=1)      #: per-rover bring-up lines at INFO per summary interval
+    summary_interval_s: float = setting(5.0, gt=0)   #: fleet seconds between two summary lines
+    param_tries: int = setting(3, ge=1)  #: a parameter the vehicle does not answer is asked this often per bring-up
 
     def __post_init__(self) -> None:
         for name in ("frames_per_tick", "max_frames_in_flight", "lines_per_interval", "param_tries"):

@@ -43,6 +43,7 @@ from typing import Literal
 
 from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from fleetbase.urls import Endpoint, UrlError, ZenohUrl, parse_url
+from gcs.fleet.pacing import PacingParams
 from gcs.mapping.grid import GridSpec
 from protocols import keys
 
@@ -191,6 +192,7 @@ class FleetSection:
     on_leader_loss: Literal["hold", "promote"] = "hold"        # gcs/fleet/leader_loss.py
     controller: Literal["fuzzy", "baseline"] = "fuzzy"        # baseline: the classical comparison (docs/sitl.md)
     audit_log: Path | None = None    # operator commands (JSON lines); None: commands.jsonl next to tlog / out
+    pacing: PacingParams = field(default_factory=PacingParams)  # [fleet.pacing]: the bring-up's (gcs.fleet.pacing)
 
 
 @dataclass(frozen=True)
@@ -302,6 +304,7 @@ class RunConfig:
     signing: SigningSettings | None = None
     limits: LimitsSettings = field(default_factory=LimitsSettings)
     standby: StandbySettings | None = None
+    pacing: PacingParams = field(default_factory=PacingParams)
     extra: dict = field(default_factory=dict, compare=False)
 
 

@@ -114,6 +114,7 @@ def build_fleet(cfg: RunConfig):
                          predict=cfg.predict, duration_s=cfg.duration_s, nominal_dt_s=1.0 / cfg.tick_rate_hz,
                          stale_timeout_s=cfg.stale_timeout_s * cfg.time_factor, alarm_grace_s=0.5 * cfg.time_factor,
                          record_ticks=recording_ticks(cfg.limits, len(entries)), param_policy=cfg.mission.param_policy,
+                         pacing=cfg.pacing,  # [fleet.pacing]
                          **authority_params(cfg, sc))
     frame = WorldFrame(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, cfg.metres_per_unit)
     gains = load_gains(default_gains_path(cfg))  # [fleet] gains, else the bundled default (gcs.data)
