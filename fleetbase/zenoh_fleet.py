@@ -173,6 +173,11 @@ class ZenohVehicles:
 # ------------------------------------------------------------------ rover hosts (protocols.hostwire)
 
 
+_DROPPED = {"malformed": "a malformed host sample",
+            "corrupted": "a host sample whose CRC-32 does not match (changed on the way; protocols.hostwire)",
+            "foreign_rover": "records for rovers that are not on this host"}
+
+
 class _HostDemux:
     """Host samples -> per-rover datagrams; per host the counters of protocols.hostwire.demux,
     each reason logged once per host."""
@@ -188,21 +193,20 @@ class _HostDemux:
         for k, payload in zip(fifo_slots, payloads):
             name, table = self._tables[k]
             c = self.counts[name]
-            bad = c["malformed"], c["foreign_rover"]
+            bad = c["malformed"], c["corrupted"], c["foreign_rover"]
             s, d = hostwire.demux(payload, table, c)
             slots += s
             datas += d
-            if bad != (c["malformed"], c["foreign_rover"]):
+            if bad != (c["malformed"], c["corrupted"], c["foreign_rover"]):
                 self._log(name, c)
         return slots, datas
 
     def _log(self, name: str, c: dict) -> None:
-        for reason in ("malformed", "foreign_rover"):
+        for reason in ("malformed", "corrupted", "foreign_rover"):
             if c[reason] and (name, reason) not in self._logged:
                 self._logged.add((name, reason))
                 log.warning("rover host %r: dropped %s (%s so far; counted in its host counters)", name,
-                            "a malformed host sample" if reason == "malformed" else
-                            "records for rovers that are not on this host", c[reason])
+                            _DROPPED[reason], c[reason])
 
 
 class ZenohHostReceiver:

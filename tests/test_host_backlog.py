@@ -166,3 +166,46 @@ def test_records_do_not_change_when_the_payload_buffer_is_reused():
     before = [bytes(d) for d in datas]
     buf[:] = hostwire.pack([3, 2, 1], [b"\xfd" + bytes([9]) * 20] * 3)  # the next sample, same size
     assert slots == [0, 1, 2] and [bytes(d) for d in datas] == before
+
+
+def _frames(sysid: int, kinds: str) -> bytes:
+    from protocols import profile as P
+    from protocols.codec import MavCodec
+
+    r = MavCodec(system_id=sysid, component_id=P.AUTOPILOT_COMPONENT_ID)
+    lat, lon, _ = FRAME.world_to_global(10.0 * sysid, 0.0, 0.0)
+    out = b""
+    for k in kinds:
+        out += r.global_position_int(time_boot_ms=1000, lat_deg=float(lat), lon_deg=float(lon), alt_m=0.0,
+                                     relative_alt_m=0.0, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0,
+                                     heading_rad=1.0) if k == "p" else \
+            r.attitude(time_boot_ms=1000, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.5, roll_rate_rad_s=0.0,
+                       pitch_rate_rad_s=0.0, yaw_rate_rad_s=0.0)
+    return out
+
+
+def _spliced() -> bytes:
+    """The session-4 signature: the record table of one host sample over the body of another of the same
+    size (rover 1's record then holds whole frames of rovers 1, 2 and 3)."""
+    a = hostwire.pack([1, 2, 3, 4], [_frames(1, "paa"), _frames(2, "p"), _frames(3, "p"), _frames(4, "p")])
+    b = hostwire.pack([1, 2, 3, 4], [_frames(1, "p"), _frames(2, "p"), _frames(3, "paa"), _frames(4, "p")])
+    assert len(a) == len(b)
+    table = 3 + 3 * 4
+    return a[:table] + b[table:]
+
+
+def test_a_sample_whose_table_does_not_describe_its_body_is_dropped_whole(monkeypatch):
+    """host-frames/2's CRC-32 drops the spliced sample (counted ``corrupted``): no frame on another rover's
+    link. Without the check (host-frames/1 had none) the same bytes put rovers 2 and 3 on rover 1's link."""
+    def feed(station, demux):
+        links, datas = demux.split([0] * 3, [_spliced()] * 3)
+        if links:
+            station.feed_batch(links, datas, 1.0)
+        station.flush()
+        return station.fleet.counts["foreign_sysid"]
+
+    station, _, demux = _world()
+    assert feed(station, demux) == 0 and demux.counts["b0"]["corrupted"] == 3
+    monkeypatch.setattr(hostwire.zlib, "crc32", lambda data: 0)  # no check: what host-frames/1 did
+    station, _, demux = _world()
+    assert feed(station, demux) > 0 and demux.counts["b0"]["corrupted"] == 0

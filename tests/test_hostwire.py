@@ -8,6 +8,8 @@ side runs on an in-memory bus (the real receiver / sender / vehicle classes, a f
 
 from __future__ import annotations
 
+import zlib
+
 import re
 from collections import deque
 
@@ -114,12 +116,27 @@ def test_pack_unpack_and_what_demux_refuses():
     c = hostwire.new_counts()
     table = hostwire.slot_table({3: 7})
     assert hostwire.demux(p, table, c) == ([7, 7], [b"abc", b"xyz12"])
-    assert c == {"samples": 1, "records": 2, "malformed": 0, "foreign_rover": 1}
-    for junk in (b"", b"\x01", p[:-1], p + b"x", b"\x02" + p[1:], bytes([1, 1, 0, 0, 0, 0]), b"\x01\x00\x00"):
-        with pytest.raises(ValueError, match="host-frames/1"):
+    assert c == {"samples": 1, "records": 2, "malformed": 0, "corrupted": 0, "foreign_rover": 1}
+
+    def sealed(body: bytes) -> bytes:  # a structurally bad sample with a right CRC-32
+        return body + zlib.crc32(body).to_bytes(4, "little")
+
+    for junk in (b"", b"\x02", b"\x01" + p[1:], sealed(p[:-5]), sealed(bytes([2, 1, 0, 0, 0, 0])),
+                 sealed(b"\x02\x00\x00"), sealed(p[:-4] + b"x")):
+        with pytest.raises(ValueError, match="host-frames/2"):
             hostwire.unpack(junk)
         assert hostwire.demux(junk, table, c) == ([], [])
-    assert c["malformed"] == 7 and c["samples"] == 1
+    assert c["malformed"] == 7 and c["corrupted"] == 0 and c["samples"] == 1
+    # changed on the way: cut, grown, a flipped byte, and the session-4 signature (the table of one sample
+    # over the body of another of the same size: every record whole, on the wrong rover) -> corrupted
+    a = hostwire.pack([1, 2, 3], [b"\xfd" + bytes([1]) * 9, b"\xfd" + bytes([2]) * 29, b"\xfd" + bytes([3]) * 9])
+    b = hostwire.pack([1, 2, 3], [b"\xfd" + bytes([1]) * 29, b"\xfd" + bytes([2]) * 9, b"\xfd" + bytes([3]) * 9])
+    mixed = a[:12] + b[12:]
+    for junk in (p[:-1], p + b"x", p[:9] + bytes([p[9] ^ 1]) + p[10:], mixed):
+        with pytest.raises(hostwire.CorruptSample, match="CRC-32"):
+            hostwire.unpack(junk)
+        assert hostwire.demux(junk, table, c) == ([], [])
+    assert c["corrupted"] == 4 and c["malformed"] == 7
     for bad in (([0], [b"a"]), ([1, 2], [b"a"]), ([], []), ([1], [bytes(70000)])):
         with pytest.raises(ValueError):
             hostwire.pack(*bad)
