@@ -22,9 +22,11 @@ frame headers. The CRC-32 (version 2, session 7) is there because a table that d
 describe its own body puts one rover's frames on another rover's link: in the 5000-rover runs
 of session 4, records of host samples carried the frames of rovers 3 to 86 places before them
 in the table (docs/host-backlog.md: the sender packs table and body from one list, the receiver
-splits one bytes object, so the bytes changed on the way). The MAVLink CRC of each frame cannot
-see it (the frames are whole, in the wrong record); the sample's CRC does: such a sample is
-dropped whole and counted ``corrupted``. About 9 us per 25 kB sample each way. No I/O here.
+splits one bytes object, so by elimination the bytes changed on the way; not reproduced). The
+MAVLink CRC of each frame cannot see it (the frames are whole, in the wrong record); the sample's
+CRC does: such a sample is dropped whole and counted ``corrupted``. ~10-20 us per 25 kB sample
+each way. Both ends must speak the same version (a host-frames/1 sample is ``malformed`` here).
+No I/O here.
 """
 
 from __future__ import annotations
