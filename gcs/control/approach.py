@@ -77,6 +77,95 @@ def join_distance(e0, m0, dk_lo, dk_hi, d_min, d_max):
     return d[first, np.arange(d.shape[1])]
 
 
+#: The "needed" predicate (approach_needed): the settling window the followers have to close the sweep an
+#: unplanned start causes, and the fraction of the 2 % tolerance the residual may reach.
+SETTLE_WINDOW_S = 60.0
+TOLERANCE_PCT = 2.0
+NEED_FRACTION = 0.5
+#: The pulse profile: ramp length of each pulse as a fraction of its width; split points tried.
+RAMP = 0.3
+_SPLITS = np.linspace(0.25, 0.75, 11)
+_D_STEPS = np.geomspace(1.0, 1e3, 241)
+#: plan_approach's default profile: "pulses" (two trapezoid pulses of e'') or "quintic" (the first version).
+PROFILE = "quintic"
+
+
+def unplanned_sweep_pct(path, x, y, th, v, dx, dy, v_lim: float, lead, v_min: float = 0.0):
+    """(B,) the slot error an unplanned start would leave after SETTLE_WINDOW_S, % of slot (worst slot).
+
+    A leader at (x, y, th) (B,) off its path by e0, heading error psi0, steering at the point ``lead`` ahead turns
+    first to the intercept heading -atan(e0 / lead), then onto the path: its heading moves by up to
+    dpsi = max(|psi_i - psi0|, |psi0|), and each slot D ((1 or B, F)) sweeps by dpsi |D| (dpsi |Dy| along the
+    path, dpsi |Dx| across it). Its follower closes that at most within v_lim (behind the slot: along-track
+    v_slot + a / t and lateral c / t within v_lim) or, ahead of it, by slowing from v_slot to v_min (a / t <=
+    v_slot - v_min): whichever side is slower. The residual after the window, dpsi (1 - W / t_close)+, is a
+    fraction of the slot (a rotation by dpsi moves a slot by dpsi |D|)."""
+    x, y, th = (np.asarray(a, dtype=float) for a in (x, y, th))
+    v = np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), x.shape)
+    s0 = path.project(x, y)
+    e0 = path.cross_track(x, y)
+    psi0 = np.angle(np.exp(1j * (th - path.heading(s0))))
+    psi_i = -np.arctan2(e0, np.broadcast_to(lead, x.shape))
+    dpsi = np.maximum(np.abs(psi_i - psi0), np.abs(psi0))[:, None]
+    rate = (v * path.curvature(s0))[:, None]
+    v_slot = np.hypot(v[:, None] - rate * dy, rate * dx)
+    a, c = dpsi * np.abs(dy), dpsi * np.abs(dx)
+    q = np.maximum(a * a + c * c, 1e-12)
+    p = (-v_slot * a + np.sqrt(np.maximum((v_slot * a) ** 2 - q * (v_slot ** 2 - v_lim ** 2), 0.0))) / q
+    t_close = np.maximum(1.0 / np.maximum(p, 1e-12), a / np.maximum(v_slot - v_min, 1e-9))
+    left = dpsi * np.maximum(0.0, 1.0 - SETTLE_WINDOW_S / t_close)
+    return 100.0 * np.where(np.hypot(dx, dy) > 0, left, 0.0).max(axis=1)
+
+
+def approach_needed(path, x, y, th, v, dx, dy, v_lim: float, lead):
+    """(B,) bool: plan the approach where the unplanned start's residual sweep (unplanned_sweep_pct) would
+    exceed NEED_FRACTION of the 2 % tolerance; elsewhere the start is as without it."""
+    return unplanned_sweep_pct(path, x, y, th, v, dx, dy, v_lim, lead) > NEED_FRACTION * TOLERANCE_PCT
+
+
+def _ramp3(u):
+    return np.maximum(u, 0.0) ** 3 / 6.0
+
+
+def _pulse(s, s0, s1, order: int):
+    """A unit trapezoid on [s0, s1] (ramps RAMP x its width at either end) at s, integrated ``order`` (0 or 2)
+    times from s0 (exact: the trapezoid is four ramps)."""
+    r = RAMP * (s1 - s0)
+    f = (lambda u: np.clip(u, 0.0, None)) if order == 0 else _ramp3
+    return (f(s - s0) - f(s - s0 - r) - f(s - s1 + r) + f(s - s1)) / r
+
+
+def _pulse_amplitudes(e0, m0, d, tau):
+    """(A, B) of the two pulses on [0, tau d] and [tau d, d] (arrays broadcast) that bring e = e0, e' = m0
+    to e = e' = 0 at d: A a1 + B a2 = -m0, A a1 (d - c1) + B a2 (d - c2) = -(e0 + m0 d)."""
+    w1, w2 = tau * d, (1.0 - tau) * d
+    a1, a2 = (1.0 - RAMP) * w1, (1.0 - RAMP) * w2
+    m1, m2 = a1 * (d - 0.5 * w1), a2 * (0.5 * w2)
+    det = a1 * m2 - a2 * m1
+    rhs2 = -(e0 + m0 * d)
+    return (-m0 * m2 - a2 * rhs2) / det, (a1 * rhs2 + m0 * m1) / det
+
+
+def pulse_join(e0, m0, dk_lo, dk_hi, d_min, d_max):
+    """(D, tau), each (B,): the shortest D (from d_min, a geometric set to d_max) and a split tau for which the
+    two-pulse curvature deviation e'' stays within [-dk_lo, dk_hi] (d_max and the best tau where none does)."""
+    d = np.minimum(np.minimum(d_min, d_max)[None, :] * _D_STEPS[:, None], d_max[None, :])[:, None, :]  # (K, 1, B)
+    tau = _SPLITS[None, :, None]
+    amp_a, amp_b = _pulse_amplitudes(e0[None, None, :], m0[None, None, :], d, tau)
+    hi, lo = dk_hi[None, None, :], dk_lo[None, None, :]
+    over = np.maximum.reduce([amp_a / np.maximum(hi, 1e-15), amp_b / np.maximum(hi, 1e-15),
+                              -amp_a / np.maximum(lo, 1e-15), -amp_b / np.maximum(lo, 1e-15)])  # (K, J, B)
+    ok = (over <= 1.0).any(axis=1)  # (K, B)
+    k = np.where(ok.any(axis=0), np.argmax(ok, axis=0), len(_D_STEPS) - 1)
+    cols = np.arange(len(e0))
+    return d[k, 0, cols], _SPLITS[np.argmin(over[k, :, cols], axis=1)]
+
+
+def pulse_offset(sig, e0, m0, d, tau):
+    """e(sigma) of the two-pulse profile (sig (N, B); the rest (B,))."""
+    amp_a, amp_b = _pulse_amplitudes(e0, m0, d, tau)
+    return e0 + m0 * sig + amp_a * _pulse(sig, 0.0, tau * d, 2) + amp_b * _pulse(sig, tau * d, d, 2)
+
 @dataclass(frozen=True)
 class Approach:
     """Per row (B,): the approach sampled at its true arc length, then the mission path from ``s_join``."""
@@ -117,10 +206,11 @@ class Approach:
         return ax, ay, 2.0 * np.sin(lean) / np.maximum(np.hypot(ax - bx, ay - by), 1e-9)
 
 
-def plan_approach(path, x, y, th, v, dx, dy, v_lim: float, d_min) -> Approach:
+def plan_approach(path, x, y, th, v, dx, dy, v_lim: float, d_min, profile: str | None = None) -> Approach:
     """The approach of leaders at (x, y, th) (B,) moving at v (B,) onto ``path`` (its point / heading /
     curvature / project / cross_track take arrays whose last axis is B), slots (dx, dy) ((1 or B, F))
-    within v_lim; no shorter than d_min (B,) (the leader's look-ahead)."""
+    within v_lim; no shorter than d_min (B,) (the leader's look-ahead). ``profile``: "pulses" (two trapezoid
+    pulses of e'') or "quintic" (the first version, kept for the comparison); None: PROFILE."""
     x, y, th = (np.asarray(a, dtype=float) for a in (x, y, th))
     v = np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), x.shape)
     s0 = path.project(x, y)
@@ -131,10 +221,16 @@ def plan_approach(path, x, y, th, v, dx, dy, v_lim: float, d_min) -> Approach:
     dk_lo, dk_hi = SAFETY * np.maximum(down, floor), SAFETY * np.maximum(up, floor)
     e0 = path.cross_track(x, y)
     m0 = np.clip(np.tan(np.angle(np.exp(1j * (th - path.heading(s0))))), -MAX_SLOPE, MAX_SLOPE)
-    d = join_distance(e0, m0, dk_lo, dk_hi, np.broadcast_to(d_min, x.shape).astype(float), MAX_APPROACH_S * v)
-    sig = np.linspace(0.0, 1.0, _SAMPLES)[:, None] * d[None, :]  # (N, B)
-    h0, h1, _, _ = _profile(sig / d[None, :])
-    e = e0 * h0 + m0 * d * h1
+    d_lo = np.broadcast_to(d_min, x.shape).astype(float)
+    sig = np.linspace(0.0, 1.0, _SAMPLES)[:, None]
+    if (PROFILE if profile is None else profile) == "quintic":
+        d = join_distance(e0, m0, dk_lo, dk_hi, d_lo, MAX_APPROACH_S * v)
+        h0, h1, _, _ = _profile(sig)
+        e = e0 * h0 + m0 * d * h1
+    else:
+        d, tau = pulse_join(e0, m0, dk_lo, dk_hi, d_lo, MAX_APPROACH_S * v)
+        e = pulse_offset(sig * d, e0, m0, d, tau)
+    sig = sig * d[None, :]  # (N, B)
     px, py = path.point(s0 + sig)
     ph = path.heading(s0 + sig)
     ax, ay = px - e * np.sin(ph), py + e * np.cos(ph)

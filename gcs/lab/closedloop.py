@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs.control.approach import plan_approach
+from gcs.control.approach import approach_needed, plan_approach
 from gcs.control.path import SegmentPath, leader_progress, reference_curvature
 from gcs.scenario import Scenario
 from gcs.trajectory import Trajectory
@@ -64,11 +64,32 @@ def approach_references(sc, x, y, th, n_steps: int):
     v = np.broadcast_to(np.reshape(np.asarray(sc.v_d, dtype=float), (-1,)), (b,))
     lead = np.broadcast_to(np.reshape(np.asarray(sc.ref_lead, dtype=float), (-1,)), (b,))
     dx, dy = np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:]
-    ap = plan_approach(sc.path, x, y, th, v, dx, dy, APPROACH_SPEED_FRACTION * sc.actuator.max_speed, lead)
+    v_lim = APPROACH_SPEED_FRACTION * sc.actuator.max_speed
+    ap = plan_approach(sc.path, x, y, th, v, dx, dy, v_lim, lead)
     t = np.arange(n_steps + 1)[:, None] * sc.dt_s
     s_ref = lead[None, :] + v[None, :] * t
     rx, ry, kappa = ap.reference(s_ref, lead[None, :])
     return rx, ry, kappa, None, s_ref
+
+
+def start_references(sc, x, y, th, s0, n_steps: int):
+    """The references of a run from start poses x, y, th ((B,) each, the leader's): the planned approach
+    (approach_references) on the rows where gcs.control.approach.approach_needed says an unplanned start would
+    sweep the slots out, the plain path (references, bit for bit) elsewhere; and that mask (B,)."""
+    f = sc.formation()
+    dx, dy = np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:]
+    v = np.broadcast_to(np.reshape(np.asarray(sc.v_d, dtype=float), (-1,)), x.shape)
+    lead = np.broadcast_to(np.reshape(np.asarray(sc.ref_lead, dtype=float), (-1,)), x.shape)
+    need = approach_needed(sc.path, x, y, th, v, dx, dy, APPROACH_SPEED_FRACTION * sc.actuator.max_speed, lead)
+    plain = references(sc, s0, n_steps)
+    if not need.any():
+        return plain, need
+    rx, ry, kappa, _, s_ref = (np.array(a, dtype=float) if a is not None else None for a in plain)
+    ax, ay, ak, _, a_s = approach_references(sc, x, y, th, n_steps)
+    kappa = np.zeros_like(rx) if kappa is None else kappa
+    for a, b in ((rx, ax), (ry, ay), (kappa, ak), (s_ref, a_s)):
+        a[:, need] = b[:, need]
+    return (rx, ry, kappa, None, s_ref), need
 
 
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
@@ -96,18 +117,21 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     state = controller.initial_state(batch)
     v_prev = np.zeros((batch, r)) if v0 is None else np.array(v0, dtype=float)
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
-    planned = getattr(sc, "approach", False) and sc.speed_plan is None and r > 1  # gcs.control.approach
-    rx, ry, kappa, v_lead, s_ref = (approach_references(sc, x[:, 0], y[:, 0], th[:, 0], n) if planned
-                                    else references(sc, s0, n))
-    segments = isinstance(sc.path, SegmentPath) and not planned  # the feed-forward follows the leader's progress
+    on_approach = np.zeros(batch, dtype=bool)
+    if getattr(sc, "approach", False) and sc.speed_plan is None and r > 1:  # gcs.control.approach, where needed
+        (rx, ry, kappa, v_lead, s_ref), on_approach = start_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n)
+    else:
+        rx, ry, kappa, v_lead, s_ref = references(sc, s0, n)
+    segments = isinstance(sc.path, SegmentPath) and not on_approach.all()  # the feed-forward follows the leader's progress
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
     ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))
     for k in range(n + 1):
         planned = () if v_lead is None else (v_lead[k],)  # the speed plan's leader speed, when there is one
         if segments and kappa is not None:
-            kappa[k] = reference_curvature(sc.path, s_ref[k], sc.ref_lead,
-                                           leader_progress(sc.path, x[:, 0], y[:, 0], s_ref[k], sc.ref_lead))
+            k_on = reference_curvature(sc.path, s_ref[k], sc.ref_lead,
+                                       leader_progress(sc.path, x[:, 0], y[:, 0], s_ref[k], sc.ref_lead))
+            kappa[k] = np.where(on_approach, kappa[k], k_on)  # rows on their approach keep its chord curvature
         v, w, state = controller.step(k * dt, x, y, th, rx[k], ry[k], v_prev, state, dt,
                                       None if kappa is None else kappa[k], *planned)
         v, w = limit_command(v, w, v_prev, lim, dt)
