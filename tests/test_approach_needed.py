@@ -95,3 +95,33 @@ def test_paper_scenario_unchanged_bit_for_bit_with_the_approach_on():
     finally:
         A.NEED_FRACTION = forced
     assert not np.array_equal(off.y, planned.y)
+
+
+def test_live_mission_reference_starts_on_the_approach_where_needed():
+    from gcs.fleet.core import FormationMission
+    from gcs.lab.closedloop import start_references
+    from gcs.lab.fitness import jittered_start
+    from gcs.tuning.cases import CaseSpec, make_scenario
+
+    sc = dataclasses.replace(make_scenario(CaseSpec("echelon", 7, 2.2, 2000.0, True), 120.0), approach=True)
+    x, y, th = jittered_start(sc, np.random.default_rng(3), slot_radius=40.0, leader_offset=40.0, heading_deg=15.0)
+    ctl = FuzzyFormationController(sc.formation(), load_gains(gains_path("fleet")), surface=True)
+    refs = {}
+    for on in (False, True):
+        m = FormationMission(controller=ctl, path=sc.path, ref_lead=sc.ref_lead, v_d=sc.v_d, limit=sc.actuator.limit)
+        m.approach = on
+        ones = np.ones(len(x), dtype=bool)
+        refs[on] = [m.step(t, x, y, th, np.zeros(len(x)), ones).ref_xy for t in (0.0, 10.0)]
+        assert (m._approach is not None) == on
+        if on:  # past the join the reference is on the mission path, progress continuous
+            t_join = m._approach.join_s / sc.v_d
+            before = m.progress(t_join + 5.0)["s_ref"]
+            late = m.step(t_join + 5.0, x, y, th, np.zeros(len(x)), ones).ref_xy
+            assert m._approach is None and abs(float(sc.path.cross_track(*late))) < 1e-6
+            assert abs(m.progress(t_join + 5.0)["s_ref"] - before) < 1e-9
+    s0 = sc.path.project(x[:1], y[:1]) + sc.ref_lead
+    (rx, ry, _, _, _), need = start_references(sc, x[:1], y[:1], th[:1], s0, 100)
+    assert need[0]
+    assert np.allclose(refs[True][0], (rx[0, 0], ry[0, 0])) and np.allclose(refs[True][1], (rx[100, 0], ry[100, 0]))
+    px, py = sc.path.point(s0)
+    assert np.allclose(refs[False][0], (px[0], py[0])) and not np.allclose(refs[True][0], refs[False][0], atol=1.0)

@@ -86,6 +86,8 @@ NEED_FRACTION = 0.5
 RAMP = 0.3
 _SPLITS = np.linspace(0.25, 0.75, 11)
 _D_STEPS = np.geomspace(1.0, 1e3, 241)
+#: The approach keeps every slot moving forward at this fraction of its on-path speed (curvature_band).
+APPROACH_FORWARD = FORWARD_FRACTION
 #: plan_approach's default profile: "pulses" (two trapezoid pulses of e'') or "quintic" (the first version).
 PROFILE = "quintic"
 
@@ -215,7 +217,7 @@ def plan_approach(path, x, y, th, v, dx, dy, v_lim: float, d_min, profile: str |
     v = np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), x.shape)
     s0 = path.project(x, y)
     k0 = path.curvature(s0)
-    lo, hi = curvature_band(v, dx, dy, v_lim, k0)
+    lo, hi = curvature_band(v, dx, dy, v_lim, k0, APPROACH_FORWARD)
     up, down = np.maximum(hi - k0, 0.0), np.maximum(k0 - lo, 0.0)
     floor = MIN_SIDE * np.maximum(up, down)  # a side pinned at the path's curvature (a slot at its limit there)
     dk_lo, dk_hi = SAFETY * np.maximum(down, floor), SAFETY * np.maximum(up, floor)
@@ -244,3 +246,48 @@ def plan_approach(path, x, y, th, v, dx, dy, v_lim: float, d_min, profile: str |
 def _mid_headings(ax, ay):
     """Headings at the inner samples: the direction of the chord between each sample's neighbours."""
     return np.arctan2(ay[2:] - ay[:-2], ax[2:] - ax[:-2])
+
+
+@dataclass(frozen=True)
+class StartApproach:
+    """The live mission's approach (gcs.fleet.core.FormationMission, `gcs run`): planned once from the leader's
+    pose at mission start, as the in-process harness plans it; the reference's arc length s runs along the
+    approach, then on along the path (``path_s``); ``joined`` once the leader's nominal place s - ref_lead is
+    past the join."""
+
+    plan: Approach
+    ref_lead: float
+
+    @property
+    def join_s(self) -> float:
+        """Length of the approach (units)."""
+        return float(self.plan.length[0])
+
+    def joined(self, s: float) -> bool:
+        return s - self.ref_lead >= self.join_s
+
+    def path_s(self, s: float) -> float:
+        """The mission path's arc length of the combined path's s (past the join; before it, the place on the
+        path the approach offsets)."""
+        return float(self.plan.s_join[0]) + float(s) - self.join_s
+
+    def reference(self, s_ref):
+        """(rx, ry, kappa), each (1,), at the reference's arc length s_ref (1,)."""
+        rx, ry, k = self.plan.reference(np.reshape(np.asarray(s_ref, dtype=float), (1, 1)), np.array([[self.ref_lead]]))
+        return rx[0], ry[0], k[0]
+
+
+def plan_start_approach(path, x: float, y: float, th: float, v_d: float, offsets_x, offsets_y, v_lim: float,
+                        ref_lead: float):
+    """(StartApproach or None, a one-line statement): the approach of a leader at (x, y, th) whose followers'
+    slots are offsets_x / offsets_y ((R,), the leader's first) where approach_needed says so, else None."""
+    one = (np.array([float(x)]), np.array([float(y)]), np.array([float(th)]), np.array([float(v_d)]))
+    dx, dy = np.asarray(offsets_x, dtype=float)[None, 1:], np.asarray(offsets_y, dtype=float)[None, 1:]
+    lead = np.array([float(ref_lead)])
+    left = float(unplanned_sweep_pct(path, *one, dx, dy, v_lim, lead)[0])
+    if left <= NEED_FRACTION * TOLERANCE_PCT:
+        return None, (f"start approach not needed (predicted slot sweep after {SETTLE_WINDOW_S:g} s: {left:.2f} % "
+                      f"of slot <= {NEED_FRACTION * TOLERANCE_PCT:g})")
+    ap = StartApproach(plan_approach(path, *one, dx, dy, v_lim, lead), float(ref_lead))
+    return ap, (f"start approach planned (predicted slot sweep {left:.2f} % of slot): joins the path after "
+                f"{ap.join_s:.0f} units ({ap.join_s / max(float(v_d), 1e-9):.0f} s)")

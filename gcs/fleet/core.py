@@ -32,6 +32,7 @@ import numpy as np
 from protocols import profile as P
 from protocols.codec import (Attitude, CommandAck, EkfStatus, GlobalPosition, Heartbeat, LocalPosition, ParamValue,
                              StatusText, SysStatus)
+from gcs.control.approach import plan_start_approach
 from gcs.control.path import leader_progress, reference_curvature
 from protocols.codec.batch_slow import SlowBlock
 from protocols.frames import WorldFrame, yaw_ned_to_theta
@@ -169,6 +170,7 @@ class FormationMission:
                  nominal_dt_s: float = 0.1, on_leader_loss: str = "hold", speed_plan=None) -> None:
         self.controller, self.path, self.ref_lead, self.v_d = controller, path, float(ref_lead), float(v_d)
         self.speed_plan, self._lag = speed_plan, 0.0  # gcs.control.speed_plan; _lag: behind v_d (units)
+        self.approach, self._approach = False, None  # [scenario] approach: gcs.control.approach at mission start
         self.limit, self.duration_s, self.nominal_dt_s = limit, duration_s, float(nominal_dt_s)
         self.start_s: float | None = None
         self._s0 = 0.0
@@ -183,14 +185,15 @@ class FormationMission:
         if self.start_s is None:
             return {"t_s": None, "s_ref": None}
         t = now_s - self.start_s
-        return {"t_s": t, "s_ref": self._s0 + self.v_d * t}
+        s = self._s0 + self.v_d * t
+        return {"t_s": t, "s_ref": s if self._approach is None else self._approach.path_s(s)}
 
     def resume(self, t_s: float, s_ref: float, now_s: float) -> None:
         """Continue a mission exported by :meth:`progress`: mission time ``t_s`` and arc length
         ``s_ref`` at ``now_s`` (the controller's memory of the previous errors starts afresh)."""
         self.start_s = now_s - float(t_s)
         self._s0 = float(s_ref) - self.v_d * float(t_s)
-        self._last_ctl_s = None
+        self._last_ctl_s, self._approach = None, None  # s_ref is the path's: resumed on the path itself
         self._ctl_state = self.controller.initial_state(1) if self.controller is not None else None
 
     def step(self, now_s: float, x, y, th, v_prev, commandable) -> MissionStep | None:
@@ -199,6 +202,7 @@ class FormationMission:
             self._s0 = float(self.path.project(x[0], y[0])) + self.ref_lead
             self._last_ctl_s = None
             log.info("all %d rovers active: mission starts (reference at s = %.1f)", len(x), self._s0)
+            self._plan_approach(x[0], y[0], th[0])
         if self.start_s is None:
             return None
         t = now_s - self.start_s
@@ -217,13 +221,20 @@ class FormationMission:
         s_ref, v_lead = np.array([self._s0 + self.v_d * t]), None
         if self.speed_plan is not None:
             s_ref, v_lead = self._planned_reference(t, dt, hold, changed)
-        rx, ry = self.path.point(s_ref)
+        if self._approach is not None and (changed or self._approach.joined(float(s_ref[0]))):
+            if not changed:  # on the path from here: s_ref becomes the path's arc length again
+                self._s0, s_ref = self._approach.path_s(self._s0), np.array([self._approach.path_s(s_ref[0])])
+            self._approach = None
+        if self._approach is not None:
+            rx, ry, kappa = self._approach.reference(s_ref)
+        else:
+            rx, ry = self.path.point(s_ref)
+            kappa = reference_curvature(self.path, s_ref, self.ref_lead, self._lead_s(x[order[0]], y[order[0]], s_ref))
         rx, ry = np.atleast_1d(rx).astype(float), np.atleast_1d(ry).astype(float)
         vp = v_prev[order][None, :]
         vc, wc, self._ctl_state = self.controller.step(
             t, x[order][None, :], y[order][None, :], th[order][None, :], rx, ry, vp, self._ctl_state, dt,
-            np.atleast_1d(reference_curvature(self.path, s_ref, self.ref_lead, self._lead_s(x[order[0]], y[order[0]],
-                                                                                      s_ref))).astype(float), v_lead)
+            np.atleast_1d(kappa).astype(float), v_lead)
         vc, wc = self.limit(vc, wc, vp, dt)
         v, w = np.empty(len(x)), np.empty(len(x))
         v[order], w[order] = vc[0], wc[0]
@@ -231,6 +242,18 @@ class FormationMission:
             v[:] = 0.0  # no leader, no formation: followers stop (ArduPilot holds them)
             w[:] = 0.0
         return MissionStep(t, v, w, (float(rx[0]), float(ry[0])), done)
+
+    def _plan_approach(self, x, y, th) -> None:
+        """With ``approach`` (and no speed plan): the leader's start approach (gcs.control.approach), where an
+        unplanned start would sweep the slots out; logged either way."""
+        f = getattr(self.controller, "formation", None)
+        if not self.approach or self.speed_plan is not None or f is None or len(f.offsets_x) < 2:
+            return
+        self._approach, note = plan_start_approach(self.path, x, y, th, self.v_d, f.offsets_x, f.offsets_y,
+                                                   f.actuator.max_speed, self.ref_lead)
+        if self._approach is not None:
+            self._s0 = self.ref_lead
+        log.info("%s", note)
 
     def _lead_s(self, x, y, s_ref):
         """The leader's progress for the feed-forward of a path made of segments (None: nominal)."""
@@ -954,6 +977,7 @@ def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetPara
     fleet = Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
                   limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
     fleet.mission.speed_plan = getattr(scenario, "speed_plan", None)  # the formation slows where a slot needs it
+    fleet.mission.approach = getattr(scenario, "approach", False)  # gcs.control.approach at mission start
     a, mpu = scenario.actuator, frame.metres_per_unit  # what the vehicle's parameters must allow (SI units)
     fleet.vehicle.set_limits(max_speed_m_s=a.max_speed * mpu, max_turn_rate_rad_s=a.max_turn_rate,
                              max_accel_m_s2=a.max_accel * mpu)
