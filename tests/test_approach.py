@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.control.approach import SAFETY, curvature_band, plan_approach
+from gcs.control.approach import APPROACH_FORWARD, SAFETY, curvature_band, plan_approach
 from gcs.control.path import ArcPath, LinePath, waypoint_path
 from gcs.lab.fitness import CaseSet, simulate_cases
 from gcs.tuning.cases import shape_offsets
@@ -51,7 +51,7 @@ def test_curvature_within_band_and_tangent_join(path):
     # curvature within the band round the path's (a margin for the sampling and the offset-curve terms)
     k = _curvature(ap.x, ap.y)[2:-2]
     k0 = path.curvature(path.project(x, y))
-    lo, hi = curvature_band(v, dx, dy, 10.0, k0)
+    lo, hi = curvature_band(v, dx, dy, 10.0, k0, APPROACH_FORWARD)
     capped = ap.length >= 0.999 * 600.0 * v     # hit the length cap: no bound promised
     pad = 0.25 * (hi - lo)
     dev = k - path.curvature(path.project(ap.x[3:-3], ap.y[3:-3]))   # the approach's curvature over the path's
@@ -68,7 +68,7 @@ def test_band_contains_path_curvature_and_slot_speeds_hold():
     dx, dy = (a[None, 1:] for a in shape_offsets("wide_v", 6))
     v = np.array([2.2, 5.5])
     k0 = np.array([1 / 2000.0, -1 / 4000.0])
-    lo, hi = curvature_band(v, dx, dy, 10.0, k0)
+    lo, hi = curvature_band(v, dx, dy, 10.0, k0, APPROACH_FORWARD)
     assert np.all(lo <= k0) and np.all(k0 <= hi) and np.all(hi > lo)
     for kk in (lo, hi):   # at either edge every slot within 10 (or its on-path speed)
         w = (v * kk)[:, None]

@@ -58,7 +58,7 @@ def test_pulse_profile_within_band_and_tangent_join():
         # e'' of the profile itself: within SAFETY x the band, zero at both ends, continuous (finite differences)
         s0 = path.project(x, y)
         k0 = path.curvature(s0)
-        lo, hi = A.curvature_band(v, dx, dy, 10.0, k0)
+        lo, hi = A.curvature_band(v, dx, dy, 10.0, k0, A.APPROACH_FORWARD)
         d = ap.s_join - s0
         sig = np.linspace(0.0, 1.0, 4001)[:, None] * d
         e0 = path.cross_track(x, y)
@@ -79,7 +79,8 @@ def test_pulse_profile_within_band_and_tangent_join():
         # shorter than the quintic where neither is capped
         q = A.plan_approach(path, x, y, th, v, dx, dy, 10.0, np.full(b, 150.0), profile="quintic")
         free = ~capped & (q.length < 0.999 * 600.0 * v)
-        assert np.median(ap.length[free] / q.length[free]) < 0.85
+        ratio = ap.length[free] / q.length[free]  # many rows sit at the look-ahead floor (both 150 units)
+        assert np.median(ratio) < 0.9 and ratio.min() < 0.7
 
 
 def test_paper_scenario_unchanged_bit_for_bit_with_the_approach_on():

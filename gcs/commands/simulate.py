@@ -65,6 +65,8 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
     metrics["scenario"] = str(scenario_path)
     if sc.speed_plan is not None:
         metrics["speed_plan"] = sc.speed_plan.summary()
+    if sc.approach:  # [scenario] approach: what the harness did at the start (gcs.control.approach)
+        metrics["start_approach"] = _approach_note(sc)
     if main == "fuzzy" and "baseline" in results:
         metrics["baseline"] = results["baseline"]
     (out / "metrics.json").write_text(dumps(metrics))
@@ -98,6 +100,18 @@ def run_command(args) -> int:
     return 0
 
 
+def _approach_note(sc) -> str:
+    """One line: whether the run's start approach was planned (gcs.control.approach.plan_start_approach)."""
+    from gcs.control.approach import plan_start_approach
+
+    if sc.speed_plan is not None or len(sc.robots) < 2:
+        return "start approach off (the scenario has a speed plan)" if sc.speed_plan is not None else "no followers"
+    x, y, th = sc.start_poses()
+    f = sc.formation()
+    return plan_start_approach(sc.path, x[0], y[0], th[0], sc.v_d, f.offsets_x, f.offsets_y, sc.actuator.max_speed,
+                               sc.ref_lead)[1]
+
+
 def _print_summary(m: dict, out: Path):
     def line(tag, r):
         fol = ", ".join(f"{k} RMS {v['formation_rms']:.2f} ({v['formation_rms_pct_of_slot']:.2f} % of slot)"
@@ -111,6 +125,8 @@ def _print_summary(m: dict, out: Path):
         print(f"  fuzzy controller: {m['engine']} (follower map mirror-symmetric, docs/symmetry.md); gains "
               f"{m['gains']}; length scale {m['length_scale']:g} units (ref_lead {m['ref_lead']:g})")
         print(f"  follower: {m['follower_errors']}")
+    if "start_approach" in m:
+        print(f"  start: {m['start_approach']}")
     for st in (m.get("speed_plan") or {}).get("stretches", ()):
         print(f"  speed plan: {st['segment']}, s {st['s_from']:.0f}..{st['s_to']:.0f}: slot {st['slot']} would need "
               f"{st['slot_speed_at_v_d']:.3g} units/s at v_d; formation slowed to {st['v_min']:.3g}")

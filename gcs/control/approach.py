@@ -32,7 +32,7 @@ import numpy as np
 from .leader_sweep import FORWARD_FRACTION, forward_window, turn_rate_window
 
 #: The approach's curvature deviation keeps within this fraction of the sweep window.
-SAFETY = 0.8
+SAFETY = 0.9
 #: A side of the band narrower than this fraction of the other is widened to it (else no profile fits).
 MIN_SIDE = 0.2
 #: The longest approach, in seconds at the formation's speed.
@@ -87,7 +87,7 @@ RAMP = 0.3
 _SPLITS = np.linspace(0.25, 0.75, 11)
 _D_STEPS = np.geomspace(1.0, 1e3, 241)
 #: The approach keeps every slot moving forward at this fraction of its on-path speed (curvature_band).
-APPROACH_FORWARD = FORWARD_FRACTION
+APPROACH_FORWARD = 0.5
 #: plan_approach's default profile: "pulses" (two trapezoid pulses of e'') or "quintic" (the first version).
 PROFILE = "quintic"
 
