@@ -5,7 +5,8 @@
 For the scenario grid's 189 starts (gcs.tuning.grid, seed GRID_SEED, speed planned) and the held-out set's 32
 (gcs.tuning.sets.general_heldout_cases): how many starts approach_needed plans an approach for, and the join time
 (approach length / v) of those, min / median / p90 / max, and how many hit the MAX_APPROACH_S cap, per variant
-PROFILE:SAFETY. Ends with one JSON line.
+PROFILE:SAFETY (the band's forward fraction: --forward). "all": as if every start were planned (the first
+version planned every start: `--variants quintic:0.8 --forward 0.8`, "all"). Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -53,8 +54,17 @@ def main(argv=None) -> int:
     from gcs.tuning.sets import general_heldout_cases
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--variants", nargs="*", default=["quintic:0.8", "pulses:0.8", "pulses:0.65", "pulses:0.5"])
+    ap.add_argument("--variants", nargs="*", default=["quintic:0.9", "pulses:0.9"], help="PROFILE:SAFETY ...")
+    ap.add_argument("--forward", type=float, default=None, help="slots keep this fraction of their forward speed "
+                    "(gcs.control.approach.APPROACH_FORWARD; default: its value)")
     args = ap.parse_args(argv)
+    from gcs.control import approach as A
+
+    if args.forward is not None:
+        if not 0.0 <= args.forward < 1.0:
+            print(f"approach_join: error: --forward must be in [0, 1), got {args.forward:g}", file=sys.stderr)
+            return 2
+        A.APPROACH_FORWARD = args.forward
     sets = {"grid": grid.grid_cases(grid.grid_specs(), 200.0), "heldout": general_heldout_cases()}
     out = {}
     for var in args.variants:
