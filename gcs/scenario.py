@@ -86,7 +86,7 @@ class Scenario:
     slot_frame: bool = False           # gcs.control.slot_frame (False: the leader's body frame, eq. 8)
     leader_sweep: float | None = None  # gcs.control.leader_sweep (None: the leader turns as eq. 2-5)
     motion_frame: bool = True          # gcs.control.motion_frame (False: eq. 8's errors as printed, the paper's)
-    approach: bool = False             # gcs.control.approach: the leader's start joins its path on a planned curve
+    approach: bool = True              # gcs.control.approach: the leader's start joins its path on a planned curve, where needed
 
     @property
     def names(self) -> list[str]:
@@ -137,7 +137,7 @@ class ScenarioSection:
     slot_frame: bool = False  # slots in frames that turn no faster than they can be followed (gcs.control.slot_frame)
     leader_sweep: float | None = setting(None, gt=0, le=1)  # the leader turns no faster than its slots can follow
     motion_frame: bool = True  # the follower's errors along / across its slot's motion (gcs.control.motion_frame)
-    approach: bool = False  # the leader's start joins its path on a curve every slot can follow (gcs.control.approach)
+    approach: bool = True  # where needed, the leader's start joins its path on a curve every slot can follow (gcs.control.approach)
 
     def __post_init__(self) -> None:
         if not self.duration_s > self.dt_s:

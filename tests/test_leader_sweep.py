@@ -82,7 +82,7 @@ def far_echelon():
     g = load_gains(gains_path(DEFAULT_GAINS_NAME))
     out = {}
     for sweep in (None, 1.0):
-        c = replace(case, scenario=replace(case.scenario, leader_sweep=sweep))
+        c = replace(case, scenario=replace(case.scenario, leader_sweep=sweep, approach=False))  # an unplanned start
         sc, start = batch_scenario(CaseSet((c,), held.duration_s, moving_start=True), 1)
         from gcs.lab.fitness import start_speeds
 

@@ -83,7 +83,7 @@ def far_column():
     out = {}
     for mode in (False, True):
         case = grid.grid_cases(specs, 200.0).cases[i]
-        case = Case(case.label, replace(case.scenario, slot_frame=mode), case.start)
+        case = Case(case.label, replace(case.scenario, slot_frame=mode, approach=False), case.start)  # an unplanned start
         sc, start = batch_scenario(CaseSet((case,), 200.0), 1)
         ctl = FuzzyFormationController(sc.formation(), load_gains(gains_path(DEFAULT_GAINS_NAME)), surface=True)
         traj = run(sc, ctl, start=start)

@@ -196,10 +196,11 @@ RECORDED_GA_SEED3 = (
 
 
 def _eq8_errors(cs: CaseSet) -> CaseSet:
-    """The case set with eq. 8's follower errors (the records predate the motion frame, gcs.control.motion_frame)."""
+    """The case set with eq. 8's follower errors and no start approach (the records predate the motion frame,
+    gcs.control.motion_frame, and the default start approach, gcs.control.approach)."""
     from dataclasses import replace
 
-    return CaseSet(tuple(replace(c, scenario=replace(c.scenario, motion_frame=False)) for c in cs.cases),
+    return CaseSet(tuple(replace(c, scenario=replace(c.scenario, motion_frame=False, approach=False)) for c in cs.cases),
                    cs.duration_s, cs.moving_start)
 
 

@@ -65,8 +65,8 @@ def simulate(scenario_path: Path, out: Path, controller: str = "both", gains_pat
     metrics["scenario"] = str(scenario_path)
     if sc.speed_plan is not None:
         metrics["speed_plan"] = sc.speed_plan.summary()
-    if sc.approach:  # [scenario] approach: what the harness did at the start (gcs.control.approach)
-        metrics["start_approach"] = _approach_note(sc)
+    # [scenario] approach: what the harness did at the start (gcs.control.approach)
+    metrics["start_approach"] = _approach_note(sc) if sc.approach else "start approach off ([scenario] approach = false)"
     if main == "fuzzy" and "baseline" in results:
         metrics["baseline"] = results["baseline"]
     (out / "metrics.json").write_text(dumps(metrics))

@@ -18,9 +18,10 @@ reference point runs along the approach by its true arc length (sampled, progres
 along the mission path; the leader tracks it with its lean and feed-forward (the chord curvature of
 gcs.control.path.reference_curvature, on the combined path).
 
-Off by default (``[scenario] approach = false``); ``bench/generalisation.py --approach``,
-``bench/scenario_grid.py --approach``. Applied by the in-process harness (gcs.lab.closedloop) at the
-start of runs without a speed plan.
+On by default, planned only where approach_needed says an unplanned start would sweep the slots out
+(``[scenario] approach = false`` turns it off; ``bench/generalisation.py --no-approach``,
+``bench/scenario_grid.py --no-approach``). Applied by the in-process harness (gcs.lab.closedloop) and by
+`gcs run` (gcs.fleet.core.FormationMission, plan_start_approach) at the start of runs without a speed plan.
 """
 
 from __future__ import annotations

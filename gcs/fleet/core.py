@@ -247,6 +247,8 @@ class FormationMission:
         """With ``approach`` (and no speed plan): the leader's start approach (gcs.control.approach), where an
         unplanned start would sweep the slots out; logged either way."""
         f = getattr(self.controller, "formation", None)
+        if not self.approach and f is not None and len(f.offsets_x) > 1:
+            log.info("start approach off ([scenario] approach = false)")
         if not self.approach or self.speed_plan is not None or f is None or len(f.offsets_x) < 2:
             return
         self._approach, note = plan_start_approach(self.path, x, y, th, self.v_d, f.offsets_x, f.offsets_y,
@@ -977,7 +979,7 @@ def fleet_from_scenario(scenario, slots, *, frame: WorldFrame, params: FleetPara
     fleet = Fleet(slots, controller=ctl, path=scenario.path, ref_lead=scenario.ref_lead, v_d=scenario.v_d,
                   limit=scenario.actuator.limit, frame=frame, params=params, plausibility=plausibility)
     fleet.mission.speed_plan = getattr(scenario, "speed_plan", None)  # the formation slows where a slot needs it
-    fleet.mission.approach = getattr(scenario, "approach", False)  # gcs.control.approach at mission start
+    fleet.mission.approach = getattr(scenario, "approach", True)  # gcs.control.approach at mission start
     a, mpu = scenario.actuator, frame.metres_per_unit  # what the vehicle's parameters must allow (SI units)
     fleet.vehicle.set_limits(max_speed_m_s=a.max_speed * mpu, max_turn_rate_rad_s=a.max_turn_rate,
                              max_accel_m_s2=a.max_accel * mpu)

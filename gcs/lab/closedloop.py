@@ -92,6 +92,26 @@ def start_references(sc, x, y, th, s0, n_steps: int):
     return (rx, ry, kappa, None, s_ref), need
 
 
+def approach_join_s(sc, x, y, th) -> np.ndarray:
+    """Per row (B,): the seconds after which the start approach :func:`run` plans from the leaders' start
+    poses x, y, th ((B,) each) joins the path (its length / v_d), NaN where none is planned (not needed,
+    ``approach`` off, a speed plan, no followers). Planning only, as :func:`start_references`."""
+    x, y, th = (np.asarray(a, dtype=float) for a in (x, y, th))
+    out = np.full(x.shape, np.nan)
+    f = sc.formation()
+    dx, dy = np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:]
+    if not getattr(sc, "approach", False) or sc.speed_plan is not None or dx.shape[1] == 0:
+        return out
+    v = np.broadcast_to(np.reshape(np.asarray(sc.v_d, dtype=float), (-1,)), x.shape)
+    lead = np.broadcast_to(np.reshape(np.asarray(sc.ref_lead, dtype=float), (-1,)), x.shape)
+    v_lim = APPROACH_SPEED_FRACTION * sc.actuator.max_speed
+    need = approach_needed(sc.path, x, y, th, v, dx, dy, v_lim, lead)
+    if need.any():
+        ap = plan_approach(sc.path, x, y, th, v, dx, dy, v_lim, lead)
+        out[need] = (ap.length / np.maximum(v, 1e-9))[need]
+    return out
+
+
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
         record: bool = True, v0=None) -> Trajectory:
     """Simulate ``controller`` on scenario ``sc``.

@@ -23,6 +23,7 @@ radius (wheelbase / tan(max_steer)).
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass
 
@@ -54,8 +55,10 @@ LEAD_SPAN = 0.0
 #: Whether the generated cases' followers read their errors in their slots' direction of motion (gcs.control.motion_frame;
 #: on, as in every scenario file that does not say `motion_frame = false`).
 MOTION_FRAME = True
-#: Whether the generated cases' leader starts on a planned approach to its path (gcs.control.approach).
-APPROACH = False
+#: Whether the generated cases' leader starts on a planned approach to its path where an unplanned start would
+#: sweep its slots out (gcs.control.approach.approach_needed; on, as in every scenario file that does not say
+#: `approach = false`).
+APPROACH = True
 
 
 def add_variant_flags(ap) -> None:
@@ -73,8 +76,11 @@ def add_variant_flags(ap) -> None:
                     "gcs.control.motion_frame)")
     ap.add_argument("--slot-frame", action="store_true", help="every case reads its slots in slot frames "
                     "(gcs.control.slot_frame; default: the leader's body frame, eq. 8)")
-    ap.add_argument("--approach", action="store_true", help="the leader's start joins its path on a planned "
-                    "approach every slot can follow (gcs.control.approach; default: off)")
+    ap.add_argument("--no-approach", dest="approach", action="store_false", help="the leader's start steers "
+                    "straight at its path (default: where an unplanned start would sweep the slots out, it joins "
+                    "on a planned approach every slot can follow, gcs.control.approach)")
+    ap.add_argument("--approach", dest="approach", action="store_true", help=argparse.SUPPRESS)  # the default now
+    ap.set_defaults(approach=True)
 
 
 def apply_variant_flags(args) -> str | None:

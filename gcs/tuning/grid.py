@@ -13,7 +13,11 @@ poses, at rest. Per case and controller:
 * ``worst_pct``: the largest distance of a follower to its slot over the second half, % of slot;
 * ``min_gap``: the smallest distance between two rovers over the whole run (units);
 * ``infeasible``: the reason a slot cannot be held (gcs.tuning.cases.feasibility), '' if it can;
-  infeasible cases are run and reported, flagged, and left out of the 2 % target.
+  infeasible cases are run and reported, flagged, and left out of the 2 % target;
+* ``approach_join_s``: where the start needs one (gcs.control.approach.approach_needed, on by default), the
+  seconds after which the leader's planned start approach joins its path (None: none planned); a leader
+  that has not settled at the end is either still on that approach or not settled;
+* ``leader_off_end`` / ``leader_off_max``: the leader's distance from its mission path at the end / at most.
 
 Speed planning (``plan=True``, the default): every case runs at the formation speed the mission planner
 gives it (gcs.tuning.cases.planned_speed, gcs.control.speed_plan: every slot within 80 % of max speed and
@@ -32,7 +36,7 @@ import numpy as np
 
 from gcs.control.formation import BaselineFormationController, FuzzyFormationController
 from gcs.control.gains import DEFAULT_GAINS, Gains
-from gcs.lab.closedloop import run
+from gcs.lab.closedloop import approach_join_s, run
 from gcs.lab.fitness import Case, CaseSet, batch_scenario, jittered_start, slot_distance
 from gcs.metrics import settling_time
 from gcs.tuning.cases import CaseSpec, feasibility, make_scenario, planned_speed, slot_speeds
@@ -109,6 +113,7 @@ def run_grid(specs, duration_s: float, gains: Gains = DEFAULT_GAINS, surface: bo
     else:
         fuzzy = copy.copy(template)
         fuzzy.gains, fuzzy.formation = gains, f
+    join = approach_join_s(sc, start[0][:, 0], start[1][:, 0], start[2][:, 0])
     out = {}
     for name, ctrl in (("fuzzy", fuzzy), ("baseline", BaselineFormationController(f))):
         traj = run(sc, ctrl, start=start, duration_s=duration_s)
@@ -120,7 +125,8 @@ def run_grid(specs, duration_s: float, gains: Gains = DEFAULT_GAINS, surface: bo
         row = {"case": spec.label, "shape": spec.shape, "rovers": spec.rovers, "v_d": spec.v_d, "v_run": v_run,
                "slowed": _slowed(spec) if v_run < spec.v_d else "",
                "radius": spec.radius_m, "direction": None if spec.radius_m is None else ("ccw" if spec.ccw else "cw"),
-               "infeasible": feasibility(replace(spec, v_d=v_run))}
+               "infeasible": feasibility(replace(spec, v_d=v_run)), "approach_join_s": _num(join[i]),
+               "on_approach_at_end": bool(join[i] >= duration_s)}  # NaN (none planned) compares False
         for name, m in out.items():
             row[name] = {k: _num(v[i]) for k, v in m.items()}
         rows.append(row)
@@ -154,6 +160,25 @@ def summary(rows: list[dict]) -> dict:
         "fuzzy_loses_to_baseline": len(loses),
         "fuzzy_worst_rms_pct_feasible": max((v for v in fz if v is not None), default=None),
         "fuzzy_min_gap": min((r["fuzzy"]["min_gap"] for r in rows), default=None),
+        **_approach_summary(rows),
+    }
+
+
+def _approach_summary(rows: list[dict]) -> dict:
+    """How many starts got a planned approach, how many leaders are still on it at the end, how many have not
+    settled for another reason, and the fuzzy leader's distance from its mission path at the end (max / p90)."""
+    joins = [r["approach_join_s"] for r in rows if r.get("approach_join_s") is not None]
+    unsettled = [r for r in rows if r["fuzzy"]["settling_s"] is None]
+    off = np.array([r["fuzzy"].get("leader_off_end") or 0.0 for r in rows])
+    return {
+        "approach_planned": len(joins),
+        "approach_join_s_median": float(np.median(joins)) if joins else None,
+        "approach_join_s_max": max(joins, default=None),
+        "on_approach_at_end": sum(1 for r in rows if r.get("on_approach_at_end")),
+        "fuzzy_not_settled": len(unsettled),
+        "fuzzy_not_settled_off_approach": sum(1 for r in unsettled if not r.get("on_approach_at_end")),
+        "fuzzy_leader_off_end_max": float(off.max()) if len(off) else None,
+        "fuzzy_leader_off_end_p90": float(np.percentile(off, 90)) if len(off) else None,
     }
 
 
@@ -168,16 +193,37 @@ def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
+def _settle(r: dict, settling_s) -> str:
+    """The settle cell: seconds, or why the leader has not settled (on its planned approach / not settled)."""
+    if settling_s is not None:
+        return format(settling_s, ".1f")
+    return "on its approach" if r.get("on_approach_at_end") else "not settled"
+
+
+def _approach_line(s: dict) -> str:
+    """One sentence: the start approaches the grid planned and why leaders have not settled."""
+    if not s["approach_planned"]:
+        return (f"No start approach planned; {s['fuzzy_not_settled']} fuzzy leaders not settled at the end.")
+    return (f"Start approach planned on {s['approach_planned']} cases (joins median {s['approach_join_s_median']:.0f} s, "
+            f"max {s['approach_join_s_max']:.0f} s); at the end {s['on_approach_at_end']} leaders are still on their "
+            f"approach ({s['fuzzy_not_settled'] - s['fuzzy_not_settled_off_approach']} of them not settled within "
+            f"{SETTLE_TOL:g} unit of the path), {s['fuzzy_not_settled_off_approach']} others not settled; fuzzy leader "
+            f"off its mission path at "
+            f"the end: max {s['fuzzy_leader_off_end_max']:.2f}, p90 {s['fuzzy_leader_off_end_p90']:.2f} units.")
+
+
 def markdown(rows: list[dict], title_note: str = "") -> str:
     s = summary(rows)
     lines = [
         f"{s['cases']} cases ({s['feasible']} feasible, {s['infeasible']} infeasible, flagged and not counted in the "
         f"target; {s['speed_planned']} run below their v_d at the planner's speed). Formation RMS < {TARGET_PCT:g} % of slot on {s['fuzzy_target_met']} / {s['feasible']} feasible "
         f"cases with the fuzzy controller, {s['baseline_target_met']} / {s['feasible']} with the baseline; the fuzzy "
-        f"controller loses to the baseline on {s['fuzzy_loses_to_baseline']} feasible cases. {title_note}", "",
-        "| case | v run | feasible | fuzzy settle [s] | fuzzy RMS worst / mean [% slot] | fuzzy worst [% slot] | "
+        f"controller loses to the baseline on {s['fuzzy_loses_to_baseline']} feasible cases. {_approach_line(s)} "
+        f"{title_note}", "",
+        "| case | v run | feasible | start approach: joins [s] | fuzzy settle [s] | fuzzy leader off path at end | "
+        "fuzzy RMS worst / mean [% slot] | fuzzy worst [% slot] | "
         "fuzzy min gap | baseline settle [s] | baseline RMS worst [% slot] | baseline min gap | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         f, b = r["fuzzy"], r["baseline"]
@@ -189,9 +235,10 @@ def markdown(rows: list[dict], title_note: str = "") -> str:
             verdict = "MISSED" + ("; fuzzy loses to baseline" if _worse(f["rms_pct"], b["rms_pct"]) else "")
         lines.append(
             f"| {r['case']} | {_fmt(r.get('v_run', r['v_d']), '.2f')}{' (planned: ' + r['slowed'] + ')' if r.get('slowed') else ''}"
-            f" | {r['infeasible'] or 'yes'} | {_fmt(f['settling_s'], '.1f')} | "
+            f" | {r['infeasible'] or 'yes'} | {_fmt(r.get('approach_join_s'), '.0f')} | {_settle(r, f['settling_s'])} | "
+            f"{_fmt(f.get('leader_off_end'), '.2f')} | "
             f"{_fmt(f['rms_pct'], '.2f')} / {_fmt(f['rms_mean_pct'], '.2f')} | {_fmt(f['worst_pct'], '.2f')} | "
-            f"{_fmt(f['min_gap'], '.0f')} | {_fmt(b['settling_s'], '.1f')} | {_fmt(b['rms_pct'], '.2f')} | "
+            f"{_fmt(f['min_gap'], '.0f')} | {_settle(r, b['settling_s'])} | {_fmt(b['rms_pct'], '.2f')} | "
             f"{_fmt(b['min_gap'], '.0f')} | {verdict} |")
     return "\n".join(lines) + "\n"
 
