@@ -74,3 +74,24 @@ def test_grid_report_says_whether_an_unsettled_leader_is_on_its_approach():
     assert cells["c"][3:5] == ["-", "90.0"]
     assert "Start approach planned on 1 cases" in table[0]
     assert np.isclose(s["approach_join_s_median"], 400.0)
+
+
+def test_join_distance_is_bisected_to_the_band_edge():
+    from gcs.control import approach as A
+
+    rng = np.random.default_rng(5)
+    b = 40
+    e0, m0 = rng.uniform(-40.0, 40.0, b), np.tan(np.radians(rng.uniform(-15.0, 15.0, b)))
+    dk_lo, dk_hi = rng.uniform(1e-5, 1e-3, b), rng.uniform(1e-5, 1e-3, b)
+    d_min, d_max = np.full(b, 150.0), np.full(b, 1e6)
+    d = A.join_distance(e0, m0, dk_lo, dk_hi, d_min, d_max)
+    steps = A.BISECT_STEPS
+    try:
+        A.BISECT_STEPS = 0
+        coarse = A.join_distance(e0, m0, dk_lo, dk_hi, d_min, d_max)
+    finally:
+        A.BISECT_STEPS = steps
+    assert np.all(d <= coarse) and np.median(d / coarse) < 0.97      # shorter than the geometric set's
+    assert A._within_band(e0, m0, d[None, :], dk_lo, dk_hi).all()   # still within the band ...
+    free = d > 1.001 * d_min
+    assert not A._within_band(e0[free], m0[free], 0.995 * d[None, free], dk_lo[free], dk_hi[free]).any()  # ... at its edge

@@ -80,7 +80,7 @@ def test_pulse_profile_within_band_and_tangent_join():
         q = A.plan_approach(path, x, y, th, v, dx, dy, 10.0, np.full(b, 150.0), profile="quintic")
         free = ~capped & (q.length < 0.999 * 600.0 * v)
         ratio = ap.length[free] / q.length[free]  # many rows sit at the look-ahead floor (both 150 units)
-        assert np.median(ratio) < 0.9 and ratio.min() < 0.7
+        assert np.median(ratio) < 0.95 and ratio.min() < 0.75  # the quintic's D is bisected on its band (join_distance)
 
 
 def test_paper_scenario_unchanged_bit_for_bit_with_the_approach_on():

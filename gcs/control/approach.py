@@ -66,16 +66,33 @@ def _profile(u):
     return h0, h1, -60 * u + 180 * u2 - 120 * u3, -36 * u + 96 * u2 - 60 * u3
 
 
-def join_distance(e0, m0, dk_lo, dk_hi, d_min, d_max):
-    """(B,) the shortest D in a geometric set from d_min to d_max (B,) whose profile keeps its curvature
-    deviation e'' within [-dk_lo, dk_hi] (B,) (the longest, d_max, where none does)."""
-    f = np.geomspace(1.0, 1e3, 61)[:, None]  # (K, 1)
-    d = np.minimum(np.minimum(d_min, d_max)[None, :] * f, d_max[None, :])  # (K, B)
+def _within_band(e0, m0, d, dk_lo, dk_hi):
+    """(K, B) bool: the quintic of length d ((K, B)) keeps its curvature deviation e'' within [-dk_lo, dk_hi]."""
     _, _, a, b = _profile(_U)
     dev = (e0[None, None, :] * a[None, :, None] + (m0 * d)[:, None, :] * b[None, :, None]) / (d * d)[:, None, :]
-    ok = (dev.max(axis=1) <= dk_hi[None, :]) & (dev.min(axis=1) >= -dk_lo[None, :])  # (K, B)
+    return (dev.max(axis=1) <= dk_hi[None, :]) & (dev.min(axis=1) >= -dk_lo[None, :])
+
+
+#: Bisection steps refining join_distance's D between two neighbours of its geometric set (0: the set's D).
+BISECT_STEPS = 10
+
+
+def join_distance(e0, m0, dk_lo, dk_hi, d_min, d_max):
+    """(B,) the shortest D from d_min to d_max (B,) whose profile keeps its curvature deviation e'' within
+    [-dk_lo, dk_hi] (B,) (the longest, d_max, where none does): the first of a geometric set that does, then
+    refined by bisection (BISECT_STEPS) between it and the set's previous D on the same band test."""
+    f = np.geomspace(1.0, 1e3, 61)[:, None]  # (K, 1)
+    d = np.minimum(np.minimum(d_min, d_max)[None, :] * f, d_max[None, :])  # (K, B)
+    ok = _within_band(e0, m0, d, dk_lo, dk_hi)  # (K, B)
     first = np.where(ok.any(axis=0), np.argmax(ok, axis=0), len(f) - 1)
-    return d[first, np.arange(d.shape[1])]
+    cols = np.arange(d.shape[1])
+    hi = d[first, cols]
+    lo = np.where(ok[first, cols] & (first > 0), d[np.maximum(first - 1, 0), cols], hi)  # the last D that fails
+    for _ in range(BISECT_STEPS):
+        mid = 0.5 * (lo + hi)
+        good = _within_band(e0, m0, mid[None, :], dk_lo, dk_hi)[0]
+        hi, lo = np.where(good, mid, hi), np.where(good, lo, mid)
+    return hi
 
 
 #: The "needed" predicate (approach_needed): the settling window the followers have to close the sweep an
