@@ -87,7 +87,11 @@ def main(argv=None) -> int:
             "gcs/tuning/cases.py planned_speed: v_d lowered until every slot keeps within 80 % of max speed 10 and of "
             "the max turn rate, as `gcs simulate` runs such a scenario; `--no-speed-plan`: the case's v_d). "
             "Infeasible: at that speed a slot needs more than max speed, or a tighter turn than the vehicle's "
-            "(gcs/tuning/cases.py feasibility: flagged, run, not counted in the 2 % target). out/general_tuned.toml: `bench/generalisation.py --tune` (its factors are listed in "
+            "(gcs/tuning/cases.py feasibility: flagged, run, not counted in the 2 % target). Start approach (the default; "
+            "`--no-approach`: none): where an unplanned start would sweep the slots out (gcs.control.approach.approach_needed) "
+            "the leader joins its path on a planned curve; the column gives the seconds after which it joins ('-': none "
+            "planned); a leader that has not settled at the end is 'on its approach' (it joins at or after the run's end) or "
+            "'not settled'; leader off path at end: the fuzzy leader's distance from its mission path at the end (units). out/general_tuned.toml: `bench/generalisation.py --tune` (its factors are listed in "
             "generalisation.md). Why fuzzy lost, and the rejoin fix: generalisation.md.\n\n")
     head += also_table(args, specs, gains, gname, s)
     args.out.parent.mkdir(parents=True, exist_ok=True)
