@@ -12,8 +12,8 @@ approach curve, written as a lateral offset e(sigma) from the mission path over 
 (quintic Hermite: e = e0 and de/dsigma = m0 = tan(heading error) at the start, e = e' = e'' = 0 at the
 join: position, heading and curvature continuous onto the path), so that its curvature stays within the
 band [lo, hi] / v of gcs.control.leader_sweep's turn-rate window round the path's own turn rate (every
-slot within ``v_lim``, keeping 80 % of the leader's speed forward). D is the shortest of a geometric set
-whose curvature deviation |e''| stays within SAFETY x that band (a cap of MAX_APPROACH_S x v). The
+slot within ``v_lim``, keeping 80 % of the leader's speed forward). D is the shortest whose curvature
+deviation |e''| stays within SAFETY x that band (a geometric set, then bisection; a cap of MAX_APPROACH_S x v). The
 reference point runs along the approach by its true arc length (sampled, progress continuous), then on
 along the mission path; the leader tracks it with its lean and feed-forward (the chord curvature of
 gcs.control.path.reference_curvature, on the combined path).
