@@ -6,6 +6,7 @@ its planned approach. Pure, no closed loop."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from gcs.scenario import ScenarioError, load_scenario, scenario_from_dict
 from gcs.tuning import cases, grid
 
 PAPER = scenario_path("paper")
+QUADRANTS = Path(__file__).resolve().parents[1] / "deploy" / "scenarios" / "quadrants.toml"
 
 
 def _paper_dict(extra: str = "") -> dict:
@@ -47,7 +49,7 @@ def test_paper_start_needs_no_approach_a_far_slot_start_does():
     ap, note = plan_start_approach(sc.path, x[0], y[0], th[0], sc.v_d, f.offsets_x, f.offsets_y,
                                    sc.actuator.max_speed, sc.ref_lead)
     assert ap is None and "not needed" in note
-    far = load_scenario("deploy/scenarios/quadrants.toml")
+    far = load_scenario(QUADRANTS)
     x, y, th = far.start_poses()
     f = far.formation()
     ap, note = plan_start_approach(far.path, x[0], y[0], th[0], far.v_d, f.offsets_x, f.offsets_y,
