@@ -8,7 +8,7 @@ no Zenoh: the loop stages timed in CPU time (process_time), per rover and tick.
     python bench/gcs_hotpath.py --batches 4 --no-walk   # 4 batches a tick (one per rover host of 250), no walk
 
 Stages as `gcs run --stats` names them: inputs (Station.feed_batch + flush of one tick's
-telemetry), control (Station.tick), encode (the setpoint frames), status (one fleet status
+telemetry), control (Station.tick), encode (the setpoint frames, ``Outgoing.chunks`` as `gcs run` takes them), status (one fleet status
 per 5 ticks, compact as the service builds it at this size). Zenoh's own costs (try_recv,
 to_bytes, put) are not in here: bench/fleet_scale.py measures the whole process.
 Ends with one JSON line.
@@ -104,8 +104,9 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
         out = station.tick(now, drained_s=now, heartbeat=(k % 10 == 0))
         c2 = time.process_time()
         out.stamp_ms = int(now * 1000)
-        frames = list(out)
+        chunks = list(out.chunks())  # as `gcs run` takes them (the tick's setpoints as one chunk)
         c3 = time.process_time()
+        frames = [(i, [d]) for idx, datas in chunks for i, d in zip(idx, datas)]
         cs = 0.0
         if in_mission and k % 5 == 0:
             was = gc.isenabled()

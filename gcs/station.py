@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.fleet.core import Fleet, Send, TickOutput
-from gcs.fleet.wire import encode_send, iter_setpoints, setpoint_frames
+from gcs.fleet.wire import SetpointCache, encode_send, iter_setpoints, setpoint_frames
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
@@ -54,6 +54,7 @@ from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
 from protocols.codec.batch import _slow_into, feed_columns, gcs_heartbeats
 from protocols.codec.batch_walk import feed_inbox
 from protocols.codec.batch_slow import with_events
+from protocols.codec.tally import LinkTally
 from protocols.codec.events import Attitude, Heartbeat, LocalPosition, SysStatus
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
@@ -200,6 +201,8 @@ class Station:
         self._signed_walk = signing is not None and all(c.datagrams and c.fast_path for c in self.codecs)
         self._pending: list[tuple] = []  # (link, event, now_s) decoded, applied by flush()
         self._passed: list[tuple] = []  # scratch: events the fleet passes on (sensor reports)
+        self._setpoints = SetpointCache()  # the tick's selection and setpoint rows, kept between ticks
+        self._tally = LinkTally(self.codecs)  # the walk's frames / events per link (read through the codecs)
 
     @property
     def mission(self):
@@ -230,7 +233,8 @@ class Station:
                 block = None
             slow = None
         else:  # the slow streams as columns too (gcs.fleet.slow_columns applies them)
-            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain, self._signed_walk)  # one columnar walk when plain
+            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain, self._signed_walk,
+                                           self._tally)  # one columnar walk when plain
         if block is None and slow is not None:
             _slow_into(outs, slow)
             slow = None
@@ -443,14 +447,14 @@ class Station:
 
     def _lazy_chunks(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
         """``_lazy_frames`` as two chunks: the setpoints, then the heartbeats."""
-        idx, frames = setpoint_frames(self.codecs, self.sysids, out, stamp_ms, self.signing)
+        idx, frames = setpoint_frames(self.codecs, self.sysids, out, stamp_ms, self.signing, self._setpoints)
         if idx:
             yield idx, frames
         if heartbeat:
             yield list(range(len(self.codecs))), gcs_heartbeats(self.codecs)
 
     def _lazy_frames(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
-        for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing):
+        for i, frame in iter_setpoints(self.codecs, self.sysids, out, stamp_ms, self.signing, self._setpoints):
             yield i, [frame]
         if heartbeat:  # (one table lookup per link: gcs_heartbeats)
             for i, frame in enumerate(gcs_heartbeats(self.codecs)):

@@ -14,6 +14,7 @@ import numpy as np
 from protocols import profile as P
 from protocols.codec import MavCodec
 from protocols.codec.batch import pack_setpoints
+from protocols.codec.setpoint_rows import SetpointPacker
 
 from .bringup import Action
 from .vehicle import REQUESTED
@@ -42,22 +43,57 @@ def encode_send(codec: MavCodec, sysid: int, action: Action, intervals_s: dict[i
     raise ValueError(f"action {action} has no frames")  # a bug on our side
 
 
-def setpoint_frames(codecs, sysids, out, stamp_ms: int, signing=None) -> tuple[list[int], list[bytes]]:
+class SetpointCache:
+    """What ``setpoint_frames`` keeps between a station's ticks: the selection of the last send mask
+    (slots, their codecs, their targets) and the setpoint rows' template
+    (``protocols.codec.setpoint_rows.SetpointPacker``). A new mask (a rover lost, back) is a new
+    selection; ``codecs`` and ``sysids`` are the station's own lists, never changed in place."""
+
+    def __init__(self) -> None:
+        self.mask: bytes | None = None
+        self.of: tuple = ()
+        self.idx: list[int] = []
+        self.idx_a = np.zeros(0, dtype=np.intp)
+        self.sel: list = []
+        self.targets: list[int] = []
+        self.packer = SetpointPacker()
+
+    def select(self, codecs, sysids, send_mask: np.ndarray):
+        m = send_mask.tobytes()
+        if m != self.mask or self.of[0] is not codecs or self.of[1] is not sysids:
+            self.idx_a = np.flatnonzero(send_mask)
+            self.idx = self.idx_a.tolist()
+            self.sel = [codecs[i] for i in self.idx]
+            self.targets = [sysids[i] for i in self.idx]
+            self.mask, self.of = m, (codecs, sysids)
+        return self.idx, self.idx_a, self.sel, self.targets
+
+
+def setpoint_frames(codecs, sysids, out, stamp_ms: int, signing=None,
+                    cache: SetpointCache | None = None) -> tuple[list[int], list[bytes]]:
     """``(slots, frames)``: one setpoint frame for every slot in ``out.send_mask``, the
     whole tick built at once from the setpoint arrays (``protocols.codec.batch``) when
     every codec of the station speaks with the fast path and the station's ``signing``;
-    else one at a time (the reference, ``MavCodec.setpoint``)."""
-    idx = np.flatnonzero(out.send_mask).tolist()
-    sel = [codecs[i] for i in idx]
+    else one at a time (the reference, ``MavCodec.setpoint``). ``cache``: the station's
+    (the selection and the rows' template kept between ticks; same frames)."""
+    if cache is None:
+        idx = np.flatnonzero(out.send_mask).tolist()
+        sel = [codecs[i] for i in idx]
+        idx_a, targets = idx, [sysids[i] for i in idx]
+    else:
+        idx, idx_a, sel, targets = cache.select(codecs, sysids, out.send_mask)
     # (C-level iteration: at 1000 rovers a generator over the codecs cost ~1 us per rover and tick)
     if all(map(_FAST_PATH, sel)) and all(map(operator.is_, map(_SIGNING, sel), itertools.repeat(signing))):
-        return idx, pack_setpoints(sel, [sysids[i] for i in idx], out.forward_m_s[idx], out.yaw_rate_rad_s[idx],
-                                   stamp_ms)
+        if cache is None:
+            return idx, pack_setpoints(sel, targets, out.forward_m_s[idx_a], out.yaw_rate_rad_s[idx_a], stamp_ms)
+        every = len(idx) == len(out.send_mask)
+        return idx, cache.packer.pack(sel, targets, out.forward_m_s if every else out.forward_m_s[idx_a],
+                                      out.yaw_rate_rad_s if every else out.yaw_rate_rad_s[idx_a], stamp_ms)
     fwd, yr = out.forward_m_s.tolist(), out.yaw_rate_rad_s.tolist()
     return idx, [codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
                                     time_boot_ms=stamp_ms) for i in idx]
 
 
-def iter_setpoints(codecs, sysids, out, stamp_ms: int, signing=None):
+def iter_setpoints(codecs, sysids, out, stamp_ms: int, signing=None, cache: SetpointCache | None = None):
     """Yield (slot, frame) for every slot in ``out.send_mask`` (``setpoint_frames``)."""
-    yield from zip(*setpoint_frames(codecs, sysids, out, stamp_ms, signing))
+    yield from zip(*setpoint_frames(codecs, sysids, out, stamp_ms, signing, cache))

@@ -45,16 +45,18 @@ WALK = True
 WALK_MIN = BATCH_MIN
 
 
-def feed_inbox(codecs, links, datas, plain: bool | None = None, signed: bool = False):
+def feed_inbox(codecs, links, datas, plain: bool | None = None, signed: bool = False, tally=None):
     """``feed_streams(codecs, links, datas)`` (same result form, same events and counters), as one
     columnar walk when every link of the batch has a plain datagram codec (``plain``: the caller
     knows that every codec of ``codecs`` is one, or is not; None: checked per batch), or (``signed``,
-    the caller knows) every codec is a datagram codec that checks signatures with one shared Signing."""
+    the caller knows) every codec is a datagram codec that checks signatures with one shared Signing.
+    ``tally``: a ``protocols.codec.tally.LinkTally`` of ``codecs`` (the walk's frames and events counted
+    in it, read through the codecs' counters as before)."""
     if WALK and len(datas) >= WALK_MIN:
         if signed:
-            return walk(codecs, links, datas, signed=True)
+            return walk(codecs, links, datas, signed=True, tally=tally)
         if _all_plain(codecs, links) if plain is None else plain:
-            return walk(codecs, links, datas)
+            return walk(codecs, links, datas, tally=tally)
     return feed_streams(codecs, links, datas)
 
 
@@ -210,12 +212,13 @@ def _count(codecs, taken: np.ndarray, invalid: np.ndarray | None) -> None:
             n["invalid_value"] += b
 
 
-def walk(codecs, links, datas, signed: bool = False):
+def walk(codecs, links, datas, signed: bool = False, tally=None):
     """``feed_streams`` of a batch of plain datagram codecs (see the module docstring): (per-sample
     event lists of what the codecs decoded after the walk, PositionBlock or None, SlowBlock or None).
     ``signed``: the codecs check signatures (one shared ``Signing``): signed and plain frames are
     walked alike, then each frame's signature is checked by its codec in arrival order, between the
-    samples' own codec feeds (the replay windows and our timestamp are order dependent)."""
+    samples' own codec feeds (the replay windows and our timestamp are order dependent). ``tally``: see
+    :func:`feed_inbox`."""
     n = len(datas)
     lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
     joined = b"".join(datas)
@@ -239,7 +242,11 @@ def walk(codecs, links, datas, signed: bool = False):
     slow = _slow_block(buf, slow_g, link_a) if slow_g else None
     taken = [b.links for b in (block, slow) if b is not None]
     if taken:
-        _count(codecs, np.concatenate(taken), None if slow is None or slow.valid.all() else slow.links[~slow.valid])
+        invalid = None if slow is None or slow.valid.all() else slow.links[~slow.valid]
+        if tally is not None and tally.codecs is codecs:
+            tally.add(np.concatenate(taken), invalid)
+        else:
+            _count(codecs, np.concatenate(taken), invalid)
     return out, block, slow
 
 

@@ -20,14 +20,25 @@ class Receiver:
     (Counters), ``self.accept_targets``, ``self.datagrams``, ``self.fast_path`` and
     ``self.signing`` (a ``signing.Signing`` or None) with ``self.signing_space``."""
 
+    #: ``(LinkTally, row)``: frames / events a whole-inbox walk counted column-wise (protocols.codec.tally),
+    #: folded into the counters before they are read; None: counted here only
+    _tally = None
+
+    def _fold(self) -> None:
+        t = self._tally
+        if t is not None:
+            t[0].fold(t[1])
+
     @property
     def counters(self) -> CodecCounters:
+        self._fold()
         return CodecCounters(**{k: self._n[k] for k in CodecCounters.__dataclass_fields__})
 
     def counters_dict(self) -> dict[str, int]:
         """``counters`` as a plain dict plus ``"dropped"`` (what the fleet status
         carries per link), without building the dataclass snapshot: ~5x cheaper,
         which counts for 1000 links twice a second."""
+        self._fold()
         get = self._n.get  # .get: Counter[k] of an absent key goes through a Python __missing__
         out = {k: get(k, 0) for k in COUNTER_NAMES}
         out["dropped"] = (out["bad_crc"] + out["bad_frame"] + out["truncated"] + out["unknown_id"]
@@ -37,6 +48,7 @@ class Receiver:
 
     def counter_items(self):
         """The nonzero counters as (name, count) pairs (a big fleet's status column-wise)."""
+        self._fold()
         return self._n.items()
 
     @property
