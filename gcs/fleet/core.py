@@ -44,7 +44,7 @@ from .pacing import Pacer, PacingParams, host_groups
 from .plausibility import PlausibilityParams
 from .recording import DEFAULT_CAPACITY, Recording
 from .resume import Resume
-from .slow_columns import apply_slow
+from .slow_columns import _last_per_link, apply_slow
 from .vehicle import REQUESTED, VehicleView
 
 log = logging.getLogger("gcs.fleet")
@@ -62,6 +62,9 @@ FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPositio
                                SysStatus, ParamValue, EkfStatus})
 WAIT_READY = _CODE[Phase.WAIT_READY]
 _BRINGUP_CODES = np.array([_CODE[p] for p in BRINGUP])
+# phase code -> in that set (``_IN_X[self.phase]``: one lookup per tick where np.isin sorts; same booleans)
+_IN_RETRYING, _IN_SUPERVISED, _IN_BRINGUP = (np.isin(np.arange(len(PHASES)), c)
+                                             for c in (_RETRYING_CODES, _SUPERVISED_CODES, _BRINGUP_CODES))
 #: inputs that answer (or end) a bring-up request: its rover is no longer in flight (gcs.fleet.pacing)
 _ANSWERS = frozenset({Input.STREAMS_DONE, Input.GUIDED_ACCEPTED, Input.ARM_ACCEPTED, Input.REJECTED, Input.TIMEOUT})
 _PACED = (Action.REQUEST_STREAMS, Action.SET_GUIDED, Action.ARM)
@@ -625,9 +628,7 @@ class Fleet:
         if no_fix is not None:
             ok &= ~no_fix
         keep = np.flatnonzero(ok)
-        if len(keep) > 1:  # the last accepted event per rover wins
-            _, first_rev = np.unique(s[keep][::-1], return_index=True)
-            keep = keep[np.sort(len(keep) - 1 - first_rev)]
+        keep = _last_per_link(s, keep)  # the last accepted event per rover wins
         converted = {k: (float(xa[k]), float(ya[k]), float(tha[k]), bool(has_all[k]), bool(ok[k]))
                      for k in wanted}
         if len(keep) == 0:
@@ -737,10 +738,10 @@ class Fleet:
         t_lost = self.params.lost_timeout_s
         ref_s = now_s if drained_s is None else min(now_s, drained_s)
         heard = np.maximum(self.last_heartbeat_s, self.resume.resumed_s)  # a resume counts as a heartbeat
-        bringing_up = np.isin(self.phase, _BRINGUP_CODES)  # in the bring-up, any answer of the rover's counts (not LOST)
+        bringing_up = _IN_BRINGUP[self.phase]  # in the bring-up, any answer of the rover's counts (not LOST)
         if bringing_up.any():
             heard = np.where(bringing_up, np.maximum(heard, self.last_heard_s), heard)
-        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - heard > t_lost) | (now_s - heard > 2 * t_lost))
+        lost = _IN_SUPERVISED[self.phase] & ((ref_s - heard > t_lost) | (now_s - heard > 2 * t_lost))
         for i in np.flatnonzero(lost):
             sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
                                  f"(lost_timeout_s {t_lost:g}, fleet clock)")
@@ -754,7 +755,7 @@ class Fleet:
             for i in np.flatnonzero(waiting & self.vehicle.ready(self.have_pose, self.mode, self.last_heartbeat_s)):
                 sends += self._apply(int(i), Input.READY, now_s)
         # retry timers
-        due = np.isin(self.phase, _RETRYING_CODES) & (now_s >= self.retry_due_s)
+        due = _IN_RETRYING[self.phase] & (now_s >= self.retry_due_s)
         for i in np.flatnonzero(due):
             sends += self._apply(int(i), Input.TIMEOUT, now_s)
         sends += self._release(now_s)

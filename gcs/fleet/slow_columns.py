@@ -27,7 +27,10 @@ def _last_per_link(links: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """The rows ``idx`` (arrival order) that are the last one of their link."""
     if len(idx) < 2:
         return idx
-    _, first_rev = np.unique(links[idx][::-1], return_index=True)
+    sel = links[idx]
+    if np.bincount(sel).max() == 1:  # each link once (a steady tick): all of them (np.unique sorts)
+        return idx
+    _, first_rev = np.unique(sel[::-1], return_index=True)
     return idx[np.sort(len(idx) - 1 - first_rev)]
 
 
@@ -86,7 +89,7 @@ def _steady_heartbeats(fleet, block, hb, sysids) -> np.ndarray:
     armed = (v[:, 3].astype(np.int64) & P.MAV_MODE_FLAG_SAFETY_ARMED) != 0
     ok = ((v[:, 1] != P.MAV_TYPE_GCS) & (block.sysid[idx] == sysids[links]) & (fleet.phase[links] == _ACTIVE)
           & armed & (v[:, 0] == int(P.RoverMode.GUIDED)))
-    out[idx] = ok & ~np.isin(links, links[~ok])
+    out[idx] = ok if ok.all() else ok & ~np.isin(links, links[~ok])
     return out
 
 
