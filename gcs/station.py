@@ -244,6 +244,7 @@ class Station:
                     n += len(evs)
                     pending.extend((link, ev, t) for ev in evs)
             return n
+        some = [k for k, evs in enumerate(outs) if evs]  # the samples with events past the columns (few)
         # The fleet applies a batch's positions after its other events, in arrival order (Fleet.on_events):
         # the block's and those decoded one by one (in samples of several frames) are merged in sample order.
         deferred = []  # (sample index, item): positions the codec decoded
@@ -254,11 +255,12 @@ class Station:
             # the slow streams the codecs decoded (e.g. after a heartbeat that came before the position) join
             # the block in their places: the block is cut only where another kind of event arrived
             # (those before any other kind of event in their sample)
-            extra = [(k, link, ev) for k, (link, evs) in enumerate(zip(links, outs)) if evs
-                     for ev in evs[:_slow_lead(evs)] if ev.__class__ in SLOW_EVENTS]
+            extra = [(k, links[k], ev) for k in some for ev in outs[k][:_slow_lead(outs[k])]
+                     if ev.__class__ in SLOW_EVENTS]
             if extra:
                 slow = with_events(slow, extra)
-        for k, (link, evs, t) in enumerate(zip(links, outs, times)):
+        for k in some:
+            link, evs, t = links[k], outs[k], times[k]
             if evs:
                 n += len(evs)
                 lead = 0 if slow is None else _slow_lead(evs)
