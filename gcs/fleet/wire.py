@@ -57,16 +57,25 @@ class SetpointCache:
         self.sel: list = []
         self.targets: list[int] = []
         self.packer = SetpointPacker()
+        self.fast = False  # every selected codec speaks with the fast path and the station's signing
+        self.same = False  # the selection is the last call's
 
-    def select(self, codecs, sysids, send_mask: np.ndarray):
+    def select(self, codecs, sysids, send_mask: np.ndarray, signing):
         m = send_mask.tobytes()
-        if m != self.mask or self.of[0] is not codecs or self.of[1] is not sysids:
+        self.same = m == self.mask and self.of[0] is codecs and self.of[1] is sysids and self.of[2] is signing
+        if not self.same:
             self.idx_a = np.flatnonzero(send_mask)
             self.idx = self.idx_a.tolist()
             self.sel = [codecs[i] for i in self.idx]
             self.targets = [sysids[i] for i in self.idx]
-            self.mask, self.of = m, (codecs, sysids)
+            self.mask, self.of = m, (codecs, sysids, signing)
+            self.fast = _fast(self.sel, signing)
         return self.idx, self.idx_a, self.sel, self.targets
+
+
+def _fast(sel, signing) -> bool:
+    # (C-level iteration: at 1000 rovers a generator over the codecs cost ~1 us per rover and tick)
+    return all(map(_FAST_PATH, sel)) and all(map(operator.is_, map(_SIGNING, sel), itertools.repeat(signing)))
 
 
 def setpoint_frames(codecs, sysids, out, stamp_ms: int, signing=None,
@@ -75,20 +84,22 @@ def setpoint_frames(codecs, sysids, out, stamp_ms: int, signing=None,
     whole tick built at once from the setpoint arrays (``protocols.codec.batch``) when
     every codec of the station speaks with the fast path and the station's ``signing``;
     else one at a time (the reference, ``MavCodec.setpoint``). ``cache``: the station's
-    (the selection and the rows' template kept between ticks; same frames)."""
+    (the selection, whether it takes the fast path, and the rows' template kept while the send mask,
+    the station's lists and its signing are the same; the codecs' ``fast_path`` and ``signing`` are
+    fixed at the station's construction; same frames)."""
     if cache is None:
         idx = np.flatnonzero(out.send_mask).tolist()
         sel = [codecs[i] for i in idx]
-        idx_a, targets = idx, [sysids[i] for i in idx]
+        if _fast(sel, signing):
+            return idx, pack_setpoints(sel, [sysids[i] for i in idx], out.forward_m_s[idx], out.yaw_rate_rad_s[idx],
+                                       stamp_ms)
     else:
-        idx, idx_a, sel, targets = cache.select(codecs, sysids, out.send_mask)
-    # (C-level iteration: at 1000 rovers a generator over the codecs cost ~1 us per rover and tick)
-    if all(map(_FAST_PATH, sel)) and all(map(operator.is_, map(_SIGNING, sel), itertools.repeat(signing))):
-        if cache is None:
-            return idx, pack_setpoints(sel, targets, out.forward_m_s[idx_a], out.yaw_rate_rad_s[idx_a], stamp_ms)
-        every = len(idx) == len(out.send_mask)
-        return idx, cache.packer.pack(sel, targets, out.forward_m_s if every else out.forward_m_s[idx_a],
-                                      out.yaw_rate_rad_s if every else out.yaw_rate_rad_s[idx_a], stamp_ms)
+        idx, idx_a, sel, targets = cache.select(codecs, sysids, out.send_mask, signing)
+        if cache.fast:
+            every = len(idx) == len(out.send_mask)
+            return idx, cache.packer.pack(sel, targets, out.forward_m_s if every else out.forward_m_s[idx_a],
+                                          out.yaw_rate_rad_s if every else out.yaw_rate_rad_s[idx_a], stamp_ms,
+                                          same=cache.same)
     fwd, yr = out.forward_m_s.tolist(), out.yaw_rate_rad_s.tolist()
     return idx, [codecs[i].setpoint(target_system=sysids[i], forward_m_s=fwd[i], yaw_rate_rad_s=yr[i],
                                     time_boot_ms=stamp_ms) for i in idx]

@@ -101,7 +101,9 @@ class SetpointPacker:
         self.templates += 1
 
     def pack(self, codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
-             time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID) -> list[bytes]:
+             time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID, same: bool = False) -> list[bytes]:
+        """``same``: the caller passes the very ``codecs`` and ``targets`` lists of the last call, unchanged
+        (gcs.fleet.wire.SetpointCache knows): their comparison with the template is skipped."""
         n = len(codecs)
         if n == 0:
             return []
@@ -119,7 +121,9 @@ class SetpointPacker:
         sg = first.signing
         signing = sg if sg is not None and sg.sign_outgoing and first.fast_path else None
         key = (n, first.system_id, first.component_id, signing is not None, int(target_component))
-        if key != self._key or self._rows is None or not all(map(operator.is_, map(_PACKER, codecs), self._packers)):
+        if same and key == self._key and self._rows is not None:
+            pass
+        elif key != self._key or self._rows is None or not all(map(operator.is_, map(_PACKER, codecs), self._packers)):
             self._key = None
             self._template(codecs, targets, target_component, signing is not None)
             self._key = key
