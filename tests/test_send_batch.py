@@ -107,3 +107,27 @@ def test_station_chunks_are_its_frames_joined_in_order():
     assert flat == [(i[0], d[0]) for i, d in by_frames]
     assert [len(idx) for idx, _ in chunks] == [1, 2, 3]  # the HOLD, the two setpoints, three heartbeats
     assert [c.counters for c in a.codecs] == [c.counters for c in b.codecs]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_same_links_again_are_sent_as_link_by_link(seed):
+    """A tick's chunk is nearly always the same links as the last tick's (LinkSender keeps its plan):
+    the same links, the same list object or an equal one, new data each time, mixed with other chunks."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(MIN_GROUPED, 120))
+    same = rng.permutation(n).tolist() if seed % 2 else list(range(n))
+    other = rng.integers(0, n, n + MIN_GROUPED).tolist()
+    chunks = []
+    for k in range(6):
+        idx = other if k == 3 else (same if k % 2 else list(same))
+        chunks.append((idx, [rng.bytes(int(rng.integers(1, 40))) for _ in idx]))
+    nh = int(rng.integers(1, 5))
+    ref_hosts, ref_links = fleet(nh, n, np.random.default_rng(seed + 200))
+    for idx, datas in chunks:
+        for i, d in zip(idx, datas):
+            ref_links[i].send(d)
+    hosts, links = fleet(nh, n, np.random.default_rng(seed + 200))
+    sender = LinkSender(links)
+    for idx, datas in chunks:
+        sender.send(idx, datas)
+    assert observed(hosts, links) == observed(ref_hosts, ref_links)

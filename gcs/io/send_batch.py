@@ -44,18 +44,36 @@ class LinkSender:
             for i, d in zip(links, datas):
                 self.links[i].send(d)
             return
-        idx = np.asarray(links, dtype=np.int64)
+        key = tuple(links)  # (a tick's setpoints: the same links as the last tick's, nearly always)
+        plan = self._plan if key == self._plan_key else self._make_plan(key)
+        others, hosts = plan
+        for j in others:  # links of other kinds: one by one, in the chunk's order
+            self.links[links[j]].send(datas[j])
+        for k, first, sysids, a, b, picks in hosts:
+            h = self.senders[k]
+            h.attachment = self.links[first].attachment  # as ZenohRoverLink.send sets it
+            if picks is None:  # the host's records are one run of the chunk
+                h.add_many(sysids, datas if a == 0 and b == len(datas) else datas[a:b])
+            else:
+                h.add_many(sysids, list(picks(datas)))  # (two or more positions: a tuple)
+            self.grouped += 1
+
+    _plan_key: tuple | None = None
+    _plan: tuple = ((), ())
+
+    def _make_plan(self, key: tuple) -> tuple:
+        """Per chunk of links: the other-kind positions, and per host (index, its first link, sysids,
+        the run a:b of its records or an itemgetter of their positions), kept for the next chunk of
+        the same links."""
+        idx = np.asarray(key, dtype=np.int64)
         hx = self.host_ix[idx]
-        if (hx < 0).any():  # links of other kinds: one by one, in the chunk's order
-            for j in np.flatnonzero(hx < 0).tolist():
-                self.links[links[j]].send(datas[j])
+        others = np.flatnonzero(hx < 0).tolist()
+        hosts = []
         for k in np.unique(hx[hx >= 0]).tolist():
             pos = np.flatnonzero(hx == k)
-            h = self.senders[k]
-            h.attachment = self.links[links[int(pos[0])]].attachment  # as ZenohRoverLink.send sets it
-            if len(pos) == len(datas):
-                h.add_many(self.sysids[idx].tolist(), datas)
-            else:
-                p = pos.tolist()
-                h.add_many(self.sysids[idx[pos]].tolist(), list(itemgetter(*p)(datas)) if len(p) > 1 else [datas[p[0]]])
-            self.grouped += 1
+            a, b = int(pos[0]), int(pos[-1]) + 1
+            run = b - a == len(pos)
+            picks = None if run else itemgetter(*pos.tolist())
+            hosts.append((k, key[a], self.sysids[idx[pos]].tolist(), a, b, picks))
+        self._plan_key, self._plan = key, (others, hosts)
+        return self._plan
