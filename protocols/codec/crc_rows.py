@@ -24,10 +24,53 @@ def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
 _T8, _T16 = _crc_tables()
 
 
+def _byte_powers(dmax: int) -> tuple[np.ndarray, list[int]]:
+    """``G[d][b]``: what byte ``b`` contributes to the register when ``d`` more bytes follow it; ``C[m]``:
+    the register after ``m`` zero bytes from 0xFFFF. The step ``s -> (s >> 8) ^ T8[(s ^ b) & 0xFF]`` is
+    linear over GF(2) in (s, b), so the CRC of bytes b_0 .. b_M-1 is ``C[M] ^ XOR_j G[M-1-j][b_j]``."""
+    g = np.empty((dmax + 1, 256), dtype=np.uint16)
+    g[0] = _T8
+    for d in range(dmax):
+        g[d + 1] = (g[d] >> 8) ^ _T8[g[d] & 0xFF]
+    c = [0xFFFF]
+    for _ in range(dmax + 1):
+        c.append((c[-1] >> 8) ^ int(_T8[c[-1] & 0xFF]))
+    return g, c
+
+
+_DMAX = 300  # a MAVLink 2 frame's CRC covers at most 9 + 255 bytes (+ crc_extra)
+_G, _C = _byte_powers(_DMAX)
+_G_FLAT = _G.reshape(-1)
+_OFFSETS: dict[int, np.ndarray] = {}
+#: fewer rows than this: one table lookup per byte, all bytes in one call (``_crc16_rows_table``);
+#: more: the column steps (the lookups of a big group cost more than the calls they save)
+TABLE_ROWS = 512
+
+
+def _crc16_rows_table(rows: np.ndarray, extra: int) -> np.ndarray:
+    """``crc16_rows`` in four numpy calls whatever the width (``_byte_powers``)."""
+    n, width = rows.shape
+    off = _OFFSETS.get(width)
+    if off is None:
+        off = _OFFSETS[width] = (width - np.arange(width, dtype=np.intp)) * 256
+    const = np.uint16(_C[width + 1] ^ int(_G[0][extra]))
+    if width == 0:
+        return np.full(n, const, dtype=np.uint16)
+    return np.bitwise_xor.reduce(_G_FLAT[rows + off], axis=1) ^ const
+
+
 def crc16_rows(rows: np.ndarray, extra: int) -> np.ndarray:
     """CRC-16/MCRF4XX (MAVLink's X.25) of every row of the uint8 array ``rows``
     (N, L), followed by the byte ``extra`` (the message's crc_extra): (N,) uint16.
-    One table lookup per two columns over all rows."""
+    Few rows: one lookup per byte in one call (``_crc16_rows_table``); many: one table
+    lookup per two columns over all rows (``_crc16_rows_columns``). Same values."""
+    n, width = rows.shape
+    if n < TABLE_ROWS and width <= _DMAX:
+        return _crc16_rows_table(rows, extra)
+    return _crc16_rows_columns(rows, extra)
+
+
+def _crc16_rows_columns(rows: np.ndarray, extra: int) -> np.ndarray:
     n, width = rows.shape
     crc = np.full(n, 0xFFFF, dtype=np.uint16)
     pairs = width // 2
