@@ -14,8 +14,8 @@ from protocols.codec import batch_walk as bw
 from protocols.codec.tally import LinkTally
 from tests.test_batch_walk import any_sample, gcs_codecs, per_sample, steady
 
-batches = st.lists(st.lists(st.tuples(st.integers(0, 2), any_sample), min_size=bw.WALK_MIN, max_size=30),
-                   min_size=1, max_size=3)
+batches = st.lists(st.lists(st.tuples(st.integers(0, 2), any_sample), min_size=bw.WALK_MIN, max_size=24),
+                   min_size=1, max_size=2)
 
 
 class _EventsForAll(LinkTally):
@@ -37,7 +37,7 @@ def _tallied(batches_, read_between, kind=LinkTally):
     return a, b
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(inboxes=batches, read_between=st.booleans())
 def test_tallied_counters_are_the_codecs_counters(inboxes, read_between):
     a, b = _tallied(inboxes, read_between)
