@@ -5,8 +5,6 @@ invalid value as an event fails the comparison."""
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -9,8 +9,8 @@ X.25 CRC of those rows with the changing fields zero. The CRC with a fixed lengt
 GF(2): ``crc(a ^ b) = crc(a) ^ crc(b) ^ crc(0)``. So a frame's CRC is the template row's CRC
 XOR one table lookup per changing 16-bit word (``_word_table``: the CRC contribution of that word at
 that position), not one lookup per two bytes of the frame. tests/test_setpoint_rows.py checks the
-frames against ``pack_setpoints`` and ``MavCodec.setpoint`` on random selections, and that a table
-of the wrong position fails.
+frames against ``pack_setpoints`` (itself checked against ``MavCodec.setpoint``) on random
+selections, and that a table of the wrong position fails.
 """
 
 from __future__ import annotations
@@ -65,7 +65,8 @@ def _table(pos: int) -> np.ndarray:
 class SetpointPacker:
     """``pack(codecs, targets, forward_m_s, yaw_rate_rad_s, time_boot_ms)`` = ``pack_setpoints(...)``
     (same frames, same checks, each codec's sequence number advanced), the rows' constant part
-    kept while the same codecs (their packers, checked at C speed each call) and targets come again."""
+    kept while the same codecs (their packers, compared at C speed unless the caller says ``same``) and
+    targets come again."""
 
     def __init__(self) -> None:
         self._key: tuple | None = None
