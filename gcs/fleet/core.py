@@ -310,6 +310,7 @@ class Fleet:
         self.sys_status: list[dict | None] = [None] * r
         # (network, sysid) -> {slot whose link heard it: last heartbeat time}
         self._heard: dict[tuple[str, int], dict[int, float]] = {}
+        self._heard_multi: set[tuple[str, int]] = set()  # the keys of _heard heard on more than one link
         self._foreign_logged: set[tuple[int, int]] = set()
         self.duplicates: dict[tuple[str, int], tuple[int, ...]] = {}  # (network, sysid) -> slots whose links carry it
         self.counts = {"events": 0, "foreign_sysid": 0, "nonfinite_setpoints": 0, "rejected": 0, "ticks": 0}
@@ -468,7 +469,11 @@ class Fleet:
         if isinstance(ev, Heartbeat):
             if ev.mav_type == P.MAV_TYPE_GCS:
                 return []
-            self._heard.setdefault((self.slots[slot].network, ev.sysid), {})[slot] = now_s
+            key = (self.slots[slot].network, ev.sysid)
+            heard = self._heard.setdefault(key, {})
+            heard[slot] = now_s
+            if len(heard) > 1:
+                self._heard_multi.add(key)
         if ev.sysid != self.slots[slot].sysid:
             self.counts["foreign_sysid"] += 1
             if (slot, ev.sysid) not in self._foreign_logged:
@@ -715,9 +720,9 @@ class Fleet:
         # duplicate sysids: heard on more than one link within the lost timeout
         dup_slots: set[int] = set()
         self.duplicates = {}
-        for key, heard in self._heard.items():
-            if len(heard) < 2:  # heard on one link only (the usual case): no duplicate
-                continue
+        multi = self._heard_multi  # (a key heard on one link only, the usual case, is no duplicate)
+        for key in [k for k in self._heard if k in multi] if multi else ():  # (in _heard's order)
+            heard = self._heard[key]
             live = tuple(sorted(s for s, t in heard.items() if now_s - t <= self.params.lost_timeout_s))
             if len(live) > 1:
                 self.duplicates[key] = live

@@ -97,9 +97,13 @@ def _apply_steady(fleet, block, times, rows) -> None:
     """What ``on_event`` does for those heartbeats, as columns."""
     links = block.links[rows]
     fleet.counts["events"] += len(rows)
-    heard, slots = fleet._heard, fleet.slots
+    heard, slots, multi = fleet._heard, fleet.slots, fleet._heard_multi
     for link, sysid, t in zip(links.tolist(), block.sysid[rows].tolist(), times[rows].tolist()):
-        heard.setdefault((slots[link].network, sysid), {})[link] = t
+        key = (slots[link].network, sysid)
+        h = heard.setdefault(key, {})
+        h[link] = t
+        if len(h) > 1:
+            multi.add(key)
     last = _last_per_link(block.links, rows)
     fleet.last_heartbeat_s[block.links[last]] = times[last]
     fleet.last_heard_s[block.links[last]] = np.maximum(fleet.last_heard_s[block.links[last]], times[last])
