@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.fleet.core import Fleet, Send, TickOutput
-from gcs.fleet.wire import encode_send, setpoint_frames
+from gcs.fleet.wire import SetpointCache, encode_send, setpoint_frames
 from gcs.mapping.live import LiveMap
 from gcs.mapping.mavlink_adapter import Pose
 from protocols import profile as P
@@ -53,6 +53,7 @@ from protocols.codec import GlobalPosition, MavCodec, ObstacleDistance, Signing
 from protocols.codec.batch import _slow_into, feed_columns, gcs_heartbeats
 from protocols.codec.batch_walk import feed_inbox
 from protocols.codec.batch_slow import with_events
+from protocols.codec.tally import LinkTally
 from protocols.codec.events import Attitude, Heartbeat, LocalPosition, SysStatus
 
 __all__ = ["Station", "Outgoing", "MapAvoidance"]
@@ -198,6 +199,8 @@ class Station:
         self._signed_walk = signing is not None and all(c.datagrams and c.fast_path for c in self.codecs)
         self._pending: list[tuple] = []  # (link, event, now_s) decoded, applied by flush()
         self._passed: list[tuple] = []  # scratch: events the fleet passes on (sensor reports)
+        self._setpoints = SetpointCache()  # the tick's selection and setpoint rows, kept between ticks
+        self._tally = LinkTally(self.codecs)  # the walk's frames / events per link (read through the codecs)
 
     @property
     def mission(self):
@@ -228,7 +231,8 @@ class Station:
                 block = None
             slow = None
         else:  # the slow streams as columns too (gcs.fleet.slow_columns applies them)
-            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain, self._signed_walk)  # one columnar walk when plain
+            outs, block, slow = feed_inbox(self.codecs, links, datas, self._plain, self._signed_walk,
+                                           self._tally)  # one columnar walk when plain
         if block is None and slow is not None:
             _slow_into(outs, slow)
             slow = None
@@ -238,6 +242,7 @@ class Station:
                     n += len(evs)
                     pending.extend((link, ev, t) for ev in evs)
             return n
+        some = [k for k, evs in enumerate(outs) if evs]  # the samples with events past the columns (few)
         # The fleet applies a batch's positions after its other events, in arrival order (Fleet.on_events):
         # the block's and those decoded one by one (in samples of several frames) are merged in sample order.
         deferred = []  # (sample index, item): positions the codec decoded
@@ -248,11 +253,12 @@ class Station:
             # the slow streams the codecs decoded (e.g. after a heartbeat that came before the position) join
             # the block in their places: the block is cut only where another kind of event arrived
             # (those before any other kind of event in their sample)
-            extra = [(k, link, ev) for k, (link, evs) in enumerate(zip(links, outs)) if evs
-                     for ev in evs[:_slow_lead(evs)] if ev.__class__ in SLOW_EVENTS]
+            extra = [(k, links[k], ev) for k in some for ev in outs[k][:_slow_lead(outs[k])]
+                     if ev.__class__ in SLOW_EVENTS]
             if extra:
                 slow = with_events(slow, extra)
-        for k, (link, evs, t) in enumerate(zip(links, outs, times)):
+        for k in some:
+            link, evs, t = links[k], outs[k], times[k]
             if evs:
                 n += len(evs)
                 lead = 0 if slow is None else _slow_lead(evs)
@@ -439,7 +445,7 @@ class Station:
     def _lazy_chunks(self, out: TickOutput, stamp_ms: int, heartbeat: bool):
         """The tick's frames as two chunks: the setpoints (``setpoint_frames``: the bytes and sequence
         numbers ``iter_setpoints`` gives one by one), then a GCS HEARTBEAT on every link."""
-        idx, frames = setpoint_frames(self.codecs, self.sysids, out, stamp_ms, self.signing)
+        idx, frames = setpoint_frames(self.codecs, self.sysids, out, stamp_ms, self.signing, self._setpoints)
         if idx:
             yield idx, frames
         if heartbeat:

@@ -45,7 +45,7 @@ from .pacing import Pacer, PacingParams, host_groups
 from .plausibility import PlausibilityParams
 from .recording import DEFAULT_CAPACITY, Recording
 from .resume import Resume
-from .slow_columns import apply_slow
+from .slow_columns import _last_per_link, apply_slow
 from .vehicle import REQUESTED, VehicleView
 
 log = logging.getLogger("gcs.fleet")
@@ -63,6 +63,9 @@ FLEET_EVENT_TYPES = frozenset({Heartbeat, GlobalPosition, Attitude, LocalPositio
                                SysStatus, ParamValue, EkfStatus})
 WAIT_READY = _CODE[Phase.WAIT_READY]
 _BRINGUP_CODES = np.array([_CODE[p] for p in BRINGUP])
+# phase code -> in that set (``_IN_X[self.phase]``: one lookup per tick where np.isin sorts; same booleans)
+_IN_RETRYING, _IN_SUPERVISED, _IN_BRINGUP = (np.isin(np.arange(len(PHASES)), c)
+                                             for c in (_RETRYING_CODES, _SUPERVISED_CODES, _BRINGUP_CODES))
 #: inputs that answer (or end) a bring-up request: its rover is no longer in flight (gcs.fleet.pacing)
 _ANSWERS = frozenset({Input.STREAMS_DONE, Input.GUIDED_ACCEPTED, Input.ARM_ACCEPTED, Input.REJECTED, Input.TIMEOUT})
 _PACED = (Action.REQUEST_STREAMS, Action.SET_GUIDED, Action.ARM)
@@ -332,6 +335,7 @@ class Fleet:
         self.sys_status: list[dict | None] = [None] * r
         # (network, sysid) -> {slot whose link heard it: last heartbeat time}
         self._heard: dict[tuple[str, int], dict[int, float]] = {}
+        self._heard_multi: set[tuple[str, int]] = set()  # the keys of _heard heard on more than one link
         self._foreign_logged: set[tuple[int, int]] = set()
         self.duplicates: dict[tuple[str, int], tuple[int, ...]] = {}  # (network, sysid) -> slots whose links carry it
         self.counts = {"events": 0, "foreign_sysid": 0, "nonfinite_setpoints": 0, "rejected": 0, "ticks": 0}
@@ -490,7 +494,11 @@ class Fleet:
         if isinstance(ev, Heartbeat):
             if ev.mav_type == P.MAV_TYPE_GCS:
                 return []
-            self._heard.setdefault((self.slots[slot].network, ev.sysid), {})[slot] = now_s
+            key = (self.slots[slot].network, ev.sysid)
+            heard = self._heard.setdefault(key, {})
+            heard[slot] = now_s
+            if len(heard) > 1:
+                self._heard_multi.add(key)
         if ev.sysid != self.slots[slot].sysid:
             self.counts["foreign_sysid"] += 1
             if (slot, ev.sysid) not in self._foreign_logged:
@@ -650,9 +658,7 @@ class Fleet:
         if no_fix is not None:
             ok &= ~no_fix
         keep = np.flatnonzero(ok)
-        if len(keep) > 1:  # the last accepted event per rover wins
-            _, first_rev = np.unique(s[keep][::-1], return_index=True)
-            keep = keep[np.sort(len(keep) - 1 - first_rev)]
+        keep = _last_per_link(s, keep)  # the last accepted event per rover wins
         converted = {k: (float(xa[k]), float(ya[k]), float(tha[k]), bool(has_all[k]), bool(ok[k]))
                      for k in wanted}
         if len(keep) == 0:
@@ -739,9 +745,9 @@ class Fleet:
         # duplicate sysids: heard on more than one link within the lost timeout
         dup_slots: set[int] = set()
         self.duplicates = {}
-        for key, heard in self._heard.items():
-            if len(heard) < 2:  # heard on one link only (the usual case): no duplicate
-                continue
+        multi = self._heard_multi  # (a key heard on one link only, the usual case, is no duplicate)
+        for key in [k for k in self._heard if k in multi] if multi else ():  # (in _heard's order)
+            heard = self._heard[key]
             live = tuple(sorted(s for s, t in heard.items() if now_s - t <= self.params.lost_timeout_s))
             if len(live) > 1:
                 self.duplicates[key] = live
@@ -762,10 +768,10 @@ class Fleet:
         t_lost = self.params.lost_timeout_s
         ref_s = now_s if drained_s is None else min(now_s, drained_s)
         heard = np.maximum(self.last_heartbeat_s, self.resume.resumed_s)  # a resume counts as a heartbeat
-        bringing_up = np.isin(self.phase, _BRINGUP_CODES)  # in the bring-up, any answer of the rover's counts (not LOST)
+        bringing_up = _IN_BRINGUP[self.phase]  # in the bring-up, any answer of the rover's counts (not LOST)
         if bringing_up.any():
             heard = np.where(bringing_up, np.maximum(heard, self.last_heard_s), heard)
-        lost = np.isin(self.phase, _SUPERVISED_CODES) & ((ref_s - heard > t_lost) | (now_s - heard > 2 * t_lost))
+        lost = _IN_SUPERVISED[self.phase] & ((ref_s - heard > t_lost) | (now_s - heard > 2 * t_lost))
         for i in np.flatnonzero(lost):
             sends += self._apply(int(i), Input.LINK_LOST, now_s, f"no HEARTBEAT for {now_s - self.last_heartbeat_s[i]:.1f} s "
                                  f"(lost_timeout_s {t_lost:g}, fleet clock)")
@@ -779,7 +785,7 @@ class Fleet:
             for i in np.flatnonzero(waiting & self.vehicle.ready(self.have_pose, self.mode, self.last_heartbeat_s)):
                 sends += self._apply(int(i), Input.READY, now_s)
         # retry timers
-        due = np.isin(self.phase, _RETRYING_CODES) & (now_s >= self.retry_due_s)
+        due = _IN_RETRYING[self.phase] & (now_s >= self.retry_due_s)
         for i in np.flatnonzero(due):
             sends += self._apply(int(i), Input.TIMEOUT, now_s)
         sends += self._release(now_s)

@@ -27,7 +27,10 @@ def _last_per_link(links: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """The rows ``idx`` (arrival order) that are the last one of their link."""
     if len(idx) < 2:
         return idx
-    _, first_rev = np.unique(links[idx][::-1], return_index=True)
+    sel = links[idx]
+    if np.bincount(sel).max() == 1:  # each link once (a steady tick): all of them (np.unique sorts)
+        return idx
+    _, first_rev = np.unique(sel[::-1], return_index=True)
     return idx[np.sort(len(idx) - 1 - first_rev)]
 
 
@@ -86,7 +89,7 @@ def _steady_heartbeats(fleet, block, hb, sysids) -> np.ndarray:
     armed = (v[:, 3].astype(np.int64) & P.MAV_MODE_FLAG_SAFETY_ARMED) != 0
     ok = ((v[:, 1] != P.MAV_TYPE_GCS) & (block.sysid[idx] == sysids[links]) & (fleet.phase[links] == _ACTIVE)
           & armed & (v[:, 0] == int(P.RoverMode.GUIDED)))
-    out[idx] = ok & ~np.isin(links, links[~ok])
+    out[idx] = ok if ok.all() else ok & ~np.isin(links, links[~ok])
     return out
 
 
@@ -94,9 +97,13 @@ def _apply_steady(fleet, block, times, rows) -> None:
     """What ``on_event`` does for those heartbeats, as columns."""
     links = block.links[rows]
     fleet.counts["events"] += len(rows)
-    heard, slots = fleet._heard, fleet.slots
+    heard, slots, multi = fleet._heard, fleet.slots, fleet._heard_multi
     for link, sysid, t in zip(links.tolist(), block.sysid[rows].tolist(), times[rows].tolist()):
-        heard.setdefault((slots[link].network, sysid), {})[link] = t
+        key = (slots[link].network, sysid)
+        h = heard.setdefault(key, {})
+        h[link] = t
+        if len(h) > 1:
+            multi.add(key)
     last = _last_per_link(block.links, rows)
     fleet.last_heartbeat_s[block.links[last]] = times[last]
     fleet.last_heard_s[block.links[last]] = np.maximum(fleet.last_heard_s[block.links[last]], times[last])
