@@ -9,10 +9,13 @@ OUT ?= out/demo
 
 venv: $(STAMP)
 
+# uv (from PyPI, into the venv) installs the project and its ~90 dependencies in ~25 s where pip took
+# 100-400 s (parallel downloads, no bytecode compile); tests/test_wheel.py reuses its cache. pip stays
+# the fallback when uv cannot be had.
 $(STAMP): pyproject.toml
 	@test -x $(VPY) || $(PY) -m venv $(VENV)
-	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test]'
+	$(VPY) -m pip install --quiet 'uv>=0.5' && $(VPY) -m uv pip install --quiet --python $(VPY) -e '.[test]' \
+		|| { $(VPY) -m pip install --quiet --upgrade pip && $(VPY) -m pip install --quiet -e '.[test]'; }
 	@touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,10 +1,11 @@
-"""The built wheel works outside the checkout: build it (pip wheel, from a copy of the source tree so
+"""The built wheel works outside the checkout: build it (uv build, or pip wheel without uv; from a copy of the source tree so
 the checkout gets no build/ or egg-info), install it with its dependencies into a fresh venv in a
 temporary directory, and from an empty directory run `gcs simulate` with its default scenario,
 `gcs tune --generations 2` and a short `gcs demo` (router, sim rovers and GCS as processes)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -40,11 +41,20 @@ def installed(tmp_path_factory):
     base = tmp_path_factory.mktemp("wheel")
     src, dist, venv = base / "src", base / "dist", base / "venv"
     shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(*SKIP))
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", dist, src], cwd=base)
-    (wheel,) = dist.glob("fleet_gcs-*.whl")
-    _run([sys.executable, "-m", "venv", venv], cwd=base)
     py = venv / "bin" / "python"
-    _run([py, "-m", "pip", "install", "--quiet", wheel], cwd=base, timeout_s=1500, env=_clean_env())
+    if importlib.util.find_spec("uv") is not None:
+        # uv (a test dependency; `make venv` installs with it): the same wheel and the same fresh venv,
+        # its dependencies from uv's cache of the bootstrap instead of ~100 s of downloads by pip
+        uv = [sys.executable, "-m", "uv"]
+        _run([*uv, "build", "--wheel", "--quiet", "--out-dir", dist, src], cwd=base)
+        (wheel,) = dist.glob("fleet_gcs-*.whl")
+        _run([sys.executable, "-m", "venv", "--without-pip", venv], cwd=base)
+        _run([*uv, "pip", "install", "--quiet", "--python", py, wheel], cwd=base, timeout_s=1500, env=_clean_env())
+    else:
+        _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", dist, src], cwd=base)
+        (wheel,) = dist.glob("fleet_gcs-*.whl")
+        _run([sys.executable, "-m", "venv", venv], cwd=base)
+        _run([py, "-m", "pip", "install", "--quiet", wheel], cwd=base, timeout_s=1500, env=_clean_env())
     empty = base / "empty"
     empty.mkdir()
     return {"wheel": wheel, "py": py, "gcs": venv / "bin" / "gcs", "cwd": empty, "venv": venv}
