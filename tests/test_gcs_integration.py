@@ -132,9 +132,13 @@ def finished(proc, timeout_s):
 # test allows 20 % to stay a regression check rather than a load meter. Late in the
 # paper run, where the in-process RMS is a fraction of a unit, the same few-centimetre
 # effects are +30..110 % (make demo prints it).
+# Time factor 5 (a tick every 20 ms of wall time), not 10: at 10 the GCS's and the rovers'
+# 10 ms deadlines are shorter than a loaded machine's scheduling delay, so the GCS skipped
+# 559-672 of its 2000 ticks (a 0.4-core CPU quota; 28 at factor 5) and the formation RMS
+# came out +22..80 % (the flake under load > 13); it then measured the CPU, not the wire.
 def test_three_rover_formation_over_the_wire_matches_in_process(tmp_path):
     dur = 200.0
-    with Rig(tmp_path, factor=10.0) as rig:
+    with Rig(tmp_path, factor=5.0) as rig:
         rig.router()
         rig.rovers("rovers", [1, 2, 3])
         status = rig.subscribe(keys.status("t"))
