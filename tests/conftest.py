@@ -21,10 +21,13 @@ def pytest_collection_modifyitems(config, items):
     """Under `make test` (pytest-xdist, --dist loadgroup) every real-process test (marker
     ``integration``: routers, sims, `gcs run`, namespaces) runs on one worker, one at a time, so two
     fleets never compete for the two cores and their wall-clock deadlines; the CPU-bound unit tests
-    share the other worker. Without xdist the group mark does nothing."""
+    share the other worker. Without xdist the group mark does nothing. An integration module whose
+    processes have no wall-clock outcome names its own group instead (tests/test_wheel.py: build,
+    install, then commands judged by exit status and files) and runs beside the fleets."""
     for item in items:
         if item.get_closest_marker("integration") is not None:
-            item.add_marker(pytest.mark.xdist_group("fleets"))
+            if item.get_closest_marker("xdist_group") is None:
+                item.add_marker(pytest.mark.xdist_group("fleets"))
         elif item.get_closest_marker("xdist_group") is None and _uses_module_fixture(item):
             # the tests of a module that share a module-scoped fixture (one closed loop, one batch of
             # worlds) on one worker: split over both, each worker would compute the fixture again

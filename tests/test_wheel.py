@@ -20,7 +20,9 @@ import pytest
 from tests.helpers import listening_sockets, not_loopback, process_tree
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# its own xdist group (tests/conftest.py), not the serial "fleets" one: nothing here waits on a wall-clock
+# deadline (the short demo is judged by its exit status, its sockets and its files), so it runs beside them
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.xdist_group("wheel")]
 
 SKIP = (".venv", ".git", "build", "dist", "out", "__pycache__", "*.egg-info", ".pytest_cache", ".hypothesis")
 
