@@ -157,7 +157,7 @@ def test_three_rover_formation_over_the_wire_matches_in_process(tmp_path):
 
 def test_killed_rover_is_reported_lost_within_3_s_and_the_others_keep_formation(tmp_path):
     dur = 120.0
-    with Rig(tmp_path, factor=10.0) as rig:
+    with Rig(tmp_path, factor=5.0) as rig:  # not 10: see the formation test above (677 of 1470 ticks late)
         rig.router()
         rig.rovers("rovers12", [1, 2])
         victim = rig.rovers("rover3", [3])
