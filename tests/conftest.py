@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+#: the nice value of an xdist worker while it runs a test outside the serial "fleets" group: the
+#: CPU-bound unit tests yield the cores to the fleets' routers, sims and `gcs run` (nice 0), whose
+#: wall-clock deadlines then do not depend on how many unit-test workers run beside them (sched
+#: autogroup: every worker and child of one `make test` is in one group, where nice counts)
+BACKGROUND_NICE = 10
 
 
 @pytest.fixture(scope="session")
@@ -39,3 +47,18 @@ def _uses_module_fixture(item) -> bool:
     if info is None:
         return False
     return any(fd.scope == "module" for name in item.fixturenames for fd in info.name2fixturedefs.get(name, ()))
+
+
+def pytest_runtest_setup(item):
+    """Under xdist: nice 0 for a test of the "fleets" group, BACKGROUND_NICE for any other (its child
+    processes inherit it). Raising a lowered priority needs root (CI runs as root); elsewhere the
+    worker keeps the lower one, which only slows that worker's later fleets."""
+    if not hasattr(item.config, "workerinput"):
+        return
+    fleets = any("fleets" in (*m.args, m.kwargs.get("name")) for m in item.iter_markers("xdist_group"))
+    want = 0 if fleets else BACKGROUND_NICE
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) != want:
+            os.setpriority(os.PRIO_PROCESS, 0, want)
+    except (OSError, AttributeError):  # not root (cannot raise it again), or not a Unix
+        pass
