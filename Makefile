@@ -21,8 +21,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo --out $(OUT)
 
+# WORKERS: pytest-xdist workers (the fleets group stays on one of them; tests/conftest.py)
+WORKERS ?= 2
 test: $(STAMP)
-	$(VPY) -m pytest -q -n 2 --dist loadgroup
+	$(VPY) -m pytest -q -n $(WORKERS) --dist loadgroup
 
 bench: $(STAMP)
 	$(VPY) bench/fuzzy_engine.py
