@@ -1,6 +1,6 @@
-"""The built wheel works outside the checkout: build it (uv build, or pip wheel without uv; from a copy of the source tree so
-the checkout gets no build/ or egg-info), install it with its dependencies into a fresh venv in a
-temporary directory, and from an empty directory run `gcs simulate` with its default scenario,
+"""The built wheel works outside the checkout: build it (uv build; pip wheel without uv) from a copy of
+the source tree (so the checkout gets no build/ or egg-info), install it with its dependencies into a
+fresh venv in a temporary directory, and from an empty directory run `gcs simulate` with its default scenario,
 `gcs tune --generations 2` and a short `gcs demo` (router, sim rovers and GCS as processes)."""
 
 from __future__ import annotations
