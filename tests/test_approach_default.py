@@ -97,3 +97,25 @@ def test_join_distance_is_bisected_to_the_band_edge():
     assert A._within_band(e0, m0, d[None, :], dk_lo, dk_hi).all()   # still within the band ...
     free = d > 1.001 * d_min
     assert not A._within_band(e0[free], m0[free], 0.995 * d[None, free], dk_lo[free], dk_hi[free]).any()  # ... at its edge
+
+
+def test_a_planned_start_kept_between_runs_is_the_one_planned_afresh():
+    """The GA runs the same cases once per generation: the memo gives the references start_references plans
+    (copies: the loop writes into kappa), and other start poses are planned afresh."""
+    from gcs.lab import closedloop as C
+
+    sc = load_scenario(QUADRANTS)
+    x, y, th = (np.tile(a[:1], 3) for a in sc.start_poses())
+    x = x + np.array([0.0, 5.0, 0.0])
+    s0 = sc.path.project(x, y) + sc.ref_lead
+    C._START_MEMO.clear()
+    fresh, need = C.start_references(sc, x, y, th, s0, 40)
+    first, need1 = C.memo_start_references(sc, x, y, th, s0, 40)
+    first[2][:] = 99.0  # what the loop may do to kappa
+    again, need2 = C.memo_start_references(sc, x, y, th, s0, 40)
+    assert need.any() and len(C._START_MEMO) == 1
+    for a, b in zip(fresh, again):
+        assert (a is None and b is None) or np.array_equal(a, b)
+    assert np.array_equal(need, need2)
+    other, _ = C.memo_start_references(sc, x + 1.0, y, th, s0, 40)
+    assert len(C._START_MEMO) == 2 and not np.array_equal(other[0], fresh[0])

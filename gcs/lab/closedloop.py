@@ -92,6 +92,35 @@ def start_references(sc, x, y, th, s0, n_steps: int):
     return (rx, ry, kappa, None, s_ref), need
 
 
+#: Planned starts kept between runs of the same cases (the GA runs them once per generation with other gains):
+#: a small FIFO of (key, path objects, references); a hit needs the same path objects (``is``) and equal arrays.
+_START_MEMO: list = []
+_START_MEMO_SIZE = 8
+
+
+def _start_key(sc, x, y, th, s0, n_steps: int):
+    """What :func:`start_references` reads, as a key (the path objects themselves are compared on a hit)."""
+    f = sc.formation()
+    arrays = (x, y, th, s0, sc.v_d, sc.ref_lead, f.offsets_x, f.offsets_y, getattr(sc.path, "rows", ()))
+    parts = tuple((np.shape(a), np.asarray(a, dtype=float).tobytes()) for a in arrays)
+    return (n_steps, float(sc.dt_s), float(sc.actuator.max_speed), float(sc.actuator.max_turn_rate), parts)
+
+
+def memo_start_references(sc, x, y, th, s0, n_steps: int):
+    """:func:`start_references`, kept for the next run with the same path objects and equal inputs (a copy of
+    the arrays each time: the loop writes into kappa). Planning depends on neither gains nor controller."""
+    paths = tuple(getattr(sc.path, "paths", (sc.path,)))
+    key = _start_key(sc, x, y, th, s0, n_steps)
+    hit = next((e for e in _START_MEMO if e[0] == key and len(e[1]) == len(paths)
+                and all(a is b for a, b in zip(e[1], paths))), None)
+    if hit is None:
+        hit = (key, paths, start_references(sc, x, y, th, s0, n_steps))
+        _START_MEMO.append(hit)
+        del _START_MEMO[:-_START_MEMO_SIZE]
+    (rx, ry, kappa, v_lead, s_ref), need = hit[2]
+    return tuple(None if a is None else np.array(a) for a in (rx, ry, kappa, v_lead, s_ref)), need.copy()
+
+
 def approach_join_s(sc, x, y, th) -> np.ndarray:
     """Per row (B,): the seconds after which the start approach :func:`run` plans from the leaders' start
     poses x, y, th ((B,) each) joins the path (its length / v_d), NaN where none is planned (not needed,
@@ -139,7 +168,7 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
     on_approach = np.zeros(batch, dtype=bool)
     if getattr(sc, "approach", False) and sc.speed_plan is None and r > 1:  # gcs.control.approach, where needed
-        (rx, ry, kappa, v_lead, s_ref), on_approach = start_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n)
+        (rx, ry, kappa, v_lead, s_ref), on_approach = memo_start_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n)
     else:
         rx, ry, kappa, v_lead, s_ref = references(sc, s0, n)
     segments = isinstance(sc.path, SegmentPath) and not on_approach.all()  # the feed-forward follows the leader's progress
