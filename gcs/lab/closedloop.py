@@ -103,7 +103,15 @@ def _start_key(sc, x, y, th, s0, n_steps: int):
     f = sc.formation()
     arrays = (x, y, th, s0, sc.v_d, sc.ref_lead, f.offsets_x, f.offsets_y, getattr(sc.path, "rows", ()))
     parts = tuple((np.shape(a), np.asarray(a, dtype=float).tobytes()) for a in arrays)
-    return (n_steps, float(sc.dt_s), float(sc.actuator.max_speed), float(sc.actuator.max_turn_rate), parts)
+    from gcs.control import approach as A
+
+    planner = tuple(getattr(A, k) for k in _PLANNER_KNOBS) + (APPROACH_SPEED_FRACTION,)
+    return (n_steps, float(sc.dt_s), float(sc.actuator.max_speed), float(sc.actuator.max_turn_rate), planner, parts)
+
+
+#: The planner's module settings a kept start depends on (tests and benches change some of them).
+_PLANNER_KNOBS = ("SAFETY", "MIN_SIDE", "MAX_APPROACH_S", "MAX_SLOPE", "BISECT_STEPS", "SETTLE_WINDOW_S",
+                  "TOLERANCE_PCT", "NEED_FRACTION", "RAMP", "APPROACH_FORWARD", "PROFILE")
 
 
 def memo_start_references(sc, x, y, th, s0, n_steps: int):
