@@ -41,6 +41,22 @@ assert P.MAV_FRAME_BODY_NED != 0
 from .crc_rows import _T8, _T16, crc16_rows  # noqa: E402,F401  (the column-wise CRC, shared with batch_slow)
 
 
+def checked_setpoints(forward_m_s, yaw_rate_rad_s) -> tuple[np.ndarray, np.ndarray]:
+    """The setpoint columns as float arrays; ValueError (our own bug) for a value not finite or beyond the
+    profile's limits, naming it."""
+    fwd = np.asarray(forward_m_s, dtype=float)
+    yr = np.asarray(yaw_rate_rad_s, dtype=float)
+    if not (np.isfinite(fwd).all() and np.isfinite(yr).all()):
+        raise ValueError("forward_m_s and yaw_rate_rad_s must be finite")
+    if (np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S).any():
+        raise ValueError(f"forward_m_s {fwd[np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S][0]} beyond "
+                         f"+-{P.SETPOINT_MAX_SPEED_M_S}")
+    if (np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S).any():
+        raise ValueError(f"yaw_rate_rad_s {yr[np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S][0]} beyond "
+                         f"+-{P.SETPOINT_MAX_YAW_RATE_RAD_S}")
+    return fwd, yr
+
+
 def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
                    time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID) -> list[bytes]:
     """One speed + turn-rate setpoint per codec (``codecs[k]`` to ``targets[k]``),
@@ -52,16 +68,7 @@ def pack_setpoints(codecs: Sequence, targets: Sequence[int], forward_m_s: np.nda
     n = len(codecs)
     if n == 0:
         return []
-    fwd = np.asarray(forward_m_s, dtype=float)
-    yr = np.asarray(yaw_rate_rad_s, dtype=float)
-    if not (np.isfinite(fwd).all() and np.isfinite(yr).all()):
-        raise ValueError("forward_m_s and yaw_rate_rad_s must be finite")
-    if (np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S).any():
-        raise ValueError(f"forward_m_s {fwd[np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S][0]} beyond "
-                         f"+-{P.SETPOINT_MAX_SPEED_M_S}")
-    if (np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S).any():
-        raise ValueError(f"yaw_rate_rad_s {yr[np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S][0]} beyond "
-                         f"+-{P.SETPOINT_MAX_YAW_RATE_RAD_S}")
+    fwd, yr = checked_setpoints(forward_m_s, yaw_rate_rad_s)
     tgt = np.asarray(targets, dtype=np.int64)
     if ((tgt < 0) | (tgt > 255)).any() or not 0 <= int(target_component) <= 255:
         raise ValueError("target_system / target_component must be 0..255")

@@ -22,7 +22,7 @@ import numpy as np
 
 from protocols import profile as P
 
-from .batch import _SP, SETPOINT_ROW
+from .batch import _SP, SETPOINT_ROW, checked_setpoints
 from .crc_rows import crc16_rows
 
 __all__ = ["SetpointPacker"]
@@ -108,16 +108,7 @@ class SetpointPacker:
         n = len(codecs)
         if n == 0:
             return []
-        fwd = np.asarray(forward_m_s, dtype=float)
-        yr = np.asarray(yaw_rate_rad_s, dtype=float)
-        if not (np.isfinite(fwd).all() and np.isfinite(yr).all()):
-            raise ValueError("forward_m_s and yaw_rate_rad_s must be finite")
-        if (np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S).any():
-            raise ValueError(f"forward_m_s {fwd[np.abs(fwd) > P.SETPOINT_MAX_SPEED_M_S][0]} beyond "
-                             f"+-{P.SETPOINT_MAX_SPEED_M_S}")
-        if (np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S).any():
-            raise ValueError(f"yaw_rate_rad_s {yr[np.abs(yr) > P.SETPOINT_MAX_YAW_RATE_RAD_S][0]} beyond "
-                             f"+-{P.SETPOINT_MAX_YAW_RATE_RAD_S}")
+        fwd, yr = checked_setpoints(forward_m_s, yaw_rate_rad_s)
         first = codecs[0]
         sg = first.signing
         signing = sg if sg is not None and sg.sign_outgoing and first.fast_path else None
