@@ -56,8 +56,9 @@ log = logging.getLogger("gcs.service")
 
 POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
 #: the same for fleets that apply their inputs once per tick (FLUSH_PER_TICK_ROVERS): the tick takes what
-#: waits in the FIFOs itself, so a longer poll adds no lag, and saves ~40 idle wake-ups per tick
-POLL_PER_TICK_S = 0.01
+#: waits in the FIFOs itself, so a longer poll adds no lag, and saves ~40 idle wake-ups per tick (45 ms: two
+#: looks between two 10 Hz ticks; 0.91x the GCS CPU of 10 ms at 1000 rovers, docs/scale.md session 5)
+POLL_PER_TICK_S = 0.045
 ABSENT = object()  # inbox marker: a link reports its rover gone (Zenoh liveliness)
 ROUTER_UP, ROUTER_DOWN = object(), object()  # inbox markers: the Zenoh session's router (gcs.io.router_watch)
 HB_PERIOD_S = 1.0  # GCS HEARTBEAT, wall seconds (ArduPilot's GCS failsafe counts these)
