@@ -224,6 +224,19 @@ def mounted(*cmds):
             subprocess.run(["umount", "-l", p], capture_output=True)
 
 
+def remount(d: Path, mode: str) -> None:
+    """``mount -o remount,bind,MODE d``; the kernel refuses a remount read-only while a file there is open for
+    writing ("mount point is busy": the GCS may be in the middle of a map save), so that is tried again."""
+    for _ in range(100):
+        r = subprocess.run(["mount", "-o", f"remount,bind,{mode}", str(d)], capture_output=True, text=True)
+        if r.returncode == 0:
+            return
+        if "busy" not in r.stderr:
+            break
+        time.sleep(0.05)
+    raise AssertionError(f"remount {mode} of {d}: {r.stderr.strip() or r.returncode}")
+
+
 def fill(directory: Path) -> Path:
     """Another process's file takes all the space left on ``directory``'s file system."""
     filler = directory / "filler"
@@ -266,18 +279,23 @@ def test_map_dir_remounted_read_only_mid_run(fleet, tmp_path):
     with mounted(["mount", "--bind", str(d), str(d)]):
         state = d / "map.npz"
         gcs = start_gcs(fleet, "gcs-ro", config(tmp_path, fleet, state=state))
-        status_where(fleet, gcs, lambda s: in_mission(s) and s["map"]["saves"] >= 3, 30, "mission with map saves")
-        subprocess.run(["mount", "-o", "remount,bind,ro", str(d)], check=True)
-        st = status_where(fleet, gcs, lambda s: alarm(s, "map.save") is not None, 10, "the map.save alarm")
-        assert "Read-only" in alarm(st, "map.save")["cause"]
-        setpoints_keep_coming(fleet, gcs)
-        from gcs.mapping.store import load_map
-        kept = load_map(state)
-        subprocess.run(["mount", "-o", "remount,bind,rw", str(d)], check=True)
-        status_where(fleet, gcs, lambda s: alarm(s, "map.save") is None and s["map"]["saving"] == "ok", 10,
-                     "map saving to resume after remount rw")
-        stop_and_check_hold(fleet, gcs, "gcs-ro")
-        assert load_map(state).seq > kept.seq
+        try:
+            status_where(fleet, gcs, lambda s: in_mission(s) and s["map"]["saves"] >= 3, 30, "mission with map saves")
+            remount(d, "ro")
+            st = status_where(fleet, gcs, lambda s: alarm(s, "map.save") is not None, 10, "the map.save alarm")
+            assert "Read-only" in alarm(st, "map.save")["cause"]
+            setpoints_keep_coming(fleet, gcs)
+            from gcs.mapping.store import load_map
+            kept = load_map(state)
+            remount(d, "rw")
+            status_where(fleet, gcs, lambda s: alarm(s, "map.save") is None and s["map"]["saving"] == "ok", 10,
+                         "map saving to resume after remount rw")
+            stop_and_check_hold(fleet, gcs, "gcs-ro")
+            assert load_map(state).seq > kept.seq
+        finally:  # a failure here must not leave this GCS commanding the fleet the next tests share
+            if gcs.poll() is None:
+                gcs.kill()
+                gcs.wait(10)
 
 
 def test_tlog_disk_full_control_continues_and_hold_reaches_every_rover(fleet, tmp_path):
