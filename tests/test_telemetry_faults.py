@@ -214,8 +214,12 @@ def test_router_lost_is_one_alarm_and_the_fleet_comes_back_when_it_restarts(flee
     fleet.router.kill()
     t_kill = time.monotonic()
     fleet.router.wait(10)
-    wait_for(lambda: "Zenoh router lost" in "\n".join(fleet.procs.log(log_name).splitlines()[before:]), 15,
-             "the GCS log says router lost")
+    try:
+        wait_for(lambda: "Zenoh router lost" in "\n".join(fleet.procs.log(log_name).splitlines()[before:]), 15,
+                 "the GCS log says router lost")
+    except AssertionError:  # the next tests share this fleet: give them their router back
+        fleet.router = fleet.procs.router(fleet.ep)
+        raise
     print(f"router lost in the GCS log <= {time.monotonic() - t_kill:.2f} s after the kill")
     time.sleep(1.5 * 2.0)  # a window past the lost timeout (2 s) in which no other alarm may be raised
     while not fleet.status_q.empty():  # statuses from before the kill
