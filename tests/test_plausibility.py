@@ -411,3 +411,49 @@ def test_router_watch_turns_the_sessions_transport_events_into_one_change_each()
     Info.cb(Ev(zenoh.WhatAmI.ROUTER))
     assert seen == [False, True]
     w.close()
+
+
+def test_router_watch_sees_the_loss_while_the_session_still_lists_the_router():
+    """The race of an idle CI run: the DELETE of the router transport comes while ``routers_zid()``
+    still lists that router. Asking the session then (the watch before this) misses the loss for good;
+    the watch keeps the transports the events name. A loss no event reports is caught by ``poll``."""
+    import zenoh
+
+    from gcs.io.router_watch import RouterWatch
+
+    class Info:
+        routers = ["r1"]
+        cb = None
+
+        def routers_zid(self):
+            return list(self.routers)
+
+        def declare_transport_events_listener(self, cb):
+            Info.cb = cb
+            return type("L", (), {"undeclare": lambda self: None})()
+
+    def ev(kind, zid, whatami=zenoh.WhatAmI.ROUTER):
+        return type("E", (), {"kind": kind, "transport": type("T", (), {"whatami": whatami, "zid": zid})()})()
+
+    info = Info()
+    seen = []
+    w = RouterWatch(type("S", (), {"info": info})(), lambda up, rx: seen.append(up))
+    Info.cb(ev(zenoh.SampleKind.DELETE, "r1"))  # the session still lists r1
+    assert seen == [False]
+    w.poll()  # still listed once: not taken as back
+    assert seen == [False]
+    info.routers = []
+    w.poll()
+    Info.cb(ev(zenoh.SampleKind.PUT, "r1", zenoh.WhatAmI.PEER))  # a peer: ignored
+    assert seen == [False]
+    info.routers = ["r2"]
+    Info.cb(ev(zenoh.SampleKind.PUT, "r2"))
+    assert seen == [False, True]
+    info.routers = []
+    w.poll()  # no DELETE came, the session lists none: the loss is reported by the poll
+    assert seen == [False, True, False]
+    info.routers = ["r3"]
+    w.poll()
+    w.poll()  # listed at two polls in a row, no PUT came: back
+    assert seen == [False, True, False, True]
+    w.close()

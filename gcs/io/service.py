@@ -553,7 +553,7 @@ class _Shell:
             self.status_at = None
         if now >= self.next_status:
             if self.router_watch is not None:
-                self.router_watch.poll()  # older zenoh without transport events only
+                self.router_watch.poll()  # the watch without transport events; a missed loss with them
             self.status_at = now + self.period / 2
             self.next_status = now + 1.0 / self.cfg.status_rate_hz
         if self.mapsvc is not None:
