@@ -190,13 +190,15 @@ def test_status_of_a_real_gcs_run(router, tmp_path):
                 raise AssertionError(f"gcs status ended: {watch.wait(10)} {watch.stderr.read()}")
             st = json.loads(line)
             seen.append(st)
-            return [r["phase"] for r in st["rovers"]] == ["ACTIVE"] * 3
+            # ACTIVE comes with the arm command's ACK; "armed" with the vehicle's next heartbeat (a status
+            # published between the two says ACTIVE, not armed: seen once in CI)
+            return all(r["phase"] == "ACTIVE" and r["armed"] and r["pose"] is not None for r in st["rovers"])
 
-        wait_for(all_active, 120, "every rover ACTIVE in the published status")
+        wait_for(all_active, 120, "every rover ACTIVE, armed and with a pose in the published status")
         st = seen[-1]
         assert st["schema"] == "fleet-status/1" and st["fleet"] == "rs"
         assert [r["name"] for r in st["rovers"]] == list(sc.names) and st["mission"]["started"]
-        assert all(r["link"] == "up" and r["armed"] and r["pose"] is not None for r in st["rovers"])
+        assert [r["link"] for r in st["rovers"]] == ["up"] * 3, st["rovers"]
         t = subprocess.run([*GCS, "status", "--fleet", "rs", "--connect", ep, *INSECURE, "--once", "--timeout-s", "30"],
                            cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert t.returncode == 0, t.stderr
