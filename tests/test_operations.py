@@ -127,3 +127,45 @@ def test_a_service_config_needs_zenoh(tmp_path):
         load_config(cfg)
     cfg.write_text(cfg.read_text().replace('kind = "none"', 'kind = "formation"'))
     assert load_config(cfg).mission.kind == "formation"
+
+
+def _service(p, **kw):
+    from gcs.fleet.operations import go_idle
+
+    f = p.fleet
+    f.operations = MissionContext(controller=f.mission.controller, path=SC.path, ref_lead=SC.ref_lead, v_d=SC.v_d,
+                                  limit=SC.actuator.limit, min_speed=SC.actuator.min_speed,
+                                  max_speed=SC.actuator.max_speed, rejoin_speed_max=None, duration_s=None,
+                                  nominal_dt_s=0.1, service=True, **kw)
+    go_idle(f, f.operations)
+    p.run(5.0)
+
+
+#: an arc the paper's outer slot (-500, -300) cannot follow at v_d 5: it would need 5 * hypot(500 / 400,
+#: 1 + 300 / 400) = 10.75 units/s, the vehicle's max is 10
+TIGHT_ARC = {"kind": "arc", "center": [0.0, 400.0], "radius": 400.0, "start_angle_deg": -90.0, "direction": "ccw",
+             "ref_lead": 150.0}
+
+
+def test_an_operators_start_has_the_configs_speed_plan_and_start_approach():
+    """An operator's `start` along a path some slot cannot hold at v_d slows the formation there, as a
+    config's mission does (gcs.scenario.mission_speed_plan), and plans the leader's start approach where
+    needed ([scenario] approach); a `speed` change plans again. Without the vehicle's limits in the
+    context (the station before this) the same start is refused."""
+    p = pair()
+    _service(p, actuator=SC.actuator, approach=True)
+    r = cmd(p, cmd="start", path=TIGHT_ARC)
+    assert r.ok and "speed plan" in r.reason, r.reason
+    m = p.fleet.mission
+    assert m.approach and m.speed_plan is not None and float(m.speed_plan.v.max()) < 5.0
+    first = float(m.speed_plan.v.min())
+    r = cmd(p, cmd="speed", v_d=4.5)
+    assert r.ok, r.reason
+    assert m.speed_plan is not None and m.speed_plan.v_d == 4.5
+    assert float(m.speed_plan.v.min()) == pytest.approx(first, rel=0.05)  # the arc's limit, whatever v_d
+    p.run(p.t + 30.0)
+    assert p.fleet.mission_start_s is not None
+    q = pair()
+    _service(q)
+    r = cmd(q, cmd="start", path=TIGHT_ARC)
+    assert not r.ok and "slot infeasible at this speed" in r.reason, r.reason

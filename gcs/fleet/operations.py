@@ -15,10 +15,14 @@ through the bring-up table (gcs.fleet.bringup), as the rover commands of gcs.fle
 - ``start`` (service only, while no mission runs): a :class:`gcs.fleet.core.FormationMission`
   along the request's path (or the scenario's); every HELD rover is released, every rover that
   waits for the operator re-admitted (``start`` is the operator's consent to arm them).
+  As a config's mission, the formation slows where some slot cannot hold at v_d (the path's speed
+  plan, gcs.control.speed_plan; refused where no speed can) and the leader's start joins the path
+  on a planned approach where needed ([scenario] approach, gcs.control.approach).
 - ``slots``, ``speed``, ``gains``: change the formation controller of the mission (and of the
   next one). A slot is feasible when the speed it needs on the path's curvature, the formation
   turning rigidly about the turn's centre, ``v_d * hypot(k dx, 1 - k dy)``, is within the
-  vehicle's max speed (dx forward, dy left of the leader, k the signed curvature, > 0 left).
+  vehicle's max speed (dx forward, dy left of the leader, k the signed curvature, > 0 left); a
+  mission on a speed plan gets its plan made anew for the new slots or speed instead.
 
 With no mission (:class:`IdleMission`, ``fleet.hold_unarmed``) a discovered rover's bring-up stops
 at HELD before it is armed: the rover is in HOLD mode, disarmed, until ``start``.
@@ -46,6 +50,9 @@ _PAUSABLE = (*BRINGUP, Phase.ACTIVE, Phase.STALE)
 _NOT_HEARD = (Phase.WAIT_HEARTBEAT, Phase.LOST, Phase.REFUSED, Phase.STOPPED)
 #: curvature samples per path when checking slots (arcs and lines have one curvature)
 _CURVATURE_SAMPLES = 64
+#: the speed plan of a path without an end covers this long a mission when none is set (its curvature
+#: repeats: lines and arcs have one)
+_PLAN_HORIZON_S = 3600.0
 
 
 @dataclass
@@ -63,6 +70,10 @@ class MissionContext:
     duration_s: float | None
     nominal_dt_s: float
     service: bool = False          # no mission in the config: stays up between missions
+    #: the vehicle's limits (gcs.control.actuator) for the speed plan of an operator's path; None: no plan,
+    #: a path some slot cannot follow at v_d is refused
+    actuator: object = None
+    approach: bool = True          # [scenario] approach: the leader's start approach (gcs.control.approach)
 
 
 class IdleMission:
@@ -144,6 +155,32 @@ def _infeasible(fleet, ctx: MissionContext, path, offsets_x, offsets_y, v_d: flo
         return (f"slot infeasible at this speed: {fleet.slots[j].name} at ({offsets_x[j]:g}, {offsets_y[j]:g}) needs "
                 f"{need:.3g} units/s on the path's curvature at v_d = {v_d:g} (vehicle max_speed {ctx.max_speed:g})")
     return None
+
+
+def _speed_plan(fleet, ctx: MissionContext, path, offsets_x, offsets_y, v_d: float, ref_lead: float):
+    """(speed plan or None, refusal or None) of the formation along ``path`` at ``v_d``, as a config's mission
+    has it (gcs.scenario.mission_speed_plan): where a slot cannot hold at v_d the formation slows there
+    (gcs.control.speed_plan; None where it never needs to); refused where no speed can hold a slot.
+    Without ``ctx.actuator``: no plan, the rigid slot speed at v_d must be within max_speed."""
+    from gcs.control.path import SegmentPath
+    from gcs.control.speed_plan import InfeasiblePath, VehicleBounds, plan_speed
+
+    if ctx.actuator is None:
+        return None, _infeasible(fleet, ctx, path, offsets_x, offsets_y, v_d)
+    s0 = float(path.project(fleet.x[0], fleet.y[0])) if fleet.have_pose[0] else 0.0
+    s_from, s_to = s0 - ref_lead, s0 + ref_lead + v_d * (ctx.duration_s or _PLAN_HORIZON_S)
+    if isinstance(path, SegmentPath):  # a path with an end: all of it (a mission may run longer)
+        s_from, s_to = min(s_from, 0.0), max(s_to, path.length + ref_lead)
+    try:
+        plan = plan_speed(path, list(offsets_x), list(offsets_y), [s.name for s in fleet.slots], v_d,
+                          VehicleBounds.of(ctx.actuator), s_from, s_to)
+    except InfeasiblePath as exc:
+        return None, f"path infeasible: {exc}"
+    return (None if plan.constant else plan), None
+
+
+def _plan_note(plan) -> str:
+    return "" if plan is None else f", slowing to {float(np.min(plan.v)):.3g} where a slot needs it (speed plan)"
 
 
 def _mission_path(fleet, ctx: MissionContext):
@@ -256,12 +293,13 @@ def _start(fleet, ctx, req, now_s, loaded):
     path = ctx.path if path is None else path
     ref_lead = ctx.ref_lead if ref_lead is None else ref_lead
     f = ctx.controller.formation
-    bad = _infeasible(fleet, ctx, path, f.offsets_x, f.offsets_y, ctx.v_d)
+    plan, bad = _speed_plan(fleet, ctx, path, f.offsets_x, f.offsets_y, ctx.v_d, ref_lead)
     if bad:
-        return Reply(False, bad, req.cmd), []
+        return Reply(False, f"start: {bad}", req.cmd), []
     fleet.mission = FormationMission(controller=ctx.controller, path=path, ref_lead=ref_lead, v_d=ctx.v_d,
                                      limit=ctx.limit, duration_s=req.duration_s or ctx.duration_s,
                                      nominal_dt_s=ctx.nominal_dt_s, on_leader_loss=fleet.params.on_leader_loss)
+    fleet.mission.speed_plan, fleet.mission.approach = plan, ctx.approach  # as a config's mission
     fleet.hold_unarmed = False
     fleet.authority.held_reason = HELD_BY_OPERATOR
     fleet.authority.consent[:] = True
@@ -270,8 +308,8 @@ def _start(fleet, ctx, req, now_s, loaded):
         ph = fleet.phase_of(i)
         if ph in (Phase.HELD, Phase.WAITING_OPERATOR):
             sends += fleet.apply_input(i, Input.RELEASE if ph is Phase.HELD else Input.READMIT, now_s)
-    return Reply(True, f"start: formation along {type(path).__name__}, v_d {ctx.v_d:g}; {fleet.n} rover(s) arming, "
-                 f"GUIDED; the mission starts when all are active", req.cmd), sends
+    return Reply(True, f"start: formation along {type(path).__name__}, v_d {ctx.v_d:g}{_plan_note(plan)}; {fleet.n} "
+                 f"rover(s) arming, GUIDED; the mission starts when all are active", req.cmd), sends
 
 
 def parse_path(table: dict):
@@ -311,15 +349,33 @@ def _slots(fleet, ctx, req, now_s):
         if j == 0:
             return Reply(False, f"slots: {role!r} is the leader (its slot is the origin)", req.cmd), []
         ox[j], oy[j] = dx, dy
-    bad = _infeasible(fleet, ctx, _mission_path(fleet, ctx), ox, oy, ctx.v_d)
+    plan, bad = _replan(fleet, ctx, ox, oy, ctx.v_d)
     if bad:
         return Reply(False, bad, req.cmd), []
+    _set_plan(fleet, plan)
     ctx.controller.formation = replace(f, offsets_x=ox, offsets_y=oy)
     roles = getattr(fleet.mission, "roles", None)
     if roles is not None:
         roles.offsets_x, roles.offsets_y = ox.copy(), oy.copy()
     return Reply(True, "slots: " + ", ".join(f"{r} ({dx:g}, {dy:g})" for r, (dx, dy) in req.slots.items()),
                  req.cmd), []
+
+
+def _replan(fleet, ctx, ox, oy, v_d: float):
+    """(plan, refusal) for new slots or speed: a mission that slows on a speed plan gets one made for the
+    new values (the old plan no longer holds); any other keeps its speed, so what some slot cannot hold
+    at v_d is refused (the operator asked for that speed), as before."""
+    m = getattr(fleet.mission, "inner", fleet.mission)
+    path = _mission_path(fleet, ctx)
+    if getattr(m, "speed_plan", None) is None:
+        return None, _infeasible(fleet, ctx, path, ox, oy, v_d)
+    return _speed_plan(fleet, ctx, path, ox, oy, v_d, getattr(m, "ref_lead", ctx.ref_lead))
+
+
+def _set_plan(fleet, plan) -> None:
+    m = getattr(fleet.mission, "inner", fleet.mission)
+    if isinstance(m, FormationMission):
+        m.speed_plan = plan
 
 
 def _speed(fleet, ctx, req, now_s):
@@ -333,9 +389,10 @@ def _speed(fleet, ctx, req, now_s):
         return Reply(False, f"speed: v_d {v:g} at or above the rejoin speed cap {ctx.rejoin_speed_max:g} units/s "
                      f"(a rover that fell behind could never catch up)", req.cmd), []
     f = ctx.controller.formation
-    bad = _infeasible(fleet, ctx, _mission_path(fleet, ctx), f.offsets_x, f.offsets_y, v)
+    plan, bad = _replan(fleet, ctx, f.offsets_x, f.offsets_y, v)
     if bad:
         return Reply(False, bad, req.cmd), []
+    _set_plan(fleet, plan)
     m = getattr(fleet.mission, "inner", fleet.mission)
     old = ctx.v_d
     if isinstance(m, FormationMission):

@@ -60,7 +60,8 @@ def attach_operations(cfg, sc, fleet) -> None:
     fleet.operations = MissionContext(
         controller=ctl, path=sc.path, ref_lead=sc.ref_lead, v_d=sc.v_d, limit=sc.actuator.limit,
         min_speed=sc.actuator.min_speed, max_speed=sc.actuator.max_speed, rejoin_speed_max=p.rejoin_speed_max,
-        duration_s=p.duration_s, nominal_dt_s=p.nominal_dt_s, service=cfg.mission.kind == "none")
+        duration_s=p.duration_s, nominal_dt_s=p.nominal_dt_s, service=cfg.mission.kind == "none",
+        actuator=sc.actuator, approach=getattr(sc, "approach", True))
     if cfg.mission.kind == "none":
         go_idle(fleet, fleet.operations)
 
