@@ -75,14 +75,14 @@ class Rig:
             cmd += ["--sysid", str(s), f"--start={x},{y},{math.degrees(th)}"]
         return self.start(name, cmd + list(extra))
 
-    def gcs(self, urls, duration_s, zenoh=True, out="out"):
+    def gcs(self, urls, duration_s, zenoh=True, out="out", extra=""):
         rovers = "".join(f'\n[[rovers]]\nrole = "{n}"\nurl = "{u}"\nsysid = {i + 1}\n'
                          for i, (n, u) in enumerate(zip(SC.names, urls)))
         z = f'\n[zenoh]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{self.port}"]\n' + INSECURE_TOML if zenoh else ""
         cfg = self.tmp / "fleet.toml"
         cfg.write_text(f'[fleet]\nname = "t"\nscenario = "{SCENARIO}"\ngains = "{GAINS}"\ntime_factor = {self.factor}\n'
                        f'duration_s = {duration_s}\ntlog = "{self.tmp / "fleet.tlog"}"\n'
-                       f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n{z}{rovers}')
+                       f'[frame]\nhome_lat_deg = {HOME[0]}\nhome_lon_deg = {HOME[1]}\n{z}{extra}{rovers}')
         return self.start("gcs", [*GCS, "run", "--config", str(cfg), "--out", str(self.tmp / out), "--no-figures"])
 
     def subscribe(self, key):
@@ -156,13 +156,16 @@ def test_three_rover_formation_over_the_wire_matches_in_process(tmp_path):
 
 
 def test_killed_rover_is_reported_lost_within_3_s_and_the_others_keep_formation(tmp_path):
+    """Run the way a fleet of 256 rovers or more runs (``[limits] inputs_per_tick_rovers``: what was heard
+    applied once per tick, the Zenoh FIFOs looked at every 45 ms between ticks): no other test covers it
+    (bench/fleet_scale.py does, at 1000 rovers); the formation test above runs the small fleet's way."""
     dur = 120.0
     with Rig(tmp_path, factor=5.0) as rig:  # not 10: see the formation test above (677 of 1470 ticks late)
         rig.router()
         rig.rovers("rovers12", [1, 2])
         victim = rig.rovers("rover3", [3])
         status = rig.subscribe(keys.status("t"))
-        gcs = rig.gcs([f"zenoh://t/{i}" for i in (1, 2, 3)], dur)
+        gcs = rig.gcs([f"zenoh://t/{i}" for i in (1, 2, 3)], dur, extra="[limits]\ninputs_per_tick_rovers = 1\n")
         latest_status(status, lambda st: (st["mission"]["t_s"] or 0) > 40, 30, "mission time > 40 s")
         victim.kill()
         t_kill = time.monotonic()
@@ -170,6 +173,7 @@ def test_killed_rover_is_reported_lost_within_3_s_and_the_others_keep_formation(
         assert t_lost - t_kill < 3.0
         assert [r["phase"] for r in st["rovers"][:2]] == ["ACTIVE", "ACTIVE"]
         assert finished(gcs, dur / rig.factor + 30) == 0
+    assert "inputs applied once per tick (3 rovers" in (tmp_path / "gcs.log").read_text()
     m = json.loads((tmp_path / "out/metrics.json").read_text())
     ref = reference(dur)
     assert m["over_the_wire"]["rovers"]["left"]["final_phase"] == "STOPPED"

@@ -15,6 +15,8 @@ without the section.
     stats_samples = 20000      # per-tick loop timings kept for --stats (the last ones; 33 min at 10 Hz)
     zenoh_fifo = 65536         # MAVLink samples waiting in Zenoh per rover fleet (back-pressure when full, no drops);
                                # each may pin its receive batch: an overloaded loop holds up to ~this many buffers
+    inputs_per_tick_rovers = 256  # fleets of this many rovers or more apply what they heard once per tick, just
+                               # before control, not every 10 ms (a batch's fixed cost paid once a tick); 1: always
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ class LimitsSettings:
     stop_grace_s: float = setting(8.0, gt=0)
     stats_samples: int = setting(20000, ge=100)
     zenoh_fifo: int = setting(65536, ge=256)
+    inputs_per_tick_rovers: int = setting(256, ge=1)
 
     def __post_init__(self) -> None:
         if self.retry_max_s < self.retry_min_s:

@@ -55,7 +55,7 @@ from .zenoh_routes import RouteKeys
 log = logging.getLogger("gcs.service")
 
 POLL_S = 0.002  # with Zenoh rovers: how often the loop looks at the Zenoh FIFOs while it waits
-#: the same for fleets that apply their inputs once per tick (FLUSH_PER_TICK_ROVERS): the tick takes what
+#: the same for fleets that apply their inputs once per tick ([limits] inputs_per_tick_rovers): the tick takes what
 #: waits in the FIFOs itself, so a longer poll adds no lag, and saves ~40 idle wake-ups per tick (45 ms: two
 #: looks between two 10 Hz ticks; 0.91x the GCS CPU of 10 ms at 1000 rovers, docs/scale.md session 5)
 POLL_PER_TICK_S = 0.045
@@ -69,10 +69,10 @@ INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time
 #: loop's passes come every few ms (up to ~50 per tick; offline, 20-sample batches cost ~7x per
 #: event what one 1000-sample batch does)
 FLUSH_S = 0.01
-#: fleets this big apply what they took once per tick, just before control (Shell.tick), not every
-#: FLUSH_S: a batch's fixed cost (~1-2 ms: the columnar walk, the position gate, the slow columns) is
-#: then paid once per tick, not once per rover-host sample (bench/gcs_hotpath.py --batches; docs/scale.md)
-FLUSH_PER_TICK_ROVERS = 256
+#: fleets of [limits] inputs_per_tick_rovers (256) or more apply what they took once per tick, just before
+#: control (Shell.tick), not every FLUSH_S: a batch's fixed cost (~1-2 ms: the columnar walk, the position
+#: gate, the slow columns) is then paid once per tick, not once per rover-host sample (bench/gcs_hotpath.py
+#: --batches; docs/scale.md)
 #: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
 COMPACT_STATUS_ROVERS = 50
 
@@ -230,12 +230,15 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
 class _Shell:
     """The I/O around one Station: links, inbox, clock, tlog, map I/O, status, loop stats."""
 
-    flush_per_tick = False  # (FLUSH_PER_TICK_ROVERS)
+    flush_per_tick = False  # ([limits] inputs_per_tick_rovers)
 
     def __init__(self, cfg: RunConfig, stop: threading.Event) -> None:
         self.cfg, self.stop = cfg, stop
         self.fleet, self.sc, self.entries = build_fleet(cfg)
-        self.flush_per_tick = self.fleet.n >= FLUSH_PER_TICK_ROVERS
+        self.flush_per_tick = self.fleet.n >= cfg.limits.inputs_per_tick_rovers
+        if self.flush_per_tick:
+            log.info("inputs applied once per tick (%d rovers; [limits] inputs_per_tick_rovers = %d)", self.fleet.n,
+                     cfg.limits.inputs_per_tick_rovers)
         lim = cfg.limits
         # the boundary the optional parts (map, tlog, status) run behind (gcs.io.guard)
         self.guard = Guard(retry_min_s=lim.retry_min_s, retry_max_s=lim.retry_max_s)
