@@ -256,6 +256,7 @@ class ZenohHostSender:
         self.attachment: bytes | None = None
         self._sysids: list[int] = []
         self._datas: list[bytes] = []
+        self._parts: list = []  # what came before ``_datas``: lists of records and FrameRuns, in order
         self._pub = session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def add(self, sysid: int, data: bytes) -> None:
@@ -263,15 +264,26 @@ class ZenohHostSender:
         self._datas.append(data)
 
     def add_many(self, sysids, datas) -> None:
-        """``add`` for each pair, in order (one call for a tick's frames of this host)."""
+        """``add`` for each pair, in order (one call for a tick's frames of this host). A run of
+        equal-length frames in one buffer (``joined()``: protocols.codec.frame_run.FrameRun) is kept
+        whole: the sample takes its buffer in one piece (protocols.hostwire.pack_parts)."""
         self._sysids.extend(sysids)
-        self._datas.extend(datas)
+        if getattr(datas, "joined", None) is None:
+            self._datas.extend(datas)
+            return
+        if self._datas:
+            self._parts.append(self._datas)
+            self._datas = []
+        self._parts.append(datas)
 
     def flush(self) -> None:
-        if not self._datas or self._pub is None:
+        if not (self._datas or self._parts) or self._pub is None:
             return
-        payload = hostwire.pack(self._sysids, self._datas)
-        self._sysids, self._datas = [], []
+        if self._parts:
+            payload = hostwire.pack_parts(self._sysids, [*self._parts, self._datas] if self._datas else self._parts)
+        else:
+            payload = hostwire.pack(self._sysids, self._datas)
+        self._sysids, self._datas, self._parts = [], [], []
         if self.attachment is None:
             self._pub.put(payload)
         else:

@@ -61,6 +61,32 @@ def pack(sysids: Sequence[int], datas: Sequence[bytes]) -> bytes:
     return body + zlib.crc32(body).to_bytes(_CRC, "little")
 
 
+def pack_parts(sysids: Sequence[int], parts: Sequence) -> bytes:
+    """``pack(sysids, [record for part in parts for record in part])``, the same bytes, where a part is
+    a sequence of records or a run of equal-length records in one buffer (a ``FrameRun`` of
+    protocols.codec.frame_run: ``size`` and ``joined()``), taken whole: its records are neither made
+    nor measured one by one (a rover host's share of the tick's setpoints, docs/scale.md session 8)."""
+    lens, bodies = [], []
+    for part in parts:
+        joined = getattr(part, "joined", None)
+        if joined is None:
+            lens.append(np.fromiter(map(len, part), dtype=np.int64, count=len(part)))
+            bodies += part
+        else:
+            lens.append(np.full(len(part), part.size, dtype=np.int64))
+            bodies.append(joined())
+    lens_a = np.concatenate(lens) if lens else np.zeros(0, dtype=np.int64)
+    n = lens_a.size
+    if n != len(sysids) or not 0 < n <= MAX_RECORDS:
+        raise ValueError(f"host-frames/2: {len(sysids)} sysids for {n} records (1..{MAX_RECORDS})")
+    ids = np.asarray(sysids, dtype=np.int64)
+    if ((ids < SYSID_MIN) | (ids > SYSID_MAX)).any() or (lens_a > MAX_RECORD_BYTES).any():
+        raise ValueError("host-frames/2: sysids must be 1..255 and records at most 65535 bytes")
+    head = bytes((VERSION, n & 0xFF, n >> 8))
+    body = b"".join((head, ids.astype(np.uint8).tobytes(), lens_a.astype("<u2").tobytes(), *bodies))
+    return body + zlib.crc32(body).to_bytes(_CRC, "little")
+
+
 class CorruptSample(ValueError):
     """A host sample whose CRC-32 does not match its bytes (changed on the way)."""
 

@@ -26,6 +26,7 @@ from protocols.mavlink import fleet_v20 as _d
 from . import batch_slow as bs
 from .batch import _EMPTY, _GP_ROW, BATCH_MIN, PositionBlock, _slow_into, feed_streams, position_columns
 from .crc_rows import crc16_rows
+from .row_gather import rows_at, windows
 
 _GP = _d.MAVLink_global_position_int_message
 POSITION = 4  # the kind of a GLOBAL_POSITION_INT row (after batch_slow's four)
@@ -90,16 +91,16 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, max_flags: in
     cur = np.zeros(n, dtype=np.int64)
     live = lens >= 12
     has_pos = np.zeros(n, dtype=bool)
-    last = max(buf.size - 1, 0)
+    heads = windows(buf, 10)  # (a live sample has >= 12 bytes left: its header lies inside buf)
     found: list[tuple] = []  # per position: (samples, starts, kind, plen, before)
     for pos in range(MAX_FRAMES):
         idx = np.flatnonzero(live)
         if idx.size == 0:
             break
         p = starts[idx] + cur[idx]
-        h = buf[np.minimum(p[:, None] + _HDR, last)].astype(np.int64)
-        plen = h[:, 1]
-        kind = np.where((h[:, 8] == 0) & (h[:, 9] == 0), _KIND_OF[h[:, 7]], -1)
+        h = heads[p]  # (uint8 header rows)
+        plen = h[:, 1].astype(np.int64)
+        kind = np.where((h[:, 8] | h[:, 9]) == 0, _KIND_OF[h[:, 7]], -1)
         before = ~has_pos[idx]
         kind[(kind == POSITION) & ~before] = -1  # a second position: the codec's
         flen = 12 + plen + 13 * (h[:, 2] == 1)
@@ -121,12 +122,11 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, max_flags: in
     for c in np.flatnonzero(np.bincount(code)).tolist():  # the (kind, length) groups
         k, length = divmod(c, 256)
         sel = np.flatnonzero(code == c)
-        q = ps[sel]
-        rows = buf[q[:, None] + (1 + np.arange(9 + length))]
-        got = buf[q + 10 + length].astype(np.uint16) | (buf[q + 11 + length].astype(np.uint16) << 8)
-        f = crc16_rows(rows, _EXTRA[k]) == got
+        rows = rows_at(buf, ps[sel] + 1, 11 + length)  # header bytes 1..9, payload, CRC (inside the frame)
+        got = rows[:, 9 + length].astype(np.uint16) | (rows[:, 10 + length].astype(np.uint16) << 8)
+        f = crc16_rows(rows[:, : 9 + length], _EXTRA[k]) == got
         if k == POSITION:
-            f &= _in_range(rows[:, 9:], length)
+            f &= _in_range(rows[:, 9: 9 + length], length)
         fine[sel] = f
         sels.append((k, length, sel))
     if not fine.all():  # cut each sample at its first refused frame: the rest is its codec's
@@ -166,7 +166,7 @@ def _position_block(buf, groups, link_a):
     for _, samples, _, ps, length, *_ in groups:
         order.append(samples)
         starts.append(ps)
-        pays.append(_payload(buf[ps[:, None] + (10 + np.arange(length))], length, _GP_ROW.itemsize))
+        pays.append(_payload(rows_at(buf, ps + 10, length), length, _GP_ROW.itemsize))
     order, s, pay = np.concatenate(order), np.concatenate(starts), np.concatenate(pays)
     rank = np.argsort(order, kind="stable")
     order, s, pay = order[rank], s[rank], pay[rank]

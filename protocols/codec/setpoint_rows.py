@@ -24,6 +24,7 @@ from protocols import profile as P
 
 from .batch import _SP, SETPOINT_ROW, checked_setpoints
 from .crc_rows import crc16_rows
+from .frame_run import FrameRun
 
 __all__ = ["SetpointPacker"]
 
@@ -102,8 +103,9 @@ class SetpointPacker:
         self.templates += 1
 
     def pack(self, codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
-             time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID, same: bool = False) -> list[bytes]:
-        """``same``: the caller passes the very ``codecs`` and ``targets`` lists of the last call, unchanged
+             time_boot_ms: int, target_component: int = P.AUTOPILOT_COMPONENT_ID, same: bool = False) -> Sequence[bytes]:
+        """The frames (unsigned: one ``FrameRun`` over one buffer, equal to the list ``pack_setpoints``
+        returns). ``same``: the caller passes the very ``codecs`` and ``targets`` lists of the last call, unchanged
         (gcs.fleet.wire.SetpointCache knows): their comparison with the template is skipped."""
         n = len(codecs)
         if n == 0:
@@ -143,7 +145,7 @@ class SetpointPacker:
         for m, s in zip(packers, ((seq + 1) & 0xFF).tolist()):
             m.seq = s
         buf = a.tobytes()
-        frames = [buf[k : k + _SIZE] for k in range(0, n * _SIZE, _SIZE)]
+        frames = FrameRun(buf, _SIZE)  # (the frames as a list would be, none made until asked for)
         if signing is not None:
             sign = signing.signature
             frames = [f + sign(f) for f in frames]
