@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable, Iterable
 
 from protocols import hostwire, keys
+from protocols.records import Records
 
 from .fence import Fence
 
@@ -182,19 +183,22 @@ class _HostDemux:
     """Host samples -> per-rover datagrams; per host the counters of protocols.hostwire.demux,
     each reason logged once per host."""
 
-    def __init__(self, tables: dict[int, tuple[str, object]]) -> None:
+    def __init__(self, tables: dict[int, tuple[str, object]], records: bool = False) -> None:
         self._tables = tables  # fifo slot -> (host name, sysid -> slot lookup array)
         self.counts = {name: hostwire.new_counts() for name, _ in tables.values()}
         self._logged: set[tuple[str, str]] = set()
+        #: the datagrams left in their samples (protocols.records.Records) instead of a list of bytes
+        self.records = records
 
     def split(self, fifo_slots: list[int], payloads: list[bytes]) -> tuple[list[int], list[bytes]]:
         slots: list[int] = []
-        datas: list[bytes] = []
+        datas = Records() if self.records else []
+        demux = hostwire.demux_records if self.records else hostwire.demux
         for k, payload in zip(fifo_slots, payloads):
             name, table = self._tables[k]
             c = self.counts[name]
             bad = c["malformed"], c["corrupted"], c["foreign_rover"]
-            s, d = hostwire.demux(payload, table, c)
+            s, d = demux(payload, table, c)
             slots += s
             datas += d
             if bad != (c["malformed"], c["corrupted"], c["foreign_rover"]):
@@ -219,7 +223,7 @@ class ZenohHostReceiver:
     def __init__(self, session, fleet: str, hosts: dict[str, dict[int, int]], capacity: int = FIFO_CAPACITY) -> None:
         self.fleet = fleet
         names = sorted(hosts)
-        self._demux = _HostDemux({k: (h, hostwire.slot_table(hosts[h])) for k, h in enumerate(names)})
+        self._demux = _HostDemux({k: (h, hostwire.slot_table(hosts[h])) for k, h in enumerate(names)}, records=True)
         self._fifo = _KeyFifo(session, keys.all_host_up(fleet), {keys.host_up(fleet, h): k for k, h in enumerate(names)},
                               capacity)
 

@@ -37,6 +37,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from protocols.profile import SYSID_MAX, SYSID_MIN
+from protocols.records import Records
 
 SCHEMA = "host-frames/2"
 VERSION = 2
@@ -96,6 +97,13 @@ def unpack(payload: bytes) -> tuple[np.ndarray, list[bytes]]:
     the caller counts it). The records are ``bytes`` of their own: a payload handed as a view of
     a receive buffer (memoryview, bytearray) is copied first, so a later sample refilling that
     buffer never changes records already taken (tests/test_host_backlog.py)."""
+    payload, ids, starts, lens = _table(payload)
+    ends = starts + lens
+    return ids, [payload[a:b] for a, b in zip(starts.tolist(), ends.tolist())]
+
+
+def _table(payload: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray]:
+    """``unpack``'s checks; (payload as bytes, sysids, record starts, record lengths)."""
     if payload.__class__ is not bytes:
         payload = bytes(payload)
     size = len(payload) - _CRC
@@ -114,8 +122,7 @@ def unpack(payload: bytes) -> tuple[np.ndarray, list[bytes]]:
         raise ValueError(f"host-frames/2: records of {int(ends[-1]) - body} bytes, sample carries {size - body}")
     if (ids < SYSID_MIN).any():
         raise ValueError("host-frames/2: sysid 0 in the record table")
-    starts = (ends - lens).tolist()
-    return ids, [payload[a:b] for a, b in zip(starts, ends.tolist())]
+    return payload, ids, ends - lens, lens
 
 
 def slot_table(slot_of_sysid: dict[int, int]) -> np.ndarray:
@@ -150,6 +157,28 @@ def demux(payload: bytes, table: np.ndarray, counts: dict[str, int]) -> tuple[li
     counts["foreign_rover"] += n_bad
     keep = np.flatnonzero(good).tolist()
     return slots[keep].tolist(), [datas[k] for k in keep]
+
+
+def demux_records(payload: bytes, table: np.ndarray, counts: dict[str, int]) -> tuple[list[int], Records]:
+    """:func:`demux` with the records left in the sample: ``(slots, Records)`` (protocols.records),
+    the same slots, records, order and counters."""
+    try:
+        payload, ids, starts, lens = _table(payload)
+    except CorruptSample:
+        counts["corrupted"] += 1
+        return [], Records()
+    except ValueError:
+        counts["malformed"] += 1
+        return [], Records()
+    counts["samples"] += 1
+    slots = table[ids]
+    good = slots >= 0
+    n_bad = len(ids) - int(np.count_nonzero(good))
+    counts["records"] += len(ids) - n_bad
+    if n_bad:
+        counts["foreign_rover"] += n_bad
+        slots, starts, lens = slots[good], starts[good], lens[good]
+    return slots.tolist(), Records.in_buffer(payload, starts, lens)
 
 
 def new_counts() -> dict[str, int]:

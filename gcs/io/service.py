@@ -40,6 +40,7 @@ from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols import profile as P
 from protocols.frames import WorldFrame
+from protocols.records import Records
 
 from fleetbase.queues import BoundedQueue
 
@@ -266,7 +267,7 @@ class _Shell:
         self.drained = self.t0  # monotonic time up to which every frame that arrived has been handled
         # Zenoh samples taken but not decoded yet (feed_taken), with their fleet receive times
         self.taken_links: list[int] = []
-        self.taken_datas: list[bytes] = []
+        self.taken_datas = Records()  # (the rover hosts' datagrams left in their samples: protocols.records)
         self.taken_now: list[float] = []
         self.next_flush = self.t0  # monotonic time the next coalesced flush is due at
 
@@ -399,7 +400,7 @@ class _Shell:
         """Decode the Zenoh samples taken so far as one batch (Station.feed_batch: positions together)."""
         if self.taken_links:
             self.station.feed_batch(self.taken_links, self.taken_datas, self.taken_now)
-            self.taken_links, self.taken_datas, self.taken_now = [], [], []
+            self.taken_links, self.taken_datas, self.taken_now = [], Records(), []
 
     def flush(self) -> None:
         """Apply the batch handled so far (positions vectorised) and send what it calls for."""

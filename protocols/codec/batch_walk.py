@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from protocols.mavlink import fleet_v20 as _d
+from protocols.records import joined_of
 
 from . import batch_slow as bs
 from .batch import _EMPTY, _GP_ROW, BATCH_MIN, PositionBlock, _slow_into, feed_streams, position_columns
@@ -220,12 +221,8 @@ def walk(codecs, links, datas, signed: bool = False, tally=None):
     samples' own codec feeds (the replay windows and our timestamp are order dependent). ``tally``: see
     :func:`feed_inbox`."""
     n = len(datas)
-    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-    joined = b"".join(datas)
+    joined, starts, lens = joined_of(datas)  # (datagrams left in their host samples: those buffers, no copy)
     buf = np.frombuffer(joined, dtype=np.uint8)
-    starts = np.zeros(n, dtype=np.int64)
-    if n:
-        np.cumsum(lens[:-1], out=starts[1:])
     link_a = np.asarray(links, dtype=np.int64)
     groups, cur = _frames(buf, starts, lens, int(signed)) if buf.size else ([], np.zeros(n, dtype=np.int64))
     out: list = [_EMPTY] * n  # no events past the walk (one shared empty tuple)
