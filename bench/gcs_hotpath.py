@@ -57,7 +57,88 @@ def setup(n: int, work: Path):
     return cfg, station, sims, where, link_of
 
 
-def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
+class _Pub:
+    """A Zenoh publisher stand-in: what was put."""
+
+    def __init__(self) -> None:
+        self.puts: list[bytes] = []
+
+    def put(self, payload, attachment=None) -> None:
+        self.puts.append(payload)
+
+    def undeclare(self) -> None:
+        pass
+
+
+class HostWire:
+    """``--host-wire``: the rover-host samples of `gcs run` (protocols.hostwire), without Zenoh: per sim
+    fleet one up sample a tick (packed as sim.rover packs it, not timed), taken apart by the GCS's
+    demux (fleetbase.zenoh_fleet, timed as inputs) into the shell's taken batch; the tick's frames
+    handed to each host's ZenohHostSender through gcs.io.send_batch.LinkSender and put (timed as
+    send), then taken apart on the sim side (not timed). Works on trees before session 8 too."""
+
+    def __init__(self, where) -> None:
+        from types import SimpleNamespace
+
+        from fleetbase import zenoh_fleet as zf
+        from fleetbase.links import ZenohRoverLink
+        from fleetbase.urls import ZenohUrl
+        from gcs.io.send_batch import LinkSender
+        from protocols import hostwire
+
+        self.hw, self.where = hostwire, where
+        nets = sorted({net for net, _ in where})
+        self.k_of = {net: k for k, net in enumerate(nets)}
+        slot_of = {net: {s: i for i, (nt, s) in enumerate(where) if nt == net} for net in nets}
+        tables = {k: (net, hostwire.slot_table(slot_of[net])) for net, k in self.k_of.items()}
+        try:
+            self.demux = zf._HostDemux(tables, records=True)
+        except TypeError:  # (before session 8: a list of bytes)
+            self.demux = zf._HostDemux(tables)
+        session = SimpleNamespace(declare_publisher=lambda key, congestion_control=None: _Pub())
+        self.senders = {net: zf.ZenohHostSender(session, "bench", net) for net in nets}
+        links = []
+        for net, s in where:  # (the links `gcs run` makes for zenoh://F/N?host=F, not started)
+            link = ZenohRoverLink(ZenohUrl(net, s, net), None)
+            link.host_out = self.senders[net]
+            links.append(link)
+        self.sender = LinkSender(links)
+        try:
+            from protocols.records import Records
+        except ImportError:
+            Records = list
+        self.batch = Records
+
+    def up(self, per_net: dict) -> list:
+        """The sims' samples of a tick: per fleet one host payload."""
+        return [(self.k_of[net], self.hw.pack(sysids, datas)) for net, (sysids, datas) in per_net.items() if datas]
+
+    def take(self, samples) -> tuple[list[int], object]:
+        links, datas = [], self.batch()
+        for k, payload in samples:
+            s, d = self.demux.split([k], [payload])
+            links += s
+            datas += d
+        return links, datas
+
+    def send(self, chunks) -> None:
+        for idx, datas in chunks:
+            self.sender.send(idx, datas)
+        for h in self.senders.values():
+            h.flush()
+
+    def down(self) -> list:
+        """What the hosts put, as (net, sysid, datagram) records."""
+        out = []
+        for net, h in self.senders.items():
+            for payload in h._pub.puts:
+                ids, datas = self.hw.unpack(payload)
+                out += [(net, int(s), d) for s, d in zip(ids.tolist(), datas)]
+            h._pub.puts.clear()
+        return out
+
+
+def run(n: int, ticks: int, profile: str | None, batches: int = 1, host_wire: bool = False) -> dict:
     from gcs.station import Outgoing
 
 
@@ -65,7 +146,8 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
         cfg, station, sims, where, link_of = setup(n, Path(tmp))
     fleet = station.fleet
     now = 0.0
-    t = {"inputs": 0.0, "control": 0.0, "encode": 0.0, "status": 0.0}
+    t = {"inputs": 0.0, "control": 0.0, "encode": 0.0, "status": 0.0} | ({"send": 0.0} if host_wire else {})
+    wire = HostWire(where) if host_wire else None
     measured = 0
     prof = cProfile.Profile() if profile else None
     events = 0
@@ -83,18 +165,27 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
         k += 1
         now += DT_S
         links, datas = [p[0] for p in pending], [p[1] for p in pending]
+        n_pending, datas_p = len(pending), datas
         pending = []
+        per_net = {}
         for net, sim in sims.items():
             joined: dict[int, list[bytes]] = {}
             for s, fr in sim.tick(now):  # one sample per rover and tick, its frames joined, as sim.rover sends
                 joined.setdefault(link_of[(net, s)], []).append(fr)
             links += joined
             datas += [b"".join(f) for f in joined.values()]
+            per_net[net] = ([where[i][1] for i in joined], [b"".join(f) for f in joined.values()])
+        samples = wire.up(per_net) if wire is not None else None
         in_mission = fleet.mission_start_s is not None
         if in_mission and prof is not None:
             prof.enable()
         c0 = time.process_time()
         ev0 = fleet.counts["events"]
+        if wire is not None:  # the telemetry from the host samples (the replies to the last sends: datagrams)
+            links_w, datas_w = wire.take(samples)
+            links, datas = links[:n_pending] + links_w, wire.batch()
+            datas += datas_p[:n_pending]
+            datas += datas_w
         control_out = Outgoing()
         step = -(-len(links) // batches) if links else 1
         for a in range(0, max(len(links), 1), step):  # as the service coalesces: one batch per FLUSH_S
@@ -106,7 +197,12 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
         out.stamp_ms = int(now * 1000)
         chunks = list(out.chunks())  # as `gcs run` takes them (the tick's setpoints as one chunk)
         c3 = time.process_time()
-        frames = [(i, [d]) for idx, datas in chunks for i, d in zip(idx, datas)]
+        if wire is not None:
+            wire.send(chunks)
+            c_send = time.process_time() - c3
+            frames = [(link_of[(net, s)], [d]) for net, s, d in wire.down()]
+        else:
+            frames = [(i, [d]) for idx, datas in chunks for i, d in zip(idx, datas)]
         cs = 0.0
         if in_mission and k % 5 == 0:
             was = gc.isenabled()
@@ -124,6 +220,8 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
             events += fleet.counts["events"] - ev0
             for name, v in (("inputs", c1 - c0), ("control", c2 - c1), ("encode", c3 - c2), ("status", cs)):
                 t[name] += v
+            if wire is not None:
+                t["send"] += c_send
         to_sims(control_out, now)
         to_sims(frames, now)
     if prof is not None:
@@ -142,6 +240,8 @@ def main(argv=None) -> int:
     p.add_argument("--ticks", type=int, default=60)
     p.add_argument("--profile", help="write a cProfile of the mission ticks here")
     p.add_argument("--batches", type=int, default=1, help="apply each tick's telemetry in this many batches")
+    p.add_argument("--host-wire", action="store_true",
+                   help="rover-host samples both ways as `gcs run` (demux timed as inputs, host senders as send)")
     p.add_argument("--no-walk", action="store_true",
                    help="decode without the columnar walk (protocols.codec.batch_walk.WALK off: the path before it)")
     a = p.parse_args(argv)
@@ -149,7 +249,8 @@ def main(argv=None) -> int:
         import protocols.codec.batch_walk as bw
 
         bw.WALK = False
-    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches) | {"batches": a.batches, "walk": not a.no_walk}))
+    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches, a.host_wire)
+                     | {"batches": a.batches, "walk": not a.no_walk, "host_wire": a.host_wire}))
     return 0
 
 
