@@ -3,7 +3,7 @@
 (protocols.hostwire.pack_parts, fleetbase.zenoh_fleet.ZenohHostSender): the same bytes on the wire as
 the frames listed, added and packed one by one; a run that hands out the wrong part of its buffer fails.
 And the columnar walk's row gather (protocols.codec.row_gather): the same rows as the fancy index, and
-a gather one byte off fails the steady-inbox check."""
+a gather one byte off or a payload-length table one short fails the steady-inbox check."""
 
 from __future__ import annotations
 
@@ -161,4 +161,17 @@ def test_the_steady_check_fails_against_a_gather_one_byte_off(monkeypatch):
     steady_check()
     monkeypatch.setattr(bw, "rows_at", lambda buf, starts, width, win=None: rows_at(buf, starts - 1, width))
     with pytest.raises((AssertionError, TypeError)):  # (the codecs' feed, set to None there, is reached)
+        steady_check()
+
+
+def test_the_steady_check_fails_against_a_length_table_one_short(monkeypatch):
+    """The walk's table of payload lengths each kind takes (batch_walk._LEN_OK): without the full length,
+    untruncated frames go to the codecs."""
+    from tests.test_batch_walk import test_a_steady_inbox_is_walked_without_the_codecs as steady_check
+
+    short = bw._LEN_OK.copy()
+    for k in range(len(bw._MIDS)):
+        short[k + 1, bw._SIZES[k]] = False
+    monkeypatch.setattr(bw, "_LEN_OK", short)
+    with pytest.raises((AssertionError, TypeError)):
         steady_check()

@@ -40,6 +40,10 @@ for _k, _m in enumerate(_MIDS):
     _KIND_OF[_m] = _k
 _HDR = np.arange(10)
 MAX_FRAMES = bs.MAX_FRAMES
+#: [kind + 1, payload length]: a length the kind's decoder takes (1..its size; kind -1, not taken: none)
+_LEN_OK = np.zeros((len(_MIDS) + 1, 256), dtype=bool)
+for _k in range(len(_MIDS)):
+    _LEN_OK[_k + 1, 1: _SIZES[_k] + 1] = True
 #: plain datagram codecs: the whole batch in one columnar walk (False: ``feed_streams``, the positions
 #: and the slow streams around them; kept for the comparison benches)
 WALK = True
@@ -98,22 +102,25 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, max_flags: in
         idx = np.flatnonzero(live)
         if idx.size == 0:
             break
-        p = starts[idx] + cur[idx]
+        c = cur[idx]
+        p = starts[idx] + c
+        rem = lens[idx] - c
         h = heads[p]  # (uint8 header rows)
         plen = h[:, 1].astype(np.int64)
         kind = np.where((h[:, 8] | h[:, 9]) == 0, _KIND_OF[h[:, 7]], -1)
-        before = ~has_pos[idx]
-        kind[(kind == POSITION) & ~before] = -1  # a second position: the codec's
+        hp = has_pos[idx]
+        kind[(kind == POSITION) & hp] = -1  # a second position: the codec's
         flen = 12 + plen + 13 * (h[:, 2] == 1)
-        ok = ((h[:, 0] == 0xFD) & (h[:, 2] <= max_flags) & (kind >= 0) & (plen >= 1) & (plen <= _SIZES[kind])
-              & (lens[idx] - cur[idx] >= flen))
+        ok = (h[:, 0] == 0xFD) & (h[:, 2] <= max_flags) & _LEN_OK[kind + 1, plen] & (rem >= flen)
+        before = ~hp
         if not ok.all():
             live[idx[~ok]] = False
-            idx, p, plen, kind, before, flen = idx[ok], p[ok], plen[ok], kind[ok], before[ok], flen[ok]
+            idx, p, plen, kind, before, flen, c, rem = (idx[ok], p[ok], plen[ok], kind[ok], before[ok], flen[ok],
+                                                        c[ok], rem[ok])
         found.append((idx, p, kind, plen, before, np.full(idx.size, pos, dtype=np.int64), flen))
         has_pos[idx[kind == POSITION]] = True
-        cur[idx] += flen
-        live[idx] = lens[idx] - cur[idx] >= 12
+        cur[idx] = c + flen
+        live[idx] = rem - flen >= 12
     if not found:
         return [], np.zeros(n, dtype=np.int64)
     smp, ps, kind, plen, before, fpos, flen = (np.concatenate(c) for c in zip(*found))
