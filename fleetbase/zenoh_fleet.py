@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable, Iterable
 
 from protocols import hostwire, keys
+from protocols.records import Records
 
 from .fence import Fence
 
@@ -182,19 +183,22 @@ class _HostDemux:
     """Host samples -> per-rover datagrams; per host the counters of protocols.hostwire.demux,
     each reason logged once per host."""
 
-    def __init__(self, tables: dict[int, tuple[str, object]]) -> None:
+    def __init__(self, tables: dict[int, tuple[str, object]], records: bool = False) -> None:
         self._tables = tables  # fifo slot -> (host name, sysid -> slot lookup array)
         self.counts = {name: hostwire.new_counts() for name, _ in tables.values()}
         self._logged: set[tuple[str, str]] = set()
+        #: the datagrams left in their samples (protocols.records.Records) instead of a list of bytes
+        self.records = records
 
     def split(self, fifo_slots: list[int], payloads: list[bytes]) -> tuple[list[int], list[bytes]]:
         slots: list[int] = []
-        datas: list[bytes] = []
+        datas = Records() if self.records else []
+        demux = hostwire.demux_records if self.records else hostwire.demux
         for k, payload in zip(fifo_slots, payloads):
             name, table = self._tables[k]
             c = self.counts[name]
             bad = c["malformed"], c["corrupted"], c["foreign_rover"]
-            s, d = hostwire.demux(payload, table, c)
+            s, d = demux(payload, table, c)
             slots += s
             datas += d
             if bad != (c["malformed"], c["corrupted"], c["foreign_rover"]):
@@ -219,7 +223,7 @@ class ZenohHostReceiver:
     def __init__(self, session, fleet: str, hosts: dict[str, dict[int, int]], capacity: int = FIFO_CAPACITY) -> None:
         self.fleet = fleet
         names = sorted(hosts)
-        self._demux = _HostDemux({k: (h, hostwire.slot_table(hosts[h])) for k, h in enumerate(names)})
+        self._demux = _HostDemux({k: (h, hostwire.slot_table(hosts[h])) for k, h in enumerate(names)}, records=True)
         self._fifo = _KeyFifo(session, keys.all_host_up(fleet), {keys.host_up(fleet, h): k for k, h in enumerate(names)},
                               capacity)
 
@@ -256,6 +260,7 @@ class ZenohHostSender:
         self.attachment: bytes | None = None
         self._sysids: list[int] = []
         self._datas: list[bytes] = []
+        self._parts: list = []  # what came before ``_datas``: lists of records and FrameRuns, in order
         self._pub = session.declare_publisher(self.key, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def add(self, sysid: int, data: bytes) -> None:
@@ -263,15 +268,26 @@ class ZenohHostSender:
         self._datas.append(data)
 
     def add_many(self, sysids, datas) -> None:
-        """``add`` for each pair, in order (one call for a tick's frames of this host)."""
+        """``add`` for each pair, in order (one call for a tick's frames of this host). A run of
+        equal-length frames in one buffer (``joined()``: protocols.codec.frame_run.FrameRun) is kept
+        whole: the sample takes its buffer in one piece (protocols.hostwire.pack_parts)."""
         self._sysids.extend(sysids)
-        self._datas.extend(datas)
+        if getattr(datas, "joined", None) is None:
+            self._datas.extend(datas)
+            return
+        if self._datas:
+            self._parts.append(self._datas)
+            self._datas = []
+        self._parts.append(datas)
 
     def flush(self) -> None:
-        if not self._datas or self._pub is None:
+        if not (self._datas or self._parts) or self._pub is None:
             return
-        payload = hostwire.pack(self._sysids, self._datas)
-        self._sysids, self._datas = [], []
+        if self._parts:
+            payload = hostwire.pack_parts(self._sysids, [*self._parts, self._datas] if self._datas else self._parts)
+        else:
+            payload = hostwire.pack(self._sysids, self._datas)
+        self._sysids, self._datas, self._parts = [], [], []
         if self.attachment is None:
             self._pub.put(payload)
         else:

@@ -37,6 +37,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from protocols.profile import SYSID_MAX, SYSID_MIN
+from protocols.records import Records
 
 SCHEMA = "host-frames/2"
 VERSION = 2
@@ -61,6 +62,32 @@ def pack(sysids: Sequence[int], datas: Sequence[bytes]) -> bytes:
     return body + zlib.crc32(body).to_bytes(_CRC, "little")
 
 
+def pack_parts(sysids: Sequence[int], parts: Sequence) -> bytes:
+    """``pack(sysids, [record for part in parts for record in part])``, the same bytes, where a part is
+    a sequence of records or a run of equal-length records in one buffer (a ``FrameRun`` of
+    protocols.codec.frame_run: ``size`` and ``joined()``), taken whole: its records are neither made
+    nor measured one by one (a rover host's share of the tick's setpoints, docs/scale.md session 8)."""
+    lens, bodies = [], []
+    for part in parts:
+        joined = getattr(part, "joined", None)
+        if joined is None:
+            lens.append(np.fromiter(map(len, part), dtype=np.int64, count=len(part)))
+            bodies += part
+        else:
+            lens.append(np.full(len(part), part.size, dtype=np.int64))
+            bodies.append(joined())
+    lens_a = np.concatenate(lens) if lens else np.zeros(0, dtype=np.int64)
+    n = lens_a.size
+    if n != len(sysids) or not 0 < n <= MAX_RECORDS:
+        raise ValueError(f"host-frames/2: {len(sysids)} sysids for {n} records (1..{MAX_RECORDS})")
+    ids = np.asarray(sysids, dtype=np.int64)
+    if ((ids < SYSID_MIN) | (ids > SYSID_MAX)).any() or (lens_a > MAX_RECORD_BYTES).any():
+        raise ValueError("host-frames/2: sysids must be 1..255 and records at most 65535 bytes")
+    head = bytes((VERSION, n & 0xFF, n >> 8))
+    body = b"".join((head, ids.astype(np.uint8).tobytes(), lens_a.astype("<u2").tobytes(), *bodies))
+    return body + zlib.crc32(body).to_bytes(_CRC, "little")
+
+
 class CorruptSample(ValueError):
     """A host sample whose CRC-32 does not match its bytes (changed on the way)."""
 
@@ -70,6 +97,13 @@ def unpack(payload: bytes) -> tuple[np.ndarray, list[bytes]]:
     the caller counts it). The records are ``bytes`` of their own: a payload handed as a view of
     a receive buffer (memoryview, bytearray) is copied first, so a later sample refilling that
     buffer never changes records already taken (tests/test_host_backlog.py)."""
+    payload, ids, starts, lens = _table(payload)
+    ends = starts + lens
+    return ids, [payload[a:b] for a, b in zip(starts.tolist(), ends.tolist())]
+
+
+def _table(payload: bytes) -> tuple[bytes, np.ndarray, np.ndarray, np.ndarray]:
+    """``unpack``'s checks; (payload as bytes, sysids, record starts, record lengths)."""
     if payload.__class__ is not bytes:
         payload = bytes(payload)
     size = len(payload) - _CRC
@@ -88,8 +122,7 @@ def unpack(payload: bytes) -> tuple[np.ndarray, list[bytes]]:
         raise ValueError(f"host-frames/2: records of {int(ends[-1]) - body} bytes, sample carries {size - body}")
     if (ids < SYSID_MIN).any():
         raise ValueError("host-frames/2: sysid 0 in the record table")
-    starts = (ends - lens).tolist()
-    return ids, [payload[a:b] for a, b in zip(starts, ends.tolist())]
+    return payload, ids, ends - lens, lens
 
 
 def slot_table(slot_of_sysid: dict[int, int]) -> np.ndarray:
@@ -124,6 +157,28 @@ def demux(payload: bytes, table: np.ndarray, counts: dict[str, int]) -> tuple[li
     counts["foreign_rover"] += n_bad
     keep = np.flatnonzero(good).tolist()
     return slots[keep].tolist(), [datas[k] for k in keep]
+
+
+def demux_records(payload: bytes, table: np.ndarray, counts: dict[str, int]) -> tuple[list[int], Records]:
+    """:func:`demux` with the records left in the sample: ``(slots, Records)`` (protocols.records),
+    the same slots, records, order and counters."""
+    try:
+        payload, ids, starts, lens = _table(payload)
+    except CorruptSample:
+        counts["corrupted"] += 1
+        return [], Records()
+    except ValueError:
+        counts["malformed"] += 1
+        return [], Records()
+    counts["samples"] += 1
+    slots = table[ids]
+    good = slots >= 0
+    n_bad = len(ids) - int(np.count_nonzero(good))
+    counts["records"] += len(ids) - n_bad
+    if n_bad:
+        counts["foreign_rover"] += n_bad
+        slots, starts, lens = slots[good], starts[good], lens[good]
+    return slots.tolist(), Records.in_buffer(payload, starts, lens)
 
 
 def new_counts() -> dict[str, int]:

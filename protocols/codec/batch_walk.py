@@ -22,10 +22,12 @@ from __future__ import annotations
 import numpy as np
 
 from protocols.mavlink import fleet_v20 as _d
+from protocols.records import joined_of
 
 from . import batch_slow as bs
 from .batch import _EMPTY, _GP_ROW, BATCH_MIN, PositionBlock, _slow_into, feed_streams, position_columns
 from .crc_rows import crc16_rows
+from .row_gather import rows_at, windows
 
 _GP = _d.MAVLink_global_position_int_message
 POSITION = 4  # the kind of a GLOBAL_POSITION_INT row (after batch_slow's four)
@@ -38,6 +40,10 @@ for _k, _m in enumerate(_MIDS):
     _KIND_OF[_m] = _k
 _HDR = np.arange(10)
 MAX_FRAMES = bs.MAX_FRAMES
+#: [kind + 1, payload length]: a length the kind's decoder takes (1..its size; kind -1, not taken: none)
+_LEN_OK = np.zeros((len(_MIDS) + 1, 256), dtype=bool)
+for _k in range(len(_MIDS)):
+    _LEN_OK[_k + 1, 1: _SIZES[_k] + 1] = True
 #: plain datagram codecs: the whole batch in one columnar walk (False: ``feed_streams``, the positions
 #: and the slow streams around them; kept for the comparison benches)
 WALK = True
@@ -90,28 +96,31 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, max_flags: in
     cur = np.zeros(n, dtype=np.int64)
     live = lens >= 12
     has_pos = np.zeros(n, dtype=bool)
-    last = max(buf.size - 1, 0)
+    heads = windows(buf, 10)  # (a live sample has >= 12 bytes left: its header lies inside buf)
     found: list[tuple] = []  # per position: (samples, starts, kind, plen, before)
     for pos in range(MAX_FRAMES):
         idx = np.flatnonzero(live)
         if idx.size == 0:
             break
-        p = starts[idx] + cur[idx]
-        h = buf[np.minimum(p[:, None] + _HDR, last)].astype(np.int64)
-        plen = h[:, 1]
-        kind = np.where((h[:, 8] == 0) & (h[:, 9] == 0), _KIND_OF[h[:, 7]], -1)
-        before = ~has_pos[idx]
-        kind[(kind == POSITION) & ~before] = -1  # a second position: the codec's
+        c = cur[idx]
+        p = starts[idx] + c
+        rem = lens[idx] - c
+        h = heads[p]  # (uint8 header rows)
+        plen = h[:, 1].astype(np.int64)
+        kind = np.where((h[:, 8] | h[:, 9]) == 0, _KIND_OF[h[:, 7]], -1)
+        hp = has_pos[idx]
+        kind[(kind == POSITION) & hp] = -1  # a second position: the codec's
         flen = 12 + plen + 13 * (h[:, 2] == 1)
-        ok = ((h[:, 0] == 0xFD) & (h[:, 2] <= max_flags) & (kind >= 0) & (plen >= 1) & (plen <= _SIZES[kind])
-              & (lens[idx] - cur[idx] >= flen))
+        ok = (h[:, 0] == 0xFD) & (h[:, 2] <= max_flags) & _LEN_OK[kind + 1, plen] & (rem >= flen)
+        before = ~hp
         if not ok.all():
             live[idx[~ok]] = False
-            idx, p, plen, kind, before, flen = idx[ok], p[ok], plen[ok], kind[ok], before[ok], flen[ok]
+            idx, p, plen, kind, before, flen, c, rem = (idx[ok], p[ok], plen[ok], kind[ok], before[ok], flen[ok],
+                                                        c[ok], rem[ok])
         found.append((idx, p, kind, plen, before, np.full(idx.size, pos, dtype=np.int64), flen))
         has_pos[idx[kind == POSITION]] = True
-        cur[idx] += flen
-        live[idx] = lens[idx] - cur[idx] >= 12
+        cur[idx] = c + flen
+        live[idx] = rem - flen >= 12
     if not found:
         return [], np.zeros(n, dtype=np.int64)
     smp, ps, kind, plen, before, fpos, flen = (np.concatenate(c) for c in zip(*found))
@@ -121,12 +130,11 @@ def _frames(buf: np.ndarray, starts: np.ndarray, lens: np.ndarray, max_flags: in
     for c in np.flatnonzero(np.bincount(code)).tolist():  # the (kind, length) groups
         k, length = divmod(c, 256)
         sel = np.flatnonzero(code == c)
-        q = ps[sel]
-        rows = buf[q[:, None] + (1 + np.arange(9 + length))]
-        got = buf[q + 10 + length].astype(np.uint16) | (buf[q + 11 + length].astype(np.uint16) << 8)
-        f = crc16_rows(rows, _EXTRA[k]) == got
+        rows = rows_at(buf, ps[sel] + 1, 11 + length)  # header bytes 1..9, payload, CRC (inside the frame)
+        got = rows[:, 9 + length].astype(np.uint16) | (rows[:, 10 + length].astype(np.uint16) << 8)
+        f = crc16_rows(rows[:, : 9 + length], _EXTRA[k]) == got
         if k == POSITION:
-            f &= _in_range(rows[:, 9:], length)
+            f &= _in_range(rows[:, 9: 9 + length], length)
         fine[sel] = f
         sels.append((k, length, sel))
     if not fine.all():  # cut each sample at its first refused frame: the rest is its codec's
@@ -166,7 +174,7 @@ def _position_block(buf, groups, link_a):
     for _, samples, _, ps, length, *_ in groups:
         order.append(samples)
         starts.append(ps)
-        pays.append(_payload(buf[ps[:, None] + (10 + np.arange(length))], length, _GP_ROW.itemsize))
+        pays.append(_payload(rows_at(buf, ps + 10, length), length, _GP_ROW.itemsize))
     order, s, pay = np.concatenate(order), np.concatenate(starts), np.concatenate(pays)
     rank = np.argsort(order, kind="stable")
     order, s, pay = order[rank], s[rank], pay[rank]
@@ -220,12 +228,8 @@ def walk(codecs, links, datas, signed: bool = False, tally=None):
     samples' own codec feeds (the replay windows and our timestamp are order dependent). ``tally``: see
     :func:`feed_inbox`."""
     n = len(datas)
-    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-    joined = b"".join(datas)
+    joined, starts, lens = joined_of(datas)  # (datagrams left in their host samples: those buffers, no copy)
     buf = np.frombuffer(joined, dtype=np.uint8)
-    starts = np.zeros(n, dtype=np.int64)
-    if n:
-        np.cumsum(lens[:-1], out=starts[1:])
     link_a = np.asarray(links, dtype=np.int64)
     groups, cur = _frames(buf, starts, lens, int(signed)) if buf.size else ([], np.zeros(n, dtype=np.int64))
     out: list = [_EMPTY] * n  # no events past the walk (one shared empty tuple)
