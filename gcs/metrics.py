@@ -37,6 +37,19 @@ def formation_distance(traj, formation):
     return np.hypot(traj.x - sx, traj.y - sy)
 
 
+def integral(t, err, criterion: str):
+    """One of :func:`integrals` ("iae", "ise", "itae" or "itse"), the same arithmetic, the other three not
+    computed (the GA's fitness needs one)."""
+    a = np.abs(err)
+    if criterion in ("ise", "itse"):
+        a = a**2
+    if criterion in ("itae", "itse"):
+        a = t.reshape((-1,) + (1,) * (err.ndim - 1)) * a
+    elif criterion not in ("iae", "ise"):
+        raise ValueError(f"unknown criterion {criterion!r}")
+    return np.trapezoid(a, t, axis=0)
+
+
 def integrals(t, err):
     """IAE, ISE, ITAE, ITSE of err (T, ...) over t."""
     a = np.abs(err)

@@ -35,12 +35,42 @@ import numpy as np
 METRES_PER_DEG_LAT = 0.011131884502145034 * 1e7
 
 
+_TWO_PI = 2.0 * np.pi
+#: x - pi > -pi for every x >= this (the spacing of doubles near pi is 4.4e-16)
+_NEAR_ZERO = 1e-12
+
+
 def wrap_angle(a):
     """Wrap angles (scalar or array) to (-pi, pi]; the one implementation
-    (gcs.control.angles and sim.kinematics use it)."""
+    (gcs.control.angles and sim.kinematics use it): mod(a + pi, 2 pi) - pi, -pi mapped to pi.
+
+    Arrays whose a + pi all lie in [-2 pi, 4 pi) (every difference of two wrapped angles, a
+    heading plus one step's turn) take a shortcut with the same result bit for bit: there
+    np.mod's fmod is exact (the value itself, or x - 2 pi, exact by Sterbenz's lemma) and its
+    sign fix is the same one addition of 2 pi, so a few in-place steps replace np.mod
+    (the costliest ufunc of the GA's step: ~27 ns per element). tests/test_wrap_angle_fast.py
+    compares the two on the edges of every range."""
     a = np.asarray(a, dtype=float)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+    x = a + np.pi  # never -0.0 (a + pi is +0.0 where a == -pi), so adding 0.0 below keeps every bit
+    if x.ndim == 0 or x.size == 0:
+        return _wrap_general(x)
+    lo, hi = x.min(), x.max()
+    if not (lo >= -_TWO_PI and hi < 2.0 * _TWO_PI):  # NaN, infinities, far angles: np.mod
+        return _wrap_general(x)
+    if hi >= _TWO_PI:  # [2 pi, 4 pi): fmod(x, 2 pi) = x - 2 pi, exact (first: its results are >= 0)
+        x -= (x >= _TWO_PI) * _TWO_PI
+    if lo < 0.0:  # [-2 pi, 0): fmod(x, 2 pi) = x, then np.mod's sign fix x + 2 pi (rounded once, as there)
+        x += (x < 0.0) * _TWO_PI
+    x -= np.pi  # never -0.0 either (x - pi is 0 only at x == pi)
+    if lo < _NEAR_ZERO or hi >= _TWO_PI:  # else every x - pi > -pi: nothing to map to pi
+        x += (x <= -np.pi) * _TWO_PI
+    return x
+
+
+def _wrap_general(x):
+    """:func:`wrap_angle` of a + pi = ``x``, any values: np.mod, -pi mapped to pi."""
+    w = np.mod(x, _TWO_PI) - np.pi
+    return np.where(w <= -np.pi, w + _TWO_PI, w)
 
 
 def _scalar(x):

@@ -43,9 +43,10 @@ def limit_command(v_cmd, omega_cmd, v_prev, limits: VehicleLimits, dt_s: float):
     """Apply speed, acceleration and turn-rate limits; returns (v, omega)."""
     v_cmd = np.asarray(v_cmd, dtype=float)
     dv_max = limits.max_accel * dt_s
-    v = np.clip(v_cmd, np.asarray(v_prev) - dv_max, np.asarray(v_prev) + dv_max)
-    v = np.clip(v, limits.min_speed, limits.max_speed)
-    omega = np.clip(np.asarray(omega_cmd, dtype=float), -limits.max_turn_rate, limits.max_turn_rate)
+    # np.minimum(np.maximum(x, lo), hi) is np.clip(x, lo, hi) (its definition), at half its cost per call
+    v = np.minimum(np.maximum(v_cmd, np.asarray(v_prev) - dv_max), np.asarray(v_prev) + dv_max)
+    v = np.minimum(np.maximum(v, limits.min_speed), limits.max_speed)
+    omega = np.minimum(np.maximum(np.asarray(omega_cmd, dtype=float), -limits.max_turn_rate), limits.max_turn_rate)
     return v, omega
 
 
@@ -62,16 +63,19 @@ def unicycle_step(x, y, theta, v, omega, dt_s: float):
     dth = omega * dt_s
     th1 = theta + dth
     straight = np.abs(omega) < _OMEGA_EPS
-    safe_w = np.where(straight, 1.0, omega)
-    # Arc: radius v/omega.  Straight: first-order (exact for omega == 0).
-    dx_arc = v / safe_w * (np.sin(th1) - np.sin(theta))
-    dy_arc = -v / safe_w * (np.cos(th1) - np.cos(theta))
-    # Near-straight: use the midpoint heading (error O(omega^2 dt^3)).
+    any_straight = bool(straight.any())
+    # Arc: radius v/omega ((-v)/w == -(v/w) and y + (-d) == y - d exactly: one division for both).
+    q = v / (np.where(straight, 1.0, omega) if any_straight else omega)
+    dx_arc = q * (np.sin(th1) - np.sin(theta))
+    dy_arc = q * (np.cos(th1) - np.cos(theta))
+    if not any_straight:  # no rover on a straight step: the arc everywhere (the same values as below)
+        return x + dx_arc, y - dy_arc, wrap_angle(th1)
+    # Straight: first-order (exact for omega == 0); near-straight: the midpoint heading (error O(omega^2 dt^3)).
     mid = theta + 0.5 * dth
     dx_str = v * dt_s * np.cos(mid)
     dy_str = v * dt_s * np.sin(mid)
     nx = x + np.where(straight, dx_str, dx_arc)
-    ny = y + np.where(straight, dy_str, dy_arc)
+    ny = y + np.where(straight, dy_str, -dy_arc)
     return nx, ny, wrap_angle(th1)
 
 

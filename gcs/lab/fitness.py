@@ -34,7 +34,7 @@ import numpy as np
 from gcs.lab.closedloop import run
 from gcs.control.formation import Formation, FuzzyFormationController
 from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, Gains
-from gcs.metrics import integrals, slot_positions
+from gcs.metrics import integral, slot_positions
 from gcs.scenario import Scenario
 
 CRITERIA = ("iae", "ise", "itae", "itse")
@@ -276,8 +276,8 @@ def criteria_from_traj(traj, sc, criterion: str) -> dict[str, np.ndarray]:
     check_criterion(criterion)
     ct = sc.path.cross_track(traj.x[:, :, 0], traj.y[:, :, 0])  # (T, B)
     dist = slot_distance(traj, sc)[:, :, 1:]  # (T, B, F)
-    lead = integrals(traj.t, ct)[criterion]
-    foll = follower_mean(integrals(traj.t, dist)[criterion], sc)
+    lead = integral(traj.t, ct, criterion)
+    foll = follower_mean(integral(traj.t, dist, criterion), sc)
     half = len(traj.t) // 2
     rms = follower_mean(np.sqrt(np.mean(dist[half:] ** 2, axis=0)), sc)
     return {"J": W_LEADER * lead + W_FOLLOWERS * foll, "leader": lead, "followers": foll, "formation_rms": rms}
