@@ -54,7 +54,7 @@ def wrap_angle(a):
     x = a + np.pi  # never -0.0 (a + pi is +0.0 where a == -pi), so adding 0.0 below keeps every bit
     if x.ndim == 0 or x.size == 0:
         return _wrap_general(x)
-    lo, hi = x.min(), x.max()
+    lo, hi = np.minimum.reduce(x, axis=None), np.maximum.reduce(x, axis=None)  # (x.min(): a Python layer more)
     if not (lo >= -_TWO_PI and hi < 2.0 * _TWO_PI):  # NaN, infinities, far angles: np.mod
         return _wrap_general(x)
     if hi >= _TWO_PI:  # [2 pi, 4 pi): fmod(x, 2 pi) = x - 2 pi, exact (first: its results are >= 0)

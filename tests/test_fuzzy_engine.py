@@ -202,3 +202,23 @@ def test_shipped_follower_table_equals_a_fresh_build():
     other = MamdaniEngine(load_rulebase(RULES / "follower.toml"))
     object.__setattr__(other.rulebase, "universe_points", 61)  # another rule base: another key
     assert ft.rules_key(other) != ft.rules_key(eng)
+
+
+def test_shipped_leader_table_equals_a_fresh_build():
+    """rules/leader_table.npz (what the controller loads) is bit for bit the 361^2 table of today's rule file;
+    another node count or rule base is built, never served the shipped table (regenerate:
+    python -m gcs.control.leader_table)."""
+    from gcs.control import leader_table as lt
+    from gcs.control.fuzzy import SurfaceTable
+
+    eng = MamdaniEngine(load_rulebase(RULES / "leader.toml"))
+    shipped, fresh = lt.load_or_build(eng), SurfaceTable(eng, 361)
+    assert shipped.points == 361 and list(shipped.tables) == list(fresh.tables) == ["actuator_angle"]
+    for k in fresh.tables:
+        np.testing.assert_array_equal(shipped.tables[k], fresh.tables[k])
+    x = np.linspace(-1, 1, 7)
+    np.testing.assert_array_equal(shipped.interpolate(x, x[::-1])[0], fresh.interpolate(x, x[::-1])[0])
+    assert lt.load_or_build(eng, 41).points == 41  # another node count: built
+    other = MamdaniEngine(load_rulebase(RULES / "leader.toml"))
+    object.__setattr__(other.rulebase, "universe_points", 61)  # another rule base: another key, built
+    assert lt.rules_key(other) != lt.rules_key(eng)

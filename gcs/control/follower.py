@@ -142,7 +142,7 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
         th1 = frame_th  # the slots are read in their frames; w1 is now the frames' turn rate (omega_ff)
     c, sn = np.cos(th1), np.sin(th1)  # once, for eq. 8 and the rejoin supervisor
     rel_x, rel_y = x2 - x1, y2 - y1
-    ex, ey = rel_x * c + rel_y * sn - dx, -rel_x * sn + rel_y * c - dy  # formation_errors, eq. 8
+    ex, ey = rel_x * c + rel_y * sn - dx, rel_y * c - rel_x * sn - dy  # formation_errors, eq. 8 ((-a) + b == b - a)
     th_ref = th1 + dth
     the = wrap_angle(th_ref - th2)
     ex_b, ey_b = ex, ey  # eq. 8 (the rejoin supervisor's line of sight)
@@ -150,8 +150,9 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
         ex, ey = motion_errors(ex, ey, motion_dth)
     inv = 1.0 / length_ratio  # errors in the paper's units (exactly 1.0 there)
     if state.started:
-        kdy = gains.K_dEy * derivative_scale  # lateral damping
-        kdx = gains.K_dEx * along_derivative_scale  # along-track damping (the speed loop's lag)
+        # lateral damping, along-track damping (the speed loop's lag); x * 1.0 == x: skipped at the printed 1.0
+        kdy = gains.K_dEy if derivative_scale == 1.0 else gains.K_dEy * derivative_scale
+        kdx = gains.K_dEx if along_derivative_scale == 1.0 else gains.K_dEx * along_derivative_scale
         u_d, u_v = odd_fuzzy((gains.K_Ex * ex + kdx * (ex - state.prev_ex)) * inv,
                              (gains.K_Ey * ey + kdy * (ey - state.prev_ey)) * inv, gains.K_e * the)
         delta = gains.K_delta * u_d + gains.K_ddelta * (u_d - state.prev_u_delta)
@@ -174,8 +175,10 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     c, sn, th2, th_ref, the = angles  # c, sn: cos and sin of the leader's heading
     ex, ey = errors
     v2, delta, w_out = fuzzy_cmd
-    wx, wy = ey * sn - ex * c, -(ex * sn + ey * c)  # world vector follower -> slot
-    d = np.hypot(wx, wy)
+    # world vector follower -> slot: (wx, -wy_neg); the negation is folded into the uses below, bit for bit
+    # (hypot ignores signs, a + (-b) == a - b, p * (-q) == -(p * q))
+    wx, wy_neg = ey * sn - ex * c, ex * sn + ey * c
+    d = np.hypot(wx, wy_neg)
     abs_the = np.abs(the)
     enter = (d > p.radius_out) | (abs_the > p.heading_out_rad)
     leave = (d < p.radius_in) & (abs_the < p.heading_in_rad)
@@ -185,15 +188,15 @@ def _rejoin(p: "RejoinParams", angles, errors, v_ff, v_d, was_rejoining, fuzzy_c
     if p.max_speed is None:
         v_pull = v_d
     else:  # the closing speed that makes |slot velocity + pull| = max_speed (at least v_d) ...
-        along = (fx * wx + fy * wy) / d_safe
-        spare = -along + np.sqrt(np.maximum(along ** 2 - v_ff ** 2 + p.max_speed ** 2, 0.0))
+        along = (fx * wx - fy * wy_neg) / d_safe
+        spare = np.sqrt(np.maximum(along ** 2 - v_ff ** 2 + p.max_speed ** 2, 0.0)) - along
         # ... only towards a slot abeam or ahead: a follower ahead of its slot must not turn round and
         # drive back to it, so from abeam to straight behind the closing speed fades back to v_d (as before)
         cos_ls = along / np.maximum(v_ff, 1e-9)  # cos(slot velocity, line of sight to the slot)
-        v_pull = v_d + np.maximum(spare - v_d, 0.0) * np.clip(1.0 + cos_ls, 0.0, 1.0)
+        v_pull = v_d + np.maximum(spare - v_d, 0.0) * np.minimum(np.maximum(1.0 + cos_ls, 0.0), 1.0)  # == np.clip
     pull = v_pull * np.minimum(d / p.radius_in, 1.0) / d_safe
     ax = fx + pull * wx
-    ay = fy + pull * wy
+    ay = fy - pull * wy_neg
     herr = wrap_angle(np.arctan2(ay, ax) - th2)
     v_rj = np.hypot(ax, ay) * np.maximum(np.cos(herr), 0.1)
     return (np.where(rejoining, v_rj, v2), np.where(rejoining, 0.0, delta),

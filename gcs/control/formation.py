@@ -28,6 +28,7 @@ from .follower import (FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, FOLLOWER_SYMMETRY, Fol
 from .fuzzy import MamdaniEngine, RuleFileError, SurfaceTable, load_rulebase
 from .gains import DEFAULT_GAINS, Gains
 from .follower_table import FOLLOWER_TABLE_POINTS, load_or_build
+from .leader_table import load_or_build as leader_table
 from .scale import formation_length_scale, length_ratio
 from .leader_sweep import limit_turn_rate
 from .motion_frame import path_motion_offset
@@ -169,7 +170,7 @@ class FuzzyFormationController:
         _check_variables(self.leader_engine.rulebase, LEADER_INPUTS, LEADER_OUTPUTS, "leader")
         _check_variables(self.follower_engine.rulebase, FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, "follower")
         if surface:
-            self.leader_fuzzy = _table_function(SurfaceTable(self.leader_engine, 361), LEADER_INPUTS, LEADER_OUTPUTS)
+            self.leader_fuzzy = _table_function(leader_table(self.leader_engine, 361), LEADER_INPUTS, LEADER_OUTPUTS)
             self.follower_odd = _table_function(follower_table(self.follower_engine), FOLLOWER_INPUTS,
                                                 FOLLOWER_OUTPUTS)
         else:
