@@ -149,14 +149,23 @@ def approach_join_s(sc, x, y, th) -> np.ndarray:
     return out
 
 
+def approach_applies(sc, rovers: int) -> bool:
+    """Whether :func:`run` plans a start approach (where needed) for ``sc``: the approach on, no speed plan,
+    followers to plan it for."""
+    return bool(getattr(sc, "approach", False)) and sc.speed_plan is None and rovers > 1
+
+
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
-        record: bool = True, v0=None) -> Trajectory:
+        record: bool = True, v0=None, plan=None) -> Trajectory:
     """Simulate ``controller`` on scenario ``sc``.
 
     start: optional (x, y, th) arrays of shape (B, R) (default: the scenario's
     start poses for every formation); v0: optional speeds (B, R) the robots
-    already have at the start (default: at rest). Returns the full trajectory
-    (only the last step with record=False).
+    already have at the start (default: at rest). ``plan``: the start approach's
+    ((rx, ry, kappa, v_lead, s_ref), on_approach) of these rows as
+    :func:`memo_start_references` gives them, planned by the caller (the GA plans
+    its cases once: gcs.lab.fitness.simulate_cases); None: planned here. Returns the
+    full trajectory (only the last step with record=False).
     """
     dt = sc.dt_s
     n = int(round((duration_s or sc.duration_s) / dt))
@@ -175,7 +184,9 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     v_prev = np.zeros((batch, r)) if v0 is None else np.array(v0, dtype=float)
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
     on_approach = np.zeros(batch, dtype=bool)
-    if getattr(sc, "approach", False) and sc.speed_plan is None and r > 1:  # gcs.control.approach, where needed
+    if plan is not None and approach_applies(sc, r):
+        (rx, ry, kappa, v_lead, s_ref), on_approach = plan
+    elif approach_applies(sc, r):  # gcs.control.approach, where needed
         (rx, ry, kappa, v_lead, s_ref), on_approach = memo_start_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n)
     else:
         rx, ry, kappa, v_lead, s_ref = references(sc, s0, n)

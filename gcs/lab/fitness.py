@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcs.lab.closedloop import run
+from gcs.lab.closedloop import approach_applies, memo_start_references, run
 from gcs.control.formation import Formation, FuzzyFormationController
 from gcs.control.gains import GAIN_BOUNDS, GAIN_NAMES, Gains
 from gcs.metrics import integral, slot_positions
@@ -228,8 +228,23 @@ def simulate_cases(cases: CaseSet, gains: Gains, surface: bool = True, controlle
         controller = _with_gains(controller, rowg)
         controller.formation = sc.formation()
     v0 = start_speeds(sc, start) if cases.moving_start else None
-    traj = run(sc, controller, start=start, duration_s=cases.duration_s, record=True, v0=v0)
+    traj = run(sc, controller, start=start, duration_s=cases.duration_s, record=True, v0=v0,
+               plan=case_plan(cases, p))
     return traj, sc, p
+
+
+def case_plan(cases: CaseSet, p: int):
+    """The start plan of :func:`simulate_cases`'s batch (gcs.lab.closedloop.run's ``plan``): planned on one row
+    per case (gcs.lab.closedloop.memo_start_references, kept there for the next generation whatever its P), each
+    case's row then repeated for its P gain sets. Planning depends on neither gains nor controller, and each
+    row's on that row alone, so the batch gets the plan it would make itself, bit for bit. None: run plans none."""
+    sc1, (x, y, th) = batch_scenario(cases, 1)
+    if not approach_applies(sc1, x.shape[1]):
+        return None
+    n = int(round(cases.duration_s / sc1.dt_s))
+    s0 = sc1.path.project(x[:, 0], y[:, 0]) + sc1.ref_lead
+    refs, need = memo_start_references(sc1, x[:, 0], y[:, 0], th[:, 0], s0, n)
+    return tuple(None if a is None else np.repeat(a, p, axis=-1) for a in refs), np.repeat(need, p)
 
 
 def start_speeds(sc, start) -> np.ndarray:
