@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .angles import to_body, wrap_angle
+from .follower_columns import expand
 from .fuzzy import MamdaniEngine
 from .motion_frame import motion_errors
 from .slot_frame import frame_step
@@ -141,6 +142,7 @@ def follower_step(leader_pose, leader_cmd, pose, offsets, state: FollowerState, 
                                              state.started and state.frame_th is not None, *frame)
         th1 = frame_th  # the slots are read in their frames; w1 is now the frames' turn rate (omega_ff)
     c, sn = np.cos(th1), np.sin(th1)  # once, for eq. 8 and the rejoin supervisor
+    c, sn = expand(c, np.shape(x2)), expand(sn, np.shape(x2))  # same-shape products (gcs.control.follower_columns)
     rel_x, rel_y = x2 - x1, y2 - y1
     ex, ey = rel_x * c + rel_y * sn - dx, rel_y * c - rel_x * sn - dy  # formation_errors, eq. 8 ((-a) + b == b - a)
     th_ref = th1 + dth

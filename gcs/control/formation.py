@@ -27,6 +27,7 @@ from .follower import (FOLLOWER_INPUTS, FOLLOWER_OUTPUTS, FOLLOWER_SYMMETRY, Fol
                        formation_errors)
 from .fuzzy import MamdaniEngine, RuleFileError, SurfaceTable, load_rulebase
 from .gains import DEFAULT_GAINS, Gains
+from .follower_columns import expand, expand_gains, expand_rejoin
 from .follower_table import FOLLOWER_TABLE_POINTS, load_or_build
 from .leader_table import load_or_build as leader_table
 from .scale import formation_length_scale, length_ratio
@@ -191,6 +192,7 @@ class FuzzyFormationController:
         self._slots = (np.atleast_2d(f.offsets_x)[:, 1:], np.atleast_2d(f.offsets_y)[:, 1:])
         self._ratio = f.length_ratio
         self._rejoin_scaled = None if self._rejoin is None else self._rejoin.scaled(self._ratio, f.actuator.max_speed)
+        self._expanded = None
 
     @property
     def rejoin(self) -> RejoinParams | None:
@@ -202,6 +204,7 @@ class FuzzyFormationController:
         self._rejoin = p
         if hasattr(self, "_ratio"):
             self._rejoin_scaled = None if p is None else p.scaled(self._ratio, self._formation.actuator.max_speed)
+            self._expanded = None
 
     @property
     def gains(self) -> Gains:
@@ -211,6 +214,15 @@ class FuzzyFormationController:
     def gains(self, g: Gains) -> None:
         self._gains = g
         self._columns = _slice_gains(g)
+        self._expanded = None
+
+    def _follower_columns(self, shape):
+        """The follower law's gains, v_d, rejoin parameters and length ratio with their (B, 1) columns expanded to
+        the followers' ``shape`` (gcs.control.follower_columns), kept until the gains, formation or rejoin change."""
+        if self._expanded is None or self._expanded[0] != shape:
+            self._expanded = (shape, (expand_gains(self._columns, shape), expand(self._formation.v_d, shape),
+                                      expand_rejoin(self._rejoin_scaled, shape), expand(self._ratio, shape)))
+        return self._expanded[1]
 
     def initial_state(self, batch: int) -> FormationState:
         r = np.shape(self.formation.offsets_x)[-1]
@@ -241,9 +253,10 @@ class FuzzyFormationController:
         v1, w1 = act.limit(v1, w1, v_prev[:, :1], dt_s)
         if x.shape[1] == 1:
             return v1, w1, FormationState(ls, state.follower)
+        gf, v_d, rejoin, ratio = self._follower_columns((b, x.shape[1] - 1))
         v2, delta2, wff, fs = follower_step(
-            (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), self._slots, state.follower, g,
-            self.follower_odd, f.v_d, self._rejoin_scaled, self._ratio,
+            (x1, y1, th1), (v1, w1), (x[:, 1:], y[:, 1:], th[:, 1:]), self._slots, state.follower, gf,
+            self.follower_odd, v_d, rejoin, ratio,
             1.0 + f.damping_horizon_s / dt_s if f.damping_horizon_s else 1.0,
             1.0 + f.along_damping_horizon_s / dt_s if f.along_damping_horizon_s else 1.0,
             (act.max_speed, dt_s) if f.slot_frame else None,
