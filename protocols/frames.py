@@ -38,6 +38,8 @@ METRES_PER_DEG_LAT = 0.011131884502145034 * 1e7
 _TWO_PI = 2.0 * np.pi
 #: x - pi > -pi for every x >= this (the spacing of doubles near pi is 4.4e-16)
 _NEAR_ZERO = 1e-12
+#: |x - pi| below this: x in (1e-12, 2 pi - 1e-12), up to x - pi's rounding (4.4e-16), the common case
+_NARROW = np.pi - 2e-12
 
 
 def wrap_angle(a):
@@ -54,6 +56,9 @@ def wrap_angle(a):
     x = a + np.pi  # never -0.0 (a + pi is +0.0 where a == -pi), so adding 0.0 below keeps every bit
     if x.ndim == 0 or x.size == 0:
         return _wrap_general(x)
+    w = x - np.pi
+    if np.maximum.reduce(np.abs(w), axis=None) < _NARROW:  # every x in (1e-12, 2 pi - 1e-12): mod(x) == x, w > -pi
+        return w
     lo, hi = np.minimum.reduce(x, axis=None), np.maximum.reduce(x, axis=None)  # (x.min(): a Python layer more)
     if not (lo >= -_TWO_PI and hi < 2.0 * _TWO_PI):  # NaN, infinities, far angles: np.mod
         return _wrap_general(x)

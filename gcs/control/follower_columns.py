@@ -16,7 +16,9 @@ import numpy as np
 def expand(value, shape):
     """``value`` as a contiguous array of ``shape`` when it is a (B, 1) column of that many rows, else as is."""
     if isinstance(value, np.ndarray) and value.ndim == 2 and value.shape[1] == 1 and value.shape != shape:
-        return np.ascontiguousarray(np.broadcast_to(value, shape))
+        out = np.empty(shape)
+        np.copyto(out, value)  # (np.broadcast_to: a Python layer more, per step for the leader's cos / sin)
+        return out
     return value
 
 

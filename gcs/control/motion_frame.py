@@ -43,4 +43,8 @@ def path_motion_offset(v1, ref_curvature, dx, dy):
     if ref_curvature is None:
         return None
     w = v1 * np.reshape(np.asarray(ref_curvature, dtype=float), (-1, 1))
+    if np.ndim(dx) == 2 and np.shape(dx)[0] == np.shape(w)[0] and np.shape(dx)[1] > 1:
+        w_full = np.empty(np.shape(dx))  # w as (B, F): same-shape products, the same values (gcs.control.follower_columns)
+        np.copyto(w_full, w)
+        w = w_full
     return np.arctan2(w * dx, v1 - w * dy)

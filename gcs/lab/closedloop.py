@@ -194,6 +194,7 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
     ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))
+    kept = [] if record and plant is None else None  # (a plant may hand back arrays it updates in place)
     for k in range(n + 1):
         planned = () if v_lead is None else (v_lead[k],)  # the speed plan's leader speed, when there is one
         if segments and kappa is not None:
@@ -203,13 +204,18 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
         v, w, state = controller.step(k * dt, x, y, th, rx[k], ry[k], v_prev, state, dt,
                                       None if kappa is None else kappa[k], *planned)
         v, w = limit_command(v, w, v_prev, lim, dt)
-        i = k if record else 0
-        ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
+        if kept is not None:  # stacked once at the end (fresh arrays every step: nothing aliases them)
+            kept.append((x, y, th, v, w))
+        else:
+            i = k if record else 0
+            ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
         if k < n:
             if plant is None:
                 x, y, th = unicycle_step(x, y, th, v, w, dt)
             else:  # the firmware-like plant: v, w (recorded) are the commands, its motion lags them
                 x, y, th, _, _ = plant.step(x, y, th, v, w, dt)
             v_prev = v
+    for o, rows in zip((ox, oy, oth, ov, ow), zip(*kept) if kept else ()):
+        np.stack(rows, out=o)
     refs_x, refs_y = (rx, ry) if record else (rx[-1:], ry[-1:])
     return Trajectory(np.arange(T) * dt, ox, oy, oth, ov, ow, refs_x, refs_y, tuple(sc.names))
