@@ -55,6 +55,9 @@ def test_a_broken_shortcut_is_caught(monkeypatch):
     assert wrap_angle(a)[0] == np.pi
     monkeypatch.setattr(frames, "_NEAR_ZERO", -1.0)  # "nothing to map to pi": wrong at x == 0
     assert not _same(wrap_angle(a), _reference(a))
+    monkeypatch.undo()
+    monkeypatch.setattr(frames, "_NARROW", np.pi + 1.0)  # the common case's bound too wide: -pi returned as is
+    assert not _same(wrap_angle(a), _reference(a))
 
 
 def test_arc_only_step_equals_the_mixed_step():
