@@ -149,14 +149,23 @@ def approach_join_s(sc, x, y, th) -> np.ndarray:
     return out
 
 
+def approach_applies(sc, rovers: int) -> bool:
+    """Whether :func:`run` plans a start approach (where needed) for ``sc``: the approach on, no speed plan,
+    followers to plan it for."""
+    return bool(getattr(sc, "approach", False)) and sc.speed_plan is None and rovers > 1
+
+
 def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float | None = None,
-        record: bool = True, v0=None) -> Trajectory:
+        record: bool = True, v0=None, plan=None) -> Trajectory:
     """Simulate ``controller`` on scenario ``sc``.
 
     start: optional (x, y, th) arrays of shape (B, R) (default: the scenario's
     start poses for every formation); v0: optional speeds (B, R) the robots
-    already have at the start (default: at rest). Returns the full trajectory
-    (only the last step with record=False).
+    already have at the start (default: at rest). ``plan``: the start approach's
+    ((rx, ry, kappa, v_lead, s_ref), on_approach) of these rows as
+    :func:`memo_start_references` gives them, planned by the caller (the GA plans
+    its cases once: gcs.lab.fitness.simulate_cases); None: planned here. Returns the
+    full trajectory (only the last step with record=False).
     """
     dt = sc.dt_s
     n = int(round((duration_s or sc.duration_s) / dt))
@@ -175,7 +184,9 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     v_prev = np.zeros((batch, r)) if v0 is None else np.array(v0, dtype=float)
     s0 = np.full(batch, sc.ref_s0()) if start is None else sc.path.project(x[:, 0], y[:, 0]) + sc.ref_lead
     on_approach = np.zeros(batch, dtype=bool)
-    if getattr(sc, "approach", False) and sc.speed_plan is None and r > 1:  # gcs.control.approach, where needed
+    if plan is not None and approach_applies(sc, r):
+        (rx, ry, kappa, v_lead, s_ref), on_approach = plan
+    elif approach_applies(sc, r):  # gcs.control.approach, where needed
         (rx, ry, kappa, v_lead, s_ref), on_approach = memo_start_references(sc, x[:, 0], y[:, 0], th[:, 0], s0, n)
     else:
         rx, ry, kappa, v_lead, s_ref = references(sc, s0, n)
@@ -183,6 +194,7 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
     T = n + 1 if record else 1
     out = {k: np.empty((T, batch, r)) for k in ("x", "y", "th", "v", "w")}
     ox, oy, oth, ov, ow = (out[k] for k in ("x", "y", "th", "v", "w"))
+    kept = [] if record and plant is None else None  # (a plant may hand back arrays it updates in place)
     for k in range(n + 1):
         planned = () if v_lead is None else (v_lead[k],)  # the speed plan's leader speed, when there is one
         if segments and kappa is not None:
@@ -192,13 +204,18 @@ def run(sc: Scenario, controller, batch: int = 1, start=None, duration_s: float 
         v, w, state = controller.step(k * dt, x, y, th, rx[k], ry[k], v_prev, state, dt,
                                       None if kappa is None else kappa[k], *planned)
         v, w = limit_command(v, w, v_prev, lim, dt)
-        i = k if record else 0
-        ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
+        if kept is not None:  # stacked once at the end (fresh arrays every step: nothing aliases them)
+            kept.append((x, y, th, v, w))
+        else:
+            i = k if record else 0
+            ox[i], oy[i], oth[i], ov[i], ow[i] = x, y, th, v, w
         if k < n:
             if plant is None:
                 x, y, th = unicycle_step(x, y, th, v, w, dt)
             else:  # the firmware-like plant: v, w (recorded) are the commands, its motion lags them
                 x, y, th, _, _ = plant.step(x, y, th, v, w, dt)
             v_prev = v
+    for o, rows in zip((ox, oy, oth, ov, ow), zip(*kept) if kept else ()):
+        np.stack(rows, out=o)
     refs_x, refs_y = (rx, ry) if record else (rx[-1:], ry[-1:])
     return Trajectory(np.arange(T) * dt, ox, oy, oth, ov, ow, refs_x, refs_y, tuple(sc.names))
