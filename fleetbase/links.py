@@ -52,6 +52,9 @@ class ZenohRoverLink:
         self.attachment: bytes | None = None
         #: the rover host's sender (``?host=H``), set by the owner before ``start``
         self.host_out = None
+        #: the fleet's one liveliness subscriber (``fleetbase.presence.FleetPresence``), set by the owner
+        #: before ``start``; None: this link declares its own (a thread of its own in zenoh-python)
+        self.presence = None
 
     def start(self, deliver: Deliver | None) -> None:
         """Publish on the down key; with ``deliver``, subscribe to the up key with a
@@ -73,13 +76,21 @@ class ZenohRoverLink:
 
             self._sub = self._session.declare_subscriber(up, on_sample)
 
+        if self.presence is not None:
+            self.presence.add(self)
+            return
+
         def on_token(sample):
-            self.present = sample.kind == zenoh.SampleKind.PUT
-            if self.on_presence is not None:
-                self.on_presence(self.present, time.monotonic())
+            self.presence_changed(sample.kind == zenoh.SampleKind.PUT, time.monotonic())
 
         self._live = self._session.liveliness().declare_subscriber(keys.alive(self.url.fleet, self.url.sysid),
                                                                    on_token, history=True)
+
+    def presence_changed(self, present: bool, rx_monotonic_s: float) -> None:
+        """The rover's liveliness token appeared (True) or vanished (False); on a Zenoh thread."""
+        self.present = present
+        if self.on_presence is not None:
+            self.on_presence(present, rx_monotonic_s)
 
     def send(self, data: bytes) -> None:
         h = self.host_out

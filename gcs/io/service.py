@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fleetbase.links import open_link
+from fleetbase.presence import Presences
 from fleetbase.urls import ZenohUrl
 from fleetbase.zenoh_fleet import ZenohFleetReceiver, ground_wiring
 from fleetbase.zenoh_session import open_zenoh
@@ -246,6 +247,7 @@ class _Shell:
         self.session = self.status_pub = self.mapsvc = self.station = self.router_watch = self.operator = None
         self.status_gate = None  # whether the status is worth building (gcs.io.status_gate)
         self.route_keys = None  # the Zenoh rovers' up keys declared in the session (gcs.io.zenoh_routes)
+        self.presences: Presences | None = None  # the rovers' liveliness, one subscriber per fleet
         self.standby = None  # [standby]: gcs.io.standby.Standby (None: always active)
         self.links: list = []
         self.sender: LinkSender | None = None  # gcs.io.send_batch (after the links are open)
@@ -307,6 +309,7 @@ class _Shell:
             self.route_keys = RouteKeys(self.session, [(u.fleet, s) for _, u, s in zrovers if u.host is None],
                                         hosts=sorted({(u.fleet, u.host) for _, u, _ in zrovers if u.host is not None}))
         inbox = self.inbox
+        presences = self.presences = Presences(self.session)  # one liveliness subscriber per fleet
         # a udpin link locks to the first peer with the rover's sysid (and our signature when required)
         key = cfg.signing.key if cfg.signing is not None and cfg.signing.require else None
         for i, e in enumerate(entries):
@@ -317,9 +320,11 @@ class _Shell:
                                                                        essential=True)
             if isinstance(e.url, ZenohUrl):
                 link.host_out = self.host_out.get(i)  # ?host=H: sent in the host's sample (flush_hosts)
+                link.presence = presences.of(e.url.fleet)
                 link.start(None)  # received by the fleet's receiver
             else:
                 link.start(lambda data, rx, _i=i: inbox.put((_i, data, rx)))
+        presences.start()
         self.sender = LinkSender(self.links)  # a tick's setpoints handed to each rover host in one call
         log.info("fleet %r: %d rovers %s; tick %.1f Hz, time factor %.2f, lost after %.1f s",
                  cfg.fleet, len(entries), ", ".join(f"{e.role}={e.url}" for e in entries[:20])
@@ -648,6 +653,8 @@ class _Shell:
             g.call("close", self.router_watch.close, always=True)
         if self.operator is not None:
             g.call("close", self.operator.close, always=True)
+        if self.presences is not None:
+            g.call("close", self.presences.close, always=True)
         for link in self.links:
             g.call("close", link.close, always=True)
         for sender in self.host_senders:
