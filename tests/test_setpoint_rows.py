@@ -90,3 +90,39 @@ def test_station_cache_gives_the_uncached_frames():
         out = SimpleNamespace(send_mask=mask, forward_m_s=fwd, yaw_rate_rad_s=yr)
         assert setpoint_frames(b, sysids, out, ms, None, cache) == setpoint_frames(a, sysids, out, ms)
     assert cache.packer.templates >= 2
+
+
+def _interleaved(ticks, n, rng_seed, pack):
+    """Setpoint ticks for n codecs with commands sent on some links between them, a smaller selection
+    (a rover lost) at tick 3 and the order reversed at tick 5; every byte sent, in order."""
+    rng = np.random.default_rng(rng_seed)
+    codecs = _station(n, rng.integers(0, 256, n).tolist(), False, 0)
+    sent = []
+    for k, (fwd, yr, ms) in enumerate(_ticks(rng, n, ticks)):
+        pick = list(range(n)) if k not in (3, 5) else list(range(1, n)) if k == 3 else list(range(n))[::-1]
+        sent += list(pack([codecs[i] for i in pick], [i + 1 for i in pick], fwd[pick], yr[pick], ms))
+        for i in rng.choice(n, size=2, replace=False).tolist():
+            sent.append(codecs[i].arm(target_system=i + 1, arm=bool(k % 2)))
+            sent.append(codecs[i].do_set_mode(target_system=i + 1, mode=P.RoverMode.HOLD))
+    return sent, [c._packer.seq for c in codecs]
+
+
+def test_banked_sequence_numbers_are_the_codecs_own():
+    """The packer's array of sequence numbers (protocols.codec.seq_bank) and the commands sent on the
+    same codecs between ticks: the same bytes as pack_setpoints on the codecs' attributes."""
+    packer = sr.SetpointPacker()
+    want = _interleaved(8, 9, 5, pack_setpoints)
+    assert _interleaved(8, 9, 5, packer.pack) == want
+    assert packer._bank is not None and packer.templates >= 3
+    # two packers taking the same codecs in turn (a packer's codecs adopted by another)
+    a, b = sr.SetpointPacker(), sr.SetpointPacker()
+    turn = iter(range(1000))
+    assert _interleaved(8, 9, 5, lambda *args: (a if next(turn) % 2 else b).pack(*args)) == want
+
+
+def test_banked_sequence_numbers_fail_when_the_codecs_do_not_see_them(monkeypatch):
+    """The check can fail: a bank that does not put its numbers behind the codecs' ``seq``."""
+    from protocols.codec import seq_bank
+
+    monkeypatch.setattr(seq_bank, "_banked_class", lambda cls: cls)
+    assert _interleaved(8, 9, 5, sr.SetpointPacker().pack) != _interleaved(8, 9, 5, pack_setpoints)

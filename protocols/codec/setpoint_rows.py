@@ -25,6 +25,7 @@ from protocols import profile as P
 from .batch import _SP, SETPOINT_ROW, checked_setpoints
 from .crc_rows import crc16_rows
 from .frame_run import FrameRun
+from .seq_bank import SeqBank
 
 __all__ = ["SetpointPacker"]
 
@@ -74,6 +75,7 @@ class SetpointPacker:
         self._rows: np.ndarray | None = None  # the template rows (changing fields 0)
         self._crc0: np.ndarray | None = None  # their CRCs
         self._packers: list = []
+        self._bank: SeqBank | None = None  # the packers' sequence numbers in one array (distinct packers)
         self.templates = 0  # templates built (for the tests)
         # seq (byte 4, with sysid: constant per template), time_boot_ms, vx, yaw_rate: 16-bit words
         self._t_seq = _table(_offset("seq"))
@@ -88,6 +90,9 @@ class SetpointPacker:
         tgt = np.asarray(targets, dtype=np.int64)
         if ((tgt < 0) | (tgt > 255)).any() or not 0 <= int(target_component) <= 255:
             raise ValueError("target_system / target_component must be 0..255")
+        if self._bank is not None:
+            self._bank.release()
+            self._bank = None
         first = codecs[0]
         a = np.zeros(n, dtype=SETPOINT_ROW)
         a["magic"], a["len"], a["incompat"] = 0xFD, _SP.unpacker.size, int(signed)
@@ -100,6 +105,8 @@ class SetpointPacker:
         self._rows = a
         self._raw = raw  # (copied as bytes each tick: a structured copy goes field by field, ~10x slower)
         self._packers = [c._packer for c in codecs]
+        if SeqBank.distinct(self._packers):  # (a codec twice in one selection: the attributes, as before)
+            self._bank = SeqBank(self._packers)
         self.templates += 1
 
     def pack(self, codecs: Sequence, targets: Sequence[int], forward_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray,
@@ -115,6 +122,9 @@ class SetpointPacker:
         sg = first.signing
         signing = sg if sg is not None and sg.sign_outgoing and first.fast_path else None
         key = (n, first.system_id, first.component_id, signing is not None, int(target_component))
+        bank = self._bank
+        if bank is not None and bank.stale:  # another packer took some of ours: build ours again
+            self._key = None
         if same and key == self._key and self._rows is not None:
             pass
         elif key != self._key or self._rows is None or not all(map(operator.is_, map(_PACKER, codecs), self._packers)):
@@ -123,8 +133,11 @@ class SetpointPacker:
             self._key = key
         elif not np.array_equal(np.asarray(targets, dtype=np.int64), self._rows["target_system"]):
             self._template(codecs, targets, target_component, signing is not None)  # the same codecs, other targets
-        packers = self._packers
-        seq = np.fromiter([m.seq for m in packers], dtype=np.uint16, count=n)
+        packers, bank = self._packers, self._bank
+        if bank is not None:
+            seq = bank.seq.astype(np.uint16)
+        else:
+            seq = np.fromiter([m.seq for m in packers], dtype=np.uint16, count=n)
         ms = int(time_boot_ms) % P.TIME_BOOT_MS_MODULUS
         a = self._raw.copy().view(SETPOINT_ROW).reshape(n)
         a["seq"] = seq
@@ -142,8 +155,12 @@ class SetpointPacker:
         crc ^= yr_lo[w & 0xFFFF]
         crc ^= yr_hi[w >> 16]
         a["crc"] = crc
-        for m, s in zip(packers, ((seq + 1) & 0xFF).tolist()):
-            m.seq = s
+        if bank is not None:
+            bank.seq += 1
+            bank.seq &= 0xFF
+        else:
+            for m, s in zip(packers, ((seq + 1) & 0xFF).tolist()):
+                m.seq = s
         buf = a.tobytes()
         frames = FrameRun(buf, _SIZE)  # (the frames as a list would be, none made until asked for)
         if signing is not None:
