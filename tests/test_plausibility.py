@@ -376,39 +376,43 @@ def test_a_rover_heard_again_after_lost_starts_over_with_a_first_fix():
     assert f.x[1] == pytest.approx(500.0, abs=0.01)
 
 
+class _Info:
+    """The stand-in of a Zenoh session's ``info`` for gcs.io.router_watch: the routers it lists, the
+    transport-events callback it was given."""
+
+    def __init__(self, routers):
+        self.routers, self.cb = list(routers), None
+
+    def routers_zid(self):
+        return list(self.routers)
+
+    def declare_transport_events_listener(self, cb):
+        self.cb = cb
+        return type("L", (), {"undeclare": lambda self: None})()
+
+
 def test_router_watch_turns_the_sessions_transport_events_into_one_change_each():
     """gcs.io.router_watch against a stand-in session (the real one: tests/test_telemetry_faults.py)."""
     import zenoh
 
     from gcs.io.router_watch import RouterWatch
 
-    class Info:
-        routers = ["r1"]
-        cb = None
-
-        def routers_zid(self):
-            return list(self.routers)
-
-        def declare_transport_events_listener(self, cb):
-            Info.cb = cb
-            return type("L", (), {"undeclare": lambda self: None})()
-
     class Ev:
         def __init__(self, whatami):
             self.transport = type("T", (), {"whatami": whatami})()
 
-    info = Info()
+    info = _Info(["r1"])
     session = type("S", (), {"info": info})()
     seen = []
     w = RouterWatch(session, lambda up, rx: seen.append(up))
     assert w.up and not w.polling
     info.routers = []
-    Info.cb(Ev(zenoh.WhatAmI.PEER))  # not a router: ignored
+    info.cb(Ev(zenoh.WhatAmI.PEER))  # not a router: ignored
     assert seen == []
-    Info.cb(Ev(zenoh.WhatAmI.ROUTER))
-    Info.cb(Ev(zenoh.WhatAmI.ROUTER))  # the same state twice: one change
+    info.cb(Ev(zenoh.WhatAmI.ROUTER))
+    info.cb(Ev(zenoh.WhatAmI.ROUTER))  # the same state twice: one change
     info.routers = ["r2"]
-    Info.cb(Ev(zenoh.WhatAmI.ROUTER))
+    info.cb(Ev(zenoh.WhatAmI.ROUTER))
     assert seen == [False, True]
     w.close()
 
@@ -421,33 +425,22 @@ def test_router_watch_sees_the_loss_while_the_session_still_lists_the_router():
 
     from gcs.io.router_watch import RouterWatch
 
-    class Info:
-        routers = ["r1"]
-        cb = None
-
-        def routers_zid(self):
-            return list(self.routers)
-
-        def declare_transport_events_listener(self, cb):
-            Info.cb = cb
-            return type("L", (), {"undeclare": lambda self: None})()
-
     def ev(kind, zid, whatami=zenoh.WhatAmI.ROUTER):
         return type("E", (), {"kind": kind, "transport": type("T", (), {"whatami": whatami, "zid": zid})()})()
 
-    info = Info()
+    info = _Info(["r1"])
     seen = []
     w = RouterWatch(type("S", (), {"info": info})(), lambda up, rx: seen.append(up))
-    Info.cb(ev(zenoh.SampleKind.DELETE, "r1"))  # the session still lists r1
+    info.cb(ev(zenoh.SampleKind.DELETE, "r1"))  # the session still lists r1
     assert seen == [False]
     w.poll()  # still listed once: not taken as back
     assert seen == [False]
     info.routers = []
     w.poll()
-    Info.cb(ev(zenoh.SampleKind.PUT, "r1", zenoh.WhatAmI.PEER))  # a peer: ignored
+    info.cb(ev(zenoh.SampleKind.PUT, "r1", zenoh.WhatAmI.PEER))  # a peer: ignored
     assert seen == [False]
     info.routers = ["r2"]
-    Info.cb(ev(zenoh.SampleKind.PUT, "r2"))
+    info.cb(ev(zenoh.SampleKind.PUT, "r2"))
     assert seen == [False, True]
     info.routers = []
     w.poll()  # no DELETE came, the session lists none: the loss is reported by the poll
