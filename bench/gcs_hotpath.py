@@ -6,11 +6,15 @@ no Zenoh: the loop stages timed in CPU time (process_time), per rover and tick.
     python bench/gcs_hotpath.py                       # 1000 rovers, 60 mission ticks
     python bench/gcs_hotpath.py --rovers 1000 --profile /tmp/gcs.prof
     python bench/gcs_hotpath.py --batches 4 --no-walk   # 4 batches a tick (one per rover host of 250), no walk
+    python bench/gcs_hotpath.py --secure              # MAVLink 2 signing on both sides, as `fleet_scale.py --secure`
 
 Stages as `gcs run --stats` names them: inputs (Station.feed_batch + flush of one tick's
 telemetry), control (Station.tick), encode (the setpoint frames, ``Outgoing.chunks`` as `gcs run` takes them), status (one fleet status
 per 5 ticks, compact as the service builds it at this size). Zenoh's own costs (try_recv,
-to_bytes, put) are not in here: bench/fleet_scale.py measures the whole process.
+to_bytes, put) are not in here: bench/fleet_scale.py measures the whole process. ``--secure``: the
+GCS's [signing] section as fleet_scale.py's secure run writes it (one key, unsigned frames dropped) and
+the sims signing with the same key, both clocked by the wall clock as `gcs run` and sim.rover are (TLS
+and the router's auth are Zenoh's: not in here).
 Ends with one JSON line.
 """
 
@@ -38,10 +42,16 @@ from sim.rover_endpoint import RoverFleet  # noqa: E402
 DT_S = 0.1
 
 
-def setup(n: int, work: Path):
+def setup(n: int, work: Path, secure: bool = False):
     slots = fs.formation(n)
     (work / "scenario.toml").write_text(fs.scenario_toml(slots))
-    (work / "fleet.toml").write_text(fs.gcs_toml(n, 7447, work / "scenario.toml", 3600.0, work / "stats.json"))
+    toml = fs.gcs_toml(n, 7447, work / "scenario.toml", 3600.0, work / "stats.json")
+    key = None
+    if secure:  # fleet_scale's secure [signing] (its Zenoh TLS and auth have no place offline)
+        key = bytes(range(1, 33))
+        (work / "signing.key").write_text(key.hex() + "\n")
+        toml += f'\n[signing]\nkey_file = "{work / "signing.key"}"\n'
+    (work / "fleet.toml").write_text(toml)
     cfg = load_config(work / "fleet.toml")
     fleet, sc, entries = build_fleet(cfg)
     station = build_station(cfg, fleet, entries)
@@ -49,7 +59,7 @@ def setup(n: int, work: Path):
     for name, count in fs.fleets(n):
         starts = [(x, y, 0.0) for _, (x, y) in slots[k:k + count]]
         k += count
-        sims[name] = RoverFleet(list(range(1, count + 1)), starts, now_s=0.0, frame=fleet.frame)
+        sims[name] = RoverFleet(list(range(1, count + 1)), starts, now_s=0.0, frame=fleet.frame, signing_key=key)
     link_of = {}
     for i, e in enumerate(entries):  # link i <-> (sim fleet, sysid)
         where.append((e.network, e.sysid))
@@ -57,12 +67,13 @@ def setup(n: int, work: Path):
     return cfg, station, sims, where, link_of
 
 
-def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
+def run(n: int, ticks: int, profile: str | None, batches: int = 1, secure: bool = False) -> dict:
     from gcs.station import Outgoing
 
-
     with tempfile.TemporaryDirectory() as tmp:
-        cfg, station, sims, where, link_of = setup(n, Path(tmp))
+        cfg, station, sims, where, link_of = setup(n, Path(tmp), secure)
+    if secure and station.signing is None:
+        raise RuntimeError("--secure: the station has no signing")
     fleet = station.fleet
     now = 0.0
     t = {"inputs": 0.0, "control": 0.0, "encode": 0.0, "status": 0.0}
@@ -82,6 +93,11 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
     while measured < ticks and k < 3000:
         k += 1
         now += DT_S
+        if secure:  # as the service and sim.rover do each tick
+            wall = time.time()
+            station.signing.advance(wall)
+            for sim in sims.values():
+                sim.advance_signing(wall)
         links, datas = [p[0] for p in pending], [p[1] for p in pending]
         pending = []
         for net, sim in sims.items():
@@ -133,7 +149,9 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1) -> dict:
     us = {name: round(1e6 * v / (measured * n), 2) for name, v in t.items()}
     us["total"] = round(sum(us.values()), 2)
     return {"bench": "gcs_hotpath", "rovers": n, "ticks": measured, "events_per_tick": round(events / measured, 1),
-            "us_per_rover_tick": us, "bringup_ticks": k - measured}
+            "us_per_rover_tick": us, "bringup_ticks": k - measured, "secure": secure,
+            "dropped": {r: sum(c._n[r] for c in station.codecs) for r in ("unsigned", "bad_signature", "replayed",
+                                                                         "old_timestamp")}}
 
 
 def main(argv=None) -> int:
@@ -144,12 +162,13 @@ def main(argv=None) -> int:
     p.add_argument("--batches", type=int, default=1, help="apply each tick's telemetry in this many batches")
     p.add_argument("--no-walk", action="store_true",
                    help="decode without the columnar walk (protocols.codec.batch_walk.WALK off: the path before it)")
+    p.add_argument("--secure", action="store_true", help="MAVLink 2 signing on (GCS and sims, one key)")
     a = p.parse_args(argv)
     if a.no_walk:
         import protocols.codec.batch_walk as bw
 
         bw.WALK = False
-    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches) | {"batches": a.batches, "walk": not a.no_walk}))
+    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches, a.secure) | {"batches": a.batches, "walk": not a.no_walk}))
     return 0
 
 

@@ -1,0 +1,115 @@
+"""protocols.codec.signing_batch: the verdicts of a whole batch, the streams' timestamps and ours
+identical to ``Signing.check`` of the frames one by one, on arbitrary frames (the key or another,
+altered bytes, replays and reordering inside the batch, old timestamps of new streams, streams known
+before the batch, unsigned frames with and without ``require``, allowed ids, several stream spaces).
+A replay check that ignores the earlier frames of the batch, and an age check that takes our
+timestamp from before the batch, fail it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from protocols import profile as P
+from protocols.codec import MavCodec, Signing
+from protocols.codec import signing_batch as sb
+from protocols.codec.signing import DROP_REASONS, NEW_STREAM_MAX_AGE
+
+KEY = bytes(range(1, 33))
+OTHER = bytes(range(2, 34))
+T0 = 10 * NEW_STREAM_MAX_AGE
+
+
+def heartbeat(sysid: int, key: bytes | None, ts: int, link_id: int = 0) -> bytes:
+    sg = None if key is None else Signing(key, timestamp=ts, link_id=link_id)
+    return MavCodec(system_id=sysid, component_id=P.AUTOPILOT_COMPONENT_ID, signing=sg).rover_heartbeat(
+        mode=int(P.RoverMode.GUIDED), armed=True)
+
+
+def sequential(sg: Signing, frames, spaces) -> list[int]:
+    out = []
+    for f, sp in zip(frames, spaces):
+        r = sg.check(f, f[5], f[6], f[7] | f[8] << 8 | f[9] << 16, sp)
+        out.append(0 if r is None else 1 + DROP_REASONS.index(r))
+    return out
+
+
+def batched(sg: Signing, frames, spaces):
+    lens = np.array([len(f) for f in frames], dtype=np.int64)
+    ends = np.cumsum(lens)
+    buf = np.frombuffer(b"".join(frames), dtype=np.uint8)
+    fields = sb.frame_fields(sg.key, buf, ends - lens, ends)
+    got = sb.verdicts(sg, *fields, list(spaces))
+    return None if got is None else got.tolist()
+
+
+def same_as_one_by_one(frames, spaces, require=True, allow=(109, 166), known=()):
+    a, b = (Signing(KEY, timestamp=T0, require=require, allow_unsigned=allow) for _ in range(2))
+    for sg in (a, b):  # streams known before the batch (each stored timestamp once ours, as checks leave them)
+        sequential(sg, [f for f, _ in known], [s for _, s in known])
+    got = batched(b, frames, spaces)
+    want = sequential(a, frames, spaces)
+    if got is None:  # (never with these streams: a stored timestamp above ours)
+        return False
+    return got == want and a.streams == b.streams and a.timestamp == b.timestamp
+
+
+@st.composite
+def batches(draw):
+    pool = []
+    for _ in range(draw(st.integers(1, 12))):
+        key = draw(st.sampled_from([KEY, KEY, KEY, OTHER, None]))
+        ts = T0 + draw(st.integers(-2 * NEW_STREAM_MAX_AGE, 50))
+        f = heartbeat(draw(st.integers(1, 3)), key, ts, draw(st.integers(0, 1)))
+        if draw(st.integers(0, 9)) == 0:  # altered byte
+            k = draw(st.integers(0, len(f) - 1))
+            f = f[:k] + bytes([f[k] ^ 0x40]) + f[k + 1:]
+            if k in (0, 2):
+                continue  # (magic, flags: no longer a MAVLink 2 frame of this kind, which the walk never hands)
+        pool.append(f)
+    if not pool:
+        pool.append(heartbeat(1, KEY, T0))
+    picks = draw(st.lists(st.integers(0, len(pool) - 1), min_size=1, max_size=30))  # replays, reordering
+    return [pool[i] for i in picks], [draw(st.sampled_from([0, 1, None])) for _ in picks]
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(batch=batches(), known=batches(), require=st.booleans(), allow=st.sampled_from([(109, 166), (0,), ()]))
+def test_the_batch_verdicts_equal_the_checks_one_by_one(batch, known, require, allow):
+    frames, spaces = batch
+    assert same_as_one_by_one(frames, spaces, require, allow, list(zip(*known)))
+
+
+def test_signatures_are_the_keys_only():
+    frames = [heartbeat(1, KEY, T0), heartbeat(1, OTHER, T0), heartbeat(2, KEY, T0 + 5)]
+    frames[2] = frames[2][:12] + bytes([frames[2][12] ^ 1]) + frames[2][13:]
+    buf = np.frombuffer(b"".join(frames), dtype=np.uint8)
+    ends = np.cumsum([len(f) for f in frames])
+    assert sb.good_signatures(KEY, buf, ends - len(frames[0]), ends).tolist() == [True, False, False]
+
+
+REPLAY = [heartbeat(1, KEY, T0 + 1), heartbeat(1, KEY, T0 + 1), heartbeat(1, KEY, T0)]  # the same, then older
+OLD = [heartbeat(2, KEY, T0 + 2 * NEW_STREAM_MAX_AGE), heartbeat(3, KEY, T0 + 1)]  # 2 moves ours: 3 is too old
+
+
+def test_replays_and_old_streams_within_one_batch():
+    sg = Signing(KEY, timestamp=T0)
+    assert batched(sg, REPLAY, [0] * 3) == [0, sb.REPLAYED, sb.REPLAYED]
+    assert batched(Signing(KEY, timestamp=T0), OLD, [0, 0]) == [0, sb.OLD_TIMESTAMP]
+
+
+def test_a_stored_timestamp_above_ours_goes_one_by_one():
+    sg = Signing(KEY, timestamp=T0)
+    sg.streams[(0, 0, 1, P.AUTOPILOT_COMPONENT_ID)] = T0 + 10
+    assert batched(sg, REPLAY[:1], [0]) is None and sg.timestamp == T0
+
+
+@pytest.mark.parametrize("broken", ["no_earlier_frames", "our_timestamp_before_the_batch"])
+def test_the_check_fails_against_a_broken_batch(monkeypatch, broken):
+    if broken == "no_earlier_frames":  # the replay check sees the stored timestamps only
+        monkeypatch.setattr(sb, "_prefix_max_in_groups", lambda g, ts: np.full(g.size, -1, dtype=np.int64))
+    else:  # the age check of a new stream against our timestamp from before the batch
+        monkeypatch.setattr(sb, "_ours_before", lambda t, t0: np.full(t.size, t0, dtype=np.int64))
+    assert not (same_as_one_by_one(REPLAY, [0] * 3) and same_as_one_by_one(OLD, [0, 0]))
