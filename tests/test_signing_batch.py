@@ -14,11 +14,13 @@ from hypothesis import strategies as st
 
 from protocols import profile as P
 from protocols.codec import MavCodec, Signing
+from protocols.codec import batch_walk as bw
 from protocols.codec import signing_batch as sb
 from protocols.codec.signing import DROP_REASONS, NEW_STREAM_MAX_AGE
+from tests.test_batch_walk import LINKS, gcs_codecs, per_sample
 
-KEY = bytes(range(1, 33))
-OTHER = bytes(range(2, 34))
+KEY = bytes(range(32))  # (the key of tests.test_batch_walk.gcs_codecs)
+OTHER = bytes(range(1, 33))
 T0 = 10 * NEW_STREAM_MAX_AGE
 
 
@@ -113,3 +115,61 @@ def test_the_check_fails_against_a_broken_batch(monkeypatch, broken):
     else:  # the age check of a new stream against our timestamp from before the batch
         monkeypatch.setattr(sb, "_ours_before", lambda t, t0: np.full(t.size, t0, dtype=np.int64))
     assert not (same_as_one_by_one(REPLAY, [0] * 3) and same_as_one_by_one(OLD, [0, 0]))
+
+
+@st.composite
+def signed_inbox(draw):
+    """A signed fleet's inbox as the walk takes it whole (heartbeat, position, attitude per sample), with
+    captured samples replayed, samples of another key, altered signatures, unsigned and old samples."""
+    rovers = {s: MavCodec(system_id=s, component_id=P.AUTOPILOT_COMPONENT_ID, signing=Signing(KEY, timestamp=T0))
+              for s in (1, 2, 3)}
+    links, datas = [], []
+    for _ in range(draw(st.integers(bw.WALK_MIN, 40))):
+        what = draw(st.integers(0, 12))
+        if what == 0 and datas:  # a captured sample again
+            k = draw(st.integers(0, len(datas) - 1))
+            links.append(links[k])
+            datas.append(datas[k])
+            continue
+        s = draw(st.sampled_from(sorted(rovers)))
+        r = rovers[s] if what > 3 else MavCodec(system_id=s, component_id=P.AUTOPILOT_COMPONENT_ID, signing=(
+            None if what == 1 else Signing(OTHER if what == 2 else KEY, timestamp=T0 - 2 * NEW_STREAM_MAX_AGE)))
+        data = r.rover_heartbeat(mode=int(P.RoverMode.GUIDED), armed=True) if draw(st.booleans()) else b""
+        data += r.global_position_int(time_boot_ms=5, lat_deg=47.0, lon_deg=8.0, alt_m=0.0, relative_alt_m=0.0,
+                                      vn_m_s=0.5, ve_m_s=0.0, vd_m_s=0.0, heading_rad=1.0)
+        if what == 3:  # altered signature
+            data = data[:-1] + bytes([data[-1] ^ 1])
+        if draw(st.booleans()):
+            data += r.attitude(time_boot_ms=5, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.5, roll_rate_rad_s=0.0,
+                               pitch_rate_rad_s=0.0, yaw_rate_rad_s=0.0)
+        links.append(draw(st.integers(0, LINKS - 1)))
+        datas.append(data)
+    return links, datas
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(inbox=signed_inbox())
+def test_the_signed_walk_checks_the_batch_as_the_codecs_one_by_one(inbox):
+    """The walk's batch check against each codec's own feed of its samples."""
+    links, datas = inbox
+    a, b = gcs_codecs(signed=True), gcs_codecs(signed=True)
+    for c in (*a, *b):
+        c.signing.timestamp = T0
+    got = [[repr(e) for e in evs] for evs in bw.feed_many(a, links, datas, signed=True)]
+    assert got == per_sample(b, links, datas)
+    assert [c.counters for c in a] == [c.counters for c in b]
+    assert a[0].signing.timestamp == b[0].signing.timestamp and a[0].signing.streams == b[0].signing.streams
+
+
+def test_a_clean_signed_inbox_takes_the_batch_check(monkeypatch):
+    """(So the test above tests the batch check: a signed inbox with no rests takes it, whole.)"""
+    real, calls = sb.verdicts, []
+    monkeypatch.setattr(sb, "verdicts", lambda sg, *a: calls.append(a[0].size) or real(sg, *a))
+    rovers = [MavCodec(system_id=s, component_id=P.AUTOPILOT_COMPONENT_ID, signing=Signing(KEY, timestamp=T0))
+              for s in (1, 2, 3)]
+    datas = [rovers[k % 3].global_position_int(time_boot_ms=5, lat_deg=47.0, lon_deg=8.0, alt_m=0.0,
+                                               relative_alt_m=0.0, vn_m_s=0.5, ve_m_s=0.0, vd_m_s=0.0, heading_rad=1.0)
+             for k in range(30)]
+    a = gcs_codecs(signed=True)
+    evs = bw.feed_many(a, [k % LINKS for k in range(30)], datas + [], signed=True)
+    assert calls == [30] and sum(map(len, evs)) == 30

@@ -19,13 +19,17 @@ caller (``feed_streams``) checks that.
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 
 from protocols.mavlink import fleet_v20 as _d
 
 from . import batch_slow as bs
 from .batch import _EMPTY, _GP_ROW, BATCH_MIN, PositionBlock, _slow_into, feed_streams, position_columns
+from . import signing_batch as sgb
 from .crc_rows import crc16_rows
+from .signing import DROP_REASONS
 
 _GP = _d.MAVLink_global_position_int_message
 POSITION = 4  # the kind of a GLOBAL_POSITION_INT row (after batch_slow's four)
@@ -43,6 +47,9 @@ MAX_FRAMES = bs.MAX_FRAMES
 WALK = True
 #: fewer samples than this: ``feed_streams`` (one by one below its own BATCH_MIN)
 WALK_MIN = BATCH_MIN
+#: signed walks: fewer frames than this between two samples' rests are checked one by one by their codecs
+SIGNED_BATCH_MIN = 16
+_SPACE = operator.attrgetter("signing_space")
 
 
 def feed_inbox(codecs, links, datas, plain: bool | None = None, signed: bool = False, tally=None):
@@ -251,9 +258,11 @@ def walk(codecs, links, datas, signed: bool = False, tally=None):
 
 
 def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out) -> list:
-    """Every walked frame's signature checked by its codec (``_signature_drop``: refused frames counted
-    there) in arrival order, each sample's codec feed of its rest (``rest``: samples, into ``out``) after
-    its walked frames; returns the groups without the refused frames."""
+    """Every walked frame's signature checked in arrival order (refused frames counted by their codec as
+    ``_signature_drop`` counts them), each sample's codec feed of its rest (``rest``: samples, into
+    ``out``) after its walked frames; returns the groups without the refused frames. The frames between
+    two rests are checked together (``signing_batch``: the verdicts of the checks one by one), or one by
+    one by their codec when fewer than SIGNED_BATCH_MIN."""
     if not groups:
         for k in rest:
             out[k] = codecs[links[k]].feed(datas[k][int(cur[k]):])
@@ -265,17 +274,18 @@ def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out
     mid = np.concatenate([np.full(len(g[1]), _MIDS[g[0]], dtype=np.int64) for g in groups])
     order = np.lexsort((fpos, smp))
     drop = np.zeros(smp.size, dtype=bool)
-    fb, fi, nfb = rest, 0, len(rest)
-    for j, k, a, e, m in zip(order.tolist(), smp[order].tolist(), ps[order].tolist(), (ps + fl)[order].tolist(),
-                             mid[order].tolist()):
-        while fi < nfb and fb[fi] < k:  # the samples before this one: their rest first
-            r = fb[fi]
+    so = smp[order]
+    cuts = np.searchsorted(so, rest, side="right").tolist()  # a sample's rest after its own frames
+    sg = codecs[links[0]].signing
+    fields = sgb.frame_fields(sg.key, buf, ps[order], (ps + fl)[order]) if so.size >= SIGNED_BATCH_MIN else None
+    lo = np.asarray(links, dtype=np.int64)[so]
+    a = 0
+    for r, c in zip([*rest, None], [*cuts, so.size]):
+        if c > a:
+            drop[order[a:c]] = _checked(codecs, links, joined, fields, order[a:c], so[a:c], lo[a:c], ps, fl, mid, a, sg)
+            a = c
+        if r is not None:
             out[r] = codecs[links[r]].feed(datas[r][int(cur[r]):])
-            fi += 1
-        if codecs[links[k]]._signature_drop(joined[a:e], joined[a + 5], joined[a + 6], m):
-            drop[j] = True
-    for r in fb[fi:]:
-        out[r] = codecs[links[r]].feed(datas[r][int(cur[r]):])
     if not drop.any():
         return groups
     kept, at = [], 0
@@ -286,3 +296,26 @@ def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out
             kept.append((g[0], g[1][keep], g[2][keep], g[3][keep], g[4], None if g[5] is None else g[5][keep],
                          g[6][keep]))
     return kept
+
+
+def _checked(codecs, links, joined: bytes, fields, sel, samples, lk, ps, fl, mid, at: int, sg) -> np.ndarray:
+    """Refused (bool per frame) of the walked frames ``sel`` (arrival order; ``samples``, ``lk``: theirs and
+    their links; ``fields``:
+    ``signing_batch.frame_fields`` of all the walked frames in arrival order, from ``at`` on for these),
+    counted by their codecs."""
+    code = None
+    if fields is not None and sel.size >= SIGNED_BATCH_MIN:
+        get = codecs.__getitem__
+        spaces = list(map(_SPACE, map(get, lk.tolist())))
+        code = sgb.verdicts(sg, *(f[at: at + sel.size] for f in fields), spaces)
+    if code is None:  # one by one, by the codecs
+        return np.fromiter((codecs[links[k]]._signature_drop(joined[a:e], joined[a + 5], joined[a + 6], m)
+                            for k, a, e, m in zip(samples.tolist(), ps[sel].tolist(), (ps + fl)[sel].tolist(),
+                                                  mid[sel].tolist())), dtype=bool, count=sel.size)
+    refused = code > 0
+    if refused.any():
+        for i in np.flatnonzero(refused).tolist():
+            n = codecs[int(lk[i])]._n
+            n["frames"] += 1
+            n[DROP_REASONS[code[i] - 1]] += 1
+    return refused

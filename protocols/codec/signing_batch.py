@@ -64,8 +64,11 @@ def good_signatures(key: bytes, buf: np.ndarray, starts: np.ndarray, ends: np.nd
 
 def _stream_ids(spaces: list, link_id: np.ndarray, src: np.ndarray, comp: np.ndarray):
     """(stream number per frame, the streams' keys as ``Signing.streams`` has them, first frame per stream)."""
-    sid: dict = {}
-    space_n = np.fromiter((sid.setdefault(s, len(sid)) for s in spaces), dtype=np.int64, count=len(spaces))
+    space_n = np.array(spaces)  # a station's spaces are its link numbers: ints, read at C speed
+    if space_n.dtype.kind not in "iu" or space_n.ndim != 1 or space_n.min() < 0 or space_n.max() >= 1 << 30:
+        sid: dict = {}
+        space_n = np.fromiter((sid.setdefault(s, len(sid)) for s in spaces), dtype=np.int64, count=len(spaces))
+    space_n = space_n.astype(np.int64, copy=False)
     code = ((space_n * 256 + link_id) * 256 + src) * 256 + comp
     uniq, first, inv = np.unique(code, return_index=True, return_inverse=True)
     keys = list(zip([spaces[i] for i in first.tolist()], link_id[first].tolist(), src[first].tolist(),
