@@ -173,3 +173,23 @@ def test_a_clean_signed_inbox_takes_the_batch_check(monkeypatch):
     a = gcs_codecs(signed=True)
     evs = bw.feed_many(a, [k % LINKS for k in range(30)], datas + [], signed=True)
     assert calls == [30] and sum(map(len, evs)) == 30
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(0, 40), length=st.integers(12, 80), link_id=st.integers(0, 255),
+       ts=st.one_of(st.integers(0, 2**40), st.integers(2**48 - 50, 2**48 + 50)), seed=st.integers(0, 2**32 - 1))
+def test_frames_signed_in_one_block_are_the_signatures_one_by_one(n, length, link_id, ts, seed):
+    """(``Signing.signature`` is pymavlink's sign_packet: tests/test_protocols_signing.py.) Timestamps past 48
+    bits wrap as there."""
+    rows = np.random.default_rng(seed).integers(0, 256, (n, length), dtype=np.uint8)
+    a, b = Signing(KEY, link_id=link_id, timestamp=ts), Signing(KEY, link_id=link_id, timestamp=ts)
+    want = [f + a.signature(f) for f in map(bytes, rows)]
+    assert sb.signed_frames(b, rows) == want and a.timestamp == b.timestamp
+
+
+def test_the_signing_check_fails_against_one_timestamp_for_the_block(monkeypatch):
+    rows = np.zeros((3, 20), dtype=np.uint8)
+    a, b = Signing(KEY, timestamp=5), Signing(KEY, timestamp=5)
+    want = [f + a.signature(f) for f in map(bytes, rows)]
+    monkeypatch.setattr(sb, "_next_timestamps", lambda t0, n: np.full(n, t0, dtype=np.int64))
+    assert sb.signed_frames(b, rows) != want

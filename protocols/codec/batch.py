@@ -543,7 +543,8 @@ def gcs_heartbeats(codecs: Sequence) -> list[bytes]:
     frames = [table[m.seq] for m in packers]
     for m in packers:
         m.seq = (m.seq + 1) % 256
-    if signing is not None:
-        sign = signing.signature
-        frames = [f + sign(f) for f in frames]
+    if signing is not None:  # (one length: the table's frames as rows, signed in one block)
+        from .signing_batch import signed_frames
+
+        return signed_frames(signing, np.frombuffer(b"".join(frames), dtype=np.uint8).reshape(len(frames), -1))
     return frames

@@ -24,6 +24,7 @@ from protocols import profile as P
 
 from .batch import _SP, SETPOINT_ROW, checked_setpoints
 from .crc_rows import crc16_rows
+from .signing_batch import signed_frames
 
 __all__ = ["SetpointPacker"]
 
@@ -142,9 +143,7 @@ class SetpointPacker:
         a["crc"] = crc
         for m, s in zip(packers, ((seq + 1) & 0xFF).tolist()):
             m.seq = s
+        if signing is not None:  # the link ids and timestamps as one block, the hash alone per frame
+            return signed_frames(signing, a.view(np.uint8).reshape(n, _SIZE))
         buf = a.tobytes()
-        frames = [buf[k : k + _SIZE] for k in range(0, n * _SIZE, _SIZE)]
-        if signing is not None:
-            sign = signing.signature
-            frames = [f + sign(f) for f in frames]
-        return frames
+        return [buf[k : k + _SIZE] for k in range(0, n * _SIZE, _SIZE)]

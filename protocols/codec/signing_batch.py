@@ -35,6 +35,7 @@ from .signing import DROP_REASONS, NEW_STREAM_MAX_AGE, Signing
 
 #: verdict codes: 0 accepted, k + 1 = DROP_REASONS[k]
 UNSIGNED, BAD_SIGNATURE, REPLAYED, OLD_TIMESTAMP = (1 + DROP_REASONS.index(r) for r in DROP_REASONS)
+_TS_MAX = (1 << 48) - 1
 _TS_BYTES = np.array([1 << (8 * i) for i in range(6)], dtype=np.int64)
 
 
@@ -163,3 +164,32 @@ def frame_fields(key: bytes, buf: np.ndarray, starts: np.ndarray, ends: np.ndarr
         ts[s] = buf[e[:, None] - 12 + np.arange(6)].astype(np.int64) @ _TS_BYTES
         link_id[s] = buf[e - 13]
     return signed, good, ts, link_id, h[:, 5], h[:, 6], h[:, 7] | h[:, 8] << 8 | h[:, 9] << 16
+
+
+def _next_timestamps(t0: int, n: int) -> np.ndarray:
+    """The timestamps of the next ``n`` frames signed from ``t0`` (``Signing.signature``: +1 each, 48 bits)."""
+    return (t0 + np.arange(n, dtype=np.int64)) & _TS_MAX
+
+
+def signed_frames(sg: Signing, rows: np.ndarray) -> list[bytes]:
+    """``[f + sg.signature(f) for f in frames]`` of the frames ``rows`` ((N, L) uint8, incompat_flags with
+    IFLAG_SIGNED set), the same bytes and ``sg.timestamp`` advanced by N: the link ids and timestamps
+    as one numpy block, one SHA-256 per frame in Python over rows with the key in front, one join."""
+    n, length = rows.shape
+    if n == 0:
+        return []
+    kb = np.frombuffer(sg.key, dtype=np.uint8)
+    ts = _next_timestamps(sg.timestamp, n)
+    sg.timestamp += n
+    k, w = len(kb), len(kb) + length + 7
+    full = np.empty((n, w + 6), dtype=np.uint8)  # key | frame | link_id | timestamp | signature
+    full[:, :k] = kb
+    full[:, k: k + length] = rows
+    full[:, k + length] = sg.link_id
+    full[:, k + length + 1: w] = (ts[:, None] >> (8 * np.arange(6))).astype(np.uint8)
+    blob = full[:, :w].tobytes()
+    digests = b"".join([sha256(blob[i : i + w]).digest() for i in range(0, n * w, w)])
+    full[:, w:] = np.frombuffer(digests, dtype=np.uint8).reshape(n, 32)[:, :6]
+    out = full[:, k:].tobytes()
+    size = w + 6 - k
+    return [out[i : i + size] for i in range(0, n * size, size)]
