@@ -305,8 +305,8 @@ def _checked(codecs, links, joined: bytes, fields, sel, samples, lk, ps, fl, mid
     counted by their codecs."""
     code = None
     if fields is not None and sel.size >= SIGNED_BATCH_MIN:
-        get = codecs.__getitem__
-        spaces = list(map(_SPACE, map(get, lk.tolist())))
+        by_link = sgb.int_spaces(list(map(_SPACE, codecs))) if isinstance(codecs, list) else None  # a station's
+        spaces = list(map(_SPACE, map(codecs.__getitem__, lk.tolist()))) if by_link is None else by_link[lk]
         code = sgb.verdicts(sg, *(f[at: at + sel.size] for f in fields), spaces)
     if code is None:  # one by one, by the codecs
         return np.fromiter((codecs[links[k]]._signature_drop(joined[a:e], joined[a + 5], joined[a + 6], m)

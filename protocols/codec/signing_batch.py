@@ -28,6 +28,7 @@ frames, several spaces), and that a replay check that ignores the earlier frames
 from __future__ import annotations
 
 from hashlib import sha256
+from itertools import repeat
 
 import numpy as np
 
@@ -63,18 +64,28 @@ def good_signatures(key: bytes, buf: np.ndarray, starts: np.ndarray, ends: np.nd
     return good
 
 
-def _stream_ids(spaces: list, link_id: np.ndarray, src: np.ndarray, comp: np.ndarray):
-    """(stream number per frame, the streams' keys as ``Signing.streams`` has them, first frame per stream)."""
-    space_n = np.array(spaces)  # a station's spaces are its link numbers: ints, read at C speed
-    if space_n.dtype.kind not in "iu" or space_n.ndim != 1 or space_n.min() < 0 or space_n.max() >= 1 << 30:
+def _stream_ids(spaces, link_id: np.ndarray, src: np.ndarray, comp: np.ndarray):
+    """(stream number per frame, the streams' keys as ``Signing.streams`` has them, first frame per stream).
+    ``spaces``: per frame, a list of the codecs' spaces, or their numbers as an int array (a station's)."""
+    if isinstance(spaces, np.ndarray):
+        space_n = spaces.astype(np.int64, copy=False)
+    else:
         sid: dict = {}
         space_n = np.fromiter((sid.setdefault(s, len(sid)) for s in spaces), dtype=np.int64, count=len(spaces))
-    space_n = space_n.astype(np.int64, copy=False)
     code = ((space_n * 256 + link_id) * 256 + src) * 256 + comp
     uniq, first, inv = np.unique(code, return_index=True, return_inverse=True)
-    keys = list(zip([spaces[i] for i in first.tolist()], link_id[first].tolist(), src[first].tolist(),
-                    comp[first].tolist()))
+    sp = space_n[first].tolist() if isinstance(spaces, np.ndarray) else [spaces[i] for i in first.tolist()]
+    keys = list(zip(sp, link_id[first].tolist(), src[first].tolist(), comp[first].tolist()))
     return inv.reshape(-1), keys, uniq.size
+
+
+def int_spaces(spaces: list) -> np.ndarray | None:
+    """``spaces`` (one per codec) as an int array when every one is an int in 0 .. 2**30 (then a stream's
+    number is exact and its key's space the same dict key), else None."""
+    a = np.array(spaces)
+    if a.ndim != 1 or a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() >= 1 << 30)):
+        return None
+    return a.astype(np.int64, copy=False)
 
 
 def _prefix_max_in_groups(g: np.ndarray, ts: np.ndarray) -> np.ndarray:
@@ -102,7 +113,8 @@ def verdicts(sg: Signing, signed: np.ndarray, good: np.ndarray, ts: np.ndarray, 
              src: np.ndarray, comp: np.ndarray, mid: np.ndarray, spaces: list) -> np.ndarray | None:
     """The verdict codes (0 accepted, else 1 + DROP_REASONS index) of ``sg.check`` of N frames in this
     order (``signed``: the frame's incompat_flags say signed; ``good``: its signature is the key's; ``ts``,
-    ``link_id``: its signature block; ``spaces``: its codec's stream space), ``sg``'s streams and
+    ``link_id``: its signature block; ``spaces``: its codec's stream space, a list, or an int array of
+    ``int_spaces``), ``sg``'s streams and
     timestamp moved as those checks would. None (nothing moved) when a stream of the batch holds a
     timestamp above ours: the caller checks one by one."""
     n = signed.size
@@ -114,9 +126,9 @@ def verdicts(sg: Signing, signed: np.ndarray, good: np.ndarray, ts: np.ndarray, 
     g = np.flatnonzero(signed & good)
     if g.size == 0:
         return code
-    sp = [spaces[i] for i in g.tolist()]
+    sp = spaces[g] if isinstance(spaces, np.ndarray) else [spaces[i] for i in g.tolist()]
     stream, keys, m = _stream_ids(sp, link_id[g], src[g], comp[g])
-    stored = np.fromiter((-1 if v is None else v for v in map(sg.streams.get, keys)), dtype=np.int64, count=m)
+    stored = np.fromiter(map(sg.streams.get, keys, repeat(-1)), dtype=np.int64, count=m)  # -1: a new stream
     t0 = sg.timestamp
     if stored.max() > t0:
         return None
