@@ -90,6 +90,7 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1, secure: bool 
 
     pending: list = []
     k = 0
+    frozen = False
     while measured < ticks and k < 3000:
         k += 1
         now += DT_S
@@ -107,6 +108,10 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1, secure: bool 
             links += joined
             datas += [b"".join(f) for f in joined.values()]
         in_mission = fleet.mission_start_s is not None
+        if in_mission and not frozen:  # as `gcs run` at mission start (gcs.io.service Service._freeze_heap)
+            gc.collect()
+            gc.freeze()
+            frozen = True
         if in_mission and prof is not None:
             prof.enable()
         c0 = time.process_time()
