@@ -6,11 +6,15 @@ no Zenoh: the loop stages timed in CPU time (process_time), per rover and tick.
     python bench/gcs_hotpath.py                       # 1000 rovers, 60 mission ticks
     python bench/gcs_hotpath.py --rovers 1000 --profile /tmp/gcs.prof
     python bench/gcs_hotpath.py --batches 4 --no-walk   # 4 batches a tick (one per rover host of 250), no walk
+    python bench/gcs_hotpath.py --secure              # MAVLink 2 signing on both sides, as `fleet_scale.py --secure`
 
 Stages as `gcs run --stats` names them: inputs (Station.feed_batch + flush of one tick's
 telemetry), control (Station.tick), encode (the setpoint frames, ``Outgoing.chunks`` as `gcs run` takes them), status (one fleet status
 per 5 ticks, compact as the service builds it at this size). Zenoh's own costs (try_recv,
-to_bytes, put) are not in here: bench/fleet_scale.py measures the whole process.
+to_bytes, put) are not in here: bench/fleet_scale.py measures the whole process. ``--secure``: the
+GCS's [signing] section as fleet_scale.py's secure run writes it (one key, unsigned frames dropped) and
+the sims signing with the same key, both clocked by the wall clock as `gcs run` and sim.rover are (TLS
+and the router's auth are Zenoh's: not in here).
 Ends with one JSON line.
 """
 
@@ -38,10 +42,16 @@ from sim.rover_endpoint import RoverFleet  # noqa: E402
 DT_S = 0.1
 
 
-def setup(n: int, work: Path):
+def setup(n: int, work: Path, secure: bool = False):
     slots = fs.formation(n)
     (work / "scenario.toml").write_text(fs.scenario_toml(slots))
-    (work / "fleet.toml").write_text(fs.gcs_toml(n, 7447, work / "scenario.toml", 3600.0, work / "stats.json"))
+    toml = fs.gcs_toml(n, 7447, work / "scenario.toml", 3600.0, work / "stats.json")
+    key = None
+    if secure:  # fleet_scale's secure [signing] (its Zenoh TLS and auth have no place offline)
+        key = bytes(range(1, 33))
+        (work / "signing.key").write_text(key.hex() + "\n")
+        toml += f'\n[signing]\nkey_file = "{work / "signing.key"}"\n'
+    (work / "fleet.toml").write_text(toml)
     cfg = load_config(work / "fleet.toml")
     fleet, sc, entries = build_fleet(cfg)
     station = build_station(cfg, fleet, entries)
@@ -49,7 +59,7 @@ def setup(n: int, work: Path):
     for name, count in fs.fleets(n):
         starts = [(x, y, 0.0) for _, (x, y) in slots[k:k + count]]
         k += count
-        sims[name] = RoverFleet(list(range(1, count + 1)), starts, now_s=0.0, frame=fleet.frame)
+        sims[name] = RoverFleet(list(range(1, count + 1)), starts, now_s=0.0, frame=fleet.frame, signing_key=key)
     link_of = {}
     for i, e in enumerate(entries):  # link i <-> (sim fleet, sysid)
         where.append((e.network, e.sysid))
@@ -138,12 +148,14 @@ class HostWire:
         return out
 
 
-def run(n: int, ticks: int, profile: str | None, batches: int = 1, host_wire: bool = False) -> dict:
+def run(n: int, ticks: int, profile: str | None, batches: int = 1, host_wire: bool = False,
+        secure: bool = False) -> dict:
     from gcs.station import Outgoing
 
-
     with tempfile.TemporaryDirectory() as tmp:
-        cfg, station, sims, where, link_of = setup(n, Path(tmp))
+        cfg, station, sims, where, link_of = setup(n, Path(tmp), secure)
+    if secure and station.signing is None:
+        raise RuntimeError("--secure: the station has no signing")
     fleet = station.fleet
     now = 0.0
     t = {"inputs": 0.0, "control": 0.0, "encode": 0.0, "status": 0.0} | ({"send": 0.0} if host_wire else {})
@@ -161,9 +173,15 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1, host_wire: bo
 
     pending: list = []
     k = 0
+    frozen = False
     while measured < ticks and k < 3000:
         k += 1
         now += DT_S
+        if secure:  # as the service and sim.rover do each tick
+            wall = time.time()
+            station.signing.advance(wall)
+            for sim in sims.values():
+                sim.advance_signing(wall)
         links, datas = [p[0] for p in pending], [p[1] for p in pending]
         n_pending, datas_p = len(pending), datas
         pending = []
@@ -177,6 +195,10 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1, host_wire: bo
             per_net[net] = ([where[i][1] for i in joined], [b"".join(f) for f in joined.values()])
         samples = wire.up(per_net) if wire is not None else None
         in_mission = fleet.mission_start_s is not None
+        if in_mission and not frozen:  # as `gcs run` at mission start (gcs.io.service Service._freeze_heap)
+            gc.collect()
+            gc.freeze()
+            frozen = True
         if in_mission and prof is not None:
             prof.enable()
         c0 = time.process_time()
@@ -231,7 +253,9 @@ def run(n: int, ticks: int, profile: str | None, batches: int = 1, host_wire: bo
     us = {name: round(1e6 * v / (measured * n), 2) for name, v in t.items()}
     us["total"] = round(sum(us.values()), 2)
     return {"bench": "gcs_hotpath", "rovers": n, "ticks": measured, "events_per_tick": round(events / measured, 1),
-            "us_per_rover_tick": us, "bringup_ticks": k - measured}
+            "us_per_rover_tick": us, "bringup_ticks": k - measured, "secure": secure,
+            "dropped": {r: sum(c._n[r] for c in station.codecs) for r in ("unsigned", "bad_signature", "replayed",
+                                                                         "old_timestamp")}}
 
 
 def main(argv=None) -> int:
@@ -244,13 +268,14 @@ def main(argv=None) -> int:
                    help="rover-host samples both ways as `gcs run` (demux timed as inputs, host senders as send)")
     p.add_argument("--no-walk", action="store_true",
                    help="decode without the columnar walk (protocols.codec.batch_walk.WALK off: the path before it)")
+    p.add_argument("--secure", action="store_true", help="MAVLink 2 signing on (GCS and sims, one key)")
     a = p.parse_args(argv)
     if a.no_walk:
         import protocols.codec.batch_walk as bw
 
         bw.WALK = False
-    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches, a.host_wire)
-                     | {"batches": a.batches, "walk": not a.no_walk, "host_wire": a.host_wire}))
+    print(json.dumps(run(a.rovers, a.ticks, a.profile, a.batches, a.host_wire, a.secure)
+                     | {"batches": a.batches, "walk": not a.no_walk, "host_wire": a.host_wire, "secure": a.secure}))
     return 0
 
 

@@ -26,6 +26,7 @@ from .batch import _SP, SETPOINT_ROW, checked_setpoints
 from .crc_rows import crc16_rows
 from .frame_run import FrameRun
 from .seq_bank import SeqBank
+from .signing_batch import signed_frames
 
 __all__ = ["SetpointPacker"]
 
@@ -161,9 +162,6 @@ class SetpointPacker:
         else:
             for m, s in zip(packers, ((seq + 1) & 0xFF).tolist()):
                 m.seq = s
-        buf = a.tobytes()
-        frames = FrameRun(buf, _SIZE)  # (the frames as a list would be, none made until asked for)
-        if signing is not None:
-            sign = signing.signature
-            frames = [f + sign(f) for f in frames]
-        return frames
+        if signing is not None:  # the link ids and timestamps as one block, the hash alone per frame
+            return signed_frames(signing, a.view(np.uint8).reshape(n, _SIZE))
+        return FrameRun(a.tobytes(), _SIZE)  # (the frames as a list would be, none made until asked for)
