@@ -130,9 +130,15 @@ def test_a_service_config_needs_zenoh(tmp_path):
 
 
 def _service(p, **kw):
+    """``p``'s fleet as an idle service, with a controller of its own: `speed` and `slots` change the
+    controller, and the pairs of test_vehicle_authority share one (a v_d of 4.5 left in it made a later
+    test of that module fail in CI)."""
+    from gcs.control.formation import FuzzyFormationController
+    from gcs.control.gains import DEFAULT_GAINS
     from gcs.fleet.operations import go_idle
 
     f = p.fleet
+    f.mission.controller = FuzzyFormationController(SC.formation(), DEFAULT_GAINS, surface=True)
     f.operations = MissionContext(controller=f.mission.controller, path=SC.path, ref_lead=SC.ref_lead, v_d=SC.v_d,
                                   limit=SC.actuator.limit, min_speed=SC.actuator.min_speed,
                                   max_speed=SC.actuator.max_speed, rejoin_speed_max=None, duration_s=None,
