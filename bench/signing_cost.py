@@ -49,7 +49,7 @@ def capture(path: Path) -> None:
     stations = []
     real_setup = gh.setup
     gh.setup = lambda *a: (r := real_setup(*a), stations.append(r[1]))[0]
-    gh.run(1000, 6, None, 1, True)
+    gh.run(1000, 6, None, 1, secure=True)
     n, sysid, comp, link_id, targets = stations[0]._sig
     path.write_bytes(pickle.dumps({"batches": got, "n": n, "sysid": sysid, "comp": comp, "link_id": link_id,
                                    "targets": targets}))
