@@ -44,7 +44,8 @@ from fleetbase.config import InvalidConfigError, load_table, read_toml, setting
 from gcs.control.actuator import ActuatorModel
 from gcs.control.formation import Formation
 from gcs.control.path import ArcPath, LinePath, PathGeometryError, SegmentPath, waypoint_path
-from gcs.control.speed_plan import InfeasiblePath, SpeedPlan, VehicleBounds, min_feasible_radius, plan_speed
+from gcs.control.speed_plan import (InfeasiblePath, SpeedPlan, VehicleBounds, min_feasible_radius, plan_span,
+                                     plan_speed)
 
 MAX_STEPS = 2_000_000        #: duration_s / dt_s above this is refused (the recorded trajectory would not fit)
 MAX_COORD = 1e7              #: |coordinates|, lengths and radii (units) above this are refused
@@ -361,10 +362,7 @@ def mission_speed_plan(sc: Scenario, duration_s: float | None = None) -> SpeedPl
     """The speed plan over the stretch the leader covers in ``duration_s`` (default the scenario's) from
     its start; ScenarioError naming the segment and the slot where no speed can hold a slot."""
     x, y, _ = sc.robots[0].start
-    s0 = float(sc.path.project(x, y))
-    s_from, s_to = s0 - sc.ref_lead, s0 + sc.v_d * (duration_s or sc.duration_s) + sc.ref_lead
-    if isinstance(sc.path, SegmentPath):   # a path with an end: all of it (a mission may run longer)
-        s_from, s_to = min(s_from, 0.0), max(s_to, sc.path.length + sc.ref_lead)
+    s_from, s_to = plan_span(sc.path, float(sc.path.project(x, y)), sc.ref_lead, sc.v_d, duration_s or sc.duration_s)
     try:
         return plan_speed(sc.path, [r.offset[0] for r in sc.robots], [r.offset[1] for r in sc.robots], sc.names,
                           sc.v_d, VehicleBounds.of(sc.actuator), s_from, s_to)

@@ -161,6 +161,18 @@ def _accel_limit(v, ds: float, a: float):
     return v
 
 
+def plan_span(path, s0: float, ref_lead: float, v_d: float, duration_s: float) -> tuple[float, float]:
+    """The leader arc lengths [s_from, s_to] a mission's speed plan covers: from ``ref_lead`` behind ``s0``
+    (the leader's projection at the start) to where the reference is after ``duration_s`` at ``v_d``; a
+    path with an end (a SegmentPath) all of it as well (a mission may run longer)."""
+    from .path import SegmentPath
+
+    s_from, s_to = s0 - ref_lead, s0 + v_d * duration_s + ref_lead
+    if isinstance(path, SegmentPath):
+        s_from, s_to = min(s_from, 0.0), max(s_to, path.length + ref_lead)
+    return s_from, s_to
+
+
 def plan_speed(path, offsets_x, offsets_y, slot_names, v_d: float, lim: VehicleBounds, s_from: float,
                s_to: float, step_m: float = 1.0) -> SpeedPlan:
     """The speed plan for the leader's arc length in [s_from, s_to]; raises InfeasiblePath."""

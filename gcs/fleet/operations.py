@@ -162,15 +162,12 @@ def _speed_plan(fleet, ctx: MissionContext, path, offsets_x, offsets_y, v_d: flo
     has it (gcs.scenario.mission_speed_plan): where a slot cannot hold at v_d the formation slows there
     (gcs.control.speed_plan; None where it never needs to); refused where no speed can hold a slot.
     Without ``ctx.actuator``: no plan, the rigid slot speed at v_d must be within max_speed."""
-    from gcs.control.path import SegmentPath
-    from gcs.control.speed_plan import InfeasiblePath, VehicleBounds, plan_speed
+    from gcs.control.speed_plan import InfeasiblePath, VehicleBounds, plan_span, plan_speed
 
     if ctx.actuator is None:
         return None, _infeasible(fleet, ctx, path, offsets_x, offsets_y, v_d)
     s0 = float(path.project(fleet.x[0], fleet.y[0])) if fleet.have_pose[0] else 0.0
-    s_from, s_to = s0 - ref_lead, s0 + ref_lead + v_d * (ctx.duration_s or _PLAN_HORIZON_S)
-    if isinstance(path, SegmentPath):  # a path with an end: all of it (a mission may run longer)
-        s_from, s_to = min(s_from, 0.0), max(s_to, path.length + ref_lead)
+    s_from, s_to = plan_span(path, s0, ref_lead, v_d, ctx.duration_s or _PLAN_HORIZON_S)
     try:
         plan = plan_speed(path, list(offsets_x), list(offsets_y), [s.name for s in fleet.slots], v_d,
                           VehicleBounds.of(ctx.actuator), s_from, s_to)

@@ -71,10 +71,6 @@ INBOX_PASS_MAX = 8192  # items per input pass; more: a backlog (the drained time
 #: loop's passes come every few ms (up to ~50 per tick; offline, 20-sample batches cost ~7x per
 #: event what one 1000-sample batch does)
 FLUSH_S = 0.01
-#: fleets of [limits] inputs_per_tick_rovers (256) or more apply what they took once per tick, just before
-#: control (Shell.tick), not every FLUSH_S: a batch's fixed cost (~1-2 ms: the columnar walk, the position
-#: gate, the slow columns) is then paid once per tick, not once per rover-host sample (bench/gcs_hotpath.py
-#: --batches; docs/scale.md)
 #: fleets this big publish the compact status (fleet-status/2: rovers column-wise, protocols.status_columns)
 COMPACT_STATUS_ROVERS = 50
 
@@ -232,7 +228,11 @@ def run_service(cfg: RunConfig, stop: threading.Event, on_stop=None) -> RunResul
 class _Shell:
     """The I/O around one Station: links, inbox, clock, tlog, map I/O, status, loop stats."""
 
-    flush_per_tick = False  # ([limits] inputs_per_tick_rovers)
+    #: fleets of [limits] inputs_per_tick_rovers (256) or more apply what they took once per tick, just before
+    #: control (Shell.tick), not every FLUSH_S: a batch's fixed cost (~1-2 ms: the columnar walk, the position
+    #: gate, the slow columns) is then paid once per tick, not once per rover-host sample (bench/gcs_hotpath.py
+    #: --batches; docs/scale.md)
+    flush_per_tick = False
 
     def __init__(self, cfg: RunConfig, stop: threading.Event) -> None:
         self.cfg, self.stop = cfg, stop
