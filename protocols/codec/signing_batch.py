@@ -34,34 +34,50 @@ import numpy as np
 
 from .signing import DROP_REASONS, NEW_STREAM_MAX_AGE, Signing
 
+try:
+    from ._mavsign import signatures as _c_signatures
+except ImportError:  # not built (no C compiler or OpenSSL headers at install): hashlib, the same bytes
+    _c_signatures = None
+#: how a batch's SHA-256s are made: "openssl-c" (protocols/codec/_mavsign.c) or "hashlib"
+SHA256_BATCH = "hashlib" if _c_signatures is None else "openssl-c"
+
 #: verdict codes: 0 accepted, k + 1 = DROP_REASONS[k]
 UNSIGNED, BAD_SIGNATURE, REPLAYED, OLD_TIMESTAMP = (1 + DROP_REASONS.index(r) for r in DROP_REASONS)
 _TS_MAX = (1 << 48) - 1
+_SIX = np.arange(6)
 _TS_BYTES = np.array([1 << (8 * i) for i in range(6)], dtype=np.int64)
+
+
+def signatures(key: bytes, buf, starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """(N, 6) uint8: the first 6 bytes of SHA-256(key + buf[starts[i]:starts[i] + lengths[i]]) (``buf``:
+    bytes or a uint8 array), in one C loop over OpenSSL (protocols/codec/_mavsign.c) when it was built,
+    else one hashlib call per frame (the same bytes; :data:`SHA256_BATCH` says which)."""
+    starts = np.ascontiguousarray(starts, dtype=np.int64)
+    lengths = np.ascontiguousarray(lengths, dtype=np.int64)
+    if _c_signatures is not None:
+        out = _c_signatures(key, buf, starts, lengths)
+    else:
+        out = _py_signatures(key, buf, starts, lengths)
+    return np.frombuffer(out, dtype=np.uint8).reshape(starts.size, 6)
+
+
+def _py_signatures(key: bytes, buf, starts: np.ndarray, lengths: np.ndarray) -> bytes:
+    """What ``_mavsign.signatures`` returns, with hashlib (also its reference in tests/test_mavsign.py)."""
+    mv = memoryview(buf).cast("B")
+    if starts.size != lengths.size:
+        raise ValueError(f"starts has {starts.size} values, lengths {lengths.size}")
+    if starts.size and (starts.min() < 0 or lengths.min() < 0 or (starts + lengths).max() > len(mv)):
+        raise ValueError(f"a frame is outside the {len(mv)}-byte buffer")
+    return b"".join([sha256(key + mv[s: s + n]).digest()[:6] for s, n in zip(starts.tolist(), lengths.tolist())])
 
 
 def good_signatures(key: bytes, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """(N,) bool: the signed frames ``buf[starts[i]:ends[i]]`` (signature block included) whose last 6
-    bytes are the first 6 of SHA-256(key + the rest of the frame), as ``Signing.check``'s compare. One
-    hash per frame in Python over rows with the key in front (one numpy gather per frame length)."""
-    n = len(starts)
-    good = np.zeros(n, dtype=bool)
-    if n == 0:
-        return good
-    kb = np.frombuffer(key, dtype=np.uint8)
-    hlen = ends - starts - 6
-    for length in np.unique(hlen).tolist():
-        sel = np.flatnonzero(hlen == length)
-        p = starts[sel]
-        w = len(kb) + length
-        rows = np.empty((sel.size, w), dtype=np.uint8)
-        rows[:, : len(kb)] = kb
-        rows[:, len(kb):] = buf[p[:, None] + np.arange(length)]
-        blob = rows.tobytes()
-        digests = b"".join([sha256(blob[i : i + w]).digest() for i in range(0, sel.size * w, w)])
-        mac = np.frombuffer(digests, dtype=np.uint8).reshape(sel.size, 32)[:, :6]
-        good[sel] = (mac == buf[p[:, None] + (length + np.arange(6))]).all(axis=1)
-    return good
+    bytes are the first 6 of SHA-256(key + the rest of the frame), as ``Signing.check``'s compare."""
+    if len(starts) == 0:
+        return np.zeros(0, dtype=bool)
+    mac = signatures(key, buf, starts, ends - starts - 6)
+    return (mac == buf[ends[:, None] - 6 + _SIX]).all(axis=1)
 
 
 def _stream_ids(spaces, link_id: np.ndarray, src: np.ndarray, comp: np.ndarray):
@@ -185,23 +201,19 @@ def _next_timestamps(t0: int, n: int) -> np.ndarray:
 
 def signed_frames(sg: Signing, rows: np.ndarray) -> list[bytes]:
     """``[f + sg.signature(f) for f in frames]`` of the frames ``rows`` ((N, L) uint8, incompat_flags with
-    IFLAG_SIGNED set), the same bytes and ``sg.timestamp`` advanced by N: the link ids and timestamps
-    as one numpy block, one SHA-256 per frame in Python over rows with the key in front, one join."""
+    IFLAG_SIGNED set), the same bytes and ``sg.timestamp`` advanced by N: the link ids, timestamps and
+    signatures as one numpy block (:func:`signatures`), one join."""
     n, length = rows.shape
     if n == 0:
         return []
-    kb = np.frombuffer(sg.key, dtype=np.uint8)
     ts = _next_timestamps(sg.timestamp, n)
     sg.timestamp += n
-    k, w = len(kb), len(kb) + length + 7
-    full = np.empty((n, w + 6), dtype=np.uint8)  # key | frame | link_id | timestamp | signature
-    full[:, :k] = kb
-    full[:, k: k + length] = rows
-    full[:, k + length] = sg.link_id
-    full[:, k + length + 1: w] = (ts[:, None] >> (8 * np.arange(6))).astype(np.uint8)
-    blob = full[:, :w].tobytes()
-    digests = b"".join([sha256(blob[i : i + w]).digest() for i in range(0, n * w, w)])
-    full[:, w:] = np.frombuffer(digests, dtype=np.uint8).reshape(n, 32)[:, :6]
-    out = full[:, k:].tobytes()
-    size = w + 6 - k
+    w = length + 7
+    size = w + 6
+    full = np.empty((n, size), dtype=np.uint8)  # frame | link_id | timestamp | signature
+    full[:, :length] = rows
+    full[:, length] = sg.link_id
+    full[:, length + 1: w] = (ts[:, None] >> (8 * np.arange(6))).astype(np.uint8)
+    full[:, w:] = signatures(sg.key, full, np.arange(0, n * size, size), np.full(n, w))
+    out = full.tobytes()
     return [out[i : i + size] for i in range(0, n * size, size)]
