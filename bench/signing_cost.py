@@ -67,7 +67,7 @@ def measure(what: str, path: Path, reps: int) -> None:
                        signing_space=i, accept_targets=set(cap["targets"])) for i in range(cap["n"])]
     links, datas, streams, ts = cap["batches"][0]
     if what == "nosig":
-        def no_checks(codecs, links, datas, joined, buf, groups, cur, rest, out):
+        def no_checks(codecs, links, datas, joined, buf, groups, cur, rest, out, spaces=False):
             for k in rest:
                 out[k] = codecs[links[k]].feed(datas[k][int(cur[k]):])
             return groups

@@ -16,7 +16,7 @@ from protocols import profile as P
 from protocols.codec import MavCodec, Signing
 from protocols.codec import batch_walk as bw
 from protocols.codec import signing_batch as sb
-from protocols.codec.signing import DROP_REASONS, NEW_STREAM_MAX_AGE
+from protocols.codec.signing import DROP_REASONS, NEW_STREAM_MAX_AGE, stream_key
 from tests.test_batch_walk import LINKS, gcs_codecs, per_sample
 
 KEY = bytes(range(32))  # (the key of tests.test_batch_walk.gcs_codecs)
@@ -38,23 +38,27 @@ def sequential(sg: Signing, frames, spaces) -> list[int]:
     return out
 
 
-def batched(sg: Signing, frames, spaces):
+def batched(sg: Signing, frames, spaces, as_ints: bool = False):
+    """``sb.verdicts`` of the frames; ``as_ints``: the spaces as ``int_spaces``' array (a station's)."""
     lens = np.array([len(f) for f in frames], dtype=np.int64)
     ends = np.cumsum(lens)
     buf = np.frombuffer(b"".join(frames), dtype=np.uint8)
     fields = sb.frame_fields(sg.key, buf, ends - lens, ends)
-    got = sb.verdicts(sg, *fields, list(spaces))
+    got = sb.verdicts(sg, *fields, sb.int_spaces(list(spaces)) if as_ints else list(spaces))
     return None if got is None else got.tolist()
 
 
 def same_as_one_by_one(frames, spaces, require=True, allow=(109, 166), known=()):
-    a, b = (Signing(KEY, timestamp=T0, require=require, allow_unsigned=allow) for _ in range(2))
-    for sg in (a, b):  # streams known before the batch (each stored timestamp once ours, as checks leave them)
+    a, b, c = (Signing(KEY, timestamp=T0, require=require, allow_unsigned=allow) for _ in range(3))
+    for sg in (a, b, c):  # streams known before the batch (each stored timestamp once ours, as checks leave them)
         sequential(sg, [f for f, _ in known], [s for _, s in known])
+    ints = sb.int_spaces(list(spaces)) is not None
     got = batched(b, frames, spaces)
     want = sequential(a, frames, spaces)
     if got is None:  # (never with these streams: a stored timestamp above ours)
         return False
+    if ints and (batched(c, frames, spaces, True) != want or c.streams != a.streams or c.timestamp != a.timestamp):
+        return False  # the int-array spaces (a station's codecs): the same verdicts and state
     return got == want and a.streams == b.streams and a.timestamp == b.timestamp
 
 
@@ -74,7 +78,10 @@ def batches(draw):
     if not pool:
         pool.append(heartbeat(1, KEY, T0))
     picks = draw(st.lists(st.integers(0, len(pool) - 1), min_size=1, max_size=30))  # replays, reordering
-    return [pool[i] for i in picks], [draw(st.sampled_from([0, 1, None])) for _ in picks]
+    # spaces: ints (a station's link indices: int stream keys), others (tuple keys), and ones equal to an int
+    # but not of type int (True, 1.0) or out of int_spaces' range: streams of their own, in both checks
+    kinds = draw(st.sampled_from([[0, 1, 2], [0, 1, None], [0, 1, True, 1.0, 1 << 30, "a", None]]))
+    return [pool[i] for i in picks], [draw(st.sampled_from(kinds)) for _ in picks]
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -104,7 +111,7 @@ def test_replays_and_old_streams_within_one_batch():
 
 def test_a_stored_timestamp_above_ours_goes_one_by_one():
     sg = Signing(KEY, timestamp=T0)
-    sg.streams[(0, 0, 1, P.AUTOPILOT_COMPONENT_ID)] = T0 + 10
+    sg.streams[stream_key(0, 0, 1, P.AUTOPILOT_COMPONENT_ID)] = T0 + 10
     assert batched(sg, REPLAY[:1], [0]) is None and sg.timestamp == T0
 
 

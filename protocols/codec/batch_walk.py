@@ -242,7 +242,8 @@ def walk(codecs, links, datas, signed: bool = False, tally=None):
     out: list = [_EMPTY] * n  # no events past the walk (one shared empty tuple)
     rest = np.flatnonzero(cur < lens).tolist()
     if signed:
-        groups = _signatures(codecs, links, datas, joined, buf, groups, cur, rest, out)
+        groups = _signatures(codecs, links, datas, joined, buf, groups, cur, rest, out,
+                             tally.spaces if tally is not None and tally.codecs is codecs else False)
     else:
         for k in rest:
             c = int(cur[k])
@@ -261,12 +262,13 @@ def walk(codecs, links, datas, signed: bool = False, tally=None):
     return out, block, slow
 
 
-def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out) -> list:
+def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out, spaces=False) -> list:
     """Every walked frame's signature checked in arrival order (refused frames counted by their codec as
     ``_signature_drop`` counts them), each sample's codec feed of its rest (``rest``: samples, into
     ``out``) after its walked frames; returns the groups without the refused frames. The frames between
     two rests are checked together (``signing_batch``: the verdicts of the checks one by one), or one by
-    one by their codec when fewer than SIGNED_BATCH_MIN."""
+    one by their codec when fewer than SIGNED_BATCH_MIN. ``spaces``: the codecs' ``int_spaces`` when the
+    caller has them (a LinkTally's), False: made here."""
     if not groups:
         for k in rest:
             out[k] = codecs[links[k]].feed(datas[k][int(cur[k]):])
@@ -286,7 +288,8 @@ def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out
     a = 0
     for r, c in zip([*rest, None], [*cuts, so.size]):
         if c > a:
-            drop[order[a:c]] = _checked(codecs, links, joined, fields, order[a:c], so[a:c], lo[a:c], ps, fl, mid, a, sg)
+            drop[order[a:c]] = _checked(codecs, links, joined, fields, order[a:c], so[a:c], lo[a:c], ps, fl, mid, a, sg,
+                                        spaces)
             a = c
         if r is not None:
             out[r] = codecs[links[r]].feed(datas[r][int(cur[r]):])
@@ -302,14 +305,16 @@ def _signatures(codecs, links, datas, joined: bytes, buf, groups, cur, rest, out
     return kept
 
 
-def _checked(codecs, links, joined: bytes, fields, sel, samples, lk, ps, fl, mid, at: int, sg) -> np.ndarray:
+def _checked(codecs, links, joined: bytes, fields, sel, samples, lk, ps, fl, mid, at: int, sg,
+             by_link=False) -> np.ndarray:
     """Refused (bool per frame) of the walked frames ``sel`` (arrival order; ``samples``, ``lk``: theirs and
     their links; ``fields``:
     ``signing_batch.frame_fields`` of all the walked frames in arrival order, from ``at`` on for these),
-    counted by their codecs."""
+    counted by their codecs. ``by_link``: the codecs' ``int_spaces`` (False: made here)."""
     code = None
     if fields is not None and sel.size >= SIGNED_BATCH_MIN:
-        by_link = sgb.int_spaces(list(map(_SPACE, codecs))) if isinstance(codecs, list) else None  # a station's
+        if by_link is False:
+            by_link = sgb.int_spaces(list(map(_SPACE, codecs))) if isinstance(codecs, list) else None  # a station's
         spaces = list(map(_SPACE, map(codecs.__getitem__, lk.tolist()))) if by_link is None else by_link[lk]
         code = sgb.verdicts(sg, *(f[at: at + sel.size] for f in fields), spaces)
     if code is None:  # one by one, by the codecs

@@ -32,6 +32,12 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
     (unsigned / bad signature / replayed / old timestamp: dropped and counted).
     """
 
+    @property
+    def signing_space(self):
+        """The codec's own space of incoming signing streams (``Signing.check``); None: the shared one.
+        Fixed at construction (``protocols.codec.tally.LinkTally`` keeps a station's as one array)."""
+        return self._signing_space
+
     def __init__(
         self,
         *,
@@ -64,5 +70,4 @@ class MavCodec(Receiver, GcsEncoder, RoverEncoder):
         #: MAVLink 2 signing (``signing.Signing``, may be shared by several codecs): sign what we
         #: send, check what we receive (drops counted by reason); None: no signing
         self.signing = signing
-        #: the codec's own space of incoming signing streams (``Signing.check``); None: the shared one
-        self.signing_space = signing_space
+        self._signing_space = signing_space

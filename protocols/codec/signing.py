@@ -95,6 +95,20 @@ def check_key(key: bytes) -> bytes:
     return key
 
 
+#: a stream key's space as an int below this: the key is one int (``stream_key``)
+INT_SPACES = 1 << 30
+
+
+def stream_key(space, link_id: int, src: int, comp: int) -> int | tuple:
+    """The key of an incoming signing stream in ``Signing.streams``: one int when ``space`` is an int
+    in 0 .. INT_SPACES - 1 (a station's link index: protocols.codec.signing_batch computes the same ints
+    for a whole batch with numpy), else the tuple ``(space, link_id, src, comp)``. The two forms never
+    collide (an int is never equal to a tuple), and one stream always gets the same one."""
+    if type(space) is int and 0 <= space < INT_SPACES:
+        return ((space * 256 + link_id) * 256 + src) * 256 + comp
+    return (space, link_id, src, comp)
+
+
 class Signing:
     """Signing state of one process (or one link): the key, our link_id and
     outgoing timestamp, the incoming streams' last timestamps, and the policy.
@@ -118,8 +132,8 @@ class Signing:
         self.require = bool(require)
         self.sign_outgoing = bool(sign_outgoing)
         self.allow_unsigned = frozenset(allow_unsigned)
-        #: (space, link_id, sysid, compid) -> last accepted timestamp
-        self.streams: dict[tuple, int] = {}
+        #: stream_key(space, link_id, sysid, compid) -> last accepted timestamp
+        self.streams: dict[int | tuple, int] = {}
 
     def advance(self, wall_s: float) -> None:
         """Let our timestamp follow the wall clock (never backwards)."""
@@ -152,7 +166,7 @@ class Signing:
         if not hmac.compare_digest(h.digest()[:6], frame[-6:]):
             return "bad_signature"
         ts = int.from_bytes(frame[-12:-6], "little")
-        stream = (space, frame[-13], src, comp)
+        stream = stream_key(space, frame[-13], src, comp)
         last = self.streams.get(stream)
         if last is None:
             if ts + NEW_STREAM_MAX_AGE < self.timestamp:

@@ -27,12 +27,14 @@ frames, several spaces), and that a replay check that ignores the earlier frames
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from hashlib import sha256
 from itertools import repeat
 
 import numpy as np
 
-from .signing import DROP_REASONS, NEW_STREAM_MAX_AGE, Signing
+from .frame_run import FrameRun
+from .signing import DROP_REASONS, INT_SPACES, NEW_STREAM_MAX_AGE, Signing, stream_key
 
 try:
     from ._mavsign import signatures as _c_signatures
@@ -81,27 +83,29 @@ def good_signatures(key: bytes, buf: np.ndarray, starts: np.ndarray, ends: np.nd
 
 
 def _stream_ids(spaces, link_id: np.ndarray, src: np.ndarray, comp: np.ndarray):
-    """(stream number per frame, the streams' keys as ``Signing.streams`` has them, first frame per stream).
-    ``spaces``: per frame, a list of the codecs' spaces, or their numbers as an int array (a station's)."""
+    """(stream number per frame, the streams' keys as ``Signing.streams`` has them (``stream_key``),
+    stream count). ``spaces``: per frame, a list of the codecs' spaces, or an int array of
+    :func:`int_spaces` (a station's: then each frame's stream code is its key)."""
     if isinstance(spaces, np.ndarray):
-        space_n = spaces.astype(np.int64, copy=False)
-    else:
-        sid: dict = {}
-        space_n = np.fromiter((sid.setdefault(s, len(sid)) for s in spaces), dtype=np.int64, count=len(spaces))
+        code = ((spaces.astype(np.int64, copy=False) * 256 + link_id) * 256 + src) * 256 + comp
+        uniq, inv = np.unique(code, return_inverse=True)
+        return inv.reshape(-1), uniq.tolist(), uniq.size
+    sid: dict = {}  # one number per distinct stream_key space (the keys' own equality)
+    space_n = np.fromiter((sid.setdefault(stream_key(s, 0, 0, 0), len(sid)) for s in spaces), dtype=np.int64,
+                          count=len(spaces))
     code = ((space_n * 256 + link_id) * 256 + src) * 256 + comp
     uniq, first, inv = np.unique(code, return_index=True, return_inverse=True)
-    sp = space_n[first].tolist() if isinstance(spaces, np.ndarray) else [spaces[i] for i in first.tolist()]
-    keys = list(zip(sp, link_id[first].tolist(), src[first].tolist(), comp[first].tolist()))
+    keys = list(map(stream_key, [spaces[i] for i in first.tolist()], link_id[first].tolist(), src[first].tolist(),
+                    comp[first].tolist()))
     return inv.reshape(-1), keys, uniq.size
 
 
 def int_spaces(spaces: list) -> np.ndarray | None:
-    """``spaces`` (one per codec) as an int array when every one is an int in 0 .. 2**30 (then a stream's
-    number is exact and its key's space the same dict key), else None."""
-    a = np.array(spaces)
-    if a.ndim != 1 or a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() >= 1 << 30)):
+    """``spaces`` (one per codec) as an int array when every one is an int in 0 .. INT_SPACES - 1 (then a
+    frame's stream code is its ``stream_key``), else None."""
+    if not all(type(s) is int and 0 <= s < INT_SPACES for s in spaces):
         return None
-    return a.astype(np.int64, copy=False)
+    return np.array(spaces, dtype=np.int64).reshape(-1)
 
 
 def _prefix_max_in_groups(g: np.ndarray, ts: np.ndarray) -> np.ndarray:
@@ -136,8 +140,10 @@ def verdicts(sg: Signing, signed: np.ndarray, good: np.ndarray, ts: np.ndarray, 
     n = signed.size
     code = np.zeros(n, dtype=np.int8)
     if sg.require and n:
-        allowed = np.isin(mid, np.fromiter(sg.allow_unsigned, dtype=np.int64, count=len(sg.allow_unsigned)))
-        code[~signed & ~allowed] = UNSIGNED
+        u = np.flatnonzero(~signed)  # (few: the ids ArduPilot sends unsigned)
+        if u.size:
+            allowed = np.isin(mid[u], np.fromiter(sg.allow_unsigned, dtype=np.int64, count=len(sg.allow_unsigned)))
+            code[u[~allowed]] = UNSIGNED
     code[signed & ~good] = BAD_SIGNATURE
     g = np.flatnonzero(signed & good)
     if g.size == 0:
@@ -199,10 +205,10 @@ def _next_timestamps(t0: int, n: int) -> np.ndarray:
     return (t0 + np.arange(n, dtype=np.int64)) & _TS_MAX
 
 
-def signed_frames(sg: Signing, rows: np.ndarray) -> list[bytes]:
+def signed_frames(sg: Signing, rows: np.ndarray) -> Sequence[bytes]:
     """``[f + sg.signature(f) for f in frames]`` of the frames ``rows`` ((N, L) uint8, incompat_flags with
     IFLAG_SIGNED set), the same bytes and ``sg.timestamp`` advanced by N: the link ids, timestamps and
-    signatures as one numpy block (:func:`signatures`), one join."""
+    signatures as one numpy block (:func:`signatures`), handed out as one ``FrameRun``."""
     n, length = rows.shape
     if n == 0:
         return []
@@ -215,5 +221,4 @@ def signed_frames(sg: Signing, rows: np.ndarray) -> list[bytes]:
     full[:, length] = sg.link_id
     full[:, length + 1: w] = (ts[:, None] >> (8 * np.arange(6))).astype(np.uint8)
     full[:, w:] = signatures(sg.key, full, np.arange(0, n * size, size), np.full(n, w))
-    out = full.tobytes()
-    return [out[i : i + size] for i in range(0, n * size, size)]
+    return FrameRun(full.tobytes(), size)  # (the frames as the list would be, none made until asked for)

@@ -19,8 +19,13 @@ class LinkTally:
     """frames / events per link, not yet folded into the links' codec counters."""
 
     def __init__(self, codecs) -> None:
+        from .signing_batch import int_spaces
+
         self.codecs = codecs
         n = len(codecs)
+        #: the codecs' signing spaces as ``signing_batch.int_spaces`` gives them (fixed at construction:
+        #: ``MavCodec.signing_space`` is read-only), for the signed walk's verdicts; None: not all ints
+        self.spaces = int_spaces([c.signing_space for c in codecs])
         self.frames = np.zeros(n, dtype=np.int64)
         self.events = np.zeros(n, dtype=np.int64)
         for i, codec in enumerate(codecs):
