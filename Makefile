@@ -12,7 +12,7 @@ venv: $(STAMP)
 # uv (from PyPI, into the venv) installs the project and its ~90 dependencies in ~25 s where pip took
 # 100-400 s (parallel downloads, no bytecode compile); tests/test_wheel.py reuses its cache. pip stays
 # the fallback when uv cannot be had.
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml protocols/codec/_mavsign.c
 	@test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install --quiet 'uv>=0.5' && $(VPY) -m uv pip install --quiet --python $(VPY) -e '.[test]' \
 		|| { $(VPY) -m pip install --quiet --upgrade pip && $(VPY) -m pip install --quiet -e '.[test]'; }
@@ -34,4 +34,4 @@ results: $(STAMP)
 	$(VPY) bench/results.py $(RESULTS_ARGS)
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache build protocols/codec/_mavsign.*.so

@@ -3,10 +3,12 @@
  * with hashlib one frame at a time (MAVLink 2 signing: key, then the frame from its magic byte
  * through the link id and the timestamp).
  *
- * Only the loop is here: the hash is OpenSSL's (EVP, the same libcrypto hashlib uses, which picks
- * the CPU's SHA extensions), one digest context reused across the batch. hashlib costs ~0.7-1 us
- * per frame on this path (Python calls, and OpenSSL 3.0 fetching the digest on every new hash);
- * this loop costs ~0.25 us. protocols.codec.signing_batch falls back to hashlib when this module
+ * Only the loop is here: the hash is OpenSSL's (the libcrypto hashlib uses, which picks the CPU's
+ * SHA extensions). Its SHA256_Init / _Update / _Final, deprecated since OpenSSL 3.0 in favour of EVP
+ * but in every 3.x: the state with the key absorbed is made once per batch and copied (a plain
+ * struct) per frame, ~145 ns per frame; EVP (one context re-initialised per frame) took ~250 ns,
+ * hashlib ~0.7-1 us (Python calls, and OpenSSL 3.0 fetching the digest for every new hash). Where
+ * an OpenSSL without them fails this build, the install goes on without the module. protocols.codec.signing_batch falls back to hashlib when this module
  * was not built (no C compiler or OpenSSL headers at install), with the same bytes;
  * tests/test_mavsign.py compares the two and hashlib on arbitrary input.
  *
@@ -14,14 +16,14 @@
  * The GIL is released while hashing (the buffers are held).
  */
 #define PY_SSIZE_T_CLEAN
+#define OPENSSL_SUPPRESS_DEPRECATED
 #include <Python.h>
 #include <stdint.h>
 #include <string.h>
-#include <openssl/evp.h>
+#include <openssl/crypto.h>
+#include <openssl/sha.h>
 
 #define SIG_BYTES 6
-
-static EVP_MD *sha256_md = NULL;
 
 static int int64_view(Py_buffer *v, const char *name, Py_ssize_t *n) {
     if (v->len % 8 != 0) {
@@ -59,17 +61,17 @@ static PyObject *signatures(PyObject *self, PyObject *args) {
     const unsigned char *b = (const unsigned char *)buf.buf;
     int ok = 1;
     Py_BEGIN_ALLOW_THREADS
-    EVP_MD_CTX *c = EVP_MD_CTX_new();
-    unsigned char md[EVP_MAX_MD_SIZE];
-    unsigned int mdl;
-    ok = c != NULL;
+    SHA256_CTX keyed, c;
+    unsigned char md[SHA256_DIGEST_LENGTH];
+    ok = SHA256_Init(&keyed) && SHA256_Update(&keyed, key.buf, (size_t)key.len);
     for (Py_ssize_t i = 0; ok && i < n; i++) {
-        ok = EVP_DigestInit_ex2(c, sha256_md, NULL) && EVP_DigestUpdate(c, key.buf, (size_t)key.len)
-             && EVP_DigestUpdate(c, b + s[i], (size_t)l[i]) && EVP_DigestFinal_ex(c, md, &mdl);
+        c = keyed;
+        ok = SHA256_Update(&c, b + s[i], (size_t)l[i]) && SHA256_Final(md, &c);
         if (ok)
             memcpy(o + i * SIG_BYTES, md, SIG_BYTES);
     }
-    EVP_MD_CTX_free(c);
+    OPENSSL_cleanse(&keyed, sizeof keyed);
+    OPENSSL_cleanse(&c, sizeof c);
     Py_END_ALLOW_THREADS
     if (!ok) {
         Py_CLEAR(out);
@@ -93,10 +95,5 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_mavsign", NULL, -1, methods};
 
 PyMODINIT_FUNC PyInit__mavsign(void) {
-    sha256_md = EVP_MD_fetch(NULL, "SHA256", NULL);
-    if (sha256_md == NULL) {
-        PyErr_SetString(PyExc_ImportError, "OpenSSL has no SHA256");
-        return NULL;
-    }
     return PyModule_Create(&module);
 }
