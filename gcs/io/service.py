@@ -40,6 +40,7 @@ from fleetbase.zenoh_fleet import ZenohFleetReceiver, ground_wiring
 from fleetbase.zenoh_session import open_zenoh
 from protocols import keys
 from protocols import profile as P
+from protocols.codec.signing_batch import SHA256_BATCH
 from protocols.frames import WorldFrame
 from protocols.records import Records
 
@@ -301,7 +302,8 @@ class _Shell:
                  "INSECURE (plain tcp, no auth, no ACL)" if cfg.security.insecure else
                  f"TLS + mTLS + user/password as role {cfg.security.role!r}",
                  "off" if cfg.signing is None else
-                 "on (" + ("unsigned frames dropped" if cfg.signing.require else "unsigned frames accepted") + ")")
+                 "on (" + ("unsigned frames dropped" if cfg.signing.require else "unsigned frames accepted")
+                 + f"; batches hashed by {SHA256_BATCH})")
         if self.session is not None and cfg.standby is None:  # operator commands on fleet/<name>/cmd (gcs.io.operator)
             self.on_role(True)
         zrovers = [(i, e.url, e.sysid) for i, e in enumerate(entries) if isinstance(e.url, ZenohUrl)]
