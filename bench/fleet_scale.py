@@ -386,8 +386,8 @@ def plot(results, out: Path) -> list[Path]:
     plt.close(fig)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4.5))
     parts = ("inputs", "control", "encode", "send", "status")
-    labels = [f"{r['rovers']}{' s' if r.get('secure') else ''}{' r' if r.get('wire') == 'per-rover' else ''}"
-              + (f" #{k}" if sum(1 for q in ok if q["rovers"] == r["rovers"]) > 1 else "") for k, r in enumerate(ok)]
+    base = [f"{r['rovers']}{' s' if r.get('secure') else ''}{' r' if r.get('wire') == 'per-rover' else ''}" for r in ok]
+    labels = [b + (f" #{k}" if base.count(b) > 1 else "") for k, b in enumerate(base)]  # (a mode run twice: --rounds)
     bottom, bottom2 = np.zeros(len(ok)), np.zeros(len(ok))
     n = np.array([r["rovers"] for r in ok], dtype=float)
     for p in parts:

@@ -124,21 +124,44 @@ def _apply_setpoints(fleet, rover: list[int], rows: list[int], stamp: list[int],
     fleet.stats["setpoint_taken"] += n_take
 
 
-def position_frames(fleet, sel: np.ndarray, tb: int, lat, lon, vn, ve, yaw, min_batch: int = BATCH_MIN) -> dict:
+def position_frames(fleet, sel: np.ndarray, tb: int, lat, lon, vn, ve, yaw, min_batch: int = BATCH_MIN,
+                    next_ts: dict | None = None) -> dict:
     """The GLOBAL_POSITION_INT frames due (``sel``: the (N, streams) mask ``_telemetry`` sends), packed
     from the arrays at once (protocols.codec.batch.pack_positions): rover index -> frame, the bytes and
     sequence numbers its encoder would give in ``_telemetry``'s order (its HEARTBEAT, if due, first).
-    The caller advances the encoder's sequence when it sends one. Rovers that sign, rows the batch
-    packer leaves out (headings under 2.56 deg, bad values), fewer than ``min_batch``: not here."""
+    The caller advances the encoder's sequence when it sends one. Rovers that sign (every rover of the
+    fleet with its own ``Signing``, one key): the frames signed in one block (signing_batch.sign_rows)
+    with the timestamp each rover's ``Signing.signature`` would give them after its HEARTBEAT;
+    ``next_ts`` (rover index -> the rover's timestamp after the frame) gets what the caller sets when it
+    sends one. Rows the batch packer leaves out (headings under 2.56 deg, bad values), a fleet with
+    some rovers signing and others not or with several keys, fewer than ``min_batch``: not here."""
     from protocols.codec.batch import pack_positions
 
     ri = np.flatnonzero(sel[:, 1])
-    if ri.size < min_batch or any(sg is not None and sg.sign_outgoing for sg in fleet.signing):
+    if ri.size < min_batch:
+        return {}
+    sgs = fleet.signing
+    signing = [sg for sg in sgs if sg is not None and sg.sign_outgoing]
+    if signing and (next_ts is None or len(signing) != len(sgs) or len({sg.key for sg in signing}) != 1
+                    or len(set(map(id, signing))) != len(signing)):
         return {}
     encs = fleet._encoders
     if not all(encs[i].fast_path for i in ri.tolist()):
         return {}
     seqs = np.array([encs[i]._packer.seq for i in ri.tolist()], dtype=np.int64) + sel[ri, 0]
     ok, frames = pack_positions(fleet.sysids[ri], P.AUTOPILOT_COMPONENT_ID, seqs, tb, lat[ri], lon[ri],
-                                fleet.frame.home_alt_m, vn[ri], ve[ri], yaw[ri])
-    return dict(zip(ri[ok].tolist(), frames))
+                                fleet.frame.home_alt_m, vn[ri], ve[ri], yaw[ri], signed=bool(signing))
+    kept = ri[ok].tolist()
+    if not signing:
+        return dict(zip(kept, frames))
+    from protocols.codec.signing_batch import sign_rows
+
+    if not kept:
+        return {}
+    rs = [sgs[i] for i in kept]
+    ts = np.fromiter((sg.timestamp for sg in rs), dtype=np.int64, count=len(rs)) + sel[ri[ok], 0]
+    link = np.fromiter((sg.link_id for sg in rs), dtype=np.int64, count=len(rs))
+    full = sign_rows(rs[0].key, frames, link, ts)
+    next_ts.update(zip(kept, (ts + 1).tolist()))
+    buf, size = full.tobytes(), full.shape[1]
+    return dict(zip(kept, [buf[j: j + size] for j in range(0, len(kept) * size, size)]))

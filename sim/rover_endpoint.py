@@ -521,7 +521,9 @@ class RoverFleet:
         vn, ve = f.velocity_to_ned(self.v, self.theta)
         vn, ve = np.atleast_1d(vn), np.atleast_1d(ve)
         dropped = None
-        gpi = position_frames(self, due & np.isfinite(iv), tb, lat, lon, vn, ve, yaw)  # packed at once (sim/rover_batch)
+        gpi_ts: dict = {}  # signed: each rover's signing timestamp after its position frame
+        gpi = position_frames(self, due & np.isfinite(iv), tb, lat, lon, vn, ve, yaw,
+                              next_ts=gpi_ts)  # packed (and signed) at once (sim/rover_batch)
         for i, k in zip(rows.tolist(), cols.tolist()):
             enc = self._encoders[i]
             mid = STREAMS[k]
@@ -530,6 +532,8 @@ class RoverFleet:
             elif mid == P.MSG_ID_GLOBAL_POSITION_INT and i in gpi:
                 frame = gpi[i]
                 enc._packer.seq = (enc._packer.seq + 1) % 256
+                if gpi_ts:
+                    enc.signing.timestamp = gpi_ts[i]
             elif mid == P.MSG_ID_GLOBAL_POSITION_INT:
                 frame = enc.global_position_int(
                     time_boot_ms=tb, lat_deg=float(lat[i]), lon_deg=float(lon[i]), alt_m=f.home_alt_m,

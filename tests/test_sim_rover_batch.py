@@ -122,17 +122,20 @@ def test_the_fast_path_takes_a_tick_of_setpoints():
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(16, 40))
-def test_telemetry_positions_packed_at_once_are_the_frames_one_by_one(seed, n):
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(16, 40), signed=st.booleans())
+def test_telemetry_positions_packed_at_once_are_the_frames_one_by_one(seed, n, signed):
     """GLOBAL_POSITION_INT of the rovers due, packed from the arrays (sim.rover_batch.position_frames):
     the same bytes (sequence numbers included, HEARTBEAT first when due) as packing them one by one,
-    headings near north (a shorter frame, packed one by one) and moving rovers included."""
+    headings near north (a shorter frame, packed one by one) and moving rovers included; ``signed``:
+    every rover signing (the signature blocks, their timestamps after the HEARTBEAT's, and each rover's
+    signing timestamp afterwards the same as one by one)."""
     import sim.rover_endpoint as ep
 
     rng = np.random.default_rng(seed)
     starts = np.c_[rng.uniform(-100, 100, n), rng.uniform(-100, 100, n), rng.choice([0.0, 0.01, -0.01, 1.0, 3.0], n)]
-    fleets = [RoverFleet(list(range(1, n + 1)), starts, now_s=0.0, intervals_s={P.MSG_ID_GLOBAL_POSITION_INT: 0.1})
-              for _ in range(2)]
+    key = bytes(range(32)) if signed else None
+    fleets = [RoverFleet(list(range(1, n + 1)), starts, now_s=0.0, intervals_s={P.MSG_ID_GLOBAL_POSITION_INT: 0.1},
+                         signing_key=key) for _ in range(2)]
     v, w = rng.uniform(-2, 5, n), rng.uniform(-0.3, 0.3, n)
     for f in fleets:
         f.mode[:], f.armed[:], f.has_target[:] = int(P.RoverMode.GUIDED), True, True
@@ -147,3 +150,6 @@ def test_telemetry_positions_packed_at_once_are_the_frames_one_by_one(seed, n):
         ep.position_frames = real
     assert outs[0] == outs[1]
     assert sum(len(o) for o in outs[0]) > 20 * n  # positions at 10 Hz (and the other streams) were sent
+    if signed:
+        assert [sg.timestamp for sg in fleets[0].signing] == [sg.timestamp for sg in fleets[1].signing]
+        assert all(f[2] & 1 for o in outs[0] for _, f in o)  # every frame sent is signed

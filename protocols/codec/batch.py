@@ -470,12 +470,14 @@ assert _GP_FRAME.itemsize == 12 + _GP_ROW.itemsize
 
 
 def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_deg, lon_deg, alt_m: float,
-                   vn_m_s, ve_m_s, heading_rad) -> tuple[np.ndarray, list[bytes]]:
+                   vn_m_s, ve_m_s, heading_rad, signed: bool = False) -> tuple[np.ndarray, list[bytes] | np.ndarray]:
     """Unsigned GLOBAL_POSITION_INT frames, one per row, as ``RoverEncoder.global_position_int``
     packs them (relative_alt and vd 0) with sequence numbers ``seqs``, from arrays. Only rows
     whose frame keeps the full 28-byte payload (heading >= 2.56 deg: its last byte nonzero)
     and whose values are finite and in range are packed here: returns (mask of those rows,
-    their frames); the caller packs the others one by one (which also raises on bad values)."""
+    their frames); the caller packs the others one by one (which also raises on bad values).
+    ``signed``: incompat_flags IFLAG_SIGNED (the CRC covers it), the frames as (rows, 39) uint8 for
+    ``signing_batch.sign_rows`` to append their signature blocks to."""
     lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
     vn, ve, yaw = (np.asarray(a, dtype=float) for a in (vn_m_s, ve_m_s, heading_rad))
     with np.errstate(invalid="ignore"):
@@ -485,7 +487,7 @@ def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_d
     ok &= hdg >= 256
     k = np.flatnonzero(ok)
     a = np.zeros(len(k), dtype=_GP_FRAME)
-    a["magic"], a["len"] = 0xFD, _GP_ROW.itemsize
+    a["magic"], a["len"], a["incompat"] = 0xFD, _GP_ROW.itemsize, 1 if signed else 0
     a["seq"] = np.asarray(seqs, dtype=np.int64)[k] % 256
     a["sysid"], a["compid"] = np.asarray(system_ids, dtype=np.int64)[k], component_id
     a["msgid"], a["msgid_hi"] = _GP.id & 0xFFFF, _GP.id >> 16
@@ -498,6 +500,8 @@ def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_d
     size = _GP_FRAME.itemsize
     raw = a.view(np.uint8).reshape(len(k), size)
     a["crc"] = crc16_rows(raw[:, 1:size - 2], _GP.crc_extra)
+    if signed:
+        return ok, raw
     buf = a.tobytes()
     return ok, [buf[j: j + size] for j in range(0, len(k) * size, size)]
 

@@ -205,20 +205,30 @@ def _next_timestamps(t0: int, n: int) -> np.ndarray:
     return (t0 + np.arange(n, dtype=np.int64)) & _TS_MAX
 
 
+def sign_rows(key: bytes, rows: np.ndarray, link_id, timestamps: np.ndarray) -> np.ndarray:
+    """(N, L + 13) uint8: each frame of ``rows`` ((N, L) uint8, incompat_flags with IFLAG_SIGNED set)
+    followed by its signature block, as ``Signing.signature`` makes it: ``link_id`` (one, or one per row),
+    the 48-bit timestamp of the row (``timestamps``, masked to 48 bits), the first 6 bytes of
+    SHA-256(key + frame + link id + timestamp) (:func:`signatures`, one call for all rows)."""
+    n, length = rows.shape
+    w = length + 7
+    size = w + 6
+    full = np.empty((n, size), dtype=np.uint8)  # frame | link_id | timestamp | signature
+    full[:, :length] = rows
+    full[:, length] = link_id
+    ts = np.asarray(timestamps, dtype=np.int64) & _TS_MAX
+    full[:, length + 1: w] = (ts[:, None] >> (8 * np.arange(6))).astype(np.uint8)
+    full[:, w:] = signatures(key, full, np.arange(0, n * size, size), np.full(n, w))
+    return full
+
+
 def signed_frames(sg: Signing, rows: np.ndarray) -> Sequence[bytes]:
     """``[f + sg.signature(f) for f in frames]`` of the frames ``rows`` ((N, L) uint8, incompat_flags with
     IFLAG_SIGNED set), the same bytes and ``sg.timestamp`` advanced by N: the link ids, timestamps and
-    signatures as one numpy block (:func:`signatures`), handed out as one ``FrameRun``."""
+    signatures as one numpy block (:func:`sign_rows`), handed out as one ``FrameRun``."""
     n, length = rows.shape
     if n == 0:
         return []
     ts = _next_timestamps(sg.timestamp, n)
     sg.timestamp += n
-    w = length + 7
-    size = w + 6
-    full = np.empty((n, size), dtype=np.uint8)  # frame | link_id | timestamp | signature
-    full[:, :length] = rows
-    full[:, length] = sg.link_id
-    full[:, length + 1: w] = (ts[:, None] >> (8 * np.arange(6))).astype(np.uint8)
-    full[:, w:] = signatures(sg.key, full, np.arange(0, n * size, size), np.full(n, w))
-    return FrameRun(full.tobytes(), size)  # (the frames as the list would be, none made until asked for)
+    return FrameRun(sign_rows(sg.key, rows, sg.link_id, ts).tobytes(), length + 13)
