@@ -1,7 +1,8 @@
 """``Signing.check`` of many frames at once: the verdicts, the streams' timestamps and ours exactly as
-checking the frames one by one in their order (protocols.codec.signing), with one SHA-256 per signed
-frame left in Python and the rest (signature compare, timestamps, streams, replay and age checks) in
-numpy.
+checking the frames one by one in their order (protocols.codec.signing), the SHA-256 of every signed
+frame in one C call (:func:`signatures`: protocols/codec/_mavsign.c, hashlib per frame where it was not
+built) and the rest (signature compare, timestamps, streams, replay and age checks) in numpy; and the
+signature blocks of many frames to send (:func:`sign_rows`, :func:`signed_frames`).
 
 Why the sequential verdicts can be computed without a loop (``Signing.check``'s state changes only on
 an accepted frame: its stream's last timestamp and ours move up to its timestamp):
