@@ -206,12 +206,29 @@ def signing_args(secrets: Path | None) -> list[str]:
     return [] if key is None else ["--signing-key-file", str(key)]
 
 
+def cpu_probe_ms(repeats: int = 5) -> float:
+    """Process CPU ms of one fixed workload (a Python loop and a numpy sort), best of ``repeats``: how fast
+    this machine runs just now. A shared VM's speed moves by ~1.5x within the hour (docs/scale.md, session
+    9), so a run's per-rover costs compare with another run's only at similar probes."""
+    a = np.random.default_rng(0).random(200_000)
+    best = math.inf
+    for _ in range(repeats):
+        t = time.process_time()
+        acc = 0
+        for i in range(300_000):
+            acc += i * i & 7
+        np.sort(a)
+        best = min(best, time.process_time() - t)
+    return round(best * 1e3, 2)
+
+
 def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s: float,
              profile: bool = False, telemetry_s: float = 0.1, sim_nice: int = 0, secure: bool = False,
              host: bool = True, tag: str = "") -> dict:
     d = work / (f"n{n}" + ("-secure" if secure else "") + ("" if host else "-per-rover") + tag)
     d.mkdir(parents=True, exist_ok=True)
     load_before = round(os.getloadavg()[0], 2)  # how busy the machine was (shared: say so with the numbers)
+    probe_before = cpu_probe_ms()  # how fast it ran (the same work's CPU time)
     slots = formation(n)
     scenario = d / "scenario.toml"
     scenario.write_text(scenario_toml(slots))
@@ -268,6 +285,7 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         for p in sims:  # SIGTERM: they flush their receipts and leave
             stop_group(p)
     st = json.loads(stats.read_text())
+    probe_after = cpu_probe_ms()
     log_lines = gcs_log.read_text(errors="replace").count("\n")
     wall = cpu1[1] - cpu0[1]
     cpu_pct = {g: 100.0 * sum((b or 0) - (a or 0) for a, b in zip(cpu0[0][g], cpu1[0][g])) / wall
@@ -296,6 +314,8 @@ def run_size(n: int, mission_s: float, sim_rate_hz: float, work: Path, bringup_s
         # the sims' CPU (all processes) per rover per tick of the mission window: where they become the limit
         "sims_us_per_rover_tick": round(1e6 * cpu_pct["sims"] / 100.0 * wall / expected, 2) if expected else None,
         "load_avg_1m_before": load_before,
+        # cpu_probe_ms's before / after the run: the machine's speed then (larger: slower; compare runs at similar probes)
+        "cpu_probe_ms": [probe_before, probe_after],
         "sims_cpu_percent": round(cpu_pct["sims"], 1), "router_cpu_percent": round(cpu_pct["router"], 1),
         "ticks": st["ticks"], "late_ticks": st["late_ticks"],
         "setpoints_delivered": round(len(r) / expected, 4) if expected else None,
