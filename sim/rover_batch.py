@@ -149,19 +149,18 @@ def position_frames(fleet, sel: np.ndarray, tb: int, lat, lon, vn, ve, yaw, min_
     if not all(encs[i].fast_path for i in ri.tolist()):
         return {}
     seqs = np.array([encs[i]._packer.seq for i in ri.tolist()], dtype=np.int64) + sel[ri, 0]
-    ok, frames = pack_positions(fleet.sysids[ri], P.AUTOPILOT_COMPONENT_ID, seqs, tb, lat[ri], lon[ri],
-                                fleet.frame.home_alt_m, vn[ri], ve[ri], yaw[ri], signed=bool(signing))
+    ok, rows = pack_positions(fleet.sysids[ri], P.AUTOPILOT_COMPONENT_ID, seqs, tb, lat[ri], lon[ri],
+                              fleet.frame.home_alt_m, vn[ri], ve[ri], yaw[ri], signed=bool(signing))
     kept = ri[ok].tolist()
-    if not signing:
-        return dict(zip(kept, frames))
-    from protocols.codec.signing_batch import sign_rows
-
     if not kept:
         return {}
-    rs = [sgs[i] for i in kept]
-    ts = np.fromiter((sg.timestamp for sg in rs), dtype=np.int64, count=len(rs)) + sel[ri[ok], 0]
-    link = np.fromiter((sg.link_id for sg in rs), dtype=np.int64, count=len(rs))
-    full = sign_rows(rs[0].key, frames, link, ts)
-    next_ts.update(zip(kept, (ts + 1).tolist()))
-    buf, size = full.tobytes(), full.shape[1]
+    if signing:
+        from protocols.codec.signing_batch import sign_rows
+
+        rs = [sgs[i] for i in kept]
+        ts = np.fromiter((sg.timestamp for sg in rs), dtype=np.int64, count=len(rs)) + sel[ri[ok], 0]
+        link = np.fromiter((sg.link_id for sg in rs), dtype=np.int64, count=len(rs))
+        rows = sign_rows(rs[0].key, rows, link, ts)
+        next_ts.update(zip(kept, (ts + 1).tolist()))
+    buf, size = rows.tobytes(), rows.shape[1]
     return dict(zip(kept, [buf[j: j + size] for j in range(0, len(kept) * size, size)]))

@@ -470,14 +470,14 @@ assert _GP_FRAME.itemsize == 12 + _GP_ROW.itemsize
 
 
 def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_deg, lon_deg, alt_m: float,
-                   vn_m_s, ve_m_s, heading_rad, signed: bool = False) -> tuple[np.ndarray, list[bytes] | np.ndarray]:
+                   vn_m_s, ve_m_s, heading_rad, signed: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Unsigned GLOBAL_POSITION_INT frames, one per row, as ``RoverEncoder.global_position_int``
     packs them (relative_alt and vd 0) with sequence numbers ``seqs``, from arrays. Only rows
     whose frame keeps the full 28-byte payload (heading >= 2.56 deg: its last byte nonzero)
     and whose values are finite and in range are packed here: returns (mask of those rows,
-    their frames); the caller packs the others one by one (which also raises on bad values).
-    ``signed``: incompat_flags IFLAG_SIGNED (the CRC covers it), the frames as (rows, 39) uint8 for
-    ``signing_batch.sign_rows`` to append their signature blocks to."""
+    their frames as (rows, 39) uint8); the caller packs the others one by one (which also raises
+    on bad values). ``signed``: incompat_flags IFLAG_SIGNED (the CRC covers it), for
+    ``signing_batch.sign_rows`` to append the signature blocks to."""
     lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
     vn, ve, yaw = (np.asarray(a, dtype=float) for a in (vn_m_s, ve_m_s, heading_rad))
     with np.errstate(invalid="ignore"):
@@ -500,10 +500,7 @@ def pack_positions(system_ids, component_id: int, seqs, time_boot_ms: int, lat_d
     size = _GP_FRAME.itemsize
     raw = a.view(np.uint8).reshape(len(k), size)
     a["crc"] = crc16_rows(raw[:, 1:size - 2], _GP.crc_extra)
-    if signed:
-        return ok, raw
-    buf = a.tobytes()
-    return ok, [buf[j: j + size] for j in range(0, len(k) * size, size)]
+    return ok, raw
 
 
 # ------------------------------------------------------------------ the GCS's heartbeat to every link
